@@ -1,0 +1,34 @@
+"""contacthmm: switching contact-mode models for contact-rich robot manipulation.
+
+Heavy submodules are imported lazily so that ``contacthmm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "Trajectory": "contacthmm.data.trajectory",
+    "TrajectorySet": "contacthmm.data.trajectory",
+    "read_csv": "contacthmm.data.csv_format",
+    "write_csv": "contacthmm.data.csv_format",
+    "load_npz": "contacthmm.data.npz_format",
+    "save_npz": "contacthmm.data.npz_format",
+    "SwitchingModel": "contacthmm.models.switching",
+    "make_model": "contacthmm.models.factory",
+    "load_model": "contacthmm.models.model_file",
+    "save_model": "contacthmm.models.model_file",
+    "GaussianHMM": "contacthmm.lfd.hmm",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'contacthmm' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + list(_LAZY))

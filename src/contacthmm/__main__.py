@@ -1,0 +1,5 @@
+import sys
+
+from contacthmm.cli.main import main
+
+sys.exit(main())

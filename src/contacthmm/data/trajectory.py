@@ -1,0 +1,296 @@
+"""Trajectories of a manipulation: observed states, commanded states, actions, mass, meta.
+
+A trajectory with N actions has N + 1 samples (states s_1 ... s_{N+1}, actions a_1 ... a_N),
+exactly as in the CSV contract (``shared/spec/data-format.md``).  Arrays are stored
+0-indexed: ``states[t]`` is s_{t+1}, ``actions[t]`` is a_{t+1}.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import Iterable, Iterator, Mapping, Sequence
+
+import numpy as np
+
+from contacthmm.errors import DataError
+
+NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _as_2d(values, rows: int | None, what: str, traj_id: str) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2:
+        raise DataError(f"trajectory {traj_id!r}: {what} must be a 2-D array (rows, dims), got shape {arr.shape}")
+    if rows is not None and arr.shape[0] != rows:
+        raise DataError(f"trajectory {traj_id!r}: {what} has {arr.shape[0]} rows, expected {rows}")
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise DataError(f"trajectory {traj_id!r}: {what} has a non-finite value at row {bad[0]}, column {bad[1]}")
+    return arr
+
+
+def _check_names(names: Sequence[str], width: int, what: str, traj_id: str) -> tuple[str, ...]:
+    names = tuple(str(n) for n in names)
+    if len(names) != width:
+        raise DataError(f"trajectory {traj_id!r}: {len(names)} {what} names for {width} columns")
+    for n in names:
+        if not NAME_RE.match(n):
+            raise DataError(f"trajectory {traj_id!r}: {what} name {n!r} is not of the form [A-Za-z_][A-Za-z0-9_]*")
+    if len(set(names)) != len(names):
+        raise DataError(f"trajectory {traj_id!r}: duplicate {what} names {names}")
+    return names
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """One manipulation trial.
+
+    Parameters
+    ----------
+    id : str
+        Identifier (any string without commas).
+    states : array, shape (N+1, D)
+        Observed, modelled state dimensions s_1 ... s_{N+1} (``state:<name>`` columns).
+    state_names : sequence of str, length D
+    actions : array, shape (N, A)
+        Actions a_1 ... a_N (``action:<name>`` columns).
+    action_names : sequence of str, length A
+    commands : array, shape (N+1, C), optional
+        Commanded (known) state dimensions (``command:<name>`` columns); each is advanced by
+        the action of the same name: ``commands[t+1, c] = commands[t, c] + actions[t, a(c)]``.
+    command_names : sequence of str, length C
+    mass : float or None
+        The object's mass in kg, or None when unknown.
+    meta : mapping str -> array of str, shape (N+1,)
+        ``meta:<name>`` columns, carried through untouched (as strings).
+    """
+
+    id: str
+    states: np.ndarray
+    state_names: tuple[str, ...]
+    actions: np.ndarray
+    action_names: tuple[str, ...]
+    commands: np.ndarray = field(default=None)  # type: ignore[assignment]
+    command_names: tuple[str, ...] = ()
+    mass: float | None = None
+    meta: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+    def __post_init__(self):
+        tid = str(self.id)
+        if "," in tid or tid == "":
+            raise DataError(f"trajectory id {tid!r} must be a non-empty string without commas")
+        object.__setattr__(self, "id", tid)
+        states = _as_2d(self.states, None, "states", tid)
+        n1 = states.shape[0]
+        if n1 < 2:
+            raise DataError(f"trajectory {tid!r}: needs at least 2 samples (1 action), got {n1}")
+        actions = _as_2d(self.actions, n1 - 1, "actions", tid)
+        if self.commands is None:
+            commands = np.zeros((n1, 0))
+        else:
+            commands = _as_2d(self.commands, n1, "commands", tid) if np.size(self.commands) else np.zeros((n1, 0))
+        object.__setattr__(self, "states", states)
+        object.__setattr__(self, "actions", actions)
+        object.__setattr__(self, "commands", commands)
+        object.__setattr__(self, "state_names", _check_names(self.state_names, states.shape[1], "state", tid))
+        object.__setattr__(self, "action_names", _check_names(self.action_names, actions.shape[1], "action", tid))
+        object.__setattr__(self, "command_names", _check_names(self.command_names, commands.shape[1], "command", tid))
+        if states.shape[1] < 1:
+            raise DataError(f"trajectory {tid!r}: needs at least one state dimension")
+        if actions.shape[1] < 1:
+            raise DataError(f"trajectory {tid!r}: needs at least one action dimension")
+        clash = set(self.state_names) & set(self.command_names)
+        if clash:
+            raise DataError(f"trajectory {tid!r}: {sorted(clash)} named both as state and as command")
+        missing = [c for c in self.command_names if c not in self.action_names]
+        if missing:
+            raise DataError(f"trajectory {tid!r}: command {missing[0]!r} has no action of the same name")
+        if self.mass is not None:
+            m = float(self.mass)
+            if not np.isfinite(m) or m < 0:
+                raise DataError(f"trajectory {tid!r}: mass must be a finite non-negative number, got {self.mass}")
+            object.__setattr__(self, "mass", m)
+        meta = {}
+        for k, v in dict(self.meta).items():
+            if not NAME_RE.match(str(k)):
+                raise DataError(f"trajectory {tid!r}: meta name {k!r} is not of the form [A-Za-z_][A-Za-z0-9_]*")
+            arr = np.asarray(v)
+            if arr.ndim == 0:
+                arr = np.full(n1, arr)
+            arr = arr.astype(str)
+            if arr.shape != (n1,):
+                raise DataError(f"trajectory {tid!r}: meta {k!r} has shape {arr.shape}, expected ({n1},)")
+            meta[str(k)] = arr
+        object.__setattr__(self, "meta", meta)
+
+    # -- shape -------------------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        """Number of actions N (the trajectory has N + 1 samples)."""
+        return self.actions.shape[0]
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    # -- named access --------------------------------------------------------------------
+    @property
+    def names(self) -> tuple[str, ...]:
+        """All names usable in a feature expression: state names then command names."""
+        return self.state_names + self.command_names
+
+    def value(self, name: str) -> np.ndarray:
+        """The (N+1,) column of a state or command dimension, by name."""
+        if name in self.state_names:
+            return self.states[:, self.state_names.index(name)]
+        if name in self.command_names:
+            return self.commands[:, self.command_names.index(name)]
+        raise DataError(
+            f"trajectory {self.id!r} has no state or command named {name!r}; it has {list(self.names)}"
+        )
+
+    def action(self, name: str) -> np.ndarray:
+        """The (N,) column of an action dimension, by name."""
+        if name not in self.action_names:
+            raise DataError(f"trajectory {self.id!r} has no action named {name!r}; it has {list(self.action_names)}")
+        return self.actions[:, self.action_names.index(name)]
+
+    def meta_value(self, name: str) -> str:
+        """The value of a meta column that is constant along the trajectory."""
+        if name not in self.meta:
+            raise DataError(f"trajectory {self.id!r} has no meta column {name!r}; it has {sorted(self.meta)}")
+        col = self.meta[name]
+        if not np.all(col == col[0]):
+            raise DataError(f"trajectory {self.id!r}: meta {name!r} is not constant along the trajectory")
+        return str(col[0])
+
+    def replace(self, **changes) -> "Trajectory":
+        """A copy with some fields replaced (validated again)."""
+        fields = dict(
+            id=self.id, states=self.states, state_names=self.state_names, actions=self.actions,
+            action_names=self.action_names, commands=self.commands, command_names=self.command_names,
+            mass=self.mass, meta=self.meta,
+        )
+        fields.update(changes)
+        return Trajectory(**fields)
+
+    def __repr__(self) -> str:
+        return (f"Trajectory(id={self.id!r}, N={self.n_steps}, states={list(self.state_names)}, "
+                f"commands={list(self.command_names)}, actions={list(self.action_names)}, mass={self.mass})")
+
+
+class TrajectorySet(Sequence[Trajectory]):
+    """An ordered collection of trajectories with unique ids and a common layout.
+
+    All trajectories share the same state, command and action names (the layout of one CSV
+    file).  Selection by id or by a meta value returns a new ``TrajectorySet``.
+    """
+
+    def __init__(self, trajectories: Iterable[Trajectory] = ()):
+        trajs = list(trajectories)
+        seen = set()
+        for t in trajs:
+            if not isinstance(t, Trajectory):
+                raise DataError(f"TrajectorySet holds Trajectory objects, got {type(t).__name__}")
+            if t.id in seen:
+                raise DataError(f"duplicate trajectory id {t.id!r}")
+            seen.add(t.id)
+        if trajs:
+            first = trajs[0]
+            for t in trajs[1:]:
+                for attr in ("state_names", "command_names", "action_names"):
+                    if getattr(t, attr) != getattr(first, attr):
+                        raise DataError(
+                            f"trajectory {t.id!r} has {attr} {getattr(t, attr)}, but {first.id!r} has "
+                            f"{getattr(first, attr)}: a set needs one layout"
+                        )
+        self._trajs = trajs
+        self._index = {t.id: i for i, t in enumerate(trajs)}
+
+    def __len__(self) -> int:
+        return len(self._trajs)
+
+    def __iter__(self) -> Iterator[Trajectory]:
+        return iter(self._trajs)
+
+    def __getitem__(self, key):
+        if isinstance(key, slice):
+            return TrajectorySet(self._trajs[key])
+        if isinstance(key, str):
+            if key not in self._index:
+                raise KeyError(f"no trajectory with id {key!r}")
+            return self._trajs[self._index[key]]
+        return self._trajs[key]
+
+    def __repr__(self) -> str:
+        return f"TrajectorySet({len(self)} trajectories, states={list(self.state_names)}, masses={self.mass_settings()})"
+
+    # -- layout --------------------------------------------------------------------------
+    def _first(self) -> Trajectory:
+        if not self._trajs:
+            raise DataError("the trajectory set is empty")
+        return self._trajs[0]
+
+    @property
+    def ids(self) -> list[str]:
+        return [t.id for t in self._trajs]
+
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return self._first().state_names if self._trajs else ()
+
+    @property
+    def command_names(self) -> tuple[str, ...]:
+        return self._first().command_names if self._trajs else ()
+
+    @property
+    def action_names(self) -> tuple[str, ...]:
+        return self._first().action_names if self._trajs else ()
+
+    @property
+    def masses(self) -> np.ndarray:
+        """Masses of the trajectories, NaN where unknown, shape (n_trajectories,)."""
+        return np.array([np.nan if t.mass is None else t.mass for t in self._trajs], dtype=float)
+
+    def mass_settings(self) -> list[float]:
+        """The sorted distinct known masses."""
+        m = self.masses
+        return sorted(set(np.round(m[np.isfinite(m)], 12).tolist()))
+
+    # -- selection -----------------------------------------------------------------------
+    def select(self, ids: Iterable[str]) -> "TrajectorySet":
+        """The trajectories with the given ids, in the order given."""
+        out = []
+        for i in ids:
+            if i not in self._index:
+                raise DataError(f"no trajectory with id {i!r} (the set has {len(self)} trajectories)")
+            out.append(self._trajs[self._index[i]])
+        return TrajectorySet(out)
+
+    def where(self, **meta_equals) -> "TrajectorySet":
+        """The trajectories whose constant meta values equal the given ones (compared as strings,
+        or as numbers when both sides parse as numbers); ``mass=`` compares the mass."""
+        def ok(t: Trajectory) -> bool:
+            for k, v in meta_equals.items():
+                if k == "mass":
+                    if t.mass is None or not np.isclose(t.mass, float(v)):
+                        return False
+                    continue
+                have = t.meta_value(k)
+                try:
+                    if not np.isclose(float(have), float(v)):
+                        return False
+                except ValueError:
+                    if have != str(v):
+                        return False
+            return True
+        return TrajectorySet([t for t in self._trajs if ok(t)])
+
+    def filter(self, predicate) -> "TrajectorySet":
+        """The trajectories for which ``predicate(trajectory)`` is true."""
+        return TrajectorySet([t for t in self._trajs if predicate(t)])
+
+    def __add__(self, other: "TrajectorySet") -> "TrajectorySet":
+        return TrajectorySet(list(self) + list(other))
