@@ -1,0 +1,18 @@
+"""The log-space message-passing engine shared by every model (see ``messages``)."""
+
+from contacthmm.engine.messages import (
+    DenseTransitions,
+    EntryExitTransitions,
+    Posterior,
+    forward,
+    log_likelihood,
+    pairwise_marginals,
+    smooth,
+    split,
+    viterbi,
+)
+
+__all__ = [
+    "DenseTransitions", "EntryExitTransitions", "Posterior", "forward", "log_likelihood",
+    "pairwise_marginals", "smooth", "split", "viterbi",
+]

@@ -1,0 +1,292 @@
+"""The one message-passing engine: log-space forward, backward, marginals, counts, Viterbi.
+
+Every model of contacthmm is an HMM over modes rho_1..rho_T of many sequences:
+
+    p(x_1:T, rho_1:T) = pi(rho_1) b_rho_1(x_1) prod_{t=1}^{T-1} A_t[rho_t, rho_t+1] b_rho_t+1(x_t+1)
+
+The engine takes, for a batch of sequences of different lengths (concatenated along time, no
+padding):
+
+* ``log_pi`` (S, K): log initial-mode probabilities of every sequence,
+* a transition description: ``DenseTransitions(log_A (M, K, K), a_idx (n_transitions,))``
+  (M = 1: stationary; one matrix per sequence or per step otherwise), or
+  ``EntryExitTransitions(log_e, log_init)`` (n_transitions, K) each, whose matrix
+  A_t = diag(1 - e_t) + e_t init_t^T is never formed (O(K) per step),
+* ``log_lik`` (T_total, K): per-step log emission likelihoods log b_k(x_t),
+* ``lengths`` (S,): the sequence lengths T_s >= 1.
+
+Forward messages are normalised at every step (the log normalisers sum to the
+log-likelihood), so nothing underflows on sequences of any length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from contacthmm.errors import ModelError
+
+
+def _offsets(lengths) -> np.ndarray:
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if lengths.ndim != 1 or lengths.size == 0:
+        raise ModelError("lengths must be a non-empty 1-D array of sequence lengths")
+    if np.any(lengths < 1):
+        raise ModelError(f"every sequence needs at least one step; got lengths {lengths[lengths < 1][:5]}")
+    return np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class DenseTransitions:
+    """A stack of log transition matrices and the matrix used at each transition.
+
+    Parameters
+    ----------
+    log_A : array (M, K, K)
+        ``log_A[m, i, j] = log p(rho_t+1 = j | rho_t = i)`` under matrix m (rows normalised).
+    a_idx : int array (n_transitions,)
+        Matrix used by each transition row (``sum(lengths) - n_sequences`` rows).
+    xi_idx : int array (n_transitions,) or None
+        Slot into which each transition's pairwise marginal is summed by
+        ``expected_counts``; defaults to ``a_idx`` (counts per matrix).
+    n_slots : int or None
+        Number of slots (defaults to M).
+    """
+
+    log_A: np.ndarray
+    a_idx: np.ndarray
+    xi_idx: np.ndarray | None = None
+    n_slots: int | None = None
+
+    @staticmethod
+    def stationary(log_A: np.ndarray, lengths) -> "DenseTransitions":
+        """One (K, K) matrix for every transition of every sequence."""
+        n_tr = int(np.sum(lengths)) - len(lengths)
+        return DenseTransitions(np.asarray(log_A, float)[None], np.zeros(n_tr, dtype=np.int64))
+
+    @staticmethod
+    def per_sequence(log_A: np.ndarray, seq_matrix: np.ndarray, lengths) -> "DenseTransitions":
+        """Matrix ``seq_matrix[s]`` of the stack ``log_A`` (M, K, K) for sequence s."""
+        lengths = np.asarray(lengths, dtype=np.int64)
+        idx = np.repeat(np.asarray(seq_matrix, dtype=np.int64), lengths - 1)
+        return DenseTransitions(np.asarray(log_A, float), idx)
+
+    @staticmethod
+    def per_step(log_A: np.ndarray) -> "DenseTransitions":
+        """A separate matrix for every transition row: ``log_A`` is (n_transitions, K, K)."""
+        log_A = np.asarray(log_A, float)
+        return DenseTransitions(log_A, np.arange(log_A.shape[0], dtype=np.int64))
+
+
+@dataclass(frozen=True)
+class EntryExitTransitions:
+    """Entry-exit transitions A_t = diag(1 - e_t) + e_t init_t^T.
+
+    Parameters
+    ----------
+    log_e : array (n_transitions, K)
+        log p(eps_t = 1 | rho_t = i, phi_t+1): log termination probability of mode i.
+    log_init : array (n_transitions, K)
+        log p(rho_t+1 = j | eps_t = 1, phi_t+1): log initiation probability (rows normalised).
+    log_stay : array (n_transitions, K) or None
+        log(1 - e); pass it when it is known more precisely than ``log1p(-exp(log_e))``.
+    """
+
+    log_e: np.ndarray
+    log_init: np.ndarray
+    log_stay: np.ndarray | None = None
+
+    def stay(self) -> np.ndarray:
+        if self.log_stay is not None:
+            return self.log_stay
+        with np.errstate(divide="ignore"):
+            return np.log1p(-np.exp(self.log_e))
+
+    def dense(self) -> DenseTransitions:
+        """The same transitions as a (n_transitions, K, K) stack (for tests and Viterbi)."""
+        K = self.log_e.shape[1]
+        A = np.exp(self.log_e)[:, :, None] * np.exp(self.log_init)[:, None, :]
+        A[:, np.arange(K), np.arange(K)] += np.exp(self.stay())
+        with np.errstate(divide="ignore"):
+            return DenseTransitions.per_step(np.log(A))
+
+
+@dataclass(frozen=True)
+class Posterior:
+    """Result of the E-step over a batch of sequences.
+
+    Attributes
+    ----------
+    log_likelihood : array (S,)
+        log p(x_1:T_s) of every sequence.
+    gamma : array (T_total, K)
+        Smoothed marginals p(rho_t = k | x_1:T).
+    log_filter : array (T_total, K)
+        Filtered log marginals log p(rho_t = k | x_1:t).
+    counts : array (n_slots, K, K) or None
+        Expected transition counts summed per slot (dense transitions).
+    q_term, q_init : arrays (n_transitions, K) or None
+        Entry-exit statistics: p(rho_t = i, eps_t = 1 | data) and
+        p(eps_t = 1, rho_t+1 = j | data).
+    lengths : array (S,)
+    """
+
+    log_likelihood: np.ndarray
+    gamma: np.ndarray
+    log_filter: np.ndarray
+    lengths: np.ndarray
+    counts: np.ndarray | None = None
+    q_term: np.ndarray | None = None
+    q_init: np.ndarray | None = None
+
+    @property
+    def total_log_likelihood(self) -> float:
+        return float(np.sum(self.log_likelihood))
+
+    @property
+    def first_gamma(self) -> np.ndarray:
+        """p(rho_1 = k | data) of every sequence, (S, K)."""
+        return self.gamma[_offsets(self.lengths)[:-1]]
+
+
+def _check(log_pi, log_lik, lengths):
+    log_lik = np.ascontiguousarray(log_lik, dtype=float)
+    offsets = _offsets(lengths)
+    if log_lik.ndim != 2 or log_lik.shape[0] != offsets[-1]:
+        raise ModelError(f"log_lik must be (sum(lengths)={offsets[-1]}, K), got {log_lik.shape}")
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    if log_pi.shape != (len(offsets) - 1, log_lik.shape[1]):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, log_lik.shape[1])}, got {log_pi.shape}")
+    if np.any(np.isnan(log_lik)) or np.any(np.isnan(log_pi)):
+        raise ModelError("NaN in the log-likelihoods or log initial probabilities given to the engine")
+    return log_pi, log_lik, offsets
+
+
+def _dense_arrays(trans: DenseTransitions, n_tr: int, K: int):
+    log_A = np.ascontiguousarray(trans.log_A, dtype=float)
+    a_idx = np.ascontiguousarray(trans.a_idx, dtype=np.int64)
+    if log_A.ndim != 3 or log_A.shape[1:] != (K, K):
+        raise ModelError(f"log_A must be (M, {K}, {K}), got {log_A.shape}")
+    if a_idx.shape != (n_tr,):
+        raise ModelError(f"a_idx must have one entry per transition ({n_tr}), got {a_idx.shape}")
+    if n_tr and (a_idx.min() < 0 or a_idx.max() >= log_A.shape[0]):
+        raise ModelError("a_idx refers to a transition matrix that does not exist")
+    return log_A, a_idx
+
+
+def _ee_arrays(trans: EntryExitTransitions, n_tr: int, K: int):
+    arrs = []
+    for name, a in (("log_e", trans.log_e), ("log_stay", trans.stay()), ("log_init", trans.log_init)):
+        a = np.ascontiguousarray(a, dtype=float)
+        if a.shape != (n_tr, K):
+            raise ModelError(f"{name} must be (n_transitions={n_tr}, K={K}), got {a.shape}")
+        arrs.append(a)
+    return arrs
+
+
+def forward(log_pi, transitions, log_lik, lengths):
+    """Filtered log marginals and the log-likelihood of every sequence.
+
+    Returns
+    -------
+    log_filter : array (T_total, K)
+        log p(rho_t | x_1:t).
+    log_c : array (T_total,)
+        log p(x_t | x_1:t-1); summing over a sequence's rows gives its log-likelihood.
+    """
+    from contacthmm.engine import kernels
+
+    log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    K = log_lik.shape[1]
+    if isinstance(transitions, EntryExitTransitions):
+        log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
+        return kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
+    log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+    return kernels.dense_forward(log_pi, log_A, a_idx, log_lik, offsets)
+
+
+def _per_sequence_sum(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    return np.add.reduceat(values, offsets[:-1]) if values.size else np.zeros(len(offsets) - 1)
+
+
+def log_likelihood(log_pi, transitions, log_lik, lengths) -> np.ndarray:
+    """log p(x_1:T_s) of every sequence, (S,)."""
+    _, log_c = forward(log_pi, transitions, log_lik, lengths)
+    return _per_sequence_sum(log_c, _offsets(lengths))
+
+
+def smooth(log_pi, transitions, log_lik, lengths) -> Posterior:
+    """E-step: smoothed marginals, transition statistics and log-likelihoods.
+
+    For ``DenseTransitions`` the expected transition counts
+    sum_t p(rho_t = i, rho_t+1 = j | data) are summed into slots ``xi_idx`` (default: one slot per
+    matrix).  For ``EntryExitTransitions`` the termination statistics ``q_term``/``q_init`` are
+    returned instead (O(K) per step).
+    """
+    from contacthmm.engine import kernels
+
+    log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    K = log_lik.shape[1]
+    lengths = np.diff(offsets)
+    if isinstance(transitions, EntryExitTransitions):
+        log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
+        la, lc = kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
+        lb = kernels.ee_backward(log_e, log_stay, log_init, log_lik, lc, offsets)
+        q_term, q_init = kernels.ee_termination_stats(log_e, log_stay, log_init, log_lik, la, lb, lc, offsets)
+        extra = dict(q_term=q_term, q_init=q_init)
+    else:
+        log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+        la, lc = kernels.dense_forward(log_pi, log_A, a_idx, log_lik, offsets)
+        lb = kernels.dense_backward(log_A, a_idx, log_lik, lc, offsets)
+        xi_idx = a_idx if transitions.xi_idx is None else np.ascontiguousarray(transitions.xi_idx, dtype=np.int64)
+        n_slots = log_A.shape[0] if transitions.n_slots is None else int(transitions.n_slots)
+        counts = kernels.dense_pairwise(log_A, a_idx, log_lik, la, lb, lc, offsets, xi_idx, n_slots)
+        extra = dict(counts=counts)
+    log_gamma = la + lb
+    # renormalise each row: removes the last rounding error of the scaled recursions
+    log_gamma -= np.logaddexp.reduce(log_gamma, axis=1, keepdims=True)
+    return Posterior(
+        log_likelihood=_per_sequence_sum(lc, offsets),
+        gamma=np.exp(log_gamma),
+        log_filter=la,
+        lengths=lengths,
+        **extra,
+    )
+
+
+def pairwise_marginals(log_pi, transitions, log_lik, lengths) -> np.ndarray:
+    """p(rho_t = i, rho_t+1 = j | data) for every transition row, (n_transitions, K, K)."""
+    log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
+    if isinstance(transitions, EntryExitTransitions):
+        transitions = transitions.dense()
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    per_step = DenseTransitions(transitions.log_A, transitions.a_idx, np.arange(n_tr, dtype=np.int64), n_tr)
+    return smooth(log_pi, per_step, log_lik, lengths).counts
+
+
+def viterbi(log_pi, transitions, log_lik, lengths):
+    """Most probable mode sequence of every sequence.
+
+    Returns
+    -------
+    path : int array (T_total,)
+        argmax over rho_1:T of p(rho_1:T | x_1:T), concatenated like ``log_lik``.
+    log_prob : array (S,)
+        log p(x_1:T, rho*_1:T) of the best path.
+    """
+    from contacthmm.engine import kernels
+
+    log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
+    if isinstance(transitions, EntryExitTransitions):
+        transitions = transitions.dense()
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    log_A, a_idx = _dense_arrays(transitions, n_tr, log_lik.shape[1])
+    return kernels.dense_viterbi(log_pi, log_A, a_idx, log_lik, offsets)
+
+
+def split(values: np.ndarray, lengths) -> list[np.ndarray]:
+    """Split a concatenated per-step array back into one array per sequence."""
+    return np.split(values, _offsets(lengths)[1:-1])
