@@ -1,0 +1,1 @@
+"""Using a fitted switching model: trajectory prediction and mass estimation."""

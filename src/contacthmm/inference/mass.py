@@ -1,0 +1,217 @@
+"""Mass estimation (seed 000, Section III-F), offline, continuous and online.
+
+MAP over candidate masses with a uniform prior:
+
+    m* = argmax_m  p(s_1:N+1, a_1:N | m) p(m),
+
+where p(s, a | m) marginalises the modes by the forward pass.  If several candidates have
+equal posteriors (within ``TIE_LOG_TOLERANCE``), their average is the estimate (the paper's
+rule).  ``estimate_mass_continuous`` maximises the same likelihood over an interval (the
+paper mentions this for the STARHMMs and does not do it); :class:`OnlineMassEstimator`
+updates the posterior over the candidates after every new sample, as a control loop needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import logsumexp
+
+from contacthmm.errors import DataError, ModelError
+from contacthmm.parts.base import Batch
+
+#: Two candidate masses whose log posteriors differ by less than this (nats) are a tie.
+TIE_LOG_TOLERANCE = 1e-9
+
+#: Grid points of the coarse search that brackets the continuous estimate.
+CONTINUOUS_GRID_POINTS = 41
+
+
+@dataclass(frozen=True)
+class MassEstimate:
+    """MAP mass estimates of a set of trajectories.
+
+    Attributes
+    ----------
+    trajectory_ids : list of str
+    candidates : array (C,)
+    log_posterior : array (S, C)
+        log p(m_c | s, a) (normalised over the candidates; uniform prior unless given).
+    mass_map : array (S,)
+        The MAP estimate (ties averaged).
+    mass_true : array (S,)
+        The trajectories' own masses (NaN where unknown).
+    """
+
+    trajectory_ids: list
+    candidates: np.ndarray
+    log_posterior: np.ndarray
+    mass_map: np.ndarray
+    mass_true: np.ndarray
+
+    @property
+    def rmse(self) -> float:
+        """RMSE between estimates and true masses over the trajectories with a known mass."""
+        return mass_rmse(self.mass_map, self.mass_true)
+
+
+def mass_rmse(estimates, truth) -> float:
+    """sqrt(mean((m_hat - m)^2)) over the entries where the true mass is known."""
+    est, tru = np.asarray(estimates, float), np.asarray(truth, float)
+    ok = np.isfinite(tru)
+    if not np.any(ok):
+        raise DataError("no trajectory has a known mass: the RMSE is undefined")
+    return float(np.sqrt(np.mean((est[ok] - tru[ok]) ** 2)))
+
+
+def map_with_ties(log_posterior: np.ndarray, candidates: np.ndarray,
+                  tolerance: float = TIE_LOG_TOLERANCE) -> np.ndarray:
+    """MAP candidate of every row of (S, C) log posteriors; ties (within ``tolerance``) averaged."""
+    lp = np.asarray(log_posterior, float)
+    tie = lp >= lp.max(axis=1, keepdims=True) - tolerance
+    return (tie * np.asarray(candidates, float)[None]).sum(axis=1) / tie.sum(axis=1)
+
+
+def _check_candidates(candidates) -> np.ndarray:
+    c = np.asarray(candidates, float).ravel()
+    if c.size == 0 or np.any(~np.isfinite(c)) or np.any(c < 0):
+        raise DataError(f"candidate masses must be finite, non-negative and at least one; got {candidates!r}")
+    return c
+
+
+def mass_log_likelihoods(model, trajectories, candidates) -> np.ndarray:
+    """log p(s, a | m_c) of every trajectory at every candidate, (S, C)."""
+    from contacthmm.models.switching import _trajectory_list
+
+    trajs = _trajectory_list(trajectories)
+    c = _check_candidates(candidates)
+    return np.column_stack([model.log_likelihood(trajs, mass=m) for m in c])
+
+
+def estimate_mass(model, trajectories, candidates, *, log_prior=None) -> MassEstimate:
+    """MAP mass of every trajectory among ``candidates`` (uniform prior by default)."""
+    from contacthmm.models.switching import _trajectory_list
+
+    trajs = _trajectory_list(trajectories)
+    c = _check_candidates(candidates)
+    ll = mass_log_likelihoods(model, trajs, c)
+    if log_prior is not None:
+        ll = ll + np.asarray(log_prior, float)[None]
+    lp = ll - logsumexp(ll, axis=1, keepdims=True)
+    truth = np.array([np.nan if t.mass is None else t.mass for t in trajs])
+    return MassEstimate([t.id for t in trajs], c, lp, map_with_ties(lp, c), truth)
+
+
+def estimate_mass_continuous(model, trajectories, bounds, *, grid_points: int = CONTINUOUS_GRID_POINTS,
+                             xatol: float = 1e-4) -> np.ndarray:
+    """Maximum-likelihood mass of every trajectory over an interval, (S,).
+
+    A coarse grid of ``grid_points`` masses brackets the best value (the likelihood in m can be
+    multi-modal), then a bounded scalar search (scipy) refines it to ``xatol`` kg.
+    """
+    from scipy.optimize import minimize_scalar
+
+    from contacthmm.models.switching import _trajectory_list
+
+    lo, hi = (float(b) for b in bounds)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
+        raise DataError(f"mass bounds must satisfy 0 <= low < high, got {bounds!r}")
+    trajs = _trajectory_list(trajectories)
+    grid = np.linspace(lo, hi, int(grid_points))
+    ll = mass_log_likelihoods(model, trajs, grid)
+    out = np.empty(len(trajs))
+    step = grid[1] - grid[0]
+    for s, t in enumerate(trajs):
+        g = int(np.argmax(ll[s]))
+        a, b = max(lo, grid[g] - step), min(hi, grid[g] + step)
+        res = minimize_scalar(lambda m: -float(model.log_likelihood([t], mass=m)[0]), bounds=(a, b),
+                              method="bounded", options={"xatol": xatol})
+        out[s] = res.x if -res.fun >= ll[s, g] else grid[g]
+    return out
+
+
+class OnlineMassEstimator:
+    """Posterior over candidate masses, updated sample by sample (for a control loop).
+
+    Keeps one normalised forward message per candidate, (C, K); a step costs one emission
+    evaluation per candidate and mode and one forward update (O(K) per candidate for
+    STARHMM-EE, O(K^2) for dense transitions).  After the last sample of a trajectory the
+    posterior equals :func:`estimate_mass`'s.
+
+    Usage::
+
+        est = OnlineMassEstimator(model, [0.1, 0.6, 1.1])
+        est.reset(state_1, command_1)
+        for state, action in stream:       # state s_t+1 observed after action a_t
+            posterior = est.step(state, action)
+    """
+
+    def __init__(self, model, candidates, *, log_prior=None):
+        model._check_fitted()
+        self.model = model
+        self.candidates = _check_candidates(candidates)
+        C = len(self.candidates)
+        self.log_prior = np.zeros(C) if log_prior is None else np.asarray(log_prior, float)
+        self.reset_called = False
+
+    def reset(self, state, command=None) -> np.ndarray:
+        """Start a new trajectory at state s_1 (and commands at step 1); returns the prior."""
+        d = self.model.design_
+        self._state = np.asarray(state, float).reshape(-1)
+        if self._state.shape != (len(d.state_names),):
+            raise DataError(f"state must have {len(d.state_names)} values ({', '.join(d.state_names)})")
+        self._command = np.zeros(0) if command is None else np.asarray(command, float).reshape(-1)
+        if self._command.shape != (len(d.command_names),):
+            raise DataError(f"command must have {len(d.command_names)} values ({', '.join(d.command_names)})")
+        self._log_alpha = None
+        self._log_like = np.zeros(len(self.candidates))
+        self.n_steps_ = 0
+        self.reset_called = True
+        return self.posterior()
+
+    def posterior(self) -> np.ndarray:
+        """Current posterior over the candidates, (C,)."""
+        lp = self._log_like + self.log_prior
+        return np.exp(lp - logsumexp(lp))
+
+    def estimate(self) -> float:
+        """Current MAP estimate (ties averaged)."""
+        lp = self._log_like + self.log_prior
+        return float(map_with_ties(lp[None], self.candidates)[0])
+
+    def step(self, state, action) -> np.ndarray:
+        """Take s_t+1 observed after action a_t; returns the posterior over the candidates."""
+        if not self.reset_called:
+            raise ModelError("call reset(state_1, command_1) before step()")
+        initial, transitions, emission = self.model.parts_
+        d = self.model.design_
+        s_next = np.asarray(state, float).reshape(-1)
+        a = np.asarray(action, float).reshape(-1)
+        if s_next.shape != self._state.shape or a.shape != (len(d.action_names),):
+            raise DataError("state/action have the wrong number of values for this model")
+        if not (np.all(np.isfinite(s_next)) and np.all(np.isfinite(a))):
+            raise DataError("state and action must be finite")
+        C, m = len(self.candidates), self.candidates
+        S = np.broadcast_to(self._state, (C, len(self._state)))
+        cmd = np.broadcast_to(self._command, (C, len(self._command)))
+        phi = d.features_at(S, cmd, m)
+        x = d.regressors(S, np.broadcast_to(a, (C, len(a))), m)
+        y = np.broadcast_to(s_next - self._state, (C, len(self._state)))
+        log_b = emission.log_likelihoods(Batch(lengths=np.ones(C, dtype=np.int64), targets=y, regressors=x))
+        if self._log_alpha is None:
+            prior = initial.log_initial_at(phi, m)
+        else:
+            log_A = transitions.log_matrix(phi, m)  # (C, K, K)
+            prior = logsumexp(self._log_alpha[:, :, None] + log_A, axis=1)
+        v = prior + log_b
+        c = logsumexp(v, axis=1)
+        self._log_alpha = v - c[:, None]
+        self._log_like = self._log_like + c
+        self._state = s_next
+        if len(self._command):
+            idx = [d.action_names.index(n) for n in d.command_names]
+            self._command = self._command + a[idx]
+        self.n_steps_ += 1
+        return self.posterior()
+

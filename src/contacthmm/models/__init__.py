@@ -1,0 +1,1 @@
+"""Models composed of parts: the four seed-000 switching models, their design and files."""

@@ -1,0 +1,317 @@
+"""``SwitchingModel``: an autoregressive HMM over contact modes, composed of three parts.
+
+For a trajectory s_1..s_N+1 with actions a_1..a_N and mass m (seed 000, Table I):
+
+    p(s_1:N+1, a_1:N, rho_1:N | m) ∝ p_init(rho_1 | s_1, m)
+                                    prod_{t=1}^{N}   N(s_t+1 - s_t | A_rho_t x_t, Sigma_rho_t)
+                                    prod_{t=2}^{N}   p_mode(rho_t | rho_t-1, s_t, m)
+
+with x_t = [m, a_t, 1] by default.  The four models of the paper differ only in p_init and
+p_mode (see ``contacthmm.models.registry``).  Parameters are fitted by EM over many
+trajectories: the E-step is the engine's forward-backward pass, the M-step is each part's own.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from contacthmm.engine import messages
+from contacthmm.errors import DataError, ModelError
+from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
+from contacthmm.models.initialization import initial_labels
+from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
+from contacthmm.parts.emission_residual import ResidualGaussianEmission
+
+
+def _trajectory_list(trajectories) -> list:
+    from contacthmm.data.trajectory import Trajectory
+
+    if isinstance(trajectories, Trajectory):
+        return [trajectories]
+    trajs = list(trajectories)
+    if not trajs:
+        raise DataError("no trajectories given")
+    for t in trajs:
+        if not isinstance(t, Trajectory):
+            raise DataError(f"expected Trajectory objects, got {type(t).__name__}")
+    return trajs
+
+
+@dataclass
+class FitReport:
+    """What one EM run did: objective per iteration, convergence, time."""
+
+    history: list
+    converged: bool
+    n_iter: int
+    seconds: float
+    seconds_transition_m_step: float
+    restart: int
+
+
+class SwitchingModel:
+    """Autoregressive HMM of contact modes (ARHMM-MassIndep/-MassDep, STARHMM-STD/-EE).
+
+    Parameters
+    ----------
+    model : {"arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee"}
+    n_modes : int
+        Number of modes kappa.
+    features : str or sequence of str, optional
+        Transition features phi for the STARHMMs, e.g. ``"box-hand, desired-hand, mass"``
+        (a constant is always added).
+    emission_inputs : sequence of {"mass", "actions", "state"}
+        Emission regressors besides the constant; default ``("mass", "actions")``, the paper's.
+        Leave out ``"mass"`` for the paper's Fig. 4 (right); add ``"state"`` for a full AR model.
+    init : {"spectral", "kmeans", "random"}
+        Initial mode assignments (Section III-D).
+    n_init : int
+        EM restarts from different initialisations; the best objective is kept.
+    max_iter : int
+        Maximum EM iterations per restart.
+    tol : float
+        Convergence when the relative change of the EM objective falls below ``tol``.
+    random_state : int, numpy Generator or None
+    pseudo_count : float, optional
+        Dirichlet pseudo-count of the ARHMMs' categorical parts (default: the parts' default).
+    transition_l2 : float, optional
+        L2 penalty of the STARHMMs' logistic / softmax parameters (default: the parts' default).
+    ridge, covariance_floor_std : float, optional
+        Emission regularisation (see ``contacthmm.parts.emission_residual``).
+    verbose : bool
+        Print the objective after every EM iteration.
+
+    Attributes
+    ----------
+    design_ : Design
+    initial_, transitions_, emission_ : the fitted parts
+    history_ : list of float
+        EM objective (log-likelihood + log prior of the named regularisers) per iteration of the
+        kept restart.
+    log_likelihood_ : float
+        Training log-likelihood of the fitted model.
+    converged_ : bool
+    n_iter_ : int
+    fit_reports_ : list of FitReport (one per restart)
+    """
+
+    def __init__(self, model: str = "starhmm-ee", n_modes: int = 3, *, features=None,
+                 emission_inputs=DEFAULT_EMISSION_INPUTS, init: str = "spectral", n_init: int = 1,
+                 max_iter: int = 100, tol: float = 1e-5, random_state=None, pseudo_count: float | None = None,
+                 transition_l2: float | None = None, ridge: float | None = None,
+                 covariance_floor_std: float | None = None, verbose: bool = False):
+        self.model = model
+        self.n_modes = n_modes
+        self.features = features
+        self.emission_inputs = emission_inputs
+        self.init = init
+        self.n_init = n_init
+        self.max_iter = max_iter
+        self.tol = tol
+        self.random_state = random_state
+        self.pseudo_count = pseudo_count
+        self.transition_l2 = transition_l2
+        self.ridge = ridge
+        self.covariance_floor_std = covariance_floor_std
+        self.verbose = verbose
+
+    # -- construction -------------------------------------------------------------------
+    def _check_params(self) -> None:
+        check_model_name(self.model)
+        if not isinstance(self.n_modes, (int, np.integer)) or self.n_modes < 1:
+            raise ModelError(f"n_modes must be a positive integer, got {self.n_modes!r}")
+        if not isinstance(self.n_init, (int, np.integer)) or self.n_init < 1:
+            raise ModelError(f"n_init must be a positive integer, got {self.n_init!r}")
+        if not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 1:
+            raise ModelError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        if not (self.tol >= 0):
+            raise ModelError(f"tol must be >= 0, got {self.tol!r}")
+        if self.model not in STATE_BASED and self.features:
+            raise ModelError(f"{self.model} does not use transition features; drop --features or pick a STARHMM")
+
+    def _new_parts(self, design: Design):
+        n_feat = len(design.feature_names)
+        hyper = {"pseudo_count": self.pseudo_count, "transition_l2": self.transition_l2}
+        initial, transitions = build_mode_parts(self.model, self.n_modes, n_feat, hyper)
+        kw = {}
+        if self.ridge is not None:
+            kw["ridge"] = self.ridge
+        if self.covariance_floor_std is not None:
+            kw["covariance_floor_std"] = self.covariance_floor_std
+        emission = ResidualGaussianEmission(self.n_modes, design.n_targets, design.n_regressors, **kw)
+        return initial, transitions, emission
+
+    # -- the E-step ---------------------------------------------------------------------
+    @staticmethod
+    def _e_step(parts, batch, want_posterior: bool = True):
+        initial, transitions, emission = parts
+        log_pi = initial.log_initial(batch)
+        trans = transitions.messages(batch)
+        log_lik = emission.log_likelihoods(batch)
+        if want_posterior:
+            return messages.smooth(log_pi, trans, log_lik, batch.lengths)
+        return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
+
+    @staticmethod
+    def _log_prior(parts) -> float:
+        return float(sum(p.log_prior() for p in parts))
+
+    # -- fitting ------------------------------------------------------------------------
+    def fit(self, trajectories) -> "SwitchingModel":
+        """Fit by EM over a list (or TrajectorySet) of trajectories of any lengths.
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        trajs = _trajectory_list(trajectories)
+        design = Design.from_trajectories(trajs, self.emission_inputs, self.features)
+        batch = design.batch(trajs)
+        rng = np.random.default_rng(self.random_state)
+        seeds = rng.integers(2**63 - 1, size=self.n_init)
+        best = None
+        reports = []
+        for restart, seed in enumerate(seeds):
+            parts, report = self._fit_once(design, batch, np.random.default_rng(seed), restart)
+            reports.append(report)
+            if best is None or report.history[-1] > best[1].history[-1]:
+                best = (parts, report)
+        parts, report = best
+        self.design_ = design
+        self.initial_, self.transitions_, self.emission_ = parts
+        self.history_ = list(report.history)
+        self.converged_ = report.converged
+        self.n_iter_ = report.n_iter
+        self.fit_reports_ = reports
+        self.log_likelihood_ = float(np.sum(self._e_step(parts, batch, want_posterior=False)))
+        return self
+
+    def _fit_once(self, design: Design, batch, rng: np.random.Generator, restart: int):
+        t_start = time.perf_counter()
+        parts = self._new_parts(design)
+        labels = initial_labels(batch, self.n_modes, self.init, rng)
+        # emission first: some transition parts initialise from emission-free label statistics,
+        # but none depends on another part's parameters
+        for p in parts:
+            p.initialize(batch, labels)
+        history: list[float] = []
+        converged = False
+        t_trans = 0.0
+        n_iter = 0
+        for it in range(self.max_iter):
+            post = self._e_step(parts, batch)
+            obj = post.total_log_likelihood + self._log_prior(parts)
+            if not np.isfinite(obj):
+                raise ModelError(
+                    "EM reached a non-finite log-likelihood; the data may contain a trajectory that no mode "
+                    "can explain (check units and outliers)"
+                )
+            history.append(obj)
+            if self.verbose:
+                print(f"  restart {restart} iter {it:3d}  objective {obj:.6f}")
+            if it > 0 and abs(history[-1] - history[-2]) <= self.tol * max(abs(history[-2]), 1.0):
+                converged = True
+                break
+            initial, transitions, emission = parts
+            emission.m_step(batch, post)
+            initial.m_step(batch, post)
+            t0 = time.perf_counter()
+            transitions.m_step(batch, post)
+            t_trans += time.perf_counter() - t0
+            n_iter = it + 1
+        return parts, FitReport(history, converged, n_iter, time.perf_counter() - t_start, t_trans, restart)
+
+    @classmethod
+    def from_parts(cls, model: str, design: Design, initial, transitions, emission, **hyper) -> "SwitchingModel":
+        """A fitted model from given parts (known parameters, or parts read from a file)."""
+        self = cls(model=model, n_modes=emission.n_modes,
+                   features=None if design.features is None else list(design.feature_names),
+                   emission_inputs=design.emission_inputs, **hyper)
+        self._check_params()
+        self.design_ = design
+        self.initial_, self.transitions_, self.emission_ = initial, transitions, emission
+        self.history_, self.converged_, self.n_iter_, self.fit_reports_ = [], False, 0, []
+        return self
+
+    # -- using a fitted model -----------------------------------------------------------
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "emission_"):
+            raise ModelError("this model is not fitted yet: call fit(trajectories) or load a model file")
+
+    @property
+    def parts_(self):
+        self._check_fitted()
+        return (self.initial_, self.transitions_, self.emission_)
+
+    def batch(self, trajectories, mass=None):
+        """The model's Batch for trajectories (with an optional mass override)."""
+        self._check_fitted()
+        return self.design_.batch(_trajectory_list(trajectories), mass)
+
+    def log_likelihood(self, trajectories, mass=None) -> np.ndarray:
+        """log p(s_1:N+1, a_1:N | m) of every trajectory, (S,) — up to log p(s_1) p(a)."""
+        b = self.batch(trajectories, mass)
+        return np.asarray(self._e_step(self.parts_, b, want_posterior=False))
+
+    def score(self, trajectories, mass=None) -> float:
+        """Total log-likelihood of the trajectories."""
+        return float(np.sum(self.log_likelihood(trajectories, mass)))
+
+    def posterior(self, trajectories, mass=None):
+        """The engine's Posterior (smoothed marginals, counts) for the trajectories."""
+        return self._e_step(self.parts_, self.batch(trajectories, mass))
+
+    def predict_proba(self, trajectories, mass=None) -> list[np.ndarray]:
+        """Smoothed mode marginals p(rho_t | all data), one (N, K) array per trajectory."""
+        post = self.posterior(trajectories, mass)
+        return messages.split(post.gamma, post.lengths)
+
+    def filter_proba(self, trajectories, mass=None) -> list[np.ndarray]:
+        """Filtered mode marginals p(rho_t | data up to s_t+1), one (N, K) array per trajectory."""
+        b = self.batch(trajectories, mass)
+        initial, transitions, emission = self.parts_
+        lf, _ = messages.forward(initial.log_initial(b), transitions.messages(b), emission.log_likelihoods(b),
+                                 b.lengths)
+        return messages.split(np.exp(lf), b.lengths)
+
+    def decode(self, trajectories, mass=None) -> list[np.ndarray]:
+        """Viterbi mode path of every trajectory, one (N,) int array each."""
+        b = self.batch(trajectories, mass)
+        initial, transitions, emission = self.parts_
+        path, _ = messages.viterbi(initial.log_initial(b), transitions.messages(b), emission.log_likelihoods(b),
+                                   b.lengths)
+        return messages.split(path, b.lengths)
+
+    # -- description --------------------------------------------------------------------
+    def describe(self) -> str:
+        """The fitted model in words: modes, matrices, emission means."""
+        self._check_fitted()
+        d = self.design_
+        lines = [
+            f"{self.model}, {self.n_modes} modes",
+            f"states (modelled): {', '.join(d.state_names)}; commands: {', '.join(d.command_names) or 'none'}; "
+            f"actions: {', '.join(d.action_names)}",
+            f"emission: s_t+1 - s_t ~ N(A_k x_t, Sigma_k), x_t = [{', '.join(d.regressor_names)}]",
+        ]
+        if d.features is not None:
+            lines.append(f"transition features phi: [{', '.join(d.feature_names)}, 1]")
+        if hasattr(self, "log_likelihood_"):
+            lines.append(f"training log-likelihood: {self.log_likelihood_:.3f} "
+                         f"({self.n_iter_} EM iterations, converged: {self.converged_})")
+        lines += self.initial_.describe()
+        lines += self.transitions_.describe()
+        em = self.emission_
+        for k in range(self.n_modes):
+            lines.append(f"mode {k}:")
+            for i, s in enumerate(d.state_names):
+                coef = " ".join(f"{c:+.4g}*{n}" for c, n in zip(em.A_[k, i], d.regressor_names))
+                sd = np.sqrt(em.Sigma_[k, i, i])
+                lines.append(f"  d{s} = {coef}   (sd {sd:.3g})")
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return f"SwitchingModel(model={self.model!r}, n_modes={self.n_modes}, features={self.features!r})"

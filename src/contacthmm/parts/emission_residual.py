@@ -1,0 +1,126 @@
+"""The autoregressive emission of the seed-000 models: a linear-Gaussian residual per mode.
+
+    s_t+1 - s_t | rho_t = k  ~  N(A_k x_t, Sigma_k),      x_t = [m, a_t, 1]  (default)
+
+Only the ``state:`` dimensions are modelled (``command:`` dimensions follow their actions).
+The regressors can leave the mass out (the paper's Fig. 4 right) or add s_t (a full AR model);
+see :class:`contacthmm.models.design.Design`.
+
+M-step (weighted least squares with a ridge, per mode k, weights w_t = gamma_t(k)):
+
+    A_k = (sum_t w_t y_t x_t^T) (sum_t w_t x_t x_t^T + lambda I)^-1
+    Sigma_k = sum_t w_t r_t r_t^T / sum_t w_t + sigma_floor^2 I,    r_t = y_t - A_k x_t
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.parts.base import Batch, as_array, one_hot
+
+#: Ridge lambda added to the weighted normal equations of every mode's regression: keeps A_k
+#: defined when a mode sees too few samples or collinear regressors (units of x^2).
+EMISSION_RIDGE = 1e-6
+
+#: Standard deviation (in the state's units, metres) added in quadrature to every residual
+#: variance: 10 micrometres, far below motion-capture noise, so that a mode whose residual is
+#: exactly zero on noiseless data (a hand pressed against a box) keeps a finite density.
+COVARIANCE_FLOOR_STD = 1e-5
+
+_LOG_2PI = np.log(2.0 * np.pi)
+
+
+class ResidualGaussianEmission:
+    """Per-mode linear-Gaussian model of the state change (see the module docstring).
+
+    Attributes
+    ----------
+    A_ : array (K, Dy, R)
+        Regression matrices.
+    Sigma_ : array (K, Dy, Dy)
+        Residual covariances.
+    """
+
+    kind = "residual-gaussian"
+
+    def __init__(self, n_modes: int, n_targets: int, n_regressors: int, *,
+                 ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD):
+        self.n_modes = int(n_modes)
+        self.n_targets = int(n_targets)
+        self.n_regressors = int(n_regressors)
+        self.ridge = float(ridge)
+        self.covariance_floor_std = float(covariance_floor_std)
+        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+        self.A_ = np.zeros((K, Dy, R))
+        self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
+
+    # -- likelihood ---------------------------------------------------------------------
+    def log_likelihoods(self, batch: Batch) -> np.ndarray:
+        """log N(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
+        y, X = batch.targets, batch.regressors
+        K, Dy = self.n_modes, self.n_targets
+        out = np.empty((y.shape[0], K))
+        for k in range(K):
+            L = np.linalg.cholesky(self.Sigma_[k])
+            r = y - X @ self.A_[k].T
+            z = np.linalg.solve(L, r.T)
+            out[:, k] = -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * Dy * _LOG_2PI
+        return out
+
+    def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
+        """E[y | rho, x] for n samples: (n,) modes, (n, R) regressors -> (n, Dy)."""
+        return np.einsum("nij,nj->ni", self.A_[modes], regressors)
+
+    def sample(self, modes: np.ndarray, regressors: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Draw y ~ N(A_rho x, Sigma_rho) for n samples, (n, Dy)."""
+        L = np.linalg.cholesky(self.Sigma_)[modes]
+        eps = rng.standard_normal((len(modes), self.n_targets))
+        return self.mean(modes, regressors) + np.einsum("nij,nj->ni", L, eps)
+
+    # -- learning -----------------------------------------------------------------------
+    def _fit_weighted(self, y: np.ndarray, X: np.ndarray, W: np.ndarray) -> None:
+        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+        floor = self.covariance_floor_std ** 2 * np.eye(Dy)
+        for k in range(K):
+            w = W[:, k]
+            Xw = X * w[:, None]
+            G = X.T @ Xw + self.ridge * np.eye(R)
+            self.A_[k] = np.linalg.solve(G, Xw.T @ y).T
+            r = y - X @ self.A_[k].T
+            n = w.sum()
+            S = (r * w[:, None]).T @ r / n if n > 0 else np.zeros((Dy, Dy))
+            self.Sigma_[k] = 0.5 * (S + S.T) + floor
+
+    def m_step(self, batch: Batch, post) -> None:
+        self._fit_weighted(batch.targets, batch.regressors, post.gamma)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        self._fit_weighted(batch.targets, batch.regressors, one_hot(labels, self.n_modes))
+
+    def log_prior(self) -> float:
+        # the ridge is a Gaussian prior on A: -lambda/2 ||A||^2 per target row, in units of
+        # the residual covariance; reported for the EM objective (approximate for Dy > 1)
+        inv = np.linalg.inv(self.Sigma_)
+        return float(-0.5 * self.ridge * np.einsum("kir,kij,kjr->", self.A_, inv, self.A_))
+
+    # -- files --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_targets": self.n_targets,
+                "n_regressors": self.n_regressors, "ridge": self.ridge,
+                "covariance_floor_std": self.covariance_floor_std,
+                "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ResidualGaussianEmission":
+        part = cls(int(d["n_modes"]), int(d["n_targets"]), int(d["n_regressors"]),
+                   ridge=float(d.get("ridge", EMISSION_RIDGE)),
+                   covariance_floor_std=float(d.get("covariance_floor_std", COVARIANCE_FLOOR_STD)))
+        K, Dy, R = part.n_modes, part.n_targets, part.n_regressors
+        part.A_ = as_array(d, "A", (K, Dy, R), "emission part")
+        part.Sigma_ = as_array(d, "Sigma", (K, Dy, Dy), "emission part")
+        try:
+            np.linalg.cholesky(part.Sigma_)
+        except np.linalg.LinAlgError:
+            from contacthmm.errors import ModelFileError
+            raise ModelFileError("emission part: a covariance Sigma is not positive definite") from None
+        return part

@@ -1,0 +1,124 @@
+"""Initial-mode parts p(rho_1): one categorical, or one per discrete mass setting."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.parts.base import Batch, as_array, log_normalize_rows, mass_setting_index
+
+#: Dirichlet pseudo-count added to every initial-mode count (a MAP estimate with a
+#: symmetric Dirichlet(1 + c) prior); keeps modes that no training sequence starts in possible.
+INITIAL_PSEUDO_COUNT = 1e-2
+
+#: Two masses closer than this (kg) are the same discrete mass setting.
+MASS_SETTING_TOLERANCE = 1e-6
+
+
+class CategoricalInitial:
+    """p(rho_1 = k) = pi_k, the same for every sequence (ARHMM-MassIndep, Gaussian HMM).
+
+    M-step: pi_k = (sum_s gamma_s1(k) + c) / (S + K c) with c = ``pseudo_count``.
+    """
+
+    kind = "categorical"
+
+    def __init__(self, n_modes: int, pseudo_count: float = INITIAL_PSEUDO_COUNT):
+        self.n_modes = int(n_modes)
+        self.pseudo_count = float(pseudo_count)
+        self.log_pi_ = np.full(self.n_modes, -np.log(self.n_modes))
+
+    def log_initial(self, batch: Batch) -> np.ndarray:
+        return np.broadcast_to(self.log_pi_, (batch.n_sequences, self.n_modes)).copy()
+
+    def log_initial_at(self, features: np.ndarray | None, mass: np.ndarray) -> np.ndarray:
+        """log p(rho_1) for n samples, (n, K) (used when sampling trajectories)."""
+        return np.broadcast_to(self.log_pi_, (len(mass), self.n_modes)).copy()
+
+    def m_step(self, batch: Batch, post) -> None:
+        self.log_pi_ = log_normalize_rows(post.first_gamma.sum(0) + self.pseudo_count)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        counts = np.bincount(labels[batch.first_rows], minlength=self.n_modes).astype(float)
+        self.log_pi_ = log_normalize_rows(counts + self.pseudo_count)
+
+    def log_prior(self) -> float:
+        return float(self.pseudo_count * np.sum(self.log_pi_[np.isfinite(self.log_pi_)]))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
+                "pi": np.exp(self.log_pi_).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "CategoricalInitial":
+        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", INITIAL_PSEUDO_COUNT)))
+        with np.errstate(divide="ignore"):
+            part.log_pi_ = np.log(as_array(d, "pi", (part.n_modes,), "initial part"))
+        return part
+
+    def describe(self) -> list[str]:
+        return ["initial mode p(rho_1): " + ", ".join(f"{p:.3f}" for p in np.exp(self.log_pi_))]
+
+
+class MassDependentInitial:
+    """p(rho_1 = k | m) = pi_{m,k}: one categorical per discrete mass setting (ARHMM-MassDep).
+
+    The settings are the distinct masses of the training data (``mass_settings_``); a mass not
+    among them is an error.  M-step per setting as in :class:`CategoricalInitial`.
+    """
+
+    kind = "mass-dependent"
+
+    def __init__(self, n_modes: int, pseudo_count: float = INITIAL_PSEUDO_COUNT):
+        self.n_modes = int(n_modes)
+        self.pseudo_count = float(pseudo_count)
+        self.mass_settings_ = np.zeros(0)
+        self.log_pi_ = np.zeros((0, self.n_modes))
+
+    def _settings_from(self, batch: Batch) -> None:
+        if not len(self.mass_settings_):
+            m = np.asarray(batch.mass, float)
+            if np.any(~np.isfinite(m)):
+                from contacthmm.errors import ModelError
+                raise ModelError("ARHMM-MassDep is trained per mass setting: every training trajectory needs a mass")
+            self.mass_settings_ = np.unique(np.round(m, 9))
+
+    def index(self, mass) -> np.ndarray:
+        return mass_setting_index(self.mass_settings_, mass, MASS_SETTING_TOLERANCE)
+
+    def log_initial(self, batch: Batch) -> np.ndarray:
+        return self.log_pi_[self.index(batch.mass)]
+
+    def log_initial_at(self, features, mass) -> np.ndarray:
+        return self.log_pi_[self.index(mass)]
+
+    def _fit_counts(self, idx: np.ndarray, first: np.ndarray) -> None:
+        counts = np.zeros((len(self.mass_settings_), self.n_modes))
+        np.add.at(counts, idx, first)
+        self.log_pi_ = log_normalize_rows(counts + self.pseudo_count)
+
+    def m_step(self, batch: Batch, post) -> None:
+        self._fit_counts(self.index(batch.mass), post.first_gamma)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        self._settings_from(batch)
+        first = np.eye(self.n_modes)[labels[batch.first_rows]]
+        self._fit_counts(self.index(batch.mass), first)
+
+    def log_prior(self) -> float:
+        return float(self.pseudo_count * np.sum(self.log_pi_[np.isfinite(self.log_pi_)]))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
+                "mass_settings": self.mass_settings_.tolist(), "pi": np.exp(self.log_pi_).tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "MassDependentInitial":
+        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", INITIAL_PSEUDO_COUNT)))
+        part.mass_settings_ = as_array(d, "mass_settings", None, "initial part")
+        with np.errstate(divide="ignore"):
+            part.log_pi_ = np.log(as_array(d, "pi", (len(part.mass_settings_), part.n_modes), "initial part"))
+        return part
+
+    def describe(self) -> list[str]:
+        return [f"initial mode p(rho_1 | m={m:g}): " + ", ".join(f"{p:.3f}" for p in np.exp(row))
+                for m, row in zip(self.mass_settings_, self.log_pi_)]
