@@ -17,9 +17,18 @@ from contacthmm.errors import DataError
 
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
+#: Names that a state or command dimension may not take: ``mass`` is the word feature
+#: expressions use for the object's mass (``shared/spec/data-format.md``, "Transition features").
+RESERVED_NAMES = frozenset({"mass"})
+
 
 def _as_2d(values, rows: int | None, what: str, traj_id: str) -> np.ndarray:
-    arr = np.asarray(values, dtype=float)
+    # A private C-contiguous float64 copy: the trajectory never aliases the caller's array, and
+    # compiled kernels get the memory layout they expect.
+    try:
+        arr = np.array(values, dtype=np.float64, order="C")
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"trajectory {traj_id!r}: {what} must be an array of numbers ({exc})") from None
     if arr.ndim == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
@@ -28,7 +37,10 @@ def _as_2d(values, rows: int | None, what: str, traj_id: str) -> np.ndarray:
         raise DataError(f"trajectory {traj_id!r}: {what} has {arr.shape[0]} rows, expected {rows}")
     if not np.all(np.isfinite(arr)):
         bad = np.argwhere(~np.isfinite(arr))[0]
-        raise DataError(f"trajectory {traj_id!r}: {what} has a non-finite value at row {bad[0]}, column {bad[1]}")
+        raise DataError(
+            f"trajectory {traj_id!r}: {what} has a non-finite value ({arr[bad[0], bad[1]]}) at row {bad[0]}, "
+            f"column {bad[1]}; drop or repair the sample before building the trajectory"
+        )
     return arr
 
 
@@ -40,8 +52,13 @@ def _check_names(names: Sequence[str], width: int, what: str, traj_id: str) -> t
         if not NAME_RE.match(n):
             raise DataError(f"trajectory {traj_id!r}: {what} name {n!r} is not of the form [A-Za-z_][A-Za-z0-9_]*")
     if len(set(names)) != len(names):
-        raise DataError(f"trajectory {traj_id!r}: duplicate {what} names {names}")
+        raise DataError(f"trajectory {traj_id!r}: duplicate {what} names {names}; give every dimension its own name")
     return names
+
+
+def _same_floats(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same shape and bitwise-identical values (so -0.0 differs from 0.0)."""
+    return a.shape == b.shape and a.tobytes() == b.tobytes()
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,6 +72,8 @@ class Trajectory:
     states : array, shape (N+1, D)
         Observed, modelled state dimensions s_1 ... s_{N+1} (``state:<name>`` columns).
     state_names : sequence of str, length D
+        Names of the form ``[A-Za-z_][A-Za-z0-9_]*``; ``mass`` is reserved (feature expressions
+        use it for the object's mass) and may not name a state or command.
     actions : array, shape (N, A)
         Actions a_1 ... a_N (``action:<name>`` columns).
     action_names : sequence of str, length A
@@ -104,10 +123,22 @@ class Trajectory:
             raise DataError(f"trajectory {tid!r}: needs at least one action dimension")
         clash = set(self.state_names) & set(self.command_names)
         if clash:
-            raise DataError(f"trajectory {tid!r}: {sorted(clash)} named both as state and as command")
+            raise DataError(
+                f"trajectory {tid!r}: {sorted(clash)} named both as state and as command; "
+                "a name must be one or the other"
+            )
+        reserved = RESERVED_NAMES & set(self.state_names + self.command_names)
+        if reserved:
+            raise DataError(
+                f"trajectory {tid!r}: {sorted(reserved)[0]!r} cannot name a state or command, it is the word "
+                "feature expressions use for the object's mass; rename the dimension"
+            )
         missing = [c for c in self.command_names if c not in self.action_names]
         if missing:
-            raise DataError(f"trajectory {tid!r}: command {missing[0]!r} has no action of the same name")
+            raise DataError(
+                f"trajectory {tid!r}: command {missing[0]!r} has no action of the same name; a command is "
+                "advanced by its action, so add that action or make the command a state"
+            )
         if self.mass is not None:
             m = float(self.mass)
             if not np.isfinite(m) or m < 0:
@@ -175,6 +206,27 @@ class Trajectory:
         )
         fields.update(changes)
         return Trajectory(**fields)
+
+    def equals(self, other: "Trajectory") -> bool:
+        """True when ``other`` holds exactly the same data (bitwise-equal floats, same names,
+        same mass, same meta strings).  ``==`` is identity; this is the value comparison."""
+        if not isinstance(other, Trajectory):
+            return False
+        same_mass = (self.mass is None and other.mass is None) or (
+            self.mass is not None and other.mass is not None and self.mass == other.mass
+        )
+        return (
+            self.id == other.id
+            and same_mass
+            and self.state_names == other.state_names
+            and self.command_names == other.command_names
+            and self.action_names == other.action_names
+            and _same_floats(self.states, other.states)
+            and _same_floats(self.actions, other.actions)
+            and _same_floats(self.commands, other.commands)
+            and sorted(self.meta) == sorted(other.meta)
+            and all(np.array_equal(self.meta[k], other.meta[k]) for k in self.meta)
+        )
 
     def __repr__(self) -> str:
         return (f"Trajectory(id={self.id!r}, N={self.n_steps}, states={list(self.state_names)}, "
@@ -250,6 +302,14 @@ class TrajectorySet(Sequence[Trajectory]):
         return self._first().action_names if self._trajs else ()
 
     @property
+    def meta_names(self) -> tuple[str, ...]:
+        """Meta column names, in first-seen order over the trajectories (the union)."""
+        out: dict[str, None] = {}
+        for t in self._trajs:
+            out.update(dict.fromkeys(t.meta))
+        return tuple(out)
+
+    @property
     def masses(self) -> np.ndarray:
         """Masses of the trajectories, NaN where unknown, shape (n_trajectories,)."""
         return np.array([np.nan if t.mass is None else t.mass for t in self._trajs], dtype=float)
@@ -287,6 +347,10 @@ class TrajectorySet(Sequence[Trajectory]):
                         return False
             return True
         return TrajectorySet([t for t in self._trajs if ok(t)])
+
+    def equals(self, other: "TrajectorySet") -> bool:
+        """True when both sets hold value-equal trajectories (``Trajectory.equals``) in the same order."""
+        return len(self) == len(other) and all(a.equals(b) for a, b in zip(self, other))
 
     def filter(self, predicate) -> "TrajectorySet":
         """The trajectories for which ``predicate(trajectory)`` is true."""

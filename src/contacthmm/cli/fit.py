@@ -1,0 +1,55 @@
+"""``contacthmm fit``: fit a switching model to trajectories and save it as JSON."""
+
+from __future__ import annotations
+
+from contacthmm.cli._common import check_out_folder, load_data, positive_int
+
+MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee")
+
+
+def add_parser(sub, name):
+    p = sub.add_parser(name, help="fit a model (EM) to trajectories and save it",
+                       description="Fit one of the four switching models by EM and save it as JSON.")
+    p.add_argument("data", help="trajectories (CSV in the data format, or .npz)")
+    p.add_argument("--model", required=True, choices=MODELS, help="which model")
+    p.add_argument("--modes", required=True, type=positive_int, help="number of modes kappa")
+    p.add_argument("--out", required=True, help="model file to write (JSON)")
+    p.add_argument("--features", default=None,
+                   help="transition features of the STARHMMs, e.g. 'box-hand,desired-hand,mass'")
+    p.add_argument("--init", default="spectral", choices=("spectral", "kmeans", "random"),
+                   help="initial mode assignments (default: spectral, the paper's)")
+    p.add_argument("--emission-inputs", default="mass,actions",
+                   help="emission regressors besides the constant: any of mass,actions,state (default mass,actions)")
+    p.add_argument("--n-init", type=positive_int, default=1, help="EM restarts, best kept (default 1)")
+    p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per restart (default 100)")
+    p.add_argument("--tol", type=float, default=1e-5, help="relative objective change for convergence")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--trajectories", default=None, help="comma-separated ids to train on (default: all)")
+    p.add_argument("--verbose", action="store_true", help="print the objective of every EM iteration")
+    return p
+
+
+def run(args) -> int:
+    import time
+
+    from contacthmm.cli.main import CLIError
+    from contacthmm.models.model_file import save_model
+    from contacthmm.models.switching import SwitchingModel
+
+    check_out_folder(args.out)
+    data = load_data(args.data)
+    if args.trajectories:
+        data = data.select([i.strip() for i in args.trajectories.split(",") if i.strip()])
+    inputs = tuple(i.strip() for i in args.emission_inputs.split(",") if i.strip())
+    if args.model.startswith("starhmm") and not args.features:
+        raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
+    model = SwitchingModel(args.model, args.modes, features=args.features, emission_inputs=inputs, init=args.init,
+                           n_init=args.n_init, max_iter=args.max_iter, tol=args.tol, random_state=args.seed,
+                           verbose=args.verbose)
+    t0 = time.perf_counter()
+    model.fit(data)
+    save_model(model, args.out)
+    print(f"fitted {args.model} with {args.modes} modes on {len(data)} trajectories in "
+          f"{time.perf_counter() - t0:.2f} s: log-likelihood {model.log_likelihood_:.3f}, "
+          f"{model.n_iter_} EM iterations, converged: {model.converged_}; wrote {args.out}")
+    return 0

@@ -1,0 +1,81 @@
+"""``contacthmm simulate push|lift``: write a simulated data set of the seed paper as CSV."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be at least 1")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
+
+
+def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        name,
+        help="simulate the pushing or lifting data set of the seed paper (CSV)",
+        description=(
+            "Simulate the seed paper's pushing (Section IV-A: 5 masses x 25 start positions = 125 "
+            "trajectories) or lifting data set (Section IV-C: 5 masses x 4 support heights x 3 "
+            "repetitions = 60, plus 20 with --mass10) with quasi-static physics and realistic noise, "
+            "and write it in the trajectory CSV format. The true mode of every sample is in meta:mode."
+        ),
+    )
+    p.add_argument("task", choices=("push", "lift"), help="which experiment")
+    p.add_argument("--out", required=True, metavar="FILE.csv", help="CSV file to write (its folder must exist)")
+    p.add_argument("--seed", type=_seed, default=0, metavar="S", help="random seed (default 0): same seed, same data")
+    p.add_argument("--mass10", action="store_true",
+                   help="lift only: add the 'Mass10' trajectories (each mass + 0.103 kg, one per height: 20 more)")
+    p.add_argument("--n-per-mass", type=_positive_int, default=None, metavar="N",
+                   help="push only: simulate only the first N of the 25 start positions for every mass")
+    p.add_argument("--repetitions", type=_positive_int, default=None, metavar="R",
+                   help="lift only: repetitions per mass and height (default 3)")
+    p.add_argument("--noiseless", action="store_true", help="no noise: the closed-form physics exactly")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="also write a PNG of a few trajectories")
+    return p
+
+
+def run(args) -> int:
+    from contacthmm.cli.main import CLIError
+    from contacthmm.data.csv_format import write_csv
+    from contacthmm import sim
+
+    if args.task == "push":
+        if args.mass10:
+            raise CLIError("--mass10 is for 'simulate lift' (the Mass10 extension of the lifting experiment)")
+        if args.repetitions is not None:
+            raise CLIError("--repetitions is for 'simulate lift'; pushing has one trajectory per mass and position")
+        positions = sim.PUSH_POSITIONS
+        if args.n_per_mass is not None:
+            if args.n_per_mass > len(positions):
+                raise CLIError(f"--n-per-mass {args.n_per_mass}: the paper has {len(positions)} start positions per mass")
+            positions = positions[: args.n_per_mass]
+        noise = sim.PushNoise.none() if args.noiseless else None
+        data = sim.push_dataset(args.seed, positions=positions, noise=noise)
+    else:
+        if args.n_per_mass is not None:
+            raise CLIError("--n-per-mass is for 'simulate push'; for lifting use --repetitions")
+        reps = sim.LIFT_REPETITIONS if args.repetitions is None else args.repetitions
+        noise = sim.LiftNoise.none() if args.noiseless else None
+        data = sim.lift_dataset(args.seed, mass10=args.mass10, repetitions=reps, noise=noise)
+    write_csv(data, args.out)
+    if args.plot:
+        sim.plot_dataset(data, args.plot)
+    extra = f" and {args.plot}" if args.plot else ""
+    print(f"wrote {len(data)} {args.task} trajectories to {args.out}{extra}")
+    return 0

@@ -1,0 +1,217 @@
+"""Trajectory sets as compressed ``.npz`` files: ``save_npz`` and ``load_npz``, lossless.
+
+Written with ``np.savez_compressed`` and read with ``np.load(..., allow_pickle=False)``: no
+object arrays, no pickle; strings are numpy unicode arrays.  The samples of all trajectories
+are concatenated along the first axis; ``lengths`` splits them again.  Keys (T trajectories,
+R = sum of their N+1 samples, D states, C commands, A actions, M meta columns):
+
+==================  ==========  ============================================================
+key                 dtype       shape / meaning
+==================  ==========  ============================================================
+``format``          unicode     () ``"contacthmm-trajectories"``
+``version``         int64       () :data:`NPZ_VERSION`
+``ids``             unicode     (T,)
+``lengths``         int64       (T,) samples N+1 of each trajectory (>= 2)
+``masses``          float64     (T,) NaN where unknown
+``state_names``     unicode     (D,)
+``command_names``   unicode     (C,)
+``action_names``    unicode     (A,)
+``meta_names``      unicode     (M,)
+``states``          float64     (R, D)
+``commands``        float64     (R, C)
+``actions``         float64     (R - T, A) (the N actions of each trajectory)
+``meta``            unicode     (R, M)
+``meta_present``    bool        (T, M) whether trajectory t has meta column m
+==================  ==========  ============================================================
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from contacthmm.atomic import atomic_open
+from contacthmm.data.trajectory import Trajectory, TrajectorySet
+from contacthmm.errors import DataError
+
+__all__ = ["NPZ_FORMAT", "NPZ_VERSION", "save_npz", "load_npz"]
+
+#: Value of the ``format`` key of a trajectory ``.npz`` file.
+NPZ_FORMAT = "contacthmm-trajectories"
+#: Version of the key layout written by :func:`save_npz`; :func:`load_npz` reads this one only.
+NPZ_VERSION = 1
+
+# key -> (dtype kind, number of dimensions)
+_KEYS = {
+    "format": ("U", 0), "version": ("iu", 0), "ids": ("U", 1), "lengths": ("iu", 1), "masses": ("f", 1),
+    "state_names": ("U", 1), "command_names": ("U", 1), "action_names": ("U", 1), "meta_names": ("U", 1),
+    "states": ("f", 2), "commands": ("f", 2), "actions": ("f", 2), "meta": ("U", 2), "meta_present": ("b", 2),
+}
+
+
+def _strings(values) -> np.ndarray:
+    """A 1-D numpy unicode array (never object); '<U1' when empty."""
+    values = list(values)
+    return np.array(values, dtype=str) if values else np.zeros(0, dtype="<U1")
+
+
+def save_npz(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os.PathLike) -> Path:
+    """Save trajectories to a compressed ``.npz`` file, all-or-nothing and lossless.
+
+    Parameters
+    ----------
+    trajectories : TrajectorySet or iterable of Trajectory
+        At least one trajectory, all with the same state/command/action names (meta columns
+        may differ between trajectories).
+    path : str or path-like
+        The file, written exactly at this name (no ``.npz`` is appended); its folder must exist.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Raises
+    ------
+    DataError
+        For an empty set, a string numpy cannot store exactly (one ending in the NUL
+        character), or an unwritable path; nothing is written.
+    """
+    name = str(path)
+    tset = trajectories if isinstance(trajectories, TrajectorySet) else TrajectorySet(trajectories)
+    if len(tset) == 0:
+        raise DataError(f"refusing to write {name}: there are no trajectories (a file needs at least one)")
+    meta_names = tset.meta_names
+    lengths = np.array([len(t) for t in tset], dtype=np.int64)
+    rows = int(lengths.sum())
+    meta = np.full((rows, len(meta_names)), "", dtype=object)  # filled, then converted to unicode
+    present = np.zeros((len(tset), len(meta_names)), dtype=bool)
+    start = 0
+    for i, t in enumerate(tset):
+        for m, key in enumerate(meta_names):
+            if key in t.meta:
+                meta[start:start + len(t), m] = t.meta[key]
+                present[i, m] = True
+        start += len(t)
+    arrays = dict(
+        format=np.array(NPZ_FORMAT), version=np.array(NPZ_VERSION, dtype=np.int64),
+        ids=_strings(tset.ids), lengths=lengths, masses=tset.masses,
+        state_names=_strings(tset.state_names), command_names=_strings(tset.command_names),
+        action_names=_strings(tset.action_names), meta_names=_strings(meta_names),
+        states=np.concatenate([t.states for t in tset]),
+        commands=np.concatenate([t.commands for t in tset]),
+        actions=np.concatenate([t.actions for t in tset]),
+        meta=meta.astype(str) if meta.size else np.zeros(meta.shape, dtype="<U1"), meta_present=present,
+    )
+    # numpy unicode arrays drop trailing NULs (meta values are numpy strings already, ids are not):
+    # refuse rather than lose them silently
+    bad = [i for i in tset.ids if i.endswith("\x00")]
+    if bad:
+        raise DataError(f"refusing to write {name}: trajectory id {bad[0]!r} ends with the NUL character, "
+                        "which an .npz file cannot store exactly; rename the trajectory")
+    try:
+        with atomic_open(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    except FileNotFoundError as exc:
+        raise DataError(str(exc)) from None
+    except OSError as exc:
+        raise DataError(f"cannot write {name}: {exc.strerror or exc}") from None
+    return Path(path)
+
+
+def load_npz(path: str | os.PathLike) -> TrajectorySet:
+    """Load trajectories saved by :func:`save_npz`.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    TrajectorySet
+        Bitwise equal to the set that was saved.
+
+    Raises
+    ------
+    DataError
+        When the file is missing, is not an ``.npz`` file, is not a contacthmm trajectory file
+        (``format`` key), has an unsupported ``version``, misses keys, or has arrays of the wrong
+        dtype or shape; the message names the file and the problem.
+    """
+    name = str(path)
+    try:
+        loaded = np.load(path, allow_pickle=False)
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise DataError(f"{name} holds a single array, not a contacthmm trajectory file; write it with "
+                            "contacthmm.data.save_npz")
+        with loaded as z:
+            files = set(z.files)
+            if "format" not in files or z["format"].dtype.kind != "U" or str(z["format"]) != NPZ_FORMAT:
+                found = repr(str(z["format"])) if "format" in files else "no 'format' key"
+                raise DataError(f"{name} is not a contacthmm trajectory file (format {NPZ_FORMAT!r} expected, "
+                                f"found {found}); write it with contacthmm.data.save_npz")
+            version = z["version"] if "version" in files else None
+            if version is None or version.dtype.kind not in "iu" or version.shape != () or int(version) != NPZ_VERSION:
+                found = "no 'version' key" if version is None else f"version {version!r}"
+                raise DataError(f"{name}: unsupported trajectory file version ({found}; this contacthmm reads "
+                                f"version {NPZ_VERSION}); write it again with this version's save_npz")
+            missing = sorted(set(_KEYS) - files)
+            if missing:
+                raise DataError(f"{name}: trajectory file lacks the keys {missing}; the file is damaged or "
+                                "was not written by save_npz")
+            a = {key: z[key] for key in _KEYS}
+    except DataError:
+        raise
+    except FileNotFoundError:
+        raise DataError(f"cannot read {name}: no such file") from None
+    except (zipfile.BadZipFile, EOFError, OSError) as exc:
+        raise DataError(f"cannot read {name}: not an .npz file ({exc})") from None
+    except ValueError as exc:  # not a numpy file, object arrays (allow_pickle=False), damaged members
+        raise DataError(f"cannot read {name}: not a trajectory .npz file ({exc})") from None
+    return _from_arrays(a, name)
+
+
+def _from_arrays(a: dict, name: str) -> TrajectorySet:
+    for key, (kinds, ndim) in _KEYS.items():
+        if a[key].dtype.kind not in kinds or a[key].ndim != ndim:
+            raise DataError(f"{name}: key {key!r} has dtype {a[key].dtype} and {a[key].ndim} dimensions, "
+                            f"expected kind {kinds!r} with {ndim}; the file is damaged")
+    T = a["ids"].shape[0]
+    lengths = a["lengths"].astype(np.int64)
+    D, C, A, M = (a[k].shape[0] for k in ("state_names", "command_names", "action_names", "meta_names"))
+    if lengths.shape != (T,) or np.any(lengths < 2) or a["masses"].shape != (T,):
+        raise DataError(f"{name}: 'lengths' and 'masses' must have one entry per trajectory ({T}), "
+                        "lengths >= 2; the file is damaged")
+    R = int(lengths.sum())
+    expected = {"states": (R, D), "commands": (R, C), "actions": (R - T, A), "meta": (R, M), "meta_present": (T, M)}
+    for key, shape in expected.items():
+        if a[key].shape != shape:
+            raise DataError(f"{name}: key {key!r} has shape {a[key].shape}, expected {shape} from the lengths "
+                            "and names; the file is damaged")
+    names = {k: tuple(a[k].tolist()) for k in ("state_names", "command_names", "action_names", "meta_names")}
+    trajs = []
+    start = act = 0
+    for i in range(T):
+        n1 = int(lengths[i])
+        mass = float(a["masses"][i])
+        meta = {m: a["meta"][start:start + n1, j] for j, m in enumerate(names["meta_names"])
+                if a["meta_present"][i, j]}
+        try:
+            trajs.append(Trajectory(
+                id=str(a["ids"][i]), states=a["states"][start:start + n1], state_names=names["state_names"],
+                actions=a["actions"][act:act + n1 - 1], action_names=names["action_names"],
+                commands=a["commands"][start:start + n1], command_names=names["command_names"],
+                mass=None if np.isnan(mass) else mass, meta=meta,
+            ))
+        except DataError as exc:
+            raise DataError(f"{name}: trajectory {i}: {exc}") from None
+        start += n1
+        act += n1 - 1
+    try:
+        return TrajectorySet(trajs)
+    except DataError as exc:
+        raise DataError(f"{name}: {exc}") from None
