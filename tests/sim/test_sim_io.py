@@ -1,0 +1,80 @@
+"""Simulated data through the CSV format and the command line."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np
+import pytest
+
+from contacthmm.cli.main import main
+from contacthmm.data.csv_format import read_csv, write_csv
+from contacthmm.sim import lift_dataset, plot_dataset, push_dataset
+
+
+def _same(a, b):
+    assert a.ids == b.ids
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.states, y.states)
+        np.testing.assert_array_equal(x.commands, y.commands)
+        np.testing.assert_array_equal(x.actions, y.actions)
+        assert x.mass == y.mass
+        assert x.state_names == y.state_names and x.command_names == y.command_names
+        assert x.meta.keys() == y.meta.keys()
+        for k in x.meta:
+            np.testing.assert_array_equal(x.meta[k], y.meta[k])
+
+
+@pytest.mark.parametrize("make", [lambda: push_dataset(2), lambda: lift_dataset(2, mass10=True)])
+def test_csv_round_trip_is_lossless(tmp_path, make):
+    data = make()
+    path = tmp_path / "data.csv"
+    write_csv(data, path)
+    _same(data, read_csv(path))
+
+
+def test_cli_simulate_writes_readable_files(tmp_path, capsys):
+    out = tmp_path / "push.csv"
+    png = tmp_path / "push.png"
+    assert main(["simulate", "push", "--seed", "3", "--out", str(out), "--plot", str(png)]) == 0
+    _same(read_csv(out), push_dataset(3))
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out2 = tmp_path / "lift.csv"
+    assert main(["simulate", "lift", "--mass10", "--out", str(out2)]) == 0
+    assert len(read_csv(out2)) == 80
+    assert main(["simulate", "push", "--n-per-mass", "4", "--noiseless", "--out", str(out)]) == 0
+    data = read_csv(out)
+    assert len(data) == 20 and all(t.value("box")[0] == float(t.meta_value("box_start")) for t in data)
+    capsys.readouterr()
+
+
+def test_cli_simulate_missing_folder(tmp_path, capsys):
+    code = main(["simulate", "lift", "--out", str(tmp_path / "missing" / "x.csv")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "missing" in err
+    assert not (tmp_path / "missing").exists()
+
+
+def test_cli_simulate_wrong_option(tmp_path, capsys):
+    assert main(["simulate", "push", "--mass10", "--out", str(tmp_path / "x.csv")]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_cli_plot(tmp_path, capsys):
+    data = tmp_path / "lift.csv"
+    write_csv(lift_dataset(0), data)
+    png = tmp_path / "lift.png"
+    assert main(["plot", str(data), "--out", str(png), "--trajectories", "lift-m0.114-h0-r0,lift-m0.938-h0.095-r2"]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    assert main(["plot", str(data), "--out", str(png), "--trajectories", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+
+
+def test_plot_dataset_default_pick(tmp_path):
+    png = tmp_path / "p.png"
+    plot_dataset(push_dataset(0, positions=[0.05, 0.29, 0.53]), png)
+    assert png.stat().st_size > 1000
+    with pytest.raises(FileNotFoundError):
+        plot_dataset(push_dataset(0, positions=[0.05]), tmp_path / "no" / "p.png")
