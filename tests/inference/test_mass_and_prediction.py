@@ -1,0 +1,118 @@
+"""Mass estimation (MAP, ties, continuous, online) and trajectory prediction."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parents[1] / "models"))
+from _arhmm_truth import MASSES, massindep_model, sample_set, template  # noqa: E402
+
+from contacthmm.errors import DataError, ModelError  # noqa: E402
+from contacthmm.inference.mass import (  # noqa: E402
+    OnlineMassEstimator, estimate_mass, estimate_mass_continuous, map_with_ties, mass_log_likelihoods, mass_rmse,
+)
+from contacthmm.inference.prediction import (  # noqa: E402
+    Prediction, predict, prediction_rmse, rmse_by_horizon, sample_trajectory,
+)
+
+
+def test_tie_rule_averages_equal_posteriors():
+    lp = np.log(np.array([[0.5, 0.5, 0.0 + 1e-300], [0.2, 0.3, 0.5], [1 / 3, 1 / 3, 1 / 3]]))
+    np.testing.assert_allclose(map_with_ties(lp, [1.0, 2.0, 4.0]), [1.5, 4.0, 7 / 3])
+
+
+def test_mass_rmse_known_answer_ignores_unknown_truth():
+    assert mass_rmse([1.0, 2.0, 5.0], [1.0, 4.0, np.nan]) == pytest.approx(np.sqrt(2.0))
+    with pytest.raises(DataError):
+        mass_rmse([1.0], [np.nan])
+
+
+def test_model_without_mass_information_ties_every_candidate():
+    """A model that never sees the mass gives equal posteriors: the estimate is the mean."""
+    m = massindep_model()
+    m.emission_.A_[:, :, 0] = 0.0  # remove the mass regressor's effect
+    trajs = sample_set(m, 1, 20, seed=3)
+    est = estimate_mass(m, trajs, MASSES)
+    np.testing.assert_allclose(est.mass_map, MASSES.mean())
+    np.testing.assert_allclose(np.exp(est.log_posterior), 1 / 3)
+
+
+def test_map_posterior_is_normalised_and_matches_likelihoods():
+    m = massindep_model()
+    trajs = sample_set(m, 2, 30, seed=4)
+    est = estimate_mass(m, trajs, MASSES)
+    ll = mass_log_likelihoods(m, trajs, MASSES)
+    np.testing.assert_allclose(np.exp(est.log_posterior).sum(1), 1.0)
+    np.testing.assert_allclose(est.log_posterior - est.log_posterior[:, :1], ll - ll[:, :1])
+    np.testing.assert_array_equal(est.mass_map, MASSES[np.argmax(ll, axis=1)])
+
+
+def test_continuous_estimate_is_the_likelihood_maximum():
+    m = massindep_model()
+    trajs = sample_set(m, 1, 40, seed=5)
+    est = estimate_mass_continuous(m, trajs, (0.2, 2.0))
+    grid = np.linspace(0.2, 2.0, 721)
+    ll = mass_log_likelihoods(m, trajs, grid)
+    for s in range(len(trajs)):
+        assert m.log_likelihood([trajs[s]], mass=est[s])[0] >= ll[s].max() - 1e-6
+        assert abs(est[s] - grid[np.argmax(ll[s])]) < 0.01
+
+
+def test_online_estimator_equals_offline_posterior():
+    m = massindep_model()
+    trajs = sample_set(m, 1, 25, seed=6)
+    off = estimate_mass(m, trajs, MASSES)
+    for s, t in enumerate(trajs):
+        est = OnlineMassEstimator(m, MASSES)
+        prior = est.reset(t.states[0], t.commands[0])
+        np.testing.assert_allclose(prior, 1 / 3)
+        for k in range(t.n_steps):
+            post = est.step(t.states[k + 1], t.actions[k])
+        np.testing.assert_allclose(np.log(post), off.log_posterior[s], atol=1e-8)
+        assert est.estimate() == off.mass_map[s]
+
+
+def test_online_estimator_needs_reset_and_checks_shapes():
+    m = massindep_model()
+    est = OnlineMassEstimator(m, MASSES)
+    with pytest.raises(ModelError, match="reset"):
+        est.step([0.0, 0.0], [0.01])
+    est.reset([0.0, 0.05], [0.0])
+    with pytest.raises(DataError):
+        est.step([0.0], [0.01])
+
+
+def test_prediction_samples_follow_the_model():
+    """One mode with a known drift: the predicted mean and spread are the closed form."""
+    m = massindep_model()
+    m.initial_.log_pi_ = np.log([1.0, 1e-300, 1e-300])
+    m.transitions_.log_T_ = np.log(np.array([[1.0, 1e-300, 1e-300], [0.5, 0.5, 1e-300], [0.5, 1e-300, 0.5]]))
+    tpl = template(30, 1.0)
+    p = sample_trajectory(m, tpl, 2000, rng=np.random.default_rng(0))
+    assert p.states.shape == (2000, 31, 2) and p.modes.shape == (2000, 30)
+    assert np.all(p.modes == 0)
+    # mode 0: dhand = a = 0.01 per step, sd 1e-3 per step
+    np.testing.assert_allclose(p.mean[-1, 0], 0.30, atol=5e-4)
+    np.testing.assert_allclose(p.states[:, -1, 0].std(), 1e-3 * np.sqrt(30), rtol=0.06)
+    np.testing.assert_allclose(p.commands[:, 0], 0.01 * np.arange(31))
+
+
+def test_prediction_rmse_known_answer_and_horizon():
+    t = template(3, 1.0).replace(states=np.zeros((4, 2)))
+    states = np.zeros((2, 4, 2))
+    states[0, 1:, 0] = 1.0  # errors of 1 in one dim for sample 0
+    p = Prediction(t.id, states, np.zeros((2, 3), int), t.commands)
+    # 3 unit errors among 2 samples x 3 steps x 2 dims = 12 entries
+    assert prediction_rmse([p], [t]) == pytest.approx(np.sqrt(3 / 12))
+    np.testing.assert_allclose(rmse_by_horizon([p], [t]), np.sqrt(1 / 4))
+
+
+def test_predict_is_reproducible():
+    m = massindep_model()
+    trajs = sample_set(m, 1, 10, seed=1)
+    a = predict(m, trajs, 5, random_state=3)
+    b = predict(m, trajs, 5, random_state=3)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.states, y.states)
