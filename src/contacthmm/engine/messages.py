@@ -122,8 +122,8 @@ class Posterior:
         log p(x_1:T_s) of every sequence.
     gamma : array (T_total, K)
         Smoothed marginals p(rho_t = k | x_1:T).
-    log_filter : array (T_total, K)
-        Filtered log marginals log p(rho_t = k | x_1:t).
+    filtered : array (T_total, K)
+        Filtered marginals p(rho_t = k | x_1:t) (``log_filter`` gives their logarithm).
     counts : array (n_slots, K, K) or None
         Expected transition counts summed per slot (dense transitions).
     q_term, q_init : arrays (n_transitions, K) or None
@@ -134,11 +134,16 @@ class Posterior:
 
     log_likelihood: np.ndarray
     gamma: np.ndarray
-    log_filter: np.ndarray
+    filtered: np.ndarray
     lengths: np.ndarray
     counts: np.ndarray | None = None
     q_term: np.ndarray | None = None
     q_init: np.ndarray | None = None
+
+    @property
+    def log_filter(self) -> np.ndarray:
+        with np.errstate(divide="ignore"):
+            return np.log(self.filtered)
 
     @property
     def total_log_likelihood(self) -> float:
@@ -186,7 +191,7 @@ def _ee_arrays(trans: EntryExitTransitions, n_tr: int, K: int):
 
 
 def forward(log_pi, transitions, log_lik, lengths):
-    """Filtered log marginals and the log-likelihood of every sequence.
+    """Filtered log marginals and the per-step log normalisers.
 
     Returns
     -------
@@ -195,16 +200,8 @@ def forward(log_pi, transitions, log_lik, lengths):
     log_c : array (T_total,)
         log p(x_t | x_1:t-1); summing over a sequence's rows gives its log-likelihood.
     """
-    from contacthmm.engine import kernels
-
-    log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
-    n_tr = int(offsets[-1]) - (len(offsets) - 1)
-    K = log_lik.shape[1]
-    if isinstance(transitions, EntryExitTransitions):
-        log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
-        return kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
-    log_A, a_idx = _dense_arrays(transitions, n_tr, K)
-    return kernels.dense_forward(log_pi, log_A, a_idx, log_lik, offsets)
+    post, log_c = _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward=False, return_log_c=True)
+    return post.log_filter, log_c
 
 
 def _per_sequence_sum(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
@@ -212,9 +209,44 @@ def _per_sequence_sum(values: np.ndarray, offsets: np.ndarray) -> np.ndarray:
 
 
 def log_likelihood(log_pi, transitions, log_lik, lengths) -> np.ndarray:
-    """log p(x_1:T_s) of every sequence, (S,)."""
-    _, log_c = forward(log_pi, transitions, log_lik, lengths)
-    return _per_sequence_sum(log_c, _offsets(lengths))
+    """log p(x_1:T_s) of every sequence, (S,) (forward pass only)."""
+    return _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward=False).log_likelihood
+
+
+def _rows_of(offsets: np.ndarray, seqs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Step rows and transition rows of the sequences ``seqs``."""
+    rows = np.concatenate([np.arange(offsets[s], offsets[s + 1]) for s in seqs])
+    trows = np.concatenate([np.arange(offsets[s] - s, offsets[s + 1] - s - 1) for s in seqs])
+    return rows, trows.astype(np.int64)
+
+
+def _smooth_log_space(log_pi, transitions, log_lik, offsets):
+    """The pure log-space E-step (exact fallback of the scaled kernels)."""
+    from contacthmm.engine import kernels
+
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    K = log_lik.shape[1]
+    if isinstance(transitions, EntryExitTransitions):
+        log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
+        la, lc = kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
+        lb = kernels.ee_backward(log_e, log_stay, log_init, log_lik, lc, offsets)
+        extra = kernels.ee_termination_stats(log_e, log_stay, log_init, log_lik, la, lb, lc, offsets)
+    else:
+        log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+        la, lc = kernels.dense_forward(log_pi, log_A, a_idx, log_lik, offsets)
+        lb = kernels.dense_backward(log_A, a_idx, log_lik, lc, offsets)
+        per_step = np.arange(n_tr, dtype=np.int64)
+        extra = (kernels.dense_pairwise(log_A, a_idx, log_lik, la, lb, lc, offsets, per_step, n_tr),)
+    log_gamma = la + lb
+    log_gamma -= np.logaddexp.reduce(log_gamma, axis=1, keepdims=True)
+    return np.exp(la), lc, np.exp(log_gamma), extra
+
+
+def _subset_transitions(transitions, trows):
+    if isinstance(transitions, EntryExitTransitions):
+        return EntryExitTransitions(transitions.log_e[trows], transitions.log_init[trows],
+                                    None if transitions.log_stay is None else transitions.log_stay[trows])
+    return DenseTransitions(transitions.log_A, np.asarray(transitions.a_idx)[trows])
 
 
 def smooth(log_pi, transitions, log_lik, lengths) -> Posterior:
@@ -224,37 +256,74 @@ def smooth(log_pi, transitions, log_lik, lengths) -> Posterior:
     sum_t p(rho_t = i, rho_t+1 = j | data) are summed into slots ``xi_idx`` (default: one slot per
     matrix).  For ``EntryExitTransitions`` the termination statistics ``q_term``/``q_init`` are
     returned instead (O(K) per step).
+
+    The recursion runs on per-step normalised probabilities (see ``kernels_scaled``); a
+    sequence that under- or overflows there is recomputed in pure log space.
     """
-    from contacthmm.engine import kernels
+    return _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward=True)
+
+
+def _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward: bool, return_log_c: bool = False):
+    from contacthmm.engine import kernels_scaled
 
     log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
-    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    n_seq = len(offsets) - 1
+    n_tr = int(offsets[-1]) - n_seq
     K = log_lik.shape[1]
     lengths = np.diff(offsets)
-    if isinstance(transitions, EntryExitTransitions):
+    ee = isinstance(transitions, EntryExitTransitions)
+    if ee:
         log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
-        la, lc = kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
-        lb = kernels.ee_backward(log_e, log_stay, log_init, log_lik, lc, offsets)
-        q_term, q_init = kernels.ee_termination_stats(log_e, log_stay, log_init, log_lik, la, lb, lc, offsets)
-        extra = dict(q_term=q_term, q_init=q_init)
+        alpha, lc, gamma, q_term, q_init, failed = kernels_scaled.ee_smooth(
+            log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
     else:
         log_A, a_idx = _dense_arrays(transitions, n_tr, K)
-        la, lc = kernels.dense_forward(log_pi, log_A, a_idx, log_lik, offsets)
-        lb = kernels.dense_backward(log_A, a_idx, log_lik, lc, offsets)
         xi_idx = a_idx if transitions.xi_idx is None else np.ascontiguousarray(transitions.xi_idx, dtype=np.int64)
         n_slots = log_A.shape[0] if transitions.n_slots is None else int(transitions.n_slots)
-        counts = kernels.dense_pairwise(log_A, a_idx, log_lik, la, lb, lc, offsets, xi_idx, n_slots)
+        if xi_idx.shape != (n_tr,) or (n_tr and (xi_idx.min() < 0 or xi_idx.max() >= n_slots)):
+            raise ModelError("xi_idx must give a slot in [0, n_slots) for every transition")
+        # counts summed per sequence when every sequence uses one slot (stationary, per mass);
+        # per transition row otherwise
+        tr_first = offsets[:-1] - np.arange(n_seq)
+        has = lengths > 1
+        seq_slot = np.zeros(n_seq, dtype=np.int64)
+        seq_slot[has] = xi_idx[tr_first[has]]
+        per_seq = bool(np.array_equal(np.repeat(seq_slot, lengths - 1), xi_idx))
+        alpha, lc, gamma, counts_raw, failed = kernels_scaled.dense_smooth(
+            log_pi, np.exp(log_A), a_idx, log_lik, offsets, not per_seq, do_backward)
+    if np.any(failed):
+        bad = np.flatnonzero(failed)
+        rows, trows = _rows_of(offsets, bad)
+        sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
+        fa, fc, fg, fx = _smooth_log_space(log_pi[bad], _subset_transitions(transitions, trows), log_lik[rows],
+                                           sub_off)
+        alpha[rows], lc[rows], gamma[rows] = fa, fc, fg
+        if ee:
+            q_term[trows], q_init[trows] = fx
+        elif not per_seq:
+            counts_raw[trows] = fx[0]
+        else:
+            counts_raw[bad] = [fx[0][sub_off[i] - i: sub_off[i + 1] - i - 1].sum(0) for i in range(len(bad))]
+    if ee:
+        extra = dict(q_term=q_term, q_init=q_init)
+    else:
+        if per_seq:
+            counts = np.zeros((n_slots, K, K))
+            np.add.at(counts, seq_slot[has], counts_raw[has])
+        elif n_slots == n_tr and np.array_equal(xi_idx, np.arange(n_tr)):
+            counts = counts_raw
+        else:
+            counts = np.zeros((n_slots, K, K))
+            np.add.at(counts, xi_idx, counts_raw)
         extra = dict(counts=counts)
-    log_gamma = la + lb
-    # renormalise each row: removes the last rounding error of the scaled recursions
-    log_gamma -= np.logaddexp.reduce(log_gamma, axis=1, keepdims=True)
-    return Posterior(
+    post = Posterior(
         log_likelihood=_per_sequence_sum(lc, offsets),
-        gamma=np.exp(log_gamma),
-        log_filter=la,
+        gamma=gamma,
+        filtered=alpha,
         lengths=lengths,
         **extra,
     )
+    return (post, lc) if return_log_c else post
 
 
 def pairwise_marginals(log_pi, transitions, log_lik, lengths) -> np.ndarray:

@@ -97,9 +97,7 @@ def hard_posterior(labels: np.ndarray, batch: Batch, K: int) -> Posterior:
     gamma = one_hot(labels, K)
     counts = np.zeros((1, K, K))
     np.add.at(counts[0], (labels[batch.prev_rows], labels[batch.next_rows]), 1.0)
-    with np.errstate(divide="ignore"):
-        log_filter = np.log(gamma)
-    return Posterior(log_likelihood=np.zeros(batch.n_sequences), gamma=gamma, log_filter=log_filter,
+    return Posterior(log_likelihood=np.zeros(batch.n_sequences), gamma=gamma, filtered=gamma,
                      lengths=np.asarray(batch.lengths), counts=counts)
 
 

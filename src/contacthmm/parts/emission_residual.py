@@ -57,15 +57,14 @@ class ResidualGaussianEmission:
     # -- likelihood ---------------------------------------------------------------------
     def log_likelihoods(self, batch: Batch) -> np.ndarray:
         """log N(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
-        y, X = batch.targets, batch.regressors
-        K, Dy = self.n_modes, self.n_targets
-        out = np.empty((y.shape[0], K))
-        for k in range(K):
-            L = np.linalg.cholesky(self.Sigma_[k])
-            r = y - X @ self.A_[k].T
-            z = np.linalg.solve(L, r.T)
-            out[:, k] = -0.5 * np.sum(z * z, axis=0) - np.sum(np.log(np.diag(L))) - 0.5 * Dy * _LOG_2PI
-        return out
+        from contacthmm.parts._residual_kernels import residual_log_likelihoods
+
+        L = np.linalg.cholesky(self.Sigma_)
+        Linv = np.linalg.inv(L)
+        const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_targets * _LOG_2PI
+        return residual_log_likelihoods(np.ascontiguousarray(batch.targets, dtype=float),
+                                        np.ascontiguousarray(batch.regressors, dtype=float),
+                                        np.ascontiguousarray(self.A_), np.ascontiguousarray(Linv), const)
 
     def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
         """E[y | rho, x] for n samples: (n,) modes, (n, R) regressors -> (n, Dy)."""
@@ -81,14 +80,20 @@ class ResidualGaussianEmission:
     def _fit_weighted(self, y: np.ndarray, X: np.ndarray, W: np.ndarray) -> None:
         K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
         floor = self.covariance_floor_std ** 2 * np.eye(Dy)
+        # one weighted Gram matrix of z = [x, y] per mode gives both regressions and residuals:
+        # all modes in one pass over the data
+        from contacthmm.parts._residual_kernels import weighted_gram
+
+        Gs = weighted_gram(np.ascontiguousarray(W, dtype=float), np.hstack([X, y]))
         for k in range(K):
             w = W[:, k]
-            Xw = X * w[:, None]
-            G = X.T @ Xw + self.ridge * np.eye(R)
-            self.A_[k] = np.linalg.solve(G, Xw.T @ y).T
-            r = y - X @ self.A_[k].T
+            G = Gs[k]
+            Sxx, Sxy, Syy = G[:R, :R], G[:R, R:], G[R:, R:]
+            A = np.linalg.solve(Sxx + self.ridge * np.eye(R), Sxy).T
             n = w.sum()
-            S = (r * w[:, None]).T @ r / n if n > 0 else np.zeros((Dy, Dy))
+            # sum_t w r r^T with r = y - A x, expanded in the sufficient statistics
+            S = (Syy - A @ Sxy - Sxy.T @ A.T + A @ Sxx @ A.T) / n if n > 0 else np.zeros((Dy, Dy))
+            self.A_[k] = A
             self.Sigma_[k] = 0.5 * (S + S.T) + floor
 
     def m_step(self, batch: Batch, post) -> None:

@@ -1,0 +1,107 @@
+"""Engine speed: ns per (trajectory x step) for the log-likelihood and one EM iteration.
+
+3-mode ARHMM-MassIndep on 1,000 trajectories x 200 steps (2 state dims), against hmmlearn's
+GaussianHMM (3 states, full covariances) on the same residuals when hmmlearn is installed.
+Also the command line's start-up time and the numba cache (cold compile vs cached).
+
+Run:  python benchmarks/bench_engine.py
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "models"))
+
+
+def best_of(fn, repeat=5):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main():
+    from _arhmm_truth import massindep_model, sample_set
+
+    from contacthmm.engine import messages
+    from contacthmm.models.switching import SwitchingModel
+
+    n_traj, n_steps = 1000, 200
+    truth = massindep_model()
+    per_mass = n_traj // 3 + 1
+    data = sample_set(truth, per_mass, n_steps, seed=0)[:n_traj]
+    steps = n_traj * n_steps
+    model = SwitchingModel("arhmm-massindep", 3, init="kmeans", random_state=0, max_iter=2).fit(data)
+    parts = model.parts_
+    batch = model.batch(data)
+
+    def loglik():
+        return SwitchingModel._e_step(parts, batch, want_posterior=False)
+
+    def em_iteration():
+        post = SwitchingModel._e_step(parts, batch)
+        for p in (parts[2], parts[0], parts[1]):
+            p.m_step(batch, post)
+
+    loglik(), em_iteration()  # warm-up (numba compile or cache load)
+    t_ll = best_of(loglik)
+    t_em = best_of(em_iteration)
+    print(f"data: {n_traj} trajectories x {n_steps} steps, 3 modes, 2 state dims")
+    print(f"contacthmm log-likelihood : {t_ll / steps * 1e9:8.1f} ns per trajectory-step ({t_ll * 1e3:.1f} ms)")
+    print(f"contacthmm EM iteration   : {t_em / steps * 1e9:8.1f} ns per trajectory-step ({t_em * 1e3:.1f} ms)")
+    # the engine alone, on precomputed per-step log-likelihoods
+    log_lik = parts[2].log_likelihoods(batch)
+    trans = parts[1].messages(batch)
+    log_pi = parts[0].log_initial(batch)
+    t_fb = best_of(lambda: messages.smooth(log_pi, trans, log_lik, batch.lengths))
+    print(f"  of which forward-backward: {t_fb / steps * 1e9:6.1f} ns per trajectory-step")
+
+    try:
+        from hmmlearn.hmm import GaussianHMM
+    except ImportError:
+        print("hmmlearn not installed (pip install hmmlearn): no comparison")
+    else:
+        X = batch.targets
+        lengths = batch.lengths
+        h = GaussianHMM(3, covariance_type="full", n_iter=1, tol=0.0, init_params="stmc", random_state=0)
+        h.fit(X, lengths)
+        h.init_params = ""
+        t_hs = best_of(lambda: h.score(X, lengths), repeat=3)
+
+        def hmm_em():
+            h.fit(X, lengths)
+
+        t_he = best_of(hmm_em, repeat=3)
+        print(f"hmmlearn log-likelihood   : {t_hs / steps * 1e9:8.1f} ns per trajectory-step")
+        print(f"hmmlearn EM iteration     : {t_he / steps * 1e9:8.1f} ns per trajectory-step")
+
+    # command line start-up and numba cache
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "contacthmm", "--help"], check=True, capture_output=True)
+    print(f"contacthmm --help         : {time.perf_counter() - t0:.3f} s")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        code = ("import time; t=time.perf_counter(); import numpy as np; "
+                "from contacthmm.engine import smooth, DenseTransitions; "
+                "smooth(np.zeros((1,2)), DenseTransitions.stationary(np.log(np.full((2,2),.5)), [3]), "
+                "np.zeros((3,2)), [3]); print(time.perf_counter()-t)")
+        cold = float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                                    text=True).stdout)
+        warm = float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                                    text=True).stdout)
+    print(f"first engine call, cold numba cache : {cold:.2f} s (compiles the kernels once)")
+    print(f"first engine call, warm numba cache : {warm:.2f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,231 @@
+"""Fast fused E-step kernels (private; used by ``contacthmm.engine.messages.smooth``).
+
+Inputs and outputs are in log space; inside a step the recursion runs on normalised
+probabilities with the emission log-likelihoods shifted by their per-step maximum
+(b~_t(k) = exp(log b_t(k) - max_k log b_t(k)), so the most likely mode has b~ = 1), the scheme
+of dynamax's ``hmm_filter``.  That costs K exponentials per step instead of K^2 log-sum-exps.
+The per-step log normaliser log c_t + max_k log b_t(k) is exact, so the log-likelihood is the
+same as the pure log-space recursion's.
+
+A sequence whose scaled recursion underflows (every reachable mode has a relative likelihood
+below the smallest double) or whose backward messages overflow is flagged in ``failed``; the
+caller recomputes it with the pure log-space kernels of ``kernels.py``.  No NaN reaches the
+caller either way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(cache=True, parallel=True)
+def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
+    """Forward, backward, marginals and pairwise counts for dense transitions.
+
+    ``A`` holds the transition matrices as probabilities (M, K, K).  With ``do_backward``
+    false only the forward pass runs (``gamma`` and ``counts`` stay zero).  Returns
+    ``(filtered (T,K), log_c (T,), gamma (T,K), counts, failed (S,))`` where ``counts`` is
+    (n_transitions, K, K) if ``per_step_counts`` else (S, K, K) (summed per sequence).
+    """
+    n_seq = offsets.shape[0] - 1
+    T, K = log_lik.shape
+    n_tr = T - n_seq
+    alpha = np.zeros((T, K))
+    gamma = np.zeros((T, K))
+    log_c = np.zeros(T)
+    if per_step_counts:
+        counts = np.zeros((n_tr, K, K))
+    else:
+        counts = np.zeros((n_seq, K, K))
+    failed = np.zeros(n_seq, dtype=np.bool_)
+    for s in prange(n_seq):
+        t0 = offsets[s]
+        t1 = offsets[s + 1]
+        tr0 = t0 - s
+        n = t1 - t0
+        B = np.empty((n, K))
+        cs = np.empty(n)
+        beta = np.empty((n, K))
+        ok = True
+        # forward
+        for u in range(n):
+            t = t0 + u
+            mx = -np.inf
+            for k in range(K):
+                if log_lik[t, k] > mx:
+                    mx = log_lik[t, k]
+            if not np.isfinite(mx):
+                ok = False
+                break
+            for k in range(K):
+                B[u, k] = np.exp(log_lik[t, k] - mx)
+            tot = 0.0
+            if u == 0:
+                for k in range(K):
+                    v = np.exp(log_pi[s, k]) * B[u, k]
+                    alpha[t, k] = v
+                    tot += v
+            else:
+                Am = A[a_idx[tr0 + u - 1]]
+                for j in range(K):
+                    acc = 0.0
+                    for i in range(K):
+                        acc += alpha[t - 1, i] * Am[i, j]
+                    v = acc * B[u, j]
+                    alpha[t, j] = v
+                    tot += v
+            if not (tot > 0.0) or not np.isfinite(tot):
+                ok = False
+                break
+            inv = 1.0 / tot
+            for k in range(K):
+                alpha[t, k] *= inv
+            cs[u] = tot
+            log_c[t] = np.log(tot) + mx
+        if not ok:
+            failed[s] = True
+            continue
+        if not do_backward:
+            continue
+        # backward, marginals, pairwise
+        for k in range(K):
+            beta[n - 1, k] = 1.0
+        for u in range(n - 2, -1, -1):
+            r = tr0 + u
+            Am = A[a_idx[r]]
+            inv = 1.0 / cs[u + 1]
+            for i in range(K):
+                acc = 0.0
+                for j in range(K):
+                    acc += Am[i, j] * B[u + 1, j] * beta[u + 1, j]
+                beta[u, i] = acc * inv
+                if not np.isfinite(beta[u, i]):
+                    ok = False
+        if not ok:
+            failed[s] = True
+            continue
+        for u in range(n):
+            t = t0 + u
+            tot = 0.0
+            for k in range(K):
+                g = alpha[t, k] * beta[u, k]
+                gamma[t, k] = g
+                tot += g
+            for k in range(K):
+                gamma[t, k] /= tot
+        for u in range(n - 1):
+            t = t0 + u
+            r = tr0 + u
+            Am = A[a_idx[r]]
+            inv = 1.0 / cs[u + 1]
+            o = r if per_step_counts else t0 - tr0  # == s, typed like r
+            for i in range(K):
+                ai = alpha[t, i] * inv
+                for j in range(K):
+                    counts[o, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
+    return alpha, log_c, gamma, counts, failed
+
+
+@njit(cache=True, parallel=True)
+def ee_smooth(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
+    """Forward, backward, marginals and termination statistics for entry-exit transitions.
+
+    Returns ``(filtered (T,K), log_c (T,), gamma (T,K), q_term (n_tr,K), q_init (n_tr,K),
+    failed (S,))`` with q_term[r, i] = p(rho_t=i, eps_t=1 | data) and
+    q_init[r, j] = p(eps_t=1, rho_t+1=j | data).
+    """
+    n_seq = offsets.shape[0] - 1
+    T, K = log_lik.shape
+    n_tr = T - n_seq
+    alpha = np.zeros((T, K))
+    gamma = np.zeros((T, K))
+    log_c = np.zeros(T)
+    q_term = np.zeros((n_tr, K))
+    q_init = np.zeros((n_tr, K))
+    failed = np.zeros(n_seq, dtype=np.bool_)
+    for s in prange(n_seq):
+        t0 = offsets[s]
+        t1 = offsets[s + 1]
+        tr0 = t0 - s
+        n = t1 - t0
+        B = np.empty((n, K))
+        cs = np.empty(n)
+        beta = np.empty((n, K))
+        e = np.empty((max(n - 1, 1), K))
+        st = np.empty((max(n - 1, 1), K))
+        ini = np.empty((max(n - 1, 1), K))
+        ok = True
+        for u in range(n):
+            t = t0 + u
+            mx = -np.inf
+            for k in range(K):
+                if log_lik[t, k] > mx:
+                    mx = log_lik[t, k]
+            if not np.isfinite(mx):
+                ok = False
+                break
+            for k in range(K):
+                B[u, k] = np.exp(log_lik[t, k] - mx)
+            tot = 0.0
+            if u == 0:
+                for k in range(K):
+                    v = np.exp(log_pi[s, k]) * B[u, k]
+                    alpha[t, k] = v
+                    tot += v
+            else:
+                r = tr0 + u - 1
+                leave = 0.0
+                for k in range(K):
+                    e[u - 1, k] = np.exp(log_e[r, k])
+                    st[u - 1, k] = np.exp(log_stay[r, k])
+                    ini[u - 1, k] = np.exp(log_init[r, k])
+                    leave += alpha[t - 1, k] * e[u - 1, k]
+                for j in range(K):
+                    v = (alpha[t - 1, j] * st[u - 1, j] + ini[u - 1, j] * leave) * B[u, j]
+                    alpha[t, j] = v
+                    tot += v
+            if not (tot > 0.0) or not np.isfinite(tot):
+                ok = False
+                break
+            inv = 1.0 / tot
+            for k in range(K):
+                alpha[t, k] *= inv
+            cs[u] = tot
+            log_c[t] = np.log(tot) + mx
+        if not ok:
+            failed[s] = True
+            continue
+        if not do_backward:
+            continue
+        for k in range(K):
+            beta[n - 1, k] = 1.0
+        for u in range(n - 2, -1, -1):
+            inv = 1.0 / cs[u + 1]
+            enter = 0.0
+            for j in range(K):
+                enter += ini[u, j] * B[u + 1, j] * beta[u + 1, j]
+            leave = 0.0
+            for i in range(K):
+                leave += alpha[t0 + u, i] * e[u, i]
+            r = tr0 + u
+            for i in range(K):
+                beta[u, i] = (st[u, i] * B[u + 1, i] * beta[u + 1, i] + e[u, i] * enter) * inv
+                if not np.isfinite(beta[u, i]):
+                    ok = False
+                q_term[r, i] = alpha[t0 + u, i] * e[u, i] * enter * inv
+            for j in range(K):
+                q_init[r, j] = leave * ini[u, j] * B[u + 1, j] * beta[u + 1, j] * inv
+        if not ok:
+            failed[s] = True
+            continue
+        for u in range(n):
+            t = t0 + u
+            tot = 0.0
+            for k in range(K):
+                g = alpha[t, k] * beta[u, k]
+                gamma[t, k] = g
+                tot += g
+            for k in range(K):
+                gamma[t, k] /= tot
+    return alpha, log_c, gamma, q_term, q_init, failed
