@@ -14,6 +14,7 @@ import sys
 
 # subcommand name -> module under contacthmm.cli
 COMMANDS = {
+    "demo": "demo",
     "fit": "fit",
     "estimate-mass": "estimate_mass",
     "predict": "predict",
