@@ -11,6 +11,9 @@ A sequence whose scaled recursion underflows (every reachable mode has a relativ
 below the smallest double) or whose backward messages overflow is flagged in ``failed``; the
 caller recomputes it with the pure log-space kernels of ``kernels.py``.  No NaN reaches the
 caller either way.
+
+Each kernel comes in a parallel (over sequences) and a serial version: below
+``PARALLEL_MIN_STEPS`` steps the thread start-up costs more than it saves.
 """
 
 from __future__ import annotations
@@ -18,10 +21,112 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+#: Batches with fewer steps than this run on one thread.
+PARALLEL_MIN_STEPS = 20_000
+
+
+@njit(cache=True)
+def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                    alpha, gamma, log_c, counts, failed):
+    """The fused E-step of sequence s (writes into the output arrays)."""
+    K = log_lik.shape[1]
+    t0 = offsets[s]
+    t1 = offsets[s + 1]
+    tr0 = t0 - s
+    n = t1 - t0
+    B = np.empty((n, K))
+    cs = np.empty(n)
+    beta = np.empty((n, K))
+    ok = True
+    # forward
+    for u in range(n):
+        t = t0 + u
+        mx = -np.inf
+        for k in range(K):
+            if log_lik[t, k] > mx:
+                mx = log_lik[t, k]
+        if not np.isfinite(mx):
+            ok = False
+            break
+        for k in range(K):
+            B[u, k] = np.exp(log_lik[t, k] - mx)
+        tot = 0.0
+        if u == 0:
+            for k in range(K):
+                v = np.exp(log_pi[s, k]) * B[u, k]
+                alpha[t, k] = v
+                tot += v
+        else:
+            Am = A[a_idx[tr0 + u - 1]]
+            for j in range(K):
+                acc = 0.0
+                for i in range(K):
+                    acc += alpha[t - 1, i] * Am[i, j]
+                v = acc * B[u, j]
+                alpha[t, j] = v
+                tot += v
+        if not (tot > 0.0) or not np.isfinite(tot):
+            ok = False
+            break
+        inv = 1.0 / tot
+        for k in range(K):
+            alpha[t, k] *= inv
+        cs[u] = tot
+        log_c[t] = np.log(tot) + mx
+    if not ok:
+        failed[s] = True
+        return
+    if not do_backward:
+        return
+    # backward, marginals, pairwise
+    for k in range(K):
+        beta[n - 1, k] = 1.0
+    for u in range(n - 2, -1, -1):
+        r = tr0 + u
+        Am = A[a_idx[r]]
+        inv = 1.0 / cs[u + 1]
+        for i in range(K):
+            acc = 0.0
+            for j in range(K):
+                acc += Am[i, j] * B[u + 1, j] * beta[u + 1, j]
+            beta[u, i] = acc * inv
+            if not np.isfinite(beta[u, i]):
+                ok = False
+    if not ok:
+        failed[s] = True
+        return
+    for u in range(n):
+        t = t0 + u
+        tot = 0.0
+        for k in range(K):
+            g = alpha[t, k] * beta[u, k]
+            gamma[t, k] = g
+            tot += g
+        for k in range(K):
+            gamma[t, k] /= tot
+    for u in range(n - 1):
+        t = t0 + u
+        r = tr0 + u
+        Am = A[a_idx[r]]
+        inv = 1.0 / cs[u + 1]
+        o = r if per_step_counts else t0 - tr0  # == s, typed like r
+        for i in range(K):
+            ai = alpha[t, i] * inv
+            for j in range(K):
+                counts[o, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
+
+
+@njit(cache=True)
+def _dense_outputs(n_seq, T, K, per_step_counts):
+    n_tr = T - n_seq
+    counts = np.zeros((n_tr if per_step_counts else n_seq, K, K))
+    return np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), counts, np.zeros(n_seq, dtype=np.bool_)
+
 
 @njit(cache=True, parallel=True)
 def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """Forward, backward, marginals and pairwise counts for dense transitions.
+    """Forward, backward, marginals and pairwise counts for dense transitions, in parallel over
+    sequences.
 
     ``A`` holds the transition matrices as probabilities (M, K, K).  With ``do_backward``
     false only the forward pass runs (``gamma`` and ``counts`` stay zero).  Returns
@@ -29,203 +134,144 @@ def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backwar
     (n_transitions, K, K) if ``per_step_counts`` else (S, K, K) (summed per sequence).
     """
     n_seq = offsets.shape[0] - 1
-    T, K = log_lik.shape
-    n_tr = T - n_seq
-    alpha = np.zeros((T, K))
-    gamma = np.zeros((T, K))
-    log_c = np.zeros(T)
-    if per_step_counts:
-        counts = np.zeros((n_tr, K, K))
-    else:
-        counts = np.zeros((n_seq, K, K))
-    failed = np.zeros(n_seq, dtype=np.bool_)
+    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
     for s in prange(n_seq):
-        t0 = offsets[s]
-        t1 = offsets[s + 1]
-        tr0 = t0 - s
-        n = t1 - t0
-        B = np.empty((n, K))
-        cs = np.empty(n)
-        beta = np.empty((n, K))
-        ok = True
-        # forward
-        for u in range(n):
-            t = t0 + u
-            mx = -np.inf
-            for k in range(K):
-                if log_lik[t, k] > mx:
-                    mx = log_lik[t, k]
-            if not np.isfinite(mx):
-                ok = False
-                break
-            for k in range(K):
-                B[u, k] = np.exp(log_lik[t, k] - mx)
-            tot = 0.0
-            if u == 0:
-                for k in range(K):
-                    v = np.exp(log_pi[s, k]) * B[u, k]
-                    alpha[t, k] = v
-                    tot += v
-            else:
-                Am = A[a_idx[tr0 + u - 1]]
-                for j in range(K):
-                    acc = 0.0
-                    for i in range(K):
-                        acc += alpha[t - 1, i] * Am[i, j]
-                    v = acc * B[u, j]
-                    alpha[t, j] = v
-                    tot += v
-            if not (tot > 0.0) or not np.isfinite(tot):
-                ok = False
-                break
-            inv = 1.0 / tot
-            for k in range(K):
-                alpha[t, k] *= inv
-            cs[u] = tot
-            log_c[t] = np.log(tot) + mx
-        if not ok:
-            failed[s] = True
-            continue
-        if not do_backward:
-            continue
-        # backward, marginals, pairwise
-        for k in range(K):
-            beta[n - 1, k] = 1.0
-        for u in range(n - 2, -1, -1):
-            r = tr0 + u
-            Am = A[a_idx[r]]
-            inv = 1.0 / cs[u + 1]
-            for i in range(K):
-                acc = 0.0
-                for j in range(K):
-                    acc += Am[i, j] * B[u + 1, j] * beta[u + 1, j]
-                beta[u, i] = acc * inv
-                if not np.isfinite(beta[u, i]):
-                    ok = False
-        if not ok:
-            failed[s] = True
-            continue
-        for u in range(n):
-            t = t0 + u
-            tot = 0.0
-            for k in range(K):
-                g = alpha[t, k] * beta[u, k]
-                gamma[t, k] = g
-                tot += g
-            for k in range(K):
-                gamma[t, k] /= tot
-        for u in range(n - 1):
-            t = t0 + u
-            r = tr0 + u
-            Am = A[a_idx[r]]
-            inv = 1.0 / cs[u + 1]
-            o = r if per_step_counts else t0 - tr0  # == s, typed like r
-            for i in range(K):
-                ai = alpha[t, i] * inv
-                for j in range(K):
-                    counts[o, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
+        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                        alpha, gamma, log_c, counts, failed)
     return alpha, log_c, gamma, counts, failed
+
+
+@njit(cache=True)
+def dense_smooth_serial(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
+    """``dense_smooth`` on one thread (small batches: no thread start-up)."""
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
+    for s in range(n_seq):
+        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                        alpha, gamma, log_c, counts, failed)
+    return alpha, log_c, gamma, counts, failed
+
+
+@njit(cache=True)
+def _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                 alpha, gamma, log_c, q_term, q_init, failed):
+    """The fused entry-exit E-step of sequence s (writes into the output arrays)."""
+    K = log_lik.shape[1]
+    t0 = offsets[s]
+    t1 = offsets[s + 1]
+    tr0 = t0 - s
+    n = t1 - t0
+    B = np.empty((n, K))
+    cs = np.empty(n)
+    beta = np.empty((n, K))
+    e = np.empty((max(n - 1, 1), K))
+    st = np.empty((max(n - 1, 1), K))
+    ini = np.empty((max(n - 1, 1), K))
+    ok = True
+    for u in range(n):
+        t = t0 + u
+        mx = -np.inf
+        for k in range(K):
+            if log_lik[t, k] > mx:
+                mx = log_lik[t, k]
+        if not np.isfinite(mx):
+            ok = False
+            break
+        for k in range(K):
+            B[u, k] = np.exp(log_lik[t, k] - mx)
+        tot = 0.0
+        if u == 0:
+            for k in range(K):
+                v = np.exp(log_pi[s, k]) * B[u, k]
+                alpha[t, k] = v
+                tot += v
+        else:
+            r = tr0 + u - 1
+            leave = 0.0
+            for k in range(K):
+                e[u - 1, k] = np.exp(log_e[r, k])
+                st[u - 1, k] = np.exp(log_stay[r, k])
+                ini[u - 1, k] = np.exp(log_init[r, k])
+                leave += alpha[t - 1, k] * e[u - 1, k]
+            for j in range(K):
+                v = (alpha[t - 1, j] * st[u - 1, j] + ini[u - 1, j] * leave) * B[u, j]
+                alpha[t, j] = v
+                tot += v
+        if not (tot > 0.0) or not np.isfinite(tot):
+            ok = False
+            break
+        inv = 1.0 / tot
+        for k in range(K):
+            alpha[t, k] *= inv
+        cs[u] = tot
+        log_c[t] = np.log(tot) + mx
+    if not ok:
+        failed[s] = True
+        return
+    if not do_backward:
+        return
+    for k in range(K):
+        beta[n - 1, k] = 1.0
+    for u in range(n - 2, -1, -1):
+        inv = 1.0 / cs[u + 1]
+        enter = 0.0
+        for j in range(K):
+            enter += ini[u, j] * B[u + 1, j] * beta[u + 1, j]
+        leave = 0.0
+        for i in range(K):
+            leave += alpha[t0 + u, i] * e[u, i]
+        r = tr0 + u
+        for i in range(K):
+            beta[u, i] = (st[u, i] * B[u + 1, i] * beta[u + 1, i] + e[u, i] * enter) * inv
+            if not np.isfinite(beta[u, i]):
+                ok = False
+            q_term[r, i] = alpha[t0 + u, i] * e[u, i] * enter * inv
+        for j in range(K):
+            q_init[r, j] = leave * ini[u, j] * B[u + 1, j] * beta[u + 1, j] * inv
+    if not ok:
+        failed[s] = True
+        return
+    for u in range(n):
+        t = t0 + u
+        tot = 0.0
+        for k in range(K):
+            g = alpha[t, k] * beta[u, k]
+            gamma[t, k] = g
+            tot += g
+        for k in range(K):
+            gamma[t, k] /= tot
+
+
+@njit(cache=True)
+def _ee_outputs(n_seq, T, K):
+    n_tr = T - n_seq
+    return (np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), np.zeros((n_tr, K)), np.zeros((n_tr, K)),
+            np.zeros(n_seq, dtype=np.bool_))
 
 
 @njit(cache=True, parallel=True)
 def ee_smooth(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
-    """Forward, backward, marginals and termination statistics for entry-exit transitions.
+    """Forward, backward, marginals and termination statistics for entry-exit transitions, in
+    parallel over sequences.
 
     Returns ``(filtered (T,K), log_c (T,), gamma (T,K), q_term (n_tr,K), q_init (n_tr,K),
     failed (S,))`` with q_term[r, i] = p(rho_t=i, eps_t=1 | data) and
     q_init[r, j] = p(eps_t=1, rho_t+1=j | data).
     """
     n_seq = offsets.shape[0] - 1
-    T, K = log_lik.shape
-    n_tr = T - n_seq
-    alpha = np.zeros((T, K))
-    gamma = np.zeros((T, K))
-    log_c = np.zeros(T)
-    q_term = np.zeros((n_tr, K))
-    q_init = np.zeros((n_tr, K))
-    failed = np.zeros(n_seq, dtype=np.bool_)
+    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
     for s in prange(n_seq):
-        t0 = offsets[s]
-        t1 = offsets[s + 1]
-        tr0 = t0 - s
-        n = t1 - t0
-        B = np.empty((n, K))
-        cs = np.empty(n)
-        beta = np.empty((n, K))
-        e = np.empty((max(n - 1, 1), K))
-        st = np.empty((max(n - 1, 1), K))
-        ini = np.empty((max(n - 1, 1), K))
-        ok = True
-        for u in range(n):
-            t = t0 + u
-            mx = -np.inf
-            for k in range(K):
-                if log_lik[t, k] > mx:
-                    mx = log_lik[t, k]
-            if not np.isfinite(mx):
-                ok = False
-                break
-            for k in range(K):
-                B[u, k] = np.exp(log_lik[t, k] - mx)
-            tot = 0.0
-            if u == 0:
-                for k in range(K):
-                    v = np.exp(log_pi[s, k]) * B[u, k]
-                    alpha[t, k] = v
-                    tot += v
-            else:
-                r = tr0 + u - 1
-                leave = 0.0
-                for k in range(K):
-                    e[u - 1, k] = np.exp(log_e[r, k])
-                    st[u - 1, k] = np.exp(log_stay[r, k])
-                    ini[u - 1, k] = np.exp(log_init[r, k])
-                    leave += alpha[t - 1, k] * e[u - 1, k]
-                for j in range(K):
-                    v = (alpha[t - 1, j] * st[u - 1, j] + ini[u - 1, j] * leave) * B[u, j]
-                    alpha[t, j] = v
-                    tot += v
-            if not (tot > 0.0) or not np.isfinite(tot):
-                ok = False
-                break
-            inv = 1.0 / tot
-            for k in range(K):
-                alpha[t, k] *= inv
-            cs[u] = tot
-            log_c[t] = np.log(tot) + mx
-        if not ok:
-            failed[s] = True
-            continue
-        if not do_backward:
-            continue
-        for k in range(K):
-            beta[n - 1, k] = 1.0
-        for u in range(n - 2, -1, -1):
-            inv = 1.0 / cs[u + 1]
-            enter = 0.0
-            for j in range(K):
-                enter += ini[u, j] * B[u + 1, j] * beta[u + 1, j]
-            leave = 0.0
-            for i in range(K):
-                leave += alpha[t0 + u, i] * e[u, i]
-            r = tr0 + u
-            for i in range(K):
-                beta[u, i] = (st[u, i] * B[u + 1, i] * beta[u + 1, i] + e[u, i] * enter) * inv
-                if not np.isfinite(beta[u, i]):
-                    ok = False
-                q_term[r, i] = alpha[t0 + u, i] * e[u, i] * enter * inv
-            for j in range(K):
-                q_init[r, j] = leave * ini[u, j] * B[u + 1, j] * beta[u + 1, j] * inv
-        if not ok:
-            failed[s] = True
-            continue
-        for u in range(n):
-            t = t0 + u
-            tot = 0.0
-            for k in range(K):
-                g = alpha[t, k] * beta[u, k]
-                gamma[t, k] = g
-                tot += g
-            for k in range(K):
-                gamma[t, k] /= tot
+        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                     alpha, gamma, log_c, q_term, q_init, failed)
+    return alpha, log_c, gamma, q_term, q_init, failed
+
+
+@njit(cache=True)
+def ee_smooth_serial(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
+    """``ee_smooth`` on one thread (small batches)."""
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
+    for s in range(n_seq):
+        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                     alpha, gamma, log_c, q_term, q_init, failed)
     return alpha, log_c, gamma, q_term, q_init, failed

@@ -272,9 +272,11 @@ def _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward: bool, retur
     K = log_lik.shape[1]
     lengths = np.diff(offsets)
     ee = isinstance(transitions, EntryExitTransitions)
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and n_seq > 1
     if ee:
         log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
-        alpha, lc, gamma, q_term, q_init, failed = kernels_scaled.ee_smooth(
+        kernel = kernels_scaled.ee_smooth if parallel else kernels_scaled.ee_smooth_serial
+        alpha, lc, gamma, q_term, q_init, failed = kernel(
             log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
     else:
         log_A, a_idx = _dense_arrays(transitions, n_tr, K)
@@ -289,7 +291,8 @@ def _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward: bool, retur
         seq_slot = np.zeros(n_seq, dtype=np.int64)
         seq_slot[has] = xi_idx[tr_first[has]]
         per_seq = bool(np.array_equal(np.repeat(seq_slot, lengths - 1), xi_idx))
-        alpha, lc, gamma, counts_raw, failed = kernels_scaled.dense_smooth(
+        kernel = kernels_scaled.dense_smooth if parallel else kernels_scaled.dense_smooth_serial
+        alpha, lc, gamma, counts_raw, failed = kernel(
             log_pi, np.exp(log_A), a_idx, log_lik, offsets, not per_seq, do_backward)
     if np.any(failed):
         bad = np.flatnonzero(failed)

@@ -57,12 +57,14 @@ class ResidualGaussianEmission:
     # -- likelihood ---------------------------------------------------------------------
     def log_likelihoods(self, batch: Batch) -> np.ndarray:
         """log N(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
-        from contacthmm.parts._residual_kernels import residual_log_likelihoods
+        from contacthmm.parts import _residual_kernels as kern
 
+        kernel = (kern.residual_log_likelihoods if len(batch.targets) >= kern.PARALLEL_MIN_ROWS
+                  else kern.residual_log_likelihoods_serial)
         L = np.linalg.cholesky(self.Sigma_)
         Linv = np.linalg.inv(L)
         const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_targets * _LOG_2PI
-        return residual_log_likelihoods(np.ascontiguousarray(batch.targets, dtype=float),
+        return kernel(np.ascontiguousarray(batch.targets, dtype=float),
                                         np.ascontiguousarray(batch.regressors, dtype=float),
                                         np.ascontiguousarray(self.A_), np.ascontiguousarray(Linv), const)
 
@@ -82,9 +84,10 @@ class ResidualGaussianEmission:
         floor = self.covariance_floor_std ** 2 * np.eye(Dy)
         # one weighted Gram matrix of z = [x, y] per mode gives both regressions and residuals:
         # all modes in one pass over the data
-        from contacthmm.parts._residual_kernels import weighted_gram
+        from contacthmm.parts import _residual_kernels as kern
 
-        Gs = weighted_gram(np.ascontiguousarray(W, dtype=float), np.hstack([X, y]))
+        gram = kern.weighted_gram if len(y) >= kern.PARALLEL_MIN_ROWS else kern.weighted_gram_serial
+        Gs = gram(np.ascontiguousarray(W, dtype=float), np.hstack([X, y]))
         for k in range(K):
             w = W[:, k]
             G = Gs[k]

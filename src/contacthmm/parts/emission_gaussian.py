@@ -1,0 +1,212 @@
+"""The emission of the seed-001 HMM: one full-covariance Gaussian per state on the joint [S, A].
+
+    b_k(o_t) = N(o_t | mu_k, Sigma_k)                                        (seed 001, eq. 1)
+
+M-step (eq. 12-13, weights w_t = gamma_t(k) summed over all demonstrations):
+
+    mu_k    = sum_t w_t o_t / sum_t w_t
+    Sigma_k = sum_t w_t (o_t - mu_k)(o_t - mu_k)^T / sum_t w_t + reg_covar I
+
+``reg_covar`` (:data:`REG_COVAR`) is added to the diagonal, as in scikit-learn's
+``GaussianMixture``: it keeps Sigma_k invertible when a state sees fewer than D + 1 distinct
+points or a dimension that is constant inside the state (the seed's principal variances are
+exactly 0 before contact).  It is a floor, not the maximiser of a fixed prior, so
+:meth:`GaussianEmission.log_prior` is 0 and Baum-Welch is exactly monotone for
+``reg_covar = 0`` and monotone up to O(reg_covar) changes otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg.lapack import dtrtri
+
+from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.parts.base import Batch, as_array, one_hot
+
+#: Variance added to the diagonal of every state covariance after the M-step (eq. 13).  In the
+#: normalised [0, 1] units of :class:`contacthmm.lfd.GaussianHMM` this is a standard deviation
+#: of 1e-3, i.e. 0.1 % of a feature's demonstrated range.
+REG_COVAR = 1e-6
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def precision_cholesky(covariances: np.ndarray, what: str = "state") -> np.ndarray:
+    """Upper-triangular P_k = L_k^-T with L_k L_k^T = Sigma_k, for a stack (K, D, D).
+
+    Then (x - mu)^T Sigma^-1 (x - mu) = ||(x - mu) P||^2 and log|Sigma|^-1/2 = sum log diag(P).
+
+    Raises
+    ------
+    ModelError
+        If a covariance is not symmetric positive definite.
+    """
+    covariances = np.asarray(covariances, float)
+    out = np.empty_like(covariances)
+    for k in range(covariances.shape[0]):
+        try:
+            L = np.linalg.cholesky(covariances[k])
+        except np.linalg.LinAlgError:
+            raise ModelError(
+                f"the covariance of {what} {k} is not positive definite; increase reg_covar or check "
+                "for duplicated or constant dimensions"
+            ) from None
+        # L^-1 by LAPACK's triangular inverse: exact zeros above the diagonal, no pivoting
+        # (scipy's solve_triangular costs milliseconds per call on small matrices)
+        Li, info = dtrtri(L, lower=1)
+        if info != 0:
+            raise ModelError(f"the covariance of {what} {k} is singular; increase reg_covar")
+        out[k] = np.tril(Li).T
+    return out
+
+
+def log_normalizers(prec_chol: np.ndarray) -> np.ndarray:
+    """-D/2 log(2 pi) - 1/2 log|Sigma_k| of every state, (K,), from :func:`precision_cholesky`."""
+    D = prec_chol.shape[-1]
+    return -0.5 * D * _LOG_2PI + np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
+
+
+def log_gaussian_density(X: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
+                         log_norm: np.ndarray | None = None) -> np.ndarray:
+    """log N(x_t | mu_k, Sigma_k) for n points and K Gaussians, (n, K).
+
+    Parameters
+    ----------
+    X : array (n, D)
+    means : array (K, D)
+    prec_chol : array (K, D, D)
+        From :func:`precision_cholesky`.
+    log_norm : array (K,), optional
+        From :func:`log_normalizers` (computed when omitted).
+    """
+    X = np.asarray(X, float)
+    if log_norm is None:
+        log_norm = log_normalizers(prec_chol)
+    K = means.shape[0]
+    out = np.empty((X.shape[0], K))
+    for k in range(K):
+        z = (X - means[k]) @ prec_chol[k]
+        out[:, k] = log_norm[k] - 0.5 * np.einsum("nd,nd->n", z, z)
+    return out
+
+
+def check_covariances(covariances: np.ndarray, where: str, error=ModelError) -> None:
+    """Raise ``error`` unless every Sigma_k is symmetric positive definite."""
+    c = np.asarray(covariances, float)
+    if not np.allclose(c, np.swapaxes(c, 1, 2), rtol=1e-10, atol=1e-12 * max(1.0, float(np.abs(c).max()))):
+        raise error(f"{where}: a covariance matrix is not symmetric")
+    for k in range(c.shape[0]):
+        try:
+            np.linalg.cholesky(c[k])
+        except np.linalg.LinAlgError:
+            raise error(f"{where}: the covariance of state {k} is not positive definite") from None
+
+
+class GaussianEmission:
+    """Full-covariance Gaussian emission per state (see the module docstring).
+
+    Parameters
+    ----------
+    n_modes : int
+        Number of states K.
+    n_dims : int
+        Observation dimension D.
+    reg_covar : float
+        Variance added to every covariance diagonal after the M-step (:data:`REG_COVAR`).
+
+    Attributes
+    ----------
+    means_ : array (K, D)
+    covariances_ : array (K, D, D)
+    """
+
+    kind = "gaussian"
+
+    def __init__(self, n_modes: int, n_dims: int, reg_covar: float = REG_COVAR):
+        self.n_modes = int(n_modes)
+        self.n_dims = int(n_dims)
+        self.reg_covar = float(reg_covar)
+        if not (self.reg_covar >= 0):
+            raise ModelError(f"reg_covar must be >= 0, got {reg_covar!r}")
+        K, D = self.n_modes, self.n_dims
+        self.means_ = np.zeros((K, D))
+        self.covariances_ = np.broadcast_to(np.eye(D), (K, D, D)).copy()
+
+    # -- likelihood ---------------------------------------------------------------------
+    def log_likelihoods(self, batch: Batch) -> np.ndarray:
+        """log N(o_t | mu_k, Sigma_k) for every step of ``batch.obs`` and every state, (T_total, K)."""
+        X = np.asarray(batch.obs, float)
+        if X.ndim != 2 or X.shape[1] != self.n_dims:
+            raise ModelError(f"observations must be (T, {self.n_dims}), got {X.shape}")
+        P = precision_cholesky(self.covariances_)
+        return log_gaussian_density(X, self.means_, P)
+
+    def marginal(self, dims) -> "GaussianEmission":
+        """The emission of the dimensions ``dims`` only: N(o[dims] | mu_k[dims], Sigma_k[dims, dims])."""
+        dims = np.asarray(dims, dtype=np.int64)
+        part = GaussianEmission(self.n_modes, len(dims), self.reg_covar)
+        part.means_ = self.means_[:, dims].copy()
+        part.covariances_ = self.covariances_[:, dims][:, :, dims].copy()
+        return part
+
+    def sample(self, modes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Draw o_t ~ N(mu_rho_t, Sigma_rho_t) for n given states, (n, D)."""
+        modes = np.asarray(modes, dtype=np.int64)
+        L = np.linalg.cholesky(self.covariances_)[modes]
+        eps = rng.standard_normal((len(modes), self.n_dims))
+        return self.means_[modes] + np.einsum("nij,nj->ni", L, eps)
+
+    # -- learning -----------------------------------------------------------------------
+    def _fit_weighted(self, X: np.ndarray, W: np.ndarray) -> None:
+        D = self.n_dims
+        nk = W.sum(axis=0)
+        reg = self.reg_covar * np.eye(D)
+        for k in range(self.n_modes):
+            # a state with no responsibility at all keeps its parameters (nothing to learn from)
+            if not nk[k] > 0:
+                continue
+            w = W[:, k]
+            mu = w @ X / nk[k]
+            d = X - mu
+            S = (d * w[:, None]).T @ d / nk[k]
+            self.means_[k] = mu
+            self.covariances_[k] = 0.5 * (S + S.T) + reg
+
+    def m_step(self, batch: Batch, post) -> None:
+        """Eq. 12-13 with the smoothed marginals ``post.gamma`` (T_total, K), plus ``reg_covar``."""
+        self._fit_weighted(np.asarray(batch.obs, float), post.gamma)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        """Means and covariances (+ ``reg_covar``) of the points carrying each label."""
+        self._fit_weighted(np.asarray(batch.obs, float), one_hot(np.asarray(labels), self.n_modes))
+
+    def log_prior(self) -> float:
+        """0: ``reg_covar`` is a floor on the covariances, not a prior term (module docstring)."""
+        return 0.0
+
+    # -- files --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_dims": self.n_dims, "reg_covar": self.reg_covar,
+                "means": self.means_.tolist(), "covariances": self.covariances_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GaussianEmission":
+        try:
+            part = cls(int(d["n_modes"]), int(d["n_dims"]), float(d.get("reg_covar", REG_COVAR)))
+        except (KeyError, TypeError, ValueError, ModelError) as exc:
+            raise ModelFileError(f"emission part: bad or missing size fields ({exc})") from None
+        K, D = part.n_modes, part.n_dims
+        part.means_ = as_array(d, "means", (K, D), "emission part")
+        part.covariances_ = as_array(d, "covariances", (K, D, D), "emission part")
+        if not (np.all(np.isfinite(part.means_)) and np.all(np.isfinite(part.covariances_))):
+            raise ModelFileError("emission part: means or covariances are not finite")
+        check_covariances(part.covariances_, "emission part", ModelFileError)
+        return part
+
+    def describe(self) -> list[str]:
+        lines = []
+        for k in range(self.n_modes):
+            sd = np.sqrt(np.diagonal(self.covariances_[k]))
+            lines.append(f"state {k}: mean " + " ".join(f"{m:.3g}" for m in self.means_[k])
+                         + "  sd " + " ".join(f"{s:.3g}" for s in sd))
+        return lines
