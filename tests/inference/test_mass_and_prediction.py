@@ -116,3 +116,35 @@ def test_predict_is_reproducible():
     b = predict(m, trajs, 5, random_state=3)
     for x, y in zip(a, b):
         np.testing.assert_array_equal(x.states, y.states)
+
+
+@pytest.mark.parametrize("name", ["starhmm-std", "starhmm-ee"])
+def test_online_estimator_equals_offline_for_starhmms(name):
+    from contacthmm.models.switching import SwitchingModel
+    from contacthmm.sim import push_dataset
+
+    data = list(push_dataset(seed=1))[::12]
+    m = SwitchingModel(name, 3, features="box-hand, desired-hand, mass", random_state=0, max_iter=5).fit(data)
+    cands = [0.1, 0.6, 1.1, 1.6, 2.1]
+    off = estimate_mass(m, data[:3], cands)
+    for s, t in enumerate(data[:3]):
+        est = OnlineMassEstimator(m, cands)
+        est.reset(t.states[0], t.commands[0])
+        for k in range(t.n_steps):
+            est.step(t.states[k + 1], t.actions[k])
+        np.testing.assert_allclose(est.log_posterior(), off.log_posterior[s], rtol=1e-9, atol=1e-7)
+
+
+@pytest.mark.parametrize("name", ["starhmm-std", "starhmm-ee"])
+def test_continuous_estimate_for_starhmms_beats_the_grid(name):
+    from contacthmm.models.switching import SwitchingModel
+    from contacthmm.sim import push_dataset
+
+    data = list(push_dataset(seed=2))[::10]
+    m = SwitchingModel(name, 3, features="box-hand, desired-hand, mass", random_state=0, max_iter=5).fit(data)
+    t = data[:2]
+    est = estimate_mass_continuous(m, t, (0.05, 2.5))
+    grid = np.linspace(0.05, 2.5, 41)
+    ll = mass_log_likelihoods(m, t, grid)
+    for s in range(len(t)):
+        assert m.log_likelihood([t[s]], mass=est[s])[0] >= ll[s].max() - 1e-9

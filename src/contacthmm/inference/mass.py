@@ -135,8 +135,8 @@ class OnlineMassEstimator:
     """Posterior over candidate masses, updated sample by sample (for a control loop).
 
     Keeps one normalised forward message per candidate, (C, K); a step costs one emission
-    evaluation per candidate and mode and one forward update (O(K) per candidate for
-    STARHMM-EE, O(K^2) for dense transitions).  After the last sample of a trajectory the
+    evaluation per candidate and mode and one forward update: O(K) per candidate for
+    STARHMM-EE (its rank-one structure), O(K^2) for the dense transitions of the other models.  After the last sample of a trajectory the
     posterior equals :func:`estimate_mass`'s.
 
     Usage::
@@ -170,10 +170,14 @@ class OnlineMassEstimator:
         self.reset_called = True
         return self.posterior()
 
+    def log_posterior(self) -> np.ndarray:
+        """Current log posterior over the candidates, (C,) (finite where the posterior underflows)."""
+        lp = self._log_like + self.log_prior
+        return lp - logsumexp(lp)
+
     def posterior(self) -> np.ndarray:
         """Current posterior over the candidates, (C,)."""
-        lp = self._log_like + self.log_prior
-        return np.exp(lp - logsumexp(lp))
+        return np.exp(self.log_posterior())
 
     def estimate(self) -> float:
         """Current MAP estimate (ties averaged)."""
@@ -201,6 +205,11 @@ class OnlineMassEstimator:
         log_b = emission.log_likelihoods(Batch(lengths=np.ones(C, dtype=np.int64), targets=y, regressors=x))
         if self._log_alpha is None:
             prior = initial.log_initial_at(phi, m)
+        elif hasattr(transitions, "log_terms_at"):
+            # entry-exit: p(rho_t = j) = alpha(j)(1 - e_j) + init_j sum_i alpha(i) e_i, O(K) per candidate
+            log_e, log_stay, log_init = transitions.log_terms_at(phi, m)
+            leave = logsumexp(self._log_alpha + log_e, axis=1, keepdims=True)
+            prior = np.logaddexp(self._log_alpha + log_stay, leave + log_init)
         else:
             log_A = transitions.log_matrix(phi, m)  # (C, K, K)
             prior = logsumexp(self._log_alpha[:, :, None] + log_A, axis=1)

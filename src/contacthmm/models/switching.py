@@ -302,8 +302,8 @@ class SwitchingModel:
         if hasattr(self, "log_likelihood_"):
             lines.append(f"training log-likelihood: {self.log_likelihood_:.3f} "
                          f"({self.n_iter_} EM iterations, converged: {self.converged_})")
-        lines += self.initial_.describe()
-        lines += self.transitions_.describe()
+        lines += self.initial_.describe(d.feature_names)
+        lines += self.transitions_.describe(d.feature_names)
         em = self.emission_
         for k in range(self.n_modes):
             lines.append(f"mode {k}:")

@@ -55,7 +55,7 @@ class CategoricalInitial:
             part.log_pi_ = np.log(as_array(d, "pi", (part.n_modes,), "initial part"))
         return part
 
-    def describe(self) -> list[str]:
+    def describe(self, feature_names=None) -> list[str]:
         return ["initial mode p(rho_1): " + ", ".join(f"{p:.3f}" for p in np.exp(self.log_pi_))]
 
 
@@ -119,6 +119,6 @@ class MassDependentInitial:
             part.log_pi_ = np.log(as_array(d, "pi", (len(part.mass_settings_), part.n_modes), "initial part"))
         return part
 
-    def describe(self) -> list[str]:
+    def describe(self, feature_names=None) -> list[str]:
         return [f"initial mode p(rho_1 | m={m:g}): " + ", ".join(f"{p:.3f}" for p in np.exp(row))
                 for m, row in zip(self.mass_settings_, self.log_pi_)]

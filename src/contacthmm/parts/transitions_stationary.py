@@ -66,7 +66,7 @@ class StationaryTransitions:
             part.log_T_ = np.log(as_array(d, "T", (part.n_modes, part.n_modes), "transition part"))
         return part
 
-    def describe(self) -> list[str]:
+    def describe(self, feature_names=None) -> list[str]:
         return ["transition matrix T[i, j] = p(rho_t+1=j | rho_t=i):"] + [
             "  " + " ".join(f"{p:6.3f}" for p in row) for row in np.exp(self.log_T_)]
 
@@ -125,7 +125,7 @@ class MassDependentTransitions:
             part.log_T_ = np.log(as_array(d, "T", (len(part.mass_settings_), K, K), "transition part"))
         return part
 
-    def describe(self) -> list[str]:
+    def describe(self, feature_names=None) -> list[str]:
         out = []
         for m, T in zip(self.mass_settings_, np.exp(self.log_T_)):
             out.append(f"transition matrix for m = {m:g} kg:")

@@ -1,0 +1,263 @@
+"""STARHMM-EE: entry-exit mode transitions (termination logistic per mode, shared initiation).
+
+Seed 000, Section III-C.  A binary termination variable eps_t decides whether mode rho_t ends;
+with phi_t+1 the standardised transition features of row t+1 plus a constant:
+
+    termination   p(eps_t = 1 | rho_t = i, s_t+1, m) = (1 + exp(theta_term_i . phi_t+1))^-1
+                                                     = sigmoid(-theta_term_i . phi_t+1)
+    stay          eps_t = 0  =>  rho_t+1 = rho_t
+    initiation    p(rho_t+1 = j | eps_t = 1, s_t+1, m) = softmax_j(theta_init_j . phi_t+1)
+                  (shared by all modes; re-entering the same mode is allowed)
+    first mode    p(rho_1 = j | s_1, eps_0 = 1, m) = softmax_j(theta_init_j . phi_1)
+
+**Sign convention** (kept from the seed): the stored ``theta_term_`` is the seed's theta-hat,
+so a *positive* theta_term_i . phi means the mode tends to *stay*; theta_term_ is the ordinary
+logistic weight vector of the event eps = 0.  Logs are computed as log-sigmoids
+(``log e = -log(1 + exp(z))``, ``log(1 - e) = -log(1 + exp(-z))``, z = theta_term_i . phi), never
+as log(1 - p).
+
+Marginalising eps gives the transition matrix A_t = diag(1 - e_t) + e_t init_t^T, which the
+engine never forms (O(K) per step, :class:`contacthmm.engine.messages.EntryExitTransitions`).
+
+M-step (this part fits both the termination and the initiation parameters): the engine's
+statistics q_term[t, i] = p(rho_t = i, eps_t = 1 | data), q_init[t, j] = p(eps_t = 1,
+rho_t+1 = j | data) and gamma give
+
+    theta_term_i = argmax sum_t [ (gamma_t(i) - q_term[t, i]) log(1 - e_i(phi_t+1))
+                                 + q_term[t, i] log e_i(phi_t+1) ] - l2/2 ||theta_term_i||^2
+    theta_init   = argmax sum_t sum_j q_init[t, j] log init_j(phi_t+1)
+                 + sum_s sum_j gamma_s1(j) log init_j(phi_s1) - l2/2 ||theta_init||^2
+
+(the first-mode posteriors are initiation targets at the first rows: that is how
+p(rho_1 | phi_1, eps_0 = 1) is learnt).  Solved by L-BFGS from the current parameters
+(:mod:`contacthmm.parts.logistic`).
+
+The initial-mode part of STARHMM-EE, :class:`EntryExitInitial`, holds no parameters of its
+own: it evaluates this part's initiation softmax at the first rows.  That tie is deliberate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
+from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.parts.base import Batch, as_array, one_hot
+from contacthmm.parts.logistic import (
+    LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    fit_logistic, fit_softmax, header_fields, log_softmax,
+)
+
+#: Termination probability assumed, at initialisation, wherever consecutive samples share a
+#: cluster (seed 000, Section III-D: "a low termination probability of 0.01").
+INITIAL_TERMINATION = 0.01
+
+
+def _log_sigmoid(z: np.ndarray) -> np.ndarray:
+    return -np.logaddexp(0.0, -z)
+
+
+class EntryExitTransitions(StandardizedFeatures):
+    """Termination logistic per mode + one initiation softmax shared by all modes (STARHMM-EE).
+
+    See the module docstring for the equations and the seed's sign convention:
+    p(eps_t = 1 | rho_t = i, phi) = (1 + exp(theta_term_[i] . phi))^-1.
+
+    Parameters
+    ----------
+    n_modes : int
+    n_features : int
+        Number of raw transition features F (the constant is added inside).
+    l2 : float
+        L2 penalty on ``theta_term_`` and ``theta_init_`` (standardised features), default
+        ``TRANSITION_L2``.
+
+    Attributes
+    ----------
+    theta_term_ : array (K, F+1)
+        Termination parameters (the seed's theta-hat_i; positive . phi = stay).
+    theta_init_ : array (K, F+1)
+        Initiation parameters (the seed's theta-check_j), also the first-mode distribution.
+    feature_mean_, feature_scale_ : arrays (F,)
+    """
+
+    kind = "entry-exit"
+    where = "STARHMM-EE transition part"
+
+    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
+        self.n_modes = int(n_modes)
+        self.n_features = int(n_features)
+        self.l2 = float(l2)
+        K, F1 = self.n_modes, self.n_features + 1
+        self.theta_term_ = np.zeros((K, F1))
+        self.theta_init_ = np.zeros((K, F1))
+
+    # -- probabilities ------------------------------------------------------------------
+    def _terms(self, Phi: np.ndarray):
+        z = Phi @ self.theta_term_.T
+        # log e = log sigmoid(-z), log(1 - e) = log sigmoid(z): both stable, no log(1 - p)
+        return _log_sigmoid(-z), _log_sigmoid(z), log_softmax(Phi @ self.theta_init_.T)
+
+    def log_termination_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log p(eps = 1 | rho = i, phi) at n samples of raw features (n, F), (n, K)."""
+        return self._terms(self._phi(features))[0]
+
+    def log_terms_at(self, features: np.ndarray, mass: np.ndarray | None = None):
+        """(log e, log(1 - e), log init) at n samples of raw features, each (n, K)."""
+        return self._terms(self._phi(features))
+
+    def log_initiation_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log p(rho_next = j | eps = 1, phi) at n samples of raw features (n, F), (n, K)."""
+        return log_softmax(self._phi(features) @ self.theta_init_.T)
+
+    def messages(self, batch: Batch) -> EngineEntryExit:
+        """The engine's O(K) entry-exit description at the next rows of every transition."""
+        log_e, log_stay, log_init = self._terms(self._phi(batch.features[batch.next_rows]))
+        return EngineEntryExit(log_e=log_e, log_init=log_init, log_stay=log_stay)
+
+    def log_matrix(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log A[i, j] = log[(1 - e_i) 1{i = j} + e_i init_j] at n samples of raw features, (n, K, K)."""
+        log_e, log_stay, log_init = self._terms(self._phi(features))
+        K = self.n_modes
+        log_A = log_e[:, :, None] + log_init[:, None, :]
+        d = np.arange(K)
+        log_A[:, d, d] = np.logaddexp(log_stay, log_A[:, d, d])
+        return log_A
+
+    # -- learning -----------------------------------------------------------------------
+    def _fit(self, batch: Batch, stay: np.ndarray, term: np.ndarray, q_init: np.ndarray, first: np.ndarray,
+             max_iter: int) -> None:
+        Phi_next = self._phi(batch.features[batch.next_rows])
+        Phi_first = self._phi(batch.features[batch.first_rows])
+        # eps = 0 is the positive outcome of the seed's theta-hat (p(eps=0) = sigmoid(theta . phi))
+        self.theta_term_ = fit_logistic(Phi_next, np.ascontiguousarray(stay.T), np.ascontiguousarray(term.T),
+                                        self.theta_term_, self.l2, max_iter)
+        self.theta_init_ = fit_softmax(np.vstack([Phi_next, Phi_first]), np.vstack([q_init, first]),
+                                       self.theta_init_, self.l2, max_iter)
+
+    def m_step(self, batch: Batch, post) -> None:
+        """Fit termination and initiation (the latter also serves :class:`EntryExitInitial`)."""
+        if post.q_term is None or post.q_init is None:
+            raise ModelError("STARHMM-EE M-step needs the termination statistics q_term/q_init of a posterior "
+                             "computed with this part's messages")
+        # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0): clip the last rounding error
+        stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
+        self._fit(batch, stay, post.q_term, post.q_init, post.first_gamma, LBFGS_MAX_ITER)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        """Parameters from hard labels (seed 000, Section III-D).
+
+        A change of label i -> j is a termination of i (weight 1) and an initiation of j; the
+        same label twice is a termination with weight ``INITIAL_TERMINATION`` (0.01) that
+        re-initiates the same mode, and a stay with weight 0.99.
+        """
+        self._set_scaling(batch)
+        labels = np.asarray(labels, dtype=np.int64)
+        K = self.n_modes
+        i, j = labels[batch.prev_rows], labels[batch.next_rows]
+        e = np.where(i == j, INITIAL_TERMINATION, 1.0)
+        term = one_hot(i, K) * e[:, None]
+        stay = one_hot(i, K) * (1.0 - e)[:, None]
+        q_init = one_hot(j, K) * e[:, None]
+        first = one_hot(labels[batch.first_rows], K)
+        self.theta_term_ = np.zeros((K, self.n_features + 1))
+        self.theta_init_ = np.zeros((K, self.n_features + 1))
+        self._fit(batch, stay, term, q_init, first, LBFGS_MAX_ITER_INIT)
+
+    def log_prior(self) -> float:
+        """-l2/2 (||theta_term_||^2 + ||theta_init_||^2): the penalty the M-step maximises against
+        (the initiation's penalty is counted here only, not in :class:`EntryExitInitial`)."""
+        return -0.5 * self.l2 * float(np.sum(self.theta_term_ ** 2) + np.sum(self.theta_init_ ** 2))
+
+    # -- files and description ----------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_features": self.n_features, "l2": self.l2,
+                "sign_convention": "p(eps=1 | mode i, phi) = 1 / (1 + exp(theta_term[i] . phi))",
+                **self._scaling_dict(), "theta_term": self.theta_term_.tolist(),
+                "theta_init": self.theta_init_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EntryExitTransitions":
+        where = "transition part (entry-exit)"
+        part = cls(*header_fields(d, where, TRANSITION_L2))
+        part._read_scaling(d, where)
+        shape = (part.n_modes, part.n_features + 1)
+        part.theta_term_ = as_array(d, "theta_term", shape, where)
+        part.theta_init_ = as_array(d, "theta_init", shape, where)
+        return part
+
+    def describe(self, feature_names=None) -> list[str]:
+        names = feature_labels(feature_names, self.n_features)
+        mean, scale = self.feature_mean_, self.feature_scale_
+        out = ["termination p(eps=1 | mode i, phi) = 1 / (1 + exp(theta_i . phi)) "
+               "(0.5 where theta_i . phi = 0; terminates where it is negative):"]
+        for i in range(self.n_modes):
+            out.append(f"  mode {i}: theta_i . phi = {describe_linear(self.theta_term_[i], mean, scale, names)}")
+        out.append("initiation p(next = j | eps=1, phi) = softmax_j(theta_j . phi) (also the first mode); "
+                   "log odds against mode 0:")
+        for j in range(1, self.n_modes):
+            w = self.theta_init_[j] - self.theta_init_[0]
+            out.append(f"  mode {j} vs 0: {describe_linear(w, mean, scale, names)}")
+        return out
+
+
+class EntryExitInitial:
+    """p(rho_1 = j | s_1, eps_0 = 1, m) = the STARHMM-EE initiation softmax at phi_1.
+
+    Holds no parameters: it reads ``transitions.theta_init_`` of the :class:`EntryExitTransitions`
+    part it was built with.  Its :meth:`m_step` and :meth:`initialize` do nothing, *on purpose*:
+    the initiation parameters are fitted in the transition part's M-step (which receives the
+    first-mode posteriors as initiation targets), and its :meth:`log_prior` is 0 because the
+    initiation's penalty is counted once, by the transition part.  This tie is the seed's model
+    (Table I: p_init = p(rho_1 | s_1, eps_0 = 1, m)), not an inherited M-step.
+
+    Parameters
+    ----------
+    transitions : EntryExitTransitions
+    """
+
+    kind = "shared-initiation"
+
+    def __init__(self, transitions: EntryExitTransitions):
+        if not isinstance(transitions, EntryExitTransitions):
+            raise ModelError("the shared-initiation initial part needs the model's entry-exit transition part")
+        self.transitions = transitions
+        self.n_modes = transitions.n_modes
+
+    @classmethod
+    def from_transitions(cls, trans: EntryExitTransitions) -> "EntryExitInitial":
+        """The initial part of a loaded STARHMM-EE, tied to its transition part."""
+        return cls(trans)
+
+    def log_initial(self, batch: Batch) -> np.ndarray:
+        """log init_j(phi_1) of every sequence, (S, K)."""
+        return self.transitions.log_initiation_at(batch.features[batch.first_rows] if batch.features is not None
+                                                  else None)
+
+    def log_initial_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log init_j(phi) at n samples of raw features (n, F), (n, K)."""
+        return self.transitions.log_initiation_at(features)
+
+    def m_step(self, batch: Batch, post) -> None:
+        """Nothing: the initiation is fitted by ``EntryExitTransitions.m_step`` (see the class docstring)."""
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        """Nothing: the initiation is initialised by ``EntryExitTransitions.initialize``."""
+
+    def log_prior(self) -> float:
+        """0: the initiation's penalty is part of ``EntryExitTransitions.log_prior``."""
+        return 0.0
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind}
+
+    @classmethod
+    def from_dict(cls, d: dict, transitions: EntryExitTransitions | None = None) -> "EntryExitInitial":
+        """Only with the model's transition part: the parameters live there."""
+        if transitions is None:
+            raise ModelFileError("model file: a shared-initiation initial part is built from its entry-exit "
+                                 "transition part (EntryExitInitial.from_transitions)")
+        return cls(transitions)
+
+    def describe(self, feature_names=None) -> list[str]:
+        return ["initial mode p(rho_1 | phi_1, eps_0 = 1) = the shared initiation softmax (see transitions)"]

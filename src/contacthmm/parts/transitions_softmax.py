@@ -1,0 +1,197 @@
+"""STARHMM-STD: softmax (multinomial logistic) mode transitions on the observed state.
+
+Seed 000, Section III-C, with phi_t the standardised transition features of row t plus a
+constant (the user's feature expressions, e.g. box - hand, desired - hand, mass, evaluated at
+s_t and m):
+
+    p(rho_t+1 = j | rho_t = i, s_t+1, m) = exp(theta_ij . phi_t+1) / sum_k exp(theta_ik . phi_t+1)
+    p(rho_1 = j | s_1, m)               = exp(theta0_j . phi_1)   / sum_k exp(theta0_k . phi_1)
+
+one parameter vector per (source, target) pair, and one more softmax for the first mode.
+
+M-steps (each part its own): with xi_t(i, j) = p(rho_t = i, rho_t+1 = j | data) and
+gamma_1(j) = p(rho_1 = j | data),
+
+    theta_i. = argmax sum_t sum_j xi_t(i, j) log p(j | i, phi_t+1) - l2/2 ||theta_i.||^2   (every i)
+    theta0   = argmax sum_s sum_j gamma_s1(j) log p(rho_1 = j | phi_s1) - l2/2 ||theta0||^2
+
+solved by L-BFGS with analytic gradients from the current parameters
+(:mod:`contacthmm.parts.logistic`).  The features are standardised inside the part with the
+training mean and standard deviation (``feature_mean_``, ``feature_scale_``), so the
+parameters ``theta_`` act on standardised features; :meth:`describe` reports them in raw units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.engine.messages import DenseTransitions
+from contacthmm.errors import ModelError
+from contacthmm.parts.base import Batch, as_array, one_hot
+from contacthmm.parts.logistic import (
+    LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    fit_softmax, header_fields, log_softmax,
+)
+
+
+class SoftmaxInitial(StandardizedFeatures):
+    """p(rho_1 = j | s_1, m) = softmax_j(theta0_j . phi_1) (STARHMM-STD's first mode).
+
+    Parameters
+    ----------
+    n_modes : int
+    n_features : int
+        Number of raw transition features F (the constant is added inside).
+    l2 : float
+        L2 penalty on ``theta_`` (standardised features), default ``TRANSITION_L2``.
+
+    Attributes
+    ----------
+    theta_ : array (K, F+1)
+    feature_mean_, feature_scale_ : arrays (F,)
+    """
+
+    kind = "softmax"
+    where = "STARHMM-STD initial part"
+
+    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
+        self.n_modes = int(n_modes)
+        self.n_features = int(n_features)
+        self.l2 = float(l2)
+        self.theta_ = np.zeros((self.n_modes, self.n_features + 1))
+
+    def log_initial(self, batch: Batch) -> np.ndarray:
+        """log p(rho_1 | phi_1) of every sequence, (S, K)."""
+        return log_softmax(self._phi(batch.features[batch.first_rows]) @ self.theta_.T)
+
+    def log_initial_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log p(rho_1 | phi_1) for n samples of raw features (n, F), (n, K); ``mass`` is unused
+        (a mass feature is already a column of ``features``)."""
+        return log_softmax(self._phi(features) @ self.theta_.T)
+
+    def _fit(self, batch: Batch, first: np.ndarray, max_iter: int) -> None:
+        Phi = self._phi(batch.features[batch.first_rows])
+        self.theta_ = fit_softmax(Phi, first, self.theta_, self.l2, max_iter)
+
+    def m_step(self, batch: Batch, post) -> None:
+        self._fit(batch, post.first_gamma, LBFGS_MAX_ITER)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        self._set_scaling(batch)
+        self.theta_ = np.zeros((self.n_modes, self.n_features + 1))
+        self._fit(batch, one_hot(np.asarray(labels)[batch.first_rows], self.n_modes), LBFGS_MAX_ITER_INIT)
+
+    def log_prior(self) -> float:
+        """-l2/2 ||theta_||^2: the penalty the M-step maximises against."""
+        return -0.5 * self.l2 * float(np.sum(self.theta_ ** 2))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_features": self.n_features, "l2": self.l2,
+                **self._scaling_dict(), "theta": self.theta_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SoftmaxInitial":
+        where = "initial part (softmax)"
+        part = cls(*header_fields(d, where, TRANSITION_L2))
+        part._read_scaling(d, where)
+        part.theta_ = as_array(d, "theta", (part.n_modes, part.n_features + 1), where)
+        return part
+
+    def describe(self, feature_names=None) -> list[str]:
+        names = feature_labels(feature_names, self.n_features)
+        out = ["initial mode p(rho_1 = j | phi_1) = softmax_j(theta0_j . phi_1); log odds against mode 0:"]
+        for j in range(1, self.n_modes):
+            w = self.theta_[j] - self.theta_[0]
+            out.append(f"  mode {j} vs 0: {describe_linear(w, self.feature_mean_, self.feature_scale_, names)}")
+        return out
+
+
+class SoftmaxTransitions(StandardizedFeatures):
+    """p(rho_t+1 = j | rho_t = i, phi_t+1) = softmax_j(theta_ij . phi_t+1) (STARHMM-STD).
+
+    Parameters
+    ----------
+    n_modes : int
+    n_features : int
+        Number of raw transition features F (the constant is added inside).
+    l2 : float
+        L2 penalty on ``theta_`` (standardised features), default ``TRANSITION_L2``.
+
+    Attributes
+    ----------
+    theta_ : array (K, K, F+1)
+        ``theta_[i, j]`` is theta_ij, the vector of the switch i -> j.
+    feature_mean_, feature_scale_ : arrays (F,)
+    """
+
+    kind = "softmax"
+    where = "STARHMM-STD transition part"
+
+    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
+        self.n_modes = int(n_modes)
+        self.n_features = int(n_features)
+        self.l2 = float(l2)
+        self.theta_ = np.zeros((self.n_modes, self.n_modes, self.n_features + 1))
+
+    def _log_A(self, Phi: np.ndarray) -> np.ndarray:
+        return log_softmax(np.einsum("nf,ijf->nij", Phi, self.theta_))
+
+    def messages(self, batch: Batch) -> DenseTransitions:
+        """One (K, K) matrix per transition row; the engine returns per-step pairwise marginals."""
+        log_A = self._log_A(self._phi(batch.features[batch.next_rows]))
+        n_tr = log_A.shape[0]
+        idx = np.arange(n_tr, dtype=np.int64)
+        return DenseTransitions(log_A, idx, xi_idx=idx, n_slots=n_tr)
+
+    def log_matrix(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
+        """log p(rho_t+1 = j | rho_t = i, phi) at n samples of raw features (n, F), (n, K, K)."""
+        return self._log_A(self._phi(features))
+
+    def _fit(self, batch: Batch, xi: np.ndarray, max_iter: int) -> None:
+        # xi (n_tr, K, K) -> one soft-target softmax per source mode, solved jointly
+        Phi = self._phi(batch.features[batch.next_rows])
+        self.theta_ = fit_softmax(Phi, np.ascontiguousarray(xi.transpose(1, 0, 2)), self.theta_, self.l2, max_iter)
+
+    def m_step(self, batch: Batch, post) -> None:
+        n_tr = len(batch.next_rows)
+        if post.counts is None or post.counts.shape != (n_tr, self.n_modes, self.n_modes):
+            raise ModelError("STARHMM-STD M-step needs the per-step pairwise marginals (n_transitions, K, K) "
+                             "of the posterior computed with this part's messages")
+        self._fit(batch, post.counts, LBFGS_MAX_ITER)
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        self._set_scaling(batch)
+        labels = np.asarray(labels, dtype=np.int64)
+        n_tr = len(batch.next_rows)
+        xi = np.zeros((n_tr, self.n_modes, self.n_modes))
+        xi[np.arange(n_tr), labels[batch.prev_rows], labels[batch.next_rows]] = 1.0
+        self.theta_ = np.zeros((self.n_modes, self.n_modes, self.n_features + 1))
+        self._fit(batch, xi, LBFGS_MAX_ITER_INIT)
+
+    def log_prior(self) -> float:
+        """-l2/2 ||theta_||^2: the penalty the M-step maximises against."""
+        return -0.5 * self.l2 * float(np.sum(self.theta_ ** 2))
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_features": self.n_features, "l2": self.l2,
+                **self._scaling_dict(), "theta": self.theta_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SoftmaxTransitions":
+        where = "transition part (softmax)"
+        part = cls(*header_fields(d, where, TRANSITION_L2))
+        part._read_scaling(d, where)
+        K, F1 = part.n_modes, part.n_features + 1
+        part.theta_ = as_array(d, "theta", (K, K, F1), where)
+        return part
+
+    def describe(self, feature_names=None) -> list[str]:
+        names = feature_labels(feature_names, self.n_features)
+        out = ["transitions p(rho_t+1 = j | rho_t = i, phi_t+1) = softmax_j(theta_ij . phi_t+1); "
+               "log odds of switching i -> j against staying in i:"]
+        for i in range(self.n_modes):
+            for j in range(self.n_modes):
+                if j != i:
+                    w = self.theta_[i, j] - self.theta_[i, i]
+                    out.append(f"  {i} -> {j}: {describe_linear(w, self.feature_mean_, self.feature_scale_, names)}")
+        return out

@@ -1,0 +1,123 @@
+"""Spectral-clustering initialisation (seed 000, Section III-D)."""
+
+import itertools
+import warnings
+
+import numpy as np
+import pytest
+
+from contacthmm.models.initialization import initial_labels
+from contacthmm.models.spectral_init import affinity, in_order_labels, spectral_labels
+from contacthmm.parts.base import Batch
+
+CENTRES = np.array([[0.0, 0.0], [0.01, 0.0], [0.01, 0.01]])  # approach / load / slide-like changes
+
+
+def _blobs(rng, per, sd=5e-4, lengths=None):
+    truth = np.repeat(np.arange(3), per)
+    y = CENTRES[truth] + sd * rng.standard_normal((3 * per, 2))
+    order = rng.permutation(3 * per)
+    y, truth = y[order], truth[order]
+    lengths = np.array([len(y)] if lengths is None else lengths)
+    return Batch(lengths=lengths, targets=y), truth
+
+
+def _agreement(labels, truth):
+    return max(np.mean(np.array(p)[labels] == truth) for p in itertools.permutations(range(3)))
+
+
+def test_affinity_is_the_squared_exponential_kernel():
+    Z = np.array([[0.0, 0.0], [1.0, 2.0], [3.0, -1.0]])
+    W = affinity(Z)
+    expected = np.exp(-0.5 * ((Z[:, None, :] - Z[None, :, :]) ** 2).sum(-1))
+    np.testing.assert_allclose(W, expected, rtol=1e-12)
+
+
+def test_separable_clusters_are_recovered_up_to_permutation():
+    batch, truth = _blobs(np.random.default_rng(0), 60)
+    labels = spectral_labels(batch, 3, np.random.default_rng(1))
+    assert labels.shape == truth.shape and labels.dtype == np.int64
+    assert _agreement(labels, truth) == 1.0
+
+
+@pytest.mark.parametrize("offset", [0.03, 0.1])
+def test_outliers_do_not_steal_a_cluster(offset, monkeypatch):
+    """A few far outliers (e.g. stick-slip jumps) must not become a cluster of their own; without
+    the affinity's regularisation they do (two real clusters merge)."""
+    import contacthmm.models.spectral_init as spectral
+
+    batch, truth = _blobs(np.random.default_rng(2), 60)
+    y = batch.targets.copy()
+    y[:3] += offset  # 3 samples 60-200 noise standard deviations away
+    outlying = Batch(lengths=batch.lengths, targets=y)
+    labels = spectral_labels(outlying, 3, np.random.default_rng(3))
+    assert _agreement(labels[3:], truth[3:]) == 1.0
+    monkeypatch.setattr(spectral, "SPECTRAL_REGULARIZATION", 0.0)
+    labels = spectral_labels(outlying, 3, np.random.default_rng(3))
+    assert _agreement(labels[3:], truth[3:]) < 0.7
+
+
+def test_subsample_path_assigns_the_rest_to_the_nearest_cluster_mean():
+    batch, truth = _blobs(np.random.default_rng(4), 400)
+    labels = spectral_labels(batch, 3, np.random.default_rng(5), max_samples=90)
+    assert _agreement(labels, truth) == 1.0
+
+
+def test_same_seed_same_labels_and_the_default_init_is_spectral():
+    batch, _ = _blobs(np.random.default_rng(6), 100, sd=3e-3)  # overlapping: the seed matters
+    a = spectral_labels(batch, 3, np.random.default_rng(7), max_samples=150)
+    b = spectral_labels(batch, 3, np.random.default_rng(7), max_samples=150)
+    np.testing.assert_array_equal(a, b)
+    c = initial_labels(batch, 3, "spectral", np.random.default_rng(7))
+    np.testing.assert_array_equal(c, spectral_labels(batch, 3, np.random.default_rng(7)))
+    from contacthmm.models.switching import SwitchingModel
+    assert SwitchingModel().init == "spectral"
+
+
+def test_one_mode_and_degenerate_data_do_not_crash_or_warn():
+    rng = np.random.default_rng(8)
+    batch, _ = _blobs(rng, 10, lengths=[12, 18])
+    np.testing.assert_array_equal(spectral_labels(batch, 1, rng), np.zeros(30, dtype=np.int64))
+    same = Batch(lengths=np.array([4, 6]), targets=np.full((10, 2), 0.01))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        labels = spectral_labels(same, 3, rng)
+        two = Batch(lengths=np.array([10]), targets=np.repeat([[0.0, 0.0], [0.01, 0.0]], 5, axis=0))
+        labels_two = spectral_labels(two, 3, rng)
+    # all changes identical: every sequence split in order into 3 consecutive blocks
+    np.testing.assert_array_equal(labels, in_order_labels([4, 6], 3))
+    np.testing.assert_array_equal(labels, [0, 0, 1, 2, 0, 0, 1, 1, 2, 2])
+    assert set(labels_two) == {0, 1, 2}
+
+
+def test_gaussian_hmm_observations_are_used_without_targets():
+    rng = np.random.default_rng(9)
+    batch, truth = _blobs(rng, 40)
+    obs_batch = Batch(lengths=batch.lengths, obs=batch.targets)
+    np.testing.assert_array_equal(spectral_labels(obs_batch, 3, np.random.default_rng(0)),
+                                  spectral_labels(batch, 3, np.random.default_rng(0)))
+
+
+def test_bad_arguments_are_model_errors():
+    from contacthmm.errors import ModelError
+
+    batch, _ = _blobs(np.random.default_rng(10), 2)
+    with pytest.raises(ModelError):
+        spectral_labels(batch, 10, np.random.default_rng(0))
+    with pytest.raises(ModelError):
+        spectral_labels(Batch(lengths=np.array([3])), 2, np.random.default_rng(0))
+
+
+def test_embedding_clusters_like_scikit_learn_spectral_clustering():
+    """The Lanczos embedding gives scikit-learn's SpectralClustering labels on the same affinity."""
+    from sklearn.cluster import SpectralClustering
+
+    from contacthmm.models import spectral_init as spectral
+
+    batch, truth = _blobs(np.random.default_rng(13), 80, sd=2e-3)
+    Z = spectral._scaled_changes(batch)
+    ours = spectral._cluster(Z, 3, np.random.default_rng(0))
+    W = affinity(Z)
+    W += spectral.SPECTRAL_REGULARIZATION * W.sum() / W.shape[0] ** 2
+    theirs = SpectralClustering(3, affinity="precomputed", random_state=0).fit_predict(W)
+    assert _agreement(ours, theirs) > 0.99
