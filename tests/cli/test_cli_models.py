@@ -170,3 +170,10 @@ def test_help_is_fast_and_imports_nothing_heavy():
             "print(int(any(k.startswith(('numpy', 'numba', 'scipy', 'sklearn', 'matplotlib')) for k in sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "0"
+
+
+def test_every_lazy_export_resolves():
+    import contacthmm
+
+    for name in contacthmm._LAZY:
+        assert getattr(contacthmm, name) is not None
