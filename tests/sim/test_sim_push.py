@@ -106,7 +106,7 @@ def test_gain_and_friction_are_open():
 
 
 def test_heaviest_farthest_slides_10cm():
-    for seed in range(5):
+    for seed in range(20):
         data = push_dataset(seed, masses=[2.1], positions=[PUSH_POSITIONS[-1]])
         box = data[0].value("box")
         assert box[-1] - box[0] >= 0.10
@@ -117,7 +117,8 @@ def test_heaviest_farthest_slides_10cm():
 def test_noise_is_realistic(noisy, noiseless):
     frictions = np.array([float(t.meta_value("friction")) for t in noisy])
     assert frictions.mean() == pytest.approx(MU_STATIC, abs=0.01)
-    assert 0.015 < frictions.std() < 0.05
+    nominal = np.hypot(PushNoise().friction_trial_sd, PushNoise().friction_table_sd)
+    assert 0.7 * nominal < frictions.std() < 1.3 * nominal
     # in contact the gap box - hand is ~0 up to sub-mm + mm measurement noise
     gaps = np.concatenate([(t.value("box") - t.value("hand"))[t.meta["mode"] == "slide"] for t in noisy])
     assert abs(gaps.mean()) < 3e-4 and 0.5e-3 < gaps.std() < 2e-3

@@ -54,12 +54,14 @@ class PushNoise:
 
     Parameters
     ----------
-    friction_trial_sd : float, default 0.03
+    friction_trial_sd : float, default 0.06
         Standard deviation of the trial's static friction coefficient around ``mu_static``
         (dimensionless): mu_trial = mu_static + friction_trial_sd * z, z ~ N(0, 1).  Boxes are
-        re-placed by hand, the contact patch and dust change between trials; about 10 % of
+        re-placed by hand, the contact patch and dust change between trials; about 22 % of
         0.274.  This is the main source of the pushing mass error: the slip onset offset is
         mu m g / k, so a relative error in mu is the same relative error in the mass.
+        Calibrated: with it a 3-mode STARHMM-EE trained on 15 pushes reaches the paper's
+        real-robot mass RMSE (0.30 kg; 0.26 at 0.05, 0.16 at 0.03), see the README.
     friction_table_sd : float, default 0.01
         Standard deviation of the along-table variation of the coefficient (one smooth random
         function of the position for the whole table, see :class:`TableFriction`).
@@ -84,7 +86,7 @@ class PushNoise:
         box is placed by hand against a ruler).
     """
 
-    friction_trial_sd: float = 0.03
+    friction_trial_sd: float = 0.06
     friction_table_sd: float = 0.01
     table_wavelength_min: float = 0.2
     table_wavelength_max: float = 1.0

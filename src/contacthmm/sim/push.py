@@ -60,9 +60,10 @@ PUSH_MASSES = tuple(round(0.1 + 0.5 * i, 10) for i in range(5))
 #: The 25 nominal box start positions (m of the touched face, hand starting at 0): a 48 cm
 #: range at 2 cm steps, 5 cm in front of the hand so that every push starts with an approach.
 PUSH_POSITIONS = tuple(round(0.05 + 0.02 * i, 10) for i in range(25))
-#: Actions per pushing trajectory in the data set (101 samples): the heaviest box placed
-#: farthest needs 0.53 + 0.282 + 0.10 m of desired travel to slide 10 cm at the nominal friction.
-PUSH_N_STEPS = 100
+#: Actions per pushing trajectory in the data set (121 samples): the heaviest box placed
+#: farthest needs 0.53 + 0.282 + 0.10 m of desired travel to slide 10 cm at the nominal
+#: friction; 1.2 m keeps it sliding 22 cm even at a coefficient 4 trial sd (0.24) above it.
+PUSH_N_STEPS = 120
 #: Sliding distance (m) the default trajectory length guarantees at the nominal friction.
 MIN_SLIDE = 0.10
 #: Mode names, in task order.

@@ -1,0 +1,135 @@
+"""One-command replication of the seed paper's Section IV on the built-in simulated data.
+
+:func:`replicate` builds the grid of fit cells (:mod:`.grid`), runs them serially, on local
+processes or on a Dask cluster (:mod:`.runners`; each cell in :mod:`.run_cell`), and writes
+into an output folder:
+
+- ``results.csv``: the tidy table of every raw result (:mod:`.results`);
+- ``timings.csv``: wall time per cell;
+- ``fig3_push_prediction.png``, ``fig4_push_mass.png``, ``fig5_push_modes.png``,
+  ``fig6_lift.png`` (:mod:`.figures`);
+- ``REPORT.md``: settings, wall time, a table per figure, the paper's headline numbers beside
+  ours (:mod:`.report`).
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from contacthmm.errors import DataError
+from contacthmm.replicate.grid import FULL, QUICK, Cell, GridSpec, RunSettings, build_cells, stable_seed
+
+__all__ = ["replicate", "ReplicationResult", "Cell", "GridSpec", "RunSettings", "build_cells", "stable_seed",
+           "FULL", "QUICK"]
+
+
+@dataclass
+class ReplicationResult:
+    """What :func:`replicate` did: the rows, the per-cell results, the files and the wall time."""
+
+    rows: list
+    cells: list
+    results: list
+    files: list
+    wall_seconds: float
+
+
+def prepare_out(out) -> Path:
+    """Create the output folder if missing; its parent must exist."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"cannot write into {out}: it exists and is not a folder")
+    if not out.exists():
+        if not out.resolve().parent.is_dir():
+            raise DataError(f"cannot create {out}: its parent folder {out.resolve().parent} does not exist")
+        out.mkdir()
+    return out
+
+
+def _collect_segmentations(cells, results) -> dict:
+    from contacthmm.replicate.figures import LABELS
+
+    segs = {}
+    for c, r in zip(cells, results):
+        seg = r.artifacts.get("segmentation")
+        if seg is not None and c.task not in segs:
+            seg = dict(seg, title=f"{LABELS[c.model]}, κ = {c.n_modes}, fold {c.fold}")
+            segs[c.task] = seg
+    return segs
+
+
+def _write_timings(path: Path, results) -> None:
+    from contacthmm.atomic import atomic_open
+
+    with atomic_open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["cell", "seconds"])
+        for r in results:
+            w.writerow([r.key, f"{r.seconds:.3f}"])
+
+
+def replicate(tasks=("push", "lift"), out=".", *, quick: bool = False, jobs: int = 1, seed: int = 0,
+              scheduler=None, progress: bool = False, init: str = "spectral", spec: GridSpec | None = None,
+              command: str = "", max_iter: int = 100) -> ReplicationResult:
+    """Run the replication and write its files into ``out``.
+
+    Parameters
+    ----------
+    tasks : sequence of {"push", "lift"}
+    out : path
+        Output folder (created if missing; its parent must exist).
+    quick : bool
+        The reduced grid :data:`~contacthmm.replicate.grid.QUICK` instead of the full one.
+    jobs : int
+        Local worker processes (joblib/loky); 1 runs serially in this process.
+    seed : int
+        Run seed (data sets, splits, cells).
+    scheduler : str or distributed.Client, optional
+        Run on a Dask distributed cluster instead.
+    progress : bool
+        Show a progress bar on stderr.
+    init : str
+        EM initialisation of every fit.
+    spec : GridSpec, optional
+        An explicit grid (overrides ``quick``).
+    command : str
+        The command line, for the report.
+    max_iter : int
+        EM iterations per fit.
+
+    Returns
+    -------
+    ReplicationResult
+    """
+    from contacthmm.replicate.figures import write_figures
+    from contacthmm.replicate.report import write_report
+    from contacthmm.replicate.results import write_csv
+    from contacthmm.replicate.runners import run_cells
+
+    t0 = time.perf_counter()
+    out = prepare_out(out)
+    base = spec if spec is not None else (QUICK if quick else FULL)
+    spec = base.with_tasks(tuple(t for t in ("push", "lift") if t in set(tasks))).validate()
+    settings = RunSettings(seed=int(seed), n_samples=spec.n_samples, init=init, max_iter=int(max_iter))
+    cells = build_cells(spec)
+    results = run_cells(cells, settings, jobs=jobs, scheduler=scheduler, progress=progress)
+    rows = [row for r in results for row in r.rows]
+    files = [out / "results.csv", out / "timings.csv"]
+    write_csv(rows, files[0])
+    _write_timings(files[1], results)
+    figs = write_figures(rows, _collect_segmentations(cells, results), out, spec.tasks)
+    files += figs
+    if scheduler is not None:
+        runner = f"Dask distributed at {scheduler if isinstance(scheduler, str) else 'a given client'}"
+    elif jobs > 1:
+        runner = f"joblib (loky), {jobs} processes"
+    else:
+        runner = "serial, one process"
+    wall = time.perf_counter() - t0
+    write_report(out / "REPORT.md", rows, results, spec=spec, settings=settings, runner=runner, wall_seconds=wall,
+                 command=command or f"contacthmm replicate {'/'.join(spec.tasks)}", figures=figs)
+    files.append(out / "REPORT.md")
+    return ReplicationResult(rows, cells, results, files, time.perf_counter() - t0)
