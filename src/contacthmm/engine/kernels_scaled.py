@@ -26,6 +26,19 @@ PARALLEL_MIN_STEPS = 20_000
 
 
 @njit(cache=True)
+def _shifted_emissions(log_lik, t, B, u):
+    """B[u] = exp(log_lik[t] - max); returns the max (-inf or inf: the row is unusable)."""
+    mx = -np.inf
+    for k in range(log_lik.shape[1]):
+        if log_lik[t, k] > mx:
+            mx = log_lik[t, k]
+    if np.isfinite(mx):
+        for k in range(log_lik.shape[1]):
+            B[u, k] = np.exp(log_lik[t, k] - mx)
+    return mx
+
+
+@njit(cache=True)
 def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
                     alpha, gamma, log_c, counts, failed):
     """The fused E-step of sequence s (writes into the output arrays)."""
@@ -41,15 +54,10 @@ def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_b
     # forward
     for u in range(n):
         t = t0 + u
-        mx = -np.inf
-        for k in range(K):
-            if log_lik[t, k] > mx:
-                mx = log_lik[t, k]
+        mx = _shifted_emissions(log_lik, t, B, u)
         if not np.isfinite(mx):
             ok = False
             break
-        for k in range(K):
-            B[u, k] = np.exp(log_lik[t, k] - mx)
         tot = 0.0
         if u == 0:
             for k in range(K):
@@ -170,15 +178,10 @@ def _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_back
     ok = True
     for u in range(n):
         t = t0 + u
-        mx = -np.inf
-        for k in range(K):
-            if log_lik[t, k] > mx:
-                mx = log_lik[t, k]
+        mx = _shifted_emissions(log_lik, t, B, u)
         if not np.isfinite(mx):
             ok = False
             break
-        for k in range(K):
-            B[u, k] = np.exp(log_lik[t, k] - mx)
         tot = 0.0
         if u == 0:
             for k in range(K):
