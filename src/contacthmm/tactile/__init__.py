@@ -7,6 +7,12 @@
   cylinder, capsule, box, bent tube, scene) and rigid-pose helpers.
 * :mod:`~contacthmm.tactile.sensor` -- :class:`SoftTactileSensor`, a depth camera inside a
   hemispherical membrane, producing the organised clouds the features take.
+
+The seed's two LfD tasks live beside them (import them directly; they pull in the LfD code):
+:mod:`~contacthmm.tactile.world` (kinematic end effector at 5 Hz, objects on a table),
+:mod:`~contacthmm.tactile.scenes`, :mod:`~contacthmm.tactile.teacher` (scripted
+demonstrators), :mod:`~contacthmm.tactile.tasks` (``run_edge_following``, ``run_mixed``),
+:mod:`~contacthmm.tactile.figures` and :mod:`~contacthmm.tactile.report`.
 """
 
 from contacthmm.tactile.features import (

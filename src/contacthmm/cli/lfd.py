@@ -1,0 +1,51 @@
+"""``contacthmm lfd``: run a simulated learning-from-demonstration task of seed 001 end to end."""
+
+from __future__ import annotations
+
+TASKS = ("edge-following", "mixed")
+
+
+def add_parser(sub, name):
+    p = sub.add_parser(
+        name, help="simulated tactile LfD tasks: demonstrate, learn an HMM, execute with GMRa, score",
+        description="Run one of the seed paper's two tactile learning-from-demonstration tasks in simulation "
+                    "(a soft tactile palm on a kinematic end effector, scripted demonstrations, a Gaussian HMM and "
+                    "the GMRa policy) and write the demonstrations, the model (JSON), the rollouts, success.csv, "
+                    "the figures (PNG) and REPORT.md into --out.")
+    p.add_argument("task", choices=TASKS,
+                   help="edge-following: 6 straight-pipe demonstrations, execution on a bent tube; mixed: push "
+                        "capsules through a corridor into a bin / turn a prism parallel to the table edge")
+    p.add_argument("--out", required=True, help="output folder (created if missing; its parent must exist)")
+    p.add_argument("--seed", type=int, default=0, help="run seed: scenes, sensor noise, HMM initialisation (default 0)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
+    return p
+
+
+def run(args) -> int:
+    import time
+    from pathlib import Path
+
+    from contacthmm.cli.main import CLIError
+
+    if args.seed < 0:
+        raise CLIError(f"--seed must be a non-negative integer, got {args.seed}")
+    out = Path(args.out)
+    if not out.resolve().parent.is_dir():
+        raise CLIError(f"cannot write into {out}: its parent folder {out.resolve().parent} does not exist")
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out} is a file, expected a folder")
+
+    from contacthmm.tactile.tasks import run_edge_following, run_mixed, save_result
+
+    runner = run_edge_following if args.task == "edge-following" else run_mixed
+    t0 = time.perf_counter()
+    result = runner(args.seed, progress=not args.quiet)
+    files = save_result(result, out)
+    wall = time.perf_counter() - t0
+    if not args.quiet:
+        print(f"contacthmm lfd {args.task} --seed {args.seed}: wrote {len(files)} files into {out}")
+        for r in result.success_rows():
+            print(f"  {r['episodes']:<34s} {r['kind']:<8s} {r['successes']}/{r['total']}"
+                  + (f"   (seed paper: {r['seed']})" if r["seed"] else ""))
+    print(f"wall time {wall:.1f} s")
+    return 0

@@ -1,0 +1,166 @@
+"""Both simulated LfD tasks end to end with the real 224 x 171 sensor and fixed seeds: the
+teachers succeed on their own demonstrations, the learned policies succeed at the seed's
+rates (edge following on the bent tube; mixed manipulation 10/10), and the outputs (CLI
+files, model JSON, arrays, figures, report) are written."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from contacthmm.cli.main import main
+from contacthmm.lfd import load_hmm
+from contacthmm.tactile import scenes
+from contacthmm.tactile.tasks import (
+    EDGE_CONTACT_FRACTION,
+    PRISM_SUCCESS_DEG,
+    run_edge_following,
+    run_mixed,
+    save_result,
+)
+
+SEED = 0
+
+
+@pytest.fixture(scope="module")
+def edge():
+    return run_edge_following(SEED)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    return run_mixed(SEED)
+
+
+# ------------------------------------------------------------------ edge following
+
+
+def test_edge_teacher_succeeds_on_its_demonstrations(edge):
+    assert len(edge.demos) == 6
+    for ep in edge.demos:
+        assert ep.success, ep.metrics
+        assert ep.metrics["reached_end"] and ep.metrics["contact_fraction"] >= EDGE_CONTACT_FRACTION
+        assert set(ep.phase) == {"lowering", "sliding"}
+        assert ep.S.shape == (len(ep), 6) and ep.A.shape == (len(ep), 6)
+
+
+def test_edge_policy_follows_the_bent_tube(edge):
+    (ep,) = edge.rollouts
+    assert ep.kind == "tube" and ep.success, ep.metrics
+    assert ep.metrics["reached_end"]
+    assert ep.metrics["contact_fraction"] >= EDGE_CONTACT_FRACTION
+    # it starts in the lowering state and switches to sliding once, at contact
+    names = [n.split(": ")[1] for n in _state_names(edge)]
+    state = np.argmax(ep.weights, axis=1)
+    assert names[state[0]] == "lowering" and names[state[-1]] == "sliding"
+    first = ep.metrics["first_contact_step"]
+    assert np.all(ep.in_contact[first:]) or ep.in_contact[first:].mean() >= EDGE_CONTACT_FRACTION
+    # the tube's e1 directions were never demonstrated (seed Fig. 7): it generalises
+    az_demo = np.degrees(np.arctan2(np.concatenate([d.e1[d.in_contact, 1] for d in edge.demos]),
+                                    np.concatenate([d.e1[d.in_contact, 0] for d in edge.demos])))
+    az_exec = np.degrees(np.arctan2(ep.e1[ep.in_contact, 1], ep.e1[ep.in_contact, 0]))
+    assert az_exec.min() < az_demo.min() - 5.0
+
+
+def test_edge_model_has_the_seed_shape(edge):
+    m = edge.model
+    assert m.n_states == 2 and m.n_dims_ == 12
+    assert sorted(n.split(": ")[1] for n in _state_names(edge)) == ["lowering", "sliding"]
+
+
+def _state_names(result):
+    from contacthmm.tactile.figures import state_names
+
+    return state_names(result)
+
+
+# ------------------------------------------------------------------ mixed manipulation
+
+
+def test_mixed_teachers_succeed_on_their_demonstrations(mixed):
+    caps = [e for e in mixed.demos if e.kind == "capsule"]
+    prisms = [e for e in mixed.demos if e.kind == "prism"]
+    assert len(caps) == 10 and len(prisms) == 10
+    assert all(e.success and e.metrics["in_bin"] for e in caps)
+    assert all(e.success and e.metrics["final_angle_deg"] <= PRISM_SUCCESS_DEG for e in prisms)
+    # 8 different capsules, 1-5 cm
+    d = sorted({e.scene["diameter"] for e in caps})
+    assert len(d) == 8 and d[0] == pytest.approx(0.01) and d[-1] == pytest.approx(0.05)
+
+
+def test_mixed_policy_succeeds_on_all_ten_unseen_scenes(mixed):
+    assert mixed.counts(mixed.rollouts) == {"capsule": (5, 5), "prism": (5, 5)}
+    for e in mixed.rollouts:
+        assert scenes.DEMO_REGION.contains([e.scene["x"], e.scene["y"]])
+        assert e.weights is not None and e.weights.shape == (len(e), 4)
+    # unseen objects: no capsule diameter repeats a demonstrated one
+    demo_d = {e.scene["diameter"] for e in mixed.demos if e.kind == "capsule"}
+    assert not demo_d & {e.scene["diameter"] for e in mixed.rollouts if e.kind == "capsule"}
+
+
+def test_far_starts_are_run_and_reported(mixed):
+    assert len(mixed.far_rollouts) == 10
+    for e in mixed.far_rollouts:
+        assert scenes.FAR_REGION.contains([e.scene["x"], e.scene["y"]])
+    rows = {(r["role"], r["kind"]): (r["successes"], r["total"]) for r in mixed.success_rows()}
+    assert rows[("far", "capsule")][1] == 5 and rows[("far", "prism")][1] == 5
+    from contacthmm.tactile.report import report_text
+
+    text = report_text(mixed)
+    assert "far starts" in text and "## The seed's limitation" in text
+
+
+def test_mixed_model_has_the_seed_shape(mixed):
+    m = mixed.model
+    assert m.n_states == 4 and m.n_dims_ == 15
+    names = " ".join(_state_names(mixed))
+    for phase in ("lowering", "pushing", "turning"):
+        assert phase in names
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def test_cli_writes_the_expected_files(tmp_path, edge, capsys):
+    out = tmp_path / "edge"
+    assert main(["lfd", "edge-following", "--out", str(out), "--seed", str(SEED), "--quiet"]) == 0
+    names = {p.name for p in out.iterdir()}
+    assert {"demonstrations.npz", "rollouts.npz", "model.json", "success.csv", "REPORT.md",
+            "fig04_edge_execution.png", "fig05_edge_demonstrations.png", "fig06_edge_states_lambda.png",
+            "fig07_edge_e1_spherical.png", "fig_edge_transitions.png"} <= names
+    # same seed, same model: the run is deterministic
+    model = load_hmm(out / "model.json")
+    np.testing.assert_allclose(model.means_, edge.model.means_)
+    with np.load(out / "demonstrations.npz", allow_pickle=False) as z:
+        assert z["S"].shape[1] == 6 and z["lengths"].sum() == z["S"].shape[0] == sum(len(e) for e in edge.demos)
+        assert list(z["input_names"][:3]) == ["lambda_1", "lambda_2", "lambda_3"]
+    with open(out / "success.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(r["kind"], r["successes"], r["total"]) for r in rows} == {("pipe", "6", "6"), ("tube", "1", "1")}
+    report = (out / "REPORT.md").read_text()
+    assert "| policy, unseen scenes | tube | 1/1 |" in report and "Wall time" in report
+    for p in out.glob("*.png"):
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "wall time" in capsys.readouterr().out
+
+
+def test_mixed_outputs(tmp_path, mixed):
+    files = save_result(mixed, tmp_path / "mixed")
+    names = {p.name for p in files}
+    assert {"fig11_mixed_transitions.png", "fig12_capsule_states_c.png", "fig13_prism_states_c.png",
+            "fig14_mixed_states_lambda.png", "fig15_capsule_centroid_xy.png", "fig16_prism_e1_spherical.png",
+            "fig_mixed_top_view.png", "model.json", "REPORT.md", "rollouts.npz"} <= names
+    with np.load(tmp_path / "mixed" / "rollouts.npz", allow_pickle=False) as z:
+        assert len(z["lengths"]) == 20 and z["weights"].shape[1] == 4
+        assert set(z["role"]) == {"exec", "far"}
+    assert "| policy, unseen scenes | capsule | 5/5 | 5/5 |" in (tmp_path / "mixed" / "REPORT.md").read_text()
+
+
+def test_cli_rejects_bad_output_folders(tmp_path, capsys):
+    assert main(["lfd", "mixed", "--out", str(tmp_path / "missing" / "out"), "--quiet"]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["lfd", "mixed", "--out", str(f), "--quiet"]) == 2
+    with pytest.raises(SystemExit):
+        main(["lfd", "walking", "--out", str(tmp_path)])
