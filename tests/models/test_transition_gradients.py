@@ -173,3 +173,14 @@ def test_entry_exit_initialisation_uses_the_seed_termination_of_one_percent():
     trans.initialize(batch, np.zeros(400, dtype=np.int64))
     log_e = trans.messages(batch).log_e
     np.testing.assert_allclose(np.exp(log_e[:, 0]), 0.01, atol=2e-3)
+
+
+def test_constant_feature_is_not_blown_up_by_rounding():
+    """One training mass: the mass column's rounding spread (~1e-17) must not be standardised
+    into noise of order one."""
+    from contacthmm.parts.logistic import standardization
+
+    x = np.column_stack([np.linspace(0, 1, 50), np.full(50, 0.1) + np.tile([0.0, 1e-17], 25)])
+    mean, scale = standardization(x, "test")
+    assert scale[1] == 1.0 and scale[0] > 0.2
+    assert np.all(np.abs((x[:, 1] - mean[1]) / scale[1]) < 1e-15)

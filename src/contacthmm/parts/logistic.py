@@ -56,11 +56,17 @@ LBFGS_MAX_ITER_INIT = 200
 # --------------------------------------------------------------------------------------
 # feature standardisation and description (inside the STARHMM parts, invisible to the user)
 # --------------------------------------------------------------------------------------
+#: A feature column whose standard deviation is below this fraction of its largest absolute
+#: value is constant (e.g. the mass when training on one mass only): rounding leaves such a
+#: column a spread of ~1e-17, which standardising would blow up into noise of order one.
+CONSTANT_FEATURE_RTOL = 1e-9
+
+
 def standardization(features: np.ndarray | None, where: str) -> tuple[np.ndarray, np.ndarray]:
     """Per-column mean and scale of the raw features, (F,) each.
 
-    Columns with zero standard deviation (a constant feature, e.g. one mass only) get scale 1,
-    so they become a constant column of zeros after centring.
+    Constant columns (sd <= ``CONSTANT_FEATURE_RTOL`` x max |x|; a single training mass) get
+    scale 1, so they become a column of (numerically) zeros after centring.
     """
     if features is None:
         raise ModelError(f"{where} switches modes on the observed state and needs transition features; "
@@ -70,7 +76,8 @@ def standardization(features: np.ndarray | None, where: str) -> tuple[np.ndarray
         raise ModelError(f"{where}: transition features must be a non-empty (samples, F) array, got {x.shape}")
     mean = x.mean(axis=0)
     sd = x.std(axis=0)
-    return mean, np.where(sd > 0, sd, 1.0)
+    constant = sd <= CONSTANT_FEATURE_RTOL * np.abs(x).max(axis=0)
+    return mean, np.where(constant, 1.0, sd)
 
 
 def design_matrix(features: np.ndarray, mean: np.ndarray, scale: np.ndarray, where: str = "transition part") -> np.ndarray:
