@@ -146,3 +146,44 @@ def test_impossible_transitions_stay_finite():
     assert np.all(np.isfinite(post.gamma))
     path, _ = viterbi(pi, DenseTransitions.stationary(A, [8]), log_lik, [8])
     assert np.all(np.diff(path) >= 0)
+
+
+@pytest.mark.parametrize("kind", ["dense", "entry_exit"])
+def test_scaled_underflow_falls_back_to_log_space(kind):
+    """The only reachable mode is 2000 nats less likely than an unreachable one: the scaled
+    recursion underflows to 0 and the sequence is recomputed in log space, exactly."""
+    K, T = 2, 5
+    with np.errstate(divide="ignore"):
+        log_pi = np.log(np.array([[1.0, 0.0], [0.5, 0.5]]))
+        A = np.log(np.array([[1.0, 0.0], [0.5, 0.5]]))
+    log_lik = np.zeros((2 * T, K))
+    log_lik[:T, 0] = -2000.0  # sequence 0 must stay in mode 0, whose likelihood is tiny
+    log_lik[T:] = np.random.default_rng(0).normal(size=(T, K))
+    lengths = [T, T]
+    if kind == "dense":
+        trans = DenseTransitions.stationary(A, lengths)
+        steps = np.broadcast_to(A, (2 * T - 2, K, K))
+    else:
+        with np.errstate(divide="ignore"):
+            trans = EntryExitTransitions(np.log(np.tile([1e-300, 0.5], (2 * T - 2, 1))),
+                                         np.log(np.tile([0.5, 0.5], (2 * T - 2, 1))))
+        steps = trans.dense().log_A
+    post = smooth(log_pi, trans, log_lik, lengths)
+    assert np.all(np.isfinite(post.gamma)) and np.all(np.isfinite(post.log_likelihood))
+    for s in range(2):
+        ll, gamma, *_ = _brute(log_pi[s], steps[s * (T - 1):(s + 1) * (T - 1)], log_lik[s * T:(s + 1) * T])
+        np.testing.assert_allclose(post.log_likelihood[s], ll, rtol=1e-12)
+        np.testing.assert_allclose(post.gamma[s * T:(s + 1) * T], gamma, atol=1e-10)
+    np.testing.assert_allclose(log_likelihood(log_pi, trans, log_lik, lengths), post.log_likelihood)
+
+
+def test_parallel_and_serial_kernels_agree():
+    from contacthmm.engine import kernels_scaled
+
+    rng = np.random.default_rng(5)
+    K, lengths = 3, [7, 1, 12, 4]
+    log_pi, trans, log_lik, _ = _problem(rng, K, lengths, "per_sequence")
+    off = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    args = (log_pi, np.exp(trans.log_A), trans.a_idx, log_lik, off, False, True)
+    for a, b in zip(kernels_scaled.dense_smooth(*args), kernels_scaled.dense_smooth_serial(*args)):
+        np.testing.assert_array_equal(a, b)
