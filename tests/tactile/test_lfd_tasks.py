@@ -104,10 +104,16 @@ def test_far_starts_are_run_and_reported(mixed):
         assert scenes.FAR_REGION.contains([e.scene["x"], e.scene["y"]])
     rows = {(r["role"], r["kind"]): (r["successes"], r["total"]) for r in mixed.success_rows()}
     assert rows[("far", "capsule")][1] == 5 and rows[("far", "prism")][1] == 5
+    # the seed's limitation: the teacher's gentle proportional steering, extrapolated by GMR
+    # from the far side, does not bring most capsules into the corridor (seed 0: none)
+    assert rows[("far", "capsule")][0] <= 2
+    failed = [e for e in mixed.far_rollouts if e.kind == "capsule" and not e.success]
+    assert all(not e.metrics["in_bin"] for e in failed)
     from contacthmm.tactile.report import report_text
 
     text = report_text(mixed)
     assert "far starts" in text and "## The seed's limitation" in text
+    assert "**The limitation shows:**" in text and "not reproduced" not in text
 
 
 def test_mixed_model_has_the_seed_shape(mixed):

@@ -9,6 +9,7 @@ import numpy as np
 
 from contacthmm.atomic import atomic_open
 from contacthmm.tactile.figures import most_likely_exits, state_names
+from contacthmm.tactile.teacher import K_LATERAL, V_PUSH
 
 __all__ = ["report_text", "write_report"]
 
@@ -93,27 +94,65 @@ def _limitation_section(result) -> list[str]:
               f"(x in [{result.scene_objects['far_region'].x0:.2f}, {result.scene_objects['far_region'].x1:.2f}] m, "
               f"the corridor's centre line is at x = "
               f"{0.5 * (result.scene_objects['walls'][0].x1 + result.scene_objects['walls'][1].x0):.2f} m)."]
+    walls = result.scene_objects["walls"]
+    centre_x, entrance_y = 0.5 * (walls[0].x1 + walls[1].x0), walls[0].y0
+    play = 0.5 * (walls[1].x0 - walls[0].x1)
     demo_vx = max(float(np.max(np.abs(e.A[:, 0]))) for e in result.demos if e.kind == "capsule")
     far_caps = [e for e in far if e.kind == "capsule"]
     if far_caps:
         far_vx = max(float(np.max(np.abs(e.A[:, 0]))) for e in far_caps)
-        lines += ["", f"In the far capsule rollouts the policy commanded lateral speeds up to {far_vx:.3f} m/s, "
-                  f"{far_vx / demo_vx:.1f} times the fastest lateral speed demonstrated ({demo_vx:.3f} m/s): the "
-                  "inputs are far outside the demonstrated range and the GMR regression of each state, linear in c, "
-                  "extrapolates."]
+        fr = result.scene_objects["far_region"]
+        lines += ["", "Why: the teacher steers gently, as a person would -- its sideways speed is proportional to the "
+                  "capsule's offset from the corridor's centre line, so an offset decays over "
+                  f"V_PUSH / K_LATERAL = {100 * V_PUSH / K_LATERAL:.0f} cm of forward travel, enough for the "
+                  "few-centimetre offsets of the demonstrated region.  GMR's state-wise regressions, linear in c, "
+                  f"extrapolate that proportional steering to the far starts' {100 * (fr.x0 - centre_x):.0f}-"
+                  f"{100 * (fr.x1 - centre_x):.0f} cm offsets: the policy commanded lateral speeds up to "
+                  f"{far_vx:.3f} m/s ({far_vx / demo_vx:.1f} times the fastest demonstrated, {demo_vx:.3f} m/s), yet "
+                  "the offset still shrinks only over the same forward distance, and the corridor's entrance is "
+                  f"{100 * (entrance_y - fr.y1):.0f}-{100 * (entrance_y - fr.y0):.0f} cm ahead of the far starts."]
+        offsets = {role: _entrance_offsets([e for e in eps if e.kind == "capsule"], centre_x, entrance_y)
+                   for role, eps in (("unseen scenes", result.rollouts), ("far starts", far_caps))}
+        parts = [f"{role} {1000 * min(v):.0f}-{1000 * max(v):.0f} mm" for role, v in offsets.items() if v]
+        if parts:
+            lines += ["", "Capsule centre's offset from the centre line when it reached the corridor's entrance "
+                      f"(y = {entrance_y:.2f} m): " + ", ".join(parts) + f"; the corridor's inner half-width is "
+                      f"{1000 * play:.0f} mm, so a capsule of radius r enters it only from an offset below "
+                      f"{1000 * play:.0f} mm - r."]
         ok, n = counts.get("capsule", (0, 0))
         if ok == n:
-            lines += ["", "**The limitation is not reproduced for the capsules in this run.** The teacher's lateral "
-                      "steering is linear in the capsule's position, GMR's state-wise regression is linear in c, "
-                      "and the kinematic world drags a pressed object at any speed, so the extrapolated command "
-                      "still works.  The simulation models nothing that would stop such commands on a robot "
-                      "(slip at high drag speeds, speed and workspace limits), and the seed's human "
-                      "demonstrations were not exactly linear in c.  Over other seeds some far starts do fail "
-                      "(see the documentation)."]
+            lines += ["", "**The limitation is not reproduced for the capsules in this run:** every far capsule "
+                      "reached the bin (with most seeds most far capsules fail; see the documentation)."]
         else:
-            lines += ["", f"The limitation shows: {n - ok} of {n} far capsule rollouts failed (see "
-                      "`fig_mixed_top_view.png`; crosses mark the failures' last object poses)."]
+            failed = [e for e in far_caps if not e.success]
+            on_table = [e for e in failed if not e.metrics["fallen"]]
+            walled = sum(e.metrics["wall_hits"] > 0 for e in on_table)
+            lost = sum(e.indentation[-1] <= 0.0 for e in failed)  # ground truth: no longer pressing it
+            back = sum(e.A[-1, 1] < 0 for e in failed)
+            lines += ["", f"**The limitation shows:** {n - ok} of {n} far capsule rollouts failed (see "
+                      "`fig_mixed_top_view.png`; crosses mark the failures' last object poses).  "
+                      f"{len(on_table)} of the failed capsules stayed on the table ({walled} of them after pressing "
+                      f"against the outside of a corridor wall), {len(failed) - len(on_table)} fell off beside the "
+                      f"bin.  At the end, the palm had slid off the capsule in {lost} of the failures and was moving "
+                      f"back, away from the bin, in {back} (the seed's \"veered off in a wrong direction\")."]
+    far_prisms = counts.get("prism")
+    if far_prisms:
+        lines += ["", f"Far prisms: {far_prisms[0]}/{far_prisms[1]}.  Turning the prism in place needs no travel "
+                  "towards the corridor, so its start position matters little; the seed reports no far-start prism "
+                  "result."]
     return lines + [""]
+
+
+def _entrance_offsets(episodes, centre_x: float, entrance_y: float) -> list[float]:
+    """|x - centre_x| (m) of each capsule's centre at its first step with y >= entrance_y (the
+    corridor's entrance); episodes whose capsule never got there are left out."""
+    out = []
+    for e in episodes:
+        xy = e.object_pose[:, :2]
+        idx = np.flatnonzero(xy[:, 1] >= entrance_y)  # NaN rows (fallen) compare False
+        if idx.size:
+            out.append(float(abs(xy[idx[0], 0] - centre_x)))
+    return out
 
 
 def report_text(result) -> str:

@@ -19,7 +19,9 @@ Tasks:
 * :class:`PushTeacher` -- lower onto the capsule, press, and push it forward (+y) at
   ``V_PUSH`` while steering its centre onto the corridor's centre line, ``v_x = -K_LATERAL
   (x_obj - x_corridor)`` (clipped to +-V_PUSH: never sideways faster than forward), until it
-  falls off the table edge; then hold still for ``POST_STEPS`` steps.
+  falls off the table edge; then hold still for ``POST_STEPS`` steps.  The steering is
+  gentle, as a person's: mostly straight ahead, the offset spread over the whole run-up to the
+  corridor (``V_PUSH / K_LATERAL`` = 15 cm of forward travel) rather than corrected at once.
 * :class:`RotateTeacher` -- lower onto the prism, press, and turn it about the vertical axis,
   ``omega_z = -K_ROTATE err``, ``err`` the angle between its long axis and the table edge
   (wrapped to [-90, 90) degrees), until it stays within ``ALIGN_TOLERANCE`` for
@@ -46,10 +48,15 @@ TARGET_DEPTH = 0.006
 K_DEPTH = V_LOWER / TARGET_DEPTH
 #: Sliding speed (m/s) along the pipe.
 V_SLIDE = 0.025
-#: Forward pushing speed (m/s) and the lateral steering gain (1/s) onto the corridor line
-#: (the lateral offset decays over V_PUSH / K_LATERAL = 5 cm of forward travel).
+#: Forward pushing speed (m/s) and the lateral steering gain (1/s) onto the corridor line.
+#: The lateral offset decays as ``exp(-K_LATERAL y / V_PUSH)`` over y of forward travel, i.e.
+#: over 15 cm: about the shortest run-up from the demonstrated region to the corridor's
+#: entrance (14-24 cm), so a 5 cm offset is down to 2 cm at the entrance (a 5 cm capsule has
+#: 3.5 cm of play) -- the gentle, spread-out correction of a human teacher, whose largest
+#: sideways speed is 1 cm/s.  (A policy that extrapolates this gain to a 30 cm offset steers
+#: too little: the seed's far-start limitation.)
 V_PUSH = 0.03
-K_LATERAL = 0.6
+K_LATERAL = 0.2
 #: Turning gain (1/s) of the prism task, and the alignment tolerance (rad, 2 degrees).
 K_ROTATE = 0.6
 ALIGN_TOLERANCE = np.radians(2.0)
