@@ -54,13 +54,23 @@ def check_out_folder(path: str | None) -> None:
         raise CLIError(f"cannot write {path}: folder {folder} does not exist")
 
 
-def positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int, what: str) -> int:
     import argparse
 
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    if v < low:
+        raise argparse.ArgumentTypeError(f"expected {what}, got {v}")
     return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _int_at_least(text, 1, "a positive integer")
+
+
+def seed_int(text: str) -> int:
+    """argparse type: a random seed, an integer >= 0."""
+    return _int_at_least(text, 0, "a seed (an integer >= 0)")

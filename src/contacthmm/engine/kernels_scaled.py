@@ -39,6 +39,20 @@ def _shifted_emissions(log_lik, t, B, u):
 
 
 @njit(cache=True)
+def _normalize_step(alpha, t, tot, mx, cs, u, log_c):
+    """Normalise alpha[t] by its sum ``tot``; record the scaled and the log normaliser.
+    False when the sum under- or overflowed (the sequence needs the log-space path)."""
+    if not (tot > 0.0) or not np.isfinite(tot):
+        return False
+    inv = 1.0 / tot
+    for k in range(alpha.shape[1]):
+        alpha[t, k] *= inv
+    cs[u] = tot
+    log_c[t] = np.log(tot) + mx
+    return True
+
+
+@njit(cache=True)
 def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
                     alpha, gamma, log_c, counts, failed):
     """The fused E-step of sequence s (writes into the output arrays)."""
@@ -73,14 +87,9 @@ def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_b
                 v = acc * B[u, j]
                 alpha[t, j] = v
                 tot += v
-        if not (tot > 0.0) or not np.isfinite(tot):
+        if not _normalize_step(alpha, t, tot, mx, cs, u, log_c):
             ok = False
             break
-        inv = 1.0 / tot
-        for k in range(K):
-            alpha[t, k] *= inv
-        cs[u] = tot
-        log_c[t] = np.log(tot) + mx
     if not ok:
         failed[s] = True
         return
@@ -200,14 +209,9 @@ def _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_back
                 v = (alpha[t - 1, j] * st[u - 1, j] + ini[u - 1, j] * leave) * B[u, j]
                 alpha[t, j] = v
                 tot += v
-        if not (tot > 0.0) or not np.isfinite(tot):
+        if not _normalize_step(alpha, t, tot, mx, cs, u, log_c):
             ok = False
             break
-        inv = 1.0 / tot
-        for k in range(K):
-            alpha[t, k] *= inv
-        cs[u] = tot
-        log_c[t] = np.log(tot) + mx
     if not ok:
         failed[s] = True
         return
