@@ -65,6 +65,10 @@ def main():
     log_pi = parts[0].log_initial(batch)
     t_fb = best_of(lambda: messages.smooth(log_pi, trans, log_lik, batch.lengths))
     print(f"  of which forward-backward: {t_fb / steps * 1e9:6.1f} ns per trajectory-step")
+    # the pure log-space recursions (the exact fallback) on the same data, for comparison
+    off = batch.offsets
+    t_log = best_of(lambda: messages._smooth_log_space(log_pi, trans, log_lik, off), repeat=3)
+    print(f"  pure log-space forward-backward (fallback path): {t_log / steps * 1e9:6.1f} ns per trajectory-step")
 
     try:
         from hmmlearn.hmm import GaussianHMM
