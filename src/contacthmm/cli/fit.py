@@ -26,6 +26,7 @@ def add_parser(sub, name):
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--trajectories", default=None, help="comma-separated ids to train on (default: all)")
     p.add_argument("--verbose", action="store_true", help="print the objective of every EM iteration")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
 
@@ -45,7 +46,7 @@ def run(args) -> int:
         raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
     model = SwitchingModel(args.model, args.modes, features=args.features, emission_inputs=inputs, init=args.init,
                            n_init=args.n_init, max_iter=args.max_iter, tol=args.tol, random_state=args.seed,
-                           verbose=args.verbose)
+                           verbose=args.verbose, progress=not (args.quiet or args.verbose))
     t0 = time.perf_counter()
     model.fit(data)
     save_model(model, args.out)

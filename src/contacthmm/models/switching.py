@@ -83,6 +83,8 @@ class SwitchingModel:
         Emission regularisation (see ``contacthmm.parts.emission_residual``).
     verbose : bool
         Print the objective after every EM iteration.
+    progress : bool
+        Show a progress bar (tqdm) over the EM iterations of every restart.
 
     Attributes
     ----------
@@ -102,7 +104,7 @@ class SwitchingModel:
                  emission_inputs=DEFAULT_EMISSION_INPUTS, init: str = "spectral", n_init: int = 1,
                  max_iter: int = 100, tol: float = 1e-5, random_state=None, pseudo_count: float | None = None,
                  transition_l2: float | None = None, ridge: float | None = None,
-                 covariance_floor_std: float | None = None, verbose: bool = False):
+                 covariance_floor_std: float | None = None, verbose: bool = False, progress: bool = False):
         self.model = model
         self.n_modes = n_modes
         self.features = features
@@ -117,6 +119,7 @@ class SwitchingModel:
         self.ridge = ridge
         self.covariance_floor_std = covariance_floor_std
         self.verbose = verbose
+        self.progress = progress
 
     # -- construction -------------------------------------------------------------------
     def _check_params(self) -> None:
@@ -202,9 +205,17 @@ class SwitchingModel:
         converged = False
         t_trans = 0.0
         n_iter = 0
+        bar = None
+        if self.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=self.max_iter, desc=f"EM restart {restart + 1}/{self.n_init}", unit="iter", leave=False)
         for it in range(self.max_iter):
             post = self._e_step(parts, batch)
             obj = post.total_log_likelihood + self._log_prior(parts)
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(objective=f"{obj:.1f}")
             if not np.isfinite(obj):
                 raise ModelError(
                     "EM reached a non-finite log-likelihood; the data may contain a trajectory that no mode "
@@ -223,6 +234,8 @@ class SwitchingModel:
             transitions.m_step(batch, post)
             t_trans += time.perf_counter() - t0
             n_iter = it + 1
+        if bar is not None:
+            bar.close()
         return parts, FitReport(history, converged, n_iter, time.perf_counter() - t_start, t_trans, restart)
 
     @classmethod
