@@ -187,3 +187,22 @@ def test_parallel_and_serial_kernels_agree():
     args = (log_pi, np.exp(trans.log_A), trans.a_idx, log_lik, off, False, True)
     for a, b in zip(kernels_scaled.dense_smooth(*args), kernels_scaled.dense_smooth_serial(*args)):
         np.testing.assert_array_equal(a, b)
+    log_pi, trans, log_lik, _ = _problem(rng, K, lengths, "entry_exit")
+    args = (log_pi, trans.log_e, trans.stay(), trans.log_init, log_lik, off, True)
+    for a, b in zip(kernels_scaled.ee_smooth(*args), kernels_scaled.ee_smooth_serial(*args)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_parallel_and_serial_emission_kernels_agree():
+    from contacthmm.parts import _residual_kernels as kern
+
+    rng = np.random.default_rng(6)
+    T, K, Dy, R = 9000, 3, 2, 3  # several 4096-row chunks
+    y, X = rng.normal(size=(T, Dy)), rng.normal(size=(T, R))
+    A = rng.normal(size=(K, Dy, R))
+    Linv = np.tril(rng.normal(size=(K, Dy, Dy))) + 3 * np.eye(Dy)
+    const = rng.normal(size=K)
+    np.testing.assert_array_equal(kern.residual_log_likelihoods(y, X, A, Linv, const),
+                                  kern.residual_log_likelihoods_serial(y, X, A, Linv, const))
+    W, Z = rng.random((T, K)), rng.normal(size=(T, R + Dy))
+    np.testing.assert_array_equal(kern.weighted_gram(W, Z), kern.weighted_gram_serial(W, Z))

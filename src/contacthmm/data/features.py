@@ -261,12 +261,17 @@ class FeatureExpression:
             and the trajectory's mass is unknown.
         """
         self.check_names(trajectory.names, trajectory.action_names)
-        out = np.zeros(len(trajectory))
+        m = _mass_of(trajectory, mass, self) if self.uses_mass else np.nan
+        return self.evaluate_columns({n: trajectory.value(n) for n in self.data_names}, np.full(len(trajectory), m))
+
+    def evaluate_columns(self, columns, mass) -> np.ndarray:
+        """The feature on raw arrays: ``columns`` maps each name to an (n,) array, ``mass`` is
+        (n,); returns (n,).  No validation: the caller has checked the names (used on the
+        hot paths of trajectory sampling and online mass estimation)."""
+        mass = np.asarray(mass, float)
+        out = np.zeros(mass.shape)
         for c, n in self.terms:
-            if n == MASS:
-                out += c * _mass_of(trajectory, mass, self)
-            else:
-                out += c * trajectory.value(n)
+            out += c * (mass if n == MASS else columns[n])
         return out
 
 
@@ -411,6 +416,14 @@ class FeatureSet(Sequence[FeatureExpression]):
         out = np.empty((len(trajectory), len(self.expressions)))
         for f, e in enumerate(self.expressions):
             out[:, f] = e.evaluate(trajectory, mass)
+        return out
+
+    def evaluate_columns(self, columns, mass) -> np.ndarray:
+        """All features on raw arrays (see :meth:`FeatureExpression.evaluate_columns`), (n, F)."""
+        mass = np.asarray(mass, float)
+        out = np.empty((len(mass), len(self.expressions)))
+        for f, e in enumerate(self.expressions):
+            out[:, f] = e.evaluate_columns(columns, mass)
         return out
 
     def evaluate_affine(self, trajectory: Trajectory) -> tuple[np.ndarray, np.ndarray]:

@@ -153,6 +153,7 @@ class OnlineMassEstimator:
         self.candidates = _check_candidates(candidates)
         C = len(self.candidates)
         self.log_prior = np.zeros(C) if log_prior is None else np.asarray(log_prior, float)
+        self._command_index = model.design_.command_action_index
         self.reset_called = False
 
     def reset(self, state, command=None) -> np.ndarray:
@@ -219,8 +220,7 @@ class OnlineMassEstimator:
         self._log_like = self._log_like + c
         self._state = s_next
         if len(self._command):
-            idx = [d.action_names.index(n) for n in d.command_names]
-            self._command = self._command + a[idx]
+            self._command = self._command + a[self._command_index]
         self.n_steps_ += 1
         return self.posterior()
 

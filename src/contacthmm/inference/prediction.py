@@ -90,7 +90,7 @@ def sample_trajectory(model, trajectory, n_samples: int = DEFAULT_N_SAMPLES, *, 
     actions = trajectory.actions
     commands = trajectory.commands.copy()
     if commands.shape[1]:
-        idx = [design.action_names.index(c) for c in design.command_names]
+        idx = design.command_action_index
         commands = commands[0] + np.vstack([np.zeros((1, len(idx))), np.cumsum(actions[:, idx], axis=0)])
     states = np.empty((S, N + 1, D))
     states[:, 0] = trajectory.states[0]

@@ -95,6 +95,11 @@ class Design:
         return [] if self.features is None else list(self.features.names)
 
     @property
+    def command_action_index(self) -> list[int]:
+        """For every command dimension, the column of the action that advances it."""
+        return [self.action_names.index(c) for c in self.command_names]
+
+    @property
     def n_targets(self) -> int:
         return len(self.state_names)
 
@@ -129,12 +134,7 @@ class Design:
             return None
         cols = {n: states[:, i] for i, n in enumerate(self.state_names)}
         cols.update({n: commands[:, i] for i, n in enumerate(self.command_names)})
-        cols["mass"] = np.asarray(mass, float)
-        out = np.zeros((len(states), len(self.features.expressions)))
-        for f, expr in enumerate(self.features.expressions):
-            for coef, name in expr.terms:
-                out[:, f] += coef * cols[name]
-        return out
+        return self.features.evaluate_columns(cols, mass)
 
     def batch(self, trajectories, mass=None) -> Batch:
         """Prepare trajectories for a model.

@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from contacthmm.engine.messages import Posterior
 from contacthmm.errors import ModelError, ModelFileError
 
 
@@ -87,18 +86,12 @@ def one_hot(labels: np.ndarray, K: int) -> np.ndarray:
     return out
 
 
-def hard_posterior(labels: np.ndarray, batch: Batch, K: int) -> Posterior:
-    """A posterior that puts all mass on the given mode path (for initialisation).
-
-    ``counts`` holds the (1, K, K) transition counts of the path; parts that need other slots
-    compute their own from ``labels``.
-    """
-    labels = np.asarray(labels, dtype=np.int64)
-    gamma = one_hot(labels, K)
-    counts = np.zeros((1, K, K))
-    np.add.at(counts[0], (labels[batch.prev_rows], labels[batch.next_rows]), 1.0)
-    return Posterior(log_likelihood=np.zeros(batch.n_sequences), gamma=gamma, filtered=gamma,
-                     lengths=np.asarray(batch.lengths), counts=counts)
+def mass_settings_of(batch: Batch) -> np.ndarray:
+    """The sorted distinct masses of a training batch (the discrete mass settings)."""
+    m = np.asarray(batch.mass, float)
+    if np.any(~np.isfinite(m)):
+        raise ModelError("ARHMM-MassDep is trained per mass setting: every training trajectory needs a mass")
+    return np.unique(np.round(m, 9))
 
 
 def mass_setting_index(settings: np.ndarray, masses: np.ndarray, tolerance: float) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from contacthmm.parts.base import Batch, as_array, log_normalize_rows, mass_setting_index
+from contacthmm.parts.base import Batch, as_array, log_normalize_rows, mass_setting_index, mass_settings_of
 
 #: Dirichlet pseudo-count added to every initial-mode count (a MAP estimate with a
 #: symmetric Dirichlet(1 + c) prior); keeps modes that no training sequence starts in possible.
@@ -74,14 +74,6 @@ class MassDependentInitial:
         self.mass_settings_ = np.zeros(0)
         self.log_pi_ = np.zeros((0, self.n_modes))
 
-    def _settings_from(self, batch: Batch) -> None:
-        if not len(self.mass_settings_):
-            m = np.asarray(batch.mass, float)
-            if np.any(~np.isfinite(m)):
-                from contacthmm.errors import ModelError
-                raise ModelError("ARHMM-MassDep is trained per mass setting: every training trajectory needs a mass")
-            self.mass_settings_ = np.unique(np.round(m, 9))
-
     def index(self, mass) -> np.ndarray:
         return mass_setting_index(self.mass_settings_, mass, MASS_SETTING_TOLERANCE)
 
@@ -100,7 +92,7 @@ class MassDependentInitial:
         self._fit_counts(self.index(batch.mass), post.first_gamma)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
-        self._settings_from(batch)
+        self.mass_settings_ = mass_settings_of(batch)
         first = np.eye(self.n_modes)[labels[batch.first_rows]]
         self._fit_counts(self.index(batch.mass), first)
 

@@ -98,10 +98,6 @@ class EntryExitTransitions(StandardizedFeatures):
         # log e = log sigmoid(-z), log(1 - e) = log sigmoid(z): both stable, no log(1 - p)
         return _log_sigmoid(-z), _log_sigmoid(z), log_softmax(Phi @ self.theta_init_.T)
 
-    def log_termination_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
-        """log p(eps = 1 | rho = i, phi) at n samples of raw features (n, F), (n, K)."""
-        return self._terms(self._phi(features))[0]
-
     def log_terms_at(self, features: np.ndarray, mass: np.ndarray | None = None):
         """(log e, log(1 - e), log init) at n samples of raw features, each (n, K)."""
         return self._terms(self._phi(features))

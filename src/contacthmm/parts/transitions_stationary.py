@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from contacthmm.engine.messages import DenseTransitions
-from contacthmm.parts.base import Batch, as_array, log_normalize_rows, mass_setting_index
+from contacthmm.parts.base import Batch, as_array, log_normalize_rows, mass_setting_index, mass_settings_of
 from contacthmm.parts.initial import MASS_SETTING_TOLERANCE
 
 #: Dirichlet pseudo-count added to every expected transition count: keeps every switch
@@ -99,12 +99,8 @@ class MassDependentTransitions:
         self.log_T_ = log_normalize_rows(counts + self.pseudo_count)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
-        m = np.asarray(batch.mass, float)
-        if np.any(~np.isfinite(m)):
-            from contacthmm.errors import ModelError
-            raise ModelError("ARHMM-MassDep is trained per mass setting: every training trajectory needs a mass")
-        self.mass_settings_ = np.unique(np.round(m, 9))
-        seq_slot = self.index(m)
+        self.mass_settings_ = mass_settings_of(batch)
+        seq_slot = self.index(batch.mass)
         slot = np.repeat(seq_slot, np.asarray(batch.lengths) - 1)
         counts = _label_counts(labels, batch, slot, len(self.mass_settings_), self.n_modes)
         self.log_T_ = log_normalize_rows(counts + self.pseudo_count)
