@@ -16,9 +16,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import logsumexp
 
 from contacthmm.errors import DataError, ModelError
+from contacthmm.logspace import logsumexp
 from contacthmm.parts.base import Batch
 
 #: Two candidate masses whose log posteriors differ by less than this (nats) are a tie.

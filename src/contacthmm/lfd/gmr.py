@@ -26,6 +26,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
 from contacthmm.errors import DataError, ModelError
+from contacthmm.logspace import logsumexp
 from contacthmm.parts.emission_gaussian import log_gaussian_density, log_normalizers, precision_cholesky
 
 
@@ -156,10 +157,9 @@ def log_normalize(log_w: np.ndarray) -> np.ndarray:
         If a row is -inf everywhere (no component can explain the input).
     """
     log_w = np.asarray(log_w, float)
-    m = np.max(log_w, axis=-1, keepdims=True)
-    if not np.all(np.isfinite(m)):
+    if not np.all(np.isfinite(np.max(log_w, axis=-1))):
         raise ModelError("every mixture weight is zero (or NaN) for some input; check the input for inf/NaN")
-    return log_w - (m + np.log(np.sum(np.exp(log_w - m), axis=-1, keepdims=True)))
+    return log_w - logsumexp(log_w, axis=-1, keepdims=True)
 
 
 def log_responsibilities(cond: Conditional, X: np.ndarray, log_priors) -> np.ndarray:

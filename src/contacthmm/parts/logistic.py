@@ -97,12 +97,6 @@ def raw_coefficients(w: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> tupl
     return b, float(w[-1] - np.dot(b, mean))
 
 
-def log_softmax(logits: np.ndarray) -> np.ndarray:
-    """log softmax over the last axis (stable: the row maximum is subtracted first)."""
-    z = logits - logits.max(axis=-1, keepdims=True)
-    return z - np.log(np.exp(z).sum(axis=-1, keepdims=True))
-
-
 class StandardizedFeatures:
     """Feature standardisation of the STARHMM parts (a helper, no M-step).
 

@@ -42,10 +42,11 @@ import numpy as np
 
 from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
 from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.logspace import log_softmax
 from contacthmm.parts.base import Batch, as_array, one_hot
 from contacthmm.parts.logistic import (
     LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_logistic, fit_softmax, header_fields, log_softmax,
+    fit_logistic, fit_softmax, header_fields,
 )
 
 #: Termination probability assumed, at initialisation, wherever consecutive samples share a

@@ -27,10 +27,11 @@ import numpy as np
 
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.errors import ModelError
+from contacthmm.logspace import log_softmax
 from contacthmm.parts.base import Batch, as_array, one_hot
 from contacthmm.parts.logistic import (
     LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_softmax, header_fields, log_softmax,
+    fit_softmax, header_fields,
 )
 
 
