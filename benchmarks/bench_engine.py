@@ -70,6 +70,20 @@ def main():
     t_log = best_of(lambda: messages._smooth_log_space(log_pi, trans, log_lik, off), repeat=3)
     print(f"  pure log-space forward-backward (fallback path): {t_log / steps * 1e9:6.1f} ns per trajectory-step")
 
+    # small batches: why messages.smooth runs them on one thread (PARALLEL_MIN_STEPS)
+    from contacthmm.engine import kernels_scaled
+
+    small = model.batch(data[:15])
+    s_lik, s_pi = parts[2].log_likelihoods(small), parts[0].log_initial(small)
+    A1 = np.exp(parts[1].messages(small).log_A)
+    a_idx = parts[1].messages(small).a_idx
+    args = (s_pi, A1, a_idx, s_lik, small.offsets, False, True)
+    kernels_scaled.dense_smooth(*args), kernels_scaled.dense_smooth_serial(*args)
+    t_par = best_of(lambda: kernels_scaled.dense_smooth(*args), repeat=20)
+    t_ser = best_of(lambda: kernels_scaled.dense_smooth_serial(*args), repeat=20)
+    print(f"small batch (15 x {n_steps} steps) forward-backward: serial {t_ser * 1e3:.3f} ms, "
+          f"parallel {t_par * 1e3:.3f} ms")
+
     try:
         from hmmlearn.hmm import GaussianHMM
     except ImportError:

@@ -13,7 +13,11 @@ caller recomputes it with the pure log-space kernels of ``kernels.py``.  No NaN 
 caller either way.
 
 Each kernel comes in a parallel (over sequences) and a serial version: below
-``PARALLEL_MIN_STEPS`` steps the thread start-up costs more than it saves.
+``PARALLEL_MIN_STEPS`` steps the serial one runs.  On an idle 2-core machine the parallel
+kernel is still about 2x faster there (a fraction of a millisecond either way), but when the
+cores are busy (joblib workers, other jobs) numba's thread pool was seen 10-100x slower than
+one thread; small batches take the predictable path (``benchmarks/bench_engine.py`` prints
+both).
 """
 
 from __future__ import annotations
@@ -160,7 +164,7 @@ def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backwar
 
 @njit(cache=True)
 def dense_smooth_serial(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """``dense_smooth`` on one thread (small batches: no thread start-up)."""
+    """``dense_smooth`` on one thread (small batches, see the module docstring)."""
     n_seq = offsets.shape[0] - 1
     alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
     for s in range(n_seq):
