@@ -22,6 +22,7 @@ import numpy as np
 from contacthmm.engine import messages
 from contacthmm.errors import DataError, ModelError
 from contacthmm.lfd.normalization import MinMaxScaler
+from contacthmm.models.em import best_restart, run_em
 from contacthmm.parts.base import Batch
 from contacthmm.parts.emission_gaussian import REG_COVAR, GaussianEmission, check_covariances
 from contacthmm.parts.initial import CategoricalInitial
@@ -269,19 +270,14 @@ class GaussianHMM:
         batch = Batch(lengths=np.array([len(s) for s in seqs], dtype=np.int64), obs=self.scaler_.transform(X))
         rng = np.random.default_rng(self.random_state)
         seeds = rng.integers(2**63 - 1, size=int(self.n_init))
-        best = None
-        self.restart_objectives_ = []
-        for restart, seed in enumerate(seeds):
-            parts, report = self._fit_once(batch, np.random.default_rng(seed), restart)
-            self.restart_objectives_.append(report["history"][-1])
-            if best is None or report["history"][-1] > best[1]["history"][-1]:
-                best = (parts, report)
-        parts, report = best
+        runs = [self._fit_once(batch, np.random.default_rng(seed), restart) for restart, seed in enumerate(seeds)]
+        self.restart_objectives_ = [report.history[-1] for _, report in runs]
+        parts, report = best_restart(runs)
         self._parts = parts
-        self.history_ = report["history"]
-        self.converged_ = report["converged"]
-        self.n_iter_ = report["n_iter"]
-        self.fit_seconds_ = report["seconds"]
+        self.history_ = report.history
+        self.converged_ = report.converged
+        self.n_iter_ = report.n_iter
+        self.fit_seconds_ = report.seconds
         post = self._e_step(parts, batch)
         self.log_likelihood_ = self._objective(parts, post, batch)
         self.state_weights_ = post.gamma.sum(axis=0) / post.gamma.shape[0]
@@ -300,25 +296,18 @@ class GaussianHMM:
         emission.initialize(batch, labels)
         if self.init_covariance == "random":
             emission.covariances_ = _random_covariances(batch.obs, K, rng, self.reg_covar)
-        history: list[float] = []
-        converged = False
-        n_iter = 0
-        for it in range(int(self.max_iter)):
-            post = self._e_step(parts, batch)
-            obj = self._objective(parts, post, batch)
-            if not np.isfinite(obj):
-                raise ModelError("Baum-Welch reached a non-finite log-likelihood; check the demonstrations for "
-                                 "outliers or increase reg_covar")
-            history.append(obj)
+
+        def report(it, obj):
             if self.verbose:
                 print(f"  restart {restart} iter {it:3d}  log-likelihood {obj:.6f}")
-            if it > 0 and abs(history[-1] - history[-2]) <= self.tol * max(abs(history[-2]), 1.0):
-                converged = True
-                break
-            self._m_step(parts, batch, post)
-            n_iter = it + 1
-        return parts, {"history": history, "converged": converged, "n_iter": n_iter,
-                       "seconds": time.perf_counter() - t0}
+
+        run = run_em(lambda: self._e_step(parts, batch), lambda post: self._objective(parts, post, batch),
+                     lambda post: self._m_step(parts, batch, post), max_iter=self.max_iter, tol=self.tol,
+                     on_iteration=report,
+                     non_finite="Baum-Welch reached a non-finite log-likelihood; check the demonstrations for "
+                                "outliers or increase reg_covar")
+        run.seconds = time.perf_counter() - t0
+        return parts, run
 
     def em_step(self, seqs) -> float:
         """One Baum-Welch iteration (E-step, then eq. 11-14) on ``seqs`` from the current parameters.

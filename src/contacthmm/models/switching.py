@@ -21,6 +21,7 @@ import numpy as np
 from contacthmm.engine import messages
 from contacthmm.errors import DataError, ModelError
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
+from contacthmm.models.em import best_restart, run_em
 from contacthmm.models.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
@@ -176,14 +177,10 @@ class SwitchingModel:
         batch = design.batch(trajs)
         rng = np.random.default_rng(self.random_state)
         seeds = rng.integers(2**63 - 1, size=self.n_init)
-        best = None
-        reports = []
-        for restart, seed in enumerate(seeds):
-            parts, report = self._fit_once(design, batch, np.random.default_rng(seed), restart)
-            reports.append(report)
-            if best is None or report.history[-1] > best[1].history[-1]:
-                best = (parts, report)
-        parts, report = best
+        runs = [self._fit_once(design, batch, np.random.default_rng(seed), restart)
+                for restart, seed in enumerate(seeds)]
+        reports = [report for _, report in runs]
+        parts, report = best_restart(runs)
         self.design_ = design
         self.initial_, self.transitions_, self.emission_ = parts
         self.history_ = list(report.history)
@@ -197,46 +194,42 @@ class SwitchingModel:
         t_start = time.perf_counter()
         parts = self._new_parts(design)
         labels = initial_labels(batch, self.n_modes, self.init, rng)
-        # emission first: some transition parts initialise from emission-free label statistics,
-        # but none depends on another part's parameters
+        # every part computes its initial parameters from the labels alone
         for p in parts:
             p.initialize(batch, labels)
-        history: list[float] = []
-        converged = False
-        t_trans = 0.0
-        n_iter = 0
+        initial, transitions, emission = parts
+        t_trans = [0.0]
         bar = None
         if self.progress:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=self.max_iter, desc=f"EM restart {restart + 1}/{self.n_init}", unit="iter", leave=False)
-        for it in range(self.max_iter):
-            post = self._e_step(parts, batch)
-            obj = post.total_log_likelihood + self._log_prior(parts)
+
+        def report(it, obj):
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(objective=f"{obj:.1f}")
-            if not np.isfinite(obj):
-                raise ModelError(
-                    "EM reached a non-finite log-likelihood; the data may contain a trajectory that no mode "
-                    "can explain (check units and outliers)"
-                )
-            history.append(obj)
             if self.verbose:
                 print(f"  restart {restart} iter {it:3d}  objective {obj:.6f}")
-            if it > 0 and abs(history[-1] - history[-2]) <= self.tol * max(abs(history[-2]), 1.0):
-                converged = True
-                break
-            initial, transitions, emission = parts
+
+        def m_step(post):
             emission.m_step(batch, post)
             initial.m_step(batch, post)
             t0 = time.perf_counter()
             transitions.m_step(batch, post)
-            t_trans += time.perf_counter() - t0
-            n_iter = it + 1
-        if bar is not None:
-            bar.close()
-        return parts, FitReport(history, converged, n_iter, time.perf_counter() - t_start, t_trans, restart)
+            t_trans[0] += time.perf_counter() - t0
+
+        try:
+            run = run_em(lambda: self._e_step(parts, batch),
+                         lambda post: post.total_log_likelihood + self._log_prior(parts), m_step,
+                         max_iter=self.max_iter, tol=self.tol, on_iteration=report,
+                         non_finite="EM reached a non-finite log-likelihood; the data may contain a trajectory "
+                                    "that no mode can explain (check units and outliers)")
+        finally:
+            if bar is not None:
+                bar.close()
+        return parts, FitReport(run.history, run.converged, run.n_iter, time.perf_counter() - t_start, t_trans[0],
+                                restart)
 
     @classmethod
     def from_parts(cls, model: str, design: Design, initial, transitions, emission, **hyper) -> "SwitchingModel":
