@@ -44,6 +44,10 @@ class Batch:
     obs : array (T_total, D) or None
         Plain observations (Gaussian-emission HMMs).
     ids : list of str
+    cache : dict
+        Arrays a part derives from the batch once per fit and reuses every EM iteration (e.g. the
+        STARHMM design matrices); filled by :meth:`cached`, never part of equality or repr.  The
+        batch's arrays are treated as read-only, so a cached value stays valid for its lifetime.
     """
 
     lengths: np.ndarray
@@ -53,6 +57,13 @@ class Batch:
     mass: np.ndarray | None = None
     obs: np.ndarray | None = None
     ids: list = field(default_factory=list)
+    cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def cached(self, key, make):
+        """``make()`` computed once for this batch under ``key`` (hashable), then reused."""
+        if key not in self.cache:
+            self.cache[key] = make()
+        return self.cache[key]
 
     @property
     def n_sequences(self) -> int:

@@ -124,6 +124,28 @@ class StandardizedFeatures:
             raise ModelError(f"{self.where} needs the transition features of the data")
         return design_matrix(features, self.feature_mean_, self.feature_scale_, self.where)
 
+    def design_T(self, batch: Batch, rows: str) -> np.ndarray:
+        """The transposed design matrix phi^T (F+1, n) of the batch, C-contiguous, computed once
+        per batch (``Batch.cached``) and reused by every EM iteration.
+
+        ``rows``: ``"next"`` the rows t+1 of every transition (n_transitions columns), ``"first"``
+        the first row of every sequence (S columns), ``"all"`` both, the transitions' columns
+        first (n_transitions + S columns; the STARHMM-EE initiation is fitted on both).
+        """
+        if rows not in ("next", "first", "all"):
+            raise ModelError(f"design_T: rows must be 'next', 'first' or 'all', got {rows!r}")
+        if not hasattr(self, "feature_mean_"):
+            raise ModelError(f"{self.where} is not initialised: fit the model first")
+        key = ("design_T", rows, self.feature_mean_.tobytes(), self.feature_scale_.tobytes())
+
+        def make():
+            if rows == "all":
+                return np.ascontiguousarray(np.hstack([self.design_T(batch, "next"), self.design_T(batch, "first")]))
+            idx = batch.next_rows if rows == "next" else batch.first_rows
+            return np.ascontiguousarray(self._phi(batch.features[idx]).T)
+
+        return batch.cached(key, make)
+
     def _scaling_dict(self) -> dict:
         return {"feature_mean": self.feature_mean_.tolist(), "feature_scale": self.feature_scale_.tolist()}
 
@@ -238,8 +260,24 @@ def fit_softmax(Phi: np.ndarray, targets: np.ndarray, W0: np.ndarray, l2: float 
     W : array like ``W0``
     """
     Phi, T3, W3, _ = _as_groups(Phi, targets, W0)
-    args = (np.ascontiguousarray(Phi.T), np.ascontiguousarray(T3.transpose(0, 2, 1)), float(l2))
-    return _minimize(softmax_fg, np.ascontiguousarray(W3.ravel()), args, max_iter).reshape(np.shape(W0))
+    return fit_softmax_T(np.ascontiguousarray(Phi.T), np.ascontiguousarray(T3.transpose(0, 2, 1)), W0, l2, max_iter)
+
+
+def fit_softmax_T(PhiT: np.ndarray, Yt: np.ndarray, W0: np.ndarray, l2: float = TRANSITION_L2,
+                  max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
+    """:func:`fit_softmax` in the kernels' layout, without copies: ``PhiT`` (F+1, n) and the soft
+    targets ``Yt`` (G, K, n), both C-contiguous float64; ``W0`` (K, F+1) or (G, K, F+1)."""
+    G, K, n = Yt.shape
+    if PhiT.shape[1] != n or np.size(W0) != G * K * PhiT.shape[0]:
+        raise ModelError(f"softmax regression: PhiT {PhiT.shape}, targets {Yt.shape} and W0 {np.shape(W0)} do not fit "
+                         "(expected PhiT (F+1, n), targets (G, K, n), W0 ([G,] K, F+1))")
+    args = (_contiguous(PhiT), _contiguous(Yt), float(l2))
+    return _minimize(softmax_fg, np.ascontiguousarray(np.asarray(W0, float).ravel()), args,
+                     max_iter).reshape(np.shape(W0))
+
+
+def _contiguous(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
 
 
 # --------------------------------------------------------------------------------------
@@ -298,8 +336,20 @@ def fit_logistic(Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray, w0: np.ndarr
         raise ModelError(f"logistic regression: Phi {Phi.shape}, pos {P.shape}, neg {Q.shape} and w0 {w0.shape} "
                          "do not fit (expected Phi (n, F+1), pos/neg ([G,] n), w0 ([G,] F+1))")
     P2, Q2 = (P[None], Q[None]) if P.ndim == 1 else (P, Q)
-    args = (np.ascontiguousarray(Phi.T), np.ascontiguousarray(P2), np.ascontiguousarray(Q2), float(l2))
-    return _minimize(logistic_fg, np.ascontiguousarray(w0.ravel()), args, max_iter).reshape(w0.shape)
+    return fit_logistic_T(np.ascontiguousarray(Phi.T), P2, Q2, w0, l2, max_iter)
+
+
+def fit_logistic_T(PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, w0: np.ndarray, l2: float = TRANSITION_L2,
+                   max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
+    """:func:`fit_logistic` in the kernels' layout, without copies: ``PhiT`` (F+1, n), the soft
+    weights ``P``, ``Q`` (G, n), all C-contiguous float64; ``w0`` (F+1,) or (G, F+1)."""
+    G, n = P.shape
+    if PhiT.shape[1] != n or Q.shape != P.shape or np.size(w0) != G * PhiT.shape[0]:
+        raise ModelError(f"logistic regression: PhiT {PhiT.shape}, pos {P.shape}, neg {Q.shape} and w0 {np.shape(w0)} "
+                         "do not fit (expected PhiT (F+1, n), pos/neg (G, n), w0 ([G,] F+1))")
+    args = (_contiguous(PhiT), _contiguous(P), _contiguous(Q), float(l2))
+    return _minimize(logistic_fg, np.ascontiguousarray(np.asarray(w0, float).ravel()), args,
+                     max_iter).reshape(np.shape(w0))
 
 
 def _minimize(fun, x0: np.ndarray, args: tuple, max_iter: int) -> np.ndarray:

@@ -47,7 +47,7 @@ from contacthmm.parts._logistic_kernels import entry_exit_log_terms
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
     LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_logistic, fit_softmax, header_fields,
+    fit_logistic_T, fit_softmax_T, header_fields,
 )
 
 #: Termination probability assumed, at initialisation, wherever consecutive samples share a
@@ -107,7 +107,8 @@ class EntryExitTransitions(StandardizedFeatures):
 
     def log_transitions(self, batch: Batch) -> EngineEntryExit:
         """The engine's O(K) entry-exit description at the next rows of every transition."""
-        log_e, log_stay, log_init = self._terms(self._phi(batch.features[batch.next_rows]))
+        log_e, log_stay, log_init = entry_exit_log_terms(self.design_T(batch, "next"), np.ascontiguousarray(
+            self.theta_term_), np.ascontiguousarray(self.theta_init_))
         return EngineEntryExit(log_e=log_e, log_init=log_init, log_stay=log_stay)
 
     def log_matrix(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
@@ -130,24 +131,54 @@ class EntryExitTransitions(StandardizedFeatures):
         return sample_next_modes(self.log_matrix(features), modes, rng)
 
     # -- learning -----------------------------------------------------------------------
-    def _fit(self, batch: Batch, stay: np.ndarray, term: np.ndarray, q_init: np.ndarray, first: np.ndarray,
-             max_iter: int) -> None:
-        Phi_next = self._phi(batch.features[batch.next_rows])
-        Phi_first = self._phi(batch.features[batch.first_rows])
+    def fit_weights(self, batch: Batch, stay_T: np.ndarray, term_T: np.ndarray, init_T: np.ndarray,
+                    max_iter: int = LBFGS_MAX_ITER) -> None:
+        """The M-step from its soft weights, in the kernels' layout (K rows, one column per sample).
+
+        Parameters
+        ----------
+        batch : Batch
+        stay_T, term_T : arrays (K, n_transitions)
+            p(rho_t = i, eps_t = 0 | data) and p(rho_t = i, eps_t = 1 | data) of every transition
+            t -> t+1 (the positive and negative outcome of termination logistic i at phi_t+1).
+        init_T : array (K, n_transitions + S)
+            Initiation targets: p(eps_t = 1, rho_t+1 = j | data) at the transitions' columns, then
+            the first-step posteriors p(rho_1 = j | data) of every sequence (the column order of
+            ``design_T(batch, "all")``).
+        max_iter : int
+        """
+        n_tr = int(np.sum(batch.lengths)) - len(batch.lengths)
+        K = self.n_modes
+        if stay_T.shape != (K, n_tr) or term_T.shape != (K, n_tr) or init_T.shape != (K, n_tr + len(batch.lengths)):
+            raise ModelError(f"STARHMM-EE M-step: weights {stay_T.shape}, {term_T.shape}, {init_T.shape} do not fit "
+                             f"a batch of {n_tr} transitions and {len(batch.lengths)} sequences with {K} modes")
         # eps = 0 is the positive outcome of the paper's theta-hat (p(eps=0) = sigmoid(theta . phi))
-        self.theta_term_ = fit_logistic(Phi_next, np.ascontiguousarray(stay.T), np.ascontiguousarray(term.T),
-                                        self.theta_term_, self.l2, max_iter)
-        self.theta_init_ = fit_softmax(np.vstack([Phi_next, Phi_first]), np.vstack([q_init, first]),
-                                       self.theta_init_, self.l2, max_iter)
+        self.theta_term_ = fit_logistic_T(self.design_T(batch, "next"), stay_T, term_T, self.theta_term_, self.l2,
+                                          max_iter)
+        self.theta_init_ = fit_softmax_T(self.design_T(batch, "all"), init_T[None], self.theta_init_, self.l2,
+                                         max_iter)
 
     def m_step(self, batch: Batch, post) -> None:
-        """Fit termination and initiation (the latter also serves :class:`EntryExitInitial`)."""
+        """Fit termination and initiation (the latter also serves :class:`EntryExitInitial`).
+
+        ``post`` is an engine ``Posterior`` (``gamma``, ``q_term``, ``q_init``, ``first_gamma``)
+        or statistics that carry the weights of :meth:`fit_weights` directly (``stay_T``,
+        ``term_T``, ``init_T``).
+        """
+        if getattr(post, "stay_T", None) is not None:
+            self.fit_weights(batch, post.stay_T, post.term_T, post.init_T)
+            return
         if post.q_term is None or post.q_init is None:
             raise ModelError("STARHMM-EE M-step needs the termination statistics q_term/q_init of a posterior "
                              "computed with this part's log_transitions")
         # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0): clip the last rounding error
         stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
-        self._fit(batch, stay, post.q_term, post.q_init, post.first_gamma, LBFGS_MAX_ITER)
+        self._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, LBFGS_MAX_ITER)
+
+    def _fit_rows(self, batch: Batch, stay, term, q_init, first, max_iter: int) -> None:
+        # (n, K) weights, as the posterior holds them, into the kernels' (K, n) layout
+        self.fit_weights(batch, np.ascontiguousarray(stay.T), np.ascontiguousarray(term.T),
+                         np.ascontiguousarray(np.vstack([q_init, first]).T), max_iter)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         """Parameters from hard labels (Kroemer & Peters 2017, Section III-D).
@@ -167,7 +198,7 @@ class EntryExitTransitions(StandardizedFeatures):
         first = one_hot(labels[batch.first_rows], K)
         self.theta_term_ = np.zeros((K, self.n_features + 1))
         self.theta_init_ = np.zeros((K, self.n_features + 1))
-        self._fit(batch, stay, term, q_init, first, LBFGS_MAX_ITER_INIT)
+        self._fit_rows(batch, stay, term, q_init, first, LBFGS_MAX_ITER_INIT)
 
     def log_prior(self) -> float:
         """-l2/2 (||theta_term_||^2 + ||theta_init_||^2): the penalty the M-step maximises against
