@@ -19,19 +19,59 @@ from contacthmm.parts.base import Batch
 from contacthmm.names import INIT_METHODS
 
 
+#: Most samples k-means is fitted on.  Above it, the centres are fitted on a random subset
+#: of this size (drawn from ``rng``) and every sample gets its nearest centre: scikit-learn's
+#: KMeans holds a standardised copy of its input and, in k-means++, (2 + log K) distance rows
+#: per sample, several times the data for a large fit, while a few hundred thousand samples
+#: already place K centres to well within their spread.  At or below it the fit is the same
+#: as on all samples.
+KMEANS_MAX_SAMPLES = 250_000
+
+#: Rows per block when labelling all samples with the subset's centres (a few MB of scratch).
+LABEL_BLOCK_ROWS = 65_536
+
+
+def _changes(batch: Batch) -> np.ndarray:
+    return np.asarray(batch.targets if batch.targets is not None else batch.obs, float)
+
+
 def _standardized_changes(batch: Batch) -> np.ndarray:
-    y = np.asarray(batch.targets if batch.targets is not None else batch.obs, float)
+    y = _changes(batch)
     sd = y.std(axis=0)
     return (y - y.mean(axis=0)) / np.where(sd > 0, sd, 1.0)
 
 
-def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator) -> np.ndarray:
-    """k-means (scikit-learn) on the standardised state changes; (T_total,) labels."""
+def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
+                  max_samples: int = KMEANS_MAX_SAMPLES) -> np.ndarray:
+    """k-means (scikit-learn) on the standardised state changes; (T_total,) labels.
+
+    With more than ``max_samples`` samples the centres are fitted on a random subset of that
+    size and every sample is labelled with its nearest centre (:data:`KMEANS_MAX_SAMPLES`).
+    """
     from sklearn.cluster import KMeans
 
+    y = _changes(batch)
+    if y.ndim == 2 and len(y) > max_samples:
+        sub = np.sort(rng.choice(len(y), size=int(max_samples), replace=False))
+        ys = y[sub]
+        mean, sd = ys.mean(axis=0), ys.std(axis=0)
+        sd = np.where(sd > 0, sd, 1.0)
+        km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
+        km.fit((ys - mean) / sd)
+        return _nearest_centre(y, mean, sd, km.cluster_centers_)
     Z = _standardized_changes(batch)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
     return km.fit_predict(Z).astype(np.int64)
+
+
+def _nearest_centre(y: np.ndarray, mean: np.ndarray, sd: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Label of the nearest centre of every row of (y - mean) / sd, in blocks (no copy of y)."""
+    labels = np.empty(len(y), dtype=np.int64)
+    for s in range(0, len(y), LABEL_BLOCK_ROWS):
+        z = (y[s:s + LABEL_BLOCK_ROWS] - mean) / sd
+        d2 = np.sum((z[:, None, :] - centres[None, :, :]) ** 2, axis=2)
+        labels[s:s + LABEL_BLOCK_ROWS] = np.argmin(d2, axis=1)
+    return labels
 
 
 def random_labels(batch: Batch, n_modes: int, rng: np.random.Generator) -> np.ndarray:

@@ -49,52 +49,150 @@ INIT_COVARIANCES = ("kmeans", "random")
 
 
 # -- sequences --------------------------------------------------------------------------
-def as_sequences(seqs, n_dims: int | None = None, what: str = "sequence") -> list[np.ndarray]:
-    """Validated list of float arrays (T_m, D) from a list of 2-D arrays (or one 2-D array).
+def _check_shape(a: np.ndarray, m: int, what: str, want: int | None) -> None:
+    """The shape rules of one sequence (T_m, D): 2-D, at least one step, ``want`` columns."""
+    if a.ndim != 2:
+        hint = " (use x.reshape(-1, 1) for a single dimension)" if a.ndim == 1 else ""
+        raise DataError(f"{what} {m} must be a 2-D (T, D) array, got shape {a.shape}{hint}")
+    if a.shape[0] < 1:
+        raise DataError(f"{what} {m} is empty: every {what} needs at least one time step")
+    if want is not None and a.shape[1] != want:
+        raise DataError(f"{what} {m} has {a.shape[1]} dimensions, expected {want}")
+
+
+def _check_values(a: np.ndarray, m: int, what: str) -> None:
+    """The value rules of one sequence: finite, |x| <= MAX_ABS_VALUE; the error names the first bad entry."""
+    bad = ~np.isfinite(a)
+    if np.any(bad):
+        t, d = np.argwhere(bad)[0]
+        raise DataError(f"{what} {m} has a NaN or inf value at step {t}, dimension {d}")
+    big = np.abs(a) > MAX_ABS_VALUE
+    if np.any(big):
+        t, d = np.argwhere(big)[0]
+        raise DataError(f"{what} {m}, step {t}, dimension {d}, is {float(a[t, d])!r}, outside the range a model can "
+                        f"compute with (|x| <= {MAX_ABS_VALUE:g}); rescale the data (for example to other units)")
+
+
+def _check_all_values(obs: np.ndarray, lengths: np.ndarray, what: str) -> None:
+    """The value rules on all sequences at once: two reductions over the concatenation (NaN
+    propagates through max and min and fails both comparisons); only when they fail, the first
+    sequence with a bad row is searched, so the error is the one the per-sequence rule gives."""
+    if obs.size == 0 or (obs.max() <= MAX_ABS_VALUE and obs.min() >= -MAX_ABS_VALUE):
+        return
+    with np.errstate(invalid="ignore"):
+        bad_row = ~np.all(np.abs(obs) <= MAX_ABS_VALUE, axis=1)
+    ends = np.cumsum(lengths)
+    m = int(np.searchsorted(ends, int(np.argmax(bad_row)), side="right"))
+    _check_values(obs[ends[m] - lengths[m]:ends[m]], m, what)
+
+
+def _contiguous_span(arrs: list[np.ndarray]) -> np.ndarray | None:
+    """One (T_total, D) view of sequences that already lie back to back in one C-contiguous
+    float64 buffer (``list(X)`` of a 3-D array, ``np.split`` of a 2-D one), else None: then they
+    need no concatenated copy."""
+    base = arrs[0].base
+    if not isinstance(base, np.ndarray) or base.dtype != np.float64 or not base.flags.c_contiguous:
+        return None
+    itemsize = base.itemsize
+    start = base.__array_interface__["data"][0]
+    ptr = arrs[0].__array_interface__["data"][0]
+    first = ptr
+    for a in arrs:
+        if a.base is not base or a.dtype != np.float64 or not a.flags.c_contiguous:
+            return None
+        if a.__array_interface__["data"][0] != ptr:
+            return None
+        ptr += a.size * itemsize
+    flat = base.reshape(-1)
+    lo = (first - start) // itemsize
+    hi = (ptr - start) // itemsize
+    if (first - start) % itemsize or lo < 0 or hi > flat.size:
+        return None
+    return flat[lo:hi].reshape(-1, arrs[0].shape[1])
+
+
+def validated_observations(seqs, n_dims: int | None = None, what: str = "sequence"):
+    """All sequences as one validated (T_total, D) float array, without copying what need not be.
+
+    Parameters
+    ----------
+    seqs : list of arrays (T_m, D), one array (T, D) (one sequence) or one array (S, T, D)
+
+    Returns
+    -------
+    obs : array (T_total, D), float64, C-contiguous
+        The sequences back to back: the caller's own memory when it already is such an array
+        (a 2-D or C-contiguous 3-D float64 array, a one-element list, or sequences that are
+        consecutive views of one buffer), else one concatenated copy.
+    lengths : int array (S,)
+    owned : bool
+        True when ``obs`` is a new array (it may then be changed in place), False when it is
+        the caller's memory (never to be written).
 
     Raises
     ------
     DataError
         For an empty list, a non-numeric, non-2-D, empty or non-finite sequence, a value beyond
         :data:`contacthmm.data.csv_format.MAX_ABS_VALUE` (its square overflows in the
-        statistics), or a dimension different from the others' (or from ``n_dims``).
+        statistics), or a dimension different from the others' (or from ``n_dims``).  The
+        error names the first offending sequence, step and dimension.  The values are checked
+        with O(1) numpy calls on the concatenation, whatever the number of sequences.
     """
-    if isinstance(seqs, np.ndarray):
-        if seqs.ndim == 2:
-            seqs = [seqs]
-        elif seqs.ndim == 3:
-            seqs = list(seqs)
+    if isinstance(seqs, np.ndarray) and seqs.ndim == 3:
+        try:
+            A = np.asarray(seqs, dtype=float)
+        except (TypeError, ValueError):
+            raise DataError(f"{what} 0 is not a numeric array") from None
+        if A.shape[0] == 0:
+            raise DataError(f"no {what}s given")
+        _check_shape(A[0], 0, what, n_dims)
+        obs = np.ascontiguousarray(A).reshape(-1, A.shape[2])
+        lengths = np.full(A.shape[0], A.shape[1], dtype=np.int64)
+        _check_all_values(obs, lengths, what)
+        return obs, lengths, not np.may_share_memory(obs, seqs)
+    if isinstance(seqs, np.ndarray) and seqs.ndim == 2:
+        seqs = [seqs]
     try:
         items = list(seqs)
     except TypeError:
         raise DataError(f"expected a list of (T, D) arrays, got {type(seqs).__name__}") from None
     if not items:
         raise DataError(f"no {what}s given")
-    out = []
+    arrs = []
+    want = n_dims
     for m, s in enumerate(items):
         try:
-            a = np.asarray(s, dtype=float)
-        except (TypeError, ValueError):
-            raise DataError(f"{what} {m} is not a numeric array") from None
-        if a.ndim != 2:
-            hint = " (use x.reshape(-1, 1) for a single dimension)" if a.ndim == 1 else ""
-            raise DataError(f"{what} {m} must be a 2-D (T, D) array, got shape {a.shape}{hint}")
-        if a.shape[0] < 1:
-            raise DataError(f"{what} {m} is empty: every {what} needs at least one time step")
-        want = out[0].shape[1] if out else n_dims
-        if want is not None and a.shape[1] != want:
-            raise DataError(f"{what} {m} has {a.shape[1]} dimensions, expected {want}")
-        bad = ~np.isfinite(a)
-        if np.any(bad):
-            t, d = np.argwhere(bad)[0]
-            raise DataError(f"{what} {m} has a NaN or inf value at step {t}, dimension {d}")
-        big = np.abs(a) > MAX_ABS_VALUE
-        if np.any(big):
-            t, d = np.argwhere(big)[0]
-            raise DataError(f"{what} {m}, step {t}, dimension {d}, is {float(a[t, d])!r}, outside the range a model can "
-                            f"compute with (|x| <= {MAX_ABS_VALUE:g}); rescale the data (for example to other units)")
-        out.append(a)
-    return out
+            try:
+                a = np.asarray(s, dtype=float)
+            except (TypeError, ValueError):
+                raise DataError(f"{what} {m} is not a numeric array") from None
+            _check_shape(a, m, what, want)
+        except DataError:
+            for j, earlier in enumerate(arrs):  # an earlier bad value is reported first, as it is met first
+                _check_values(earlier, j, what)
+            raise
+        want = a.shape[1]
+        arrs.append(a)
+    lengths = np.fromiter((a.shape[0] for a in arrs), dtype=np.int64, count=len(arrs))
+    if len(arrs) == 1:
+        obs = np.ascontiguousarray(arrs[0])
+        owned = not np.may_share_memory(obs, items[0])
+    else:
+        obs = _contiguous_span(arrs)
+        owned = obs is None
+        if owned:
+            obs = np.concatenate(arrs)
+    _check_all_values(obs, lengths, what)
+    return obs, lengths, owned
+
+
+def as_sequences(seqs, n_dims: int | None = None, what: str = "sequence") -> list[np.ndarray]:
+    """Validated list of float arrays (T_m, D) from a list of 2-D arrays (or one 2-D or 3-D array).
+
+    The rules and errors of :func:`validated_observations`; the arrays are views of its ``obs``.
+    """
+    obs, lengths, _ = validated_observations(seqs, n_dims, what)
+    return np.split(obs, np.cumsum(lengths)[:-1])
 
 
 def _random_covariances(Z: np.ndarray, K: int, rng: np.random.Generator, reg: float) -> np.ndarray:
@@ -130,27 +228,33 @@ def stationary_distribution(transmat: np.ndarray) -> np.ndarray:
 PARAMETERS = ("startprob", "transmat", "means", "covariances")
 
 
-def sequences_and_lengths(X, lengths=None, n_dims: int | None = None, what: str = "sequence"):
-    """The sequences of either calling form, and which form it was.
+def observations_and_lengths(X, lengths=None, n_dims: int | None = None, what: str = "sequence"):
+    """The validated observations of either calling form, and which form it was.
 
-    * ours: ``X`` a list of (T_m, D) arrays (or one 3-D array), ``lengths=None``;
+    * ours: ``X`` a list of (T_m, D) arrays (or one 3-D array (S, T, D)), ``lengths=None``;
     * hmmlearn's: ``X`` one (n_samples, D) array, ``lengths`` the sequence lengths summing to
       n_samples (``None``: one sequence).
 
+    Neither form is split into a list and concatenated back (see :func:`validated_observations`).
+
     Returns
     -------
-    seqs : list of arrays (T_m, D)
+    obs : array (T_total, D), float64, C-contiguous
+    lengths : int array (S,)
     array_form : bool
         True for hmmlearn's form (the results are then concatenated into one array).
+    owned : bool
+        Whether ``obs`` is a new array (True) or the caller's memory (False, never written).
 
     Raises
     ------
     DataError
         For lengths that are not positive integers summing to the number of rows, and every
-        error of :func:`as_sequences`.
+        error of :func:`validated_observations`.
     """
     if lengths is None and not (isinstance(X, np.ndarray) and X.ndim == 2):
-        return as_sequences(X, n_dims, what), False
+        obs, L, owned = validated_observations(X, n_dims, what)
+        return obs, L, False, owned
     try:
         A = np.asarray(X, dtype=float)
     except (TypeError, ValueError):
@@ -165,7 +269,12 @@ def sequences_and_lengths(X, lengths=None, n_dims: int | None = None, what: str 
         raise DataError(f"lengths must be a non-empty sequence of positive integers, got {lengths!r}")
     if int(L.sum()) != A.shape[0]:
         raise DataError(f"lengths sum to {int(L.sum())}, but X has {A.shape[0]} rows: they must match")
-    return as_sequences(np.split(A, np.cumsum(L)[:-1]), n_dims, what), True
+    if n_dims is not None and A.shape[1] != n_dims:
+        raise DataError(f"{what} 0 has {A.shape[1]} dimensions, expected {n_dims}")
+    obs = np.ascontiguousarray(A)
+    L = L.astype(np.int64)
+    _check_all_values(obs, L, what)
+    return obs, L, True, not np.may_share_memory(obs, X)
 
 
 def _covariances_about(X: np.ndarray, W: np.ndarray, means: np.ndarray, reg: float, old: np.ndarray) -> np.ndarray:
@@ -385,28 +494,30 @@ class GaussianHMM(BaseEstimator):
                 + float(sum(p.log_prior() for p in parts)))
 
     def _batch(self, seqs, dims=None) -> Batch:
-        """Batch of normalised observations; ``seqs`` hold all D dims, or only ``dims`` (in that order)."""
+        """Batch of normalised observations; ``seqs`` hold all D dims, or only ``dims`` (in that order).
+
+        The observations are validated on their concatenation, and with ``normalize=False`` the
+        batch holds the caller's own (read-only-used) memory when it is one array already.
+        """
+        self._check_fitted()
+        return self._batch_of(*validated_observations(seqs, self.n_dims_ if dims is None else None), dims)
+
+    def _batch_of(self, obs: np.ndarray, lengths: np.ndarray, owned: bool, dims=None) -> Batch:
         self._check_fitted()
         D = self.n_dims_
-        if dims is None:
-            arrs = as_sequences(seqs, D)
-        else:
-            arrs = as_sequences(seqs)
-            if arrs[0].shape[1] == D:
-                arrs = [a[:, dims] for a in arrs]
-            elif arrs[0].shape[1] != len(dims):
-                raise DataError(f"the sequences have {arrs[0].shape[1]} columns: expected all {D} dimensions "
+        if dims is not None:
+            if obs.shape[1] == D:
+                obs, owned = obs[:, dims], True
+            elif obs.shape[1] != len(dims):
+                raise DataError(f"the sequences have {obs.shape[1]} columns: expected all {D} dimensions "
                                 f"or only the {len(dims)} dimensions {list(map(int, dims))}")
-            arrs = as_sequences(arrs, len(dims))
-        lengths = np.array([a.shape[0] for a in arrs], dtype=np.int64)
-        Z = self.scaler_.transform(np.concatenate(arrs), dims)
-        return Batch(lengths=lengths, obs=Z)
+        return Batch(lengths=lengths, obs=self.scaler_.transform_without_copy(obs, dims, overwrite=owned))
 
     def _prepared(self, X, lengths):
         """(batch, array_form) of either calling form, checked against the fitted dimension."""
         self._check_fitted()
-        seqs, array_form = sequences_and_lengths(X, lengths, self.n_dims_)
-        return self._batch(seqs), array_form
+        obs, L, array_form, owned = observations_and_lengths(X, lengths, self.n_dims_)
+        return self._batch_of(obs, L, owned), array_form
 
     # -- parameters set by the user -----------------------------------------------------
     def _checked_value(self, name: str, value) -> np.ndarray:
@@ -502,8 +613,9 @@ class GaussianHMM(BaseEstimator):
             (:meth:`n_parameters`): the fit is degenerate.
         """
         self._check_params()
-        seqs, _ = sequences_and_lengths(X, lengths, what="demonstration")
-        Xc = np.concatenate(seqs)
+        # one (n_samples, D) array, the caller's own memory when it is one already: no copy is
+        # made unless the sequences must be concatenated or normalised
+        Xc, seq_lengths, _, owned = observations_and_lengths(X, lengths, what="demonstration")
         K = int(self.n_states)
         if Xc.shape[0] < K:
             raise DataError(f"{Xc.shape[0]} samples cannot initialise {K} states: use fewer states or more data")
@@ -540,7 +652,8 @@ class GaussianHMM(BaseEstimator):
             start_z["means"] = scaler.transform(start["means"])
         if "covariances" in start:
             start_z["covariances"] = start["covariances"] / np.outer(scaler.scale_, scaler.scale_)
-        batch = Batch(lengths=np.array([len(s) for s in seqs], dtype=np.int64), obs=scaler.transform(Xc))
+        batch = Batch(lengths=seq_lengths, obs=scaler.transform_without_copy(Xc, overwrite=owned))
+        del Xc  # normalised in place when owned: only the batch refers to it now
         rng = check_random_state(self.random_state)
         # restarts differ only in their initialisation: with every parameter given there is one
         n_runs = 1 if len(start_z) == len(PARAMETERS) else int(self.n_init)

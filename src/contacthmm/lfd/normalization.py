@@ -80,6 +80,25 @@ class MinMaxScaler:
         lo, sc = self._dims(dims)
         return (np.asarray(X, float) - lo) / sc
 
+    @property
+    def is_identity(self) -> bool:
+        """Whether the map changes nothing (min 0, scale 1: ``normalize=False``)."""
+        return bool(np.all(self.data_min_ == 0.0) and np.all(self.scale_ == 1.0))
+
+    def transform_without_copy(self, X: np.ndarray, dims=None, overwrite: bool = False) -> np.ndarray:
+        """:meth:`transform` without the copies a model does not need: ``X`` itself when the map
+        is the identity of those dimensions (x - 0) / 1 = x, ``X`` overwritten when
+        ``overwrite`` (the caller owns it), else one new array.  The values equal
+        :meth:`transform`'s bit for bit."""
+        lo, sc = self._dims(dims)
+        if np.all(lo == 0.0) and np.all(sc == 1.0):
+            return X
+        if not overwrite:
+            return self.transform(X, dims)
+        X -= lo
+        X /= sc
+        return X
+
     def inverse_transform(self, Z: np.ndarray, dims=None) -> np.ndarray:
         """x = z * scale + min of the dimensions ``dims`` (all by default)."""
         lo, sc = self._dims(dims)
