@@ -86,11 +86,19 @@ def _check_all_values(obs: np.ndarray, lengths: np.ndarray, what: str) -> None:
     _check_values(obs[ends[m] - lengths[m]:ends[m]], m, what)
 
 
+#: Sequences of at least this many bytes on average are looked at for lying back to back in
+#: one buffer (:func:`_contiguous_span`): reading an array's address costs about as much as
+#: copying 10 kB, so for shorter sequences the concatenated copy is the cheaper (and small).
+SPAN_MIN_BYTES_PER_SEQUENCE = 16 * 1024
+
+
 def _contiguous_span(arrs: list[np.ndarray]) -> np.ndarray | None:
     """One (T_total, D) view of sequences that already lie back to back in one C-contiguous
     float64 buffer (``list(X)`` of a 3-D array, ``np.split`` of a 2-D one), else None: then they
     need no concatenated copy."""
     base = arrs[0].base
+    if sum(a.size for a in arrs) * 8 < SPAN_MIN_BYTES_PER_SEQUENCE * len(arrs):
+        return None
     if not isinstance(base, np.ndarray) or base.dtype != np.float64 or not base.flags.c_contiguous:
         return None
     itemsize = base.itemsize

@@ -78,7 +78,9 @@ class MinMaxScaler:
     def transform(self, X: np.ndarray, dims=None) -> np.ndarray:
         """z = (x - min) / scale of the dimensions ``dims`` (all by default); X (..., len(dims))."""
         lo, sc = self._dims(dims)
-        return (np.asarray(X, float) - lo) / sc
+        Z = np.subtract(np.asarray(X, float), lo)  # one new array, not two
+        Z /= sc
+        return Z
 
     @property
     def is_identity(self) -> bool:
