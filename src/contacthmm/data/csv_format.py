@@ -116,7 +116,7 @@ def check_model_range(trajectories, source: str | None = None) -> None:
             if np.any(bad):
                 step, col = (int(i) for i in np.argwhere(bad)[0])
                 raise DataError(f"{where}trajectory {t.id!r}, step {step}, column {prefix}:{names[col]}, is "
-                                f"{arr[step, col]!r}, outside the range a model can compute with "
+                                f"{float(arr[step, col])!r}, outside the range a model can compute with "
                                 f"(|x| <= {MAX_ABS_VALUE:g}); rescale the data (for example to other units)")
 
 

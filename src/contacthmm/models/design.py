@@ -25,6 +25,12 @@ EMISSION_INPUTS = ("mass", "actions", "state")
 DEFAULT_EMISSION_INPUTS = ("mass", "actions")
 
 
+def _within_model_range(arr: np.ndarray) -> bool:
+    """|x| <= MAX_ABS_VALUE for every entry (NaN fails too: the caller then searches the
+    trajectories one by one, which reports only values out of range)."""
+    return arr.size == 0 or bool(arr.max() <= MAX_ABS_VALUE and arr.min() >= -MAX_ABS_VALUE)
+
+
 class Design:
     """The data layout a model was trained on and how it turns trajectories into a Batch.
 
@@ -126,8 +132,13 @@ class Design:
             cols.append(actions)
         if "state" in self.emission_inputs:
             cols.append(states)
-        cols.append(np.ones((len(states), 1)))
-        return np.hstack(cols)
+        out = np.empty((len(states), sum(c.shape[1] for c in cols) + 1))
+        j = 0
+        for c in cols:  # filled in place: one array instead of the pieces and their hstack
+            out[:, j:j + c.shape[1]] = c
+            j += c.shape[1]
+        out[:, j] = 1.0
+        return out
 
     def features_at(self, states: np.ndarray, commands: np.ndarray, mass: np.ndarray) -> np.ndarray | None:
         """phi for n samples: states (n, D), commands (n, C), mass (n,) -> (n, F), or None."""
@@ -145,13 +156,31 @@ class Design:
         trajectories : sequence of Trajectory
         mass : None, float, or array (S,)
             Mass to use instead of the trajectories' own (mass estimation evaluates candidates).
+
+        The arrays are built on the concatenation of all trajectories (a fixed number of numpy
+        calls, not a dozen per trajectory), and the value range is checked there with two
+        reductions per array; only when that fails is each trajectory searched, so the error
+        names the trajectory, step and column as :func:`check_model_range` does.
         """
         trajs = list(trajectories)
         if not trajs:
             raise DataError("no trajectories given")
-        check_model_range(trajs)  # beyond it squares overflow: a DataError naming the value, not NaN later
+        try:
+            for t in trajs:
+                self.check(t)
+        except DataError:
+            check_model_range(trajs)  # a value out of range is reported before a layout mismatch
+            raise
+        states = np.concatenate([t.states for t in trajs])        # (T_total + S, D): s_0..s_N of each
+        commands = np.concatenate([t.commands for t in trajs])    # (T_total + S, C)
+        actions = np.concatenate([t.actions for t in trajs])      # (T_total, A)
+        own = np.array([np.nan if t.mass is None else t.mass for t in trajs], float)
+        if not (_within_model_range(states) and _within_model_range(commands) and _within_model_range(actions)
+                and not np.any(np.abs(own) > MAX_ABS_VALUE)):
+            # beyond the range squares overflow: a DataError naming the value, not NaN later
+            check_model_range(trajs)
         if mass is None:
-            masses = np.array([np.nan if t.mass is None else t.mass for t in trajs], float)
+            masses = own
         else:
             masses = np.broadcast_to(np.asarray(mass, float), (len(trajs),)).copy()
             if np.any(np.abs(masses) > MAX_ABS_VALUE):
@@ -163,19 +192,17 @@ class Design:
                 f"trajectory {bad!r} has no mass, but this model uses the mass (in its emission or features); "
                 "give the mass in the data, or estimate it with estimate-mass"
             )
-        ys, xs, fs = [], [], []
-        for t, m in zip(trajs, masses):
-            self.check(t)
-            n = t.n_steps
-            mm = np.full(n, m)
-            ys.append(np.diff(t.states, axis=0))
-            xs.append(self.regressors(t.states[:-1], t.actions, mm))
-            if self.features is not None:
-                fs.append(self.features_at(t.states[:-1], t.commands[:-1], mm))
+        lengths = np.fromiter((t.n_steps for t in trajs), dtype=np.int64, count=len(trajs))
+        # row of s_t (t = 0..N-1) of every model step in the concatenated states: each
+        # trajectory's s_N has no step of its own
+        rows = np.arange(int(lengths.sum())) + np.repeat(np.arange(len(trajs)), lengths)
+        s_t = states[rows]
+        mass_rows = np.repeat(masses, lengths)
         return Batch(
-            lengths=np.array([t.n_steps for t in trajs], dtype=np.int64),
-            targets=np.vstack(ys), regressors=np.vstack(xs),
-            features=np.vstack(fs) if fs else None,
+            lengths=lengths,
+            targets=states[rows + 1] - s_t,
+            regressors=self.regressors(s_t, actions, mass_rows),
+            features=self.features_at(s_t, commands[rows], mass_rows),
             mass=masses, ids=[t.id for t in trajs],
         )
 
