@@ -9,7 +9,9 @@ iteration; threads; peak memory of a large GaussianHMM fit; the numba cache.
   iteration on 15 pushes (a small batch, run on one thread by design).
 * GaussianHMM, 3 states, 3-D, 10,000 x 1,000 steps (229 MiB of data): one EM iteration
   (``GaussianHMM.em_step``) and the peak resident memory of a 5-iteration ``fit`` above the
-  memory held before it (data included), in a fresh process.
+  memory held before it (the data are already held then), in a fresh process, for the
+  sequences given as ``list(X)`` (views back to back in one array), as a list of separate
+  arrays (``fit`` concatenates them: one copy), and as the 3-D array itself.
 * ``contacthmm --help`` start-up; the first engine call with a cold and a warm numba cache
   (``cache=True``: compiled once per machine).
 
@@ -65,12 +67,25 @@ from contacthmm.lfd.hmm import GaussianHMM
 rng = np.random.default_rng(0)
 n_seq, n_steps, K, D = {n_seq}, {n_steps}, 3, 3
 mu = np.array([[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-1.5, 1.5, 2.0]])
-X = np.empty((n_seq, n_steps, D))
+form = {form!r}
+X = np.empty((n_seq, n_steps, D)) if form != "list of arrays" else None
+blocks = []
 for s in range(0, n_seq, 500):                  # in blocks: no transient larger than the data
     z = np.repeat(rng.integers(K, size=(min(500, n_seq - s), n_steps // 50)), 50, axis=1)
-    X[s:s + 500] = mu[z] + (0.5 + 0.2 * z[..., None]) * rng.standard_normal(z.shape + (D,))
-seqs = list(X)
+    block = mu[z] + (0.5 + 0.2 * z[..., None]) * rng.standard_normal(z.shape + (D,))
+    if X is None:                               # one array per sequence: fit needs one concatenated copy
+        blocks += [q.copy() for q in block]
+    else:
+        X[s:s + 500] = block
+del block
+if form == "list of views":       # list(X): the sequences lie back to back in X's memory
+    seqs = list(X)
+elif form == "list of arrays":
+    seqs = blocks
+else:                             # the 3-D array itself
+    seqs = X
 GaussianHMM(3, normalize=False, max_iter=1, random_state=0).fit([q[:50] for q in seqs[:20]])  # compile/load
+mib = sum(q.nbytes for q in seqs) / 2**20
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.perf_counter()
 m = GaussianHMM(3, normalize=False, max_iter=5, tol=0.0, random_state=0).fit(seqs)
@@ -79,15 +94,48 @@ peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.perf_counter()
 m.em_step(seqs)
 t_iter = time.perf_counter() - t0
-print(X.nbytes / 2**20, base / 1024, peak / 1024, t_fit, t_iter)
+print(mib, base / 1024, peak / 1024, t_fit, t_iter)
 """
 
+#: The memory regression check: a fit's peak above the memory held before it (the data
+#: already held) may be at most this many times the data: issue 14's target of 3x, room for
+#: a concatenated copy, a lane-major copy for the kernels and the fit's scratch.  The script
+#: exits with status 1 when a form exceeds it.
+MEMORY_BUDGET_OVER_DATA = 3.0
 
-def large_gaussian(n_seq, n_steps):
-    """(data MiB, RSS before the fit MiB, peak RSS MiB, fit seconds, one em_step seconds)."""
-    code = _MEMORY_SCRIPT.format(n_seq=n_seq, n_steps=n_steps)
+#: How the sequences are handed to ``fit`` in the memory figure (see ``_MEMORY_SCRIPT``).
+MEMORY_FORMS = ("list of views", "list of arrays", "3-D array")
+
+
+def large_gaussian(n_seq, n_steps, form="list of views"):
+    """(data MiB, RSS before the fit MiB, peak RSS MiB, fit seconds, one em_step seconds), in a
+    fresh process, with the sequences given in ``form`` (one of :data:`MEMORY_FORMS`)."""
+    code = _MEMORY_SCRIPT.format(n_seq=n_seq, n_steps=n_steps, form=form)
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     return [float(v) for v in out.split()]
+
+
+def memory_figures(figures: dict) -> bool:
+    """The GaussianHMM memory figures (added to ``figures``); False when a form is over
+    :data:`MEMORY_BUDGET_OVER_DATA`."""
+    ok = True
+    print("GaussianHMM K=3 D=3, 10,000 x 1,000, normalize=False: 5-iteration fit, peak resident memory above "
+          "the memory held before it (the data already held), fresh process per input form")
+    for form in MEMORY_FORMS:
+        mib, base, peak, t_fit, t_iter = large_gaussian(10_000, 1_000, form)
+        key = "" if form == "list of views" else "_" + form.replace(" ", "_").replace("-", "")
+        figures[f"gaussianhmm_fit_peak_memory_mib_above_start_10000x1000{key}"] = peak - base
+        figures[f"gaussianhmm_fit_peak_memory_over_data_10000x1000{key}"] = (peak - base) / mib
+        if form == "list of views":
+            figures["gaussianhmm_em_iteration_s_10000x1000"] = t_iter
+            figures["gaussianhmm_data_mib_10000x1000"] = mib
+        print(f"  {form:15s} ({mib:.0f} MiB of data): peak {peak - base:5.0f} MiB above the {base:.0f} MiB held "
+              f"before = {(peak - base) / mib:.2f}x the data; fit {t_fit:.1f} s, one EM iteration {t_iter:.2f} s")
+        over = (peak - base) / mib > MEMORY_BUDGET_OVER_DATA
+        ok = ok and not over
+        if over:
+            print(f"  MEMORY REGRESSION: {form} is over the budget of {MEMORY_BUDGET_OVER_DATA:g}x the data")
+    return ok
 
 
 def cache_start():
@@ -109,7 +157,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="timed repetitions; the median is reported")
     ap.add_argument("--json", action="store_true", help="also write benchmarks/results/bench_engine.json")
+    ap.add_argument("--memory-only", action="store_true",
+                    help="only the GaussianHMM memory figures and their regression check (no --json)")
     args = ap.parse_args(argv)
+    if args.memory_only:
+        return 0 if memory_figures({}) else 1
     figures = {}
 
     data = push_data(1000)
@@ -139,13 +191,7 @@ def main(argv=None) -> int:
     figures["em_iteration_ns_per_step_arhmm_15x120"] = t_small / (15 * 120) * 1e9
     print(f"  {'em_iteration_ns_per_step_arhmm_15x120':58s} {figures['em_iteration_ns_per_step_arhmm_15x120']:8.1f}")
 
-    mib, base, peak, t_fit, t_iter = large_gaussian(10_000, 1_000)
-    figures["gaussianhmm_em_iteration_s_10000x1000"] = t_iter
-    figures["gaussianhmm_fit_peak_memory_mib_above_start_10000x1000"] = peak - base
-    figures["gaussianhmm_data_mib_10000x1000"] = mib
-    print(f"GaussianHMM K=3 D=3, 10,000 x 1,000 ({mib:.0f} MiB of data): one EM iteration {t_iter:.2f} s; "
-          f"5-iteration fit {t_fit:.1f} s, peak memory {peak - base:.0f} MiB above the {base:.0f} MiB held "
-          f"before it (data included) = {(peak - base) / mib:.2f}x the data")
+    within_budget = memory_figures(figures)
 
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-m", "contacthmm", "--help"], check=True, capture_output=True)
@@ -159,7 +205,7 @@ def main(argv=None) -> int:
         from _results import write_results  # benchmarks/_results.py
 
         write_results(__file__, figures, digits=3)
-    return 0
+    return 0 if within_budget else 1
 
 
 if __name__ == "__main__":
