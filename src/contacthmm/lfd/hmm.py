@@ -697,6 +697,7 @@ class GaussianHMM(BaseEstimator):
             # default (diagonal-heavy, no zeros: a zero in A can never be re-learnt by Baum-Welch)
             labels = kmeans_labels(batch, K, rng)
             emission.initialize(batch, labels)
+            del labels  # one int64 per sample: not to be held through EM
             if self.init_covariance == "random":
                 emission.covariances_ = _random_covariances(batch.obs, K, rng, self.reg_covar)
         if "startprob" in start_z:

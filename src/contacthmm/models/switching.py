@@ -281,6 +281,7 @@ class SwitchingModel(BaseEstimator):
             # every part computes its initial parameters from the labels alone
             for p in parts:
                 p.initialize(batch, labels)
+            del labels  # one int64 per step: not to be held through EM
         else:
             parts = start
         initial, transitions, emission = parts
