@@ -148,6 +148,9 @@ def test_the_callers_arrays_are_neither_changed_nor_kept(normalize, form):
     seqs, lengths = _forms(X)[form]
     inputs = seqs if isinstance(seqs, list) else [seqs]
     before = [a.copy() for a in inputs]
+    X.flags.writeable = False  # a write anywhere would raise
+    for a in inputs:
+        a.flags.writeable = False
     m = GaussianHMM(2, normalize=normalize, random_state=0, max_iter=3).fit(seqs, lengths)
     m.em_step(seqs if lengths is None else np.split(seqs, np.cumsum(lengths)[:-1]))
     m.score(seqs, lengths)
