@@ -292,8 +292,22 @@ def _count_plan(transitions: DenseTransitions, offsets: np.ndarray, n_matrices: 
     has = lengths > 1
     seq_slot = np.zeros(n_seq, dtype=np.int64)
     seq_slot[has] = xi_idx[tr_first[has]]
-    per_sequence = bool(np.array_equal(np.repeat(seq_slot, lengths - 1), xi_idx))
+    per_sequence = _constant_per_sequence(xi_idx, seq_slot, tr_first, has, n_tr)
     return _CountPlan(xi_idx, n_slots, per_sequence, seq_slot, has)
+
+
+def _constant_per_sequence(idx: np.ndarray, value: np.ndarray, tr_first: np.ndarray, has: np.ndarray,
+                           n_tr: int) -> bool:
+    """Whether every transition row of sequence s has ``idx == value[s]``: the test
+    ``array_equal(repeat(value, lengths - 1), idx)`` by the per-sequence minimum and maximum
+    (reductions over each sequence's rows), without an (n_transitions,) array per E-step."""
+    if idx.shape != (n_tr,):
+        return False
+    if n_tr == 0:
+        return True
+    starts = tr_first[has]
+    return bool(np.array_equal(np.minimum.reduceat(idx, starts), value[has])
+                and np.array_equal(np.maximum.reduceat(idx, starts), value[has]))
 
 
 @dataclass
@@ -355,9 +369,14 @@ def _slot_counts(run: _ScaledRun, K: int) -> np.ndarray:
     plan = run.plan
     n_tr = len(plan.xi_idx)
     if plan.per_sequence:
-        counts = np.zeros((plan.n_slots, K, K))
-        np.add.at(counts, plan.seq_slot[plan.has_transition], run.counts_raw[plan.has_transition])
-        return counts
+        # bincount adds the weights in sequence order, as np.add.at does (the same sums bit for
+        # bit), at a fraction of add.at's per-element cost
+        slot = plan.seq_slot[plan.has_transition]
+        raw = run.counts_raw[plan.has_transition].reshape(len(slot), K * K)
+        counts = np.empty((plan.n_slots, K * K))
+        for c in range(K * K):
+            counts[:, c] = np.bincount(slot, weights=raw[:, c], minlength=plan.n_slots)
+        return counts.reshape(plan.n_slots, K, K)
     if plan.n_slots == n_tr and np.array_equal(plan.xi_idx, np.arange(n_tr)):
         return run.counts_raw
     counts = np.zeros((plan.n_slots, K, K))
@@ -421,7 +440,7 @@ def _sequence_matrices(transitions: DenseTransitions, offsets: np.ndarray, n_mat
     has = lengths > 1
     seq_matrix = np.zeros(len(lengths), dtype=np.int64)
     seq_matrix[has] = a_idx[(offsets[:-1] - np.arange(len(lengths)))[has]]
-    if a_idx.shape != (n_tr,) or not np.array_equal(np.repeat(seq_matrix, lengths - 1), a_idx):
+    if not _constant_per_sequence(a_idx, seq_matrix, offsets[:-1] - np.arange(len(lengths)), has, n_tr):
         return None
     return seq_matrix
 
