@@ -116,6 +116,35 @@ def test_predict_is_reproducible():
 
 
 @pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
+@pytest.mark.parametrize("name", ["arhmm-massdep", "starhmm-ee"])
+def test_predict_samples_each_trajectory_as_if_alone(name):
+    """predict samples trajectories of equal length together; each one's samples are exactly
+    those of sample_trajectory with its own seed (the i-th integer drawn from random_state),
+    whatever else is in the batch and in whatever order."""
+    from contacthmm.models.switching import SwitchingModel
+    from contacthmm.sim import push_dataset
+
+    data = list(push_dataset(seed=1))[::9]
+    feats = "box-hand, desired-hand, mass" if name.startswith("starhmm") else None
+    m = SwitchingModel(name, 3, features=feats, random_state=0, max_iter=3).fit(data)
+    # mixed lengths: two groups of equal length, interleaved
+    trajs = [t if i % 2 else t.replace(states=t.states[:61], actions=t.actions[:60], commands=t.commands[:61], meta={})
+             for i, t in enumerate(data[:5])]
+    got = predict(m, trajs, 4, random_state=11)
+    seeds = np.random.default_rng(11).integers(2**63 - 1, size=len(trajs))
+    for t, s, p in zip(trajs, seeds, got):
+        alone = sample_trajectory(m, t, 4, rng=np.random.default_rng(s))
+        assert p.trajectory_id == t.id and p.states.shape == (4, t.n_steps + 1, 2)
+        np.testing.assert_array_equal(p.states, alone.states)
+        np.testing.assert_array_equal(p.modes, alone.modes)
+        np.testing.assert_array_equal(p.commands, alone.commands)
+    # one trajectory in another batch: still the same samples
+    again = predict(m, trajs[2:3], 4, random_state=np.random.default_rng(0))
+    alone = sample_trajectory(m, trajs[2], 4, rng=np.random.default_rng(np.random.default_rng(0).integers(2**63 - 1)))
+    np.testing.assert_array_equal(again[0].states, alone.states)
+
+
+@pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
 @pytest.mark.parametrize("name", ["starhmm-std", "starhmm-ee"])
 def test_online_estimator_equals_offline_for_starhmms(name):
     from contacthmm.models.switching import SwitchingModel

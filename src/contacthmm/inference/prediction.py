@@ -53,6 +53,87 @@ class Prediction:
         return self.states.mean(axis=0)
 
 
+class _StackedStreams:
+    """The random draws of several trajectories' generators, stacked along the first axis.
+
+    The samplers of the parts draw once per call, ``random(n)`` or ``standard_normal((n, D))``
+    with n = the number of rows.  Rows j*S .. (j+1)*S - 1 belong to trajectory j, so serving
+    each block from that trajectory's own generator gives every generator exactly the sequence
+    of calls it would see when its trajectory is sampled alone: the samples are the same, while
+    the arithmetic runs once per step for all trajectories instead of once per trajectory.
+    """
+
+    def __init__(self, rngs, block: int):
+        self.rngs = list(rngs)
+        self.block = int(block)
+
+    def _split(self, size):
+        shape = (size,) if np.ndim(size) == 0 else tuple(size)
+        if shape[0] != self.block * len(self.rngs):
+            raise DataError(f"a stacked draw of {shape[0]} rows does not cover {len(self.rngs)} blocks of "
+                            f"{self.block}")
+        return (self.block,) + shape[1:]
+
+    def random(self, size):
+        part = self._split(size)
+        return np.concatenate([r.random(part) for r in self.rngs])
+
+    def standard_normal(self, size):
+        part = self._split(size)
+        return np.concatenate([r.standard_normal(part) for r in self.rngs])
+
+
+def _sample_group(model, trajectories, n_samples: int, masses, rngs) -> list[Prediction]:
+    """Sample ``n_samples`` predictions of trajectories of one length at once (see
+    :class:`_StackedStreams`: trajectory j's samples come from ``rngs[j]`` alone)."""
+    initial, transitions, emission = model.parts_
+    design = model.design_
+    G, S, N, D = len(trajectories), int(n_samples), trajectories[0].n_steps, len(design.state_names)
+    n = G * S
+    mvec = np.repeat(np.asarray(masses, float), S)
+    actions = np.stack([t.actions for t in trajectories])  # (G, N, A)
+    C = trajectories[0].commands.shape[1]
+    commands = np.stack([t.commands for t in trajectories])  # (G, N+1, C)
+    if C:
+        idx = design.command_action_index
+        commands = commands[:, :1] + np.concatenate([np.zeros((G, 1, len(idx))), np.cumsum(actions[:, :, idx], axis=1)],
+                                                    axis=1)
+    states = np.empty((n, N + 1, D))
+    states[:, 0] = np.repeat(np.stack([t.states[0] for t in trajectories]), S, axis=0)
+    modes = np.empty((n, N), dtype=np.int64)
+    rng = _StackedStreams(rngs, S)
+
+    def rows(a):  # (G, k) -> (G S, k): every trajectory's row once per sample
+        return np.repeat(a, S, axis=0)
+
+    def feats(t: int):
+        return design.features_at(states[:, t], rows(commands[:, t]), mvec)
+
+    rho = initial.sample(feats(0), mvec, rng)
+    for t in range(N):
+        modes[:, t] = rho
+        x = design.regressors(states[:, t], rows(actions[:, t]), mvec)
+        states[:, t + 1] = states[:, t] + emission.sample(rho, rng, regressors=x)
+        if t < N - 1:
+            rho = transitions.sample(rho, feats(t + 1), mvec, rng)
+    return [Prediction(tr.id, states[j * S:(j + 1) * S], modes[j * S:(j + 1) * S], commands[j])
+            for j, tr in enumerate(trajectories)]
+
+
+def _check_for_sampling(model, trajectory, n_samples, mass) -> float:
+    """The mass to predict ``trajectory`` with (NaN: none needed), after checking the inputs."""
+    if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
+        raise DataError(f"n_samples must be a positive integer, got {n_samples!r}")
+    model._check_fitted()
+    model.design_.check(trajectory)
+    m = trajectory.mass if mass is None else float(mass)
+    if m is None:
+        if model.design_.uses_mass:
+            raise DataError(f"trajectory {trajectory.id!r} has no mass; prediction with this model needs one")
+        m = np.nan
+    return float(m)
+
+
 def sample_trajectory(model, trajectory, n_samples: int = DEFAULT_N_SAMPLES, *, mass=None,
                       rng: np.random.Generator | None = None) -> Prediction:
     """Sample ``n_samples`` predictions of one trajectory from its s_1, mass and actions.
@@ -67,48 +148,33 @@ def sample_trajectory(model, trajectory, n_samples: int = DEFAULT_N_SAMPLES, *, 
         Mass to predict with instead of the trajectory's.
     rng : numpy Generator
     """
-    if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
-        raise DataError(f"n_samples must be a positive integer, got {n_samples!r}")
+    m = _check_for_sampling(model, trajectory, n_samples, mass)
     rng = np.random.default_rng() if rng is None else rng
-    initial, transitions, emission = model.parts_
-    design = model.design_
-    design.check(trajectory)
-    m = trajectory.mass if mass is None else float(mass)
-    if m is None:
-        if design.uses_mass:
-            raise DataError(f"trajectory {trajectory.id!r} has no mass; prediction with this model needs one")
-        m = np.nan
-    S, N, D = int(n_samples), trajectory.n_steps, len(design.state_names)
-    mvec = np.full(S, float(m))
-    actions = trajectory.actions
-    commands = trajectory.commands.copy()
-    if commands.shape[1]:
-        idx = design.command_action_index
-        commands = commands[0] + np.vstack([np.zeros((1, len(idx))), np.cumsum(actions[:, idx], axis=0)])
-    states = np.empty((S, N + 1, D))
-    states[:, 0] = trajectory.states[0]
-    modes = np.empty((S, N), dtype=np.int64)
-
-    def feats(t: int):
-        return design.features_at(states[:, t], np.broadcast_to(commands[t], (S, commands.shape[1])), mvec)
-
-    rho = initial.sample(feats(0), mvec, rng)
-    for t in range(N):
-        modes[:, t] = rho
-        x = design.regressors(states[:, t], np.broadcast_to(actions[t], (S, actions.shape[1])), mvec)
-        states[:, t + 1] = states[:, t] + emission.sample(rho, rng, regressors=x)
-        if t < N - 1:
-            rho = transitions.sample(rho, feats(t + 1), mvec, rng)
-    return Prediction(trajectory.id, states, modes, commands)
+    return _sample_group(model, [trajectory], n_samples, [m], [rng])[0]
 
 
 def predict(model, trajectories, n_samples: int = DEFAULT_N_SAMPLES, *, random_state=None) -> list[Prediction]:
-    """Sampled predictions of every trajectory (independent streams from ``random_state``)."""
+    """Sampled predictions of every trajectory (independent streams from ``random_state``).
+
+    Trajectory i's samples are ``sample_trajectory(model, t_i, n_samples, rng=default_rng(seed_i))``
+    with seed_i the i-th of ``len(trajectories)`` integers drawn from ``random_state``;
+    trajectories of equal length are sampled together (the same numbers, fewer array calls).
+    """
     from contacthmm.data.trajectory import trajectory_list
 
     trajs = trajectory_list(trajectories)
+    masses = [_check_for_sampling(model, t, n_samples, None) for t in trajs]
     seeds = check_random_state(random_state).integers(2**63 - 1, size=len(trajs))
-    return [sample_trajectory(model, t, n_samples, rng=np.random.default_rng(s)) for t, s in zip(trajs, seeds)]
+    by_length: dict = {}
+    for i, t in enumerate(trajs):
+        by_length.setdefault(t.n_steps, []).append(i)
+    out = [None] * len(trajs)
+    for idx in by_length.values():
+        group = _sample_group(model, [trajs[i] for i in idx], n_samples, [masses[i] for i in idx],
+                              [np.random.default_rng(seeds[i]) for i in idx])
+        for i, p in zip(idx, group):
+            out[i] = p
+    return out
 
 
 def squared_errors(predictions, trajectories) -> list[np.ndarray]:
