@@ -121,3 +121,57 @@ def test_embedding_clusters_like_scikit_learn_spectral_clustering():
     W += spectral.SPECTRAL_REGULARIZATION * W.sum() / W.shape[0] ** 2
     theirs = SpectralClustering(3, affinity="precomputed", random_state=0).fit_predict(W)
     assert _agreement(ours, theirs) > 0.99
+
+
+@pytest.mark.parametrize("n", [30, 400])
+def test_embedding_spans_the_leading_eigenvectors_of_the_normalised_affinity(n):
+    """Lanczos on the implicit products (n = 400) and the dense path (n = 30) span the K leading
+    eigenvectors of the explicitly formed M = D^-1/2 (W + tau d_mean / n) D^-1/2, scaled by D^-1/2."""
+    from contacthmm.fitting import spectral_init as spectral
+
+    batch, _ = _blobs(np.random.default_rng(14), n // 3, sd=3e-3)
+    W = affinity(spectral._scaled_changes(batch))
+    reg = W + 0.7 * W.sum() / W.shape[0] ** 2
+    d = reg.sum(axis=1)
+    vals, vecs = np.linalg.eigh(reg / np.sqrt(d)[:, None] / np.sqrt(d)[None, :])
+    want = vecs[:, -3:] / np.sqrt(d)[:, None]
+    assert vals[-3] - vals[-4] > 1e-3  # a well-defined subspace
+    got = spectral.spectral_embedding(W.copy(), 3, np.random.default_rng(0), regularization=0.7)
+    # the same column space: projecting each onto the other loses nothing
+    proj = want @ np.linalg.lstsq(want, got, rcond=None)[0]
+    np.testing.assert_allclose(proj, got, atol=1e-10 * np.abs(got).max())
+
+
+# sha256 of the int64 labels that the implementation before the implicit-product Lanczos
+# (dense W + tau, M formed in place, full products) returned: the faster code must not change them
+_LABELS_BEFORE = {
+    "15 pushes": "6810bba3b8743a5c3baf3536954ef652a1ce5d9c4ef25c2929079d249e0c7d88",
+    "push/starhmm-ee/k3/n100/f0/mass": "dce00981b480a0933623838df92bf4e8bb7c1af82a5403502ab3d3a7f87b3784",
+}
+
+
+@pytest.mark.parametrize("case", sorted(_LABELS_BEFORE))
+def test_labels_are_those_of_the_implementation_before(case):
+    """The paper's 15 pushes (1,500 samples, all clustered) and a replication cell (100 pushes,
+    12,000 samples: the subsample path) give exactly the labels of the earlier code."""
+    import hashlib
+
+    from contacthmm.models.design import Design
+    from contacthmm.sim import push_dataset
+
+    features = "box-hand, desired-hand, mass"
+    if case == "15 pushes":
+        data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.15, 0.25, 0.35, 0.45), n_steps=100)
+        rng = np.random.default_rng(0)
+    else:
+        from contacthmm.random_state import check_random_state
+        from contacthmm.replicate.grid import FULL, build_cells
+        from contacthmm.replicate.run_cell import fold_split
+
+        cell = next(c for c in build_cells(FULL.validate()) if c.key == case)
+        data = list(fold_split(cell.task, cell.n_train, cell.fold, 0)[0])
+        # the generator SwitchingModel.fit hands to its one restart
+        rng = np.random.default_rng(check_random_state(cell.seed(0)).integers(2**63 - 1))
+    batch = Design.from_trajectories(data, features=features).batch(data)
+    labels = initial_labels(batch, 3, "spectral", rng)
+    assert hashlib.sha256(labels.astype(np.int64).tobytes()).hexdigest() == _LABELS_BEFORE[case]

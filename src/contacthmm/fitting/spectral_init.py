@@ -66,15 +66,19 @@ def in_order_labels(lengths, n_modes: int) -> np.ndarray:
 
 
 def affinity(Z: np.ndarray) -> np.ndarray:
-    """Squared-exponential affinity exp(-|z - z'|^2 / 2) of scaled samples Z (n, D), (n, n)."""
-    sq = np.sum(Z * Z, axis=1)
-    W = Z @ Z.T
-    # in place: one n x n array (72 MB at 3,000 samples) instead of four
-    W *= -2.0
-    W += sq[:, None]
-    W += sq[None, :]
-    np.maximum(W, 0.0, out=W)  # rounding can make |z - z|^2 slightly negative
-    W *= -0.5
+    """Squared-exponential affinity exp(-|z - z'|^2 / 2) of scaled samples Z (n, D), (n, n).
+
+    The exponent -|z_i - z_j|^2 / 2 = z_i . z_j - |z_i|^2 / 2 - |z_j|^2 / 2 is one matrix
+    product of the augmented rows [z_i, -|z_i|^2 / 2, 1] and [z_j, 1, -|z_j|^2 / 2]; then two
+    passes in place (clip, exp): one n x n array (72 MB at 3,000 samples) and three passes over
+    it instead of seven.
+    """
+    Z = np.asarray(Z, dtype=float)
+    n = Z.shape[0]
+    h = -0.5 * np.einsum("ij,ij->i", Z, Z)
+    one = np.ones(n)
+    W = np.column_stack([Z, h, one]) @ np.column_stack([Z, one, h]).T
+    np.minimum(W, 0.0, out=W)  # rounding can make |z - z|^2 slightly negative
     return np.exp(W, out=W)
 
 
@@ -117,7 +121,7 @@ def spectral_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
     Zs = Z[sub]
     if len(np.unique(Zs, axis=0)) < n_modes:
         return in_order_labels(batch.lengths, n_modes)
-    from contacthmm.parts.logistic import single_thread_blas
+    from contacthmm.engine.threads import single_thread_blas
 
     with single_thread_blas(None):  # see there: threads only slow these products down
         sub_labels = _cluster(Zs, n_modes, rng)
@@ -131,29 +135,54 @@ def spectral_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
     return labels
 
 
-def spectral_embedding(W: np.ndarray, n_modes: int, rng: np.random.Generator) -> np.ndarray:
-    """The spectral embedding of an affinity matrix, (n, K); ``W`` is overwritten.
+def spectral_embedding(W: np.ndarray, n_modes: int, rng: np.random.Generator,
+                       regularization: float = 0.0) -> np.ndarray:
+    """The spectral embedding of the regularised affinity W + shift 1 1^T, (n, K).
 
-    The K leading eigenvectors V of the normalised affinity D^-1/2 W D^-1/2 (D the degrees),
-    divided row-wise by sqrt(D): the embedding scikit-learn's ``SpectralClustering`` clusters,
-    computed here with Lanczos iterations on matrix-vector products (no factorisation of the
-    n x n Laplacian, which costs more than the rest of the fit for a few thousand samples).
+    shift = ``regularization`` d_mean / n, d_mean the mean row sum of W (see
+    ``SPECTRAL_REGULARIZATION``).
+
+    The K leading eigenvectors V of the normalised affinity M = D^-1/2 (W + shift 1 1^T) D^-1/2
+    (D the degrees, d_i = sum_j W_ij + n shift), divided row-wise by sqrt(D): the embedding
+    scikit-learn's ``SpectralClustering`` clusters.  Computed with Lanczos iterations (ARPACK)
+    on matrix-vector products M x = s * (W (s * x)) + shift s (s . x), s = D^-1/2, so M is never
+    formed and every product reads only W's lower triangle (BLAS ``dsymv``): no factorisation of
+    the n x n Laplacian (which costs more than the rest of the fit for a few thousand samples),
+    and half the memory traffic of a full product, which bounds its speed.  Small matrices
+    (n <= max(3 K, 50)) use a dense eigendecomposition of M; ``W`` is then overwritten by M.
     """
-    from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+    from scipy.linalg.blas import dsymv
+    from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
+    W = np.asarray(W, dtype=float)
+    n = W.shape[0]
     d = W.sum(axis=1)
+    shift = float(regularization) * d.sum() / n**2
+    d += n * shift
     s = 1.0 / np.sqrt(d)
-    M = W  # normalised in place: W is not needed afterwards
-    M *= s[:, None]
-    M *= s[None, :]
-    n = M.shape[0]
+
+    def dense():
+        M = np.add(W, shift, out=W)  # in place: W is not needed afterwards
+        M *= s[:, None]
+        M *= s[None, :]
+        return np.linalg.eigh(M)[1][:, -n_modes:]
+
     if n <= max(3 * n_modes, 50):
-        V = np.linalg.eigh(M)[1][:, -n_modes:]
-    else:
-        try:
-            V = eigsh(M, k=n_modes, which="LA", v0=rng.uniform(-1.0, 1.0, n))[1]
-        except ArpackNoConvergence:
-            V = np.linalg.eigh(M)[1][:, -n_modes:]
+        return dense() * s[:, None]
+    upper = W.T  # W's lower triangle as the upper triangle of a Fortran-ordered view (no copy)
+
+    def matvec(x):
+        sx = s * np.ravel(x)
+        y = dsymv(1.0, upper, sx, lower=0)
+        y += shift * sx.sum()
+        y *= s
+        return y
+
+    try:
+        V = eigsh(LinearOperator((n, n), matvec=matvec, dtype=float), k=n_modes, which="LA",
+                  v0=rng.uniform(-1.0, 1.0, n))[1]
+    except ArpackNoConvergence:
+        V = dense()
     return V * s[:, None]
 
 
@@ -161,8 +190,7 @@ def _cluster(Z: np.ndarray, n_modes: int, rng: np.random.Generator) -> np.ndarra
     from sklearn.cluster import KMeans
 
     W = affinity(Z)
-    W += SPECTRAL_REGULARIZATION * W.sum() / W.shape[0] ** 2  # tau d_mean / n
-    E = spectral_embedding(W, n_modes, rng)
+    E = spectral_embedding(W, n_modes, rng, regularization=SPECTRAL_REGULARIZATION)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
     with warnings.catch_warnings():
         # near-duplicate embedding rows can leave k-means with fewer distinct centres; the
