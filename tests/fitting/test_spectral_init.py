@@ -175,3 +175,14 @@ def test_labels_are_those_of_the_implementation_before(case):
     batch = Design.from_trajectories(data, features=features).batch(data)
     labels = initial_labels(batch, 3, "spectral", rng)
     assert hashlib.sha256(labels.astype(np.int64).tobytes()).hexdigest() == _LABELS_BEFORE[case]
+
+
+def test_distinct_row_count_matches_numpy_unique():
+    from contacthmm.fitting.spectral_init import _has_distinct_rows
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        Z = rng.integers(0, 3, size=(rng.integers(1, 12), rng.integers(1, 3))).astype(float)
+        n_distinct = len(np.unique(Z, axis=0))
+        for k in range(1, 8):
+            assert _has_distinct_rows(Z, k) == (n_distinct >= k)

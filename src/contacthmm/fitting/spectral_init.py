@@ -65,6 +65,18 @@ def in_order_labels(lengths, n_modes: int) -> np.ndarray:
     return np.concatenate(out).astype(np.int64)
 
 
+def _has_distinct_rows(Z: np.ndarray, k: int) -> bool:
+    """Whether Z (n, D) has at least k distinct rows: k passes over Z instead of sorting its rows
+    (``len(np.unique(Z, axis=0)) >= k``)."""
+    differs = np.ones(len(Z), dtype=bool)  # rows unlike every distinct row found so far
+    for _ in range(int(k)):
+        i = int(np.argmax(differs))
+        if not differs[i]:
+            return False
+        differs &= np.any(Z != Z[i], axis=1)
+    return True
+
+
 def affinity(Z: np.ndarray) -> np.ndarray:
     """Squared-exponential affinity exp(-|z - z'|^2 / 2) of scaled samples Z (n, D), (n, n).
 
@@ -114,12 +126,12 @@ def spectral_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
         return np.zeros(n, dtype=np.int64)
     if n < n_modes:
         raise ModelError(f"{n} samples cannot initialise {n_modes} modes: use fewer modes or more data")
-    if Z.shape[1] == 0 or len(np.unique(Z, axis=0)) < n_modes:
+    if Z.shape[1] == 0 or not _has_distinct_rows(Z, n_modes):
         return in_order_labels(batch.lengths, n_modes)
 
     sub = np.sort(rng.choice(n, size=int(max_samples), replace=False)) if n > max_samples else np.arange(n)
     Zs = Z[sub]
-    if len(np.unique(Zs, axis=0)) < n_modes:
+    if len(sub) < n and not _has_distinct_rows(Zs, n_modes):
         return in_order_labels(batch.lengths, n_modes)
     from contacthmm.engine.threads import single_thread_blas
 
