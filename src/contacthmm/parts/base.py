@@ -143,10 +143,18 @@ def sample_categorical(log_p: np.ndarray, rng: np.random.Generator) -> np.ndarra
 
     Rows need not be normalised.  One uniform number per row is drawn from ``rng``.
     """
-    p = np.exp(log_p - log_p.max(axis=1, keepdims=True))
-    c = np.cumsum(p, axis=1)
-    u = rng.random(len(p)) * c[:, -1]
-    return np.minimum((c < u[:, None]).sum(axis=1), p.shape[1] - 1)
+    # column by column: numpy's reductions along a short last axis are slow for small K (2x here)
+    # (the same numbers: max and counting are exact in any order)
+    n, K = log_p.shape
+    top = log_p[:, 0].copy()
+    for k in range(1, K):
+        np.maximum(top, log_p[:, k], out=top)
+    c = np.cumsum(np.exp(log_p - top[:, None]), axis=1)
+    u = rng.random(n) * c[:, -1]
+    below = np.zeros(n, dtype=np.int64)
+    for k in range(K):
+        below += c[:, k] < u
+    return np.minimum(below, K - 1)
 
 
 def sample_next_modes(log_A: np.ndarray, modes: np.ndarray, rng: np.random.Generator) -> np.ndarray:
