@@ -4,13 +4,16 @@
   steps), 3-mode STARHMM-STD and STARHMM-EE with features ``box-hand, desired-hand, mass``:
   the spectral initialisation alone, and per model the median wall time of a full fit, its EM
   iterations and the time its transition M-steps took (``fit_reports_``).
+* The same 15 pushes, ARHMM-MassIndep (no transition features): a full fit.
+* A 3-state 3-D full-covariance GaussianHMM on 125 sequences x 50 steps sampled from a known
+  model (the small problems of issue 14 that must not get slower): a full fit (k-means start).
 * STARHMM-EE on 1,250 pushes x 120 steps: one EM iteration (``fit_reports_[0].seconds_em`` of a
   6-iteration fit divided by 6; tol=0, k-means start) in ns per step.
 * With ``--large``: a STARHMM-EE fit on 1e6 rows (8,334 pushes x 120 steps, k-means start).
 
 A warm-up fit first excludes numba's compile (or cache load) time.
 
-Run:  python benchmarks/bench_starhmm_fit.py [--repeat N] [--large] [--json]
+Run:  python benchmarks/bench_starhmm_fit.py [--repeat N] [--large] [--small-only] [--json]
 """
 
 from __future__ import annotations
@@ -33,6 +36,15 @@ def median_time(fn, repeat):
     return float(np.median(times))
 
 
+def small_gaussian_sequences(n_seq=125, n_steps=50, seed=0):
+    """Sequences of a 3-state 3-D Gaussian HMM that switches state every 10 steps at random."""
+    rng = np.random.default_rng(seed)
+    mu = np.array([[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-1.5, 1.5, 2.0]])
+    z = np.repeat(rng.integers(3, size=(n_seq, n_steps // 10)), 10, axis=1)
+    X = mu[z] + (0.5 + 0.2 * z[..., None]) * rng.standard_normal(z.shape + (3,))
+    return list(X)
+
+
 def many_pushes(n_pushes):
     from contacthmm.sim import push_dataset
 
@@ -43,6 +55,7 @@ def many_pushes(n_pushes):
 
 def main(argv=None) -> int:
     from contacthmm.fitting.initialization import initial_labels
+    from contacthmm.lfd.hmm import GaussianHMM
     from contacthmm.models.design import Design
     from contacthmm.models.switching import SwitchingModel
     from contacthmm.sim import push_dataset
@@ -50,8 +63,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=5, help="timed repetitions; the median is reported")
     ap.add_argument("--large", action="store_true", help="also fit STARHMM-EE on 1e6 rows")
+    ap.add_argument("--small-only", action="store_true", help="only the 15-push and 125 x 50 figures")
     ap.add_argument("--json", action="store_true", help="also write benchmarks/results/bench_starhmm_fit.json")
     args = ap.parse_args(argv)
+    if args.small_only and args.json:
+        ap.error("--small-only measures part of the figures: run without it to write the results file")
     figures = {}
 
     data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.15, 0.25, 0.35, 0.45), n_steps=100)
@@ -76,19 +92,42 @@ def main(argv=None) -> int:
               f"transition M-steps {rep.seconds_transition_m_step * 1e3:.0f} ms of the last one "
               f"({rep.seconds_transition_m_step / rep.seconds * 100:.0f} %) | log-lik {m.log_likelihood_:.1f}")
 
-    big = many_pushes(1250)
-    steps = sum(t.n_steps for t in big)
+    def fit_arhmm():
+        return SwitchingModel("arhmm-massindep", 3, random_state=0).fit(data)
 
-    def fit_big(n):
-        return SwitchingModel("starhmm-ee", 3, features=FEATURES, init="kmeans", random_state=0, max_iter=n,
-                              tol=0.0).fit(big)
+    fit_arhmm()
+    seconds = median_time(fit_arhmm, args.repeat)
+    m = fit_arhmm()
+    figures["arhmm_massindep_fit_15_pushes_ms"] = seconds * 1e3
+    print(f"arhmm-massindep: full fit {seconds * 1e3:5.0f} ms, {m.n_iter_} EM iterations (converged: {m.converged_}) "
+          f"| log-lik {m.log_likelihood_:.1f}")
 
-    fit_big(6)
-    reports = [fit_big(6).fit_reports_[0] for _ in range(args.repeat)]
-    t_iter = float(np.median([r.seconds_em / r.n_iter for r in reports]))
-    figures["starhmm_ee_em_iteration_ns_per_step_1250x120"] = t_iter / steps * 1e9
-    print(f"starhmm-ee, {len(big)} pushes x 120 steps: one EM iteration {t_iter * 1e3:.0f} ms = "
-          f"{t_iter / steps * 1e9:.0f} ns per step")
+    seqs = small_gaussian_sequences()
+
+    def fit_gaussian():
+        return GaussianHMM(3, random_state=0).fit(seqs)
+
+    fit_gaussian()
+    seconds = median_time(fit_gaussian, args.repeat)
+    g = fit_gaussian()
+    figures["gaussianhmm_fit_125x50_ms"] = seconds * 1e3
+    print(f"GaussianHMM K=3 D=3, {len(seqs)} x {len(seqs[0])}: full fit {seconds * 1e3:5.0f} ms, "
+          f"{g.n_iter_} EM iterations (converged: {g.converged_})")
+
+    if not args.small_only:
+        big = many_pushes(1250)
+        steps = sum(t.n_steps for t in big)
+
+        def fit_big(n):
+            return SwitchingModel("starhmm-ee", 3, features=FEATURES, init="kmeans", random_state=0, max_iter=n,
+                                  tol=0.0).fit(big)
+
+        fit_big(6)
+        reports = [fit_big(6).fit_reports_[0] for _ in range(args.repeat)]
+        t_iter = float(np.median([r.seconds_em / r.n_iter for r in reports]))
+        figures["starhmm_ee_em_iteration_ns_per_step_1250x120"] = t_iter / steps * 1e9
+        print(f"starhmm-ee, {len(big)} pushes x 120 steps: one EM iteration {t_iter * 1e3:.0f} ms = "
+              f"{t_iter / steps * 1e9:.0f} ns per step")
 
     if args.large:
         huge = many_pushes(8334)

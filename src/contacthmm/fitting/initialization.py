@@ -18,6 +18,12 @@ from contacthmm.parts.base import Batch
 
 from contacthmm.names import INIT_METHODS
 
+#: k-means on fewer samples than this runs on one OpenMP thread: there scikit-learn's threads
+#: cost more than they gain (on 2 shared cores, 6,250 samples took 60 ms on two threads and 7 ms
+#: on one).  The same threshold as the engine's parallel kernels
+#: (``engine.kernels_scaled.PARALLEL_MIN_STEPS``).
+KMEANS_SINGLE_THREAD_MAX_SAMPLES = 20_000
+
 
 def _standardized_changes(batch: Batch) -> np.ndarray:
     y = np.asarray(batch.targets if batch.targets is not None else batch.obs, float)
@@ -29,9 +35,15 @@ def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator) -> np.nd
     """k-means (scikit-learn) on the standardised state changes; (T_total,) labels."""
     from sklearn.cluster import KMeans
 
+    import contextlib
+
+    from contacthmm.engine.threads import single_thread_blas
+
     Z = _standardized_changes(batch)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
-    return km.fit_predict(Z).astype(np.int64)
+    small = len(Z) < KMEANS_SINGLE_THREAD_MAX_SAMPLES
+    with single_thread_blas(None) if small else contextlib.nullcontext():
+        return km.fit_predict(Z).astype(np.int64)
 
 
 def random_labels(batch: Batch, n_modes: int, rng: np.random.Generator) -> np.ndarray:
