@@ -144,6 +144,24 @@ def test_predict_samples_each_trajectory_as_if_alone(name):
     np.testing.assert_array_equal(again[0].states, alone.states)
 
 
+def test_predict_with_a_part_that_draws_otherwise_samples_one_trajectory_at_a_time():
+    """A part whose sampler uses another Generator method (here ``normal``) cannot share the
+    batched draws: predict then samples each trajectory alone, with the same result."""
+    m = massindep_model()
+    em = m.emission_
+
+    def sample(modes, rng, *, regressors=None):
+        sd = np.sqrt(np.diagonal(em.Sigma_, axis1=1, axis2=2))[modes]
+        return em.mean(modes, regressors) + rng.normal(0.0, sd)
+
+    em.sample = sample
+    trajs = sample_set(massindep_model(), 2, 15, seed=8)
+    got = predict(m, trajs, 3, random_state=4)
+    seeds = np.random.default_rng(4).integers(2**63 - 1, size=len(trajs))
+    for t, s, p in zip(trajs, seeds, got):
+        np.testing.assert_array_equal(p.states, sample_trajectory(m, t, 3, rng=np.random.default_rng(s)).states)
+
+
 @pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
 @pytest.mark.parametrize("name", ["starhmm-std", "starhmm-ee"])
 def test_online_estimator_equals_offline_for_starhmms(name):

@@ -53,14 +53,21 @@ class Prediction:
         return self.states.mean(axis=0)
 
 
+class _NotStackable(Exception):
+    """A part drew random numbers in a way :class:`_StackedStreams` cannot split by trajectory."""
+
+
 class _StackedStreams:
     """The random draws of several trajectories' generators, stacked along the first axis.
 
-    The samplers of the parts draw once per call, ``random(n)`` or ``standard_normal((n, D))``
-    with n = the number of rows.  Rows j*S .. (j+1)*S - 1 belong to trajectory j, so serving
-    each block from that trajectory's own generator gives every generator exactly the sequence
-    of calls it would see when its trajectory is sampled alone: the samples are the same, while
-    the arithmetic runs once per step for all trajectories instead of once per trajectory.
+    The samplers of the registry's parts draw once per call, ``random(n)`` or
+    ``standard_normal((n, D))`` with n = the number of rows.  Rows j*S .. (j+1)*S - 1 belong to
+    trajectory j, so serving each block from that trajectory's own generator gives every
+    generator exactly the sequence of calls it would see when its trajectory is sampled alone:
+    the samples are the same, while the arithmetic runs once per step for all trajectories
+    instead of once per trajectory.  Any other draw (a part of one's own that calls, e.g.,
+    ``rng.choice``) raises :class:`_NotStackable`, and :func:`predict` samples one trajectory at
+    a time instead.
     """
 
     def __init__(self, rngs, block: int):
@@ -69,18 +76,20 @@ class _StackedStreams:
 
     def _split(self, size):
         shape = (size,) if np.ndim(size) == 0 else tuple(size)
-        if shape[0] != self.block * len(self.rngs):
-            raise DataError(f"a stacked draw of {shape[0]} rows does not cover {len(self.rngs)} blocks of "
-                            f"{self.block}")
+        if not shape or shape[0] != self.block * len(self.rngs):
+            raise _NotStackable(f"a draw of shape {shape} does not cover {len(self.rngs)} blocks of {self.block} rows")
         return (self.block,) + shape[1:]
 
-    def random(self, size):
+    def random(self, size=None):
         part = self._split(size)
         return np.concatenate([r.random(part) for r in self.rngs])
 
-    def standard_normal(self, size):
+    def standard_normal(self, size=None):
         part = self._split(size)
         return np.concatenate([r.standard_normal(part) for r in self.rngs])
+
+    def __getattr__(self, name):
+        raise _NotStackable(f"Generator.{name} cannot be split by trajectory")
 
 
 def _sample_group(model, trajectories, n_samples: int, masses, rngs) -> list[Prediction]:
@@ -101,7 +110,7 @@ def _sample_group(model, trajectories, n_samples: int, masses, rngs) -> list[Pre
     states = np.empty((n, N + 1, D))
     states[:, 0] = np.repeat(np.stack([t.states[0] for t in trajectories]), S, axis=0)
     modes = np.empty((n, N), dtype=np.int64)
-    rng = _StackedStreams(rngs, S)
+    rng = rngs[0] if G == 1 else _StackedStreams(rngs, S)
 
     def rows(a):  # (G, k) -> (G S, k): every trajectory's row once per sample
         return np.repeat(a, S, axis=0)
@@ -170,8 +179,12 @@ def predict(model, trajectories, n_samples: int = DEFAULT_N_SAMPLES, *, random_s
         by_length.setdefault(t.n_steps, []).append(i)
     out = [None] * len(trajs)
     for idx in by_length.values():
-        group = _sample_group(model, [trajs[i] for i in idx], n_samples, [masses[i] for i in idx],
-                              [np.random.default_rng(seeds[i]) for i in idx])
+        try:
+            group = _sample_group(model, [trajs[i] for i in idx], n_samples, [masses[i] for i in idx],
+                                  [np.random.default_rng(seeds[i]) for i in idx])
+        except _NotStackable:  # fresh generators: the same samples, one trajectory at a time
+            group = [_sample_group(model, [trajs[i]], n_samples, [masses[i]], [np.random.default_rng(seeds[i])])[0]
+                     for i in idx]
         for i, p in zip(idx, group):
             out[i] = p
     return out
