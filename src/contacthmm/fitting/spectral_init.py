@@ -161,12 +161,13 @@ def spectral_embedding(W: np.ndarray, n_modes: int, rng: np.random.Generator,
     formed and every product reads only W's lower triangle (BLAS ``dsymv``): no factorisation of
     the n x n Laplacian (which costs more than the rest of the fit for a few thousand samples),
     and half the memory traffic of a full product, which bounds its speed.  Small matrices
-    (n <= max(3 K, 50)) use a dense eigendecomposition of M; ``W`` is then overwritten by M.
+    (n <= max(3 K, 50)) use a dense eigendecomposition of M.  ``W`` (symmetric; the products
+    read its lower triangle) may be overwritten.
     """
     from scipy.linalg.blas import dsymv
     from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
-    W = np.asarray(W, dtype=float)
+    W = np.ascontiguousarray(W, dtype=float)  # so that W.T is a Fortran-ordered view for dsymv
     n = W.shape[0]
     d = W.sum(axis=1)
     shift = float(regularization) * d.sum() / n**2
