@@ -116,6 +116,53 @@ def test_predict_is_reproducible():
 
 
 @pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
+@pytest.mark.parametrize("name", ["arhmm-massdep", "starhmm-ee"])
+def test_predict_samples_each_trajectory_as_if_alone(name):
+    """predict samples trajectories of equal length together; each one's samples are exactly
+    those of sample_trajectory with its own seed (the i-th integer drawn from random_state),
+    whatever else is in the batch and in whatever order."""
+    from contacthmm.models.switching import SwitchingModel
+    from contacthmm.sim import push_dataset
+
+    data = list(push_dataset(seed=1))[::9]
+    feats = "box-hand, desired-hand, mass" if name.startswith("starhmm") else None
+    m = SwitchingModel(name, 3, features=feats, random_state=0, max_iter=3).fit(data)
+    # mixed lengths: two groups of equal length, interleaved
+    trajs = [t if i % 2 else t.replace(states=t.states[:61], actions=t.actions[:60], commands=t.commands[:61], meta={})
+             for i, t in enumerate(data[:5])]
+    got = predict(m, trajs, 4, random_state=11)
+    seeds = np.random.default_rng(11).integers(2**63 - 1, size=len(trajs))
+    for t, s, p in zip(trajs, seeds, got):
+        alone = sample_trajectory(m, t, 4, rng=np.random.default_rng(s))
+        assert p.trajectory_id == t.id and p.states.shape == (4, t.n_steps + 1, 2)
+        np.testing.assert_array_equal(p.states, alone.states)
+        np.testing.assert_array_equal(p.modes, alone.modes)
+        np.testing.assert_array_equal(p.commands, alone.commands)
+    # one trajectory in another batch: still the same samples
+    again = predict(m, trajs[2:3], 4, random_state=np.random.default_rng(0))
+    alone = sample_trajectory(m, trajs[2], 4, rng=np.random.default_rng(np.random.default_rng(0).integers(2**63 - 1)))
+    np.testing.assert_array_equal(again[0].states, alone.states)
+
+
+def test_predict_with_a_part_that_draws_otherwise_samples_one_trajectory_at_a_time():
+    """A part whose sampler uses another Generator method (here ``normal``) cannot share the
+    batched draws: predict then samples each trajectory alone, with the same result."""
+    m = massindep_model()
+    em = m.emission_
+
+    def sample(modes, rng, *, regressors=None):
+        sd = np.sqrt(np.diagonal(em.Sigma_, axis1=1, axis2=2))[modes]
+        return em.mean(modes, regressors) + rng.normal(0.0, sd)
+
+    em.sample = sample
+    trajs = sample_set(massindep_model(), 2, 15, seed=8)
+    got = predict(m, trajs, 3, random_state=4)
+    seeds = np.random.default_rng(4).integers(2**63 - 1, size=len(trajs))
+    for t, s, p in zip(trajs, seeds, got):
+        np.testing.assert_array_equal(p.states, sample_trajectory(m, t, 3, rng=np.random.default_rng(s)).states)
+
+
+@pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
 @pytest.mark.parametrize("name", ["starhmm-std", "starhmm-ee"])
 def test_online_estimator_equals_offline_for_starhmms(name):
     from contacthmm.models.switching import SwitchingModel

@@ -11,12 +11,19 @@ then compute their initial parameters from these hard assignments.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 
 from contacthmm.errors import ModelError
+from contacthmm.names import INIT_METHODS
 from contacthmm.parts.base import Batch
 
-from contacthmm.names import INIT_METHODS
+#: k-means on fewer samples than this runs on one OpenMP thread: there scikit-learn's threads
+#: cost more than they gain (on 2 shared cores, 6,250 samples took 60 ms on two threads and 7 ms
+#: on one).  The same threshold as the engine's parallel kernels
+#: (``engine.kernels_scaled.PARALLEL_MIN_STEPS``).
+KMEANS_SINGLE_THREAD_MAX_SAMPLES = 20_000
 
 
 #: Most samples k-means is fitted on.  Above it, the centres are fitted on a random subset
@@ -50,6 +57,8 @@ def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
     """
     from sklearn.cluster import KMeans
 
+    from contacthmm.engine.threads import single_thread_blas
+
     y = _changes(batch)
     if y.ndim == 2 and len(y) > max_samples:
         sub = np.sort(rng.choice(len(y), size=int(max_samples), replace=False))
@@ -57,11 +66,14 @@ def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
         mean, sd = ys.mean(axis=0), ys.std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
         km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
-        km.fit((ys - mean) / sd)
+        with single_thread_blas(None) if len(ys) < KMEANS_SINGLE_THREAD_MAX_SAMPLES else contextlib.nullcontext():
+            km.fit((ys - mean) / sd)
         return _nearest_centre(y, mean, sd, km.cluster_centers_)
     Z = _standardized_changes(batch)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
-    return km.fit_predict(Z).astype(np.int64)
+    small = len(Z) < KMEANS_SINGLE_THREAD_MAX_SAMPLES
+    with single_thread_blas(None) if small else contextlib.nullcontext():
+        return km.fit_predict(Z).astype(np.int64)
 
 
 def _nearest_centre(y: np.ndarray, mean: np.ndarray, sd: np.ndarray, centres: np.ndarray) -> np.ndarray:
