@@ -426,7 +426,82 @@ def _sequence_matrices(transitions: DenseTransitions, offsets: np.ndarray, n_mat
     return seq_matrix
 
 
-def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths) -> EMStatistics | None:
+#: The lane kernel (``kernels_lanes``) is used when the padding of its blocks adds at most this
+#: fraction to the steps computed. Per computed lane-step it is 2.5-4x faster than the scalar
+#: fused kernel (measured with ``benchmarks/bench_engine.py``'s models, AVX-512 and one
+#: thread), so it still pays at 100 % padding; above that (a few sequences, or a few long ones
+#: among short ones that leave most lanes of their blocks empty) the scalar kernel is kept.
+LANE_MAX_PADDING = 1.0
+
+
+@dataclass(frozen=True)
+class LaneLayout:
+    """The data of a batch laid out for the lane kernel, made once per fit and reused by every EM
+    iteration (:func:`em_statistics` ``layout=``).
+
+    The sequences are sorted by length (stable) and grouped ``kernels_lanes.LANES`` at a time
+    into blocks; block b is as long as its longest sequence and occupies the rows
+    ``block_offsets[b]:block_offsets[b + 1]`` of the lane-major copy ``z[row, p, lane]`` of
+    [x_t, y_t]; ``mask[row, lane]`` is 1 on a real step, 0 on padding. Memory: one copy of the
+    data (plus x's columns) and the padding, i.e. (R + Dy + 1) x LANES x (rows) numbers.
+
+    When the padding would add more than ``LANE_MAX_PADDING`` of the real steps, the layout holds
+    no copy (``uses_lanes`` is False) and :func:`em_statistics` runs the scalar fused kernel.
+
+    Attributes
+    ----------
+    lengths : int array (S,)
+    lane_sequence : int array (n_blocks, LANES) or None
+        Sequence in each lane, -1 for an empty lane.
+    block_offsets : int array (n_blocks + 1,) or None
+    z : array (rows, R + Dy, LANES) or None
+    mask : array (rows, LANES) or None
+    """
+
+    lengths: np.ndarray
+    lane_sequence: np.ndarray | None = None
+    block_offsets: np.ndarray | None = None
+    z: np.ndarray | None = None
+    mask: np.ndarray | None = None
+
+    @property
+    def uses_lanes(self) -> bool:
+        return self.z is not None
+
+    @classmethod
+    def build(cls, y, X, lengths, force: bool | None = None) -> "LaneLayout":
+        """The layout of targets ``y`` (T, Dy) and regressors ``X`` (T, R) of sequences of
+        ``lengths``; ``force=True``/``False`` uses / avoids the lanes whatever the padding."""
+        from contacthmm.engine import kernels_lanes
+
+        offsets = _offsets(lengths)
+        lengths = np.diff(offsets)
+        y = np.ascontiguousarray(y, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
+        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
+                             f"{np.shape(X)}")
+        W = kernels_lanes.LANES
+        S = len(lengths)
+        n_blocks = -(-S // W)
+        order = np.argsort(lengths, kind="stable")
+        lane_sequence = np.full(n_blocks * W, -1, dtype=np.int64)
+        lane_sequence[:S] = order
+        lane_sequence = lane_sequence.reshape(n_blocks, W)
+        block_len = lengths[order][np.minimum(np.arange(1, n_blocks + 1) * W, S) - 1]   # sorted: the last lane
+        block_offsets = np.concatenate([[0], np.cumsum(block_len)]).astype(np.int64)
+        padding = block_offsets[-1] * W / offsets[-1] - 1.0
+        if not (padding <= LANE_MAX_PADDING if force is None else force):
+            return cls(lengths)
+        rows = int(block_offsets[-1])
+        z = np.zeros((rows, X.shape[1] + y.shape[1], W))
+        mask = np.zeros((rows, W))
+        kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask)
+        return cls(lengths, lane_sequence, block_offsets, z, mask)
+
+
+def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
+                  layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
 
     For dense transitions with one matrix per sequence (stationary or per mass setting; counts
@@ -452,8 +527,12 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths) -
     const : array (K,)
         -log det L_k - Dy/2 log(2 pi).
     lengths : array (S,)
+    layout : LaneLayout, optional
+        The lane layout of (y, X, lengths), made once per fit: with it the kernel runs
+        ``kernels_lanes.LANES`` sequences at once in the SIMD lanes when that pays
+        (``layout.uses_lanes``); without it, one sequence at a time.
     """
-    from contacthmm.engine import kernels_fused, kernels_scaled
+    from contacthmm.engine import kernels_fused, kernels_lanes, kernels_scaled
 
     offsets = _offsets(lengths)
     y = np.ascontiguousarray(y, dtype=float)
@@ -475,8 +554,16 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths) -
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
-    kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
-    log_lik, first, counts_seq, gram, weight, failed = kernel(*args)
+    if layout is not None and layout.uses_lanes:
+        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[1] != X.shape[1] + y.shape[1]:
+            raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
+        kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
+        log_lik, first, counts_seq, gram, weight, failed = kernel(
+            log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
+            layout.mask)
+    else:
+        kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
+        log_lik, first, counts_seq, gram, weight, failed = kernel(*args)
     if np.any(failed):
         _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight)
     run = _ScaledRun(None, None, None, failed, counts_raw=counts_seq, plan=plan)
