@@ -6,6 +6,7 @@ from contacthmm.engine.messages import (
     DenseTransitions,
     EMStatistics,
     EntryExitTransitions,
+    LaneLayout,
     Posterior,
     em_statistics,
     forward,
@@ -17,7 +18,7 @@ from contacthmm.engine.messages import (
 )
 
 __all__ = [
-    "DenseTransitions", "EMStatistics", "EntryExitTransitions", "Posterior", "em_statistics", "filter_step",
+    "DenseTransitions", "EMStatistics", "EntryExitTransitions", "LaneLayout", "Posterior", "em_statistics", "filter_step",
     "forward", "log_likelihood",
     "pairwise_marginals", "smooth", "split", "viterbi",
 ]

@@ -32,7 +32,8 @@ the same bits on any number of threads.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import carray, njit, prange, types
+from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
 
@@ -51,12 +52,18 @@ SCALE_FLOOR = 1e-280
 #: A backward message above this (or NaN) fails the lane (the scalar kernel flags inf).
 BACKWARD_CEILING = 1e300
 _FLOAT_MAX = np.finfo(np.float64).max
+#: Contraction to fused multiply-adds only: no "no NaN / no inf" assumption, since the failure
+#: checks compare against NaN and inf.
+_FASTMATH = {"contract"}
+#: The block sums (Gram matrices, weights) also reassociate, so that they vectorise; the order
+#: is fixed by the compiled code, the same on every thread.
+_FASTMATH_SUM = {"contract", "reassoc", "nsz"}
 
 
 @njit(cache=True)
 def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask):
-    """Copy every sequence into its lane: ``z[block_offsets[b] + u, :, l] = [x_t, y_t]`` and
-    ``mask[...] = 1`` for step u of the sequence ``lane_sequence[b, l]`` (``z`` and ``mask``
+    """Copy every sequence into its lane: ``z[:, (block_offsets[b] + u) * LANES + l] = [x_t, y_t]``
+    and ``mask[...] = 1`` for step u of the sequence ``lane_sequence[b, l]`` (``z`` and ``mask``
     arrive zeroed)."""
     R = X.shape[1]
     Dy = y.shape[1]
@@ -69,62 +76,113 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask):
                 continue
             t0 = offsets[s]
             for u in range(offsets[s + 1] - t0):
+                x = (r0 + u) * W + lane
                 for j in range(R):
-                    z[r0 + u, j, lane] = X[t0 + u, j]
+                    z[j, x] = X[t0 + u, j]
                 for i in range(Dy):
-                    z[r0 + u, R + i, lane] = y[t0 + u, i]
-                mask[r0 + u, lane] = 1.0
+                    z[R + i, x] = y[t0 + u, i]
+                mask[x] = 1.0
 
 
-@njit(cache=True, error_model="numpy")
-def _emissions(t0, n, z, Aem, Linv, const, B3, mx, r, q, w):
-    """B3[u, k, l] = log b_u(k) - mx[u, l] with mx[u, l] = max_k log b_u(k) of lane l."""
+@intrinsic
+def _stack_doubles(typingctx, n):
+    """A pointer to ``n`` float64 on the stack of the calling function (an LLVM alloca).
+
+    LLVM knows that such a buffer aliases no array argument or heap array, so the lane loops
+    that use it need no run-time overlap checks before their vector code."""
+    sig = types.CPointer(types.float64)(types.intp)
+
+    def codegen(context, builder, signature, args):
+        return builder.alloca(context.get_value_type(types.float64), size=args[0])
+
+    return sig, codegen
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
+def _dot(a, b, n):
+    """sum_x a[x] b[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
+    acc = 0.0
+    for x in range(n):
+        acc += a[x] * b[x]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
+def _total(a, n):
+    """sum_x a[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
+    acc = 0.0
+    for x in range(n):
+        acc += a[x]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _emissions(base, nw, z, Aem, Linv, const, B, mxb, r, q, wv):
+    """B[k, x] = log b(k) - mxb[x] with mxb[x] = max_k log b(k), for the flat steps x < nw of a
+    block (x = u * LANES + lane): long loops over all the block's steps and lanes."""
     K, Dy, R = Aem.shape
-    W = LANES
-    for u in range(n):
-        t = t0 + u
-        for lane in range(W):
-            mx[u, lane] = -np.inf
-        for k in range(K):
-            for i in range(Dy):
-                for lane in range(W):
-                    r[i, lane] = z[t, R + i, lane]
-                for j in range(R):
-                    a = Aem[k, i, j]
-                    for lane in range(W):
-                        r[i, lane] -= a * z[t, j, lane]
-            for lane in range(W):
-                q[lane] = 0.0
-            for i in range(Dy):
-                for lane in range(W):
-                    w[lane] = 0.0
-                for j in range(i + 1):
-                    c = Linv[k, i, j]
-                    for lane in range(W):
-                        w[lane] += c * r[j, lane]
-                for lane in range(W):
-                    q[lane] += w[lane] * w[lane]
-            ck = const[k]
-            for lane in range(W):
-                v = ck - 0.5 * q[lane]
-                B3[u, k, lane] = v
-                m = mx[u, lane]
-                mx[u, lane] = v if v > m else m
-        for k in range(K):
-            for lane in range(W):
-                B3[u, k, lane] -= mx[u, lane]
+    for x in range(nw):
+        mxb[x] = -np.inf
+    for k in range(K):
+        for i in range(Dy):
+            zi = z[R + i]
+            ri = r[i]
+            for x in range(nw):
+                ri[x] = zi[base + x]
+            for j in range(R):
+                a = Aem[k, i, j]
+                zj = z[j]
+                for x in range(nw):
+                    ri[x] -= a * zj[base + x]
+        for x in range(nw):
+            q[x] = 0.0
+        for i in range(Dy):
+            c = Linv[k, i, 0]
+            r0 = r[0]
+            for x in range(nw):
+                wv[x] = c * r0[x]
+            for j in range(1, i + 1):
+                c = Linv[k, i, j]
+                rj = r[j]
+                for x in range(nw):
+                    wv[x] += c * rj[x]
+            for x in range(nw):
+                q[x] += wv[x] * wv[x]
+        ck = const[k]
+        Bk = B[k]
+        for x in range(nw):
+            v = ck - 0.5 * q[x]
+            Bk[x] = v
+            m = mxb[x]
+            mxb[x] = v if v > m else m
+    for k in range(K):
+        Bk = B[k]
+        for x in range(nw):
+            Bk[x] -= mxb[x]
 
 
-@njit(cache=True, error_model="numpy")
-def _block(b, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
-           Bflat, B3, Tflat, alpha, cs, csflat, logflat, mx, r, q, w, Ab, pib, keep, tot, inv, fail, ll,
-           beta_a, beta_b, bb, gam, zz, gb, cb, wb, fb,
+# The per-step lane loops below keep their small buffers on the stack (``_stack_doubles``):
+# with W a run-time value they stay loops, which LLVM vectorises (with W a compile-time 8
+# they would be unrolled into scalar code, numba running no SLP vectoriser).
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+           B, T, alpha, gamma, cs, logc, mxb, r, q, wv,
            log_lik, first, counts, gram_c, weight_c, failed):
-    K = log_pi.shape[1]
-    P = z.shape[1]
-    W = LANES
+    P = z.shape[0]
+    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
     t0 = block_offsets[b]
     n = block_offsets[b + 1] - t0
+    base = t0 * W
+    nw = n * W
+    Ab = carray(_stack_doubles(K * K * W), (K * K, W))
+    pib = carray(_stack_doubles(K * W), (K, W))
+    gam = carray(_stack_doubles(K * W), (K, W))
+    prev = carray(_stack_doubles(K * W), (K, W))
+    beta = carray(_stack_doubles(K * W), (K, W))
+    bb = carray(_stack_doubles(K * W), (K, W))
+    cb = carray(_stack_doubles(K * K * W), (K * K, W))
+    one = carray(_stack_doubles(6 * W), (6, W))
+    tot, inv, keep, fail, ll, ccs = one[0], one[1], one[2], one[3], one[4], one[5]
     # per-lane model: initial probabilities and the transition matrix of each lane's sequence
     for lane in range(W):
         s = lane_sequence[b, lane]
@@ -133,87 +191,83 @@ def _block(b, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offs
         for i in range(K):
             pib[i, lane] = np.exp(log_pi[s, i])
             for j in range(K):
-                Ab[i, j, lane] = Am[i, j]
+                Ab[i * K + j, lane] = Am[i, j]
+                cb[i * K + j, lane] = 0.0
         fail[lane] = 0.0
         ll[lane] = 0.0
-    # 1. emission densities, shifted by their per-step maximum, exponentiated in one pass
-    _emissions(t0, n, z, Aem, Linv, const, B3, mx, r, q, w)
-    nkw = n * K * W
-    vexp(Bflat[:nkw], Bflat[:nkw], Tflat[:nkw])
+    # 1. emission densities of every step of the block, shifted and exponentiated
+    _emissions(base, nw, z, Aem, Linv, const, B, mxb, r, q, wv)
+    for k in range(K):
+        vexp(B[k, :nw], B[k, :nw], T[:nw])
     # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
     for u in range(n):
-        t = t0 + u
+        o = u * W
         for lane in range(W):
             tot[lane] = 0.0
         if u == 0:
             for k in range(K):
                 for lane in range(W):
-                    v = pib[k, lane] * B3[0, k, lane]
+                    v = pib[k, lane] * B[k, lane]
                     gam[k, lane] = v
                     tot[lane] += v
+                    prev[k, lane] = 1.0
         else:
             for j in range(K):
                 for lane in range(W):
                     gam[j, lane] = 0.0
                 for i in range(K):
                     for lane in range(W):
-                        gam[j, lane] += alpha[u - 1, i, lane] * Ab[i, j, lane]
+                        gam[j, lane] += prev[i, lane] * Ab[i * K + j, lane]
                 for lane in range(W):
-                    v = gam[j, lane] * B3[u, j, lane]
+                    v = gam[j, lane] * B[j, o + lane]
                     gam[j, lane] = v
                     tot[lane] += v
         for lane in range(W):
-            m = mask[t, lane]
             c = tot[lane]
-            mxl = mx[u, lane]
+            mxl = mxb[o + lane]
             good = (c >= SCALE_FLOOR) & (c <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
-            real = m > 0.0
+            real = mask[base + o + lane] > 0.0
             k_ = real & good
             fail[lane] = 1.0 if (real & (not good)) else fail[lane]
             keep[lane] = 1.0 if k_ else 0.0
             cc = c if k_ else 1.0
-            cs[u, lane] = cc
+            ccs[lane] = cc
             inv[lane] = 1.0 / cc
             ll[lane] += mxl if k_ else 0.0
+        for lane in range(W):
+            cs[o + lane] = ccs[lane]
         for k in range(K):
             for lane in range(W):
                 v = gam[k, lane] * inv[lane]
-                prev = alpha[u - 1, k, lane] if u > 0 else 1.0
-                alpha[u, k, lane] = v if keep[lane] > 0.0 else prev
-    nw = n * W
-    vlog(csflat[:nw], logflat[:nw], Tflat[:nw])
+                a = v if keep[lane] > 0.0 else prev[k, lane]
+                prev[k, lane] = a
+                alpha[k, o + lane] = a
+    vlog(cs[:nw], logc[:nw], T[:nw])
     for u in range(n):
+        o = u * W
         for lane in range(W):
-            ll[lane] += logflat[u * W + lane]
-    # 3. scaled backward recursion fused with the statistics of each step, into block
-    #    accumulators of every lane
-    for x in range(gb.shape[0]):
-        gb[x] = 0.0
-    for x in range(cb.shape[0]):
-        cb[x] = 0.0
-    for x in range(wb.shape[0]):
-        wb[x] = 0.0
-    beta = beta_a
-    nxt = beta_b
+            ll[lane] += logc[o + lane]
+    # 3. scaled backward recursion, the posteriors gamma of every step (weighted by the mask)
+    #    and the expected transition counts of every lane
     for k in range(K):
         for lane in range(W):
             beta[k, lane] = 1.0
     for u in range(n - 1, -1, -1):
-        t = t0 + u
+        o = u * W
         if u < n - 1:
-            beta, nxt = nxt, beta           # nxt: beta_u+1
+            o1 = o + W
             for lane in range(W):
-                inv[lane] = 1.0 / cs[u + 1, lane]
-                keep[lane] = mask[t + 1, lane]
+                inv[lane] = 1.0 / cs[o1 + lane]
+                keep[lane] = mask[base + o1 + lane]
             for j in range(K):
                 for lane in range(W):
-                    bb[j, lane] = B3[u + 1, j, lane] * nxt[j, lane]
+                    bb[j, lane] = B[j, o1 + lane] * beta[j, lane]          # beta_u+1 here
             for i in range(K):
                 for lane in range(W):
                     tot[lane] = 0.0
                 for j in range(K):
                     for lane in range(W):
-                        tot[lane] += Ab[i, j, lane] * bb[j, lane]
+                        tot[lane] += Ab[i * K + j, lane] * bb[j, lane]
                 for lane in range(W):
                     v = tot[lane] * inv[lane]
                     real = keep[lane] > 0.0
@@ -222,100 +276,78 @@ def _block(b, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offs
             # expected transition counts of u -> u + 1 (zero where step u + 1 is padding)
             for i in range(K):
                 for lane in range(W):
-                    gam[i, lane] = alpha[u, i, lane] * inv[lane] * keep[lane]
+                    gam[i, lane] = alpha[i, o + lane] * inv[lane] * keep[lane]
                 for j in range(K):
-                    o = (i * K + j) * W
                     for lane in range(W):
-                        cb[o + lane] += gam[i, lane] * Ab[i, j, lane] * bb[j, lane]
-        # gamma_u, weighted by the mask of step u
+                        cb[i * K + j, lane] += gam[i, lane] * Ab[i * K + j, lane] * bb[j, lane]
         for lane in range(W):
             tot[lane] = 0.0
         for k in range(K):
             for lane in range(W):
-                v = alpha[u, k, lane] * beta[k, lane]
+                v = alpha[k, o + lane] * beta[k, lane]
                 gam[k, lane] = v
                 tot[lane] += v
         for lane in range(W):
-            inv[lane] = mask[t, lane] / tot[lane]
+            inv[lane] = mask[base + o + lane] / tot[lane]
         for k in range(K):
             for lane in range(W):
-                v = gam[k, lane] * inv[lane]
-                gam[k, lane] = v
-                wb[k * W + lane] += v
-        if u == 0:
-            for k in range(K):
-                for lane in range(W):
-                    fb[k, lane] = gam[k, lane]
-        for i in range(P):
-            for j in range(i + 1):
-                for lane in range(W):
-                    zz[lane] = z[t, i, lane] * z[t, j, lane]
-                for k in range(K):
-                    o = ((k * P + i) * P + j) * W
-                    for lane in range(W):
-                        gb[o + lane] += gam[k, lane] * zz[lane]
-    # 4. the block's lanes into the per-sequence outputs and the chunk's sums, in lane order
+                gamma[k, o + lane] = gam[k, lane] * inv[lane]
+    # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
+    any_failed = False
     for lane in range(W):
         s = lane_sequence[b, lane]
         if s < 0:
             continue
         if fail[lane] > 0.0:
             failed[s] = True
+            any_failed = True
             continue
         log_lik[s] = ll[lane]
         for k in range(K):
-            first[s, k] = fb[k, lane]
-            weight_c[k] += wb[k * W + lane]
+            first[s, k] = gamma[k, lane]
             for j in range(K):
-                counts[s, k, j] = cb[(k * K + j) * W + lane]
-            for i in range(P):
-                for j in range(i + 1):
-                    gram_c[k, i, j] += gb[((k * P + i) * P + j) * W + lane]
+                counts[s, k, j] = cb[k * K + j, lane]
+    if any_failed:
+        for k in range(K):
+            for u in range(n):
+                for lane in range(W):
+                    if fail[lane] > 0.0:
+                        gamma[k, u * W + lane] = 0.0
+    # 5. the block's Gram matrices and weights, added into the chunk's sums
+    for k in range(K):
+        gk = gamma[k]
+        weight_c[k] += _total(gk, nw)
+        for i in range(P):
+            for x in range(nw):
+                q[x] = gk[x] * z[i, base + x]
+            for j in range(i + 1):
+                gram_c[k, i, j] += _dot(q, z[j, base:], nw)
 
 
 @njit(cache=True, error_model="numpy")
 def _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
            log_lik, first, counts, gram, weight, failed):
-    K = log_pi.shape[1]
-    Dy = Aem.shape[1]
-    P = z.shape[1]
-    W = LANES
+    K, Dy, R = Aem.shape
+    W = lane_sequence.shape[1]
     n_blocks = lane_sequence.shape[0]
     longest = 1
     for b in range(c, n_blocks, n_chunks):
         longest = max(longest, block_offsets[b + 1] - block_offsets[b])
-    # scratch of the chunk, reused by its blocks
-    Bflat = np.empty(longest * K * W)
-    B3 = Bflat.reshape((longest, K, W))
-    Tflat = np.empty(longest * K * W)
-    alpha = np.empty((longest, K, W))
-    csflat = np.empty(longest * W)
-    cs = csflat.reshape((longest, W))
-    logflat = np.empty(longest * W)
-    mx = np.empty((longest, W))
-    r = np.empty((Dy, W))
-    q = np.empty(W)
-    w = np.empty(W)
-    Ab = np.empty((K, K, W))
-    pib = np.empty((K, W))
-    keep = np.empty(W)
-    tot = np.empty(W)
-    inv = np.empty(W)
-    fail = np.empty(W)
-    ll = np.empty(W)
-    beta_a = np.empty((K, W))
-    beta_b = np.empty((K, W))
-    bb = np.empty((K, W))
-    gam = np.empty((K, W))
-    zz = np.empty(W)
-    gb = np.empty(K * P * P * W)
-    cb = np.empty(K * K * W)
-    wb = np.empty(K * W)
-    fb = np.zeros((K, W))
+    # heap scratch of the chunk, reused by its blocks
+    m = longest * W
+    B = np.empty((K, m))
+    T = np.empty(m)
+    alpha = np.empty((K, m))
+    gamma = np.empty((K, m))
+    cs = np.empty(m)
+    logc = np.empty(m)
+    mxb = np.empty(m)
+    r = np.empty((Dy, m))
+    q = np.empty(m)
+    wv = np.empty(m)
     for b in range(c, n_blocks, n_chunks):
-        _block(b, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
-               Bflat, B3, Tflat, alpha, cs, csflat, logflat, mx, r, q, w, Ab, pib, keep, tot, inv, fail, ll,
-               beta_a, beta_b, bb, gam, zz, gb, cb, wb, fb,
+        _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+               B, T, alpha, gamma, cs, logc, mxb, r, q, wv,
                log_lik, first, counts, gram[c], weight[c], failed)
 
 
@@ -365,7 +397,7 @@ def lanes_em_statistics(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, 
     ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.
     """
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[1])
+        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[0])
     for c in prange(n_chunks):
         _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
                log_lik, first, counts, gram, weight, failed)
@@ -377,7 +409,7 @@ def lanes_em_statistics(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, 
 def lanes_em_statistics_serial(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
     """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[1])
+        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[0])
     for c in range(n_chunks):
         _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
                log_lik, first, counts, gram, weight, failed)

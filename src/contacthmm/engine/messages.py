@@ -441,9 +441,10 @@ class LaneLayout:
 
     The sequences are sorted by length (stable) and grouped ``kernels_lanes.LANES`` at a time
     into blocks; block b is as long as its longest sequence and occupies the rows
-    ``block_offsets[b]:block_offsets[b + 1]`` of the lane-major copy ``z[row, p, lane]`` of
-    [x_t, y_t]; ``mask[row, lane]`` is 1 on a real step, 0 on padding. Memory: one copy of the
-    data (plus x's columns) and the padding, i.e. (R + Dy + 1) x LANES x (rows) numbers.
+    ``block_offsets[b]:block_offsets[b + 1]``, and step u of lane l of block b is column
+    ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, rows x LANES) of
+    [x_t, y_t]; ``mask`` (rows x LANES,) is 1 on a real step, 0 on padding. Memory: one copy of
+    the data (x's columns included) and of the padding, (R + Dy + 1) x LANES x rows numbers.
 
     When the padding would add more than ``LANE_MAX_PADDING`` of the real steps, the layout holds
     no copy (``uses_lanes`` is False) and :func:`em_statistics` runs the scalar fused kernel.
@@ -454,8 +455,8 @@ class LaneLayout:
     lane_sequence : int array (n_blocks, LANES) or None
         Sequence in each lane, -1 for an empty lane.
     block_offsets : int array (n_blocks + 1,) or None
-    z : array (rows, R + Dy, LANES) or None
-    mask : array (rows, LANES) or None
+    z : array (R + Dy, rows x LANES) or None
+    mask : array (rows x LANES,) or None
     """
 
     lengths: np.ndarray
@@ -494,8 +495,8 @@ class LaneLayout:
         if not (padding <= LANE_MAX_PADDING if force is None else force):
             return cls(lengths)
         rows = int(block_offsets[-1])
-        z = np.zeros((rows, X.shape[1] + y.shape[1], W))
-        mask = np.zeros((rows, W))
+        z = np.zeros((X.shape[1] + y.shape[1], rows * W))
+        mask = np.zeros(rows * W)
         kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask)
         return cls(lengths, lane_sequence, block_offsets, z, mask)
 
@@ -555,7 +556,7 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
     if layout is not None and layout.uses_lanes:
-        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[1] != X.shape[1] + y.shape[1]:
+        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != X.shape[1] + y.shape[1]:
             raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
         kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(

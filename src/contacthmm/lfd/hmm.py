@@ -341,12 +341,14 @@ class GaussianHMM(BaseEstimator):
 
     # -- engine -------------------------------------------------------------------------
     @staticmethod
-    def _e_step(parts, batch: Batch, statistics_only: bool = False):
-        """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics."""
+    def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: messages.LaneLayout | None = None):
+        """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics
+        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes)."""
         initial, transitions, emission = parts
         log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
         if statistics_only:
-            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths)
+            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
+                                           layout=layout)
             if stats is not None:
                 return stats
         return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
@@ -595,9 +597,11 @@ class GaussianHMM(BaseEstimator):
             return self._objective(parts, post, batch, scaler)
 
         fused = self._fused_statistics_ok()
+        # the lane-major copy of the data, made once and reused by every iteration of this fit
+        layout = messages.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths) if fused else None
 
         def e_step():
-            return self._e_step(parts, batch, statistics_only=fused)
+            return self._e_step(parts, batch, statistics_only=fused, layout=layout)
 
         with single_thread_blas():  # small products; next to numba's threads BLAS threads only oversubscribe
             if self.max_iter == 0:  # initialise only: the objective of the initial parameters
@@ -617,7 +621,10 @@ class GaussianHMM(BaseEstimator):
         the log-likelihood of ``seqs`` before the update.
         """
         batch = self._batch(seqs)
-        post = self._e_step(self._parts, batch, statistics_only=self._fused_statistics_ok())
+        fused = self._fused_statistics_ok()
+        layout = (messages.LaneLayout.build(*self._parts[2].density_arrays(batch)[:2], batch.lengths) if fused
+                  else None)
+        post = self._e_step(self._parts, batch, statistics_only=fused, layout=layout)
         obj = self._objective(self._parts, post, batch)
         self._m_step(self._parts, batch, post)
         return obj

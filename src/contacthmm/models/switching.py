@@ -192,18 +192,21 @@ class SwitchingModel(BaseEstimator):
 
     # -- the E-step ---------------------------------------------------------------------
     @staticmethod
-    def _e_step(parts, batch, want_posterior: bool = True, statistics_only: bool = False):
+    def _e_step(parts, batch, want_posterior: bool = True, statistics_only: bool = False,
+                layout: messages.LaneLayout | None = None):
         """The posterior (or, ``want_posterior=False``, the per-sequence log-likelihoods).
 
         ``statistics_only``: for EM, the fused kernel's sufficient statistics
         (``messages.EMStatistics``, no per-step arrays) where the parts allow it -- dense
-        transitions with one matrix per sequence and the residual emission (the ARHMMs).
+        transitions with one matrix per sequence and the residual emission (the ARHMMs);
+        ``layout``: the batch's lane layout (several sequences at once in the SIMD lanes).
         """
         initial, transitions, emission = parts
         log_pi = initial.log_initial(batch)
         trans = transitions.log_transitions(batch)
         if statistics_only and isinstance(emission, ResidualGaussianEmission):
-            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths)
+            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
+                                           layout=layout)
             if stats is not None:
                 return stats
         log_lik = emission.log_likelihoods(batch)
@@ -313,8 +316,13 @@ class SwitchingModel(BaseEstimator):
         try:
             # BLAS on one thread inside EM: its products are small, and next to numba's threads
             # a multi-threaded BLAS only oversubscribes the cores
+            # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel:
+            # the lane-major copy of their data is made once and reused by every iteration
+            layout = (messages.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
+                      if self.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission) else None)
+
             def e_step():
-                return self._e_step(parts, batch, statistics_only=True)
+                return self._e_step(parts, batch, statistics_only=True, layout=layout)
 
             def objective(post):
                 return post.total_log_likelihood + self._log_prior(parts)
