@@ -41,6 +41,9 @@ from contacthmm.engine.vector_math import vexp, vlog
 #: measured against 4 on the development machine (AVX-512): 8 was faster by 1.3-1.5x on both
 #: benchmark models, and on AVX2 the loop is simply unrolled over two registers.
 LANES = 8
+#: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
+#: unrolled); a model with more modes runs on the scalar fused kernel.
+MAX_STATES = 8
 #: Blocks per chunk (one task of the parallel loop, one set of scratch buffers and one partial
 #: sum of the statistics); chunk c holds the blocks c, c + n_chunks, ... so that, with the
 #: blocks sorted by length, every chunk gets a similar share of short and long blocks.
@@ -49,6 +52,14 @@ BLOCKS_PER_CHUNK = 4
 #: it). The shifted densities come from ``vexp``, which returns exp(-708) ~ 3.3e-308 instead of
 #: a smaller number or 0; next to c_t >= 1e-280 that substitution is below 1e-27 relative.
 SCALE_FLOOR = 1e-280
+#: Shifted densities b~, transition probabilities, normalised forward messages and backward
+#: messages below this are set to 0: their share of any sum of the recursion is below 1e-100
+#: relative, and products of three such factors stay normal numbers (a subnormal one costs the
+#: x86 CPU ~100 cycles; in the ARHMM benchmark 0.1 % of the forward messages were subnormal and
+#: the kernel 1.3x slower). Should a flush leave a step without probability, the lane fails and
+#: is recomputed in log space.
+NEGLIGIBLE = 1e-100
+FLUSH_BELOW = np.log(NEGLIGIBLE)
 #: A backward message above this (or NaN) fails the lane (the scalar kernel flags inf).
 BACKWARD_CEILING = 1e300
 _FLOAT_MAX = np.finfo(np.float64).max
@@ -117,23 +128,25 @@ def _total(a, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _emissions(base, nw, z, Aem, Linv, const, B, mxb, r, q, wv):
-    """B[k, x] = log b(k) - mxb[x] with mxb[x] = max_k log b(k), for the flat steps x < nw of a
+def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
+    """L[k, x] = log b(k) - L[K, x] with L[K, x] = max_k log b(k), for the flat steps x < nw of a
     block (x = u * LANES + lane): long loops over all the block's steps and lanes."""
     K, Dy, R = Aem.shape
+    mxb = L[K]
     for x in range(nw):
         mxb[x] = -np.inf
     for k in range(K):
         for i in range(Dy):
-            zi = z[R + i]
+            # views from the block's first step: loop counters as indices (no wrap-around)
+            zi = z[R + i, base:base + nw]
             ri = r[i]
             for x in range(nw):
-                ri[x] = zi[base + x]
+                ri[x] = zi[x]
             for j in range(R):
                 a = Aem[k, i, j]
-                zj = z[j]
+                zj = z[j, base:base + nw]
                 for x in range(nw):
-                    ri[x] -= a * zj[base + x]
+                    ri[x] -= a * zj[x]
         for x in range(nw):
             q[x] = 0.0
         for i in range(Dy):
@@ -149,25 +162,28 @@ def _emissions(base, nw, z, Aem, Linv, const, B, mxb, r, q, wv):
             for x in range(nw):
                 q[x] += wv[x] * wv[x]
         ck = const[k]
-        Bk = B[k]
+        Lk = L[k]
         for x in range(nw):
             v = ck - 0.5 * q[x]
-            Bk[x] = v
+            Lk[x] = v
             m = mxb[x]
             mxb[x] = v if v > m else m
     for k in range(K):
-        Bk = B[k]
+        Lk = L[k]
         for x in range(nw):
-            Bk[x] -= mxb[x]
+            Lk[x] -= mxb[x]
 
 
-# The per-step lane loops below keep their small buffers on the stack (``_stack_doubles``):
-# with W a run-time value they stay loops, which LLVM vectorises (with W a compile-time 8
-# they would be unrolled into scalar code, numba running no SLP vectoriser).
+# The recursions run one loop over the lanes per step, the loops over the K modes inside it
+# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
+# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
+# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
+# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
-           B, T, alpha, gamma, cs, logc, mxb, r, q, wv,
+def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+           L, E, T, alpha, gamma, logc, r, q, wv,
            log_lik, first, counts, gram_c, weight_c, failed):
+    K = len(modes)                         # a compile-time constant: see above
     P = z.shape[0]
     W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
     t0 = block_offsets[b]
@@ -175,123 +191,117 @@ def _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_o
     base = t0 * W
     nw = n * W
     Ab = carray(_stack_doubles(K * K * W), (K * K, W))
-    pib = carray(_stack_doubles(K * W), (K, W))
-    gam = carray(_stack_doubles(K * W), (K, W))
     prev = carray(_stack_doubles(K * W), (K, W))
     beta = carray(_stack_doubles(K * W), (K, W))
-    bb = carray(_stack_doubles(K * W), (K, W))
     cb = carray(_stack_doubles(K * K * W), (K * K, W))
-    one = carray(_stack_doubles(6 * W), (6, W))
-    tot, inv, keep, fail, ll, ccs = one[0], one[1], one[2], one[3], one[4], one[5]
-    # per-lane model: initial probabilities and the transition matrix of each lane's sequence
+    one = carray(_stack_doubles(2 * W), (2, W))
+    fail, ll = one[0], one[1]
+    cs = alpha[K]
+    # per-lane model: the transition matrix and initial probabilities of each lane's sequence
     for lane in range(W):
         s = lane_sequence[b, lane]
         s = 0 if s < 0 else s
         Am = A[seq_matrix[s]]
         for i in range(K):
-            pib[i, lane] = np.exp(log_pi[s, i])
+            prev[i, lane] = np.exp(log_pi[s, i])
             for j in range(K):
-                Ab[i * K + j, lane] = Am[i, j]
+                v = Am[i, j]
+                Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
                 cb[i * K + j, lane] = 0.0
         fail[lane] = 0.0
         ll[lane] = 0.0
     # 1. emission densities of every step of the block, shifted and exponentiated
-    _emissions(base, nw, z, Aem, Linv, const, B, mxb, r, q, wv)
+    _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv)
     for k in range(K):
-        vexp(B[k, :nw], B[k, :nw], T[:nw])
+        vexp(L[k, :nw], E[k, :nw], T[:nw])
+        Lk = L[k, :nw]
+        Ek = E[k, :nw]
+        for x in range(nw):
+            Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
+    # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
+    # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
+    # select per element and turn the loads into gathers)
+    longest = E.shape[1] // W
+    E3 = E.reshape((K, longest, W))
+    A3 = alpha.reshape((K + 1, longest, W))
+    G3 = gamma.reshape((K, longest, W))
+    mx2 = L[K].reshape((longest, W))
+    c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
+    lc2 = logc.reshape((longest, W))
+    m2 = mask.reshape((mask.shape[0] // W, W))
     # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
     for u in range(n):
-        o = u * W
+        t = t0 + u
         for lane in range(W):
-            tot[lane] = 0.0
-        if u == 0:
-            for k in range(K):
-                for lane in range(W):
-                    v = pib[k, lane] * B[k, lane]
-                    gam[k, lane] = v
-                    tot[lane] += v
-                    prev[k, lane] = 1.0
-        else:
+            tot = 0.0
             for j in range(K):
-                for lane in range(W):
-                    gam[j, lane] = 0.0
-                for i in range(K):
-                    for lane in range(W):
-                        gam[j, lane] += prev[i, lane] * Ab[i * K + j, lane]
-                for lane in range(W):
-                    v = gam[j, lane] * B[j, o + lane]
-                    gam[j, lane] = v
-                    tot[lane] += v
-        for lane in range(W):
-            c = tot[lane]
-            mxl = mxb[o + lane]
-            good = (c >= SCALE_FLOOR) & (c <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
-            real = mask[base + o + lane] > 0.0
+                if u == 0:
+                    acc = prev[j, lane]                       # pi
+                else:
+                    acc = 0.0
+                    for i in range(K):
+                        acc += prev[i, lane] * Ab[i * K + j, lane]
+                v = acc * E3[j, u, lane]
+                A3[j, u, lane] = v
+                tot += v
+            mxl = mx2[u, lane]
+            good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
+            real = m2[t, lane] > 0.0
             k_ = real & good
             fail[lane] = 1.0 if (real & (not good)) else fail[lane]
-            keep[lane] = 1.0 if k_ else 0.0
-            cc = c if k_ else 1.0
-            ccs[lane] = cc
-            inv[lane] = 1.0 / cc
+            cc = tot if k_ else 1.0
+            c2[u, lane] = cc
+            inv = 1.0 / cc
             ll[lane] += mxl if k_ else 0.0
-        for lane in range(W):
-            cs[o + lane] = ccs[lane]
-        for k in range(K):
-            for lane in range(W):
-                v = gam[k, lane] * inv[lane]
-                a = v if keep[lane] > 0.0 else prev[k, lane]
+            for k in range(K):
+                a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
+                a = a if a >= NEGLIGIBLE else 0.0
                 prev[k, lane] = a
-                alpha[k, o + lane] = a
+                A3[k, u, lane] = a
     vlog(cs[:nw], logc[:nw], T[:nw])
     for u in range(n):
-        o = u * W
         for lane in range(W):
-            ll[lane] += logc[o + lane]
+            ll[lane] += lc2[u, lane]
     # 3. scaled backward recursion, the posteriors gamma of every step (weighted by the mask)
     #    and the expected transition counts of every lane
-    for k in range(K):
-        for lane in range(W):
+    u = n - 1
+    for lane in range(W):
+        tot = 0.0
+        for k in range(K):
             beta[k, lane] = 1.0
-    for u in range(n - 1, -1, -1):
-        o = u * W
-        if u < n - 1:
-            o1 = o + W
-            for lane in range(W):
-                inv[lane] = 1.0 / cs[o1 + lane]
-                keep[lane] = mask[base + o1 + lane]
+            tot += A3[k, u, lane]
+        sc = m2[t0 + u, lane] / tot
+        for k in range(K):
+            G3[k, u, lane] = A3[k, u, lane] * sc
+    for u in range(n - 2, -1, -1):
+        t = t0 + u
+        for lane in range(W):
+            inv = 1.0 / c2[u + 1, lane]
+            m1 = m2[t + 1, lane]
+            real = m1 > 0.0
             for j in range(K):
-                for lane in range(W):
-                    bb[j, lane] = B[j, o1 + lane] * beta[j, lane]          # beta_u+1 here
+                beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
             for i in range(K):
-                for lane in range(W):
-                    tot[lane] = 0.0
+                ai = A3[i, u, lane] * inv * m1
                 for j in range(K):
-                    for lane in range(W):
-                        tot[lane] += Ab[i * K + j, lane] * bb[j, lane]
-                for lane in range(W):
-                    v = tot[lane] * inv[lane]
-                    real = keep[lane] > 0.0
-                    fail[lane] = 1.0 if (real & (not (v <= BACKWARD_CEILING))) else fail[lane]
-                    beta[i, lane] = v if real else 1.0
-            # expected transition counts of u -> u + 1 (zero where step u + 1 is padding)
+                    cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
             for i in range(K):
-                for lane in range(W):
-                    gam[i, lane] = alpha[i, o + lane] * inv[lane] * keep[lane]
+                acc = 0.0
                 for j in range(K):
-                    for lane in range(W):
-                        cb[i * K + j, lane] += gam[i, lane] * Ab[i * K + j, lane] * bb[j, lane]
-        for lane in range(W):
-            tot[lane] = 0.0
-        for k in range(K):
-            for lane in range(W):
-                v = alpha[k, o + lane] * beta[k, lane]
-                gam[k, lane] = v
-                tot[lane] += v
-        for lane in range(W):
-            inv[lane] = mask[base + o + lane] / tot[lane]
-        for k in range(K):
-            for lane in range(W):
-                gamma[k, o + lane] = gam[k, lane] * inv[lane]
+                    acc += Ab[i * K + j, lane] * beta[j, lane]
+                prev[i, lane] = acc * inv
+            bad = False
+            tot = 0.0
+            for k in range(K):
+                v = prev[k, lane]
+                bad = bad | (not (v <= BACKWARD_CEILING))
+                v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
+                beta[k, lane] = v
+                tot += A3[k, u, lane] * v
+            fail[lane] = 1.0 if (real & bad) else fail[lane]
+            sc = m2[t, lane] / tot
+            for k in range(K):
+                G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
     # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
     any_failed = False
     for lane in range(W):
@@ -318,16 +328,18 @@ def _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_o
         gk = gamma[k]
         weight_c[k] += _total(gk, nw)
         for i in range(P):
+            zi = z[i, base:base + nw]
             for x in range(nw):
-                q[x] = gk[x] * z[i, base + x]
+                q[x] = gk[x] * zi[x]
             for j in range(i + 1):
-                gram_c[k, i, j] += _dot(q, z[j, base:], nw)
+                gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
 
 
 @njit(cache=True, error_model="numpy")
-def _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
            log_lik, first, counts, gram, weight, failed):
-    K, Dy, R = Aem.shape
+    K = len(modes)
+    Dy = Aem.shape[1]
     W = lane_sequence.shape[1]
     n_blocks = lane_sequence.shape[0]
     longest = 1
@@ -335,19 +347,18 @@ def _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, 
         longest = max(longest, block_offsets[b + 1] - block_offsets[b])
     # heap scratch of the chunk, reused by its blocks
     m = longest * W
-    B = np.empty((K, m))
+    L = np.empty((K + 1, m))
+    E = np.empty((K, m))
     T = np.empty(m)
-    alpha = np.empty((K, m))
+    alpha = np.empty((K + 1, m))
     gamma = np.empty((K, m))
-    cs = np.empty(m)
     logc = np.empty(m)
-    mxb = np.empty(m)
     r = np.empty((Dy, m))
     q = np.empty(m)
     wv = np.empty(m)
     for b in range(c, n_blocks, n_chunks):
-        _block(b, K, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
-               B, T, alpha, gamma, cs, logc, mxb, r, q, wv,
+        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+               L, E, T, alpha, gamma, logc, r, q, wv,
                log_lik, first, counts, gram[c], weight[c], failed)
 
 
@@ -379,17 +390,21 @@ def _reduced(gram, weight):
 
 
 @njit(cache=True, parallel=True)
-def lanes_em_statistics(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
+def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
     """EM statistics of every sequence, ``LANES`` sequences per block, parallel over chunks.
+
+    Compiled once for each number of modes K (``K <= MAX_STATES``): the loops over modes are
+    unrolled inside the vectorised lane loops.
 
     Parameters
     ----------
+    modes : tuple of K zeros  its length, a compile-time constant, is the number of modes K
     log_pi : (S, K)        log initial probabilities (original sequence order)
     A : (M, K, K)          transition matrices (probabilities); sequence s uses A[seq_matrix[s]]
     Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
     lane_sequence : (n_blocks, LANES) sequence of each lane (-1: an empty lane)
-    block_offsets : (n_blocks + 1,) first row of each block in ``z`` / ``mask``
-    z : (rows, R + Dy, LANES) lane-major [x, y]; mask : (rows, LANES) 1 on real steps
+    block_offsets : (n_blocks + 1,) first step row of each block
+    z : (R + Dy, rows x LANES) lane-major [x, y]; mask : (rows x LANES,) 1 on real steps
 
     Returns
     -------
@@ -397,21 +412,22 @@ def lanes_em_statistics(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, 
     ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.
     """
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[0])
+        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
     for c in prange(n_chunks):
-        _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
                log_lik, first, counts, gram, weight, failed)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed
 
 
 @njit(cache=True)
-def lanes_em_statistics_serial(log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
+def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+                               mask):
     """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], log_pi.shape[1], z.shape[0])
+        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
     for c in range(n_chunks):
-        _chunk(c, n_chunks, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
                log_lik, first, counts, gram, weight, failed)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed

@@ -555,12 +555,12 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
-    if layout is not None and layout.uses_lanes:
+    if layout is not None and layout.uses_lanes and K <= kernels_lanes.MAX_STATES:
         if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != X.shape[1] + y.shape[1]:
             raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
         kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(
-            log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
+            (0,) * K, log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
             layout.mask)
     else:
         kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
