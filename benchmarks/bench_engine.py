@@ -12,6 +12,10 @@ iteration; threads; peak memory of a large GaussianHMM fit; the numba cache.
   memory held before it (data included), in a fresh process.
 * ``contacthmm --help`` start-up; the first engine call with a cold and a warm numba cache
   (``cache=True``: compiled once per machine).
+* The fused EM kernel with sequences in the SIMD lanes (``engine/kernels_lanes.py``), compiled
+  afresh: how many packed float64 arithmetic instructions (``v...pd`` on ymm / zmm registers)
+  its hot loops hold -- a check that they vectorise, not only that they are fast -- and its first
+  call with a cold numba cache.
 
 Run:  python benchmarks/bench_engine.py [--repeat N] [--json]
 """
@@ -103,6 +107,38 @@ def cache_start():
     return cold, warm
 
 
+_ASM_SCRIPT = r"""
+import re, time
+import numpy as np
+t0 = time.perf_counter()
+from contacthmm.engine import DenseTransitions, LaneLayout, em_statistics, kernels_lanes
+rng = np.random.default_rng(0)
+K, Dy, R, lengths = 3, 2, 3, [5, 7, 3]
+y, X = rng.normal(size=(15, Dy)), rng.normal(size=(15, R))
+em_statistics(np.log(np.full((3, K), 1 / K)), DenseTransitions.stationary(np.log(np.full((K, K), 1 / K)), lengths),
+              y, X, np.zeros((K, Dy, R)), np.tile(np.eye(Dy), (K, 1, 1)), np.zeros(K), lengths,
+              layout=LaneLayout.build(y, X, lengths, force=True))
+compile_s = time.perf_counter() - t0
+asm = "\n".join(kernels_lanes.lanes_em_statistics_serial.inspect_asm().values())
+# the hot loops: the block function (forward, backward, statistics) and the emission densities
+hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:block|emissions)\S*:$.*?(?=^\.Lfunc_end)", asm)]
+ops = re.findall(r"(?m)^\s*v(?:fn?m(?:add|sub)\d+|mul|add|sub|div|max|min)pd\s+.*?%([xyz]mm)\d+\s*$",
+                 "\n".join(hot))
+print(compile_s, len(ops), ops.count("ymm"), ops.count("zmm"))
+"""
+
+
+def lane_kernel_assembly():
+    """(first-call seconds with a cold numba cache, packed float64 arithmetic instructions in the
+    lane kernel's hot loops, of them on ymm, on zmm): compiled afresh in a subprocess, since
+    numba cannot show the assembly of code loaded from its cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        out = subprocess.run([sys.executable, "-c", _ASM_SCRIPT], env=dict(os.environ, NUMBA_CACHE_DIR=cache),
+                             check=True, capture_output=True, text=True).stdout
+    seconds, n, ymm, zmm = out.split()
+    return float(seconds), int(n), int(ymm), int(zmm)
+
+
 def main(argv=None) -> int:
     import numba
 
@@ -151,6 +187,11 @@ def main(argv=None) -> int:
     subprocess.run([sys.executable, "-m", "contacthmm", "--help"], check=True, capture_output=True)
     figures["cli_help_s"] = time.perf_counter() - t0
     print(f"contacthmm --help: {figures['cli_help_s']:.3f} s (heavy modules are imported lazily)")
+    compile_s, n_packed, n_ymm, n_zmm = lane_kernel_assembly()
+    figures["fused_kernel_packed_double_instructions"] = n_packed
+    figures["lane_kernel_first_call_s_cold_numba_cache"] = compile_s
+    print(f"lane EM kernel: {n_packed} packed float64 arithmetic instructions in its hot loops ({n_ymm} on 256-bit "
+          f"ymm, {n_zmm} on 512-bit zmm registers: vectorised); first call with a cold numba cache {compile_s:.1f} s")
     cold, warm = cache_start()
     figures["first_engine_call_s_cold_numba_cache"] = cold
     figures["first_engine_call_s_warm_numba_cache"] = warm

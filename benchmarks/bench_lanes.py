@@ -10,7 +10,9 @@ best of ``--repeat``, in ns per trajectory-step, on 1 thread and on all numba th
 * ARHMM-MassIndep K=3 (Dy = 2, R = 3, P = 5), ``bench_engine.py``'s 1,000 simulated pushes x
   120 steps (parameters: a 2-iteration fit).
 
-Also the layout's padding and whether ``LaneLayout.build`` (without ``force``) picks the lanes.
+Also the layout's padding, whether ``LaneLayout.build`` (without ``force``) picks the lanes, and
+the largest relative difference between the two kernels' statistics. The count of the lane
+kernel's packed vector instructions is in ``bench_engine.py``.
 
 Run:  python benchmarks/bench_lanes.py [--repeat N] [--json]
 """
@@ -73,15 +75,6 @@ def arhmm_problem(n_pushes):
             batch.lengths)
 
 
-def packed_double_instructions(kernel):
-    """(packed float64 arithmetic instructions, of them on zmm) in the compiled lane kernel."""
-    import re
-
-    asm = "\n".join(kernel.inspect_asm().values())
-    packed = re.findall(r"\bv(?:fn?m(?:add|sub)\d*|mul|add|sub|div|max|min)pd\s+%?([xyz]mm)", asm)
-    return len(packed), sum(r == "zmm" for r in packed)
-
-
 def main(argv=None) -> int:
     import numba
 
@@ -127,10 +120,7 @@ def main(argv=None) -> int:
                   f"{'lanes' if picked else 'scalar'}")
         figures[f"lane_padding_fraction_{name}"] = padding
         figures[f"lane_vs_scalar_max_relative_difference_{name}"] = rel
-    n_packed, n_zmm = packed_double_instructions(kernels_lanes.lanes_em_statistics_serial)
-    figures["fused_kernel_packed_double_instructions"] = n_packed
-    figures["fused_kernel_packed_double_instructions_zmm"] = n_zmm
-    print(f"lane kernel: {n_packed} packed float64 arithmetic instructions ({n_zmm} on 512-bit zmm registers)")
+    print("(the lane kernel's vector instructions: benchmarks/bench_engine.py)")
     if args.json:
         from _results import write_results  # benchmarks/_results.py
 
