@@ -4,15 +4,20 @@
 The same statistics as ``kernels_fused.fused_em_statistics`` -- log-likelihood, first-step
 posteriors and expected transition counts per sequence, the posterior-weighted Gram matrices
 G_k = sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and the weights n_k = sum_t gamma_t(k) --
-computed for a *block* of ``LANES`` sequences at once: every innermost loop runs over the lanes
-with a constant trip count, so LLVM turns it into packed AVX-512 (one register of 8 float64) or
-AVX2 (two registers) instructions. The model sizes K, Dy, R stay runtime values (the lane loop
-alone carries the vectorisation).
+computed for a *block* of ``LANES`` sequences at once, so that one packed AVX-512 / AVX2
+instruction advances several recursions:
+
+* the emission densities (whitened residuals) and the Gram sums run as long loops over all the
+  (step, lane) pairs of a block (Dy, R, P runtime values);
+* the scaled forward and backward recursions run one loop over the lanes per step, the loops
+  over the K modes unrolled inside it: K is the length of the tuple ``modes``, a compile-time
+  constant (the kernel is compiled once per K <= ``MAX_STATES``).
 
 Layout (made once per fit by ``messages.LaneLayout``): the sequences sorted by length (stable)
-and grouped ``LANES`` at a time into blocks; block b occupies the rows
-``block_offsets[b]:block_offsets[b + 1]`` (its longest sequence) of the lane-major copy
-``z[row, p, lane]`` of [x, y], and ``mask[row, lane]`` is 1 on a real step and 0 on padding.
+and grouped ``LANES`` at a time into blocks; block b holds the steps
+``block_offsets[b]:block_offsets[b + 1]`` (as many as its longest sequence), and step u of lane
+l is column ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, .) of
+[x, y] and of ``mask`` (1 on a real step, 0 on padding).
 
 Padding rule (branch-free, so the results of a lane are exactly those of its unpadded
 recursion): on a padded step the lane keeps alpha unchanged, its scale is c = 1 (log c = 0),
@@ -23,10 +28,10 @@ Failure: a lane whose step normaliser falls below ``SCALE_FLOOR`` (or is not fin
 best emission log-density is not finite, or whose backward message exceeds
 ``BACKWARD_CEILING`` sets ``failed[s]`` and adds nothing; the caller recomputes it in log space.
 
-Determinism: each lane keeps its own block accumulators; at the end of a block they are added
-lane by lane (in lane order) into the partial sums of its chunk (``BLOCKS_PER_CHUNK`` blocks,
-a fixed set for a given layout), and the chunks are added in order after the parallel loop:
-the same bits on any number of threads.
+Determinism: the per-sequence results of a lane depend on that lane alone; a block's Gram
+sums are taken in an order fixed by the compiled code and added into the partial sums of its
+chunk (``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added
+in order after the parallel loop: the same bits on any number of threads.
 """
 
 from __future__ import annotations
@@ -37,9 +42,9 @@ from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
 
-#: Sequences per block: the SIMD width. 8 float64 fill one AVX-512 register (two AVX2 ones);
-#: measured against 4 on the development machine (AVX-512): 8 was faster by 1.3-1.5x on both
-#: benchmark models, and on AVX2 the loop is simply unrolled over two registers.
+#: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones); measured on the
+#: development machine (AVX-512, LLVM choosing 256-bit vectors) on both benchmark models, 4
+#: lanes were 1.4-1.5x slower and 16 no faster, with more padding.
 LANES = 8
 #: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
 #: unrolled); a model with more modes runs on the scalar fused kernel.
