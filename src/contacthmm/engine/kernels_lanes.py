@@ -42,9 +42,10 @@ from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
 
-#: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones); measured on the
-#: development machine (AVX-512, LLVM choosing 256-bit vectors) on both benchmark models, 4
-#: lanes were 1.4-1.5x slower and 16 no faster, with more padding.
+#: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
+#: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
+#: 4, 8 and 16 lanes ran within 10 % of each other; 8 pads less than 16 and leaves the kernel
+#: room for 512-bit vectors. (The kernel reads the width from ``lane_sequence``: any width works.)
 LANES = 8
 #: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
 #: unrolled); a model with more modes runs on the scalar fused kernel.
