@@ -1,0 +1,439 @@
+"""The fused EM kernel with ``LANES`` sequences side by side in the SIMD lanes (private; used by
+``contacthmm.engine.messages.em_statistics`` through a ``messages.LaneLayout``).
+
+The same statistics as ``kernels_fused.fused_em_statistics`` -- log-likelihood, first-step
+posteriors and expected transition counts per sequence, the posterior-weighted Gram matrices
+G_k = sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and the weights n_k = sum_t gamma_t(k) --
+computed for a *block* of ``LANES`` sequences at once, so that one packed AVX-512 / AVX2
+instruction advances several recursions:
+
+* the emission densities (whitened residuals) and the Gram sums run as long loops over all the
+  (step, lane) pairs of a block (Dy, R, P runtime values);
+* the scaled forward and backward recursions run one loop over the lanes per step, the loops
+  over the K modes unrolled inside it: K is the length of the tuple ``modes``, a compile-time
+  constant (the kernel is compiled once per K <= ``MAX_STATES``).
+
+Layout (made once per fit by ``messages.LaneLayout``): the sequences sorted by length (stable)
+and grouped ``LANES`` at a time into blocks; block b holds the steps
+``block_offsets[b]:block_offsets[b + 1]`` (as many as its longest sequence), and step u of lane
+l is column ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, .) of
+[x, y] and of ``mask`` (1 on a real step, 0 on padding).
+
+Padding rule (branch-free, so the results of a lane are exactly those of its unpadded
+recursion): on a padded step the lane keeps alpha unchanged, its scale is c = 1 (log c = 0),
+beta = 1, and every statistic of the step is multiplied by the 0/1 mask (padded data are zeros,
+so the products are finite and the added terms exactly 0).
+
+Failure: a lane whose step normaliser falls below ``SCALE_FLOOR`` (or is not finite), whose
+best emission log-density is not finite, or whose backward message exceeds
+``BACKWARD_CEILING`` sets ``failed[s]`` and adds nothing; the caller recomputes it in log space.
+
+Determinism: the per-sequence results of a lane depend on that lane alone; a block's Gram
+sums are taken in an order fixed by the compiled code and added into the partial sums of its
+chunk (``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added
+in order after the parallel loop: the same bits on any number of threads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import carray, njit, prange, types
+from numba.extending import intrinsic
+
+from contacthmm.engine.vector_math import vexp, vlog
+
+#: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
+#: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
+#: 4, 8 and 16 lanes ran within 10 % of each other; 8 pads less than 16 and leaves the kernel
+#: room for 512-bit vectors. (The kernel reads the width from ``lane_sequence``: any width works.)
+LANES = 8
+#: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
+#: unrolled); a model with more modes runs on the scalar fused kernel.
+MAX_STATES = 8
+#: Blocks per chunk (one task of the parallel loop, one set of scratch buffers and one partial
+#: sum of the statistics); chunk c holds the blocks c, c + n_chunks, ... so that, with the
+#: blocks sorted by length, every chunk gets a similar share of short and long blocks.
+BLOCKS_PER_CHUNK = 4
+#: A step normaliser c_t below this fails the lane (the exact log-space fallback recomputes
+#: it). The shifted densities come from ``vexp``, which returns exp(-708) ~ 3.3e-308 instead of
+#: a smaller number or 0; next to c_t >= 1e-280 that substitution is below 1e-27 relative.
+SCALE_FLOOR = 1e-280
+#: Shifted densities b~, transition probabilities, normalised forward messages and backward
+#: messages below this are set to 0: their share of any sum of the recursion is below 1e-100
+#: relative, and products of three such factors stay normal numbers (a subnormal one costs the
+#: x86 CPU ~100 cycles; in the ARHMM benchmark 0.1 % of the forward messages were subnormal and
+#: the kernel 1.3x slower). Should a flush leave a step without probability, the lane fails and
+#: is recomputed in log space.
+NEGLIGIBLE = 1e-100
+FLUSH_BELOW = np.log(NEGLIGIBLE)
+#: A backward message above this (or NaN) fails the lane (the scalar kernel flags inf).
+BACKWARD_CEILING = 1e300
+_FLOAT_MAX = np.finfo(np.float64).max
+#: Contraction to fused multiply-adds only: no "no NaN / no inf" assumption, since the failure
+#: checks compare against NaN and inf.
+_FASTMATH = {"contract"}
+#: The block sums (Gram matrices, weights) also reassociate, so that they vectorise; the order
+#: is fixed by the compiled code, the same on every thread.
+_FASTMATH_SUM = {"contract", "reassoc", "nsz"}
+
+
+@njit(cache=True)
+def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask):
+    """Copy every sequence into its lane: ``z[:, (block_offsets[b] + u) * LANES + l] = [x_t, y_t]``
+    and ``mask[...] = 1`` for step u of the sequence ``lane_sequence[b, l]`` (``z`` and ``mask``
+    arrive zeroed)."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    n_blocks, W = lane_sequence.shape
+    for b in range(n_blocks):
+        r0 = block_offsets[b]
+        for lane in range(W):
+            s = lane_sequence[b, lane]
+            if s < 0:
+                continue
+            t0 = offsets[s]
+            for u in range(offsets[s + 1] - t0):
+                x = (r0 + u) * W + lane
+                for j in range(R):
+                    z[j, x] = X[t0 + u, j]
+                for i in range(Dy):
+                    z[R + i, x] = y[t0 + u, i]
+                mask[x] = 1.0
+
+
+@intrinsic
+def _stack_doubles(typingctx, n):
+    """A pointer to ``n`` float64 on the stack of the calling function (an LLVM alloca).
+
+    LLVM knows that such a buffer aliases no array argument or heap array, so the lane loops
+    that use it need no run-time overlap checks before their vector code."""
+    sig = types.CPointer(types.float64)(types.intp)
+
+    def codegen(context, builder, signature, args):
+        return builder.alloca(context.get_value_type(types.float64), size=args[0])
+
+    return sig, codegen
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
+def _dot(a, b, n):
+    """sum_x a[x] b[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
+    acc = 0.0
+    for x in range(n):
+        acc += a[x] * b[x]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
+def _total(a, n):
+    """sum_x a[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
+    acc = 0.0
+    for x in range(n):
+        acc += a[x]
+    return acc
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
+    """L[k, x] = log b(k) - L[K, x] with L[K, x] = max_k log b(k), for the flat steps x < nw of a
+    block (x = u * LANES + lane): long loops over all the block's steps and lanes."""
+    K, Dy, R = Aem.shape
+    mxb = L[K]
+    for x in range(nw):
+        mxb[x] = -np.inf
+    for k in range(K):
+        for i in range(Dy):
+            # views from the block's first step: loop counters as indices (no wrap-around)
+            zi = z[R + i, base:base + nw]
+            ri = r[i]
+            for x in range(nw):
+                ri[x] = zi[x]
+            for j in range(R):
+                a = Aem[k, i, j]
+                zj = z[j, base:base + nw]
+                for x in range(nw):
+                    ri[x] -= a * zj[x]
+        for x in range(nw):
+            q[x] = 0.0
+        for i in range(Dy):
+            c = Linv[k, i, 0]
+            r0 = r[0]
+            for x in range(nw):
+                wv[x] = c * r0[x]
+            for j in range(1, i + 1):
+                c = Linv[k, i, j]
+                rj = r[j]
+                for x in range(nw):
+                    wv[x] += c * rj[x]
+            for x in range(nw):
+                q[x] += wv[x] * wv[x]
+        ck = const[k]
+        Lk = L[k]
+        for x in range(nw):
+            v = ck - 0.5 * q[x]
+            Lk[x] = v
+            m = mxb[x]
+            mxb[x] = v if v > m else m
+    for k in range(K):
+        Lk = L[k]
+        for x in range(nw):
+            Lk[x] -= mxb[x]
+
+
+# The recursions run one loop over the lanes per step, the loops over the K modes inside it
+# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
+# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
+# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
+# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+           L, E, T, alpha, gamma, logc, r, q, wv,
+           log_lik, first, counts, gram_c, weight_c, failed):
+    K = len(modes)                         # a compile-time constant: see above
+    P = z.shape[0]
+    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
+    t0 = block_offsets[b]
+    n = block_offsets[b + 1] - t0
+    base = t0 * W
+    nw = n * W
+    Ab = carray(_stack_doubles(K * K * W), (K * K, W))
+    prev = carray(_stack_doubles(K * W), (K, W))
+    beta = carray(_stack_doubles(K * W), (K, W))
+    cb = carray(_stack_doubles(K * K * W), (K * K, W))
+    one = carray(_stack_doubles(2 * W), (2, W))
+    fail, ll = one[0], one[1]
+    cs = alpha[K]
+    # per-lane model: the transition matrix and initial probabilities of each lane's sequence
+    for lane in range(W):
+        s = lane_sequence[b, lane]
+        s = 0 if s < 0 else s
+        Am = A[seq_matrix[s]]
+        for i in range(K):
+            prev[i, lane] = np.exp(log_pi[s, i])
+            for j in range(K):
+                v = Am[i, j]
+                Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
+                cb[i * K + j, lane] = 0.0
+        fail[lane] = 0.0
+        ll[lane] = 0.0
+    # 1. emission densities of every step of the block, shifted and exponentiated
+    _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv)
+    for k in range(K):
+        vexp(L[k, :nw], E[k, :nw], T[:nw])
+        Lk = L[k, :nw]
+        Ek = E[k, :nw]
+        for x in range(nw):
+            Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
+    # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
+    # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
+    # select per element and turn the loads into gathers)
+    longest = E.shape[1] // W
+    E3 = E.reshape((K, longest, W))
+    A3 = alpha.reshape((K + 1, longest, W))
+    G3 = gamma.reshape((K, longest, W))
+    mx2 = L[K].reshape((longest, W))
+    c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
+    lc2 = logc.reshape((longest, W))
+    m2 = mask.reshape((mask.shape[0] // W, W))
+    # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
+    for u in range(n):
+        t = t0 + u
+        for lane in range(W):
+            tot = 0.0
+            for j in range(K):
+                if u == 0:
+                    acc = prev[j, lane]                       # pi
+                else:
+                    acc = 0.0
+                    for i in range(K):
+                        acc += prev[i, lane] * Ab[i * K + j, lane]
+                v = acc * E3[j, u, lane]
+                A3[j, u, lane] = v
+                tot += v
+            mxl = mx2[u, lane]
+            good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
+            real = m2[t, lane] > 0.0
+            k_ = real & good
+            fail[lane] = 1.0 if (real & (not good)) else fail[lane]
+            cc = tot if k_ else 1.0
+            c2[u, lane] = cc
+            inv = 1.0 / cc
+            ll[lane] += mxl if k_ else 0.0
+            for k in range(K):
+                a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
+                a = a if a >= NEGLIGIBLE else 0.0
+                prev[k, lane] = a
+                A3[k, u, lane] = a
+    vlog(cs[:nw], logc[:nw], T[:nw])
+    for u in range(n):
+        for lane in range(W):
+            ll[lane] += lc2[u, lane]
+    # 3. scaled backward recursion, the posteriors gamma of every step (weighted by the mask)
+    #    and the expected transition counts of every lane
+    u = n - 1
+    for lane in range(W):
+        tot = 0.0
+        for k in range(K):
+            beta[k, lane] = 1.0
+            tot += A3[k, u, lane]
+        sc = m2[t0 + u, lane] / tot
+        for k in range(K):
+            G3[k, u, lane] = A3[k, u, lane] * sc
+    for u in range(n - 2, -1, -1):
+        t = t0 + u
+        for lane in range(W):
+            inv = 1.0 / c2[u + 1, lane]
+            m1 = m2[t + 1, lane]
+            real = m1 > 0.0
+            for j in range(K):
+                beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
+            for i in range(K):
+                ai = A3[i, u, lane] * inv * m1
+                for j in range(K):
+                    cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
+            for i in range(K):
+                acc = 0.0
+                for j in range(K):
+                    acc += Ab[i * K + j, lane] * beta[j, lane]
+                prev[i, lane] = acc * inv
+            bad = False
+            tot = 0.0
+            for k in range(K):
+                v = prev[k, lane]
+                bad = bad | (not (v <= BACKWARD_CEILING))
+                v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
+                beta[k, lane] = v
+                tot += A3[k, u, lane] * v
+            fail[lane] = 1.0 if (real & bad) else fail[lane]
+            sc = m2[t, lane] / tot
+            for k in range(K):
+                G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
+    # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
+    any_failed = False
+    for lane in range(W):
+        s = lane_sequence[b, lane]
+        if s < 0:
+            continue
+        if fail[lane] > 0.0:
+            failed[s] = True
+            any_failed = True
+            continue
+        log_lik[s] = ll[lane]
+        for k in range(K):
+            first[s, k] = gamma[k, lane]
+            for j in range(K):
+                counts[s, k, j] = cb[k * K + j, lane]
+    if any_failed:
+        for k in range(K):
+            for u in range(n):
+                for lane in range(W):
+                    if fail[lane] > 0.0:
+                        gamma[k, u * W + lane] = 0.0
+    # 5. the block's Gram matrices and weights, added into the chunk's sums
+    for k in range(K):
+        gk = gamma[k]
+        weight_c[k] += _total(gk, nw)
+        for i in range(P):
+            zi = z[i, base:base + nw]
+            for x in range(nw):
+                q[x] = gk[x] * zi[x]
+            for j in range(i + 1):
+                gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
+
+
+@njit(cache=True, error_model="numpy")
+def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+           log_lik, first, counts, gram, weight, failed):
+    K = len(modes)
+    Dy = Aem.shape[1]
+    W = lane_sequence.shape[1]
+    n_blocks = lane_sequence.shape[0]
+    longest = 1
+    for b in range(c, n_blocks, n_chunks):
+        longest = max(longest, block_offsets[b + 1] - block_offsets[b])
+    # heap scratch of the chunk, reused by its blocks
+    m = longest * W
+    L = np.empty((K + 1, m))
+    E = np.empty((K, m))
+    T = np.empty(m)
+    alpha = np.empty((K + 1, m))
+    gamma = np.empty((K, m))
+    logc = np.empty(m)
+    r = np.empty((Dy, m))
+    q = np.empty(m)
+    wv = np.empty(m)
+    for b in range(c, n_blocks, n_chunks):
+        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+               L, E, T, alpha, gamma, logc, r, q, wv,
+               log_lik, first, counts, gram[c], weight[c], failed)
+
+
+@njit(cache=True)
+def _outputs(n_seq, n_blocks, K, P):
+    n_chunks = max(1, (n_blocks + BLOCKS_PER_CHUNK - 1) // BLOCKS_PER_CHUNK)
+    log_lik = np.zeros(n_seq)
+    first = np.zeros((n_seq, K))
+    counts = np.zeros((n_seq, K, K))
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
+    failed = np.zeros(n_seq, dtype=np.bool_)
+    return n_chunks, log_lik, first, counts, gram, weight, failed
+
+
+@njit(cache=True)
+def _reduced(gram, weight):
+    G = np.zeros(gram.shape[1:])
+    w = np.zeros(weight.shape[1])
+    for c in range(gram.shape[0]):          # chunks in order: thread-count independent
+        G += gram[c]
+        w += weight[c]
+    K, P, _ = G.shape
+    for k in range(K):
+        for i in range(P):
+            for j in range(i):
+                G[k, j, i] = G[k, i, j]
+    return G, w
+
+
+@njit(cache=True, parallel=True)
+def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
+    """EM statistics of every sequence, ``LANES`` sequences per block, parallel over chunks.
+
+    Compiled once for each number of modes K (``K <= MAX_STATES``): the loops over modes are
+    unrolled inside the vectorised lane loops.
+
+    Parameters
+    ----------
+    modes : tuple of K zeros  its length, a compile-time constant, is the number of modes K
+    log_pi : (S, K)        log initial probabilities (original sequence order)
+    A : (M, K, K)          transition matrices (probabilities); sequence s uses A[seq_matrix[s]]
+    Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
+    lane_sequence : (n_blocks, LANES) sequence of each lane (-1: an empty lane)
+    block_offsets : (n_blocks + 1,) first step row of each block
+    z : (R + Dy, rows x LANES) lane-major [x, y]; mask : (rows x LANES,) 1 on real steps
+
+    Returns
+    -------
+    log_lik (S,), first (S, K), counts (S, K, K), gram (K, P, P), weight (K,), failed (S,): as
+    ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.
+    """
+    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
+        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
+    for c in prange(n_chunks):
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+               log_lik, first, counts, gram, weight, failed)
+    G, w = _reduced(gram, weight)
+    return log_lik, first, counts, G, w, failed
+
+
+@njit(cache=True)
+def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+                               mask):
+    """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
+    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
+        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
+    for c in range(n_chunks):
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+               log_lik, first, counts, gram, weight, failed)
+    G, w = _reduced(gram, weight)
+    return log_lik, first, counts, G, w, failed
