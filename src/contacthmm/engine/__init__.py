@@ -4,9 +4,11 @@ half, one forward-filter step (``filter_step``)."""
 from contacthmm.engine.filter_step import filter_step
 from contacthmm.engine.messages import (
     DenseTransitions,
+    EEStatistics,
     EMStatistics,
     EntryExitTransitions,
     Posterior,
+    ee_em_statistics,
     em_statistics,
     forward,
     log_likelihood,
@@ -17,7 +19,7 @@ from contacthmm.engine.messages import (
 )
 
 __all__ = [
-    "DenseTransitions", "EMStatistics", "EntryExitTransitions", "Posterior", "em_statistics", "filter_step",
+    "DenseTransitions", "EEStatistics", "EMStatistics", "EntryExitTransitions", "Posterior", "ee_em_statistics", "em_statistics", "filter_step",
     "forward", "log_likelihood",
     "pairwise_marginals", "smooth", "split", "viterbi",
 ]

@@ -505,6 +505,154 @@ def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, fi
     weight += g.sum(0)
 
 
+@dataclass(frozen=True)
+class EEStatistics:
+    """The sufficient statistics of one STARHMM-EE EM iteration, from :func:`ee_em_statistics`.
+
+    The transition weights are in the layout of ``EntryExitTransitions.fit_weights`` (K rows,
+    one column per transition t -> t+1, in batch order).
+
+    Attributes
+    ----------
+    log_likelihood : array (S,)
+        log p(x_1:T_s) of every sequence.
+    stay_T, term_T : arrays (K, n_transitions)
+        p(rho_t = i, eps_t = 0 | data) and p(rho_t = i, eps_t = 1 | data).
+    init_T : array (K, n_transitions + S)
+        p(eps_t = 1, rho_t+1 = j | data) of every transition, then p(rho_1 = j | data) of every
+        sequence (the initiation targets, columns as ``design_T(batch, "all")``).
+    first_gamma : array (S, K)
+        p(rho_1 = k | data) of every sequence.
+    gram : array (K, P, P)
+        sum_t gamma_t(k) z_t z_t^T with z_t = [x_t, y_t] (regressors, then targets).
+    weight : array (K,)
+        sum_t gamma_t(k).
+    failed : bool array (S,)
+        The sequences the scaled recursion could not handle (recomputed in log space).
+    lengths : array (S,)
+    """
+
+    log_likelihood: np.ndarray
+    stay_T: np.ndarray
+    term_T: np.ndarray
+    init_T: np.ndarray
+    first_gamma: np.ndarray
+    gram: np.ndarray
+    weight: np.ndarray
+    failed: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def total_log_likelihood(self) -> float:
+        return float(np.sum(self.log_likelihood))
+
+
+def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray) -> EntryExitTransitions:
+    """log e = log sigmoid(-z), log(1 - e) = log sigmoid(z) (z = theta_term . phi) and
+    log softmax(theta_init phi) at the columns of ``PhiT`` (F+1, n), in numpy (the few columns
+    of the sequences that need the log-space path)."""
+    z = theta_term @ PhiT                                   # (K, n)
+    soft = np.log1p(np.exp(-np.abs(z)))
+    u = theta_init @ PhiT
+    u = u - u.max(axis=0)
+    log_init = u - np.log(np.exp(u).sum(axis=0))
+    return EntryExitTransitions(log_e=(np.minimum(-z, 0.0) - soft).T, log_init=log_init.T,
+                                log_stay=(np.minimum(z, 0.0) - soft).T)
+
+
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths) -> EEStatistics:
+    """E-step and M-step weights of STARHMM-EE in one fused pass per sequence (no (T, K) arrays).
+
+    For entry-exit transitions whose terms are evaluated at the design columns phi_t+1,
+
+        e_i = p(eps_t = 1 | rho_t = i) = sigmoid(-theta_term_i . phi_t+1),
+        init_j = p(rho_t+1 = j | eps_t = 1) = softmax_j(theta_init_j . phi_t+1),
+
+    and the linear-Gaussian emission log b_t(k) = log N(y_t | A_k x_t, Sigma_k), returns the
+    weights of the transition M-step, the first-step posteriors and the Gram statistics of the
+    emission M-step (see :class:`EEStatistics`), computed by ``kernels_fused_ee`` (parallel over
+    chunks of sequences for large batches, the same numbers on any number of threads).
+    Sequences whose scaled recursion under- or overflows are recomputed in pure log space.
+
+    Parameters
+    ----------
+    log_pi : array (S, K)
+        log p(rho_1 = k) of every sequence (the initiation softmax at phi_1 for STARHMM-EE).
+    PhiT : array (F+1, n_transitions)
+        Design columns phi_t+1 of every transition (``design_T(batch, "next")``).
+    theta_term, theta_init : arrays (K, F+1)
+    y : array (T_total, Dy), X : array (T_total, R)
+    A_emission : array (K, Dy, R)
+    Linv : array (K, Dy, Dy)
+        Inverse lower Cholesky factors of the covariances.
+    const : array (K,)
+        -log det L_k - Dy/2 log(2 pi).
+    lengths : array (S,)
+    """
+    from contacthmm.engine import kernels_fused_ee, kernels_scaled
+
+    offsets = _offsets(lengths)
+    n_seq = len(offsets) - 1
+    n_tr = int(offsets[-1]) - n_seq
+    y = np.ascontiguousarray(y, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    K = len(const)
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    PhiT = np.ascontiguousarray(PhiT, dtype=float)
+    theta_term = np.ascontiguousarray(theta_term, dtype=float)
+    theta_init = np.ascontiguousarray(theta_init, dtype=float)
+    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
+    if log_pi.shape != (n_seq, K) or np.any(np.isnan(log_pi)):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(n_seq, K)} without NaN, got {log_pi.shape}")
+    if PhiT.ndim != 2 or PhiT.shape[1] != n_tr or theta_term.shape != (K, PhiT.shape[0]) \
+            or theta_init.shape != theta_term.shape:
+        raise ModelError(f"PhiT must be (F+1, n_transitions={n_tr}) and theta_term, theta_init (K={K}, F+1), got "
+                         f"{PhiT.shape}, {theta_term.shape}, {theta_init.shape}")
+    if not (np.all(np.isfinite(PhiT)) and np.all(np.isfinite(theta_term)) and np.all(np.isfinite(theta_init))):
+        raise ModelError("NaN or infinity in the transition features or parameters given to the engine")
+    args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
+            np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and n_seq > 1
+    kernel = kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
+    log_lik, stay_T, term_T, init_T, first, gram, weight, failed = kernel(*args)
+    if np.any(failed):
+        _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
+    return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,
+                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
+
+
+def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight):
+    """Overwrite / add, in place, the log-space statistics of the sequences the fused EE kernel
+    flagged (the weights of ``EntryExitTransitions.m_step`` from a posterior, the Gram as
+    ``ResidualGaussianEmission`` would sum it)."""
+    from contacthmm.engine import kernels_fused
+
+    log_pi, PhiT, theta_term, theta_init, y, X, A_em, Linv, const, _ = args
+    lengths = np.diff(offsets)
+    n_tr = stay_T.shape[1]
+    bad = np.flatnonzero(failed)
+    rows, trows = _rows_of(offsets, bad)
+    sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
+    sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
+    if np.any(np.isnan(sub_lik)):
+        raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+    trans = _entry_exit_log_terms(PhiT[:, trows], theta_term, theta_init)
+    _, lc, g, (q_term, q_init) = _smooth_log_space(log_pi[bad], trans, sub_lik, sub_off)
+    log_lik[bad] = _per_sequence_sum(lc, sub_off)
+    first[bad] = g[sub_off[:-1]]
+    # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0) at the rows t that have a successor
+    last = np.zeros(len(rows), dtype=bool)
+    last[sub_off[1:] - 1] = True
+    stay_T[:, trows] = np.maximum(g[~last] - q_term, 0.0).T
+    term_T[:, trows] = q_term.T
+    init_T[:, trows] = q_init.T
+    init_T[:, n_tr + bad] = first[bad].T
+    Z = np.hstack([X[rows], y[rows]])
+    gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
+    weight += g.sum(0)
+
+
 def pairwise_marginals(log_pi, transitions, log_lik, lengths) -> np.ndarray:
     """p(rho_t = i, rho_t+1 = j | data) for every transition row, (n_transitions, K, K)."""
     log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)

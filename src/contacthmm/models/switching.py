@@ -31,6 +31,7 @@ from contacthmm.fitting.em import EMRun, best_restart, fixed_names, run_em
 from contacthmm.fitting.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
+from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
 #: The parts of a SwitchingModel, by the names ``fixed`` uses.
 PART_NAMES = ("initial", "transitions", "emission")
@@ -197,10 +198,17 @@ class SwitchingModel(BaseEstimator):
 
         ``statistics_only``: for EM, the fused kernel's sufficient statistics
         (``messages.EMStatistics``, no per-step arrays) where the parts allow it -- dense
-        transitions with one matrix per sequence and the residual emission (the ARHMMs).
+        transitions with one matrix per sequence and the residual emission (the ARHMMs) --
+        and ``messages.EEStatistics`` for entry-exit transitions with the residual emission
+        (STARHMM-EE).
         """
         initial, transitions, emission = parts
         log_pi = initial.log_initial(batch)
+        if statistics_only and isinstance(emission, ResidualGaussianEmission) \
+                and isinstance(transitions, EntryExitTransitions):
+            # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel
+            return messages.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
+                                             transitions.theta_init_, *emission.density_arrays(batch), batch.lengths)
         trans = transitions.log_transitions(batch)
         if statistics_only and isinstance(emission, ResidualGaussianEmission):
             stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths)
