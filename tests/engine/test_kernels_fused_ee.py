@@ -33,6 +33,13 @@ def _fused(p):
                             p["Linv"], p["const"], p["lengths"])
 
 
+def _run_kernel(kernel, args):
+    """The kernel's per-sequence outputs, then the Gram statistics."""
+    S = len(args[-1]) - 1
+    outputs = kernels_fused_ee.new_outputs(S, args[1].shape[1], args[0].shape[1])
+    return (*outputs, *kernel(*args, *outputs))
+
+
 def _reference(p, log_lik=None):
     """The unfused path: log terms, densities, smooth(), then the M-steps' weights and Gram."""
     log_e, log_stay, log_init = entry_exit_log_terms(p["PhiT"], p["theta_term"], p["theta_init"])
@@ -69,11 +76,12 @@ def test_fused_ee_statistics_equal_the_unfused_path(K, lengths):
     np.testing.assert_array_equal(stats.lengths, lengths)
 
 
-def test_long_sequences_cross_the_vector_blocks():
-    # more transitions than one block of kernels_fused_ee.BLOCK, and more sequences than a chunk
+def test_long_sequences_in_several_chunks():
+    # sequences longer than the SIMD loops' unrolling and more of them than one chunk holds
+    from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK
+
     rng = np.random.default_rng(7)
-    lengths = np.concatenate([[kernels_fused_ee.BLOCK + 1, 2 * kernels_fused_ee.BLOCK + 5, 300],
-                              rng.integers(1, 30, size=40)])
+    lengths = np.concatenate([[129, 261, 300], rng.integers(1, 30, size=SEQUENCES_PER_CHUNK + 8)])
     p = _problem(rng, lengths, K=3, scale=3.0)
     _assert_close(_fused(p), _reference(p))
 
@@ -145,11 +153,10 @@ def test_fused_ee_statistics_equal_enumeration():
     np.testing.assert_allclose(stats.gram, gram, rtol=1e-10)
 
 
-def test_underflowing_sequence_is_recomputed_in_log_space():
+def _underflowing_problem():
     """Sequence 1 starts in mode 0 for sure (log_pi) and cannot leave it before its 4th step
     (termination ~ e^-40 there), while mode 0's density is ~e^-2100 at every step: the scaled
-    recursion underflows, the sequence is flagged, and its weights come from the log-space path;
-    its neighbours are untouched."""
+    recursion underflows.  Its neighbours are ordinary."""
     rng = np.random.default_rng(12)
     lengths = [5, 6, 4]
     p = _problem(rng, lengths, K=2, F1=2, Dy=1, R=1)
@@ -165,9 +172,15 @@ def test_underflowing_sequence_is_recomputed_in_log_space():
     # mode 0 stays (z = +40, e ~ 4e-18) everywhere; mode 1 terminates half the time
     p["theta_term"] = np.array([[0.0, 40.0], [0.0, 0.0]])
     p["PhiT"][1] = 1.0
+    return p
+
+
+def test_underflowing_sequence_is_recomputed_in_log_space():
+    """The flagged sequence's weights come from the log-space path; its neighbours are untouched."""
+    p = _underflowing_problem()
     args = (p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], p["y"], p["X"], p["A"], p["Linv"], p["const"],
             np.array([0, 5, 11, 15]))
-    assert kernels_fused_ee.ee_em_statistics_serial(*args)[-1].tolist() == [False, True, False]
+    assert _run_kernel(kernels_fused_ee.ee_em_statistics_serial, args)[5].tolist() == [False, True, False]
     stats = _fused(p)
     assert stats.failed.tolist() == [False, True, False]
     for name in ("log_likelihood", "stay_T", "term_T", "init_T", "gram", "weight"):
@@ -181,7 +194,8 @@ def test_parallel_and_serial_fused_ee_kernels_are_bit_identical():
     p = _problem(rng, lengths, K=3)
     args = (p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], p["y"], p["X"], p["A"], p["Linv"], p["const"],
             np.concatenate([[0], np.cumsum(lengths)]))
-    for a, b in zip(kernels_fused_ee.ee_em_statistics(*args), kernels_fused_ee.ee_em_statistics_serial(*args)):
+    for a, b in zip(_run_kernel(kernels_fused_ee.ee_em_statistics, args),
+                    _run_kernel(kernels_fused_ee.ee_em_statistics_serial, args)):
         np.testing.assert_array_equal(a, b)
 
 
@@ -200,11 +214,28 @@ def test_fused_ee_kernel_is_bit_identical_with_one_and_two_threads():
     try:
         for n in (1, 2):
             numba.set_num_threads(n)
-            out.append(kernels_fused_ee.ee_em_statistics(*args))
+            out.append(_run_kernel(kernels_fused_ee.ee_em_statistics, args))
     finally:
         numba.set_num_threads(old)
     for a, b in zip(*out):
         np.testing.assert_array_equal(a, b)
+
+
+def test_reused_outputs_are_overwritten_everywhere():
+    """EM hands the previous iteration's statistics back as ``out``: filled with NaN (and a
+    failed flag) they give exactly the fresh result, failed sequences included."""
+    p = _underflowing_problem()
+    fresh = _fused(p)
+    assert fresh.failed.any()
+    stale = _fused(p)
+    for name in ("log_likelihood", "stay_T", "term_T", "init_T", "first_gamma"):
+        getattr(stale, name)[...] = np.nan
+    stale.failed[...] = True
+    again = ee_em_statistics(p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], p["y"], p["X"], p["A"],
+                             p["Linv"], p["const"], p["lengths"], out=stale)
+    assert again.stay_T is stale.stay_T
+    for name in ("log_likelihood", "stay_T", "term_T", "init_T", "first_gamma", "gram", "weight", "failed"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh, name), err_msg=name)
 
 
 def test_bad_transition_inputs_are_clear_errors():

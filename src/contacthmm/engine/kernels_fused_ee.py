@@ -43,21 +43,63 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, _emission_row
+from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK
 from contacthmm.engine.vector_math import EXP_MIN, vexp, vlog
-
-#: Transitions whose entry-exit terms are computed together (the length of the vectorised
-#: blocks; a multiple of the SIMD width).
-BLOCK = 128
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
 #: sequence goes to the log-space path), which keeps vlog's argument normal.
 TINY = float(np.finfo(np.float64).tiny)
+#: Largest double: a normaliser or backward message above it has overflowed.
+HUGE = float(np.finfo(np.float64).max)
+
+#: The Gram sums may be reassociated (so that LLVM vectorises them); nothing else here is.
+_GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
+
+
+@njit(cache=True)
+def _load_sequence(y, X, t0, n, Zb):
+    """Zb[i*n + u] = z_t0+u[i] with z = [x, y]: the sequence's data, one contiguous row per column."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    for u in range(n):
+        for i in range(R):
+            Zb[i * n + u] = X[t0 + u, i]
+        for i in range(Dy):
+            Zb[(R + i) * n + u] = y[t0 + u, i]
+
+
+@njit(cache=True)
+def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
+    """lb[k*n + u] = log N(y_u | A_k x_u, Sigma_k) for the n steps of the loaded sequence (loops
+    over steps innermost, so that they vectorise)."""
+    K, Dy, R = Aem.shape
+    for k in range(K):
+        for i in range(Dy):
+            for u in range(n):
+                res[i * n + u] = Zb[(R + i) * n + u]
+            for j in range(R):
+                a = Aem[k, i, j]
+                for u in range(n):
+                    res[i * n + u] -= a * Zb[j * n + u]
+        for u in range(n):
+            lb[k * n + u] = 0.0
+        for i in range(Dy):
+            for u in range(n):
+                wv[u] = 0.0
+            for j in range(i + 1):
+                c = Linv[k, i, j]
+                for u in range(n):
+                    wv[u] += c * res[j * n + u]
+            for u in range(n):
+                lb[k * n + u] += wv[u] * wv[u]
+        c = const[k]
+        for u in range(n):
+            lb[k * n + u] = c - 0.5 * lb[k * n + u]
 
 
 @njit(cache=True)
 def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st, ini):
-    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[u*K + k] (u < m)."""
+    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]."""
     F1 = PhiT.shape[0]
     K = theta_term.shape[0]
     for k in range(K):
@@ -72,154 +114,202 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
                 zt[k * m + i] += wt * p
                 zi[k * m + i] += wi * p
     n = K * m
-    # termination: a = exp(-|z|)
+    # termination: a = exp(-|z|); below EXP_MIN vexp clamps while the exact value underflows
+    # (or nearly): 0 there, as np.exp gives
     for i in range(n):
         sc[i] = -abs(zt[i])
     vexp(sc[:n], ex[:n], sc[n:2 * n])
-    for k in range(K):
-        for i in range(m):
-            # below EXP_MIN vexp clamps; the exact value underflows (or nearly): 0, as np.exp
-            a = ex[k * m + i] if sc[k * m + i] > EXP_MIN else 0.0
-            inv = 1.0 / (1.0 + a)
-            z = zt[k * m + i]
-            e[i * K + k] = (a if z >= 0.0 else 1.0) * inv
-            st[i * K + k] = (1.0 if z >= 0.0 else a) * inv
+    for i in range(n):
+        a = ex[i] if sc[i] > EXP_MIN else 0.0
+        inv = 1.0 / (1.0 + a)
+        pos = zt[i] >= 0.0
+        e[i] = (a if pos else 1.0) * inv
+        st[i] = (1.0 if pos else a) * inv
     # initiation softmax, shifted by its maximum
     for i in range(m):
-        mx = zi[i]
-        for k in range(1, K):
-            mx = max(mx, zi[k * m + i])
-        for k in range(K):
-            zi[k * m + i] -= mx
-    vexp(zi[:n], ex[:n], sc[:n])
+        sc[i] = zi[i]
+    for k in range(1, K):
+        for i in range(m):
+            sc[i] = max(sc[i], zi[k * m + i])
+    for k in range(K):
+        for i in range(m):
+            zi[k * m + i] -= sc[i]
+    vexp(zi[:n], ex[:n], sc[m:m + n])
+    for i in range(n):
+        ex[i] = ex[i] if zi[i] > EXP_MIN else 0.0
     for i in range(m):
+        sc[i] = 0.0
+    for k in range(K):
+        for i in range(m):
+            sc[i] += ex[k * m + i]
+    for k in range(K):
+        for i in range(m):
+            ini[k * m + i] = ex[k * m + i] / sc[i]
+
+
+@njit(cache=True, fastmath=_GRAM_FASTMATH)
+def _add_gram(gam, Zb, n, K, P, g, w):
+    """g[k, i, j] += sum_u gam[k*n + u] z_u[i] z_u[j] (j <= i), w[k] += sum_u gam[k*n + u]."""
+    for k in range(K):
+        acc = 0.0
+        for u in range(n):
+            acc += gam[k * n + u]
+        w[k] += acc
+        for i in range(P):
+            for j in range(i + 1):
+                acc = 0.0
+                for u in range(n):
+                    acc += gam[k * n + u] * Zb[i * n + u] * Zb[j * n + u]
+                g[k, i, j] += acc
+
+
+@njit(cache=True)
+def _forward(log_pi, s, n, B, e, st, ini, alpha, cs):
+    """Scaled forward recursion of sequence s (alpha[k*n + u], normalisers cs[u]); False when a
+    step's sum under- or overflows."""
+    K = log_pi.shape[1]
+    m = n - 1
+    tot = 0.0
+    for k in range(K):
+        v = np.exp(log_pi[s, k]) * B[k * n]
+        alpha[k * n] = v
+        tot += v
+    if not (TINY <= tot <= HUGE):
+        return False
+    inv = 1.0 / tot
+    for k in range(K):
+        alpha[k * n] *= inv
+    cs[0] = tot
+    for u in range(1, n):
+        leave = 0.0
+        for k in range(K):
+            leave += alpha[k * n + u - 1] * e[k * m + u - 1]
         tot = 0.0
         for k in range(K):
-            if zi[k * m + i] > EXP_MIN:
-                tot += ex[k * m + i]
+            v = (alpha[k * n + u - 1] * st[k * m + u - 1] + ini[k * m + u - 1] * leave) * B[k * n + u]
+            alpha[k * n + u] = v
+            tot += v
+        if not (TINY <= tot <= HUGE):
+            return False
         inv = 1.0 / tot
         for k in range(K):
-            ini[i * K + k] = ex[k * m + i] * inv if zi[k * m + i] > EXP_MIN else 0.0
+            alpha[k * n + u] *= inv
+        cs[u] = tot
+    return True
+
+
+@njit(cache=True)
+def _backward(K, n, B, e, st, ini, beta, icw, ent):
+    """Scaled backward recursion of the sequence (beta[k*n + u]) with icw[u] = 1 / c_u; keeps
+    ent[u] = E_u / c_u+1 for :func:`_transition_weights`.  False when a message overflows."""
+    m = n - 1
+    for k in range(K):
+        beta[k * n + n - 1] = 1.0
+    for u in range(n - 2, -1, -1):
+        inv = icw[u + 1]
+        enter = 0.0
+        for k in range(K):
+            enter += ini[k * m + u] * B[k * n + u + 1] * beta[k * n + u + 1]
+        enter *= inv
+        ent[u] = enter
+        total = 0.0
+        for k in range(K):
+            v = st[k * m + u] * B[k * n + u + 1] * beta[k * n + u + 1] * inv + e[k * m + u] * enter
+            beta[k * n + u] = v
+            total += v
+        if not total <= HUGE:                   # overflow (or NaN)
+            return False
+    return True
+
+
+@njit(cache=True)
+def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, stay_T, term_T, init_T):
+    """The M-step's weights of the sequence's transitions, columns tr0 .. tr0+n-2 (see the module
+    docstring); loops over steps innermost, contiguous stores."""
+    m = n - 1
+    for u in range(m):
+        lv[u] = 0.0
+    for k in range(K):
+        for u in range(m):
+            lv[u] += alpha[k * n + u] * e[k * m + u]
+    for k in range(K):
+        srow = stay_T[k]
+        trow = term_T[k]
+        irow = init_T[k]
+        for u in range(m):
+            bb = B[k * n + u + 1] * beta[k * n + u + 1] * icw[u + 1]
+            ak = alpha[k * n + u]
+            srow[tr0 + u] = ak * st[k * m + u] * bb
+            trow[tr0 + u] = ak * e[k * m + u] * ent[u]
+            irow[tr0 + u] = lv[u] * ini[k * m + u] * bb
 
 
 @njit(cache=True)
 def _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                 alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, r, lb, zrow, g, w,
+                 alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, g, w,
                  log_lik, stay_T, term_T, init_T, first, failed):
     K = log_pi.shape[1]
-    Dy = y.shape[1]
-    R = X.shape[1]
-    P = R + Dy
+    P = X.shape[1] + y.shape[1]
     n_tr = stay_T.shape[1]
     t0 = offsets[s]
     n = offsets[s + 1] - t0
+    m = n - 1
     tr0 = t0 - s
-    # 1. densities (shifted by the per-step maximum) and the entry-exit terms
+    failed[s] = False
+    # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
+    # terms (layout [k*m + u])
+    _load_sequence(y, X, t0, n, Zb)
+    _densities(Zb, n, Aem, Linv, const, res, mxs, B)
     for u in range(n):
-        mx = _emission_row(y, X, t0 + u, Aem, Linv, const, r, lb)
-        if not np.isfinite(mx):
-            failed[s] = True
-            return
-        mxs[u] = mx
-        for k in range(K):
-            B[u * K + k] = max(lb[k] - mx, EXP_MIN)
-    vexp(B[:n * K], ex[:n * K], sc[:n * K])
-    for i in range(n * K):
-        # vexp clamps at EXP_MIN; a density that far below the step's best is 0 (as np.exp
-        # gives), so that a step with no usable mode fails instead of being mis-scaled
-        B[i] = ex[i] if B[i] > EXP_MIN else 0.0
-    for b0 in range(0, n - 1, BLOCK):
-        m = min(BLOCK, n - 1 - b0)
-        _transition_terms(PhiT, theta_term, theta_init, tr0 + b0, m, zt, zi, ex, sc,
-                          e[b0 * K:], st[b0 * K:], ini[b0 * K:])
-    # 2. forward (scaled)
-    tot = 0.0
-    for k in range(K):
-        v = np.exp(log_pi[s, k]) * B[k]
-        alpha[k] = v
-        tot += v
-    if not (tot >= TINY) or not np.isfinite(tot):
+        mxs[u] = B[u]
+    for k in range(1, K):
+        for u in range(n):
+            mxs[u] = max(mxs[u], B[k * n + u])
+    total = 0.0
+    for u in range(n):
+        total += mxs[u]
+    if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
         failed[s] = True
         return
-    inv = 1.0 / tot
     for k in range(K):
-        alpha[k] *= inv
-    cs[0] = tot
-    for u in range(1, n):
-        a0 = (u - 1) * K
-        a1 = u * K
-        leave = 0.0
-        for k in range(K):
-            leave += alpha[a0 + k] * e[a0 + k]
-        tot = 0.0
-        for j in range(K):
-            v = (alpha[a0 + j] * st[a0 + j] + ini[a0 + j] * leave) * B[a1 + j]
-            alpha[a1 + j] = v
-            tot += v
-        if not (tot >= TINY) or not np.isfinite(tot):
-            failed[s] = True
-            return
-        inv = 1.0 / tot
-        for k in range(K):
-            alpha[a1 + k] *= inv
-        cs[u] = tot
-    # 3. backward (scaled), with the transition weights of the M-step
-    for k in range(K):
-        beta[(n - 1) * K + k] = 1.0
-    for u in range(n - 2, -1, -1):
-        a0 = u * K
-        a1 = (u + 1) * K
-        inv = 1.0 / cs[u + 1]
-        enter = 0.0
-        leave = 0.0
-        for k in range(K):
-            enter += ini[a0 + k] * B[a1 + k] * beta[a1 + k]
-            leave += alpha[a0 + k] * e[a0 + k]
-        enter *= inv
-        leave *= inv
-        c = tr0 + u
-        for i in range(K):
-            bb = B[a1 + i] * beta[a1 + i]
-            v = st[a0 + i] * bb * inv + e[a0 + i] * enter
-            if not np.isfinite(v):
-                failed[s] = True
-                return
-            beta[a0 + i] = v
-            stay_T[i, c] = alpha[a0 + i] * st[a0 + i] * bb * inv
-            term_T[i, c] = alpha[a0 + i] * e[a0 + i] * enter
-            init_T[i, c] = leave * ini[a0 + i] * bb
-    # 4. the sequence succeeded: log-likelihood, gamma, first-step posteriors, Gram statistics
-    vlog(cs[:n], lcs[:n], sc[:n])
+        for u in range(n):
+            B[k * n + u] = max(B[k * n + u] - mxs[u], EXP_MIN)
+    vexp(B[:K * n], ex[:K * n], sc[:K * n])
+    # a density that far below the step's best is 0 (as np.exp gives), so that a step with
+    # no usable mode fails instead of being mis-scaled
+    for i in range(K * n):
+        B[i] = ex[i] if B[i] > EXP_MIN else 0.0
+    if m > 0:
+        _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
+    if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs):
+        failed[s] = True
+        return
+    for u in range(n):
+        lcs[u] = 1.0 / cs[u]
+    if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
+        failed[s] = True
+        return
+    _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
+    # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
+    # Gram statistics
+    vlog(cs[:n], lcs[:n], sc[:n])             # (1 / c_u is no longer needed)
     ll = 0.0
     for u in range(n):
-        ll += lcs[u] + mxs[u]
-    log_lik[s] = ll
+        ll += lcs[u]
+    log_lik[s] = ll + total
     for u in range(n):
-        t = t0 + u
-        a0 = u * K
-        tot = 0.0
-        for k in range(K):
-            v = alpha[a0 + k] * beta[a0 + k]
-            lb[k] = v
-            tot += v
-        inv = 1.0 / tot
-        for k in range(K):
-            lb[k] *= inv                          # gamma_t(k)
-            w[k] += lb[k]
-        if u == 0:
-            for k in range(K):
-                first[s, k] = lb[k]
-                init_T[k, n_tr + s] = lb[k]
-        for i in range(R):
-            zrow[i] = X[t, i]
-        for i in range(Dy):
-            zrow[R + i] = y[t, i]
-        for i in range(P):
-            zi_ = zrow[i]
-            for j in range(i + 1):
-                zz = zi_ * zrow[j]
-                for k in range(K):
-                    g[k, i, j] += lb[k] * zz
+        sc[u] = 0.0
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] *= beta[k * n + u]
+            sc[u] += alpha[k * n + u]
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] /= sc[u]             # gamma_u(k)
+    for k in range(K):
+        first[s, k] = alpha[k * n]
+        init_T[k, n_tr + s] = alpha[k * n]
+    _add_gram(alpha, Zb, n, K, P, g, w)
 
 
 @njit(cache=True)
@@ -234,36 +324,34 @@ def _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, o
     Dy = y.shape[1]
     P = X.shape[1] + Dy
     nk = longest * K
-    # scratch of the chunk, reused by its sequences (flat (step, mode) layout)
+    # scratch of the chunk, reused by its sequences (each packed as [mode * length + step])
     alpha = np.empty(nk)
     beta = np.empty(nk)
     B = np.empty(nk)
     e = np.empty(nk)
     st = np.empty(nk)
     ini = np.empty(nk)
+    zt = np.empty(nk)
+    zi = np.empty(nk)
+    ex = np.empty(nk)
+    sc = np.empty(2 * nk)
     mxs = np.empty(longest)
     cs = np.empty(longest)
     lcs = np.empty(longest)
-    nb = max(nk, BLOCK * K)
-    zt = np.empty(BLOCK * K)
-    zi = np.empty(BLOCK * K)
-    ex = np.empty(nb)
-    sc = np.empty(2 * nb)
-    r = np.empty(Dy)
-    lb = np.empty(K)
-    zrow = np.empty(P)
+    Zb = np.empty(P * longest)
+    res = np.empty(Dy * longest)
     for s in range(s0, s1):
         _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                     alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, r, lb, zrow, gram[c], weight[c],
+                     alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, gram[c], weight[c],
                      log_lik, stay_T, term_T, init_T, first, failed)
 
 
-@njit(cache=True)
-def _ee_outputs(n_seq, n_tr, K, P):
-    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
-    return (n_chunks, np.zeros(n_seq), np.zeros((K, n_tr)), np.zeros((K, n_tr)), np.zeros((K, n_tr + n_seq)),
-            np.zeros((n_seq, K)), np.zeros((n_chunks, K, P, P)), np.zeros((n_chunks, K)),
-            np.zeros(n_seq, dtype=np.bool_))
+def new_outputs(n_seq: int, n_tr: int, K: int):
+    """Uninitialised per-sequence outputs of the kernels, (log_lik (S,), stay_T (K, n_tr), term_T
+    (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)): every entry is written by the
+    kernel or, for a failed sequence, by the caller's log-space fallback."""
+    return (np.empty(n_seq), np.empty((K, n_tr)), np.empty((K, n_tr)), np.empty((K, n_tr + n_seq)),
+            np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
 
 
 @njit(cache=True)
@@ -278,7 +366,8 @@ def _reduced(gram, weight):
 
 
 @njit(cache=True, parallel=True)
-def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets):
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                     log_lik, stay_T, term_T, init_T, first, failed):
     """EM statistics of STARHMM-EE for every sequence, parallel over chunks of sequences.
 
     Parameters
@@ -289,30 +378,35 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, cons
     y : (T, Dy), X : (T, R)  targets and regressors of every step
     Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
     offsets : (S + 1,)
+    log_lik (S,), stay_T (K, n_tr), term_T (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)
+        Outputs, overwritten (:func:`new_outputs`; reused across EM iterations by the caller,
+        so that no page of them is allocated anew): see the module docstring.
 
     Returns
     -------
-    log_lik (S,), stay_T (K, n_tr), term_T (K, n_tr), init_T (K, n_tr + S), first (S, K),
-    gram (K, P, P), weight (K,), failed (S,) -- see the module docstring.
+    gram (K, P, P), weight (K,) -- sums over the sequences that did not fail.
     """
     n_seq, K = log_pi.shape
-    n_chunks, log_lik, stay_T, term_T, init_T, first, gram, weight, failed = _ee_outputs(
-        n_seq, PhiT.shape[1], K, X.shape[1] + y.shape[1])
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    P = X.shape[1] + y.shape[1]
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
     for c in prange(n_chunks):
         _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                   log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
-    G, w = _reduced(gram, weight)
-    return log_lik, stay_T, term_T, init_T, first, G, w, failed
+    return _reduced(gram, weight)
 
 
 @njit(cache=True)
-def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets):
+def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                            log_lik, stay_T, term_T, init_T, first, failed):
     """``ee_em_statistics`` on one thread (small batches); the same numbers."""
     n_seq, K = log_pi.shape
-    n_chunks, log_lik, stay_T, term_T, init_T, first, gram, weight, failed = _ee_outputs(
-        n_seq, PhiT.shape[1], K, X.shape[1] + y.shape[1])
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    P = X.shape[1] + y.shape[1]
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
     for c in range(n_chunks):
         _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                   log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
-    G, w = _reduced(gram, weight)
-    return log_lik, stay_T, term_T, init_T, first, G, w, failed
+    return _reduced(gram, weight)

@@ -560,7 +560,12 @@ def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: 
                                 log_stay=(np.minimum(z, 0.0) - soft).T)
 
 
-def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths) -> EEStatistics:
+def _ee_output_arrays(stats: EEStatistics) -> tuple:
+    return stats.log_likelihood, stats.stay_T, stats.term_T, stats.init_T, stats.first_gamma, stats.failed
+
+
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths,
+                     out: EEStatistics | None = None) -> EEStatistics:
     """E-step and M-step weights of STARHMM-EE in one fused pass per sequence (no (T, K) arrays).
 
     For entry-exit transitions whose terms are evaluated at the design columns phi_t+1,
@@ -588,6 +593,10 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
     const : array (K,)
         -log det L_k - Dy/2 log(2 pi).
     lengths : array (S,)
+    out : EEStatistics or None
+        A previous result of the same batch whose arrays are overwritten and returned (EM
+        passes the last iteration's: its ~10 bytes x K x 3 per step are then not allocated and
+        page-faulted again every iteration).  ``out`` is invalid afterwards.
     """
     from contacthmm.engine import kernels_fused_ee, kernels_scaled
 
@@ -613,9 +622,13 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
         raise ModelError("NaN or infinity in the transition features or parameters given to the engine")
     args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
+    outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
+    if out is not None and all(o.shape == a.shape for o, a in zip(_ee_output_arrays(out), outputs)):
+        outputs = _ee_output_arrays(out)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and n_seq > 1
     kernel = kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
-    log_lik, stay_T, term_T, init_T, first, gram, weight, failed = kernel(*args)
+    gram, weight = kernel(*args, *outputs)
+    log_lik, stay_T, term_T, init_T, first, failed = outputs
     if np.any(failed):
         _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
     return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,

@@ -200,15 +200,21 @@ class SwitchingModel(BaseEstimator):
         (``messages.EMStatistics``, no per-step arrays) where the parts allow it -- dense
         transitions with one matrix per sequence and the residual emission (the ARHMMs) --
         and ``messages.EEStatistics`` for entry-exit transitions with the residual emission
-        (STARHMM-EE).
+        (STARHMM-EE), valid until the next such E-step on the same batch (EM's loop: the arrays
+        are reused).
         """
         initial, transitions, emission = parts
         log_pi = initial.log_initial(batch)
         if statistics_only and isinstance(emission, ResidualGaussianEmission) \
                 and isinstance(transitions, EntryExitTransitions):
-            # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel
-            return messages.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
-                                             transitions.theta_init_, *emission.density_arrays(batch), batch.lengths)
+            # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel, whose output
+            # arrays are reused from the batch's previous EM iteration
+            last = batch.cached("ee_em_statistics", list)
+            stats = messages.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
+                                              transitions.theta_init_, *emission.density_arrays(batch), batch.lengths,
+                                              out=last.pop() if last else None)
+            last.append(stats)
+            return stats
         trans = transitions.log_transitions(batch)
         if statistics_only and isinstance(emission, ResidualGaussianEmission):
             stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths)
