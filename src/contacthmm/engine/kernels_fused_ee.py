@@ -142,9 +142,11 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
     for k in range(K):
         for i in range(m):
             sc[i] += ex[k * m + i]
+    for i in range(m):
+        sc[i] = 1.0 / sc[i]
     for k in range(K):
         for i in range(m):
-            ini[k * m + i] = ex[k * m + i] / sc[i]
+            ini[k * m + i] = ex[k * m + i] * sc[i]
 
 
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
@@ -164,9 +166,14 @@ def _add_gram(gam, Zb, n, K, P, g, w):
 
 
 @njit(cache=True)
-def _forward(log_pi, s, n, B, e, st, ini, alpha, cs):
-    """Scaled forward recursion of sequence s (alpha[k*n + u], normalisers cs[u]); False when a
-    step's sum under- or overflows."""
+def _forward(log_pi, s, n, B, e, st, ini, alpha, cs, icw):
+    """Scaled forward recursion of sequence s: alpha[k*n + u] = p(rho_u = k | x_1:u), the
+    normalisers cs[u] = c_u and icw[u] = 1 / c_u.  False when a step's sum under- or
+    overflows.
+
+    The recursion is linear, so step u is computed from the *unnormalised* a_u-1 and multiplied
+    by 1 / c_u-1 afterwards: the division then runs beside the step's products instead of
+    before them (it is the longest latency of the chain)."""
     K = log_pi.shape[1]
     m = n - 1
     tot = 0.0
@@ -174,27 +181,27 @@ def _forward(log_pi, s, n, B, e, st, ini, alpha, cs):
         v = np.exp(log_pi[s, k]) * B[k * n]
         alpha[k * n] = v
         tot += v
-    if not (TINY <= tot <= HUGE):
-        return False
-    inv = 1.0 / tot
-    for k in range(K):
-        alpha[k * n] *= inv
-    cs[0] = tot
     for u in range(1, n):
+        if not (TINY <= tot <= HUGE):
+            return False
+        cs[u - 1] = tot
+        inv = 1.0 / tot
+        icw[u - 1] = inv
         leave = 0.0
         for k in range(K):
             leave += alpha[k * n + u - 1] * e[k * m + u - 1]
         tot = 0.0
         for k in range(K):
-            v = (alpha[k * n + u - 1] * st[k * m + u - 1] + ini[k * m + u - 1] * leave) * B[k * n + u]
+            v = (alpha[k * n + u - 1] * st[k * m + u - 1] + ini[k * m + u - 1] * leave) * B[k * n + u] * inv
             alpha[k * n + u] = v
             tot += v
-        if not (TINY <= tot <= HUGE):
-            return False
-        inv = 1.0 / tot
-        for k in range(K):
-            alpha[k * n + u] *= inv
-        cs[u] = tot
+    if not (TINY <= tot <= HUGE):
+        return False
+    cs[n - 1] = tot
+    icw[n - 1] = 1.0 / tot
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] *= icw[u]
     return True
 
 
@@ -281,11 +288,9 @@ def _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const
         B[i] = ex[i] if B[i] > EXP_MIN else 0.0
     if m > 0:
         _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
-    if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs):
+    if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
         failed[s] = True
         return
-    for u in range(n):
-        lcs[u] = 1.0 / cs[u]
     if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
         failed[s] = True
         return
