@@ -208,22 +208,27 @@ def _forward(log_pi, s, n, B, e, st, ini, alpha, cs, icw):
 @njit(cache=True)
 def _backward(K, n, B, e, st, ini, beta, icw, ent):
     """Scaled backward recursion of the sequence (beta[k*n + u]) with icw[u] = 1 / c_u; keeps
-    ent[u] = E_u / c_u+1 for :func:`_transition_weights`.  False when a message overflows."""
+    ent[u] = E_u / c_u+1 for :func:`_transition_weights`.  False when a message overflows.
+
+    One loop over the modes per step: E_u-1 = sum_k init_u-1(k) b~_u(k) beta_u(k) is summed
+    while beta_u is formed."""
     m = n - 1
+    nxt = 0.0
     for k in range(K):
         beta[k * n + n - 1] = 1.0
+        nxt += ini[k * m + m - 1] * B[k * n + n - 1]
     for u in range(n - 2, -1, -1):
         inv = icw[u + 1]
-        enter = 0.0
-        for k in range(K):
-            enter += ini[k * m + u] * B[k * n + u + 1] * beta[k * n + u + 1]
-        enter *= inv
+        enter = nxt * inv
         ent[u] = enter
+        nxt = 0.0
         total = 0.0
         for k in range(K):
             v = st[k * m + u] * B[k * n + u + 1] * beta[k * n + u + 1] * inv + e[k * m + u] * enter
             beta[k * n + u] = v
             total += v
+            # (at u = 0 this reads a neighbouring entry and the sum is not used)
+            nxt += ini[k * m + u - 1] * B[k * n + u] * v
         if not total <= HUGE:                   # overflow (or NaN)
             return False
     return True
