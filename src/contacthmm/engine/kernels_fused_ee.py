@@ -19,8 +19,8 @@ no logarithm is taken).  The emission is the linear-Gaussian residual of
    exact exponential nearly does: a step left with no usable mode then fails, see below);
 2. the scaled forward recursion, O(K) per step:
    alpha_t+1(j) = [alpha_t(j) (1 - e_t(j)) + init_t(j) sum_i alpha_t(i) e_t(i)] b~_t+1(j) / c_t+1;
-3. the scaled backward recursion, with the transition weights written as it goes, in the
-   layout of ``EntryExitTransitions.fit_weights`` (K rows, one column per transition):
+3. the scaled backward recursion, then, in a pass over the steps, the transition weights in
+   the layout of ``EntryExitTransitions.fit_weights`` (K rows, one column per transition):
 
        stay_T[i, t] = p(rho_t = i, eps_t = 0 | data) = alpha_t(i) (1 - e_t(i)) b~_t+1(i) beta_t+1(i) / c_t+1
        term_T[i, t] = p(rho_t = i, eps_t = 1 | data) = alpha_t(i) e_t(i) E_t / c_t+1
@@ -30,6 +30,10 @@ no logarithm is taken).  The emission is the linear-Gaussian residual of
 4. gamma_t, used at once: the first-step posteriors (also written to the last S columns of
    ``init_T``, the initiation targets of the first mode), and the Gram statistics
    G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t], n_k += gamma_t(k).
+
+Scratch is per chunk, each sequence packed mode-major ([k * n + u] for its n steps), so that the
+loops over steps are innermost and vectorise; only the forward and backward chains are
+step-by-step.
 
 A sequence whose scaled recursion under- or overflows is flagged in ``failed`` and adds nothing
 to the Gram statistics (its columns of the weights may hold partial values): the caller
