@@ -19,7 +19,7 @@ from contacthmm.engine.messages import (
 )
 
 __all__ = [
-    "DenseTransitions", "EEStatistics", "EMStatistics", "EntryExitTransitions", "Posterior", "ee_em_statistics", "em_statistics", "filter_step",
-    "forward", "log_likelihood",
+    "DenseTransitions", "EEStatistics", "EMStatistics", "EntryExitTransitions", "Posterior", "ee_em_statistics",
+    "em_statistics", "filter_step", "forward", "log_likelihood",
     "pairwise_marginals", "smooth", "split", "viterbi",
 ]
