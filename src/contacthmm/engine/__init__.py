@@ -4,10 +4,12 @@ half, one forward-filter step (``filter_step``)."""
 from contacthmm.engine.filter_step import filter_step
 from contacthmm.engine.messages import (
     DenseTransitions,
+    EEStatistics,
     EMStatistics,
     EntryExitTransitions,
     LaneLayout,
     Posterior,
+    ee_em_statistics,
     em_statistics,
     forward,
     log_likelihood,
@@ -18,7 +20,7 @@ from contacthmm.engine.messages import (
 )
 
 __all__ = [
-    "DenseTransitions", "EMStatistics", "EntryExitTransitions", "LaneLayout", "Posterior", "em_statistics", "filter_step",
-    "forward", "log_likelihood",
+    "DenseTransitions", "EEStatistics", "EMStatistics", "EntryExitTransitions", "LaneLayout", "Posterior",
+    "ee_em_statistics", "em_statistics", "filter_step", "forward", "log_likelihood",
     "pairwise_marginals", "smooth", "split", "viterbi",
 ]

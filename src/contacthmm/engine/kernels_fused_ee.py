@@ -1,0 +1,426 @@
+"""The fused EM kernel of STARHMM-EE: entry-exit terms, emission densities, scaled
+forward-backward and every M-step's weights in one pass per sequence (private; used by
+``contacthmm.engine.messages.ee_em_statistics``).
+
+Transitions are entry-exit, A_t = diag(1 - e_t) + e_t init_t^T, with the terms evaluated here
+at the design column phi_t+1 of each transition (``PhiT`` (F+1, n_transitions)):
+
+    z_i = theta_term_i . phi,  e_i = sigmoid(-z_i),  1 - e_i = sigmoid(z_i)
+    init_j = softmax_j(theta_init_j . phi)
+
+(with a = exp(-|z|): e = a / (1 + a) for z >= 0, 1 / (1 + a) otherwise, and 1 - e the other
+one, so both keep full relative precision; the probabilities are all the scaled recursion needs,
+no logarithm is taken).  The emission is the linear-Gaussian residual of
+``kernels_fused`` (log b_t(k) = const_k - 1/2 ||L_k^-1 (y_t - A_k x_t)||^2).  Per sequence:
+
+1. the K densities of every step, shifted by their per-step maximum, and the entry-exit terms
+   of every transition, exponentials computed in blocks with the vectorisable
+   :func:`contacthmm.engine.vector_math.vexp` (an argument below ``EXP_MIN`` gives 0, as the
+   exact exponential nearly does: a step left with no usable mode then fails, see below);
+2. the scaled forward recursion, O(K) per step:
+   alpha_t+1(j) = [alpha_t(j) (1 - e_t(j)) + init_t(j) sum_i alpha_t(i) e_t(i)] b~_t+1(j) / c_t+1;
+3. the scaled backward recursion, then, in a pass over the steps, the transition weights in
+   the layout of ``EntryExitTransitions.fit_weights`` (K rows, one column per transition):
+
+       stay_T[i, t] = p(rho_t = i, eps_t = 0 | data) = alpha_t(i) (1 - e_t(i)) b~_t+1(i) beta_t+1(i) / c_t+1
+       term_T[i, t] = p(rho_t = i, eps_t = 1 | data) = alpha_t(i) e_t(i) E_t / c_t+1
+       init_T[j, t] = p(eps_t = 1, rho_t+1 = j | data) = L_t init_t(j) b~_t+1(j) beta_t+1(j) / c_t+1
+
+   with E_t = sum_j init_t(j) b~_t+1(j) beta_t+1(j) and L_t = sum_i alpha_t(i) e_t(i);
+4. gamma_t, used at once: the first-step posteriors (also written to the last S columns of
+   ``init_T``, the initiation targets of the first mode), and the Gram statistics
+   G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t], n_k += gamma_t(k).
+
+Scratch is per chunk, each sequence packed mode-major ([k * n + u] for its n steps), so that the
+loops over steps are innermost and vectorise; only the forward and backward chains are
+step-by-step.
+
+A sequence whose scaled recursion under- or overflows is flagged in ``failed`` and adds nothing
+to the Gram statistics (its columns of the weights may hold partial values): the caller
+recomputes it in log space and overwrites them.  As in ``kernels_fused``, sums are kept per
+chunk of ``SEQUENCES_PER_CHUNK`` sequences and added in chunk order, so the result is the same
+for any number of threads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK
+from contacthmm.engine.vector_math import EXP_MIN, vexp, vlog
+
+#: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
+#: sequence goes to the log-space path), which keeps vlog's argument normal.
+TINY = float(np.finfo(np.float64).tiny)
+#: Largest double: a normaliser or backward message above it has overflowed.
+HUGE = float(np.finfo(np.float64).max)
+
+#: The Gram sums may be reassociated (so that LLVM vectorises them); nothing else here is.
+_GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
+
+
+@njit(cache=True)
+def _load_sequence(y, X, t0, n, Zb):
+    """Zb[i*n + u] = z_t0+u[i] with z = [x, y]: the sequence's data, one contiguous row per column."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    for u in range(n):
+        for i in range(R):
+            Zb[i * n + u] = X[t0 + u, i]
+        for i in range(Dy):
+            Zb[(R + i) * n + u] = y[t0 + u, i]
+
+
+@njit(cache=True)
+def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
+    """lb[k*n + u] = log N(y_u | A_k x_u, Sigma_k) for the n steps of the loaded sequence (loops
+    over steps innermost, so that they vectorise)."""
+    K, Dy, R = Aem.shape
+    for k in range(K):
+        for i in range(Dy):
+            for u in range(n):
+                res[i * n + u] = Zb[(R + i) * n + u]
+            for j in range(R):
+                a = Aem[k, i, j]
+                for u in range(n):
+                    res[i * n + u] -= a * Zb[j * n + u]
+        for u in range(n):
+            lb[k * n + u] = 0.0
+        for i in range(Dy):
+            for u in range(n):
+                wv[u] = 0.0
+            for j in range(i + 1):
+                c = Linv[k, i, j]
+                for u in range(n):
+                    wv[u] += c * res[j * n + u]
+            for u in range(n):
+                lb[k * n + u] += wv[u] * wv[u]
+        c = const[k]
+        for u in range(n):
+            lb[k * n + u] = c - 0.5 * lb[k * n + u]
+
+
+@njit(cache=True)
+def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st, ini):
+    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]."""
+    F1 = PhiT.shape[0]
+    K = theta_term.shape[0]
+    for k in range(K):
+        for i in range(m):
+            zt[k * m + i] = 0.0
+            zi[k * m + i] = 0.0
+        for j in range(F1):
+            wt = theta_term[k, j]
+            wi = theta_init[k, j]
+            for i in range(m):
+                p = PhiT[j, r0 + i]
+                zt[k * m + i] += wt * p
+                zi[k * m + i] += wi * p
+    n = K * m
+    # termination: a = exp(-|z|); below EXP_MIN vexp clamps while the exact value underflows
+    # (or nearly): 0 there, as np.exp gives
+    for i in range(n):
+        sc[i] = -abs(zt[i])
+    vexp(sc[:n], ex[:n], sc[n:2 * n])
+    for i in range(n):
+        a = ex[i] if sc[i] > EXP_MIN else 0.0
+        inv = 1.0 / (1.0 + a)
+        pos = zt[i] >= 0.0
+        e[i] = (a if pos else 1.0) * inv
+        st[i] = (1.0 if pos else a) * inv
+    # initiation softmax, shifted by its maximum
+    for i in range(m):
+        sc[i] = zi[i]
+    for k in range(1, K):
+        for i in range(m):
+            sc[i] = max(sc[i], zi[k * m + i])
+    for k in range(K):
+        for i in range(m):
+            zi[k * m + i] -= sc[i]
+    vexp(zi[:n], ex[:n], sc[m:m + n])
+    for i in range(n):
+        ex[i] = ex[i] if zi[i] > EXP_MIN else 0.0
+    for i in range(m):
+        sc[i] = 0.0
+    for k in range(K):
+        for i in range(m):
+            sc[i] += ex[k * m + i]
+    for i in range(m):
+        sc[i] = 1.0 / sc[i]
+    for k in range(K):
+        for i in range(m):
+            ini[k * m + i] = ex[k * m + i] * sc[i]
+
+
+@njit(cache=True, fastmath=_GRAM_FASTMATH)
+def _add_gram(gam, Zb, n, K, P, g, w):
+    """g[k, i, j] += sum_u gam[k*n + u] z_u[i] z_u[j] (j <= i), w[k] += sum_u gam[k*n + u]."""
+    for k in range(K):
+        acc = 0.0
+        for u in range(n):
+            acc += gam[k * n + u]
+        w[k] += acc
+        for i in range(P):
+            for j in range(i + 1):
+                acc = 0.0
+                for u in range(n):
+                    acc += gam[k * n + u] * Zb[i * n + u] * Zb[j * n + u]
+                g[k, i, j] += acc
+
+
+@njit(cache=True)
+def _forward(log_pi, s, n, B, e, st, ini, alpha, cs, icw):
+    """Scaled forward recursion of sequence s: alpha[k*n + u] = p(rho_u = k | x_1:u), the
+    normalisers cs[u] = c_u and icw[u] = 1 / c_u.  False when a step's sum under- or
+    overflows.
+
+    The recursion is linear, so step u is computed from the *unnormalised* a_u-1 and multiplied
+    by 1 / c_u-1 afterwards: the division then runs beside the step's products instead of
+    before them (it is the longest latency of the chain)."""
+    K = log_pi.shape[1]
+    m = n - 1
+    tot = 0.0
+    for k in range(K):
+        v = np.exp(log_pi[s, k]) * B[k * n]
+        alpha[k * n] = v
+        tot += v
+    for u in range(1, n):
+        if not (TINY <= tot <= HUGE):
+            return False
+        cs[u - 1] = tot
+        inv = 1.0 / tot
+        icw[u - 1] = inv
+        leave = 0.0
+        for k in range(K):
+            leave += alpha[k * n + u - 1] * e[k * m + u - 1]
+        tot = 0.0
+        for k in range(K):
+            v = (alpha[k * n + u - 1] * st[k * m + u - 1] + ini[k * m + u - 1] * leave) * B[k * n + u] * inv
+            alpha[k * n + u] = v
+            tot += v
+    if not (TINY <= tot <= HUGE):
+        return False
+    cs[n - 1] = tot
+    icw[n - 1] = 1.0 / tot
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] *= icw[u]
+    return True
+
+
+@njit(cache=True)
+def _backward(K, n, B, e, st, ini, beta, icw, ent):
+    """Scaled backward recursion of the sequence (beta[k*n + u]) with icw[u] = 1 / c_u; keeps
+    ent[u] = E_u / c_u+1 for :func:`_transition_weights`.  False when a message overflows.
+
+    One loop over the modes per step: E_u-1 = sum_k init_u-1(k) b~_u(k) beta_u(k) is summed
+    while beta_u is formed."""
+    m = n - 1
+    nxt = 0.0
+    for k in range(K):
+        beta[k * n + n - 1] = 1.0
+        nxt += ini[k * m + m - 1] * B[k * n + n - 1]
+    for u in range(n - 2, -1, -1):
+        inv = icw[u + 1]
+        enter = nxt * inv
+        ent[u] = enter
+        nxt = 0.0
+        total = 0.0
+        for k in range(K):
+            v = st[k * m + u] * B[k * n + u + 1] * beta[k * n + u + 1] * inv + e[k * m + u] * enter
+            beta[k * n + u] = v
+            total += v
+            # (at u = 0 this reads a neighbouring entry and the sum is not used)
+            nxt += ini[k * m + u - 1] * B[k * n + u] * v
+        if not total <= HUGE:                   # overflow (or NaN)
+            return False
+    return True
+
+
+@njit(cache=True)
+def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, stay_T, term_T, init_T):
+    """The M-step's weights of the sequence's transitions, columns tr0 .. tr0+n-2 (see the module
+    docstring); loops over steps innermost, contiguous stores."""
+    m = n - 1
+    for u in range(m):
+        lv[u] = 0.0
+    for k in range(K):
+        for u in range(m):
+            lv[u] += alpha[k * n + u] * e[k * m + u]
+    for k in range(K):
+        srow = stay_T[k]
+        trow = term_T[k]
+        irow = init_T[k]
+        for u in range(m):
+            bb = B[k * n + u + 1] * beta[k * n + u + 1] * icw[u + 1]
+            ak = alpha[k * n + u]
+            srow[tr0 + u] = ak * st[k * m + u] * bb
+            trow[tr0 + u] = ak * e[k * m + u] * ent[u]
+            irow[tr0 + u] = lv[u] * ini[k * m + u] * bb
+
+
+@njit(cache=True)
+def _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                 alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, g, w,
+                 log_lik, stay_T, term_T, init_T, first, failed):
+    K = log_pi.shape[1]
+    P = X.shape[1] + y.shape[1]
+    n_tr = stay_T.shape[1]
+    t0 = offsets[s]
+    n = offsets[s + 1] - t0
+    m = n - 1
+    tr0 = t0 - s
+    failed[s] = False
+    # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
+    # terms (layout [k*m + u])
+    _load_sequence(y, X, t0, n, Zb)
+    _densities(Zb, n, Aem, Linv, const, res, mxs, B)
+    for u in range(n):
+        mxs[u] = B[u]
+    for k in range(1, K):
+        for u in range(n):
+            mxs[u] = max(mxs[u], B[k * n + u])
+    total = 0.0
+    for u in range(n):
+        total += mxs[u]
+    if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
+        failed[s] = True
+        return
+    for k in range(K):
+        for u in range(n):
+            B[k * n + u] = max(B[k * n + u] - mxs[u], EXP_MIN)
+    vexp(B[:K * n], ex[:K * n], sc[:K * n])
+    # a density that far below the step's best is 0 (as np.exp gives), so that a step with
+    # no usable mode fails instead of being mis-scaled
+    for i in range(K * n):
+        B[i] = ex[i] if B[i] > EXP_MIN else 0.0
+    if m > 0:
+        _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
+    if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
+        failed[s] = True
+        return
+    if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
+        failed[s] = True
+        return
+    _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
+    # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
+    # Gram statistics
+    vlog(cs[:n], lcs[:n], sc[:n])             # (1 / c_u is no longer needed)
+    ll = 0.0
+    for u in range(n):
+        ll += lcs[u]
+    log_lik[s] = ll + total
+    for u in range(n):
+        sc[u] = 0.0
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] *= beta[k * n + u]
+            sc[u] += alpha[k * n + u]
+    for k in range(K):
+        for u in range(n):
+            alpha[k * n + u] /= sc[u]             # gamma_u(k)
+    for k in range(K):
+        first[s, k] = alpha[k * n]
+        init_T[k, n_tr + s] = alpha[k * n]
+    _add_gram(alpha, Zb, n, K, P, g, w)
+
+
+@njit(cache=True)
+def _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+              log_lik, stay_T, term_T, init_T, first, gram, weight, failed):
+    n_seq, K = log_pi.shape
+    s0 = c * SEQUENCES_PER_CHUNK
+    s1 = min(n_seq, s0 + SEQUENCES_PER_CHUNK)
+    longest = 1
+    for s in range(s0, s1):
+        longest = max(longest, offsets[s + 1] - offsets[s])
+    Dy = y.shape[1]
+    P = X.shape[1] + Dy
+    nk = longest * K
+    # scratch of the chunk, reused by its sequences (each packed as [mode * length + step])
+    alpha = np.empty(nk)
+    beta = np.empty(nk)
+    B = np.empty(nk)
+    e = np.empty(nk)
+    st = np.empty(nk)
+    ini = np.empty(nk)
+    zt = np.empty(nk)
+    zi = np.empty(nk)
+    ex = np.empty(nk)
+    sc = np.empty(2 * nk)
+    mxs = np.empty(longest)
+    cs = np.empty(longest)
+    lcs = np.empty(longest)
+    Zb = np.empty(P * longest)
+    res = np.empty(Dy * longest)
+    for s in range(s0, s1):
+        _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                     alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, gram[c], weight[c],
+                     log_lik, stay_T, term_T, init_T, first, failed)
+
+
+def new_outputs(n_seq: int, n_tr: int, K: int):
+    """Uninitialised per-sequence outputs of the kernels, (log_lik (S,), stay_T (K, n_tr), term_T
+    (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)): every entry is written by the
+    kernel or, for a failed sequence, by the caller's log-space fallback."""
+    return (np.empty(n_seq), np.empty((K, n_tr)), np.empty((K, n_tr)), np.empty((K, n_tr + n_seq)),
+            np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
+
+
+@njit(cache=True)
+def _reduced(gram, weight):
+    G = gram.sum(axis=0)                         # chunks in order: thread-count independent
+    K, P, _ = G.shape
+    for k in range(K):
+        for i in range(P):
+            for j in range(i):
+                G[k, j, i] = G[k, i, j]
+    return G, weight.sum(axis=0)
+
+
+@njit(cache=True, parallel=True)
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                     log_lik, stay_T, term_T, init_T, first, failed):
+    """EM statistics of STARHMM-EE for every sequence, parallel over chunks of sequences.
+
+    Parameters
+    ----------
+    log_pi : (S, K)          log first-mode probabilities
+    PhiT : (F+1, n_tr)       design columns phi_t+1 of every transition, in order
+    theta_term, theta_init : (K, F+1)
+    y : (T, Dy), X : (T, R)  targets and regressors of every step
+    Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
+    offsets : (S + 1,)
+    log_lik (S,), stay_T (K, n_tr), term_T (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)
+        Outputs, overwritten (:func:`new_outputs`; reused across EM iterations by the caller,
+        so that no page of them is allocated anew): see the module docstring.
+
+    Returns
+    -------
+    gram (K, P, P), weight (K,) -- sums over the sequences that did not fail.
+    """
+    n_seq, K = log_pi.shape
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    P = X.shape[1] + y.shape[1]
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
+    for c in prange(n_chunks):
+        _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                  log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
+    return _reduced(gram, weight)
+
+
+@njit(cache=True)
+def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                            log_lik, stay_T, term_T, init_T, first, failed):
+    """``ee_em_statistics`` on one thread (small batches); the same numbers."""
+    n_seq, K = log_pi.shape
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    P = X.shape[1] + y.shape[1]
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
+    for c in range(n_chunks):
+        _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                  log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
+    return _reduced(gram, weight)
