@@ -272,8 +272,8 @@ def test_starhmm_ee_fit_equals_the_unfused_fit(seed, monkeypatch):
     fused = SwitchingModel("starhmm-ee", 3, **kw).fit(data)
     original = SwitchingModel._e_step
 
-    def e_step(parts, batch, want_posterior=True, statistics_only=False):
-        return original(parts, batch, want_posterior, statistics_only and not isinstance(parts[1], EEPart))
+    def e_step(parts, batch, want_posterior=True, statistics_only=False, layout=None):
+        return original(parts, batch, want_posterior, statistics_only and not isinstance(parts[1], EEPart), layout)
 
     monkeypatch.setattr(SwitchingModel, "_e_step", staticmethod(e_step))
     unfused = SwitchingModel("starhmm-ee", 3, **kw).fit(data)
