@@ -111,12 +111,12 @@ def test_padding_contributes_exactly_zero():
     args = (log_pi, np.exp(trans.log_A), np.zeros(len(lengths), dtype=np.int64), A, Linv, const)
     lay = LaneLayout.build(y, X, lengths, force=True)
     out = kernels_lanes.lanes_em_statistics_serial((0,) * 3, *args, lay.lane_sequence, lay.block_offsets, lay.z,
-                                                   lay.mask)
+                                                   lay.lane_length)
     rows = slice(offsets[6], offsets[7])
     lay1 = LaneLayout.build(y[rows], X[rows], [2], force=True)
     out1 = kernels_lanes.lanes_em_statistics_serial((0,) * 3, log_pi[6:7], *args[1:2], np.zeros(1, dtype=np.int64),
                                                     *args[3:], lay1.lane_sequence, lay1.block_offsets, lay1.z,
-                                                    lay1.mask)
+                                                    lay1.lane_length)
     np.testing.assert_array_equal(out[2][6], out1[2][0])
 
 
@@ -139,7 +139,7 @@ def test_a_failing_lane_is_recomputed_in_log_space_and_its_neighbours_are_not():
     lay = LaneLayout.build(y, X, lengths, force=True)
     failed = kernels_lanes.lanes_em_statistics_serial(
         (0, 0), log_pi, np.exp(log_A)[None], np.zeros(n_seq, dtype=np.int64), A, Linv, const, lay.lane_sequence,
-        lay.block_offsets, lay.z, lay.mask)[-1]
+        lay.block_offsets, lay.z, lay.lane_length)[-1]
     assert failed.tolist() == [True] + [False] * (n_seq - 1)
     trans = DenseTransitions.stationary(log_A, lengths)
     stats = em_statistics(log_pi, trans, y, X, A, Linv, const, lengths, layout=lay)
@@ -167,7 +167,7 @@ def test_one_and_two_threads_give_the_same_bits():
     lay = LaneLayout.build(y, X, lengths, force=True)
     seq_matrix = np.arange(len(lengths)) % 3
     kargs = ((0,) * 3, log_pi, np.exp(trans.log_A), seq_matrix, A, Linv, const, lay.lane_sequence,
-             lay.block_offsets, lay.z, lay.mask)
+             lay.block_offsets, lay.z, lay.lane_length)
     old = numba.get_num_threads()
     try:
         runs = []
@@ -189,7 +189,7 @@ def test_the_layout_is_used_when_it_pays():
     assert LaneLayout.build(y, X, [4] * (2 * W)).uses_lanes            # no padding at all
     assert not LaneLayout.build(y, X, [4] * (2 * W), force=False).uses_lanes
     lay = LaneLayout.build(y, X, [4] * (2 * W))
-    assert lay.z.nbytes == 3 * T * 8 and lay.mask.nbytes == T * 8      # one copy, no padding
+    assert lay.z.nbytes == 3 * T * 8 and lay.lane_length.nbytes == lay.lane_sequence.size * 8  # one copy, no padding
     with pytest.raises(ModelError, match="lane layout"):
         args, _ = _problem(8, [4, 4])
         em_statistics(*args, layout=LaneLayout.build(args[2], args[3], [3, 5], force=True))

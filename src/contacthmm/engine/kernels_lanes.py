@@ -17,11 +17,12 @@ Layout (made once per fit by ``messages.LaneLayout``): the sequences sorted by l
 and grouped ``LANES`` at a time into blocks; block b holds the steps
 ``block_offsets[b]:block_offsets[b + 1]`` (as many as its longest sequence), and step u of lane
 l is column ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, .) of
-[x, y] and of ``mask`` (1 on a real step, 0 on padding).
+[x, y]; ``lane_length[b, l]`` is the length of that lane's sequence (0 for an empty lane), so a
+step u is real below it and padding from it on (no per-step mask is stored).
 
 Padding rule (branch-free, so the results of a lane are exactly those of its unpadded
 recursion): on a padded step the lane keeps alpha unchanged, its scale is c = 1 (log c = 0),
-beta = 1, and every statistic of the step is multiplied by the 0/1 mask (padded data are zeros,
+beta = 1, and every statistic of the step is multiplied by a 0/1 weight (padded data are zeros,
 so the products are finite and the added terms exactly 0).
 
 Failure: a lane whose step normaliser falls below ``SCALE_FLOOR`` (or is not finite), whose
@@ -78,10 +79,10 @@ _FASTMATH_SUM = {"contract", "reassoc", "nsz"}
 
 
 @njit(cache=True)
-def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask):
+def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length):
     """Copy every sequence into its lane: ``z[:, (block_offsets[b] + u) * LANES + l] = [x_t, y_t]``
-    and ``mask[...] = 1`` for step u of the sequence ``lane_sequence[b, l]`` (``z`` and ``mask``
-    arrive zeroed)."""
+    for step u of the sequence ``lane_sequence[b, l]``, whose length goes to ``lane_length[b, l]``
+    (``z`` and ``lane_length`` arrive zeroed)."""
     R = X.shape[1]
     Dy = y.shape[1]
     n_blocks, W = lane_sequence.shape
@@ -92,13 +93,13 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask):
             if s < 0:
                 continue
             t0 = offsets[s]
+            lane_length[b, lane] = offsets[s + 1] - t0
             for u in range(offsets[s + 1] - t0):
                 x = (r0 + u) * W + lane
                 for j in range(R):
                     z[j, x] = X[t0 + u, j]
                 for i in range(Dy):
                     z[R + i, x] = y[t0 + u, i]
-                mask[x] = 1.0
 
 
 @intrinsic
@@ -186,7 +187,7 @@ def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
 # into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
 # most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
            L, E, T, alpha, gamma, logc, r, q, wv,
            log_lik, first, counts, gram_c, weight_c, failed):
     K = len(modes)                         # a compile-time constant: see above
@@ -234,10 +235,10 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     mx2 = L[K].reshape((longest, W))
     c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
     lc2 = logc.reshape((longest, W))
-    m2 = mask.reshape((mask.shape[0] // W, W))
+    # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
+    lane_len = lane_length[b]
     # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
     for u in range(n):
-        t = t0 + u
         for lane in range(W):
             tot = 0.0
             for j in range(K):
@@ -252,7 +253,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                 tot += v
             mxl = mx2[u, lane]
             good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
-            real = m2[t, lane] > 0.0
+            real = u < lane_len[lane]
             k_ = real & good
             fail[lane] = 1.0 if (real & (not good)) else fail[lane]
             cc = tot if k_ else 1.0
@@ -268,7 +269,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     for u in range(n):
         for lane in range(W):
             ll[lane] += lc2[u, lane]
-    # 3. scaled backward recursion, the posteriors gamma of every step (weighted by the mask)
+    # 3. scaled backward recursion, the posteriors gamma of every step (weighted 0 on padding)
     #    and the expected transition counts of every lane
     u = n - 1
     for lane in range(W):
@@ -276,15 +277,14 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
         for k in range(K):
             beta[k, lane] = 1.0
             tot += A3[k, u, lane]
-        sc = m2[t0 + u, lane] / tot
+        sc = (1.0 if u < lane_len[lane] else 0.0) / tot
         for k in range(K):
             G3[k, u, lane] = A3[k, u, lane] * sc
     for u in range(n - 2, -1, -1):
-        t = t0 + u
         for lane in range(W):
             inv = 1.0 / c2[u + 1, lane]
-            m1 = m2[t + 1, lane]
-            real = m1 > 0.0
+            real = u + 1 < lane_len[lane]
+            m1 = 1.0 if real else 0.0
             for j in range(K):
                 beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
             for i in range(K):
@@ -305,7 +305,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                 beta[k, lane] = v
                 tot += A3[k, u, lane] * v
             fail[lane] = 1.0 if (real & bad) else fail[lane]
-            sc = m2[t, lane] / tot
+            sc = (1.0 if u < lane_len[lane] else 0.0) / tot
             for k in range(K):
                 G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
     # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
@@ -342,7 +342,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
 
 
 @njit(cache=True, error_model="numpy")
-def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
            log_lik, first, counts, gram, weight, failed):
     K = len(modes)
     Dy = Aem.shape[1]
@@ -363,7 +363,7 @@ def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
     q = np.empty(m)
     wv = np.empty(m)
     for b in range(c, n_blocks, n_chunks):
-        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
                L, E, T, alpha, gamma, logc, r, q, wv,
                log_lik, first, counts, gram[c], weight[c], failed)
 
@@ -396,7 +396,7 @@ def _reduced(gram, weight):
 
 
 @njit(cache=True, parallel=True)
-def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask):
+def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
     """EM statistics of every sequence, ``LANES`` sequences per block, parallel over chunks.
 
     Compiled once for each number of modes K (``K <= MAX_STATES``): the loops over modes are
@@ -410,7 +410,8 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
     Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
     lane_sequence : (n_blocks, LANES) sequence of each lane (-1: an empty lane)
     block_offsets : (n_blocks + 1,) first step row of each block
-    z : (R + Dy, rows x LANES) lane-major [x, y]; mask : (rows x LANES,) 1 on real steps
+    z : (R + Dy, rows x LANES) lane-major [x, y]; lane_length : (n_blocks, LANES) float, the
+    length of each lane's sequence (0: an empty lane); its steps from there on are padding
 
     Returns
     -------
@@ -420,7 +421,7 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
         log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
     for c in prange(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
                log_lik, first, counts, gram, weight, failed)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed
@@ -428,12 +429,12 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
 
 @njit(cache=True)
 def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
-                               mask):
+                               lane_length):
     """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
     n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
         log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
     for c in range(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, mask,
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
                log_lik, first, counts, gram, weight, failed)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed

@@ -462,8 +462,9 @@ class LaneLayout:
     into blocks; block b is as long as its longest sequence and occupies the rows
     ``block_offsets[b]:block_offsets[b + 1]``, and step u of lane l of block b is column
     ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, rows x LANES) of
-    [x_t, y_t]; ``mask`` (rows x LANES,) is 1 on a real step, 0 on padding. Memory: one copy of
-    the data (x's columns included) and of the padding, (R + Dy + 1) x LANES x rows numbers.
+    [x_t, y_t]; ``lane_length`` (n_blocks, LANES) holds the length of each lane's sequence, so a
+    lane's steps from its length on are padding. Memory: one copy of the data (x's columns
+    included) and of the padding, (R + Dy) x LANES x rows numbers.
 
     When the padding would add more than ``LANE_MAX_PADDING`` of the real steps, the layout holds
     no copy (``uses_lanes`` is False) and :func:`em_statistics` runs the scalar fused kernel.
@@ -475,14 +476,15 @@ class LaneLayout:
         Sequence in each lane, -1 for an empty lane.
     block_offsets : int array (n_blocks + 1,) or None
     z : array (R + Dy, rows x LANES) or None
-    mask : array (rows x LANES,) or None
+    lane_length : float array (n_blocks, LANES) or None
+        Length of the sequence in each lane (0 for an empty lane).
     """
 
     lengths: np.ndarray
     lane_sequence: np.ndarray | None = None
     block_offsets: np.ndarray | None = None
     z: np.ndarray | None = None
-    mask: np.ndarray | None = None
+    lane_length: np.ndarray | None = None
 
     @property
     def uses_lanes(self) -> bool:
@@ -515,9 +517,9 @@ class LaneLayout:
             return cls(lengths)
         rows = int(block_offsets[-1])
         z = np.zeros((X.shape[1] + y.shape[1], rows * W))
-        mask = np.zeros(rows * W)
-        kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, mask)
-        return cls(lengths, lane_sequence, block_offsets, z, mask)
+        lane_length = np.zeros((n_blocks, W))
+        kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length)
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length)
 
 
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
@@ -580,7 +582,7 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
         kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(
             (0,) * K, log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
-            layout.mask)
+            layout.lane_length)
     else:
         kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(*args)
