@@ -86,20 +86,24 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length):
     R = X.shape[1]
     Dy = y.shape[1]
     n_blocks, W = lane_sequence.shape
+    start = np.zeros(W, dtype=np.int64)
     for b in range(n_blocks):
         r0 = block_offsets[b]
         for lane in range(W):
             s = lane_sequence[b, lane]
-            if s < 0:
-                continue
-            t0 = offsets[s]
-            lane_length[b, lane] = offsets[s + 1] - t0
-            for u in range(offsets[s + 1] - t0):
-                x = (r0 + u) * W + lane
-                for j in range(R):
-                    z[j, x] = X[t0 + u, j]
-                for i in range(Dy):
-                    z[R + i, x] = y[t0 + u, i]
+            if s >= 0:
+                start[lane] = offsets[s]
+                lane_length[b, lane] = offsets[s + 1] - offsets[s]
+        # step by step across the lanes: contiguous writes, one read stream per lane
+        for u in range(block_offsets[b + 1] - r0):
+            x0 = (r0 + u) * W
+            for lane in range(W):
+                if u < lane_length[b, lane]:
+                    t = start[lane] + u
+                    for j in range(R):
+                        z[j, x0 + lane] = X[t, j]
+                    for i in range(Dy):
+                        z[R + i, x0 + lane] = y[t, i]
 
 
 @intrinsic

@@ -150,7 +150,8 @@ class GaussianEmission:
             raise ModelError(f"observations must be (T, {self.n_dims}), got {obs.shape}")
         L = np.linalg.cholesky(self.covariances_)
         const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_dims * np.log(2.0 * np.pi)
-        return (obs, np.ones((len(obs), 1)), np.ascontiguousarray(self.means_[:, :, None]),
+        ones = batch.cached(("ones_column", len(obs)), lambda: np.ones((len(obs), 1)))   # x_t = [1], made once
+        return (obs, ones, np.ascontiguousarray(self.means_[:, :, None]),
                 np.ascontiguousarray(np.linalg.inv(L)), const)
 
     def marginal(self, dims) -> "GaussianEmission":
