@@ -7,6 +7,9 @@ log-likelihood, which must agree (a check that the same computation is timed).
   contacthmm ``GaussianHMM.em_step``, hmmlearn ``GaussianHMM.fit`` (n_iter=1, scaling
   implementation), dynamax ``GaussianHMM`` (jax on the CPU, float64; e_step + m_step jitted
   once, compile time excluded).
+* The same GaussianHMMs, one iteration inside a fit (the data validated and laid out once, as
+  dynamax's jitted step has them on the device): the marginal cost of 10 more iterations of a
+  warm-started contacthmm fit, and of an hmmlearn fit.
 * ARHMM-MassIndep, 3 modes, 1,000 simulated pushes x 120 steps: contacthmm (``fit_reports_[0].seconds_em``
   of a 6-iteration fit divided by 6; tol=0) against dynamax's
   ``LinearRegressionHMM`` on the same targets and regressors.
@@ -65,6 +68,52 @@ def ours_gaussian(X, repeat):
     model = fresh()
     t = median_time(lambda: model.em_step(seqs), repeat)
     return t, ll, params
+
+
+#: Extra iterations timed for the in-fit figure: (fit of 1 + N iterations - fit of 1) / N.
+IN_FIT_EXTRA_ITERATIONS = 10
+
+
+def ours_gaussian_in_fit(X, params, repeat):
+    """One EM iteration inside ``fit`` (the data validated and laid out once per fit): the
+    marginal cost of ``IN_FIT_EXTRA_ITERATIONS`` more iterations of a warm-started fit."""
+    import warnings
+
+    from contacthmm.lfd.hmm import GaussianHMM
+
+    seqs = list(X)
+
+    def fit(n):
+        m = GaussianHMM.from_params(*params)
+        m.set_params(max_iter=n, tol=0.0, warm_start=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")       # ConvergenceWarning: max_iter is the point here
+            m.fit(seqs)
+
+    fit(1)
+    one = median_time(lambda: fit(1), repeat)
+    more = median_time(lambda: fit(1 + IN_FIT_EXTRA_ITERATIONS), repeat)
+    return max(more - one, 0.0) / IN_FIT_EXTRA_ITERATIONS
+
+
+def hmmlearn_gaussian_in_fit(X, params, repeat):
+    """hmmlearn's iteration inside ``fit``, measured the same way as ours."""
+    try:
+        from hmmlearn.hmm import GaussianHMM
+    except ImportError:
+        return None
+    flat = X.reshape(-1, X.shape[2])
+    lengths = [X.shape[1]] * X.shape[0]
+
+    def fit(n):
+        h = GaussianHMM(3, covariance_type="full", n_iter=n, tol=0.0, init_params="", params="stmc",
+                        implementation="scaling")
+        h.startprob_, h.transmat_, h.means_, h.covars_ = (np.array(p) for p in params)
+        h.fit(flat, lengths)
+
+    one = median_time(lambda: fit(1), repeat)
+    more = median_time(lambda: fit(1 + IN_FIT_EXTRA_ITERATIONS), repeat)
+    return max(more - one, 0.0) / IN_FIT_EXTRA_ITERATIONS
 
 
 def hmmlearn_gaussian(X, params, repeat):
@@ -146,8 +195,12 @@ def push_data(n_pushes):
 def ours_arhmm(data, repeat):
     from contacthmm.models.switching import SwitchingModel
 
+    import warnings
+
     def fit(n):
-        return SwitchingModel("arhmm-massindep", 3, init="kmeans", random_state=0, max_iter=n, tol=0.0).fit(data)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")       # ConvergenceWarning: max_iter is the point here
+            return SwitchingModel("arhmm-massindep", 3, init="kmeans", random_state=0, max_iter=n, tol=0.0).fit(data)
 
     fit(6)
     reports = [fit(6).fit_reports_[0] for _ in range(repeat)]
@@ -206,11 +259,20 @@ def main(argv=None) -> int:
             figures[f"gaussianhmm_em_iteration_ns_per_step_hmmlearn_{tag}"] = peer[0] / steps * 1e9
             print(f"  hmmlearn   : {peer[0] / steps * 1e9:8.1f} ns/step   first log-lik {peer[1]:.6f}"
                   f"   ({peer[0] / t:.1f}x ours)")
+        t_fit = ours_gaussian_in_fit(X, params, args.repeat)
+        figures[f"gaussianhmm_em_iteration_in_fit_ns_per_step_contacthmm_{tag}"] = t_fit / steps * 1e9
+        print(f"  contacthmm, one iteration inside fit (data laid out once): {t_fit / steps * 1e9:8.1f} ns/step")
+        h_fit = hmmlearn_gaussian_in_fit(X, params, args.repeat)
+        if h_fit is not None:
+            figures[f"gaussianhmm_em_iteration_in_fit_ns_per_step_hmmlearn_{tag}"] = h_fit / steps * 1e9
+            print(f"  hmmlearn,   one iteration inside fit                     : {h_fit / steps * 1e9:8.1f} ns/step"
+                  f"   ({h_fit / t_fit:.1f}x ours)")
         peer = dynamax_gaussian(X, params, args.repeat)
         if peer is not None:
             figures[f"gaussianhmm_em_iteration_ns_per_step_dynamax_{tag}"] = peer[0] / steps * 1e9
             print(f"  dynamax    : {peer[0] / steps * 1e9:8.1f} ns/step   first log-lik {peer[1]:.6f}"
-                  f"   ({peer[0] / t:.1f}x ours)")
+                  f"   ({peer[0] / t:.1f}x ours' em_step, {peer[0] / t_fit:.1f}x ours inside fit; a jitted "
+                  "step on data already on the device)")
     data = push_data(1000)
     steps = sum(t.n_steps for t in data)
     print(f"ARHMM-MassIndep K=3, {len(data)} pushes x {data[0].n_steps} steps:")
