@@ -117,7 +117,7 @@ def spectral_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
     Zs = Z[sub]
     if len(np.unique(Zs, axis=0)) < n_modes:
         return in_order_labels(batch.lengths, n_modes)
-    from contacthmm.parts.logistic import single_thread_blas
+    from contacthmm.engine.threads import single_thread_blas
 
     with single_thread_blas(None):  # see there: threads only slow these products down
         sub_labels = _cluster(Zs, n_modes, rng)

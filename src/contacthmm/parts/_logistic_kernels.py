@@ -1,30 +1,50 @@
 """numba kernels of the STARHMM transition parts (private to ``logistic`` and the STARHMM parts).
 
-The M-step objectives (value and analytic gradient in one pass over the samples, no
-temporaries) and the entry-exit log terms.  The formulas are the ones documented in
-:mod:`contacthmm.parts.logistic` and :mod:`contacthmm.parts.transitions_entry_exit`.
+The Newton passes of the two M-step objectives (value, gradient and Hessian in one pass over
+the samples, no temporaries; or the value alone for the line search) and the entry-exit log
+terms.  The formulas are the ones documented in :mod:`contacthmm.parts.logistic` and
+:mod:`contacthmm.parts.transitions_entry_exit`.
 
 Layout: samples are processed in blocks of ``LANES`` with the design matrix transposed
 (``PhiT`` (F+1, n), one contiguous row per feature) and the exponentials and logarithms of a
 whole block computed by the vectorisable functions of :mod:`contacthmm.engine.vector_math`;
-sums are kept per lane and added up at the end, so every loop over a block is elementwise
-(SIMD) and the result does not depend on anything but the data (no threads: these kernels run
-inside an L-BFGS loop of ~50 evaluations, where a parallel launch per evaluation would cost more
-than it saves on two cores).  The last, partial block is padded with zero weights, which add
-exactly nothing.
+sums are kept per lane, so every loop over a block is elementwise (SIMD).  The last, partial
+block is padded with zero weights, which add exactly nothing.
+
+Threads: the samples are cut into fixed chunks of ``CHUNK`` samples (a multiple of
+``LANES``), whatever the number of threads; each chunk sums its lanes into its own slot, and
+the chunk sums are added in chunk order.  The result therefore depends on the data only, not on
+the thread count, and a serial run (below ``PARALLEL_MIN_SAMPLES``) gives the same bits.
+
+The Hessians are stored packed: the logistic one as its upper triangle over the F+1 design
+columns (``NH = (F+1)(F+2)/2`` entries, pair index ``ab`` of ``_pairs``), the softmax one as
+its K(K-1)/2 off-diagonal (F+1) x (F+1) blocks (k, l), k < l, each symmetric and packed the same
+way; the diagonal blocks are minus the sums of the off-diagonal ones in their block row (because
+sum_k P_k = 1), which halves the work of the softmax Hessian.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from contacthmm.engine.vector_math import vexp, vlog, vlog1p_unit
 
-#: Samples per block (a multiple of the SIMD width; the per-lane accumulators stay in L1).
-LANES = 128
+#: Samples per block (a multiple of the SIMD width; the per-lane accumulators stay in L1/L2).
+LANES = 64
 
-_OPTS = dict(cache=True, fastmath={"nnan", "ninf", "nsz"}, error_model="numpy")
+#: Samples per chunk: the unit of work of one thread, fixed so that the summation order (and so
+#: every bit of the result) does not depend on the number of threads.
+CHUNK = 64 * LANES
+
+#: Below this many samples the passes run on one thread: a parallel launch costs ~10-50 us,
+#: more than a pass over a few thousand samples.
+PARALLEL_MIN_SAMPLES = 4 * CHUNK
+
+#: What a pass computes: the value only (line search), value and gradient, or all three.
+VALUE, GRADIENT, HESSIAN = 0, 1, 2
+
+_OPTS = dict(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"}, error_model="numpy")
 
 
 @njit(**_OPTS)
@@ -47,17 +67,190 @@ def _load_weights(src, b0, m, dst):
 
 
 @njit(**_OPTS)
-def softmax_fg(w_flat, PhiT, Yt, l2):
-    """f(W) = -sum_g,n,k Y[g,k,n] log softmax_k(W_g phi_n) + l2/2 ||W||^2 and its gradient
-    df/dW_gk = sum_n (P_gnk sum_k' Y_gk'n - Y_gkn) phi_n + l2 W_gk.
+def _pairs(F1):
+    # the upper triangle a <= b of an (F1, F1) matrix, row by row
+    NH = F1 * (F1 + 1) // 2
+    ia = np.empty(NH, np.int64)
+    ib = np.empty(NH, np.int64)
+    ab = 0
+    for a in range(F1):
+        for b in range(a, F1):
+            ia[ab] = a
+            ib[ab] = b
+            ab += 1
+    return ia, ib
 
-    ``w_flat`` (G K F1,), ``PhiT`` (F1, n), ``Yt`` (G, K, n) soft targets, all C-contiguous.
-    """
-    G, K, n = Yt.shape
+
+@njit(**_OPTS)
+def _products(ph, ia, ib, pp):
+    # pp[ab, i] = phi_a phi_b of every lane
+    for ab in range(ia.shape[0]):
+        a = ia[ab]
+        b = ib[ab]
+        for i in range(LANES):
+            pp[ab, i] = ph[a, i] * ph[b, i]
+
+
+def n_chunks(n: int) -> int:
+    """Number of fixed chunks of ``n`` samples (at least one)."""
+    return max(1, -(-n // CHUNK))
+
+
+# --------------------------------------------------------------------------------------
+# binary logistic
+# --------------------------------------------------------------------------------------
+@njit(**_OPTS)
+def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
+    """One chunk's lane sums of the logistic objective (see :func:`logistic_pass`) into slot c."""
+    G, n = P.shape
     F1 = PhiT.shape[0]
-    W = w_flat.reshape((G, K, F1))
+    ia, ib = _pairs(F1)
+    NH = ia.shape[0]
     B = LANES
     ph = np.empty((F1, B))
+    pp = np.empty((NH, B))
+    p = np.empty(B)
+    q = np.empty(B)
+    z = np.empty(B)
+    a = np.empty(B)
+    e = np.empty(B)
+    soft = np.empty(B)
+    scratch = np.empty(B)
+    facc = np.zeros((G, B))
+    gacc = np.zeros((G, F1, B))
+    hacc = np.zeros((G, NH, B))
+    r = np.empty(B)
+    h = np.empty(B)
+    for b0 in range(c * CHUNK, min(n, (c + 1) * CHUNK), B):
+        m = min(B, n - b0)
+        _load_block(PhiT, b0, m, ph)
+        if level >= HESSIAN:
+            _products(ph, ia, ib, pp)
+        for g in range(G):
+            if not active[g]:
+                continue
+            _load_weights(P[g], b0, m, p)
+            _load_weights(Q[g], b0, m, q)
+            for i in range(B):
+                z[i] = 0.0
+            for j in range(F1):
+                w = W[g, j]
+                for i in range(B):
+                    z[i] += w * ph[j, i]
+            for i in range(B):
+                a[i] = -abs(z[i])
+            vexp(a, e, scratch)
+            vlog1p_unit(e, soft)          # log(1 + exp(-|z|))
+            for i in range(B):
+                zi = z[i]
+                # log sigmoid(+-z) = min(+-z, 0) - log(1 + exp(-|z|))
+                facc[g, i] += p[i] * (min(zi, 0.0) - soft[i]) + q[i] * (min(-zi, 0.0) - soft[i])
+            if level >= GRADIENT:
+                for i in range(B):
+                    # sigmoid(z) and sigmoid(z)(1 - sigmoid(z)) = e / (1 + e)^2 without overflow
+                    inv = 1.0 / (1.0 + e[i])
+                    sig = (1.0 if z[i] >= 0.0 else e[i]) * inv
+                    r[i] = q[i] * sig - p[i] * (1.0 - sig)
+                    h[i] = (p[i] + q[i]) * e[i] * inv * inv
+                for j in range(F1):
+                    for i in range(B):
+                        gacc[g, j, i] += r[i] * ph[j, i]
+            if level >= HESSIAN:
+                for ab in range(NH):
+                    for i in range(B):
+                        hacc[g, ab, i] += h[i] * pp[ab, i]
+    for g in range(G):
+        v = 0.0
+        for i in range(B):
+            v -= facc[g, i]
+        f_out[c, g] = v
+        for j in range(F1):
+            v = 0.0
+            for i in range(B):
+                v += gacc[g, j, i]
+            g_out[c, g, j] = v
+        for ab in range(NH):
+            v = 0.0
+            for i in range(B):
+                v += hacc[g, ab, i]
+            h_out[c, g, ab] = v
+
+
+@njit(cache=True, parallel=True)
+def _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
+    for c in prange(f_out.shape[0]):
+        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+
+
+@njit(cache=True)
+def _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
+    for c in range(f_out.shape[0]):
+        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+
+
+@njit(cache=True)
+def _logistic_reduce(W, l2, f_out, g_out, h_out):
+    # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
+    nc, G, F1 = g_out.shape
+    ia, ib = _pairs(F1)
+    f = np.zeros(G)
+    grad = np.zeros((G, F1))
+    H = np.zeros((G, F1, F1))
+    for c in range(nc):
+        for g in range(G):
+            f[g] += f_out[c, g]
+            for j in range(F1):
+                grad[g, j] += g_out[c, g, j]
+            for ab in range(ia.shape[0]):
+                H[g, ia[ab], ib[ab]] += h_out[c, g, ab]
+    for g in range(G):
+        pen = 0.0
+        for j in range(F1):
+            pen += W[g, j] * W[g, j]
+            grad[g, j] += l2 * W[g, j]
+            H[g, j, j] += l2
+            for k in range(j):
+                H[g, j, k] = H[g, k, j]
+        f[g] += 0.5 * l2 * pen
+    return f, grad, H
+
+
+def logistic_pass(W, active, PhiT, P, Q, l2, level):
+    """Per group g, f_g(w_g) = -sum_n [P_gn log sigmoid(z_gn) + Q_gn log sigmoid(-z_gn)] + l2/2 ||w_g||^2
+    with z_gn = w_g . phi_n, its gradient sum_n [Q sigmoid(z) - P sigmoid(-z)] phi_n + l2 w_g and its
+    Hessian sum_n (P + Q) sigmoid(z) sigmoid(-z) phi_n phi_n^T + l2 I.
+
+    ``W`` (G, F1), ``active`` (G,) bool (inactive groups are skipped: their outputs are the
+    penalty alone), ``PhiT`` (F1, n), ``P``, ``Q`` (G, n), all C-contiguous float64; ``level``
+    one of ``VALUE``, ``GRADIENT``, ``HESSIAN`` (what is not asked for is returned as zeros).
+
+    Returns f (G,), grad (G, F1), H (G, F1, F1).
+    """
+    G, n = P.shape
+    F1 = PhiT.shape[0]
+    nc = n_chunks(n)
+    f_out = np.zeros((nc, G))
+    g_out = np.zeros((nc, G, F1))
+    h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
+    run = _logistic_chunks_parallel if n >= PARALLEL_MIN_SAMPLES else _logistic_chunks_serial
+    run(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+    return _logistic_reduce(W, l2, f_out, g_out, h_out)
+
+
+# --------------------------------------------------------------------------------------
+# softmax
+# --------------------------------------------------------------------------------------
+@njit(**_OPTS)
+def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
+    """One chunk's lane sums of the softmax objective (see :func:`softmax_pass`) into slot c."""
+    G, K, n = Yt.shape
+    F1 = PhiT.shape[0]
+    ia, ib = _pairs(F1)
+    NH = ia.shape[0]
+    NB = K * (K - 1) // 2
+    B = LANES
+    ph = np.empty((F1, B))
+    pp = np.empty((NH, B))
     y = np.empty((K, B))
     z = np.empty((K, B))
     e = np.empty((K, B))
@@ -66,14 +259,26 @@ def softmax_fg(w_flat, PhiT, Yt, l2):
     scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
+    inv_s = np.empty(B)
     log_s = np.empty(B)
     ysum = np.empty(B)
-    facc = np.zeros(B)
-    gacc = np.zeros((G, K, F1, B))
-    for b0 in range(0, n, B):
-        m = min(B, n - b0)
-        _load_block(PhiT, b0, m, ph)
-        for g in range(G):
+    cw = np.empty(B)
+    facc = np.empty(B)
+    gacc = np.empty((K, F1, B))
+    hacc = np.empty((max(NB, 1), NH, B))
+    lo = c * CHUNK
+    hi = min(n, (c + 1) * CHUNK)
+    for g in range(G):
+        if not active[g]:
+            continue
+        facc[:] = 0.0
+        gacc[:] = 0.0
+        hacc[:] = 0.0
+        for b0 in range(lo, hi, B):
+            m = min(B, n - b0)
+            _load_block(PhiT, b0, m, ph)
+            if level >= HESSIAN:
+                _products(ph, ia, ib, pp)
             for k in range(K):
                 _load_weights(Yt[g, k], b0, m, y[k])
                 for i in range(B):
@@ -101,85 +306,191 @@ def softmax_fg(w_flat, PhiT, Yt, l2):
             for k in range(K):
                 for i in range(B):
                     facc[i] += y[k, i] * (z[k, i] - log_s[i])
-                    r = e[k, i] / s[i] * ysum[i] - y[k, i]
-                    for j in range(F1):
-                        gacc[g, k, j, i] += r * ph[j, i]
-    f = 0.0
-    for i in range(B):
-        f -= facc[i]
-    grad = np.empty((G, K, F1))
-    pen = 0.0
-    for g in range(G):
+            if level < GRADIENT:
+                continue
+            for i in range(B):
+                inv_s[i] = 1.0 / s[i]
+            for k in range(K):
+                for i in range(B):
+                    e[k, i] *= inv_s[i]          # now the probabilities P_k
+            for k in range(K):
+                for i in range(B):
+                    cw[i] = e[k, i] * ysum[i] - y[k, i]
+                for j in range(F1):
+                    for i in range(B):
+                        gacc[k, j, i] += cw[i] * ph[j, i]
+            if level < HESSIAN:
+                continue
+            # off-diagonal blocks only: -ysum P_k P_l phi phi^T, k < l (the diagonal blocks follow
+            # from sum_k P_k = 1, see _softmax_reduce)
+            kl = 0
+            for k in range(K):
+                for l in range(k + 1, K):
+                    for i in range(B):
+                        cw[i] = -ysum[i] * e[k, i] * e[l, i]
+                    for ab in range(NH):
+                        for i in range(B):
+                            hacc[kl, ab, i] += cw[i] * pp[ab, i]
+                    kl += 1
+        v = 0.0
+        for i in range(B):
+            v -= facc[i]
+        f_out[c, g] = v
         for k in range(K):
             for j in range(F1):
                 v = 0.0
                 for i in range(B):
-                    v += gacc[g, k, j, i]
-                wv = W[g, k, j]
-                grad[g, k, j] = v + l2 * wv
-                pen += wv * wv
-    return f + 0.5 * l2 * pen, grad.ravel()
-
-
-@njit(**_OPTS)
-def logistic_fg(w_flat, PhiT, P, Q, l2):
-    """f(w) = -sum_g,n [P log sigmoid(z) + Q log sigmoid(-z)] + l2/2 ||w||^2, z = w_g . phi_n,
-    and its gradient df/dw_g = sum_n [Q sigmoid(z) - P sigmoid(-z)] phi_n + l2 w_g.
-
-    ``w_flat`` (G F1,), ``PhiT`` (F1, n), ``P``, ``Q`` (G, n), all C-contiguous.
-    """
-    G, n = P.shape
-    F1 = PhiT.shape[0]
-    W = w_flat.reshape((G, F1))
-    B = LANES
-    ph = np.empty((F1, B))
-    p = np.empty(B)
-    q = np.empty(B)
-    z = np.empty(B)
-    a = np.empty(B)
-    e = np.empty(B)
-    soft = np.empty(B)
-    scratch = np.empty(B)
-    facc = np.zeros(B)
-    gacc = np.zeros((G, F1, B))
-    for b0 in range(0, n, B):
-        m = min(B, n - b0)
-        _load_block(PhiT, b0, m, ph)
-        for g in range(G):
-            _load_weights(P[g], b0, m, p)
-            _load_weights(Q[g], b0, m, q)
-            for i in range(B):
-                z[i] = 0.0
-            for j in range(F1):
-                w = W[g, j]
+                    v += gacc[k, j, i]
+                g_out[c, g, k, j] = v
+        for kl in range(NB):
+            for ab in range(NH):
+                v = 0.0
                 for i in range(B):
-                    z[i] += w * ph[j, i]
-            for i in range(B):
-                a[i] = -abs(z[i])
-            vexp(a, e, scratch)
-            vlog1p_unit(e, soft)          # log(1 + exp(-|z|))
-            for i in range(B):
-                zi = z[i]
-                # log sigmoid(+-z) = min(+-z, 0) - log(1 + exp(-|z|))
-                facc[i] += p[i] * (min(zi, 0.0) - soft[i]) + q[i] * (min(-zi, 0.0) - soft[i])
-                sig = (1.0 if zi >= 0.0 else e[i]) / (1.0 + e[i])    # sigmoid(z) without overflow
-                r = q[i] * sig - p[i] * (1.0 - sig)
+                    v += hacc[kl, ab, i]
+                h_out[c, g, kl, ab] = v
+
+
+@njit(cache=True, parallel=True)
+def _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out):
+    for c in prange(f_out.shape[0]):
+        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
+
+
+@njit(cache=True)
+def _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out):
+    for c in range(f_out.shape[0]):
+        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
+
+
+@njit(cache=True)
+def _softmax_reduce(W, l2, f_out, g_out, h_out):
+    nc, G, K, F1 = g_out.shape
+    ia, ib = _pairs(F1)
+    D = K * F1
+    f = np.zeros(G)
+    grad = np.zeros((G, K, F1))
+    H = np.zeros((G, D, D))
+    for c in range(nc):
+        for g in range(G):
+            f[g] += f_out[c, g]
+            for k in range(K):
                 for j in range(F1):
-                    gacc[g, j, i] += r * ph[j, i]
-    f = 0.0
-    for i in range(B):
-        f -= facc[i]
-    grad = np.empty((G, F1))
-    pen = 0.0
+                    grad[g, k, j] += g_out[c, g, k, j]
+            # the off-diagonal blocks (k, l), k < l, and the diagonal ones from them:
+            # ysum P_k (1 - P_k) = ysum P_k sum_{l != k} P_l, so H_kk = -sum_{l != k} H_kl
+            kl = 0
+            for k in range(K):
+                for l in range(k + 1, K):
+                    for ab in range(ia.shape[0]):
+                        v = h_out[c, g, kl, ab]
+                        a = ia[ab]
+                        b = ib[ab]
+                        H[g, k * F1 + a, l * F1 + b] += v
+                        H[g, k * F1 + a, k * F1 + b] -= v
+                        H[g, l * F1 + a, l * F1 + b] -= v
+                        if a != b:
+                            H[g, k * F1 + b, l * F1 + a] += v
+                    kl += 1
     for g in range(G):
-        for j in range(F1):
-            v = 0.0
-            for i in range(B):
-                v += gacc[g, j, i]
-            wv = W[g, j]
-            grad[g, j] = v + l2 * wv
-            pen += wv * wv
-    return f + 0.5 * l2 * pen, grad.ravel()
+        pen = 0.0
+        for k in range(K):
+            for j in range(F1):
+                pen += W[g, k, j] * W[g, k, j]
+                grad[g, k, j] += l2 * W[g, k, j]
+        f[g] += 0.5 * l2 * pen
+        for u in range(D):
+            H[g, u, u] += l2
+            for v in range(u):
+                H[g, u, v] = H[g, v, u]
+    return f, grad, H
+
+
+def softmax_pass(W, active, PhiT, Yt, l2, level):
+    """Per group g, f_g(W_g) = -sum_n,k Y[g,k,n] log softmax_k(W_g phi_n) + l2/2 ||W_g||^2, its
+    gradient df/dW_gk = sum_n (P_gnk Ysum_gn - Y_gkn) phi_n + l2 W_gk and its Hessian
+    sum_n Ysum_gn (diag(P_gn) - P_gn P_gn^T) (x) phi_n phi_n^T + l2 I, with P_gn = softmax(W_g phi_n),
+    Ysum_gn = sum_k Y[g,k,n] and the parameters ordered (k, j) -> k (F+1) + j.
+
+    ``W`` (G, K, F1), ``active`` (G,) bool, ``PhiT`` (F1, n), ``Yt`` (G, K, n), all C-contiguous
+    float64; ``level`` as in :func:`logistic_pass`.
+
+    Returns f (G,), grad (G, K, F1), H (G, K F1, K F1).
+    """
+    G, K, n = Yt.shape
+    F1 = PhiT.shape[0]
+    nc = n_chunks(n)
+    f_out = np.zeros((nc, G))
+    g_out = np.zeros((nc, G, K, F1))
+    h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
+    run = _softmax_chunks_parallel if n >= PARALLEL_MIN_SAMPLES else _softmax_chunks_serial
+    run(W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    return _softmax_reduce(W, l2, f_out, g_out, h_out)
+
+
+# --------------------------------------------------------------------------------------
+# the Newton direction
+# --------------------------------------------------------------------------------------
+@njit(cache=True)
+def newton_directions(grad, H, jitter):
+    """d_g = -H_g^-1 grad_g and the squared Newton decrement lambda_g^2 = grad_g . H_g^-1 grad_g of
+    every group, by a Cholesky factorisation of each (D, D) block.
+
+    A block that is not numerically positive definite (only possible with l2 = 0) is damped:
+    H + mu I with mu = jitter x (its largest diagonal entry), then 10 mu, 100 mu, ... until the
+    factorisation succeeds (a Levenberg step, still a descent direction).  Written out here
+    because numba cannot catch numpy's LinAlgError, and the blocks are at most (K F1)^2.
+    A group whose block never factorises (non-finite entries) gets d = 0, lambda^2 = 0.
+
+    ``grad`` (G, D), ``H`` (G, D, D); returns d (G, D), lam2 (G,).
+    """
+    G, D = grad.shape
+    d = np.zeros((G, D))
+    lam2 = np.zeros(G)
+    L = np.empty((D, D))
+    u = np.empty(D)
+    for g in range(G):
+        scale = 0.0
+        for i in range(D):
+            scale = max(scale, abs(H[g, i, i]))
+        mu = 0.0
+        ok = False
+        for attempt in range(40):
+            ok = True
+            for j in range(D):
+                v = H[g, j, j] + mu
+                for k in range(j):
+                    v -= L[j, k] * L[j, k]
+                if not (v > 0.0) or not np.isfinite(v):
+                    ok = False
+                    break
+                L[j, j] = np.sqrt(v)
+                for i in range(j + 1, D):
+                    v = H[g, i, j]
+                    for k in range(j):
+                        v -= L[i, k] * L[j, k]
+                    L[i, j] = v / L[j, j]
+            if ok:
+                break
+            mu = jitter * scale if mu == 0.0 else 10.0 * mu
+            if not (mu > 0.0) or not np.isfinite(mu):
+                break
+        if not ok:
+            continue
+        # L u = -grad, L^T d = u;  lambda^2 = |u|^2
+        s2 = 0.0
+        for i in range(D):
+            v = -grad[g, i]
+            for k in range(i):
+                v -= L[i, k] * u[k]
+            u[i] = v / L[i, i]
+            s2 += u[i] * u[i]
+        for i in range(D - 1, -1, -1):
+            v = u[i]
+            for k in range(i + 1, D):
+                v -= L[k, i] * d[g, k]
+            d[g, i] = v / L[i, i]
+        lam2[g] = s2
+    return d, lam2
 
 
 @njit(**_OPTS)

@@ -1,4 +1,4 @@
-"""Weighted logistic and softmax regressions with soft targets: the STARHMMs' M-step optimisers.
+"""Weighted logistic and softmax regressions with soft targets: the STARHMMs' M-step solvers.
 
 The transition parts of STARHMM-STD and STARHMM-EE maximise expected complete-data
 log-likelihoods of the form
@@ -11,11 +11,29 @@ sum to one per row).  Both are concave; we minimise
 
     f(W) = -L(W) + l2/2 ||W||^2
 
-with ``scipy.optimize.minimize(method="L-BFGS-B", jac=True)`` and analytic gradients (value and
-gradient in one compiled pass over the samples, :mod:`contacthmm.parts._logistic_kernels`), starting
-from the current parameters (warm start across EM iterations).  L-BFGS never accepts a step
-that increases f, and we keep the start point if the optimiser returns anything worse, so
-every M-step is a generalised-EM step: the EM objective never decreases.
+by Newton's method, whose Hessians are small and cheap to accumulate in the same pass as the
+gradient:
+
+    logistic:  H = sum_n (p_n + q_n) s_n (1 - s_n) phi_n phi_n^T + l2 I        s_n = sigmoid(w . phi_n)
+    softmax:   H = sum_n Ysum_n (diag(P_n) - P_n P_n^T) (x) phi_n phi_n^T + l2 I
+               P_n = softmax(W phi_n), Ysum_n = sum_k y_nk, parameters ordered (k, j)
+
+((F+1) x (F+1) per logistic, K(F+1) x K(F+1) per softmax; positive definite thanks to the
+L2 penalty).  Why Newton and not a quasi-Newton method: each iteration is one pass over the
+data that returns f, gradient and Hessian together (:mod:`contacthmm.parts._logistic_kernels`),
+the convergence is quadratic, so from the warm start of an EM iteration (the current
+parameters) two or three passes reach the optimum to rounding, where L-BFGS needed ~25-30
+passes and stopped at a cap short of it.  The M-step is therefore solved exactly, and the
+fitted parameters no longer depend on an iteration cap.
+
+Each step d = -H^-1 g (Cholesky, :func:`~contacthmm.parts._logistic_kernels.newton_directions`)
+is tried in full and backtracked (halving) until the Armijo condition
+f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2 holds, with lambda^2 = g . H^-1 g the squared
+Newton decrement.  The iteration stops when lambda^2 / 2 (an estimate of f(x) - min f) is below
+``NEWTON_TOL`` times the number of samples (or below the rounding of f, ``ROUNDING_DECREASE``),
+or after ``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f
+than the one before, so every M-step is a generalised-EM step at worst: the EM objective never
+decreases.
 
 The L2 penalty acts on *every* entry, the constant column included.  With standardised
 features (see :func:`standardization`) a penalty of ``TRANSITION_L2`` is negligible against the
@@ -25,17 +43,20 @@ keeps the parameters finite when the data are perfectly separable (a mode that n
 
 Both objectives are vectorised over a leading group axis G: several independent regressions on
 the same design matrix (one softmax per source mode of STARHMM-STD, one logistic per mode of
-STARHMM-EE) are solved in one L-BFGS run over their summed (separable) objective.
+STARHMM-EE) are solved together, one pass over the data serving all groups; each group has its
+own Newton step, line search and stopping test (the objective is separable).
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
-from scipy.optimize import minimize
 
 from contacthmm.errors import ModelError, ModelFileError
-from contacthmm.engine.threads import single_thread_blas
-from contacthmm.parts._logistic_kernels import logistic_fg, softmax_fg
+from contacthmm.parts._logistic_kernels import (
+    GRADIENT, HESSIAN, VALUE, logistic_pass, newton_directions, softmax_pass,
+)
 from contacthmm.parts.base import Batch, as_array
 
 #: Default L2 penalty (l2/2 ||theta||^2, on standardised features) of every STARHMM softmax and
@@ -45,15 +66,119 @@ from contacthmm.parts.base import Batch, as_array
 #: logit gap at the optimum) is about 10.
 TRANSITION_L2 = 1e-2
 
-#: Maximum L-BFGS iterations per M-step.  EM calls the M-step again from the result (warm
-#: start), so a partial M-step (a generalised-EM step) still increases the objective and EM
-#: converges in about as many iterations (on 15 simulated pushes x 100 steps, caps of 10, 20 and
-#: 100 all needed 26-62 EM iterations), while the M-step time grows with the cap: nearly
-#: separable switches make L-BFGS creep along growing weights until the L2 penalty stops them.
-LBFGS_MAX_ITER = 20
+#: Newton stops when half the squared Newton decrement, lambda^2 / 2 ~ f(x) - min f, is below
+#: this many units of objective per sample.  The objective is of order one per sample, so this
+#: is far below any change EM can see (its tolerance is ~1e-5 relative); with quadratic
+#: convergence the step that passes the test has usually taken the decrement from ~1e-8 to
+#: ~1e-16 per sample, i.e. to the rounding of f.
+NEWTON_TOL = 1e-14
 
-#: Maximum L-BFGS iterations when parameters are first computed from hard initial labels.
-LBFGS_MAX_ITER_INIT = 200
+#: Newton steps per EM M-step (warm start from the current parameters).  Two or three are the
+#: rule; the cap only bounds a pathological case.
+NEWTON_MAX_ITER = 20
+
+#: Newton steps when the parameters are first computed from hard initial labels (start at
+#: zero).  Nearly separable switches make the weights grow until the L2 penalty stops them; on
+#: the paper's 15 pushes the initial fits need 9-11 steps (STARHMM-EE) and 10-14 (STARHMM-STD).
+NEWTON_MAX_ITER_INIT = 50
+
+#: Sufficient-decrease constant c of the Armijo test f(x + t d) <= f(x) - c t lambda^2.
+ARMIJO_SLOPE = 1e-4
+
+#: Step shrink factor of the backtracking line search, and the most shrinks per step (2^-40 of
+#: a Newton step is below rounding for any parameter of order one).
+BACKTRACK_FACTOR = 0.5
+MAX_BACKTRACKS = 40
+
+#: A Newton step whose predicted decrease (t lambda^2) is below this fraction of |f| is below the
+#: rounding of f, summed over the samples: such a group has converged as far as f can tell.
+ROUNDING_DECREASE = 1e-14
+
+#: Damping mu = CHOLESKY_JITTER x max diag(H) added to a Hessian block that is not numerically
+#: positive definite (only possible with l2 = 0; multiplied by 10 until it factorises).
+CHOLESKY_JITTER = 1e-12
+
+
+class NewtonReport(NamedTuple):
+    """What one Newton solve did (``full_output=True`` of the fit functions).
+
+    ``n_iter``: Newton steps taken; ``n_passes``: passes
+    over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
+    stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after.
+    """
+
+    n_iter: int
+    n_passes: int
+    converged: bool
+    f_start: np.ndarray
+    f: np.ndarray
+
+
+def newton_minimize(evaluate, X0: np.ndarray, n_samples: int, max_iter: int = NEWTON_MAX_ITER,
+                    tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
+    """Minimise G separable convex objectives f_g(x_g) by Newton's method with backtracking.
+
+    Parameters
+    ----------
+    evaluate : callable ``(X, active, level) -> (f (G,), grad (G, D), H (G, D, D))``
+        One pass over the data at the points X (G, D) of the ``active`` groups (a (G,) bool
+        mask); ``level`` is ``VALUE`` (f only) or ``HESSIAN`` (all three).
+    X0 : array (G, D)
+        Start point (the current parameters).
+    n_samples : int
+        Number of samples, the scale of the stopping test lambda^2 / 2 <= tol n_samples.
+    max_iter, tol : see ``NEWTON_MAX_ITER``, ``NEWTON_TOL``
+
+    Returns
+    -------
+    X : array (G, D)
+        With f_g(X_g) <= f_g(X0_g) for every group.
+    report : NewtonReport
+    """
+    X = np.array(X0, dtype=float)
+    G = X.shape[0]
+    active = np.ones(G, dtype=bool)
+    converged = np.zeros(G, dtype=bool)
+    f, g, H = (a.copy() for a in evaluate(X, active, HESSIAN))
+    f_start = f.copy()
+    passes, steps = 1, 0
+    threshold = tol * max(int(n_samples), 1)
+    for it in range(max_iter + 1):
+        d, lam2 = newton_directions(g, H, CHOLESKY_JITTER)
+        # converged: on the decrement, or when the decrease a step can bring is below the
+        # rounding of f itself (no Armijo test can be trusted there)
+        done = active & ((0.5 * lam2 <= threshold) | (lam2 <= ROUNDING_DECREASE * np.abs(f)))
+        converged |= done
+        active &= ~done
+        if not active.any() or it == max_iter:
+            break
+        # the full step with value, gradient and Hessian at once: near the optimum it is
+        # accepted, and the next iteration needs them
+        Xt = X + d
+        ft, gt, Ht = evaluate(Xt, active, HESSIAN)
+        passes += 1
+        steps += 1
+        ok = active & (ft <= f - ARMIJO_SLOPE * lam2)
+        X[ok], f[ok], g[ok], H[ok] = Xt[ok], ft[ok], gt[ok], Ht[ok]
+        back = active & ~ok
+        t = 1.0
+        for _ in range(MAX_BACKTRACKS):
+            if not back.any():
+                break
+            t *= BACKTRACK_FACTOR
+            Xt = X + t * d
+            ft = evaluate(Xt, back, VALUE)[0]
+            passes += 1
+            ok = back & (ft <= f - ARMIJO_SLOPE * t * lam2)
+            if ok.any():
+                X[ok] = Xt[ok]
+                fo, go, Ho = evaluate(X, ok, HESSIAN)
+                passes += 1
+                f[ok], g[ok], H[ok] = fo[ok], go[ok], Ho[ok]
+                back &= ~ok
+            back &= t * lam2 > ROUNDING_DECREASE * np.abs(f)
+        active &= ~back  # no sufficient decrease along d: stop where it is
+    return X, NewtonReport(steps, passes, bool(converged.all()), f_start, f)
 
 
 # --------------------------------------------------------------------------------------
@@ -203,11 +328,11 @@ def _as_groups(Phi, targets, W):
     single = targets.ndim == 2
     T3 = targets[None] if single else targets
     W3 = W[None] if W.ndim == 2 else W
-    n, F1 = Phi.shape
-    if T3.ndim != 3 or T3.shape[1] != n or W3.shape != (T3.shape[0], T3.shape[2], F1):
+    if Phi.ndim != 2 or T3.ndim != 3 or T3.shape[1] != Phi.shape[0] or W3.shape != (T3.shape[0], T3.shape[2],
+                                                                                   Phi.shape[1]):
         raise ModelError(f"softmax regression: Phi {Phi.shape}, targets {targets.shape} and W {W.shape} do not fit "
                          "(expected Phi (n, F+1), targets ([G,] n, K), W ([G,] K, F+1))")
-    return Phi, T3, W3, single
+    return np.ascontiguousarray(Phi.T), np.ascontiguousarray(T3.transpose(0, 2, 1)), np.ascontiguousarray(W3)
 
 
 def softmax_objective(w_flat: np.ndarray, Phi: np.ndarray, targets: np.ndarray, l2: float) -> tuple[float, np.ndarray]:
@@ -233,15 +358,29 @@ def softmax_objective(w_flat: np.ndarray, Phi: np.ndarray, targets: np.ndarray, 
     """
     T3 = np.asarray(targets, dtype=float)
     T3 = T3[None] if T3.ndim == 2 else T3
-    return softmax_fg(np.ascontiguousarray(w_flat, dtype=float), np.ascontiguousarray(np.asarray(Phi, float).T),
-                      np.ascontiguousarray(T3.transpose(0, 2, 1)), float(l2))
+    PhiT, Yt, W = _as_groups(Phi, T3, np.reshape(w_flat, (T3.shape[0], T3.shape[2], np.shape(Phi)[1])))
+    f, g, _ = softmax_pass(W, np.ones(len(W), dtype=np.bool_), PhiT, Yt, float(l2), GRADIENT)
+    return float(f.sum()), g.ravel()
+
+
+def softmax_hessian(w_flat: np.ndarray, Phi: np.ndarray, targets: np.ndarray, l2: float) -> np.ndarray:
+    """The Hessian of :func:`softmax_objective`, one block per group, (G, K(F+1), K(F+1)):
+
+    H_g = sum_n Ysum_gn (diag(P_gn) - P_gn P_gn^T) (x) phi_n phi_n^T + l2 I,  Ysum_gn = sum_k Y_gnk,
+
+    parameters ordered as in ``w_flat`` (k, j) -> k (F+1) + j.
+    """
+    T3 = np.asarray(targets, dtype=float)
+    T3 = T3[None] if T3.ndim == 2 else T3
+    PhiT, Yt, W = _as_groups(Phi, T3, np.reshape(w_flat, (T3.shape[0], T3.shape[2], np.shape(Phi)[1])))
+    return softmax_pass(W, np.ones(len(W), dtype=np.bool_), PhiT, Yt, float(l2), HESSIAN)[2]
 
 
 def fit_softmax(Phi: np.ndarray, targets: np.ndarray, W0: np.ndarray, l2: float = TRANSITION_L2,
-                max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
-    """Weighted multinomial logistic regression with soft targets, by L-BFGS from ``W0``.
+                max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
+    """Weighted multinomial logistic regression with soft targets, by Newton's method from ``W0``.
 
-    Minimises :func:`softmax_objective`.
+    Minimises :func:`softmax_objective` (see the module docstring for the method).
 
     Parameters
     ----------
@@ -253,27 +392,38 @@ def fit_softmax(Phi: np.ndarray, targets: np.ndarray, W0: np.ndarray, l2: float 
     l2 : float
         L2 penalty (see ``TRANSITION_L2``).
     max_iter : int
-        L-BFGS iteration cap.
+        Newton step cap (``NEWTON_MAX_ITER``).
+    tol : float
+        Stopping tolerance per sample on lambda^2 / 2 (``NEWTON_TOL``).
+    full_output : bool
+        Also return the :class:`NewtonReport`.
 
     Returns
     -------
-    W : array like ``W0``
+    W : array like ``W0`` (and the report if ``full_output``)
     """
-    Phi, T3, W3, _ = _as_groups(Phi, targets, W0)
-    return fit_softmax_T(np.ascontiguousarray(Phi.T), np.ascontiguousarray(T3.transpose(0, 2, 1)), W0, l2, max_iter)
+    PhiT, Yt, W3 = _as_groups(Phi, targets, W0)
+    return fit_softmax_T(PhiT, Yt, np.asarray(W0, float), l2, max_iter, tol, full_output)
 
 
 def fit_softmax_T(PhiT: np.ndarray, Yt: np.ndarray, W0: np.ndarray, l2: float = TRANSITION_L2,
-                  max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
+                  max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
     """:func:`fit_softmax` in the kernels' layout, without copies: ``PhiT`` (F+1, n) and the soft
     targets ``Yt`` (G, K, n), both C-contiguous float64; ``W0`` (K, F+1) or (G, K, F+1)."""
     G, K, n = Yt.shape
-    if PhiT.shape[1] != n or np.size(W0) != G * K * PhiT.shape[0]:
+    F1 = PhiT.shape[0]
+    if PhiT.ndim != 2 or PhiT.shape[1] != n or np.size(W0) != G * K * F1:
         raise ModelError(f"softmax regression: PhiT {PhiT.shape}, targets {Yt.shape} and W0 {np.shape(W0)} do not fit "
                          "(expected PhiT (F+1, n), targets (G, K, n), W0 ([G,] K, F+1))")
-    args = (_contiguous(PhiT), _contiguous(Yt), float(l2))
-    return _minimize(softmax_fg, np.ascontiguousarray(np.asarray(W0, float).ravel()), args,
-                     max_iter).reshape(np.shape(W0))
+    PhiT, Yt, l2 = _contiguous(PhiT), _contiguous(Yt), float(l2)
+
+    def evaluate(X, active, level):
+        f, g, H = softmax_pass(np.ascontiguousarray(X.reshape(G, K, F1)), active, PhiT, Yt, l2, level)
+        return f, g.reshape(G, K * F1), H
+
+    X, report = newton_minimize(evaluate, np.reshape(np.asarray(W0, float), (G, K * F1)), n, max_iter, tol)
+    W = X.reshape(np.shape(W0))
+    return (W, report) if full_output else W
 
 
 def _contiguous(a: np.ndarray) -> np.ndarray:
@@ -283,6 +433,19 @@ def _contiguous(a: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------
 # binary logistic
 # --------------------------------------------------------------------------------------
+def _logistic_arrays(w_flat, Phi, pos, neg):
+    P = np.asarray(pos, float)
+    Q = np.asarray(neg, float)
+    P = P[None] if P.ndim == 1 else P
+    Q = Q[None] if Q.ndim == 1 else Q
+    PhiT = _contiguous(np.asarray(Phi, float).T)
+    if Q.shape != P.shape or P.ndim != 2 or P.shape[1] != PhiT.shape[1] or np.size(w_flat) != P.shape[0] * PhiT.shape[0]:
+        raise ModelError(f"logistic regression: Phi {np.shape(Phi)}, pos {np.shape(pos)}, neg {np.shape(neg)} and "
+                         f"w {np.shape(w_flat)} do not fit (expected Phi (n, F+1), pos/neg ([G,] n), w (G (F+1),))")
+    W = _contiguous(np.reshape(w_flat, (P.shape[0], PhiT.shape[0])))
+    return W, PhiT, _contiguous(P), _contiguous(Q)
+
+
 def logistic_objective(w_flat: np.ndarray, Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray,
                        l2: float) -> tuple[float, np.ndarray]:
     """Penalised negative expected log-likelihood of a binary logistic regression and its gradient.
@@ -300,17 +463,25 @@ def logistic_objective(w_flat: np.ndarray, Phi: np.ndarray, pos: np.ndarray, neg
         Soft weights p, q >= 0 of the positive and negative outcome.
     l2 : float
     """
-    P = pos[None] if pos.ndim == 1 else pos
-    Q = neg[None] if neg.ndim == 1 else neg
-    return logistic_fg(np.ascontiguousarray(w_flat, dtype=float), np.ascontiguousarray(np.asarray(Phi, float).T),
-                       np.ascontiguousarray(P, dtype=float), np.ascontiguousarray(Q, dtype=float), float(l2))
+    W, PhiT, P, Q = _logistic_arrays(w_flat, Phi, pos, neg)
+    f, g, _ = logistic_pass(W, np.ones(len(W), dtype=np.bool_), PhiT, P, Q, float(l2), GRADIENT)
+    return float(f.sum()), g.ravel()
+
+
+def logistic_hessian(w_flat: np.ndarray, Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray, l2: float) -> np.ndarray:
+    """The Hessian of :func:`logistic_objective`, one block per group, (G, F+1, F+1):
+
+    H_g = sum_n (p_gn + q_gn) sigmoid(z_gn) sigmoid(-z_gn) phi_n phi_n^T + l2 I.
+    """
+    W, PhiT, P, Q = _logistic_arrays(w_flat, Phi, pos, neg)
+    return logistic_pass(W, np.ones(len(W), dtype=np.bool_), PhiT, P, Q, float(l2), HESSIAN)[2]
 
 
 def fit_logistic(Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray, w0: np.ndarray, l2: float = TRANSITION_L2,
-                 max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
+                 max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
     """Weighted binary logistic regression p(positive | phi) = sigmoid(w . phi), soft targets.
 
-    Minimises :func:`logistic_objective` by L-BFGS from ``w0``.
+    Minimises :func:`logistic_objective` by Newton's method from ``w0`` (see the module docstring).
 
     Parameters
     ----------
@@ -320,46 +491,46 @@ def fit_logistic(Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray, w0: np.ndarr
     w0 : array (F+1,) or (G, F+1)
     l2 : float
     max_iter : int
+        Newton step cap (``NEWTON_MAX_ITER``).
+    tol : float
+        Stopping tolerance per sample on lambda^2 / 2 (``NEWTON_TOL``).
+    full_output : bool
+        Also return the :class:`NewtonReport`.
 
     Returns
     -------
-    w : array like ``w0``
+    w : array like ``w0`` (and the report if ``full_output``)
     """
     Phi = np.asarray(Phi, float)
     P = np.asarray(pos, float)
     Q = np.asarray(neg, float)
     w0 = np.asarray(w0, float)
     G = 1 if w0.ndim == 1 else w0.shape[0]
+    if Phi.ndim != 2:
+        raise ModelError(f"logistic regression: Phi must be (n, F+1), got {Phi.shape}")
     n, F1 = Phi.shape
     shape = (n,) if w0.ndim == 1 else (G, n)
     if P.shape != shape or Q.shape != shape or w0.shape[-1] != F1:
         raise ModelError(f"logistic regression: Phi {Phi.shape}, pos {P.shape}, neg {Q.shape} and w0 {w0.shape} "
                          "do not fit (expected Phi (n, F+1), pos/neg ([G,] n), w0 ([G,] F+1))")
     P2, Q2 = (P[None], Q[None]) if P.ndim == 1 else (P, Q)
-    return fit_logistic_T(np.ascontiguousarray(Phi.T), P2, Q2, w0, l2, max_iter)
+    return fit_logistic_T(np.ascontiguousarray(Phi.T), P2, Q2, w0, l2, max_iter, tol, full_output)
 
 
 def fit_logistic_T(PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, w0: np.ndarray, l2: float = TRANSITION_L2,
-                   max_iter: int = LBFGS_MAX_ITER) -> np.ndarray:
+                   max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
     """:func:`fit_logistic` in the kernels' layout, without copies: ``PhiT`` (F+1, n), the soft
     weights ``P``, ``Q`` (G, n), all C-contiguous float64; ``w0`` (F+1,) or (G, F+1)."""
     G, n = P.shape
-    if PhiT.shape[1] != n or Q.shape != P.shape or np.size(w0) != G * PhiT.shape[0]:
+    F1 = PhiT.shape[0]
+    if PhiT.ndim != 2 or PhiT.shape[1] != n or Q.shape != P.shape or np.size(w0) != G * F1:
         raise ModelError(f"logistic regression: PhiT {PhiT.shape}, pos {P.shape}, neg {Q.shape} and w0 {np.shape(w0)} "
                          "do not fit (expected PhiT (F+1, n), pos/neg (G, n), w0 ([G,] F+1))")
-    args = (_contiguous(PhiT), _contiguous(P), _contiguous(Q), float(l2))
-    return _minimize(logistic_fg, np.ascontiguousarray(np.asarray(w0, float).ravel()), args,
-                     max_iter).reshape(np.shape(w0))
+    PhiT, P, Q, l2 = _contiguous(PhiT), _contiguous(P), _contiguous(Q), float(l2)
 
+    def evaluate(X, active, level):
+        return logistic_pass(np.ascontiguousarray(X), active, PhiT, P, Q, l2, level)
 
-def _minimize(fun, x0: np.ndarray, args: tuple, max_iter: int) -> np.ndarray:
-    if x0.size == 0:
-        return x0
-    with single_thread_blas():
-        f0, _ = fun(x0, *args)
-        res = minimize(fun, x0, args=args, jac=True, method="L-BFGS-B", options={"maxiter": int(max_iter)})
-    # a generalised-EM step must not decrease the objective: keep the start if L-BFGS
-    # stopped abnormally somewhere worse (or non-finite)
-    if not np.all(np.isfinite(res.x)) or not (res.fun <= f0):
-        return x0
-    return res.x
+    X, report = newton_minimize(evaluate, np.reshape(np.asarray(w0, float), (G, F1)), n, max_iter, tol)
+    w = X.reshape(np.shape(w0))
+    return (w, report) if full_output else w

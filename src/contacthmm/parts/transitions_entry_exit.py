@@ -29,8 +29,10 @@ rho_t+1 = j | data) and gamma give
                  + sum_s sum_j gamma_s1(j) log init_j(phi_s1) - l2/2 ||theta_init||^2
 
 (the first-mode posteriors are initiation targets at the first rows: that is how
-p(rho_1 | phi_1, eps_0 = 1) is learnt).  Solved by L-BFGS from the current parameters
-(:mod:`contacthmm.parts.logistic`).
+p(rho_1 | phi_1, eps_0 = 1) is learnt).  Both are solved exactly by Newton's method from the
+current parameters (:mod:`contacthmm.parts.logistic`): the K termination logistics together, in
+one pass over the transitions per Newton step, and the initiation softmax over the transitions
+and the first rows.
 
 The initial-mode part of STARHMM-EE, :class:`EntryExitInitial`, holds no parameters of its
 own: it evaluates this part's initiation softmax at the first rows.  That tie is deliberate.
@@ -46,7 +48,7 @@ from contacthmm.logspace import log_softmax
 from contacthmm.parts._logistic_kernels import entry_exit_log_terms
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
-    LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
     fit_logistic_T, fit_softmax_T, header_fields,
 )
 
@@ -132,7 +134,7 @@ class EntryExitTransitions(StandardizedFeatures):
 
     # -- learning -----------------------------------------------------------------------
     def fit_weights(self, batch: Batch, stay_T: np.ndarray, term_T: np.ndarray, init_T: np.ndarray,
-                    max_iter: int = LBFGS_MAX_ITER) -> None:
+                    max_iter: int = NEWTON_MAX_ITER) -> None:
         """The M-step from its soft weights, in the kernels' layout (K rows, one column per sample).
 
         Parameters
@@ -146,6 +148,7 @@ class EntryExitTransitions(StandardizedFeatures):
             the first-step posteriors p(rho_1 = j | data) of every sequence (the column order of
             ``design_T(batch, "all")``).
         max_iter : int
+            Newton step cap of each regression.
         """
         n_tr = int(np.sum(batch.lengths)) - len(batch.lengths)
         K = self.n_modes
@@ -173,7 +176,7 @@ class EntryExitTransitions(StandardizedFeatures):
                              "computed with this part's log_transitions")
         # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0): clip the last rounding error
         stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
-        self._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, LBFGS_MAX_ITER)
+        self._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, NEWTON_MAX_ITER)
 
     def _fit_rows(self, batch: Batch, stay, term, q_init, first, max_iter: int) -> None:
         # (n, K) weights, as the posterior holds them, into the kernels' (K, n) layout
@@ -198,7 +201,7 @@ class EntryExitTransitions(StandardizedFeatures):
         first = one_hot(labels[batch.first_rows], K)
         self.theta_term_ = np.zeros((K, self.n_features + 1))
         self.theta_init_ = np.zeros((K, self.n_features + 1))
-        self._fit_rows(batch, stay, term, q_init, first, LBFGS_MAX_ITER_INIT)
+        self._fit_rows(batch, stay, term, q_init, first, NEWTON_MAX_ITER_INIT)
 
     def log_prior(self) -> float:
         """-l2/2 (||theta_term_||^2 + ||theta_init_||^2): the penalty the M-step maximises against

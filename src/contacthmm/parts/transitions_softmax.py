@@ -15,8 +15,8 @@ gamma_1(j) = p(rho_1 = j | data),
     theta_i. = argmax sum_t sum_j xi_t(i, j) log p(j | i, phi_t+1) - l2/2 ||theta_i.||^2   (every i)
     theta0   = argmax sum_s sum_j gamma_s1(j) log p(rho_1 = j | phi_s1) - l2/2 ||theta0||^2
 
-solved by L-BFGS with analytic gradients from the current parameters
-(:mod:`contacthmm.parts.logistic`).  The features are standardised inside the part with the
+solved exactly by Newton's method from the current parameters (:mod:`contacthmm.parts.logistic`;
+the K softmaxes of the transitions together, one pass over the transitions per Newton step).  The features are standardised inside the part with the
 training mean and standard deviation (``feature_mean_``, ``feature_scale_``), so the
 parameters ``theta_`` act on standardised features; :meth:`describe` reports them in raw units.
 """
@@ -30,8 +30,8 @@ from contacthmm.errors import ModelError
 from contacthmm.logspace import log_softmax
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
-    LBFGS_MAX_ITER, LBFGS_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_softmax, header_fields,
+    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    fit_softmax_T, header_fields,
 )
 
 
@@ -75,16 +75,17 @@ class SoftmaxInitial(StandardizedFeatures):
         return sample_categorical(self.log_initial_at(features, mass), rng)
 
     def _fit(self, batch: Batch, first: np.ndarray, max_iter: int) -> None:
-        Phi = self._phi(batch.features[batch.first_rows])
-        self.theta_ = fit_softmax(Phi, first, self.theta_, self.l2, max_iter)
+        # first (S, K) -> the kernels' (1, K, S) layout
+        Yt = np.ascontiguousarray(np.asarray(first, dtype=float).T)[None]
+        self.theta_ = fit_softmax_T(self.design_T(batch, "first"), Yt, self.theta_, self.l2, max_iter)
 
     def m_step(self, batch: Batch, post) -> None:
-        self._fit(batch, post.first_gamma, LBFGS_MAX_ITER)
+        self._fit(batch, post.first_gamma, NEWTON_MAX_ITER)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         self._set_scaling(batch)
         self.theta_ = np.zeros((self.n_modes, self.n_features + 1))
-        self._fit(batch, one_hot(np.asarray(labels)[batch.first_rows], self.n_modes), LBFGS_MAX_ITER_INIT)
+        self._fit(batch, one_hot(np.asarray(labels)[batch.first_rows], self.n_modes), NEWTON_MAX_ITER_INIT)
 
     def log_prior(self) -> float:
         """-l2/2 ||theta_||^2: the penalty the M-step maximises against."""
@@ -167,16 +168,17 @@ class SoftmaxTransitions(StandardizedFeatures):
         return sample_next_modes(self.log_matrix(features), modes, rng)
 
     def _fit(self, batch: Batch, xi: np.ndarray, max_iter: int) -> None:
-        # xi (n_tr, K, K) -> one soft-target softmax per source mode, solved jointly
-        Phi = self._phi(batch.features[batch.next_rows])
-        self.theta_ = fit_softmax(Phi, np.ascontiguousarray(xi.transpose(1, 0, 2)), self.theta_, self.l2, max_iter)
+        # xi (n_tr, K, K) -> one soft-target softmax per source mode i, solved jointly, in the
+        # kernels' (G = K sources, K targets, n_tr) layout
+        Yt = np.ascontiguousarray(np.asarray(xi, dtype=float).transpose(1, 2, 0))
+        self.theta_ = fit_softmax_T(self.design_T(batch, "next"), Yt, self.theta_, self.l2, max_iter)
 
     def m_step(self, batch: Batch, post) -> None:
         n_tr = len(batch.next_rows)
         if post.counts is None or post.counts.shape != (n_tr, self.n_modes, self.n_modes):
             raise ModelError("STARHMM-STD M-step needs the per-step pairwise marginals (n_transitions, K, K) "
                              "of the posterior computed with this part's log_transitions")
-        self._fit(batch, post.counts, LBFGS_MAX_ITER)
+        self._fit(batch, post.counts, NEWTON_MAX_ITER)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         self._set_scaling(batch)
@@ -185,7 +187,7 @@ class SoftmaxTransitions(StandardizedFeatures):
         xi = np.zeros((n_tr, self.n_modes, self.n_modes))
         xi[np.arange(n_tr), labels[batch.prev_rows], labels[batch.next_rows]] = 1.0
         self.theta_ = np.zeros((self.n_modes, self.n_modes, self.n_features + 1))
-        self._fit(batch, xi, LBFGS_MAX_ITER_INIT)
+        self._fit(batch, xi, NEWTON_MAX_ITER_INIT)
 
     def log_prior(self) -> float:
         """-l2/2 ||theta_||^2: the penalty the M-step maximises against."""
