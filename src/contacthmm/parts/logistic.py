@@ -31,7 +31,8 @@ is tried in full and backtracked (halving) until the Armijo condition
 f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2 holds, with lambda^2 = g . H^-1 g the squared
 Newton decrement.  The iteration stops when lambda^2 / 2 (an estimate of f(x) - min f) is below
 ``NEWTON_TOL`` times the number of samples (or below the rounding of f, ``ROUNDING_DECREASE``),
-or after ``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f
+after one last Newton step that is kept if it does not increase f (it squares the remaining
+error once more, for the price of a value-only pass), or after ``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f
 than the one before, so every M-step is a generalised-EM step at worst: the EM objective never
 decreases.
 
@@ -67,19 +68,27 @@ from contacthmm.parts.base import Batch, as_array
 TRANSITION_L2 = 1e-2
 
 #: Newton stops when half the squared Newton decrement, lambda^2 / 2 ~ f(x) - min f, is below
-#: this many units of objective per sample.  The objective is of order one per sample, so this
-#: is far below any change EM can see (its tolerance is ~1e-5 relative); with quadratic
-#: convergence the step that passes the test has usually taken the decrement from ~1e-8 to
-#: ~1e-16 per sample, i.e. to the rounding of f.
-NEWTON_TOL = 1e-14
+#: this many units of objective per sample, and then takes one last step.  The objective is of
+#: order one per sample, so this is far below any change EM can see (its tolerance is ~1e-5
+#: relative); the step taken after the test squares the remaining parameter error (quadratic
+#: convergence), which leaves the parameters within ~1e-8 of the optimum.
+NEWTON_TOL = 1e-9
 
-#: Newton steps per EM M-step (warm start from the current parameters).  Two or three are the
-#: rule; the cap only bounds a pathological case.
+#: ... and the largest entry of the Newton step below this (the parameters act on standardised
+#: features and are of order 1-20): along nearly flat directions (a nearly separable switch,
+#: curvature ~l2) a small decrement still allows a long step; after the last step the error is
+#: of order its square.
+NEWTON_STEP_TOL = 1e-4
+
+#: Newton steps per EM M-step (warm start from the current parameters).  Two to four are the
+#: rule once EM has settled (more in its first iterations, while the weights of nearly separable
+#: switches still grow); the cap only bounds a pathological case.
 NEWTON_MAX_ITER = 20
 
 #: Newton steps when the parameters are first computed from hard initial labels (start at
 #: zero).  Nearly separable switches make the weights grow until the L2 penalty stops them; on
-#: the paper's 15 pushes the initial fits need 9-11 steps (STARHMM-EE) and 10-14 (STARHMM-STD).
+#: the paper's 15 pushes (three seeds) the fits from the initial labels need 8-10 steps
+#: (STARHMM-EE) and 9-14 (STARHMM-STD), the EM M-steps after them at most 9.
 NEWTON_MAX_ITER_INIT = 50
 
 #: Sufficient-decrease constant c of the Armijo test f(x + t d) <= f(x) - c t lambda^2.
@@ -102,7 +111,7 @@ CHOLESKY_JITTER = 1e-12
 class NewtonReport(NamedTuple):
     """What one Newton solve did (``full_output=True`` of the fit functions).
 
-    ``n_iter``: Newton steps taken; ``n_passes``: passes
+    ``n_iter``: Newton steps taken (the last one after the stopping test excluded); ``n_passes``: passes
     over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
     stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after.
     """
@@ -147,16 +156,26 @@ def newton_minimize(evaluate, X0: np.ndarray, n_samples: int, max_iter: int = NE
         d, lam2 = newton_directions(g, H, CHOLESKY_JITTER)
         # converged: on the decrement, or when the decrease a step can bring is below the
         # rounding of f itself (no Armijo test can be trusted there)
-        done = active & ((0.5 * lam2 <= threshold) | (lam2 <= ROUNDING_DECREASE * np.abs(f)))
-        converged |= done
+        small = (0.5 * lam2 <= threshold) & (np.abs(d).max(axis=1) <= NEWTON_STEP_TOL)
+        done = active & (small | (lam2 <= ROUNDING_DECREASE * np.abs(f)))
         active &= ~done
-        if not active.any() or it == max_iter:
+        if it == max_iter:
+            active[:] = False
+        if not (active | done).any():
             break
-        # the full step with value, gradient and Hessian at once: near the optimum it is
-        # accepted, and the next iteration needs them
+        # one pass for the full steps of every group: with value, gradient and Hessian for the
+        # groups still iterating (near the optimum the step is accepted, and the next
+        # iteration needs them), the value alone if all have passed the test
         Xt = X + d
-        ft, gt, Ht = evaluate(Xt, active, HESSIAN)
+        ft, gt, Ht = evaluate(Xt, active | done, HESSIAN if active.any() else VALUE)
         passes += 1
+        # the groups that passed the test take this last step if it does not increase f:
+        # quadratic convergence squares their remaining error once more
+        better = done & (ft <= f)
+        X[better], f[better] = Xt[better], ft[better]
+        converged |= done
+        if not active.any():
+            break
         steps += 1
         ok = active & (ft <= f - ARMIJO_SLOPE * lam2)
         X[ok], f[ok], g[ok], H[ok] = Xt[ok], ft[ok], gt[ok], Ht[ok]
