@@ -30,16 +30,17 @@ from numba import njit, prange
 
 from contacthmm.engine.vector_math import vexp, vlog, vlog1p_unit
 
-#: Samples per block (a multiple of the SIMD width; the per-lane accumulators stay in L1/L2).
+#: Samples per block (a multiple of the SIMD width, small enough that the per-lane accumulators
+#: of a Hessian, 15 KB for K = 3 and F+1 = 4, stay in L1 beside the block of samples).
 LANES = 64
 
 #: Samples per chunk: the unit of work of one thread, fixed so that the summation order (and so
 #: every bit of the result) does not depend on the number of threads.
-CHUNK = 64 * LANES
+CHUNK = 128 * LANES  # 8,192
 
 #: Below this many samples the passes run on one thread: a parallel launch costs ~10-50 us,
 #: more than a pass over a few thousand samples.
-PARALLEL_MIN_SAMPLES = 4 * CHUNK
+PARALLEL_MIN_SAMPLES = 4 * CHUNK  # 32,768
 
 #: What a pass computes: the value only (line search), value and gradient, or all three.
 VALUE, GRADIENT, HESSIAN = 0, 1, 2
