@@ -287,3 +287,20 @@ def test_em_is_monotone_on_starhmm_fits(model, seed):
     h = np.asarray(m.history_)
     assert len(h) > 5
     assert np.all(np.diff(h) >= -1e-9 * np.abs(h[1:]))
+
+
+def test_starhmm_ee_fit_above_the_parallel_threshold_is_bit_identical_with_one_and_two_threads():
+    """A whole EM fit whose M-steps run the parallel passes (more than PARALLEL_MIN_SAMPLES
+    transitions): the same parameters and history, bit for bit."""
+    data = push_dataset(0, n_steps=150)
+    data = [t for t in data] * 3
+    assert sum(t.n_steps for t in data) > kernels.PARALLEL_MIN_SAMPLES + len(data)
+
+    def fit():
+        m = SwitchingModel("starhmm-ee", 3, features="box-hand, desired-hand, mass", init="kmeans",
+                           random_state=0, max_iter=3, tol=0.0).fit(data)
+        return m.transitions_.theta_term_, m.transitions_.theta_init_, np.asarray(m.history_)
+
+    one, two = _with_threads(1, fit), _with_threads(2, fit)
+    for a, b in zip(one, two):
+        assert np.array_equal(a, b)

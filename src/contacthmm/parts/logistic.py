@@ -100,7 +100,8 @@ BACKTRACK_FACTOR = 0.5
 MAX_BACKTRACKS = 40
 
 #: A Newton step whose predicted decrease (t lambda^2) is below this fraction of |f| is below the
-#: rounding of f, summed over the samples: such a group has converged as far as f can tell.
+#: rounding of f, summed over the samples: such a group has converged as far as f can tell (its
+#: last step is taken without evaluating f when f is already below its start by more than that).
 ROUNDING_DECREASE = 1e-14
 
 #: Damping mu = CHOLESKY_JITTER x max diag(H) added to a Hessian block that is not numerically
@@ -113,7 +114,8 @@ class NewtonReport(NamedTuple):
 
     ``n_iter``: Newton steps taken (the last one after the stopping test excluded); ``n_passes``: passes
     over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
-    stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after.
+    stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after
+    (the last value computed: a last step below the rounding of f is taken without a pass).
     """
 
     n_iter: int
@@ -157,8 +159,16 @@ def newton_minimize(evaluate, X0: np.ndarray, n_samples: int, max_iter: int = NE
         # converged: on the decrement, or when the decrease a step can bring is below the
         # rounding of f itself (no Armijo test can be trusted there)
         small = (0.5 * lam2 <= threshold) & (np.abs(d).max(axis=1) <= NEWTON_STEP_TOL)
-        done = active & (small | (lam2 <= ROUNDING_DECREASE * np.abs(f)))
-        active &= ~done
+        rounding = lam2 <= ROUNDING_DECREASE * np.abs(f)
+        done = active & (small | rounding)
+        # a last step whose predicted change of f (lambda^2 / 2) is below the rounding of f
+        # cannot change f measurably: it is taken without a pass where f is already below its
+        # start by more than that rounding, so the result stays below the start
+        free = done & rounding & (f_start - f > ROUNDING_DECREASE * np.abs(f))
+        X[free] += d[free]
+        converged |= free
+        done &= ~free
+        active &= ~(done | free)
         if it == max_iter:
             active[:] = False
         if not (active | done).any():
