@@ -5,7 +5,8 @@
   the spectral initialisation alone, and per model the median wall time of a full fit, its EM
   iterations and the time its transition M-steps took (``fit_reports_``).
 * STARHMM-EE on 1,250 pushes x 120 steps: one EM iteration (``fit_reports_[0].seconds_em`` of a
-  6-iteration fit divided by 6; tol=0, k-means start) in ns per step.
+  6-iteration fit divided by 6; tol=0, k-means start) in ns per step, and its transition M-step
+  (``seconds_transition_m_step`` / 6) in ms.
 * With ``--large``: a STARHMM-EE fit on 1e6 rows (8,334 pushes x 120 steps, k-means start).
 
 A warm-up fit first excludes numba's compile (or cache load) time.
@@ -86,9 +87,11 @@ def main(argv=None) -> int:
     fit_big(6)
     reports = [fit_big(6).fit_reports_[0] for _ in range(args.repeat)]
     t_iter = float(np.median([r.seconds_em / r.n_iter for r in reports]))
+    t_m_step = float(np.median([r.seconds_transition_m_step / r.n_iter for r in reports]))
     figures["starhmm_ee_em_iteration_ns_per_step_1250x120"] = t_iter / steps * 1e9
+    figures["starhmm_ee_transition_m_step_ms_1250x120"] = t_m_step * 1e3
     print(f"starhmm-ee, {len(big)} pushes x 120 steps: one EM iteration {t_iter * 1e3:.0f} ms = "
-          f"{t_iter / steps * 1e9:.0f} ns per step")
+          f"{t_iter / steps * 1e9:.0f} ns per step, of which the transition M-step {t_m_step * 1e3:.1f} ms")
 
     if args.large:
         huge = many_pushes(8334)

@@ -92,9 +92,10 @@ def _products(ph, ia, ib, pp):
             pp[ab, i] = ph[a, i] * ph[b, i]
 
 
-def n_chunks(n: int) -> int:
+@njit(cache=True)
+def n_chunks(n):
     """Number of fixed chunks of ``n`` samples (at least one)."""
-    return max(1, -(-n // CHUNK))
+    return max(1, (n + CHUNK - 1) // CHUNK)
 
 
 # --------------------------------------------------------------------------------------
@@ -216,6 +217,7 @@ def _logistic_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
+@njit(cache=True)
 def logistic_pass(W, active, PhiT, P, Q, l2, level):
     """Per group g, f_g(w_g) = -sum_n [P_gn log sigmoid(z_gn) + Q_gn log sigmoid(-z_gn)] + l2/2 ||w_g||^2
     with z_gn = w_g . phi_n, its gradient sum_n [Q sigmoid(z) - P sigmoid(-z)] phi_n + l2 w_g and its
@@ -233,8 +235,10 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, F1))
     h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
-    run = _logistic_chunks_parallel if n >= PARALLEL_MIN_SAMPLES else _logistic_chunks_serial
-    run(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+    if n >= PARALLEL_MIN_SAMPLES:
+        _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+    else:
+        _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
     return _logistic_reduce(W, l2, f_out, g_out, h_out)
 
 
@@ -406,6 +410,7 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
+@njit(cache=True)
 def softmax_pass(W, active, PhiT, Yt, l2, level):
     """Per group g, f_g(W_g) = -sum_n,k Y[g,k,n] log softmax_k(W_g phi_n) + l2/2 ||W_g||^2, its
     gradient df/dW_gk = sum_n (P_gnk Ysum_gn - Y_gkn) phi_n + l2 W_gk and its Hessian
@@ -423,8 +428,10 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, K, F1))
     h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
-    run = _softmax_chunks_parallel if n >= PARALLEL_MIN_SAMPLES else _softmax_chunks_serial
-    run(W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    if n >= PARALLEL_MIN_SAMPLES:
+        _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    else:
+        _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out)
     return _softmax_reduce(W, l2, f_out, g_out, h_out)
 
 
@@ -492,6 +499,141 @@ def newton_directions(grad, H, jitter):
             d[g, i] = v / L[i, i]
         lam2[g] = s2
     return d, lam2
+
+
+# --------------------------------------------------------------------------------------
+# Newton's method over the groups (the method and its constants: contacthmm.parts.logistic)
+# --------------------------------------------------------------------------------------
+#: Which objective :func:`newton_solve` minimises.
+LOGISTIC, SOFTMAX = 0, 1
+
+
+@njit(cache=True)
+def _evaluate(kind, X, active, level, PhiT, P, Q, Yt, l2):
+    # one pass at the points X (G, D) of the active groups: f (G,), grad (G, D), H (G, D, D)
+    if kind == LOGISTIC:
+        return logistic_pass(X, active, PhiT, P, Q, l2, level)
+    G, K = Yt.shape[0], Yt.shape[1]
+    F1 = PhiT.shape[0]
+    f, g, H = softmax_pass(X.reshape((G, K, F1)), active, PhiT, Yt, l2, level)
+    return f, g.reshape((G, K * F1)), H
+
+
+@njit(cache=True)
+def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks,
+                 rounding, jitter):
+    """Newton's method with Armijo backtracking on G separable objectives (see
+    :func:`contacthmm.parts.logistic.newton_minimize` for the rules and the constants).
+
+    ``kind`` ``LOGISTIC`` (``P``, ``Q`` (G, n); ``Yt`` unused) or ``SOFTMAX`` (``Yt`` (G, K, n);
+    ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start; ``threshold`` the stopping bound on
+    lambda^2 / 2 (tol x n).  Returns X (G, D), f_start (G,), f (G,), steps, passes, converged (G,).
+    """
+    G, D = X0.shape
+    X = X0.copy()
+    Xt = np.empty_like(X)
+    active = np.ones(G, np.bool_)
+    converged = np.zeros(G, np.bool_)
+    done = np.zeros(G, np.bool_)
+    trial = np.zeros(G, np.bool_)
+    back = np.zeros(G, np.bool_)
+    f, g, H = _evaluate(kind, X, active, HESSIAN, PhiT, P, Q, Yt, l2)
+    f_start = f.copy()
+    passes = 1
+    steps = 0
+    for it in range(max_iter + 1):
+        d, lam2 = newton_directions(g, H, jitter)
+        n_active = 0
+        n_trial = 0
+        for k in range(G):
+            done[k] = False
+            if not active[k]:
+                continue
+            dmax = 0.0
+            for j in range(D):
+                dmax = max(dmax, abs(d[k, j]))
+            below_rounding = lam2[k] <= rounding * abs(f[k])
+            if (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding:
+                active[k] = False
+                if below_rounding and f_start[k] - f[k] > rounding * abs(f[k]):
+                    # the change of f is below its rounding, and f is below its start by more
+                    for j in range(D):
+                        X[k, j] += d[k, j]
+                    converged[k] = True
+                else:
+                    done[k] = True
+            elif it == max_iter:
+                active[k] = False
+            if active[k]:
+                n_active += 1
+            trial[k] = active[k] or done[k]
+            if trial[k]:
+                n_trial += 1
+        if n_trial == 0:
+            break
+        # one pass for the full steps of every group: value, gradient and Hessian for the
+        # groups still iterating, the value alone when all have passed the test
+        for k in range(G):
+            for j in range(D):
+                Xt[k, j] = X[k, j] + d[k, j]
+        ft, gt, Ht = _evaluate(kind, Xt, trial, HESSIAN if n_active > 0 else VALUE, PhiT, P, Q, Yt, l2)
+        passes += 1
+        n_back = 0
+        for k in range(G):
+            back[k] = False
+            if done[k]:
+                # the last step after the test: kept if f does not increase
+                if ft[k] <= f[k]:
+                    X[k] = Xt[k]
+                    f[k] = ft[k]
+                converged[k] = True
+            elif active[k]:
+                if ft[k] <= f[k] - armijo * lam2[k]:
+                    X[k] = Xt[k]
+                    f[k] = ft[k]
+                    g[k] = gt[k]
+                    H[k] = Ht[k]
+                else:
+                    back[k] = True
+                    n_back += 1
+        if n_active == 0:
+            break
+        steps += 1
+        t = 1.0
+        for _ in range(max_backtracks):
+            if n_back == 0:
+                break
+            t *= shrink
+            for k in range(G):
+                for j in range(D):
+                    Xt[k, j] = X[k, j] + t * d[k, j]
+            ft = _evaluate(kind, Xt, back, VALUE, PhiT, P, Q, Yt, l2)[0]
+            passes += 1
+            n_ok = 0
+            for k in range(G):
+                trial[k] = back[k] and ft[k] <= f[k] - armijo * t * lam2[k]
+                if trial[k]:
+                    X[k] = Xt[k]
+                    n_ok += 1
+            if n_ok > 0:
+                fo, go, Ho = _evaluate(kind, X, trial, HESSIAN, PhiT, P, Q, Yt, l2)
+                passes += 1
+                for k in range(G):
+                    if trial[k]:
+                        f[k] = fo[k]
+                        g[k] = go[k]
+                        H[k] = Ho[k]
+                        back[k] = False
+            n_back = 0
+            for k in range(G):
+                # a decrease below the rounding of f cannot be tested: stop there
+                back[k] = back[k] and t * lam2[k] > rounding * abs(f[k])
+                if back[k]:
+                    n_back += 1
+        for k in range(G):
+            if back[k]:
+                active[k] = False    # no sufficient decrease along d: stop where it is
+    return X, f_start, f, steps, passes, converged
 
 
 @njit(**_OPTS)

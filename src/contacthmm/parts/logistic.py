@@ -56,7 +56,7 @@ import numpy as np
 
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.parts._logistic_kernels import (
-    GRADIENT, HESSIAN, VALUE, logistic_pass, newton_directions, softmax_pass,
+    GRADIENT, HESSIAN, LOGISTIC, SOFTMAX, logistic_pass, newton_solve, softmax_pass,
 )
 from contacthmm.parts.base import Batch, as_array
 
@@ -125,20 +125,28 @@ class NewtonReport(NamedTuple):
     f: np.ndarray
 
 
-def newton_minimize(evaluate, X0: np.ndarray, n_samples: int, max_iter: int = NEWTON_MAX_ITER,
-                    tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
-    """Minimise G separable convex objectives f_g(x_g) by Newton's method with backtracking.
+def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, Yt: np.ndarray,
+                    l2: float, max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
+    """Minimise G separable convex objectives f_g(x_g) (G logistics or G softmaxes on one
+    design) by Newton's method with backtracking, compiled (no Python per iteration).
+
+    Per group: d = -H^-1 g (Cholesky), tried in full, halved (``BACKTRACK_FACTOR``, at most
+    ``MAX_BACKTRACKS`` times) until f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2; stop when
+    lambda^2 / 2 <= tol n and max |d| <= ``NEWTON_STEP_TOL`` (or lambda^2 <= ``ROUNDING_DECREASE``
+    |f|), then one last step kept if f does not increase; at most ``max_iter`` steps.  One pass
+    over the data serves all groups' trial points.
 
     Parameters
     ----------
-    evaluate : callable ``(X, active, level) -> (f (G,), grad (G, D), H (G, D, D))``
-        One pass over the data at the points X (G, D) of the ``active`` groups (a (G,) bool
-        mask); ``level`` is ``VALUE`` (f only) or ``HESSIAN`` (all three).
+    kind : ``LOGISTIC`` or ``SOFTMAX`` (``contacthmm.parts._logistic_kernels``)
     X0 : array (G, D)
-        Start point (the current parameters).
-    n_samples : int
-        Number of samples, the scale of the stopping test lambda^2 / 2 <= tol n_samples.
-    max_iter, tol : see ``NEWTON_MAX_ITER``, ``NEWTON_TOL``
+        Start point (the current parameters): D = F+1 (logistic) or K (F+1) (softmax, rows k).
+    PhiT : array (F+1, n)
+    P, Q : arrays (G, n)
+        The logistic's weights (anything of that shape for the softmax).
+    Yt : array (G, K, n)
+        The softmax's targets (anything of that shape for the logistic).
+    l2, max_iter, tol : see ``TRANSITION_L2``, ``NEWTON_MAX_ITER``, ``NEWTON_TOL``
 
     Returns
     -------
@@ -146,68 +154,11 @@ def newton_minimize(evaluate, X0: np.ndarray, n_samples: int, max_iter: int = NE
         With f_g(X_g) <= f_g(X0_g) for every group.
     report : NewtonReport
     """
-    X = np.array(X0, dtype=float)
-    G = X.shape[0]
-    active = np.ones(G, dtype=bool)
-    converged = np.zeros(G, dtype=bool)
-    f, g, H = (a.copy() for a in evaluate(X, active, HESSIAN))
-    f_start = f.copy()
-    passes, steps = 1, 0
-    threshold = tol * max(int(n_samples), 1)
-    for it in range(max_iter + 1):
-        d, lam2 = newton_directions(g, H, CHOLESKY_JITTER)
-        # converged: on the decrement, or when the decrease a step can bring is below the
-        # rounding of f itself (no Armijo test can be trusted there)
-        small = (0.5 * lam2 <= threshold) & (np.abs(d).max(axis=1) <= NEWTON_STEP_TOL)
-        rounding = lam2 <= ROUNDING_DECREASE * np.abs(f)
-        done = active & (small | rounding)
-        # a last step whose predicted change of f (lambda^2 / 2) is below the rounding of f
-        # cannot change f measurably: it is taken without a pass where f is already below its
-        # start by more than that rounding, so the result stays below the start
-        free = done & rounding & (f_start - f > ROUNDING_DECREASE * np.abs(f))
-        X[free] += d[free]
-        converged |= free
-        done &= ~free
-        active &= ~(done | free)
-        if it == max_iter:
-            active[:] = False
-        if not (active | done).any():
-            break
-        # one pass for the full steps of every group: with value, gradient and Hessian for the
-        # groups still iterating (near the optimum the step is accepted, and the next
-        # iteration needs them), the value alone if all have passed the test
-        Xt = X + d
-        ft, gt, Ht = evaluate(Xt, active | done, HESSIAN if active.any() else VALUE)
-        passes += 1
-        # the groups that passed the test take this last step if it does not increase f:
-        # quadratic convergence squares their remaining error once more
-        better = done & (ft <= f)
-        X[better], f[better] = Xt[better], ft[better]
-        converged |= done
-        if not active.any():
-            break
-        steps += 1
-        ok = active & (ft <= f - ARMIJO_SLOPE * lam2)
-        X[ok], f[ok], g[ok], H[ok] = Xt[ok], ft[ok], gt[ok], Ht[ok]
-        back = active & ~ok
-        t = 1.0
-        for _ in range(MAX_BACKTRACKS):
-            if not back.any():
-                break
-            t *= BACKTRACK_FACTOR
-            Xt = X + t * d
-            ft = evaluate(Xt, back, VALUE)[0]
-            passes += 1
-            ok = back & (ft <= f - ARMIJO_SLOPE * t * lam2)
-            if ok.any():
-                X[ok] = Xt[ok]
-                fo, go, Ho = evaluate(X, ok, HESSIAN)
-                passes += 1
-                f[ok], g[ok], H[ok] = fo[ok], go[ok], Ho[ok]
-                back &= ~ok
-            back &= t * lam2 > ROUNDING_DECREASE * np.abs(f)
-        active &= ~back  # no sufficient decrease along d: stop where it is
-    return X, NewtonReport(steps, passes, bool(converged.all()), f_start, f)
+    X, f_start, f, steps, passes, converged = newton_solve(
+        int(kind), np.ascontiguousarray(X0, dtype=float), PhiT, P, Q, Yt, float(l2), int(max_iter),
+        float(tol) * max(int(PhiT.shape[1]), 1), NEWTON_STEP_TOL, ARMIJO_SLOPE, BACKTRACK_FACTOR, int(MAX_BACKTRACKS),
+        ROUNDING_DECREASE, CHOLESKY_JITTER)
+    return X, NewtonReport(int(steps), int(passes), bool(converged.all()), f_start, f)
 
 
 # --------------------------------------------------------------------------------------
@@ -444,13 +395,9 @@ def fit_softmax_T(PhiT: np.ndarray, Yt: np.ndarray, W0: np.ndarray, l2: float = 
     if PhiT.ndim != 2 or PhiT.shape[1] != n or np.size(W0) != G * K * F1:
         raise ModelError(f"softmax regression: PhiT {PhiT.shape}, targets {Yt.shape} and W0 {np.shape(W0)} do not fit "
                          "(expected PhiT (F+1, n), targets (G, K, n), W0 ([G,] K, F+1))")
-    PhiT, Yt, l2 = _contiguous(PhiT), _contiguous(Yt), float(l2)
-
-    def evaluate(X, active, level):
-        f, g, H = softmax_pass(np.ascontiguousarray(X.reshape(G, K, F1)), active, PhiT, Yt, l2, level)
-        return f, g.reshape(G, K * F1), H
-
-    X, report = newton_minimize(evaluate, np.reshape(np.asarray(W0, float), (G, K * F1)), n, max_iter, tol)
+    unused = np.empty((G, 0))     # the logistic's weights, not read
+    X, report = newton_minimize(SOFTMAX, np.reshape(np.asarray(W0, float), (G, K * F1)), _contiguous(PhiT), unused,
+                                unused, _contiguous(Yt), l2, max_iter, tol)
     W = X.reshape(np.shape(W0))
     return (W, report) if full_output else W
 
@@ -555,11 +502,7 @@ def fit_logistic_T(PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, w0: np.ndarra
     if PhiT.ndim != 2 or PhiT.shape[1] != n or Q.shape != P.shape or np.size(w0) != G * F1:
         raise ModelError(f"logistic regression: PhiT {PhiT.shape}, pos {P.shape}, neg {Q.shape} and w0 {np.shape(w0)} "
                          "do not fit (expected PhiT (F+1, n), pos/neg (G, n), w0 ([G,] F+1))")
-    PhiT, P, Q, l2 = _contiguous(PhiT), _contiguous(P), _contiguous(Q), float(l2)
-
-    def evaluate(X, active, level):
-        return logistic_pass(np.ascontiguousarray(X), active, PhiT, P, Q, l2, level)
-
-    X, report = newton_minimize(evaluate, np.reshape(np.asarray(w0, float), (G, F1)), n, max_iter, tol)
+    X, report = newton_minimize(LOGISTIC, np.reshape(np.asarray(w0, float), (G, F1)), _contiguous(PhiT),
+                                _contiguous(P), _contiguous(Q), np.empty((G, 1, 0)), l2, max_iter, tol)
     w = X.reshape(np.shape(w0))
     return (w, report) if full_output else w
