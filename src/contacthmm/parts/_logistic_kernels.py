@@ -1,8 +1,9 @@
 """numba kernels of the STARHMM transition parts (private to ``logistic`` and the STARHMM parts).
 
 The Newton passes of the two M-step objectives (value, gradient and Hessian in one pass over
-the samples, no temporaries; or the value alone for the line search) and the entry-exit log
-terms.  The formulas are the ones documented in :mod:`contacthmm.parts.logistic` and
+the samples, no temporaries; or the value alone for the line search), the Newton loop over
+them (:func:`newton_solve`; its rules and constants are documented in
+:mod:`contacthmm.parts.logistic`) and the entry-exit log terms.  The formulas are the ones documented in :mod:`contacthmm.parts.logistic` and
 :mod:`contacthmm.parts.transitions_entry_exit`.
 
 Layout: samples are processed in blocks of ``LANES`` with the design matrix transposed

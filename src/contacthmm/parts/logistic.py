@@ -21,20 +21,23 @@ gradient:
 ((F+1) x (F+1) per logistic, K(F+1) x K(F+1) per softmax; positive definite thanks to the
 L2 penalty).  Why Newton and not a quasi-Newton method: each iteration is one pass over the
 data that returns f, gradient and Hessian together (:mod:`contacthmm.parts._logistic_kernels`),
-the convergence is quadratic, so from the warm start of an EM iteration (the current
-parameters) two or three passes reach the optimum to rounding, where L-BFGS needed ~25-30
-passes and stopped at a cap short of it.  The M-step is therefore solved exactly, and the
-fitted parameters no longer depend on an iteration cap.
+the convergence is quadratic, and the optimum is reached to rounding: from the warm start of an
+EM iteration (the current parameters) 3-5 passes per regression, where L-BFGS took ~24 value
+and gradient evaluations and stopped at an iteration cap short of the optimum.  The M-step is
+therefore solved exactly, and the fitted parameters no longer depend on an iteration cap (nor
+on rounding: see docs/engine.md).
 
 Each step d = -H^-1 g (Cholesky, :func:`~contacthmm.parts._logistic_kernels.newton_directions`)
 is tried in full and backtracked (halving) until the Armijo condition
 f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2 holds, with lambda^2 = g . H^-1 g the squared
 Newton decrement.  The iteration stops when lambda^2 / 2 (an estimate of f(x) - min f) is below
-``NEWTON_TOL`` times the number of samples (or below the rounding of f, ``ROUNDING_DECREASE``),
-after one last Newton step that is kept if it does not increase f (it squares the remaining
-error once more, for the price of a value-only pass), or after ``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f
-than the one before, so every M-step is a generalised-EM step at worst: the EM objective never
-decreases.
+``NEWTON_TOL`` times the number of samples and the step below ``NEWTON_STEP_TOL`` (or lambda^2
+is below the rounding of f, ``ROUNDING_DECREASE``), after one last Newton step that is kept if
+it does not increase f (it squares the remaining error once more), or after
+``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f than the one before, so every
+M-step is a generalised-EM step at worst: the EM objective never decreases.  The loop itself is
+compiled (:func:`~contacthmm.parts._logistic_kernels.newton_solve`), so a small problem costs
+its passes and nothing else.
 
 The L2 penalty acts on *every* entry, the constant column included.  With standardised
 features (see :func:`standardization`) a penalty of ``TRANSITION_L2`` is negligible against the
@@ -112,8 +115,8 @@ CHOLESKY_JITTER = 1e-12
 class NewtonReport(NamedTuple):
     """What one Newton solve did (``full_output=True`` of the fit functions).
 
-    ``n_iter``: Newton steps taken (the last one after the stopping test excluded); ``n_passes``: passes
-    over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
+    ``n_iter``: Newton steps taken (the last one after the stopping test excluded);
+    ``n_passes``: passes over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
     stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after
     (the last value computed: a last step below the rounding of f is taken without a pass).
     """
@@ -126,7 +129,8 @@ class NewtonReport(NamedTuple):
 
 
 def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, Yt: np.ndarray,
-                    l2: float, max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
+                    l2: float, max_iter: int = NEWTON_MAX_ITER,
+                    tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
     """Minimise G separable convex objectives f_g(x_g) (G logistics or G softmaxes on one
     design) by Newton's method with backtracking, compiled (no Python per iteration).
 
@@ -415,7 +419,8 @@ def _logistic_arrays(w_flat, Phi, pos, neg):
     P = P[None] if P.ndim == 1 else P
     Q = Q[None] if Q.ndim == 1 else Q
     PhiT = _contiguous(np.asarray(Phi, float).T)
-    if Q.shape != P.shape or P.ndim != 2 or P.shape[1] != PhiT.shape[1] or np.size(w_flat) != P.shape[0] * PhiT.shape[0]:
+    if (Q.shape != P.shape or P.ndim != 2 or P.shape[1] != PhiT.shape[1]
+            or np.size(w_flat) != P.shape[0] * PhiT.shape[0]):
         raise ModelError(f"logistic regression: Phi {np.shape(Phi)}, pos {np.shape(pos)}, neg {np.shape(neg)} and "
                          f"w {np.shape(w_flat)} do not fit (expected Phi (n, F+1), pos/neg ([G,] n), w (G (F+1),))")
     W = _contiguous(np.reshape(w_flat, (P.shape[0], PhiT.shape[0])))

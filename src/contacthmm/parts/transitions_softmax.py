@@ -16,9 +16,10 @@ gamma_1(j) = p(rho_1 = j | data),
     theta0   = argmax sum_s sum_j gamma_s1(j) log p(rho_1 = j | phi_s1) - l2/2 ||theta0||^2
 
 solved exactly by Newton's method from the current parameters (:mod:`contacthmm.parts.logistic`;
-the K softmaxes of the transitions together, one pass over the transitions per Newton step).  The features are standardised inside the part with the
-training mean and standard deviation (``feature_mean_``, ``feature_scale_``), so the
-parameters ``theta_`` act on standardised features; :meth:`describe` reports them in raw units.
+the K softmaxes of the transitions together, one pass over the transitions per Newton step).
+The features are standardised inside the part with the training mean and standard deviation
+(``feature_mean_``, ``feature_scale_``), so the parameters ``theta_`` act on standardised
+features; :meth:`describe` reports them in raw units.
 """
 
 from __future__ import annotations
