@@ -529,111 +529,149 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
     ``kind`` ``LOGISTIC`` (``P``, ``Q`` (G, n); ``Yt`` unused) or ``SOFTMAX`` (``Yt`` (G, K, n);
     ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start; ``threshold`` the stopping bound on
     lambda^2 / 2 (tol x n).  Returns X (G, D), f_start (G,), f (G,), steps, passes, converged (G,).
+
+    Written as a loop around a single pass call (``phase`` says what the pass was for): every
+    call site of a pass is compiled as a copy of both objectives, and a third less compile time
+    is worth the state machine.
     """
     G, D = X0.shape
     X = X0.copy()
-    Xt = np.empty_like(X)
+    Xe = X0.copy()                       # the points of the next pass
+    f = np.zeros(G)
+    f_start = np.zeros(G)
+    g = np.zeros((G, D))
+    H = np.zeros((G, D, D))
+    d = np.zeros((G, D))
+    lam2 = np.zeros(G)
     active = np.ones(G, np.bool_)
     converged = np.zeros(G, np.bool_)
     done = np.zeros(G, np.bool_)
-    trial = np.zeros(G, np.bool_)
+    mask = np.ones(G, np.bool_)          # the groups of the next pass
     back = np.zeros(G, np.bool_)
-    f, g, H = _evaluate(kind, X, active, HESSIAN, PhiT, P, Q, Yt, l2)
-    f_start = f.copy()
-    passes = 1
+    phase = 0                            # 0 start, 1 full steps, 2 backtracking, 3 refresh
+    level = HESSIAN
+    passes = 0
     steps = 0
-    for it in range(max_iter + 1):
-        d, lam2 = newton_directions(g, H, jitter)
-        n_active = 0
-        n_trial = 0
-        for k in range(G):
-            done[k] = False
-            if not active[k]:
-                continue
-            dmax = 0.0
-            for j in range(D):
-                dmax = max(dmax, abs(d[k, j]))
-            below_rounding = lam2[k] <= rounding * abs(f[k])
-            if (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding:
-                active[k] = False
-                if below_rounding and f_start[k] - f[k] > rounding * abs(f[k]):
-                    # the change of f is below its rounding, and f is below its start by more
-                    for j in range(D):
-                        X[k, j] += d[k, j]
-                    converged[k] = True
-                else:
-                    done[k] = True
-            elif it == max_iter:
-                active[k] = False
-            if active[k]:
-                n_active += 1
-            trial[k] = active[k] or done[k]
-            if trial[k]:
-                n_trial += 1
-        if n_trial == 0:
-            break
-        # one pass for the full steps of every group: value, gradient and Hessian for the
-        # groups still iterating, the value alone when all have passed the test
-        for k in range(G):
-            for j in range(D):
-                Xt[k, j] = X[k, j] + d[k, j]
-        ft, gt, Ht = _evaluate(kind, Xt, trial, HESSIAN if n_active > 0 else VALUE, PhiT, P, Q, Yt, l2)
+    it = 0
+    t = 1.0
+    n_shrinks = 0
+    while True:
+        fe, ge, He = _evaluate(kind, Xe, mask, level, PhiT, P, Q, Yt, l2)
         passes += 1
-        n_back = 0
-        for k in range(G):
-            back[k] = False
-            if done[k]:
-                # the last step after the test: kept if f does not increase
-                if ft[k] <= f[k]:
-                    X[k] = Xt[k]
-                    f[k] = ft[k]
-                converged[k] = True
-            elif active[k]:
-                if ft[k] <= f[k] - armijo * lam2[k]:
-                    X[k] = Xt[k]
-                    f[k] = ft[k]
-                    g[k] = gt[k]
-                    H[k] = Ht[k]
-                else:
-                    back[k] = True
-                    n_back += 1
-        if n_active == 0:
-            break
-        steps += 1
-        t = 1.0
-        for _ in range(max_backtracks):
-            if n_back == 0:
-                break
-            t *= shrink
+        new_direction = False
+        end_backtracking = False
+        if phase == 0:
             for k in range(G):
-                for j in range(D):
-                    Xt[k, j] = X[k, j] + t * d[k, j]
-            ft = _evaluate(kind, Xt, back, VALUE, PhiT, P, Q, Yt, l2)[0]
-            passes += 1
+                f[k] = fe[k]
+                f_start[k] = fe[k]
+                g[k] = ge[k]
+                H[k] = He[k]
+            new_direction = True
+        elif phase == 1:
+            n_active = 0
+            for k in range(G):
+                back[k] = False
+                if done[k]:
+                    # the last step after the test: kept if f does not increase
+                    if fe[k] <= f[k]:
+                        X[k] = Xe[k]
+                        f[k] = fe[k]
+                    converged[k] = True
+                elif active[k]:
+                    n_active += 1
+                    if fe[k] <= f[k] - armijo * lam2[k]:
+                        X[k] = Xe[k]
+                        f[k] = fe[k]
+                        g[k] = ge[k]
+                        H[k] = He[k]
+                    else:
+                        back[k] = True
+            if n_active == 0:
+                break
+            steps += 1
+            t = 1.0
+            n_shrinks = 0
+            end_backtracking = True
+        elif phase == 2:
             n_ok = 0
             for k in range(G):
-                trial[k] = back[k] and ft[k] <= f[k] - armijo * t * lam2[k]
-                if trial[k]:
-                    X[k] = Xt[k]
+                mask[k] = back[k] and fe[k] <= f[k] - armijo * t * lam2[k]
+                if mask[k]:
+                    X[k] = Xe[k]
+                    back[k] = False
                     n_ok += 1
             if n_ok > 0:
-                fo, go, Ho = _evaluate(kind, X, trial, HESSIAN, PhiT, P, Q, Yt, l2)
-                passes += 1
-                for k in range(G):
-                    if trial[k]:
-                        f[k] = fo[k]
-                        g[k] = go[k]
-                        H[k] = Ho[k]
-                        back[k] = False
+                phase = 3                # value, gradient and Hessian at the accepted points
+                level = HESSIAN
+                continue
+            end_backtracking = True
+        else:
+            for k in range(G):
+                if mask[k]:
+                    f[k] = fe[k]
+                    g[k] = ge[k]
+                    H[k] = He[k]
+            end_backtracking = True
+        if end_backtracking:
             n_back = 0
             for k in range(G):
                 # a decrease below the rounding of f cannot be tested: stop there
                 back[k] = back[k] and t * lam2[k] > rounding * abs(f[k])
                 if back[k]:
                     n_back += 1
-        for k in range(G):
-            if back[k]:
-                active[k] = False    # no sufficient decrease along d: stop where it is
+            if n_back > 0 and n_shrinks < max_backtracks:
+                t *= shrink
+                n_shrinks += 1
+                for k in range(G):
+                    mask[k] = back[k]
+                    for j in range(D):
+                        Xe[k, j] = X[k, j] + t * d[k, j]
+                phase = 2
+                level = VALUE
+                continue
+            for k in range(G):
+                if back[k]:
+                    active[k] = False    # no sufficient decrease along d: stop where it is
+            it += 1
+            new_direction = True
+        if new_direction:
+            d, lam2 = newton_directions(g, H, jitter)
+            n_active = 0
+            n_trial = 0
+            for k in range(G):
+                done[k] = False
+                if not active[k]:
+                    mask[k] = False
+                    continue
+                dmax = 0.0
+                for j in range(D):
+                    dmax = max(dmax, abs(d[k, j]))
+                below_rounding = lam2[k] <= rounding * abs(f[k])
+                if (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding:
+                    active[k] = False
+                    if below_rounding and f_start[k] - f[k] > rounding * abs(f[k]):
+                        # the change of f is below its rounding, and f is below its start by more
+                        for j in range(D):
+                            X[k, j] += d[k, j]
+                        converged[k] = True
+                    else:
+                        done[k] = True
+                elif it == max_iter:
+                    active[k] = False
+                if active[k]:
+                    n_active += 1
+                mask[k] = active[k] or done[k]
+                if mask[k]:
+                    n_trial += 1
+            if n_trial == 0:
+                break
+            # one pass for the full steps of every group: value, gradient and Hessian for the
+            # groups still iterating, the value alone when all have passed the test
+            for k in range(G):
+                for j in range(D):
+                    Xe[k, j] = X[k, j] + d[k, j]
+            phase = 1
+            level = HESSIAN if n_active > 0 else VALUE
     return X, f_start, f, steps, passes, converged
 
 
