@@ -12,7 +12,7 @@ def single_thread_blas(user_api: str | None = "blas"):
     For the small products of the M-steps and of the spectral initialisation, extra threads gain
     nothing, and on a 2-core machine they lose a lot: right after the engine's parallel numba
     kernels, or next to another busy process, multi-threaded OpenBLAS waits for its sibling
-    threads; each L-BFGS iteration became ~100x slower and a 1,500 x 1,500 matrix-vector product
+    threads; each iteration of the former L-BFGS M-step became ~100x slower and a 1,500 x 1,500 matrix-vector product
     ~10x slower than on one thread.
     """
     global _THREADPOOLS
