@@ -7,7 +7,7 @@ from scipy.stats import multivariate_normal
 
 from contacthmm.engine import DenseTransitions, smooth
 from contacthmm.engine import kernels_fused
-from contacthmm.engine.messages import em_statistics
+from contacthmm.engine.em_stats import em_statistics
 
 from tests.engine.test_messages_bruteforce import _brute, _random_log_stochastic
 

@@ -8,7 +8,7 @@ import pytest
 from scipy.special import log_softmax, logsumexp
 
 from contacthmm.engine import EntryExitTransitions, kernels_fused_ee, smooth
-from contacthmm.engine.messages import ee_em_statistics
+from contacthmm.engine.em_stats import ee_em_statistics
 from contacthmm.parts._logistic_kernels import entry_exit_log_terms
 
 from tests.engine.test_fused_statistics import _emission, _numpy_log_lik

@@ -5,8 +5,8 @@ failed-lane fallback, its thread independence, and the fits that use it."""
 import numpy as np
 import pytest
 
-from contacthmm.engine import DenseTransitions, LaneLayout, kernels_lanes, messages
-from contacthmm.engine.messages import em_statistics
+from contacthmm.engine import DenseTransitions, LaneLayout, em_stats, kernels_lanes
+from contacthmm.engine.em_stats import em_statistics
 from contacthmm.errors import ModelError
 
 from tests.engine.test_fused_statistics import _assert_close, _emission, _numpy_log_lik, _reference
@@ -213,7 +213,7 @@ def scalar_only(monkeypatch):
     def no_lanes(cls, y, X, lengths, force=None):
         return build(cls, y, X, lengths, force=False)
 
-    return lambda: monkeypatch.setattr(messages.LaneLayout, "build", classmethod(no_lanes))
+    return lambda: monkeypatch.setattr(em_stats.LaneLayout, "build", classmethod(no_lanes))
 
 
 @pytest.fixture

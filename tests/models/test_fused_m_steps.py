@@ -5,7 +5,7 @@ import copy
 import numpy as np
 import pytest
 
-from contacthmm.engine import messages
+from contacthmm.engine import em_stats, messages
 from contacthmm.parts.base import Batch
 from contacthmm.parts.emission_gaussian import GaussianEmission
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
@@ -23,7 +23,7 @@ def _both_m_steps(emission, batch, K):
         p.initialize(batch, labels)
     log_pi, tr = initial.log_initial(batch), trans.log_transitions(batch)
     post = messages.smooth(log_pi, tr, emission.log_likelihoods(batch), batch.lengths)
-    stats = messages.em_statistics(log_pi, tr, *emission.density_arrays(batch), batch.lengths)
+    stats = em_stats.em_statistics(log_pi, tr, *emission.density_arrays(batch), batch.lengths)
     np.testing.assert_allclose(stats.log_likelihood, post.log_likelihood, rtol=1e-12)
     parts_a = copy.deepcopy((initial, trans, emission))
     parts_b = copy.deepcopy((initial, trans, emission))

@@ -1,16 +1,13 @@
-"""The log-space message-passing engine shared by every model (see ``messages``), and its online
-half, one forward-filter step (``filter_step``)."""
+"""The log-space message-passing engine shared by every model (see ``messages``), EM's fused
+sufficient statistics (``em_stats``), and the online half, one forward-filter step
+(``filter_step``)."""
 
+from contacthmm.engine.em_stats import EEStatistics, EMStatistics, LaneLayout, ee_em_statistics, em_statistics
 from contacthmm.engine.filter_step import filter_step
 from contacthmm.engine.messages import (
     DenseTransitions,
-    EEStatistics,
-    EMStatistics,
     EntryExitTransitions,
-    LaneLayout,
     Posterior,
-    ee_em_statistics,
-    em_statistics,
     forward,
     log_likelihood,
     pairwise_marginals,

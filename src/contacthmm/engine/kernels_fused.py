@@ -1,6 +1,6 @@
 """One fused EM kernel per chunk of sequences: emission densities, scaled forward-backward and
 the sufficient statistics of every M-step, without (T, K) arrays (private; used by
-``contacthmm.engine.messages.em_statistics``).
+``contacthmm.engine.em_stats.em_statistics``).
 
 For dense transitions (one matrix per sequence: stationary or per mass setting) and the
 linear-Gaussian emission y_t | rho_t = k ~ N(A_k x_t, Sigma_k) (the ARHMMs' residual; with

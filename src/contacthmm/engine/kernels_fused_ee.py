@@ -1,6 +1,6 @@
 """The fused EM kernel of STARHMM-EE: entry-exit terms, emission densities, scaled
 forward-backward and every M-step's weights in one pass per sequence (private; used by
-``contacthmm.engine.messages.ee_em_statistics``).
+``contacthmm.engine.em_stats.ee_em_statistics``).
 
 Transitions are entry-exit, A_t = diag(1 - e_t) + e_t init_t^T, with the terms evaluated here
 at the design column phi_t+1 of each transition (``PhiT`` (F+1, n_transitions)):

@@ -1,5 +1,5 @@
 """The fused EM kernel with ``LANES`` sequences side by side in the SIMD lanes (private; used by
-``contacthmm.engine.messages.em_statistics`` through a ``messages.LaneLayout``).
+``contacthmm.engine.em_stats.em_statistics`` through a ``em_stats.LaneLayout``).
 
 The same statistics as ``kernels_fused.fused_em_statistics`` -- log-likelihood, first-step
 posteriors and expected transition counts per sequence, the posterior-weighted Gram matrices
@@ -13,7 +13,7 @@ instruction advances several recursions:
   over the K modes unrolled inside it: K is the length of the tuple ``modes``, a compile-time
   constant (the kernel is compiled once per K <= ``MAX_STATES``).
 
-Layout (made once per fit by ``messages.LaneLayout``): the sequences sorted by length (stable)
+Layout (made once per fit by ``em_stats.LaneLayout``): the sequences sorted by length (stable)
 and grouped ``LANES`` at a time into blocks; block b holds the steps
 ``block_offsets[b]:block_offsets[b + 1]`` (as many as its longest sequence), and step u of lane
 l is column ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, .) of

@@ -22,7 +22,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from contacthmm.data.csv_format import MAX_ABS_VALUE
-from contacthmm.engine import messages
+from contacthmm.engine import em_stats, messages
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.lfd.normalization import MinMaxScaler
@@ -458,13 +458,13 @@ class GaussianHMM(BaseEstimator):
 
     # -- engine -------------------------------------------------------------------------
     @staticmethod
-    def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: messages.LaneLayout | None = None):
+    def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: em_stats.LaneLayout | None = None):
         """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics
         (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes)."""
         initial, transitions, emission = parts
         log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
         if statistics_only:
-            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
+            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
                                            layout=layout)
             if stats is not None:
                 return stats
@@ -720,7 +720,7 @@ class GaussianHMM(BaseEstimator):
 
         fused = self._fused_statistics_ok()
         # the lane-major copy of the data, made once and reused by every iteration of this fit
-        layout = messages.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths) if fused else None
+        layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths) if fused else None
 
         def e_step():
             return self._e_step(parts, batch, statistics_only=fused, layout=layout)
@@ -744,7 +744,7 @@ class GaussianHMM(BaseEstimator):
         """
         batch = self._batch(seqs)
         fused = self._fused_statistics_ok()
-        layout = (messages.LaneLayout.build(*self._parts[2].density_arrays(batch)[:2], batch.lengths) if fused
+        layout = (em_stats.LaneLayout.build(*self._parts[2].density_arrays(batch)[:2], batch.lengths) if fused
                   else None)
         post = self._e_step(self._parts, batch, statistics_only=fused, layout=layout)
         obj = self._objective(self._parts, post, batch)

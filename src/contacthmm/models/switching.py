@@ -22,7 +22,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from contacthmm.data.trajectory import trajectory_list
-from contacthmm.engine import messages
+from contacthmm.engine import em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.random_state import check_random_state, check_seed
 from contacthmm.engine.threads import single_thread_blas
@@ -194,14 +194,14 @@ class SwitchingModel(BaseEstimator):
     # -- the E-step ---------------------------------------------------------------------
     @staticmethod
     def _e_step(parts, batch, want_posterior: bool = True, statistics_only: bool = False,
-                layout: messages.LaneLayout | None = None):
+                layout: em_stats.LaneLayout | None = None):
         """The posterior (or, ``want_posterior=False``, the per-sequence log-likelihoods).
 
         ``statistics_only``: for EM, the fused kernel's sufficient statistics
-        (``messages.EMStatistics``, no per-step arrays) where the parts allow it -- dense
+        (``em_stats.EMStatistics``, no per-step arrays) where the parts allow it -- dense
         transitions with one matrix per sequence and the residual emission (the ARHMMs; with
         ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes) --
-        and ``messages.EEStatistics`` for entry-exit transitions with the residual emission
+        and ``em_stats.EEStatistics`` for entry-exit transitions with the residual emission
         (STARHMM-EE), valid until the next such E-step on the same batch (EM's loop: the arrays
         are reused).
         """
@@ -212,14 +212,14 @@ class SwitchingModel(BaseEstimator):
             # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel, whose output
             # arrays are reused from the batch's previous EM iteration
             last = batch.cached("ee_em_statistics", list)
-            stats = messages.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
+            stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
                                               transitions.theta_init_, *emission.density_arrays(batch), batch.lengths,
                                               out=last.pop() if last else None)
             last.append(stats)
             return stats
         trans = transitions.log_transitions(batch)
         if statistics_only and isinstance(emission, ResidualGaussianEmission):
-            stats = messages.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
+            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
                                            layout=layout)
             if stats is not None:
                 return stats
@@ -333,7 +333,7 @@ class SwitchingModel(BaseEstimator):
             # a multi-threaded BLAS only oversubscribes the cores
             # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel:
             # the lane-major copy of their data is made once and reused by every iteration
-            layout = (messages.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
+            layout = (em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
                       if self.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission) else None)
 
             def e_step():

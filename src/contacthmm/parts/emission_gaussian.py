@@ -144,7 +144,7 @@ class GaussianEmission:
     def density_arrays(self, batch: Batch):
         """(y, X, A, Linv, const) of log N(o_t | mu_k, Sigma_k) written as the engine's
         linear-Gaussian density const_k - 1/2 ||Linv_k (y_t - A_k x_t)||^2 with y = o, x_t = [1]
-        and A_k = mu_k (``engine.messages.em_statistics``)."""
+        and A_k = mu_k (``engine.em_stats.em_statistics``)."""
         obs = np.ascontiguousarray(batch.obs, dtype=float)
         if obs.ndim != 2 or obs.shape[1] != self.n_dims:
             raise ModelError(f"observations must be (T, {self.n_dims}), got {obs.shape}")

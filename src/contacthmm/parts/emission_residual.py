@@ -116,7 +116,7 @@ class ResidualGaussianEmission:
 
     def m_step(self, batch: Batch, post) -> None:
         """Weighted least squares from the posterior's marginals ``post.gamma``, or directly from
-        its Gram statistics when it carries them (``engine.messages.EMStatistics``)."""
+        its Gram statistics when it carries them (``engine.em_stats.EMStatistics``)."""
         if getattr(post, "gram", None) is not None:
             self._fit_gram(post.gram, post.weight)
         else:

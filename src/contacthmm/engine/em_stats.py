@@ -1,0 +1,407 @@
+"""EM's sufficient statistics in one fused pass per sequence, without (T, K) arrays.
+
+:func:`em_statistics` serves the models with dense transitions (one matrix per sequence) and the
+linear-Gaussian emission -- the ARHMMs and ``GaussianHMM`` -- on the lane kernel
+(``kernels_lanes``, several sequences in the SIMD lanes, over a :class:`LaneLayout` made once
+per fit) or the scalar fused kernel (``kernels_fused``); :func:`ee_em_statistics` serves
+STARHMM-EE (entry-exit transitions, ``kernels_fused_ee``) and hands its transition M-step the
+weights in the layout it fits on.  A sequence whose scaled recursion under- or overflows is
+recomputed in pure log space (:mod:`contacthmm.engine.messages`), so the statistics are those of
+the exact recursion on every input the kernels accept.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from contacthmm.engine.messages import (
+    DenseTransitions,
+    EntryExitTransitions,
+    _constant_per_sequence,
+    _count_plan,
+    _dense_arrays,
+    _offsets,
+    _per_sequence_sum,
+    _rows_of,
+    _ScaledRun,
+    _slot_counts,
+    _smooth_log_space,
+    _subset_transitions,
+)
+from contacthmm.errors import ModelError
+
+
+@dataclass(frozen=True)
+class EMStatistics:
+    """The sufficient statistics of one EM iteration, from :func:`em_statistics` (no (T, K) arrays).
+
+    Attributes
+    ----------
+    log_likelihood : array (S,)
+        log p(x_1:T_s) of every sequence.
+    first_gamma : array (S, K)
+        p(rho_1 = k | data) of every sequence.
+    counts : array (n_slots, K, K)
+        Expected transition counts summed per slot, as ``Posterior.counts``.
+    gram : array (K, P, P)
+        sum_t gamma_t(k) z_t z_t^T with z_t = [x_t, y_t] (regressors, then targets).
+    weight : array (K,)
+        sum_t gamma_t(k).
+    lengths : array (S,)
+    """
+
+    log_likelihood: np.ndarray
+    first_gamma: np.ndarray
+    counts: np.ndarray
+    gram: np.ndarray
+    weight: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def total_log_likelihood(self) -> float:
+        return float(np.sum(self.log_likelihood))
+
+
+def _sequence_matrices(transitions: DenseTransitions, offsets: np.ndarray, n_matrices: int) -> np.ndarray | None:
+    """The one matrix each sequence uses, (S,), or None when some sequence uses several."""
+    lengths = np.diff(offsets)
+    n_tr = int(offsets[-1]) - len(lengths)
+    a_idx = np.ascontiguousarray(transitions.a_idx, dtype=np.int64)
+    has = lengths > 1
+    seq_matrix = np.zeros(len(lengths), dtype=np.int64)
+    seq_matrix[has] = a_idx[(offsets[:-1] - np.arange(len(lengths)))[has]]
+    if not _constant_per_sequence(a_idx, seq_matrix, offsets[:-1] - np.arange(len(lengths)), has, n_tr):
+        return None
+    return seq_matrix
+
+
+#: The lane kernel (``kernels_lanes``) is used when the padding of its blocks adds at most this
+#: fraction to the steps computed. Per computed lane-step it is 2.5-4x faster than the scalar
+#: fused kernel (measured with ``benchmarks/bench_engine.py``'s models, AVX-512 and one
+#: thread), so it still pays at 100 % padding; above that (a few sequences, or a few long ones
+#: among short ones that leave most lanes of their blocks empty) the scalar kernel is kept.
+LANE_MAX_PADDING = 1.0
+
+
+@dataclass(frozen=True)
+class LaneLayout:
+    """The data of a batch laid out for the lane kernel, made once per fit and reused by every EM
+    iteration (:func:`em_statistics` ``layout=``).
+
+    The sequences are sorted by length (stable) and grouped ``kernels_lanes.LANES`` at a time
+    into blocks; block b is as long as its longest sequence and occupies the rows
+    ``block_offsets[b]:block_offsets[b + 1]``, and step u of lane l of block b is column
+    ``(block_offsets[b] + u) * LANES + l`` of the lane-major copy ``z`` (R + Dy, rows x LANES) of
+    [x_t, y_t]; ``lane_length`` (n_blocks, LANES) holds the length of each lane's sequence, so a
+    lane's steps from its length on are padding. Memory: one copy of the data (x's columns
+    included) and of the padding, (R + Dy) x LANES x rows numbers.
+
+    When the padding would add more than ``LANE_MAX_PADDING`` of the real steps, the layout holds
+    no copy (``uses_lanes`` is False) and :func:`em_statistics` runs the scalar fused kernel.
+
+    Attributes
+    ----------
+    lengths : int array (S,)
+    lane_sequence : int array (n_blocks, LANES) or None
+        Sequence in each lane, -1 for an empty lane.
+    block_offsets : int array (n_blocks + 1,) or None
+    z : array (R + Dy, rows x LANES) or None
+    lane_length : float array (n_blocks, LANES) or None
+        Length of the sequence in each lane (0 for an empty lane).
+    """
+
+    lengths: np.ndarray
+    lane_sequence: np.ndarray | None = None
+    block_offsets: np.ndarray | None = None
+    z: np.ndarray | None = None
+    lane_length: np.ndarray | None = None
+
+    @property
+    def uses_lanes(self) -> bool:
+        return self.z is not None
+
+    @classmethod
+    def build(cls, y, X, lengths, force: bool | None = None) -> "LaneLayout":
+        """The layout of targets ``y`` (T, Dy) and regressors ``X`` (T, R) of sequences of
+        ``lengths``; ``force=True``/``False`` uses / avoids the lanes whatever the padding."""
+        from contacthmm.engine import kernels_lanes
+
+        offsets = _offsets(lengths)
+        lengths = np.diff(offsets)
+        y = np.ascontiguousarray(y, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
+        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
+                             f"{np.shape(X)}")
+        W = kernels_lanes.LANES
+        S = len(lengths)
+        n_blocks = -(-S // W)
+        order = np.argsort(lengths, kind="stable")
+        lane_sequence = np.full(n_blocks * W, -1, dtype=np.int64)
+        lane_sequence[:S] = order
+        lane_sequence = lane_sequence.reshape(n_blocks, W)
+        block_len = lengths[order][np.minimum(np.arange(1, n_blocks + 1) * W, S) - 1]   # sorted: the last lane
+        block_offsets = np.concatenate([[0], np.cumsum(block_len)]).astype(np.int64)
+        padding = block_offsets[-1] * W / offsets[-1] - 1.0
+        if not (padding <= LANE_MAX_PADDING if force is None else force):
+            return cls(lengths)
+        rows = int(block_offsets[-1])
+        z = np.zeros((X.shape[1] + y.shape[1], rows * W))
+        lane_length = np.zeros((n_blocks, W))
+        kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length)
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length)
+
+
+def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
+                  layout: LaneLayout | None = None) -> EMStatistics | None:
+    """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
+
+    For dense transitions with one matrix per sequence (stationary or per mass setting; counts
+    per slot as in :func:`smooth`) and the linear-Gaussian emission
+
+        log b_t(k) = log N(y_t | A_k x_t, Sigma_k),   Sigma_k = L_k L_k^T,
+
+    returns the statistics the M-steps need (see :class:`EMStatistics`), computed by
+    ``kernels_fused`` (parallel over chunks of sequences for large batches, the same numbers on
+    any number of threads).  Sequences whose scaled recursion under- or overflows are
+    recomputed in pure log space, as in :func:`smooth`.  Returns None when the transitions do
+    not have one matrix per sequence (use :func:`smooth`).
+
+    Parameters
+    ----------
+    log_pi : array (S, K)
+    transitions : DenseTransitions
+    y : array (T_total, Dy), X : array (T_total, R)
+        Targets and regressors (for a plain Gaussian, X is a column of ones and A_k = mu_k).
+    A_emission : array (K, Dy, R)
+    Linv : array (K, Dy, Dy)
+        Inverse lower Cholesky factors of the covariances.
+    const : array (K,)
+        -log det L_k - Dy/2 log(2 pi).
+    lengths : array (S,)
+    layout : LaneLayout, optional
+        The lane layout of (y, X, lengths), made once per fit: with it the kernel runs
+        ``kernels_lanes.LANES`` sequences at once in the SIMD lanes when that pays
+        (``layout.uses_lanes``); without it, one sequence at a time.
+    """
+    from contacthmm.engine import kernels_fused, kernels_lanes, kernels_scaled
+
+    offsets = _offsets(lengths)
+    y = np.ascontiguousarray(y, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    K = len(const)
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
+    if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
+    if not isinstance(transitions, DenseTransitions):
+        return None
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+    seq_matrix = _sequence_matrices(transitions, offsets, log_A.shape[0])
+    plan = _count_plan(transitions, offsets, log_A.shape[0])
+    if seq_matrix is None or not plan.per_sequence:
+        return None
+    args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
+            np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
+    if layout is not None and layout.uses_lanes and K <= kernels_lanes.MAX_STATES:
+        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != X.shape[1] + y.shape[1]:
+            raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
+        kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
+        log_lik, first, counts_seq, gram, weight, failed = kernel(
+            (0,) * K, log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
+            layout.lane_length)
+    else:
+        kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
+        log_lik, first, counts_seq, gram, weight, failed = kernel(*args)
+    if np.any(failed):
+        _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight)
+    run = _ScaledRun(None, None, None, failed, counts_raw=counts_seq, plan=plan)
+    return EMStatistics(log_likelihood=log_lik, first_gamma=first, counts=_slot_counts(run, K), gram=gram,
+                        weight=weight, lengths=np.diff(offsets))
+
+
+def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight):
+    """Add, in place, the log-space statistics of the sequences the fused kernel flagged."""
+    from contacthmm.engine import kernels_fused
+
+    log_pi, _, _, y, X, A_em, Linv, const, _ = args
+    lengths = np.diff(offsets)
+    bad = np.flatnonzero(failed)
+    rows, trows = _rows_of(offsets, bad)
+    sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
+    sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
+    if np.any(np.isnan(sub_lik)):
+        raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+    _, lc, g, (xi,) = _smooth_log_space(log_pi[bad], _subset_transitions(transitions, trows), sub_lik, sub_off)
+    log_lik[bad] = _per_sequence_sum(lc, sub_off)
+    first[bad] = g[sub_off[:-1]]
+    counts_seq[bad] = [xi[sub_off[i] - i: sub_off[i + 1] - i - 1].sum(0) for i in range(len(bad))]
+    Z = np.hstack([X[rows], y[rows]])
+    gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
+    weight += g.sum(0)
+
+
+@dataclass(frozen=True)
+class EEStatistics:
+    """The sufficient statistics of one STARHMM-EE EM iteration, from :func:`ee_em_statistics`.
+
+    The transition weights are in the layout of ``EntryExitTransitions.fit_weights`` (K rows,
+    one column per transition t -> t+1, in batch order).
+
+    Attributes
+    ----------
+    log_likelihood : array (S,)
+        log p(x_1:T_s) of every sequence.
+    stay_T, term_T : arrays (K, n_transitions)
+        p(rho_t = i, eps_t = 0 | data) and p(rho_t = i, eps_t = 1 | data).
+    init_T : array (K, n_transitions + S)
+        p(eps_t = 1, rho_t+1 = j | data) of every transition, then p(rho_1 = j | data) of every
+        sequence (the initiation targets, columns as ``design_T(batch, "all")``).
+    first_gamma : array (S, K)
+        p(rho_1 = k | data) of every sequence.
+    gram : array (K, P, P)
+        sum_t gamma_t(k) z_t z_t^T with z_t = [x_t, y_t] (regressors, then targets).
+    weight : array (K,)
+        sum_t gamma_t(k).
+    failed : bool array (S,)
+        The sequences the scaled recursion could not handle (recomputed in log space).
+    lengths : array (S,)
+    """
+
+    log_likelihood: np.ndarray
+    stay_T: np.ndarray
+    term_T: np.ndarray
+    init_T: np.ndarray
+    first_gamma: np.ndarray
+    gram: np.ndarray
+    weight: np.ndarray
+    failed: np.ndarray
+    lengths: np.ndarray
+
+    @property
+    def total_log_likelihood(self) -> float:
+        return float(np.sum(self.log_likelihood))
+
+
+def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray) -> EntryExitTransitions:
+    """log e = log sigmoid(-z), log(1 - e) = log sigmoid(z) (z = theta_term . phi) and
+    log softmax(theta_init phi) at the columns of ``PhiT`` (F+1, n), in numpy (the few columns
+    of the sequences that need the log-space path)."""
+    z = theta_term @ PhiT                                   # (K, n)
+    soft = np.log1p(np.exp(-np.abs(z)))
+    u = theta_init @ PhiT
+    u = u - u.max(axis=0)
+    log_init = u - np.log(np.exp(u).sum(axis=0))
+    return EntryExitTransitions(log_e=(np.minimum(-z, 0.0) - soft).T, log_init=log_init.T,
+                                log_stay=(np.minimum(z, 0.0) - soft).T)
+
+
+def _ee_output_arrays(stats: EEStatistics) -> tuple:
+    return stats.log_likelihood, stats.stay_T, stats.term_T, stats.init_T, stats.first_gamma, stats.failed
+
+
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths,
+                     out: EEStatistics | None = None) -> EEStatistics:
+    """E-step and M-step weights of STARHMM-EE in one fused pass per sequence (no (T, K) arrays).
+
+    For entry-exit transitions whose terms are evaluated at the design columns phi_t+1,
+
+        e_i = p(eps_t = 1 | rho_t = i) = sigmoid(-theta_term_i . phi_t+1),
+        init_j = p(rho_t+1 = j | eps_t = 1) = softmax_j(theta_init_j . phi_t+1),
+
+    and the linear-Gaussian emission log b_t(k) = log N(y_t | A_k x_t, Sigma_k), returns the
+    weights of the transition M-step, the first-step posteriors and the Gram statistics of the
+    emission M-step (see :class:`EEStatistics`), computed by ``kernels_fused_ee`` (parallel over
+    chunks of sequences for large batches, the same numbers on any number of threads).
+    Sequences whose scaled recursion under- or overflows are recomputed in pure log space.
+
+    Parameters
+    ----------
+    log_pi : array (S, K)
+        log p(rho_1 = k) of every sequence (the initiation softmax at phi_1 for STARHMM-EE).
+    PhiT : array (F+1, n_transitions)
+        Design columns phi_t+1 of every transition (``design_T(batch, "next")``).
+    theta_term, theta_init : arrays (K, F+1)
+    y : array (T_total, Dy), X : array (T_total, R)
+    A_emission : array (K, Dy, R)
+    Linv : array (K, Dy, Dy)
+        Inverse lower Cholesky factors of the covariances.
+    const : array (K,)
+        -log det L_k - Dy/2 log(2 pi).
+    lengths : array (S,)
+    out : EEStatistics or None
+        A previous result of the same batch whose arrays are overwritten and returned (EM
+        passes the last iteration's: its ~10 bytes x K x 3 per step are then not allocated and
+        page-faulted again every iteration).  ``out`` is invalid afterwards.
+    """
+    from contacthmm.engine import kernels_fused_ee, kernels_scaled
+
+    offsets = _offsets(lengths)
+    n_seq = len(offsets) - 1
+    n_tr = int(offsets[-1]) - n_seq
+    y = np.ascontiguousarray(y, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    K = len(const)
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    PhiT = np.ascontiguousarray(PhiT, dtype=float)
+    theta_term = np.ascontiguousarray(theta_term, dtype=float)
+    theta_init = np.ascontiguousarray(theta_init, dtype=float)
+    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
+    if log_pi.shape != (n_seq, K) or np.any(np.isnan(log_pi)):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(n_seq, K)} without NaN, got {log_pi.shape}")
+    if PhiT.ndim != 2 or PhiT.shape[1] != n_tr or theta_term.shape != (K, PhiT.shape[0]) \
+            or theta_init.shape != theta_term.shape:
+        raise ModelError(f"PhiT must be (F+1, n_transitions={n_tr}) and theta_term, theta_init (K={K}, F+1), got "
+                         f"{PhiT.shape}, {theta_term.shape}, {theta_init.shape}")
+    if not (np.all(np.isfinite(PhiT)) and np.all(np.isfinite(theta_term)) and np.all(np.isfinite(theta_init))):
+        raise ModelError("NaN or infinity in the transition features or parameters given to the engine")
+    args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
+            np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
+    outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
+    if out is not None and all(o.shape == a.shape for o, a in zip(_ee_output_arrays(out), outputs)):
+        outputs = _ee_output_arrays(out)
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and n_seq > 1
+    kernel = kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
+    gram, weight = kernel(*args, *outputs)
+    log_lik, stay_T, term_T, init_T, first, failed = outputs
+    if np.any(failed):
+        _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
+    return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,
+                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
+
+
+def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight):
+    """Overwrite / add, in place, the log-space statistics of the sequences the fused EE kernel
+    flagged (the weights of ``EntryExitTransitions.m_step`` from a posterior, the Gram as
+    ``ResidualGaussianEmission`` would sum it)."""
+    from contacthmm.engine import kernels_fused
+
+    log_pi, PhiT, theta_term, theta_init, y, X, A_em, Linv, const, _ = args
+    lengths = np.diff(offsets)
+    n_tr = stay_T.shape[1]
+    bad = np.flatnonzero(failed)
+    rows, trows = _rows_of(offsets, bad)
+    sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
+    sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
+    if np.any(np.isnan(sub_lik)):
+        raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+    trans = _entry_exit_log_terms(PhiT[:, trows], theta_term, theta_init)
+    _, lc, g, (q_term, q_init) = _smooth_log_space(log_pi[bad], trans, sub_lik, sub_off)
+    log_lik[bad] = _per_sequence_sum(lc, sub_off)
+    first[bad] = g[sub_off[:-1]]
+    # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0) at the rows t that have a successor
+    last = np.zeros(len(rows), dtype=bool)
+    last[sub_off[1:] - 1] = True
+    stay_T[:, trows] = np.maximum(g[~last] - q_term, 0.0).T
+    term_T[:, trows] = q_term.T
+    init_T[:, trows] = q_init.T
+    init_T[:, n_tr + bad] = first[bad].T
+    Z = np.hstack([X[rows], y[rows]])
+    gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
+    weight += g.sum(0)
