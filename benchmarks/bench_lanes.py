@@ -39,18 +39,10 @@ def gaussian_problem(n_seq, n_steps):
     from contacthmm.engine import DenseTransitions
     from contacthmm.lfd.hmm import GaussianHMM
 
-    rng = np.random.default_rng(0)
+    from bench_peers import gaussian_data  # benchmarks/bench_peers.py: the same data
+
     K, D = 3, 3
-    A = np.full((K, K), 0.05) + np.eye(K) * 0.85
-    mu = np.array([[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-1.5, 1.5, 2.0]])
-    L = np.array([np.linalg.cholesky(np.eye(D) * (0.3 + 0.2 * k) + 0.1) for k in range(K)])
-    z = np.empty((n_seq, n_steps), dtype=np.int64)
-    z[:, 0] = rng.integers(K, size=n_seq)
-    u = rng.random((n_seq, n_steps))
-    cum = np.cumsum(A, axis=1)
-    for t in range(1, n_steps):
-        z[:, t] = (u[:, t, None] > cum[z[:, t - 1]]).sum(axis=1)
-    obs = mu[z] + np.einsum("stij,stj->sti", L[z], rng.standard_normal((n_seq, n_steps, D)))
+    obs = gaussian_data(n_seq, n_steps)
     m = GaussianHMM(K, normalize=False, max_iter=2, random_state=0).fit(list(obs))
     y = obs.reshape(-1, D)
     lengths = np.full(n_seq, n_steps)
