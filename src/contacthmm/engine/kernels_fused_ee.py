@@ -47,7 +47,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK
+# the chunk sums are reduced (in chunk order) exactly as the dense fused kernel's
+from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, _reduced
 from contacthmm.engine.vector_math import EXP_MIN, vexp, vlog
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
@@ -366,17 +367,6 @@ def new_outputs(n_seq: int, n_tr: int, K: int):
     kernel or, for a failed sequence, by the caller's log-space fallback."""
     return (np.empty(n_seq), np.empty((K, n_tr)), np.empty((K, n_tr)), np.empty((K, n_tr + n_seq)),
             np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
-
-
-@njit(cache=True)
-def _reduced(gram, weight):
-    G = gram.sum(axis=0)                         # chunks in order: thread-count independent
-    K, P, _ = G.shape
-    for k in range(K):
-        for i in range(P):
-            for j in range(i):
-                G[k, j, i] = G[k, i, j]
-    return G, weight.sum(axis=0)
 
 
 @njit(cache=True, parallel=True)
