@@ -153,6 +153,9 @@ def test_cli_writes_the_expected_files(tmp_path, edge, capsys):
     with open(out / "success.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert {(r["kind"], r["successes"], r["total"]) for r in rows} == {("pipe", "6", "6"), ("tube", "1", "1")}
+    # beside each row, what the LfD paper reports for it (empty where it reports nothing)
+    paper = {(r["role"], r["kind"]): r["paper_result"] for r in rows}
+    assert paper[("exec", "tube")] == "success (bent gas connector)"
     report = (out / "REPORT.md").read_text()
     assert "| policy, unseen scenes | tube | 1/1 |" in report and "Wall time" in report
     for p in out.glob("*.png"):

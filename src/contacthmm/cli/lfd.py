@@ -89,7 +89,7 @@ def run(args) -> int:
               f"into {out}")
         for r in result.success_rows():
             print(f"  {r['episodes']:<34s} {r['kind']:<8s} {r['successes']}/{r['total']}"
-                  + (f"   (LfD paper: {r['seed']})" if r["seed"] else ""))
+                  + (f"   (LfD paper: {r['paper']})" if r["paper"] else ""))
         for row in result.shape_rows():
             print(f"  unseen tube {row['shape']:<22s} policy {'success' if row['policy_success'] else 'failed':<8s}"
                   f" (teacher {'success' if row['teacher_success'] else 'failed'})")

@@ -227,7 +227,7 @@ def report_text(result) -> str:
              "GMRa policy (seed eq. 17-18).", "", "## Settings", ""]
     lines += _table(["setting", "value"], [[k, v] for k, v in result.settings.items()])
     lines += ["", "## Success", ""]
-    rows = [[r["episodes"], r["kind"], f"{r['successes']}/{r['total']}", r["seed"] or "-"]
+    rows = [[r["episodes"], r["kind"], f"{r['successes']}/{r['total']}", r["paper"] or "-"]
             for r in result.success_rows()]
     lines += _table(["episodes", "object", "ours", "LfD paper"], rows)
     lines += [""]

@@ -239,7 +239,7 @@ class TaskResult:
         for role, eps in (("demo", self.demos), ("exec", self.rollouts), ("far", self.far_rollouts)):
             for kind, (ok, n) in self.counts(eps).items():
                 rows.append({"role": role, "episodes": ROLE_NAMES[role], "kind": kind, "successes": ok, "total": n,
-                             "seed": SEED_RESULTS.get((self.task, role, kind), "")})
+                             "paper": PAPER_RESULTS.get((self.task, role, kind), "")})
         return rows
 
 
@@ -257,7 +257,7 @@ class TaskResult:
 ROLE_NAMES = {"demo": "teacher, own demonstrations", "exec": "policy, unseen scenes",
               "far": "policy, far starts (limitation)"}
 #: What the paper reports, per (task, role, kind).
-SEED_RESULTS = {
+PAPER_RESULTS = {
     ("edge-following", "exec", "tube"): "success (bent gas connector)",
     ("mixed", "exec", "capsule"): "5/5",
     ("mixed", "exec", "prism"): "5/5",
@@ -772,9 +772,9 @@ def _write_result(result: TaskResult, out) -> list:
     files.append(out / "model.json")
     with atomic_open(out / "success.csv", "w", encoding="utf-8", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["role", "episodes", "kind", "successes", "total", "seed_paper"])
+        writer.writerow(["role", "episodes", "kind", "successes", "total", "paper_result"])
         for r in result.success_rows():
-            writer.writerow([r["role"], r["episodes"], r["kind"], r["successes"], r["total"], r["seed"]])
+            writer.writerow([r["role"], r["episodes"], r["kind"], r["successes"], r["total"], r["paper"]])
     files.append(out / "success.csv")
     if result.shapes:
         rows = result.shape_rows()
