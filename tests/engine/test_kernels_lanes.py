@@ -209,11 +209,19 @@ def _gaussian_data(seed=0, n_seq=24, n_steps=40):
 def scalar_only(monkeypatch):
     """Fits in which every layout refuses the lanes (the scalar fused kernel)."""
     build = LaneLayout.build.__func__
+    build_gaussian = LaneLayout.build_gaussian.__func__
 
     def no_lanes(cls, y, X, lengths, force=None):
         return build(cls, y, X, lengths, force=False)
 
-    return lambda: monkeypatch.setattr(em_stats.LaneLayout, "build", classmethod(no_lanes))
+    def no_gaussian_lanes(cls, obs, lengths, shift=None, scale=None, max_abs=np.inf, force=None):
+        return build_gaussian(cls, obs, lengths, shift, scale, max_abs, force=False)
+
+    def patch():
+        monkeypatch.setattr(em_stats.LaneLayout, "build", classmethod(no_lanes))
+        monkeypatch.setattr(em_stats.LaneLayout, "build_gaussian", classmethod(no_gaussian_lanes))
+
+    return patch
 
 
 @pytest.fixture
@@ -235,12 +243,15 @@ def test_gaussian_hmm_fit_on_the_lanes_equals_the_scalar_fit(scalar_only, lane_c
 
     seqs = _gaussian_data()
     lanes = GaussianHMM(3, max_iter=15, tol=0.0, random_state=0).fit(seqs)
-    assert len(lane_calls) == len(lanes.history_)     # every E-step of the fit
-    lanes.em_step(seqs)
+    # every E-step of the fit, and the statistics of the fitted model (log_likelihood_)
     assert len(lane_calls) == len(lanes.history_) + 1
+    lanes.em_step(seqs)
+    assert len(lane_calls) == len(lanes.history_) + 2
     assert np.all(np.diff(lanes.history_) >= -1e-9 * np.abs(lanes.history_[:-1]))   # EM is monotone
     scalar_only()
+    n_lane_calls = len(lane_calls)
     scalar = GaussianHMM(3, max_iter=15, tol=0.0, random_state=0).fit(seqs)
+    assert len(lane_calls) == n_lane_calls            # the reference fit is on the scalar kernel
     for name in ("startprob_", "transmat_", "means_", "covariances_"):
         np.testing.assert_allclose(getattr(lanes, name), getattr(scalar, name), rtol=1e-8, atol=1e-12, err_msg=name)
     np.testing.assert_allclose(lanes.history_, scalar.history_, rtol=1e-10)

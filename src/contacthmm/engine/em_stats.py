@@ -110,6 +110,13 @@ class LaneLayout:
     z : array (R + Dy, rows x LANES) or None
     lane_length : float array (n_blocks, LANES) or None
         Length of the sequence in each lane (0 for an empty lane).
+    n_regressors : int or None
+        R, the leading rows of ``z`` that hold x (the rest hold y).
+
+    A layout that uses the lanes holds the whole data: :func:`em_statistics` then needs no other
+    copy of it (``y = X = None``; the rows of a sequence the kernel flags are read back from
+    ``z`` by :meth:`sequence_data`).  So a plain Gaussian's column of ones x_t = [1], which
+    :meth:`build_gaussian` writes straight into ``z``, never exists as a (T, 1) array.
     """
 
     lengths: np.ndarray
@@ -117,24 +124,27 @@ class LaneLayout:
     block_offsets: np.ndarray | None = None
     z: np.ndarray | None = None
     lane_length: np.ndarray | None = None
+    n_regressors: int | None = None
 
     @property
     def uses_lanes(self) -> bool:
         return self.z is not None
 
-    @classmethod
-    def build(cls, y, X, lengths, force: bool | None = None) -> "LaneLayout":
-        """The layout of targets ``y`` (T, Dy) and regressors ``X`` (T, R) of sequences of
-        ``lengths``; ``force=True``/``False`` uses / avoids the lanes whatever the padding."""
+    def serves(self, n_states: int) -> bool:
+        """Whether :func:`em_statistics` runs the lane kernel on this layout for ``n_states`` modes
+        (the layout uses the lanes and the kernel is compiled for that many modes); only then can
+        it take the data from the layout alone."""
+        from contacthmm.engine import kernels_lanes
+
+        return self.uses_lanes and n_states <= kernels_lanes.MAX_STATES
+
+    @staticmethod
+    def _blocks(lengths):
+        """(offsets, lengths, lane_sequence, block_offsets, padding) of sequences of ``lengths``."""
         from contacthmm.engine import kernels_lanes
 
         offsets = _offsets(lengths)
         lengths = np.diff(offsets)
-        y = np.ascontiguousarray(y, dtype=float)
-        X = np.ascontiguousarray(X, dtype=float)
-        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
-                             f"{np.shape(X)}")
         W = kernels_lanes.LANES
         S = len(lengths)
         n_blocks = -(-S // W)
@@ -144,14 +154,75 @@ class LaneLayout:
         lane_sequence = lane_sequence.reshape(n_blocks, W)
         block_len = lengths[order][np.minimum(np.arange(1, n_blocks + 1) * W, S) - 1]   # sorted: the last lane
         block_offsets = np.concatenate([[0], np.cumsum(block_len)]).astype(np.int64)
-        padding = block_offsets[-1] * W / offsets[-1] - 1.0
+        padding = block_offsets[-1] * W / max(int(offsets[-1]), 1) - 1.0
+        return offsets, lengths, lane_sequence, block_offsets, padding
+
+    @classmethod
+    def build(cls, y, X, lengths, force: bool | None = None) -> "LaneLayout":
+        """The layout of targets ``y`` (T, Dy) and regressors ``X`` (T, R) of sequences of
+        ``lengths``; ``force=True``/``False`` uses / avoids the lanes whatever the padding."""
+        from contacthmm.engine import kernels_lanes
+
+        offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
+        y = np.ascontiguousarray(y, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
+        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
+                             f"{np.shape(X)}")
         if not (padding <= LANE_MAX_PADDING if force is None else force):
             return cls(lengths)
+        W = lane_sequence.shape[1]
         rows = int(block_offsets[-1])
         z = np.zeros((X.shape[1] + y.shape[1], rows * W))
-        lane_length = np.zeros((n_blocks, W))
+        lane_length = np.zeros(lane_sequence.shape)
         kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length)
-        return cls(lengths, lane_sequence, block_offsets, z, lane_length)
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length, X.shape[1])
+
+    @classmethod
+    def build_gaussian(cls, obs, lengths, shift=None, scale=None, max_abs: float = np.inf,
+                       force: bool | None = None) -> "LaneLayout | None":
+        """The layout of a plain Gaussian's data -- targets y_t = (obs_t - shift) / scale, the
+        regressor x_t = [1] -- in one compiled pass over ``obs`` (T, D) that also checks it.
+
+        The same layout as ``build((obs - shift) / scale, ones((T, 1)), lengths)``, bit for bit,
+        without the column of ones, the normalised copy or a zeroing pass (``shift`` and
+        ``scale`` (D,) default to 0 and 1: no map).  Returns None when the pass meets a value of
+        ``obs`` that is not finite or exceeds ``max_abs`` in magnitude (the caller names it);
+        when the padding rules the lanes out (``force`` as in :meth:`build`) the layout holds no
+        copy and ``obs`` is not read.
+        """
+        from contacthmm.engine import kernels_layout
+
+        offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
+        obs = np.ascontiguousarray(obs, dtype=float)
+        if obs.ndim != 2 or len(obs) != offsets[-1]:
+            raise ModelError(f"obs must have sum(lengths)={offsets[-1]} rows, got {np.shape(obs)}")
+        D = obs.shape[1]
+        shift = np.zeros(D) if shift is None else np.ascontiguousarray(shift, dtype=float)
+        scale = np.ones(D) if scale is None else np.ascontiguousarray(scale, dtype=float)
+        if shift.shape != (D,) or scale.shape != (D,):
+            raise ModelError(f"shift and scale must be ({D},), got {shift.shape} and {scale.shape}")
+        if not (padding <= LANE_MAX_PADDING if force is None else force):
+            return cls(lengths)
+        W = lane_sequence.shape[1]
+        z = np.empty((1 + D, int(block_offsets[-1]) * W))       # every column is written, padding too
+        lane_length = np.empty(lane_sequence.shape)
+        if not kernels_layout.fill_gaussian_layout(obs, shift, scale, float(max_abs), offsets, lane_sequence,
+                                                   block_offsets, z, lane_length):
+            return None
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1)
+
+    def sequence_data(self, seqs) -> tuple[np.ndarray, np.ndarray]:
+        """(y, X) of the sequences ``seqs`` back to back, (sum T_s, Dy) and (sum T_s, R), read
+        back from ``z``: the same numbers as the rows of the arrays the layout was built from."""
+        W = self.lane_sequence.shape[1]
+        where = np.full(len(self.lengths), -1, dtype=np.int64)
+        flat = self.lane_sequence.reshape(-1)
+        where[flat[flat >= 0]] = np.flatnonzero(flat >= 0)
+        cols = [(self.block_offsets[where[s] // W] + np.arange(self.lengths[s])) * W + where[s] % W for s in seqs]
+        Z = self.z[:, np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)].T
+        R = int(self.n_regressors)
+        return np.ascontiguousarray(Z[:, R:]), np.ascontiguousarray(Z[:, :R])
 
 
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
@@ -173,8 +244,9 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     ----------
     log_pi : array (S, K)
     transitions : DenseTransitions
-    y : array (T_total, Dy), X : array (T_total, R)
-        Targets and regressors (for a plain Gaussian, X is a column of ones and A_k = mu_k).
+    y : array (T_total, Dy), X : array (T_total, R), or both None
+        Targets and regressors (for a plain Gaussian, X is a column of ones and A_k = mu_k);
+        None when ``layout`` holds them (``layout.serves(K)``).
     A_emission : array (K, Dy, R)
     Linv : array (K, Dy, Dy)
         Inverse lower Cholesky factors of the covariances.
@@ -189,12 +261,18 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     from contacthmm.engine import kernels_fused, kernels_lanes, kernels_scaled
 
     offsets = _offsets(lengths)
-    y = np.ascontiguousarray(y, dtype=float)
-    X = np.ascontiguousarray(X, dtype=float)
     K = len(const)
+    in_layout = y is None and X is None       # the data only in the layout (LaneLayout docstring)
+    if in_layout and not (layout is not None and layout.serves(K)):
+        raise ModelError("em_statistics needs y and X unless given a lane layout that serves the model "
+                         "(layout.serves(K))")
+    if not in_layout:
+        y = np.ascontiguousarray(y, dtype=float)
+        X = np.ascontiguousarray(X, dtype=float)
+        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
+                             f"{np.shape(X)}")
     log_pi = np.ascontiguousarray(log_pi, dtype=float)
-    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
     if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
         raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
     if not isinstance(transitions, DenseTransitions):
@@ -208,8 +286,10 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
-    if layout is not None and layout.uses_lanes and K <= kernels_lanes.MAX_STATES:
-        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != X.shape[1] + y.shape[1]:
+    if layout is not None and layout.serves(K):
+        P = layout.z.shape[0] if in_layout else X.shape[1] + y.shape[1]
+        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != P \
+                or P != args[5].shape[1] + args[5].shape[2]:
             raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
         kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(
@@ -219,14 +299,17 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
         kernel = kernels_fused.fused_em_statistics if parallel else kernels_fused.fused_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(*args)
     if np.any(failed):
-        _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight)
+        _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight,
+                                     layout)
     run = _ScaledRun(None, None, None, failed, counts_raw=counts_seq, plan=plan)
     return EMStatistics(log_likelihood=log_lik, first_gamma=first, counts=_slot_counts(run, K), gram=gram,
                         weight=weight, lengths=np.diff(offsets))
 
 
-def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight):
-    """Add, in place, the log-space statistics of the sequences the fused kernel flagged."""
+def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight,
+                                 layout=None):
+    """Add, in place, the log-space statistics of the sequences the fused kernel flagged (their
+    data read back from ``layout`` when ``args`` hold no y and X)."""
     from contacthmm.engine import kernels_fused
 
     log_pi, _, _, y, X, A_em, Linv, const, _ = args
@@ -234,14 +317,15 @@ def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, fi
     bad = np.flatnonzero(failed)
     rows, trows = _rows_of(offsets, bad)
     sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
-    sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
+    y_bad, X_bad = layout.sequence_data(bad) if y is None else (y[rows], X[rows])
+    sub_lik = kernels_fused.emission_log_likelihoods(y_bad, X_bad, A_em, Linv, const)
     if np.any(np.isnan(sub_lik)):
         raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
     _, lc, g, (xi,) = _smooth_log_space(log_pi[bad], _subset_transitions(transitions, trows), sub_lik, sub_off)
     log_lik[bad] = _per_sequence_sum(lc, sub_off)
     first[bad] = g[sub_off[:-1]]
     counts_seq[bad] = [xi[sub_off[i] - i: sub_off[i + 1] - i - 1].sum(0) for i in range(len(bad))]
-    Z = np.hstack([X[rows], y[rows]])
+    Z = np.hstack([X_bad, y_bad])
     gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
     weight += g.sum(0)
 

@@ -119,12 +119,17 @@ def _contiguous_span(arrs: list[np.ndarray]) -> np.ndarray | None:
     return flat[lo:hi].reshape(-1, arrs[0].shape[1])
 
 
-def validated_observations(seqs, n_dims: int | None = None, what: str = "sequence"):
+def validated_observations(seqs, n_dims: int | None = None, what: str = "sequence", check_values: bool = True):
     """All sequences as one validated (T_total, D) float array, without copying what need not be.
 
     Parameters
     ----------
     seqs : list of arrays (T_m, D), one array (T, D) (one sequence) or one array (S, T, D)
+    check_values : bool
+        False: only the shapes are checked here; the caller checks the values (finite, within
+        :data:`~contacthmm.data.csv_format.MAX_ABS_VALUE`) itself, as the pass that lays them out
+        for the engine does (``GaussianHMM.em_step``), and names a bad one with
+        :func:`_check_all_values`.
 
     Returns
     -------
@@ -156,7 +161,8 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         _check_shape(A[0], 0, what, n_dims)
         obs = np.ascontiguousarray(A).reshape(-1, A.shape[2])
         lengths = np.full(A.shape[0], A.shape[1], dtype=np.int64)
-        _check_all_values(obs, lengths, what)
+        if check_values:
+            _check_all_values(obs, lengths, what)
         return obs, lengths, not np.may_share_memory(obs, seqs)
     if isinstance(seqs, np.ndarray) and seqs.ndim == 2:
         seqs = [seqs]
@@ -190,7 +196,8 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         owned = obs is None
         if owned:
             obs = np.concatenate(arrs)
-    _check_all_values(obs, lengths, what)
+    if check_values:
+        _check_all_values(obs, lengths, what)
     return obs, lengths, owned
 
 
@@ -460,12 +467,16 @@ class GaussianHMM(BaseEstimator):
     @staticmethod
     def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: em_stats.LaneLayout | None = None):
         """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics
-        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes)."""
+        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes;
+        a layout that serves the model holds the data, and ``batch.obs`` is then not read)."""
         initial, transitions, emission = parts
         log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
         if statistics_only:
-            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
-                                           layout=layout)
+            if layout is not None and layout.serves(emission.n_modes):
+                data = (None, None, *emission.density_parameters())   # the data are in the layout
+            else:
+                data = emission.density_arrays(batch)
+            stats = em_stats.em_statistics(log_pi, trans, *data, batch.lengths, layout=layout)
             if stats is not None:
                 return stats
         return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
@@ -668,7 +679,8 @@ class GaussianHMM(BaseEstimator):
         # restarts differ only in their initialisation: with every parameter given there is one
         n_runs = 1 if len(start_z) == len(PARAMETERS) else int(self.n_init)
         seeds = rng.integers(2**63 - 1, size=n_runs)
-        runs = [self._fit_once(batch, scaler, start_z, np.random.default_rng(seed), restart)
+        shared = {}   # the lane layout, made by the first restart and reused by the others
+        runs = [self._fit_once(batch, scaler, start_z, np.random.default_rng(seed), restart, shared)
                 for restart, seed in enumerate(seeds)]
         parts, report = best_restart(runs)
         self.restart_objectives_ = [r.history[-1] for _, r in runs]
@@ -679,7 +691,8 @@ class GaussianHMM(BaseEstimator):
         self.converged_ = report.converged
         self.n_iter_ = report.n_iter
         self.fit_seconds_ = report.seconds
-        stats = self._e_step(parts, batch, statistics_only=self._fused_statistics_ok())  # no (T, K) arrays
+        stats = self._e_step(parts, batch, statistics_only=self._fused_statistics_ok(),  # no (T, K) arrays
+                             layout=shared.get("layout"))
         self.log_likelihood_ = self._objective(parts, stats, batch)
         weight = stats.weight if hasattr(stats, "weight") else stats.gamma.sum(axis=0)
         self.state_weights_ = weight / float(np.sum(batch.lengths))
@@ -687,7 +700,8 @@ class GaussianHMM(BaseEstimator):
         self._user_set = frozenset()
         return self
 
-    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, start_z: dict, rng: np.random.Generator, restart: int):
+    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, start_z: dict, rng: np.random.Generator, restart: int,
+                  shared: dict):
         from contacthmm.fitting.initialization import kmeans_labels
 
         t0 = time.perf_counter()
@@ -719,8 +733,12 @@ class GaussianHMM(BaseEstimator):
             return self._objective(parts, post, batch, scaler)
 
         fused = self._fused_statistics_ok()
-        # the lane-major copy of the data, made once and reused by every iteration of this fit
-        layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths) if fused else None
+        # the lane-major copy of the data, made once per fit (after the first initialisation has
+        # released its labels: they and the copy are never held together) and reused by every
+        # iteration of every restart; with the column of ones written straight into it
+        if fused and "layout" not in shared:
+            shared["layout"] = em_stats.LaneLayout.build_gaussian(batch.obs, batch.lengths)
+        layout = shared.get("layout") if fused else None
 
         def e_step():
             return self._e_step(parts, batch, statistics_only=fused, layout=layout)
@@ -742,14 +760,38 @@ class GaussianHMM(BaseEstimator):
         The scaler is kept as it is; ``fixed`` parameters and zero probabilities stay.  Returns
         the log-likelihood of ``seqs`` before the update.
         """
-        batch = self._batch(seqs)
-        fused = self._fused_statistics_ok()
-        layout = (em_stats.LaneLayout.build(*self._parts[2].density_arrays(batch)[:2], batch.lengths) if fused
-                  else None)
-        post = self._e_step(self._parts, batch, statistics_only=fused, layout=layout)
+        self._check_fitted()
+        if not self._fused_statistics_ok():
+            batch = self._batch(seqs)
+            post = self._e_step(self._parts, batch)
+        else:
+            batch, layout = self._laid_out(seqs)
+            post = self._e_step(self._parts, batch, statistics_only=True, layout=layout)
         obj = self._objective(self._parts, post, batch)
         self._m_step(self._parts, batch, post)
         return obj
+
+    def _laid_out(self, seqs):
+        """(batch, lane layout) of ``seqs`` for one fused E-step, the validation and the
+        normalisation done in the pass that copies the data into the layout.
+
+        When the layout serves the model it is the only copy the E-step reads: the batch then
+        holds no observations (the sequences are neither concatenated nor normalised unless
+        they must be to be checked).  Otherwise (a few or very uneven sequences, or more modes
+        than the lane kernel is compiled for) it is the usual validated, normalised batch and no
+        layout.  Bad values raise the errors of :func:`validated_observations`, before anything
+        is computed.
+        """
+        obs, lengths, owned = validated_observations(seqs, self.n_dims_, check_values=False)
+        sc = self.scaler_
+        layout = em_stats.LaneLayout.build_gaussian(obs, lengths, sc.data_min_, sc.scale_, MAX_ABS_VALUE)
+        if layout is None or not layout.serves(int(self.n_states)):
+            _check_all_values(obs, lengths, "sequence")   # names a bad value the layout pass met
+            if layout is None:
+                raise DataError("a sequence has a NaN, an infinite value or one beyond the range a model can "
+                                f"compute with (|x| <= {MAX_ABS_VALUE:g})")
+            return self._batch_of(obs, lengths, owned), None
+        return Batch(lengths=lengths), layout
 
     @classmethod
     def from_params(cls, startprob, transmat, means, covariances, *, scaler: MinMaxScaler | None = None,

@@ -148,11 +148,16 @@ class GaussianEmission:
         obs = np.ascontiguousarray(batch.obs, dtype=float)
         if obs.ndim != 2 or obs.shape[1] != self.n_dims:
             raise ModelError(f"observations must be (T, {self.n_dims}), got {obs.shape}")
+        ones = batch.cached(("ones_column", len(obs)), lambda: np.ones((len(obs), 1)))   # x_t = [1], made once
+        return (obs, ones, *self.density_parameters())
+
+    def density_parameters(self):
+        """(A, Linv, const) of :meth:`density_arrays` without the data: A_k = mu_k (K, D, 1),
+        Linv_k = L_k^-1 (K, D, D) with L_k L_k^T = Sigma_k, const_k = -log det L_k - D/2 log(2 pi)
+        (for a lane layout that holds the data, ``engine.em_stats.LaneLayout.build_gaussian``)."""
         L = np.linalg.cholesky(self.covariances_)
         const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_dims * np.log(2.0 * np.pi)
-        ones = batch.cached(("ones_column", len(obs)), lambda: np.ones((len(obs), 1)))   # x_t = [1], made once
-        return (obs, ones, np.ascontiguousarray(self.means_[:, :, None]),
-                np.ascontiguousarray(np.linalg.inv(L)), const)
+        return np.ascontiguousarray(self.means_[:, :, None]), np.ascontiguousarray(np.linalg.inv(L)), const
 
     def marginal(self, dims) -> "GaussianEmission":
         """The emission of the dimensions ``dims`` only: N(o[dims] | mu_k[dims], Sigma_k[dims, dims])."""

@@ -1,0 +1,58 @@
+"""The lane layout of a plain Gaussian's data in one compiled pass (private; used by
+``contacthmm.engine.em_stats.LaneLayout.build_gaussian``).
+
+The plain Gaussian is the engine's linear-Gaussian emission with the regressor x_t = [1] and
+A_k = mu_k; its lane-major copy z = [1, y_t] (see ``kernels_lanes``) is written here straight
+from the (T_total, D) observations: the column of ones is never materialised, the optional
+affine map (y - shift) / scale (a min-max normalisation) is applied on the way, the padded
+steps are zeroed as they are passed (so ``z`` may arrive uninitialised: no separate zeroing
+pass), and every value read is checked (finite, |y| <= a bound) in the same pass.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def fill_gaussian_layout(obs, shift, scale, max_abs, offsets, lane_sequence, block_offsets, z, lane_length):
+    """Fill ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES) from ``obs`` (T_total, D).
+
+    ``z[0, c] = 1`` and ``z[1 + i, c] = (obs[t, i] - shift[i]) / scale[i]`` for the column
+    ``c = (block_offsets[b] + u) * LANES + lane`` of step u of the sequence ``lane_sequence[b, lane]``
+    (whose step u is row t = offsets[s] + u); 0 in every padded column.  Returns False, as soon as
+    it meets one, when a value of ``obs`` is not finite or its magnitude exceeds ``max_abs`` (the
+    caller then names it), else True.  With ``shift`` all 0 and ``scale`` all 1 the map is skipped
+    (it is the identity, bit for bit, and the divisions cost most of the pass).
+    """
+    D = obs.shape[1]
+    n_blocks, W = lane_sequence.shape
+    affine = False
+    for i in range(D):
+        affine = affine or shift[i] != 0.0 or scale[i] != 1.0
+    start = np.zeros(W, dtype=np.int64)
+    length = np.zeros(W, dtype=np.int64)
+    for b in range(n_blocks):
+        r0 = block_offsets[b]
+        for lane in range(W):
+            s = lane_sequence[b, lane]
+            start[lane] = offsets[s] if s >= 0 else 0
+            length[lane] = offsets[s + 1] - offsets[s] if s >= 0 else 0
+            lane_length[b, lane] = length[lane]
+        # step by step across the lanes: contiguous writes, one read stream per lane
+        for u in range(block_offsets[b + 1] - r0):
+            c = (r0 + u) * W
+            for lane in range(W):
+                if u < length[lane]:
+                    t = start[lane] + u
+                    z[0, c + lane] = 1.0
+                    for i in range(D):
+                        v = obs[t, i]
+                        if not abs(v) <= max_abs:          # NaN fails too
+                            return False
+                        z[1 + i, c + lane] = (v - shift[i]) / scale[i] if affine else v
+                else:
+                    for j in range(D + 1):
+                        z[j, c + lane] = 0.0
+    return True
