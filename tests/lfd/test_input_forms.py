@@ -235,3 +235,46 @@ def test_kmeans_at_or_below_the_limit_is_the_fit_on_all_samples():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         kmeans_labels(batch, 3, np.random.default_rng(5), max_samples=100)
+
+
+@pytest.mark.parametrize("m,t,d", POSITIONS)
+@pytest.mark.parametrize("value", [np.nan, -np.inf, 1e101])
+@pytest.mark.parametrize("form", ["list", "views", "3-D"])
+@pytest.mark.parametrize("n_seq", [4, 1])          # the data in the lane layout's pass / the batch's
+def test_em_step_names_the_first_bad_value_and_changes_nothing(m, t, d, value, form, n_seq):
+    model = GaussianHMM(2, random_state=0, max_iter=2).fit(_data())
+    before = {n: getattr(model, n).copy() for n in ("startprob_", "transmat_", "means_", "covariances_")}
+    X = _data(n_seq=n_seq)
+    m = min(m, n_seq - 1)
+    X[m, t, d] = value
+    seqs, _ = _forms(X)[form]
+    with pytest.raises(DataError) as err:
+        model.em_step(seqs)
+    assert str(err.value) == _expected_message("sequence", m, t, d, float(value))
+    for name, v in before.items():
+        np.testing.assert_array_equal(getattr(model, name), v)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+@pytest.mark.parametrize("form", ["list", "views", "3-D"])
+def test_em_step_from_the_lane_layout_equals_em_step_from_the_batch(normalize, form):
+    """em_step copies (and normalises) the data straight into the lane layout; the same step from
+    the validated, normalised batch (the layout built from its arrays) gives the same bits."""
+    from contacthmm.engine import em_stats
+
+    X = _data(n_seq=11, T=37, seed=3)
+    seqs, _ = _forms(X)[form]
+    a = GaussianHMM(3, normalize=normalize, random_state=0, max_iter=3).fit(seqs)
+    b = GaussianHMM.from_dict(a.to_dict())
+    ll_a = a.em_step(seqs)
+    batch = b._batch(seqs)
+    emission = b.parts_[2]
+    layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
+    post = b._e_step(b.parts_, batch, statistics_only=False)            # the log-space posterior
+    stats = em_stats.em_statistics(b.parts_[0].log_initial(batch), b.parts_[1].log_transitions(batch),
+                                   *emission.density_arrays(batch), batch.lengths, layout=layout)
+    assert b._objective(b.parts_, stats, batch) == ll_a
+    assert ll_a == pytest.approx(b._objective(b.parts_, post, batch), rel=1e-12)
+    b._m_step(b.parts_, batch, stats)
+    for name in ("startprob_", "transmat_", "means_", "covariances_"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
