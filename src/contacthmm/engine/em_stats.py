@@ -179,25 +179,59 @@ class LaneLayout:
         return cls(lengths, lane_sequence, block_offsets, z, lane_length, X.shape[1])
 
     @classmethod
+    def would_serve(cls, lengths, n_states: int) -> bool:
+        """Whether :meth:`build` / :meth:`build_gaussian` (``force=None``) make a layout that
+        :meth:`serves` ``n_states`` modes for sequences of ``lengths`` (computed from the
+        lengths alone)."""
+        from contacthmm.engine import kernels_lanes
+
+        return cls._blocks(lengths)[-1] <= LANE_MAX_PADDING and n_states <= kernels_lanes.MAX_STATES
+
+    @classmethod
     def build_gaussian(cls, obs, lengths, shift=None, scale=None, max_abs: float = np.inf,
                        force: bool | None = None) -> "LaneLayout | None":
         """The layout of a plain Gaussian's data -- targets y_t = (obs_t - shift) / scale, the
-        regressor x_t = [1] -- in one compiled pass over ``obs`` (T, D) that also checks it.
+        regressor x_t = [1] -- in one compiled pass over the data that also checks them.
 
         The same layout as ``build((obs - shift) / scale, ones((T, 1)), lengths)``, bit for bit,
-        without the column of ones, the normalised copy or a zeroing pass (``shift`` and
-        ``scale`` (D,) default to 0 and 1: no map).  Returns None when the pass meets a value of
-        ``obs`` that is not finite or exceeds ``max_abs`` in magnitude (the caller names it);
-        when the padding rules the lanes out (``force`` as in :meth:`build`) the layout holds no
-        copy and ``obs`` is not read.
+        without the column of ones, the normalised copy or a zeroing pass.
+
+        Parameters
+        ----------
+        obs : array (T_total, D), or list of arrays (T_s, D)
+            The sequences back to back, or one array per sequence (C-contiguous float64 arrays
+            are read where they are: a list is never concatenated).
+        lengths : int array (S,)
+        shift, scale : arrays (D,), optional
+            The affine map (default 0 and 1: none).
+        max_abs : float
+            Largest magnitude accepted.
+        force : bool, optional
+            As in :meth:`build`.
+
+        Returns
+        -------
+        LaneLayout, or None when the pass meets a value that is not finite or exceeds
+        ``max_abs`` in magnitude (the caller names it).  When the padding rules the lanes out
+        the layout holds no copy and the data are not read.
         """
         from contacthmm.engine import kernels_layout
 
         offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
-        obs = np.ascontiguousarray(obs, dtype=float)
-        if obs.ndim != 2 or len(obs) != offsets[-1]:
-            raise ModelError(f"obs must have sum(lengths)={offsets[-1]} rows, got {np.shape(obs)}")
-        D = obs.shape[1]
+        if isinstance(obs, np.ndarray):
+            obs = np.ascontiguousarray(obs, dtype=float)
+            if obs.ndim != 2 or len(obs) != offsets[-1]:
+                raise ModelError(f"obs must have sum(lengths)={offsets[-1]} rows, got {np.shape(obs)}")
+            D = obs.shape[1]
+            pieces = [obs]
+            addresses = obs.__array_interface__["data"][0] + offsets[:-1] * (8 * D)
+        else:
+            pieces = [np.ascontiguousarray(a, dtype=float) for a in obs]   # no copy of float64 arrays
+            D = pieces[0].shape[1] if pieces else 0
+            if len(pieces) != len(lengths) or any(a.shape != (n, D) for a, n in zip(pieces, lengths)):
+                raise ModelError(f"obs must be {len(lengths)} arrays (lengths[s], D), got "
+                                 f"{[np.shape(a) for a in pieces]}")
+            addresses = np.array([a.__array_interface__["data"][0] for a in pieces], dtype=np.int64)
         shift = np.zeros(D) if shift is None else np.ascontiguousarray(shift, dtype=float)
         scale = np.ones(D) if scale is None else np.ascontiguousarray(scale, dtype=float)
         if shift.shape != (D,) or scale.shape != (D,):
@@ -207,10 +241,10 @@ class LaneLayout:
         W = lane_sequence.shape[1]
         z = np.empty((1 + D, int(block_offsets[-1]) * W))       # every column is written, padding too
         lane_length = np.empty(lane_sequence.shape)
-        if not kernels_layout.fill_gaussian_layout(obs, shift, scale, float(max_abs), offsets, lane_sequence,
-                                                   block_offsets, z, lane_length):
-            return None
-        return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1)
+        ok = kernels_layout.fill_gaussian_layout(addresses, lengths, D, shift, scale, float(max_abs), lane_sequence,
+                                                 block_offsets, z, lane_length)
+        del pieces                          # (kept alive until here: the kernel read them by address)
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1) if ok else None
 
     def sequence_data(self, seqs) -> tuple[np.ndarray, np.ndarray]:
         """(y, X) of the sequences ``seqs`` back to back, (sum T_s, Dy) and (sum T_s, R), read

@@ -3,30 +3,45 @@
 
 The plain Gaussian is the engine's linear-Gaussian emission with the regressor x_t = [1] and
 A_k = mu_k; its lane-major copy z = [1, y_t] (see ``kernels_lanes``) is written here straight
-from the (T_total, D) observations: the column of ones is never materialised, the optional
-affine map (y - shift) / scale (a min-max normalisation) is applied on the way, the padded
-steps are zeroed as they are passed (so ``z`` may arrive uninitialised: no separate zeroing
-pass), and every value read is checked (finite, |y| <= a bound) in the same pass.
+from the observations, one C-contiguous float64 (T_s, D) block per sequence found by its
+address -- rows of one (T_total, D) array, or the caller's own separate arrays, which are then
+never concatenated.  The column of ones is never materialised, the optional affine map
+(y - shift) / scale (a min-max normalisation) is applied on the way, the padded steps are
+zeroed as they are passed (so ``z`` may arrive uninitialised: no separate zeroing pass), and
+every value read is checked (finite, |y| <= a bound) in the same pass.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import carray, njit, types
+from numba.extending import intrinsic
+
+
+@intrinsic
+def _doubles_at(typingctx, address):
+    """The float64 pointer at the integer ``address`` (of an array the caller keeps alive)."""
+    sig = types.CPointer(types.float64)(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
+
+    return sig, codegen
 
 
 @njit(cache=True)
-def fill_gaussian_layout(obs, shift, scale, max_abs, offsets, lane_sequence, block_offsets, z, lane_length):
-    """Fill ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES) from ``obs`` (T_total, D).
+def fill_gaussian_layout(addresses, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z,
+                         lane_length):
+    """Fill ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES).
 
-    ``z[0, c] = 1`` and ``z[1 + i, c] = (obs[t, i] - shift[i]) / scale[i]`` for the column
-    ``c = (block_offsets[b] + u) * LANES + lane`` of step u of the sequence ``lane_sequence[b, lane]``
-    (whose step u is row t = offsets[s] + u); 0 in every padded column.  Returns False, as soon as
-    it meets one, when a value of ``obs`` is not finite or its magnitude exceeds ``max_abs`` (the
-    caller then names it), else True.  With ``shift`` all 0 and ``scale`` all 1 the map is skipped
-    (it is the identity, bit for bit, and the divisions cost most of the pass).
+    Sequence s is the C-contiguous float64 (lengths[s], D) block at ``addresses[s]``.
+    ``z[0, c] = 1`` and ``z[1 + i, c] = (y[u, i] - shift[i]) / scale[i]`` for the column
+    ``c = (block_offsets[b] + u) * LANES + lane`` of step u of the sequence ``lane_sequence[b, lane]``;
+    0 in every padded column.  Returns False, as soon as it meets one, when a value is not finite
+    or its magnitude exceeds ``max_abs`` (the caller then names it), else True.  With ``shift``
+    all 0 and ``scale`` all 1 the map is skipped (it is the identity, bit for bit, and the
+    divisions would cost most of the pass).
     """
-    D = obs.shape[1]
     n_blocks, W = lane_sequence.shape
     affine = False
     for i in range(D):
@@ -37,18 +52,18 @@ def fill_gaussian_layout(obs, shift, scale, max_abs, offsets, lane_sequence, blo
         r0 = block_offsets[b]
         for lane in range(W):
             s = lane_sequence[b, lane]
-            start[lane] = offsets[s] if s >= 0 else 0
-            length[lane] = offsets[s + 1] - offsets[s] if s >= 0 else 0
+            start[lane] = addresses[s] if s >= 0 else 0
+            length[lane] = lengths[s] if s >= 0 else 0
             lane_length[b, lane] = length[lane]
         # step by step across the lanes: contiguous writes, one read stream per lane
         for u in range(block_offsets[b + 1] - r0):
             c = (r0 + u) * W
             for lane in range(W):
                 if u < length[lane]:
-                    t = start[lane] + u
+                    y = carray(_doubles_at(start[lane] + u * D * 8), (D,))
                     z[0, c + lane] = 1.0
                     for i in range(D):
-                        v = obs[t, i]
+                        v = y[i]
                         if not abs(v) <= max_abs:          # NaN fails too
                             return False
                         z[1 + i, c + lane] = (v - shift[i]) / scale[i] if affine else v

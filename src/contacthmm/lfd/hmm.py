@@ -151,6 +151,19 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         error names the first offending sequence, step and dimension.  The values are checked
         with O(1) numpy calls on the concatenation, whatever the number of sequences.
     """
+    obs, lengths, owned, _ = _observations(seqs, n_dims, what, check_values)
+    return obs, lengths, owned
+
+
+def _observations(seqs, n_dims: int | None, what: str, check_values: bool, concatenate: bool = True):
+    """:func:`validated_observations`' work, and the caller's own sequences.
+
+    Returns ``(obs, lengths, owned, pieces)``: ``pieces`` is the list of the caller's own
+    sequence arrays (each C-contiguous float64, not copied) when ``obs`` is their concatenation
+    -- so that a pass that can read them where they are needs no concatenated copy -- and None
+    otherwise.  With ``concatenate=False`` and pieces, ``obs`` is None (not made); the values
+    are then checked sequence by sequence when ``check_values``.
+    """
     if isinstance(seqs, np.ndarray) and seqs.ndim == 3:
         try:
             A = np.asarray(seqs, dtype=float)
@@ -163,7 +176,7 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         lengths = np.full(A.shape[0], A.shape[1], dtype=np.int64)
         if check_values:
             _check_all_values(obs, lengths, what)
-        return obs, lengths, not np.may_share_memory(obs, seqs)
+        return obs, lengths, not np.may_share_memory(obs, seqs), None
     if isinstance(seqs, np.ndarray) and seqs.ndim == 2:
         seqs = [seqs]
     try:
@@ -188,6 +201,7 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         want = a.shape[1]
         arrs.append(a)
     lengths = np.fromiter((a.shape[0] for a in arrs), dtype=np.int64, count=len(arrs))
+    pieces = None
     if len(arrs) == 1:
         obs = np.ascontiguousarray(arrs[0])
         owned = not np.may_share_memory(obs, items[0])
@@ -195,10 +209,15 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         obs = _contiguous_span(arrs)
         owned = obs is None
         if owned:
-            obs = np.concatenate(arrs)
-    if check_values:
+            if all(a is s and a.flags.c_contiguous for a, s in zip(arrs, items)):
+                pieces = arrs
+            obs = np.concatenate(arrs) if concatenate or pieces is None else None
+    if check_values and obs is None:
+        for m, a in enumerate(pieces):
+            _check_values(a, m, what)
+    elif check_values:
         _check_all_values(obs, lengths, what)
-    return obs, lengths, owned
+    return obs, lengths, owned, pieces
 
 
 def as_sequences(seqs, n_dims: int | None = None, what: str = "sequence") -> list[np.ndarray]:
@@ -636,7 +655,11 @@ class GaussianHMM(BaseEstimator):
         self._check_params()
         # one (n_samples, D) array, the caller's own memory when it is one already: no copy is
         # made unless the sequences must be concatenated or normalised
-        Xc, seq_lengths, _, owned = observations_and_lengths(X, lengths, what="demonstration")
+        if lengths is None and not (isinstance(X, np.ndarray) and X.ndim == 2):
+            Xc, seq_lengths, owned, pieces = _observations(X, None, "demonstration", True)
+        else:
+            Xc, seq_lengths, _, owned = observations_and_lengths(X, lengths, what="demonstration")
+            pieces = None
         K = int(self.n_states)
         if Xc.shape[0] < K:
             raise DataError(f"{Xc.shape[0]} samples cannot initialise {K} states: use fewer states or more data")
@@ -673,15 +696,38 @@ class GaussianHMM(BaseEstimator):
             start_z["means"] = scaler.transform(start["means"])
         if "covariances" in start:
             start_z["covariances"] = start["covariances"] / np.outer(scaler.scale_, scaler.scale_)
+        # the caller's own memory (one array, or its sequence arrays), from which the lane layout
+        # can be copied instead of from the batch's copy when the batch holds one
+        raw = pieces if pieces is not None else (None if owned else Xc)
+        copied = pieces is not None or (not owned and not scaler.is_identity)
         batch = Batch(lengths=seq_lengths, obs=scaler.transform_without_copy(Xc, overwrite=owned))
         del Xc  # normalised in place when owned: only the batch refers to it now
         rng = check_random_state(self.random_state)
         # restarts differ only in their initialisation: with every parameter given there is one
         n_runs = 1 if len(start_z) == len(PARAMETERS) else int(self.n_init)
         seeds = rng.integers(2**63 - 1, size=n_runs)
-        shared = {}   # the lane layout, made by the first restart and reused by the others
-        runs = [self._fit_once(batch, scaler, start_z, np.random.default_rng(seed), restart, shared)
-                for restart, seed in enumerate(seeds)]
+        # every restart's initialisation first (each from its own generator, so the order does not
+        # change them): then the batch's copy of the data can be dropped before the lane layout is
+        # made, and the two are never held together
+        starts = [self._initialized(batch, start_z, np.random.default_rng(seed)) for seed in seeds]
+        fused = self._fused_statistics_ok()
+        layout = None
+        if fused and copied and em_stats.LaneLayout.would_serve(seq_lengths, K):
+            # the layout will hold the data for EM: drop the batch's copy (its only reference) and
+            # copy the caller's memory, normalised on the way (the same bits); one copy, not two
+            batch = Batch(lengths=seq_lengths)
+            layout = em_stats.LaneLayout.build_gaussian(raw, seq_lengths, scaler.data_min_, scaler.scale_)
+            if layout is None:   # the values were valid when checked: the caller changed them meanwhile
+                raise DataError("the demonstrations changed while fit was reading them (a NaN or inf appeared)")
+            if not layout.serves(K):   # only if the layout's own rule disagrees (forced): the batch's copy again
+                obs = np.concatenate(raw) if isinstance(raw, list) else raw
+                batch = Batch(lengths=seq_lengths,
+                              obs=scaler.transform_without_copy(obs, overwrite=isinstance(raw, list)))
+        elif fused:
+            layout = em_stats.LaneLayout.build_gaussian(batch.obs, seq_lengths)
+        del raw
+        runs = [self._fit_once(batch, scaler, parts, layout, restart, t_init)
+                for restart, (parts, t_init) in enumerate(starts)]
         parts, report = best_restart(runs)
         self.restart_objectives_ = [r.history[-1] for _, r in runs]
         self._parts = parts
@@ -691,8 +737,7 @@ class GaussianHMM(BaseEstimator):
         self.converged_ = report.converged
         self.n_iter_ = report.n_iter
         self.fit_seconds_ = report.seconds
-        stats = self._e_step(parts, batch, statistics_only=self._fused_statistics_ok(),  # no (T, K) arrays
-                             layout=shared.get("layout"))
+        stats = self._e_step(parts, batch, statistics_only=fused, layout=layout)  # no (T, K) arrays
         self.log_likelihood_ = self._objective(parts, stats, batch)
         weight = stats.weight if hasattr(stats, "weight") else stats.gamma.sum(axis=0)
         self.state_weights_ = weight / float(np.sum(batch.lengths))
@@ -700,8 +745,8 @@ class GaussianHMM(BaseEstimator):
         self._user_set = frozenset()
         return self
 
-    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, start_z: dict, rng: np.random.Generator, restart: int,
-                  shared: dict):
+    def _initialized(self, batch: Batch, start_z: dict, rng: np.random.Generator):
+        """(parts, seconds): the parts of one restart, initialised (k-means or the given values)."""
         from contacthmm.fitting.initialization import kmeans_labels
 
         t0 = time.perf_counter()
@@ -724,6 +769,11 @@ class GaussianHMM(BaseEstimator):
             emission.means_ = start_z["means"].copy()
         if "covariances" in start_z:
             emission.covariances_ = start_z["covariances"].copy()
+        return parts, time.perf_counter() - t0
+
+    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, parts, layout, restart: int, t_init: float):
+        """Baum-Welch from the initialised ``parts``; the run's seconds include ``t_init``."""
+        t0 = time.perf_counter() - t_init
 
         def report(it, obj):
             if self.verbose:
@@ -733,12 +783,6 @@ class GaussianHMM(BaseEstimator):
             return self._objective(parts, post, batch, scaler)
 
         fused = self._fused_statistics_ok()
-        # the lane-major copy of the data, made once per fit (after the first initialisation has
-        # released its labels: they and the copy are never held together) and reused by every
-        # iteration of every restart; with the column of ones written straight into it
-        if fused and "layout" not in shared:
-            shared["layout"] = em_stats.LaneLayout.build_gaussian(batch.obs, batch.lengths)
-        layout = shared.get("layout") if fused else None
 
         def e_step():
             return self._e_step(parts, batch, statistics_only=fused, layout=layout)
@@ -782,10 +826,15 @@ class GaussianHMM(BaseEstimator):
         layout.  Bad values raise the errors of :func:`validated_observations`, before anything
         is computed.
         """
-        obs, lengths, owned = validated_observations(seqs, self.n_dims_, check_values=False)
+        obs, lengths, owned, pieces = _observations(seqs, self.n_dims_, "sequence", False, concatenate=False)
+        if obs is None and len(lengths) * SPAN_MIN_BYTES_PER_SEQUENCE > 8 * int(lengths.sum()) * pieces[0].shape[1]:
+            obs = np.concatenate(pieces)   # short sequences: cheaper to copy than to find them one by one
         sc = self.scaler_
-        layout = em_stats.LaneLayout.build_gaussian(obs, lengths, sc.data_min_, sc.scale_, MAX_ABS_VALUE)
+        layout = em_stats.LaneLayout.build_gaussian(pieces if obs is None else obs, lengths, sc.data_min_, sc.scale_,
+                                                    MAX_ABS_VALUE)
         if layout is None or not layout.serves(int(self.n_states)):
+            if obs is None:
+                obs = np.concatenate(pieces)
             _check_all_values(obs, lengths, "sequence")   # names a bad value the layout pass met
             if layout is None:
                 raise DataError("a sequence has a NaN, an infinite value or one beyond the range a model can "
