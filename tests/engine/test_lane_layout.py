@@ -129,3 +129,19 @@ def test_em_statistics_without_data_needs_a_layout_that_holds_them():
     wide = LaneLayout.build_gaussian(np.hstack([y, y]), lengths, force=True)
     with pytest.raises(ModelError, match="other sequences"):
         em_statistics(log_pi, trans, None, None, A, Linv, const, lengths, layout=wide)
+
+
+@pytest.mark.parametrize("affine", [False, True])
+def test_build_gaussian_reads_separate_arrays_where_they_are(affine):
+    lengths = RAGGED["one long, many short"]
+    obs = _obs(7, lengths)
+    pieces = np.split(obs, np.cumsum(lengths)[:-1])
+    separate = [p.copy() for p in pieces]
+    separate[3] = np.asfortranarray(separate[3])           # not C-contiguous: copied, still equal
+    shift, scale = (obs.min(axis=0), np.ptp(obs, axis=0)) if affine else (None, None)
+    want = LaneLayout.build_gaussian(obs, lengths, shift, scale, force=True)
+    _same_layout(LaneLayout.build_gaussian(separate, lengths, shift, scale, force=True), want)
+    separate[-1][-1, 2] = np.nan
+    assert LaneLayout.build_gaussian(separate, lengths, shift, scale, force=True) is None
+    with pytest.raises(ModelError, match="arrays"):
+        LaneLayout.build_gaussian(separate[:-1], lengths)

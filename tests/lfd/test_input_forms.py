@@ -278,3 +278,30 @@ def test_em_step_from_the_lane_layout_equals_em_step_from_the_batch(normalize, f
     b._m_step(b.parts_, batch, stats)
     for name in ("startprob_", "transmat_", "means_", "covariances_"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+@pytest.mark.parametrize("normalize", [False, True])
+def test_a_fit_is_the_same_bits_whatever_the_form_and_the_copy_it_drops(normalize):
+    """fit copies the lane layout from the caller's own arrays (dropping its concatenated or
+    normalised copy first) or from its batch: the fitted models are identical."""
+    X = _data(n_seq=13, T=40, seed=5)
+    def fit(*args):
+        return GaussianHMM(3, normalize=normalize, n_init=2, random_state=0, max_iter=6, tol=0.0).fit(*args)
+
+    fits = {form: fit(*args) for form, args in _forms(X).items()}
+    fits["Fortran-order copies (no raw source)"] = fit([np.asfortranarray(q) for q in X])
+    ref = fits.pop("3-D")
+    for form, m in fits.items():
+        for name in ("startprob_", "transmat_", "means_", "covariances_", "state_weights_"):
+            np.testing.assert_array_equal(getattr(m, name), getattr(ref, name), err_msg=f"{form}: {name}")
+        assert m.history_ == ref.history_ and m.log_likelihood_ == ref.log_likelihood_, form
+
+
+@pytest.mark.parametrize("T", [40, 1000])          # concatenated / read where they are
+def test_em_step_on_separate_arrays_equals_em_step_on_the_3d_array(T):
+    X = _data(n_seq=9, T=T, seed=6)
+    a = GaussianHMM(2, random_state=0, max_iter=2).fit(X)
+    b = GaussianHMM.from_dict(a.to_dict())
+    assert a.em_step([q.copy() for q in X]) == b.em_step(X)
+    for name in ("startprob_", "transmat_", "means_", "covariances_"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
