@@ -8,10 +8,12 @@ iteration; threads; peak memory of a large GaussianHMM fit; the numba cache.
   divided by 6, tol=0), on 1 thread and on all numba threads; the same EM
   iteration on 15 pushes (a small batch, run on one thread by design).
 * GaussianHMM, 3 states, 3-D, 10,000 x 1,000 steps (229 MiB of data): one EM iteration
-  (``GaussianHMM.em_step``) and the peak resident memory of a 5-iteration ``fit`` above the
-  memory held before it (the data are already held then), in a fresh process, for the
-  sequences given as ``list(X)`` (views back to back in one array), as a list of separate
-  arrays (``fit`` concatenates them: one copy), and as the 3-D array itself.
+  (``GaussianHMM.em_step``), one iteration inside a fit (the marginal cost of 4 more
+  warm-started iterations, for ``list(X)``) and the peak resident memory of a 5-iteration
+  ``fit`` above the memory held before it (the data are already held then), in a fresh
+  process, for the sequences given as ``list(X)`` (views back to back in one array), as a list
+  of separate arrays (concatenated for the initialisation, a copy dropped before the lane
+  layout is copied from the arrays themselves), and as the 3-D array itself.
 * ``contacthmm --help`` start-up; the first engine call with a cold and a warm numba cache
   (``cache=True``: compiled once per machine).
 * The fused EM kernel with sequences in the SIMD lanes (``engine/kernels_lanes.py``), compiled
@@ -98,7 +100,17 @@ peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t0 = time.perf_counter()
 m.em_step(seqs)
 t_iter = time.perf_counter() - t0
-print(mib, base / 1024, peak / 1024, t_fit, t_iter)
+t_in_fit = float("nan")
+if {in_fit}:                      # one iteration inside a fit: the marginal cost of more warm-started ones
+    m.set_params(tol=0.0, warm_start=True)
+    times = []
+    for n in (1, 1 + {extra}):
+        m.set_params(max_iter=n)
+        t0 = time.perf_counter()
+        m.fit(seqs)
+        times.append(time.perf_counter() - t0)
+    t_in_fit = max(times[1] - times[0], 0.0) / {extra}
+print(mib, base / 1024, peak / 1024, t_fit, t_iter, t_in_fit)
 """
 
 #: The memory regression check: a fit's peak above the memory held before it (the data
@@ -110,31 +122,41 @@ MEMORY_BUDGET_OVER_DATA = 3.0
 #: How the sequences are handed to ``fit`` in the memory figure (see ``_MEMORY_SCRIPT``).
 MEMORY_FORMS = ("list of views", "list of arrays", "3-D array")
 
+#: Extra iterations timed for the in-fit iteration at 10,000 x 1,000 (``list(X)``; after the
+#: memory figure): (warm-started fit of 1 + N iterations - fit of 1) / N, as in ``bench_peers.py``.
+IN_FIT_EXTRA_ITERATIONS = 4
 
-def large_gaussian(n_seq, n_steps, form="list of views"):
-    """(data MiB, RSS before the fit MiB, peak RSS MiB, fit seconds, one em_step seconds), in a
-    fresh process, with the sequences given in ``form`` (one of :data:`MEMORY_FORMS`)."""
-    code = _MEMORY_SCRIPT.format(n_seq=n_seq, n_steps=n_steps, form=form)
+
+def large_gaussian(n_seq, n_steps, form="list of views", in_fit=False):
+    """(data MiB, RSS before the fit MiB, peak RSS MiB, fit seconds, one em_step seconds, one
+    iteration inside a fit seconds (NaN unless ``in_fit``)), in a fresh process, with the
+    sequences given in ``form`` (one of :data:`MEMORY_FORMS`)."""
+    code = _MEMORY_SCRIPT.format(n_seq=n_seq, n_steps=n_steps, form=form, in_fit=bool(in_fit),
+                                 extra=IN_FIT_EXTRA_ITERATIONS)
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     return [float(v) for v in out.split()]
 
 
-def memory_figures(figures: dict) -> bool:
-    """The GaussianHMM memory figures (added to ``figures``); False when a form is over
-    :data:`MEMORY_BUDGET_OVER_DATA`."""
+def memory_figures(figures: dict, in_fit: bool = True) -> bool:
+    """The GaussianHMM memory figures (added to ``figures``), and with ``in_fit`` one iteration
+    inside a fit; False when a form is over :data:`MEMORY_BUDGET_OVER_DATA`."""
     ok = True
     print("GaussianHMM K=3 D=3, 10,000 x 1,000, normalize=False: 5-iteration fit, peak resident memory above "
           "the memory held before it (the data already held), fresh process per input form")
     for form in MEMORY_FORMS:
-        mib, base, peak, t_fit, t_iter = large_gaussian(10_000, 1_000, form)
+        mib, base, peak, t_fit, t_iter, t_in_fit = large_gaussian(10_000, 1_000, form,
+                                                                  in_fit and form == "list of views")
         key = "" if form == "list of views" else "_" + form.replace(" ", "_").replace("-", "")
         figures[f"gaussianhmm_fit_peak_memory_mib_above_start_10000x1000{key}"] = peak - base
         figures[f"gaussianhmm_fit_peak_memory_over_data_10000x1000{key}"] = (peak - base) / mib
         if form == "list of views":
             figures["gaussianhmm_em_iteration_s_10000x1000"] = t_iter
             figures["gaussianhmm_data_mib_10000x1000"] = mib
+            if in_fit:
+                figures["gaussianhmm_em_iteration_in_fit_s_10000x1000"] = t_in_fit
         print(f"  {form:15s} ({mib:.0f} MiB of data): peak {peak - base:5.0f} MiB above the {base:.0f} MiB held "
-              f"before = {(peak - base) / mib:.2f}x the data; fit {t_fit:.1f} s, one EM iteration {t_iter:.2f} s")
+              f"before = {(peak - base) / mib:.2f}x the data; fit {t_fit:.1f} s, one EM iteration {t_iter:.2f} s"
+              + (f" per em_step call, {t_in_fit:.2f} s inside a fit" if t_in_fit == t_in_fit else ""))
         over = (peak - base) / mib > MEMORY_BUDGET_OVER_DATA
         ok = ok and not over
         if over:
@@ -197,7 +219,7 @@ def main(argv=None) -> int:
                     help="only the GaussianHMM memory figures and their regression check (no --json)")
     args = ap.parse_args(argv)
     if args.memory_only:
-        return 0 if memory_figures({}) else 1
+        return 0 if memory_figures({}, in_fit=False) else 1
     figures = {}
 
     data = push_data(1000)

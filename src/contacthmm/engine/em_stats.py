@@ -222,16 +222,22 @@ class LaneLayout:
             obs = np.ascontiguousarray(obs, dtype=float)
             if obs.ndim != 2 or len(obs) != offsets[-1]:
                 raise ModelError(f"obs must have sum(lengths)={offsets[-1]} rows, got {np.shape(obs)}")
-            D = obs.shape[1]
             pieces = [obs]
-            addresses = obs.__array_interface__["data"][0] + offsets[:-1] * (8 * D)
         else:
             pieces = [np.ascontiguousarray(a, dtype=float) for a in obs]   # no copy of float64 arrays
-            D = pieces[0].shape[1] if pieces else 0
-            if len(pieces) != len(lengths) or any(a.shape != (n, D) for a, n in zip(pieces, lengths)):
-                raise ModelError(f"obs must be {len(lengths)} arrays (lengths[s], D), got "
-                                 f"{[np.shape(a) for a in pieces]}")
-            addresses = np.array([a.__array_interface__["data"][0] for a in pieces], dtype=np.int64)
+        D = pieces[0].shape[1] if pieces and pieces[0].ndim == 2 else 0
+        if len(pieces) > 1 and (len(pieces) != len(lengths) or any(a.shape != (n, D) for a, n in zip(pieces, lengths))):
+            raise ModelError(f"obs must be {len(lengths)} arrays (lengths[s], D), got {[np.shape(a) for a in pieces]}")
+        # every sequence as an offset, in float64 numbers, from the lowest address among them
+        address = np.array([a.__array_interface__["data"][0] for a in pieces], dtype=np.int64)
+        base = int(address.min())
+        if np.any((address - base) % 8):    # (views at odd byte offsets): one aligned copy
+            pieces = [np.concatenate(pieces)]
+            address = np.array([pieces[0].__array_interface__["data"][0]], dtype=np.int64)
+            base = int(address[0])
+        first = (address - base) // 8
+        span = int(np.max(first + np.array([a.size for a in pieces], dtype=np.int64)))
+        starts = first if len(pieces) > 1 else offsets[:-1] * D
         shift = np.zeros(D) if shift is None else np.ascontiguousarray(shift, dtype=float)
         scale = np.ones(D) if scale is None else np.ascontiguousarray(scale, dtype=float)
         if shift.shape != (D,) or scale.shape != (D,):
@@ -241,8 +247,8 @@ class LaneLayout:
         W = lane_sequence.shape[1]
         z = np.empty((1 + D, int(block_offsets[-1]) * W))       # every column is written, padding too
         lane_length = np.empty(lane_sequence.shape)
-        ok = kernels_layout.fill_gaussian_layout(addresses, lengths, D, shift, scale, float(max_abs), lane_sequence,
-                                                 block_offsets, z, lane_length)
+        ok = kernels_layout.fill_gaussian_layout(base, span, starts, lengths, D, shift, scale, float(max_abs),
+                                                 lane_sequence, block_offsets, z, lane_length)
         del pieces                          # (kept alive until here: the kernel read them by address)
         return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1) if ok else None
 

@@ -30,29 +30,39 @@ def _doubles_at(typingctx, address):
 
 
 @njit(cache=True)
-def fill_gaussian_layout(addresses, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z,
-                         lane_length):
+def fill_gaussian_layout(base_address, span, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets,
+                         z, lane_length):
     """Fill ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES).
 
-    Sequence s is the C-contiguous float64 (lengths[s], D) block at ``addresses[s]``.
-    ``z[0, c] = 1`` and ``z[1 + i, c] = (y[u, i] - shift[i]) / scale[i]`` for the column
-    ``c = (block_offsets[b] + u) * LANES + lane`` of step u of the sequence ``lane_sequence[b, lane]``;
-    0 in every padded column.  Returns False, as soon as it meets one, when a value is not finite
-    or its magnitude exceeds ``max_abs`` (the caller then names it), else True.  With ``shift``
-    all 0 and ``scale`` all 1 the map is skipped (it is the identity, bit for bit, and the
-    divisions would cost most of the pass).
+    Sequence s is the C-contiguous float64 (lengths[s], D) block starting ``starts[s]`` numbers
+    after the address ``base_address``, inside the ``span`` numbers from there (the caller keeps
+    that memory alive).  ``z[0, c] = 1`` and ``z[1 + i, c] = (y[u, i] - shift[i]) / scale[i]``
+    for the column ``c = (block_offsets[b] + u) * LANES + lane`` of step u of the sequence
+    ``lane_sequence[b, lane]``; 0 in every padded column.  Returns False, as soon as it meets one,
+    when a value is not finite or its magnitude exceeds ``max_abs`` (the caller then names it),
+    else True.
     """
-    n_blocks, W = lane_sequence.shape
+    flat = carray(_doubles_at(base_address), (span,))
     affine = False
     for i in range(D):
         affine = affine or shift[i] != 0.0 or scale[i] != 1.0
+    # the identity map is skipped: (y - 0) / 1 = y bit for bit, and the divisions cost most of the pass
+    if affine:
+        return _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length,
+                     True)
+    return _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, False)
+
+
+@njit(cache=True, inline="always")
+def _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, affine):
+    n_blocks, W = lane_sequence.shape
     start = np.zeros(W, dtype=np.int64)
     length = np.zeros(W, dtype=np.int64)
     for b in range(n_blocks):
         r0 = block_offsets[b]
         for lane in range(W):
             s = lane_sequence[b, lane]
-            start[lane] = addresses[s] if s >= 0 else 0
+            start[lane] = starts[s] if s >= 0 else 0
             length[lane] = lengths[s] if s >= 0 else 0
             lane_length[b, lane] = length[lane]
         # step by step across the lanes: contiguous writes, one read stream per lane
@@ -60,10 +70,10 @@ def fill_gaussian_layout(addresses, lengths, D, shift, scale, max_abs, lane_sequ
             c = (r0 + u) * W
             for lane in range(W):
                 if u < length[lane]:
-                    y = carray(_doubles_at(start[lane] + u * D * 8), (D,))
+                    t = start[lane] + u * D
                     z[0, c + lane] = 1.0
                     for i in range(D):
-                        v = y[i]
+                        v = flat[t + i]
                         if not abs(v) <= max_abs:          # NaN fails too
                             return False
                         z[1 + i, c + lane] = (v - shift[i]) / scale[i] if affine else v
