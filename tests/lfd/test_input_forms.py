@@ -305,3 +305,16 @@ def test_em_step_on_separate_arrays_equals_em_step_on_the_3d_array(T):
     assert a.em_step([q.copy() for q in X]) == b.em_step(X)
     for name in ("startprob_", "transmat_", "means_", "covariances_"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_em_step_with_more_states_than_the_lane_kernel_is_compiled_for():
+    from contacthmm.engine import kernels_lanes
+
+    K = kernels_lanes.MAX_STATES + 1
+    rng = np.random.default_rng(8)
+    X = rng.normal(size=(12, 30, 2))
+    A = np.full((K, K), 0.1 / (K - 1)) + np.eye(K) * (0.9 - 0.1 / (K - 1))
+    model = GaussianHMM.from_params(np.full(K, 1 / K), A, rng.normal(size=(K, 2)), np.tile(np.eye(2), (K, 1, 1)))
+    before = model.score(X)                                  # the log-space recursion
+    assert model.em_step(list(X)) == pytest.approx(before, rel=1e-12)
+    assert model.score(X) > before                           # EM improved the fit

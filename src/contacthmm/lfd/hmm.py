@@ -827,20 +827,23 @@ class GaussianHMM(BaseEstimator):
         is computed.
         """
         obs, lengths, owned, pieces = _observations(seqs, self.n_dims_, "sequence", False, concatenate=False)
-        if obs is None and len(lengths) * SPAN_MIN_BYTES_PER_SEQUENCE > 8 * int(lengths.sum()) * pieces[0].shape[1]:
-            obs = np.concatenate(pieces)   # short sequences: cheaper to copy than to find them one by one
-        sc = self.scaler_
-        layout = em_stats.LaneLayout.build_gaussian(pieces if obs is None else obs, lengths, sc.data_min_, sc.scale_,
-                                                    MAX_ABS_VALUE)
-        if layout is None or not layout.serves(int(self.n_states)):
-            if obs is None:
-                obs = np.concatenate(pieces)
-            _check_all_values(obs, lengths, "sequence")   # names a bad value the layout pass met
-            if layout is None:
-                raise DataError("a sequence has a NaN, an infinite value or one beyond the range a model can "
-                                f"compute with (|x| <= {MAX_ABS_VALUE:g})")
-            return self._batch_of(obs, lengths, owned), None
-        return Batch(lengths=lengths), layout
+        K = int(self.n_states)
+        layout = None
+        if em_stats.LaneLayout.would_serve(lengths, K):
+            if obs is None and len(lengths) * SPAN_MIN_BYTES_PER_SEQUENCE > 8 * int(lengths.sum()) * self.n_dims_:
+                obs = np.concatenate(pieces)   # short sequences: cheaper to copy than to find one by one
+            sc = self.scaler_
+            layout = em_stats.LaneLayout.build_gaussian(pieces if obs is None else obs, lengths, sc.data_min_,
+                                                        sc.scale_, MAX_ABS_VALUE)
+            if layout is not None and layout.serves(K):
+                return Batch(lengths=lengths), layout
+        if obs is None:
+            obs, owned = np.concatenate(pieces), True
+        _check_all_values(obs, lengths, "sequence")   # names a bad value (one the layout pass met, if it did)
+        if layout is None and em_stats.LaneLayout.would_serve(lengths, K):
+            raise DataError("a sequence has a NaN, an infinite value or one beyond the range a model can "
+                            f"compute with (|x| <= {MAX_ABS_VALUE:g})")
+        return self._batch_of(obs, lengths, owned), None
 
     @classmethod
     def from_params(cls, startprob, transmat, means, covariances, *, scaler: MinMaxScaler | None = None,
