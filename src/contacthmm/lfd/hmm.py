@@ -119,12 +119,17 @@ def _contiguous_span(arrs: list[np.ndarray]) -> np.ndarray | None:
     return flat[lo:hi].reshape(-1, arrs[0].shape[1])
 
 
-def validated_observations(seqs, n_dims: int | None = None, what: str = "sequence"):
+def validated_observations(seqs, n_dims: int | None = None, what: str = "sequence", check_values: bool = True):
     """All sequences as one validated (T_total, D) float array, without copying what need not be.
 
     Parameters
     ----------
     seqs : list of arrays (T_m, D), one array (T, D) (one sequence) or one array (S, T, D)
+    check_values : bool
+        False: only the shapes are checked here; the caller checks the values (finite, within
+        :data:`~contacthmm.data.csv_format.MAX_ABS_VALUE`) itself, as the pass that lays them out
+        for the engine does (``GaussianHMM.em_step``), and names a bad one with
+        :func:`_check_all_values`.
 
     Returns
     -------
@@ -146,6 +151,19 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         error names the first offending sequence, step and dimension.  The values are checked
         with O(1) numpy calls on the concatenation, whatever the number of sequences.
     """
+    obs, lengths, owned, _ = _observations(seqs, n_dims, what, check_values)
+    return obs, lengths, owned
+
+
+def _observations(seqs, n_dims: int | None, what: str, check_values: bool, concatenate: bool = True):
+    """:func:`validated_observations`' work, and the caller's own sequences.
+
+    Returns ``(obs, lengths, owned, pieces)``: ``pieces`` is the list of the caller's own
+    sequence arrays (each C-contiguous float64, not copied) when ``obs`` is their concatenation
+    -- so that a pass that can read them where they are needs no concatenated copy -- and None
+    otherwise.  With ``concatenate=False`` and pieces, ``obs`` is None (not made); the values
+    are then checked sequence by sequence when ``check_values``.
+    """
     if isinstance(seqs, np.ndarray) and seqs.ndim == 3:
         try:
             A = np.asarray(seqs, dtype=float)
@@ -156,8 +174,9 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         _check_shape(A[0], 0, what, n_dims)
         obs = np.ascontiguousarray(A).reshape(-1, A.shape[2])
         lengths = np.full(A.shape[0], A.shape[1], dtype=np.int64)
-        _check_all_values(obs, lengths, what)
-        return obs, lengths, not np.may_share_memory(obs, seqs)
+        if check_values:
+            _check_all_values(obs, lengths, what)
+        return obs, lengths, not np.may_share_memory(obs, seqs), None
     if isinstance(seqs, np.ndarray) and seqs.ndim == 2:
         seqs = [seqs]
     try:
@@ -182,6 +201,7 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         want = a.shape[1]
         arrs.append(a)
     lengths = np.fromiter((a.shape[0] for a in arrs), dtype=np.int64, count=len(arrs))
+    pieces = None
     if len(arrs) == 1:
         obs = np.ascontiguousarray(arrs[0])
         owned = not np.may_share_memory(obs, items[0])
@@ -189,9 +209,15 @@ def validated_observations(seqs, n_dims: int | None = None, what: str = "sequenc
         obs = _contiguous_span(arrs)
         owned = obs is None
         if owned:
-            obs = np.concatenate(arrs)
-    _check_all_values(obs, lengths, what)
-    return obs, lengths, owned
+            if all(a is s and a.flags.c_contiguous for a, s in zip(arrs, items)):
+                pieces = arrs
+            obs = np.concatenate(arrs) if concatenate or pieces is None else None
+    if check_values and obs is None:
+        for m, a in enumerate(pieces):
+            _check_values(a, m, what)
+    elif check_values:
+        _check_all_values(obs, lengths, what)
+    return obs, lengths, owned, pieces
 
 
 def as_sequences(seqs, n_dims: int | None = None, what: str = "sequence") -> list[np.ndarray]:
@@ -460,12 +486,16 @@ class GaussianHMM(BaseEstimator):
     @staticmethod
     def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: em_stats.LaneLayout | None = None):
         """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics
-        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes)."""
+        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes;
+        a layout that serves the model holds the data, and ``batch.obs`` is then not read)."""
         initial, transitions, emission = parts
         log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
         if statistics_only:
-            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
-                                           layout=layout)
+            if layout is not None and layout.serves(emission.n_modes):
+                data = (None, None, *emission.density_parameters())   # the data are in the layout
+            else:
+                data = emission.density_arrays(batch)
+            stats = em_stats.em_statistics(log_pi, trans, *data, batch.lengths, layout=layout)
             if stats is not None:
                 return stats
         return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
@@ -625,7 +655,11 @@ class GaussianHMM(BaseEstimator):
         self._check_params()
         # one (n_samples, D) array, the caller's own memory when it is one already: no copy is
         # made unless the sequences must be concatenated or normalised
-        Xc, seq_lengths, _, owned = observations_and_lengths(X, lengths, what="demonstration")
+        if lengths is None and not (isinstance(X, np.ndarray) and X.ndim == 2):
+            Xc, seq_lengths, owned, pieces = _observations(X, None, "demonstration", True)
+        else:
+            Xc, seq_lengths, _, owned = observations_and_lengths(X, lengths, what="demonstration")
+            pieces = None
         K = int(self.n_states)
         if Xc.shape[0] < K:
             raise DataError(f"{Xc.shape[0]} samples cannot initialise {K} states: use fewer states or more data")
@@ -662,14 +696,38 @@ class GaussianHMM(BaseEstimator):
             start_z["means"] = scaler.transform(start["means"])
         if "covariances" in start:
             start_z["covariances"] = start["covariances"] / np.outer(scaler.scale_, scaler.scale_)
+        # the caller's own memory (one array, or its sequence arrays), from which the lane layout
+        # can be copied instead of from the batch's copy when the batch holds one
+        raw = pieces if pieces is not None else (None if owned else Xc)
+        copied = pieces is not None or (not owned and not scaler.is_identity)
         batch = Batch(lengths=seq_lengths, obs=scaler.transform_without_copy(Xc, overwrite=owned))
         del Xc  # normalised in place when owned: only the batch refers to it now
         rng = check_random_state(self.random_state)
         # restarts differ only in their initialisation: with every parameter given there is one
         n_runs = 1 if len(start_z) == len(PARAMETERS) else int(self.n_init)
         seeds = rng.integers(2**63 - 1, size=n_runs)
-        runs = [self._fit_once(batch, scaler, start_z, np.random.default_rng(seed), restart)
-                for restart, seed in enumerate(seeds)]
+        # every restart's initialisation first (each from its own generator, so the order does not
+        # change them): then the batch's copy of the data can be dropped before the lane layout is
+        # made, and the two are never held together
+        starts = [self._initialized(batch, start_z, np.random.default_rng(seed)) for seed in seeds]
+        fused = self._fused_statistics_ok()
+        layout = None
+        if fused and copied and em_stats.LaneLayout.would_serve(seq_lengths, K):
+            # the layout will hold the data for EM: drop the batch's copy (its only reference) and
+            # copy the caller's memory, normalised on the way (the same bits); one copy, not two
+            batch = Batch(lengths=seq_lengths)
+            layout = em_stats.LaneLayout.build_gaussian(raw, seq_lengths, scaler.data_min_, scaler.scale_)
+            if layout is None:   # the values were valid when checked: the caller changed them meanwhile
+                raise DataError("the demonstrations changed while fit was reading them (a NaN or inf appeared)")
+            if not layout.serves(K):   # only if the layout's own rule disagrees (forced): the batch's copy again
+                obs = np.concatenate(raw) if isinstance(raw, list) else raw
+                batch = Batch(lengths=seq_lengths,
+                              obs=scaler.transform_without_copy(obs, overwrite=isinstance(raw, list)))
+        elif fused:
+            layout = em_stats.LaneLayout.build_gaussian(batch.obs, seq_lengths)
+        del raw
+        runs = [self._fit_once(batch, scaler, parts, layout, restart, t_init)
+                for restart, (parts, t_init) in enumerate(starts)]
         parts, report = best_restart(runs)
         self.restart_objectives_ = [r.history[-1] for _, r in runs]
         self._parts = parts
@@ -679,7 +737,7 @@ class GaussianHMM(BaseEstimator):
         self.converged_ = report.converged
         self.n_iter_ = report.n_iter
         self.fit_seconds_ = report.seconds
-        stats = self._e_step(parts, batch, statistics_only=self._fused_statistics_ok())  # no (T, K) arrays
+        stats = self._e_step(parts, batch, statistics_only=fused, layout=layout)  # no (T, K) arrays
         self.log_likelihood_ = self._objective(parts, stats, batch)
         weight = stats.weight if hasattr(stats, "weight") else stats.gamma.sum(axis=0)
         self.state_weights_ = weight / float(np.sum(batch.lengths))
@@ -687,7 +745,8 @@ class GaussianHMM(BaseEstimator):
         self._user_set = frozenset()
         return self
 
-    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, start_z: dict, rng: np.random.Generator, restart: int):
+    def _initialized(self, batch: Batch, start_z: dict, rng: np.random.Generator):
+        """(parts, seconds): the parts of one restart, initialised (k-means or the given values)."""
         from contacthmm.fitting.initialization import kmeans_labels
 
         t0 = time.perf_counter()
@@ -710,6 +769,11 @@ class GaussianHMM(BaseEstimator):
             emission.means_ = start_z["means"].copy()
         if "covariances" in start_z:
             emission.covariances_ = start_z["covariances"].copy()
+        return parts, time.perf_counter() - t0
+
+    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, parts, layout, restart: int, t_init: float):
+        """Baum-Welch from the initialised ``parts``; the run's seconds include ``t_init``."""
+        t0 = time.perf_counter() - t_init
 
         def report(it, obj):
             if self.verbose:
@@ -719,8 +783,6 @@ class GaussianHMM(BaseEstimator):
             return self._objective(parts, post, batch, scaler)
 
         fused = self._fused_statistics_ok()
-        # the lane-major copy of the data, made once and reused by every iteration of this fit
-        layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths) if fused else None
 
         def e_step():
             return self._e_step(parts, batch, statistics_only=fused, layout=layout)
@@ -742,14 +804,46 @@ class GaussianHMM(BaseEstimator):
         The scaler is kept as it is; ``fixed`` parameters and zero probabilities stay.  Returns
         the log-likelihood of ``seqs`` before the update.
         """
-        batch = self._batch(seqs)
-        fused = self._fused_statistics_ok()
-        layout = (em_stats.LaneLayout.build(*self._parts[2].density_arrays(batch)[:2], batch.lengths) if fused
-                  else None)
-        post = self._e_step(self._parts, batch, statistics_only=fused, layout=layout)
+        self._check_fitted()
+        if not self._fused_statistics_ok():
+            batch = self._batch(seqs)
+            post = self._e_step(self._parts, batch)
+        else:
+            batch, layout = self._laid_out(seqs)
+            post = self._e_step(self._parts, batch, statistics_only=True, layout=layout)
         obj = self._objective(self._parts, post, batch)
         self._m_step(self._parts, batch, post)
         return obj
+
+    def _laid_out(self, seqs):
+        """(batch, lane layout) of ``seqs`` for one fused E-step, the validation and the
+        normalisation done in the pass that copies the data into the layout.
+
+        When the layout serves the model it is the only copy the E-step reads: the batch then
+        holds no observations (the sequences are neither concatenated nor normalised unless
+        they must be to be checked).  Otherwise (a few or very uneven sequences, or more modes
+        than the lane kernel is compiled for) it is the usual validated, normalised batch and no
+        layout.  Bad values raise the errors of :func:`validated_observations`, before anything
+        is computed.
+        """
+        obs, lengths, owned, pieces = _observations(seqs, self.n_dims_, "sequence", False, concatenate=False)
+        K = int(self.n_states)
+        layout = None
+        if em_stats.LaneLayout.would_serve(lengths, K):
+            if obs is None and len(lengths) * SPAN_MIN_BYTES_PER_SEQUENCE > 8 * int(lengths.sum()) * self.n_dims_:
+                obs = np.concatenate(pieces)   # short sequences: cheaper to copy than to find one by one
+            sc = self.scaler_
+            layout = em_stats.LaneLayout.build_gaussian(pieces if obs is None else obs, lengths, sc.data_min_,
+                                                        sc.scale_, MAX_ABS_VALUE)
+            if layout is not None and layout.serves(K):
+                return Batch(lengths=lengths), layout
+        if obs is None:
+            obs, owned = np.concatenate(pieces), True
+        _check_all_values(obs, lengths, "sequence")   # names a bad value (one the layout pass met, if it did)
+        if layout is None and em_stats.LaneLayout.would_serve(lengths, K):
+            raise DataError("a sequence has a NaN, an infinite value or one beyond the range a model can "
+                            f"compute with (|x| <= {MAX_ABS_VALUE:g})")
+        return self._batch_of(obs, lengths, owned), None
 
     @classmethod
     def from_params(cls, startprob, transmat, means, covariances, *, scaler: MinMaxScaler | None = None,
