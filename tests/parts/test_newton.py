@@ -269,9 +269,9 @@ def test_passes_and_fits_are_bit_identical_with_one_and_two_threads():
     # the serial loop over the same chunks gives the same partial sums
     nc = kernels.n_chunks(n)
     outs = []
-    for loop in (kernels._logistic_chunks_serial, kernels._logistic_chunks_parallel):
+    for parallel_min in (n + 1, 0):          # the serial loop, then the prange one
         f_out, g_out, h_out = np.zeros((nc, G)), np.zeros((nc, G, F + 1)), np.zeros((nc, G, (F + 1) * (F + 2) // 2))
-        loop(w, active, PhiT, P, Q, kernels.HESSIAN, f_out, g_out, h_out)
+        kernels._logistic_chunks(w, active, PhiT, P, Q, kernels.HESSIAN, f_out, g_out, h_out, parallel_min)
         outs.append((f_out, g_out, h_out))
     for a, b in zip(*outs):
         assert np.array_equal(a, b)

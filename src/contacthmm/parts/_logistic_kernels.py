@@ -180,15 +180,16 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
 
 
 @njit(cache=True, parallel=True)
-def _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
-    for c in prange(f_out.shape[0]):
-        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
-def _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
-    for c in range(f_out.shape[0]):
-        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+def _logistic_chunks(W, active, PhiT, P, Q, level, f_out, g_out, h_out, parallel_min):
+    """Every chunk's lane sums (:func:`_logistic_chunk`): on one thread below ``parallel_min``
+    samples, else in parallel over the chunks (the same sums either way)."""
+    if PhiT.shape[1] < parallel_min:
+        for c in range(f_out.shape[0]):
+            _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+    else:
+        for c in prange(f_out.shape[0]):
+            # the prange index is unsigned: cast, so that the chunk body is compiled once
+            _logistic_chunk(np.int64(c), W, active, PhiT, P, Q, level, f_out, g_out, h_out)
 
 
 @njit(cache=True)
@@ -236,10 +237,7 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, F1))
     h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
-    if n >= PARALLEL_MIN_SAMPLES:
-        _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-    else:
-        _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+    _logistic_chunks(W, active, PhiT, P, Q, level, f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
     return _logistic_reduce(W, l2, f_out, g_out, h_out)
 
 
@@ -357,15 +355,14 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
 
 
 @njit(cache=True, parallel=True)
-def _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out):
-    for c in prange(f_out.shape[0]):
-        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
-def _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out):
-    for c in range(f_out.shape[0]):
-        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
+def _softmax_chunks(W, active, PhiT, Yt, level, f_out, g_out, h_out, parallel_min):
+    """Every chunk's lane sums (:func:`_softmax_chunk`), serial below ``parallel_min`` samples."""
+    if PhiT.shape[1] < parallel_min:
+        for c in range(f_out.shape[0]):
+            _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    else:
+        for c in prange(f_out.shape[0]):
+            _softmax_chunk(np.int64(c), W, active, PhiT, Yt, level, f_out, g_out, h_out)
 
 
 @njit(cache=True)
@@ -429,77 +426,112 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, K, F1))
     h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
-    if n >= PARALLEL_MIN_SAMPLES:
-        _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out)
-    else:
-        _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    _softmax_chunks(W, active, PhiT, Yt, level, f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
     return _softmax_reduce(W, l2, f_out, g_out, h_out)
 
 
 # --------------------------------------------------------------------------------------
-# the Newton direction
+# the Newton direction and the step bound
 # --------------------------------------------------------------------------------------
 @njit(cache=True)
-def newton_directions(grad, H, jitter):
-    """d_g = -H_g^-1 grad_g and the squared Newton decrement lambda_g^2 = grad_g . H_g^-1 grad_g of
-    every group, by a Cholesky factorisation of each (D, D) block.
+def _direction(grad, H, jitter, d, L, u):
+    """d = -H^-1 grad and the squared Newton decrement lambda^2 = grad . H^-1 grad of one group
+    (``grad`` (D,), ``H`` (D, D); ``d`` (D,) is written, ``L`` (D, D) and ``u`` (D,) are scratch),
+    by a Cholesky factorisation; returns lambda^2.
 
     A block that is not numerically positive definite (only possible with l2 = 0) is damped:
     H + mu I with mu = jitter x (its largest diagonal entry), then 10 mu, 100 mu, ... until the
     factorisation succeeds (a Levenberg step, still a descent direction).  Written out here
     because numba cannot catch numpy's LinAlgError, and the blocks are at most (K F1)^2.
-    A group whose block never factorises (non-finite entries) gets d = 0, lambda^2 = 0.
-
-    ``grad`` (G, D), ``H`` (G, D, D); returns d (G, D), lam2 (G,).
+    A block that never factorises (non-finite entries) gives d = 0, lambda^2 = 0.
     """
-    G, D = grad.shape
-    d = np.zeros((G, D))
-    lam2 = np.zeros(G)
-    L = np.empty((D, D))
-    u = np.empty(D)
-    for g in range(G):
-        scale = 0.0
-        for i in range(D):
-            scale = max(scale, abs(H[g, i, i]))
-        mu = 0.0
-        ok = False
-        for attempt in range(40):
-            ok = True
-            for j in range(D):
-                v = H[g, j, j] + mu
+    D = grad.shape[0]
+    for i in range(D):
+        d[i] = 0.0
+    scale = 0.0
+    for i in range(D):
+        scale = max(scale, abs(H[i, i]))
+    mu = 0.0
+    ok = False
+    for attempt in range(40):
+        ok = True
+        for j in range(D):
+            v = H[j, j] + mu
+            for k in range(j):
+                v -= L[j, k] * L[j, k]
+            if not (v > 0.0) or not np.isfinite(v):
+                ok = False
+                break
+            L[j, j] = np.sqrt(v)
+            for i in range(j + 1, D):
+                v = H[i, j]
                 for k in range(j):
-                    v -= L[j, k] * L[j, k]
-                if not (v > 0.0) or not np.isfinite(v):
-                    ok = False
-                    break
-                L[j, j] = np.sqrt(v)
-                for i in range(j + 1, D):
-                    v = H[g, i, j]
-                    for k in range(j):
-                        v -= L[i, k] * L[j, k]
-                    L[i, j] = v / L[j, j]
-            if ok:
-                break
-            mu = jitter * scale if mu == 0.0 else 10.0 * mu
-            if not (mu > 0.0) or not np.isfinite(mu):
-                break
-        if not ok:
-            continue
-        # L u = -grad, L^T d = u;  lambda^2 = |u|^2
-        s2 = 0.0
-        for i in range(D):
-            v = -grad[g, i]
-            for k in range(i):
-                v -= L[i, k] * u[k]
-            u[i] = v / L[i, i]
-            s2 += u[i] * u[i]
-        for i in range(D - 1, -1, -1):
-            v = u[i]
-            for k in range(i + 1, D):
-                v -= L[k, i] * d[g, k]
-            d[g, i] = v / L[i, i]
-        lam2[g] = s2
-    return d, lam2
+                    v -= L[i, k] * L[j, k]
+                L[i, j] = v / L[j, j]
+        if ok:
+            break
+        mu = jitter * scale if mu == 0.0 else 10.0 * mu
+        if not (mu > 0.0) or not np.isfinite(mu):
+            break
+    if not ok:
+        return 0.0
+    # L u = -grad, L^T d = u;  lambda^2 = |u|^2
+    s2 = 0.0
+    for i in range(D):
+        v = -grad[i]
+        for k in range(i):
+            v -= L[i, k] * u[k]
+        u[i] = v / L[i, i]
+        s2 += u[i] * u[i]
+    for i in range(D - 1, -1, -1):
+        v = u[i]
+        for k in range(i + 1, D):
+            v -= L[k, i] * d[k]
+        d[i] = v / L[i, i]
+    return s2
+
+
+@njit(cache=True)
+def step_bound(kind, d, lam2, l2, absmax, K):
+    """An upper bound on f(x + d) - f(x) for the Newton step d of one group, from the pass at x
+    alone (no pass at x + d): the self-concordance bound of :mod:`contacthmm.parts.logistic`,
+
+        f(x + d) - f(x) <= -lambda^2 + (lambda^2 - l2 |d|^2) psi(r) / r^2 + l2/2 |d|^2,
+        psi(r) = exp(r) - 1 - r,
+
+    with r >= the largest change of a logit along d: sum_j |d_j| absmax_j (logistic), or the
+    largest sum_j |d_kj - d_lj| absmax_j over pairs of classes k, l (softmax, ``K`` classes,
+    d ordered (k, j)); ``absmax`` (F1,) the largest |phi_j| of each design column.  Non-finite
+    input gives +inf (no bound).
+    """
+    F1 = absmax.shape[0]
+    dd = 0.0
+    for i in range(d.shape[0]):
+        dd += d[i] * d[i]
+    r = 0.0
+    if kind == LOGISTIC:
+        for j in range(F1):
+            r += abs(d[j]) * absmax[j]
+    else:
+        for k in range(K):
+            for l in range(k + 1, K):
+                v = 0.0
+                for j in range(F1):
+                    v += abs(d[k * F1 + j] - d[l * F1 + j]) * absmax[j]
+                r = max(r, v)
+    if not (np.isfinite(r) and np.isfinite(lam2) and np.isfinite(dd)):
+        return np.inf
+    # psi(r) / r^2 = 1/2 + r/6 + r^2/24 + ...: the series where expm1 would cancel
+    if r < PSI_SERIES_BELOW:
+        psi_r2 = 0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r / 120.0))
+    else:
+        psi_r2 = (np.expm1(r) - r) / (r * r)
+    curvature = max(lam2 - l2 * dd, 0.0)        # d^T H_data d (H = H_data + l2 I)
+    return -lam2 + curvature * psi_r2 + 0.5 * l2 * dd
+
+
+#: Below this r the bound's psi(r) / r^2 is summed as its series (truncation below 1e-17).
+PSI_SERIES_BELOW = 1e-3
 
 
 # --------------------------------------------------------------------------------------
@@ -508,33 +540,42 @@ def newton_directions(grad, H, jitter):
 #: Which objective :func:`newton_solve` minimises.
 LOGISTIC, SOFTMAX = 0, 1
 
-
-@njit(cache=True)
-def _evaluate(kind, X, active, level, PhiT, P, Q, Yt, l2):
-    # one pass at the points X (G, D) of the active groups: f (G,), grad (G, D), H (G, D, D)
-    if kind == LOGISTIC:
-        return logistic_pass(X, active, PhiT, P, Q, l2, level)
-    G, K = Yt.shape[0], Yt.shape[1]
-    F1 = PhiT.shape[0]
-    f, g, H = softmax_pass(X.reshape((G, K, F1)), active, PhiT, Yt, l2, level)
-    return f, g.reshape((G, K * F1)), H
+#: What a group waits for in :func:`newton_solve`: a pass at its current point (its gradient
+#: and Hessian), a pass at a trial point x + t d (the line search), nothing more.
+_REFRESH, _TRIAL, _IDLE = 0, 1, 2
 
 
 @njit(cache=True)
 def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks,
-                 rounding, jitter):
-    """Newton's method with Armijo backtracking on G separable objectives (see
-    :func:`contacthmm.parts.logistic.newton_minimize` for the rules and the constants).
+                 rounding, jitter, absmax):
+    """Newton's method on G separable objectives, each step accepted on the self-concordance
+    bound or by a line search (see :func:`contacthmm.parts.logistic.newton_minimize` for the
+    rules and the constants).
 
     ``kind`` ``LOGISTIC`` (``P``, ``Q`` (G, n); ``Yt`` unused) or ``SOFTMAX`` (``Yt`` (G, K, n);
     ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start; ``threshold`` the stopping bound on
-    lambda^2 / 2 (tol x n).  Returns X (G, D), f_start (G,), f (G,), steps, passes, converged (G,).
+    lambda^2 / 2 (tol x n); ``absmax`` (F1,) the largest |phi_j| of every design column (for
+    :func:`step_bound`).  Returns X (G, D), f_start (G,), f (G,) (the value at X, or its upper
+    bound where the last step was accepted on the bound), steps (the most Newton steps of a
+    group), passes, converged (G,).
 
-    Written as a loop around a single pass call (``phase`` says what the pass was for): every
-    call site of a pass is compiled as a copy of both objectives, and a third less compile time
-    is worth the state machine.
+    Every group has its own state (``_REFRESH``, ``_TRIAL``, ``_IDLE``); one pass serves all groups
+    that wait for one, at the level the most demanding of them needs.  Written as a loop around
+    a single pass call site: every call site of a pass is compiled as a copy of both objectives.
     """
     G, D = X0.shape
+    F1 = PhiT.shape[0]
+    n = PhiT.shape[1]
+    K = Yt.shape[1] if kind == SOFTMAX else 1
+    nc = n_chunks(n)
+    NH = F1 * (F1 + 1) // 2
+    # the chunk sums of both objectives (the one not minimised gets empty arrays)
+    lf_out = np.zeros((nc if kind == LOGISTIC else 0, G))
+    lg_out = np.zeros((nc if kind == LOGISTIC else 0, G, F1))
+    lh_out = np.zeros((nc if kind == LOGISTIC else 0, G, NH))
+    sf_out = np.zeros((nc if kind == SOFTMAX else 0, G))
+    sg_out = np.zeros((nc if kind == SOFTMAX else 0, G, K, F1))
+    sh_out = np.zeros((nc if kind == SOFTMAX else 0, G, max(K * (K - 1) // 2, 1), NH))
     X = X0.copy()
     Xe = X0.copy()                       # the points of the next pass
     f = np.zeros(G)
@@ -542,137 +583,122 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
     g = np.zeros((G, D))
     H = np.zeros((G, D, D))
     d = np.zeros((G, D))
+    L = np.empty((D, D))
+    u = np.empty(D)
     lam2 = np.zeros(G)
-    active = np.ones(G, np.bool_)
+    t = np.ones(G)
+    shrinks = np.zeros(G, np.int64)
+    steps = np.zeros(G, np.int64)
+    state = np.full(G, _REFRESH, np.int64)
+    derivs = np.zeros(G, np.bool_)       # the trial point's gradient and Hessian are wanted
+    last = np.zeros(G, np.bool_)         # the trial of the last step after the stopping test
+    need = np.zeros(G, np.bool_)         # a new direction is due
     converged = np.zeros(G, np.bool_)
-    done = np.zeros(G, np.bool_)
-    mask = np.ones(G, np.bool_)          # the groups of the next pass
-    back = np.zeros(G, np.bool_)
-    phase = 0                            # 0 start, 1 full steps, 2 backtracking, 3 refresh
-    level = HESSIAN
+    mask = np.zeros(G, np.bool_)
+    first = True
     passes = 0
-    steps = 0
-    it = 0
-    t = 1.0
-    n_shrinks = 0
     while True:
-        fe, ge, He = _evaluate(kind, Xe, mask, level, PhiT, P, Q, Yt, l2)
+        n_mask = 0
+        level = np.int64(VALUE)          # np.int64: a literal would compile the passes twice
+        for k in range(G):
+            mask[k] = state[k] != _IDLE
+            if mask[k]:
+                n_mask += 1
+                if state[k] == _REFRESH or derivs[k]:
+                    level = np.int64(HESSIAN)
+        if n_mask == 0:
+            break
+        if kind == LOGISTIC:
+            _logistic_chunks(Xe, mask, PhiT, P, Q, level, lf_out, lg_out, lh_out, PARALLEL_MIN_SAMPLES)
+            fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
+        else:
+            W3 = Xe.reshape((G, K, F1))
+            _softmax_chunks(W3, mask, PhiT, Yt, level, sf_out, sg_out, sh_out, PARALLEL_MIN_SAMPLES)
+            fe, g3, He = _softmax_reduce(W3, l2, sf_out, sg_out, sh_out)
+            ge = g3.reshape((G, D))
         passes += 1
-        new_direction = False
-        end_backtracking = False
-        if phase == 0:
-            for k in range(G):
+        for k in range(G):
+            need[k] = False
+            if not mask[k]:
+                continue
+            if state[k] == _REFRESH:
                 f[k] = fe[k]
-                f_start[k] = fe[k]
                 g[k] = ge[k]
                 H[k] = He[k]
-            new_direction = True
-        elif phase == 1:
-            n_active = 0
-            for k in range(G):
-                back[k] = False
-                if done[k]:
-                    # the last step after the test: kept if f does not increase
-                    if fe[k] <= f[k]:
-                        X[k] = Xe[k]
-                        f[k] = fe[k]
-                    converged[k] = True
-                elif active[k]:
-                    n_active += 1
-                    if fe[k] <= f[k] - armijo * lam2[k]:
-                        X[k] = Xe[k]
-                        f[k] = fe[k]
-                        g[k] = ge[k]
-                        H[k] = He[k]
-                    else:
-                        back[k] = True
-            if n_active == 0:
-                break
-            steps += 1
-            t = 1.0
-            n_shrinks = 0
-            end_backtracking = True
-        elif phase == 2:
-            n_ok = 0
-            for k in range(G):
-                mask[k] = back[k] and fe[k] <= f[k] - armijo * t * lam2[k]
-                if mask[k]:
+                if first:
+                    f_start[k] = fe[k]
+                need[k] = True
+            elif last[k]:
+                # the last step after the stopping test: kept if f does not increase
+                if fe[k] <= f[k]:
                     X[k] = Xe[k]
-                    back[k] = False
-                    n_ok += 1
-            if n_ok > 0:
-                phase = 3                # value, gradient and Hessian at the accepted points
-                level = HESSIAN
-                continue
-            end_backtracking = True
-        else:
-            for k in range(G):
-                if mask[k]:
                     f[k] = fe[k]
+                converged[k] = True
+                state[k] = _IDLE
+            elif fe[k] <= f[k] - armijo * t[k] * lam2[k]:
+                X[k] = Xe[k]
+                f[k] = fe[k]
+                if derivs[k]:
                     g[k] = ge[k]
                     H[k] = He[k]
-            end_backtracking = True
-        if end_backtracking:
-            n_back = 0
-            for k in range(G):
-                # a decrease below the rounding of f cannot be tested: stop there
-                back[k] = back[k] and t * lam2[k] > rounding * abs(f[k])
-                if back[k]:
-                    n_back += 1
-            if n_back > 0 and n_shrinks < max_backtracks:
-                t *= shrink
-                n_shrinks += 1
-                for k in range(G):
-                    mask[k] = back[k]
+                    need[k] = True
+                elif steps[k] < max_iter:
+                    state[k] = _REFRESH      # accepted after backtracking: gradient and Hessian there
+                    derivs[k] = False
+                else:
+                    state[k] = _IDLE
+            else:
+                # backtracking, on values alone; a decrease below the rounding of f cannot be
+                # tested: stop there, as when the shrinks run out (no sufficient decrease along d)
+                t[k] *= shrink
+                shrinks[k] += 1
+                derivs[k] = False
+                if shrinks[k] > max_backtracks or t[k] * lam2[k] <= rounding * abs(f[k]):
+                    state[k] = _IDLE
+                else:
                     for j in range(D):
-                        Xe[k, j] = X[k, j] + t * d[k, j]
-                phase = 2
-                level = VALUE
+                        Xe[k, j] = X[k, j] + t[k] * d[k, j]
+        first = False
+        for k in range(G):
+            if not need[k]:
                 continue
-            for k in range(G):
-                if back[k]:
-                    active[k] = False    # no sufficient decrease along d: stop where it is
-            it += 1
-            new_direction = True
-        if new_direction:
-            d, lam2 = newton_directions(g, H, jitter)
-            n_active = 0
-            n_trial = 0
-            for k in range(G):
-                done[k] = False
-                if not active[k]:
-                    mask[k] = False
-                    continue
-                dmax = 0.0
+            lam2[k] = _direction(g[k], H[k], jitter, d[k], L, u)
+            t[k] = 1.0
+            shrinks[k] = 0
+            last[k] = False
+            dmax = 0.0
+            for j in range(D):
+                dmax = max(dmax, abs(d[k, j]))
+            below_rounding = lam2[k] <= rounding * abs(f[k])
+            stop = (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding
+            if not stop and steps[k] >= max_iter:
+                state[k] = _IDLE             # the step cap
+                continue
+            if not stop:
+                steps[k] += 1
+            bound = step_bound(kind, d[k], lam2[k], l2, absmax, K)
+            if bound <= -armijo * lam2[k] or (stop and below_rounding and f_start[k] - f[k] > rounding * abs(f[k])):
+                # the bound proves a sufficient decrease (or, after the stopping test, the change
+                # is below the rounding of f and f is below its start by more): no pass needed
                 for j in range(D):
-                    dmax = max(dmax, abs(d[k, j]))
-                below_rounding = lam2[k] <= rounding * abs(f[k])
-                if (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding:
-                    active[k] = False
-                    if below_rounding and f_start[k] - f[k] > rounding * abs(f[k]):
-                        # the change of f is below its rounding, and f is below its start by more
-                        for j in range(D):
-                            X[k, j] += d[k, j]
-                        converged[k] = True
-                    else:
-                        done[k] = True
-                elif it == max_iter:
-                    active[k] = False
-                if active[k]:
-                    n_active += 1
-                mask[k] = active[k] or done[k]
-                if mask[k]:
-                    n_trial += 1
-            if n_trial == 0:
-                break
-            # one pass for the full steps of every group: value, gradient and Hessian for the
-            # groups still iterating, the value alone when all have passed the test
-            for k in range(G):
+                    X[k, j] += d[k, j]
+                f[k] += min(bound, 0.0)
+                if stop:
+                    converged[k] = True
+                    state[k] = _IDLE
+                elif steps[k] < max_iter:
+                    state[k] = _REFRESH
+                    for j in range(D):
+                        Xe[k, j] = X[k, j]
+                else:
+                    state[k] = _IDLE
+            else:
+                state[k] = _TRIAL
+                last[k] = stop
+                derivs[k] = not stop and steps[k] < max_iter
                 for j in range(D):
                     Xe[k, j] = X[k, j] + d[k, j]
-            phase = 1
-            level = HESSIAN if n_active > 0 else VALUE
-    return X, f_start, f, steps, passes, converged
+    return X, f_start, f, np.max(steps), passes, converged
 
 
 @njit(**_OPTS)

@@ -88,6 +88,9 @@ NEWTON_STEP_TOL = 1e-4
 #: switches still grow); the cap only bounds a pathological case.
 NEWTON_MAX_ITER = 20
 
+#: Newton steps of the M-step of an EM iteration (a generalised-EM step, see the module docstring).
+NEWTON_STEPS_PER_EM_ITERATION = 1
+
 #: Newton steps when the parameters are first computed from hard initial labels (start at
 #: zero).  Nearly separable switches make the weights grow until the L2 penalty stops them; on
 #: the paper's 15 pushes (three seeds) the fits from the initial labels need 8-10 steps
@@ -129,8 +132,8 @@ class NewtonReport(NamedTuple):
 
 
 def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, Yt: np.ndarray,
-                    l2: float, max_iter: int = NEWTON_MAX_ITER,
-                    tol: float = NEWTON_TOL) -> tuple[np.ndarray, NewtonReport]:
+                    l2: float, max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL,
+                    absmax: np.ndarray | None = None) -> tuple[np.ndarray, NewtonReport]:
     """Minimise G separable convex objectives f_g(x_g) (G logistics or G softmaxes on one
     design) by Newton's method with backtracking, compiled (no Python per iteration).
 
@@ -158,11 +161,20 @@ def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, 
         With f_g(X_g) <= f_g(X0_g) for every group.
     report : NewtonReport
     """
+    if absmax is None:
+        absmax = column_absmax(PhiT)
     X, f_start, f, steps, passes, converged = newton_solve(
         int(kind), np.ascontiguousarray(X0, dtype=float), PhiT, P, Q, Yt, float(l2), int(max_iter),
         float(tol) * max(int(PhiT.shape[1]), 1), NEWTON_STEP_TOL, ARMIJO_SLOPE, BACKTRACK_FACTOR, int(MAX_BACKTRACKS),
-        ROUNDING_DECREASE, CHOLESKY_JITTER)
+        ROUNDING_DECREASE, CHOLESKY_JITTER, _contiguous(absmax))
     return X, NewtonReport(int(steps), int(passes), bool(converged.all()), f_start, f)
+
+
+def column_absmax(PhiT: np.ndarray) -> np.ndarray:
+    """max_n |phi_nj| of every design column, (F+1,) (zeros without samples): the step bound's
+    largest logit change along a direction is computed from them."""
+    PhiT = np.asarray(PhiT, dtype=float)
+    return np.abs(PhiT).max(axis=1) if PhiT.shape[1] else np.zeros(PhiT.shape[0])
 
 
 # --------------------------------------------------------------------------------------

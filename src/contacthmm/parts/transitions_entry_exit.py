@@ -48,7 +48,7 @@ from contacthmm.logspace import log_softmax
 from contacthmm.parts._logistic_kernels import entry_exit_log_terms
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
-    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
     fit_logistic_T, fit_softmax_T, header_fields,
 )
 
@@ -134,7 +134,7 @@ class EntryExitTransitions(StandardizedFeatures):
 
     # -- learning -----------------------------------------------------------------------
     def fit_weights(self, batch: Batch, stay_T: np.ndarray, term_T: np.ndarray, init_T: np.ndarray,
-                    max_iter: int = NEWTON_MAX_ITER) -> None:
+                    max_iter: int = NEWTON_STEPS_PER_EM_ITERATION) -> None:
         """The M-step from its soft weights, in the kernels' layout (K rows, one column per sample).
 
         Parameters
@@ -176,7 +176,7 @@ class EntryExitTransitions(StandardizedFeatures):
                              "computed with this part's log_transitions")
         # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0): clip the last rounding error
         stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
-        self._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, NEWTON_MAX_ITER)
+        self._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
 
     def _fit_rows(self, batch: Batch, stay, term, q_init, first, max_iter: int) -> None:
         # (n, K) weights, as the posterior holds them, into the kernels' (K, n) layout

@@ -31,7 +31,7 @@ from contacthmm.errors import ModelError
 from contacthmm.logspace import log_softmax
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
-    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
+    NEWTON_MAX_ITER, NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
     fit_softmax_T, header_fields,
 )
 
@@ -81,7 +81,7 @@ class SoftmaxInitial(StandardizedFeatures):
         self.theta_ = fit_softmax_T(self.design_T(batch, "first"), Yt, self.theta_, self.l2, max_iter)
 
     def m_step(self, batch: Batch, post) -> None:
-        self._fit(batch, post.first_gamma, NEWTON_MAX_ITER)
+        self._fit(batch, post.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         self._set_scaling(batch)
@@ -179,7 +179,7 @@ class SoftmaxTransitions(StandardizedFeatures):
         if post.counts is None or post.counts.shape != (n_tr, self.n_modes, self.n_modes):
             raise ModelError("STARHMM-STD M-step needs the per-step pairwise marginals (n_transitions, K, K) "
                              "of the posterior computed with this part's log_transitions")
-        self._fit(batch, post.counts, NEWTON_MAX_ITER)
+        self._fit(batch, post.counts, NEWTON_STEPS_PER_EM_ITERATION)
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         self._set_scaling(batch)
