@@ -304,3 +304,95 @@ def test_starhmm_ee_fit_above_the_parallel_threshold_is_bit_identical_with_one_a
     one, two = _with_threads(1, fit), _with_threads(2, fit)
     for a, b in zip(one, two):
         assert np.array_equal(a, b)
+
+
+# -- the step bound and the generalised-EM M-step ------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_step_bound_is_an_upper_bound_on_the_newton_step_and_tight_near_the_optimum(seed):
+    """f(x + d) - f(x) <= step_bound for the Newton step d at near and far points (numpy
+    objectives); near the optimum the bound is close to the quadratic model's -lambda^2 / 2, so
+    it proves the decrease, and far away it does not (then the step is tested by a pass)."""
+    from contacthmm.parts.logistic import column_absmax
+
+    rng = np.random.default_rng(seed)
+    n, F, K, l2 = 300, 2, 3, 1e-2
+    Phi = _design(rng, n, F, scale=1.5)
+    absmax = column_absmax(Phi.T)
+    p, q = rng.uniform(size=n), rng.uniform(size=n)
+    Y = _soft_targets(rng, 1, n, K)[0]
+    w_opt = _reference_optimum(_logistic_ref, np.zeros(F + 1), Phi, p, q, l2)
+    W_opt = _reference_optimum(lambda x, *a: _softmax_ref(x.reshape(K, F + 1), *a), np.zeros(K * (F + 1)), Phi, Y, l2)
+    proved = 0
+    for scale in (1e-3, 1e-2, 0.1, 1.0, 5.0):
+        for kind, x_opt, ref, args in ((kernels.LOGISTIC, w_opt, _logistic_ref, (Phi, p, q, l2)),
+                                       (kernels.SOFTMAX, W_opt, lambda x, *a: _softmax_ref(x.reshape(K, F + 1), *a),
+                                        (Phi, Y, l2))):
+            x = x_opt + scale * rng.normal(size=x_opt.shape)
+            f0, g, H = ref(x, *args)
+            d = -np.linalg.solve(H, g)
+            lam2 = float(-g @ d)
+            bound = kernels.step_bound(kind, d, lam2, l2, absmax, K)
+            change = ref(x + d, *args)[0] - f0
+            assert change <= bound + 1e-10 * abs(f0)
+            assert bound >= -lam2 * (1 + 1e-12)           # never more than the linear decrease
+            if scale <= 1e-2:
+                assert bound <= -0.45 * lam2               # ~ -lambda^2/2: the decrease is proved
+            proved += bound <= -1e-4 * lam2
+    assert proved >= 4
+
+
+def test_one_newton_step_from_near_the_optimum_needs_one_pass():
+    """The generalised-EM M-step (max_iter=1) near the optimum: the bound proves the decrease, so
+    the only pass is the one at the start; the result decreases f and is the Newton step."""
+    rng = np.random.default_rng(12)
+    n, F, l2 = 500, 3, 1e-2
+    Phi = _design(rng, n, F)
+    P, Q = rng.uniform(size=(3, n)), rng.uniform(size=(3, n))
+    w_opt = fit_logistic(Phi, P, Q, np.zeros((3, F + 1)), l2)
+    w0 = w_opt + 1e-2 * rng.normal(size=w_opt.shape)
+    w1, report = fit_logistic(Phi, P, Q, w0, l2, max_iter=1, full_output=True)
+    assert report.n_passes == 1 and report.n_iter == 1
+    for g in range(3):
+        f0, grad, H = _logistic_ref(w0[g], Phi, P[g], Q[g], l2)
+        np.testing.assert_allclose(w1[g], w0[g] - np.linalg.solve(H, grad), rtol=1e-10, atol=1e-12)
+        assert _logistic_ref(w1[g], Phi, P[g], Q[g], l2)[0] < f0
+    assert np.all(report.f < report.f_start)
+
+
+@pytest.mark.parametrize("model", ["starhmm-std", "starhmm-ee"])
+def test_the_one_step_m_step_is_the_exact_m_step_to_second_order_near_the_fixed_point(model):
+    """After 100 EM iterations of one-step M-steps, from the last E-step: the one Newton step and
+    the exact M-step (solved to its optimum) differ by O(|exact step|^2), so EM with either stops
+    at the same fixed points (where the exact step is zero, the one-step M-step does not move).
+    STARHMM-STD has converged on these data (both steps ~0); STARHMM-EE still moves (~1e-2)."""
+    from contacthmm.parts.logistic import NEWTON_MAX_ITER
+
+    data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.25, 0.45), n_steps=60)
+    m = SwitchingModel(model, 3, features="box-hand, desired-hand, mass", random_state=0, max_iter=100,
+                       tol=0.0).fit(data)
+    batch = m.batch(data)
+    part = m.transitions_
+    post = m._e_step(m.parts_, batch)
+    exact, one = type(part).from_dict(part.to_dict()), type(part).from_dict(part.to_dict())
+    if model == "starhmm-ee":
+        stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
+        exact._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, NEWTON_MAX_ITER)
+        one._fit_rows(batch, stay, post.q_term, post.q_init, post.first_gamma, 1)
+
+        def theta(p):
+            return np.concatenate([p.theta_term_.ravel(), p.theta_init_.ravel()])
+    else:
+        exact._fit(batch, post.counts, NEWTON_MAX_ITER)
+        one._fit(batch, post.counts, 1)
+
+        def theta(p):
+            return p.theta_.ravel()
+    step = np.abs(theta(exact) - theta(part)).max()
+    error = np.abs(theta(one) - theta(exact)).max()
+    assert error <= 3.0 * step ** 2 + 1e-9
+    if model == "starhmm-ee":
+        assert 1e-3 < step < 0.1 and error < 0.05 * step   # not a vacuous comparison
+    # and the M-step EM ran is the one-step one
+    mstep = type(part).from_dict(part.to_dict())
+    mstep.m_step(batch, post)
+    np.testing.assert_array_equal(theta(mstep), theta(one))

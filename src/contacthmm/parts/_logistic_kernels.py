@@ -219,7 +219,6 @@ def _logistic_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
-@njit(cache=True)
 def logistic_pass(W, active, PhiT, P, Q, l2, level):
     """Per group g, f_g(w_g) = -sum_n [P_gn log sigmoid(z_gn) + Q_gn log sigmoid(-z_gn)] + l2/2 ||w_g||^2
     with z_gn = w_g . phi_n, its gradient sum_n [Q sigmoid(z) - P sigmoid(-z)] phi_n + l2 w_g and its
@@ -229,16 +228,17 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     penalty alone), ``PhiT`` (F1, n), ``P``, ``Q`` (G, n), all C-contiguous float64; ``level``
     one of ``VALUE``, ``GRADIENT``, ``HESSIAN`` (what is not asked for is returned as zeros).
 
-    Returns f (G,), grad (G, F1), H (G, F1, F1).
+    Returns f (G,), grad (G, F1), H (G, F1, F1).  (A Python function around the compiled chunk
+    loop and reduction, which :func:`newton_solve` calls directly.)
     """
     G, n = P.shape
     F1 = PhiT.shape[0]
-    nc = n_chunks(n)
+    nc = max(1, -(-n // CHUNK))
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, F1))
     h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
-    _logistic_chunks(W, active, PhiT, P, Q, level, f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
-    return _logistic_reduce(W, l2, f_out, g_out, h_out)
+    _logistic_chunks(W, active, PhiT, P, Q, int(level), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
+    return _logistic_reduce(W, float(l2), f_out, g_out, h_out)
 
 
 # --------------------------------------------------------------------------------------
@@ -256,10 +256,10 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
     ph = np.empty((F1, B))
     pp = np.empty((NH, B))
     y = np.empty((K, B))
-    z = np.empty((K, B))
-    e = np.empty((K, B))
-    zflat = z.reshape(K * B)
-    eflat = e.reshape(K * B)
+    # the logits and exponentials of the K classes, class k in [k B, (k + 1) B): one flat array
+    # each, so that one vexp call covers them (and no reshape is compiled)
+    z = np.empty(K * B)
+    e = np.empty(K * B)
     scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
@@ -286,40 +286,40 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
             for k in range(K):
                 _load_weights(Yt[g, k], b0, m, y[k])
                 for i in range(B):
-                    z[k, i] = 0.0
+                    z[k * B + i] = 0.0
                 for j in range(F1):
-                    w = W[g, k, j]
+                    w = W[g, k * F1 + j]
                     for i in range(B):
-                        z[k, i] += w * ph[j, i]
+                        z[k * B + i] += w * ph[j, i]
             for i in range(B):
-                zmax[i] = z[0, i]
+                zmax[i] = z[i]
                 ysum[i] = 0.0
                 s[i] = 0.0
             for k in range(1, K):
                 for i in range(B):
-                    zmax[i] = max(zmax[i], z[k, i])
+                    zmax[i] = max(zmax[i], z[k * B + i])
             for k in range(K):
                 for i in range(B):
-                    z[k, i] -= zmax[i]
-            vexp(zflat, eflat, scratch)
+                    z[k * B + i] -= zmax[i]
+            vexp(z, e, scratch)
             for k in range(K):
                 for i in range(B):
-                    s[i] += e[k, i]
+                    s[i] += e[k * B + i]
                     ysum[i] += y[k, i]
             vlog(s, log_s, scratch[:B])
             for k in range(K):
                 for i in range(B):
-                    facc[i] += y[k, i] * (z[k, i] - log_s[i])
+                    facc[i] += y[k, i] * (z[k * B + i] - log_s[i])
             if level < GRADIENT:
                 continue
             for i in range(B):
                 inv_s[i] = 1.0 / s[i]
             for k in range(K):
                 for i in range(B):
-                    e[k, i] *= inv_s[i]          # now the probabilities P_k
+                    e[k * B + i] *= inv_s[i]          # now the probabilities P_k
             for k in range(K):
                 for i in range(B):
-                    cw[i] = e[k, i] * ysum[i] - y[k, i]
+                    cw[i] = e[k * B + i] * ysum[i] - y[k, i]
                 for j in range(F1):
                     for i in range(B):
                         gacc[k, j, i] += cw[i] * ph[j, i]
@@ -331,7 +331,7 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
             for k in range(K):
                 for l in range(k + 1, K):
                     for i in range(B):
-                        cw[i] = -ysum[i] * e[k, i] * e[l, i]
+                        cw[i] = -ysum[i] * e[k * B + i] * e[l * B + i]
                     for ab in range(NH):
                         for i in range(B):
                             hacc[kl, ab, i] += cw[i] * pp[ab, i]
@@ -371,14 +371,14 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
     ia, ib = _pairs(F1)
     D = K * F1
     f = np.zeros(G)
-    grad = np.zeros((G, K, F1))
+    grad = np.zeros((G, K * F1))
     H = np.zeros((G, D, D))
     for c in range(nc):
         for g in range(G):
             f[g] += f_out[c, g]
             for k in range(K):
                 for j in range(F1):
-                    grad[g, k, j] += g_out[c, g, k, j]
+                    grad[g, k * F1 + j] += g_out[c, g, k, j]
             # the off-diagonal blocks (k, l), k < l, and the diagonal ones from them:
             # ysum P_k (1 - P_k) = ysum P_k sum_{l != k} P_l, so H_kk = -sum_{l != k} H_kl
             kl = 0
@@ -398,8 +398,8 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
         pen = 0.0
         for k in range(K):
             for j in range(F1):
-                pen += W[g, k, j] * W[g, k, j]
-                grad[g, k, j] += l2 * W[g, k, j]
+                pen += W[g, k * F1 + j] * W[g, k * F1 + j]
+                grad[g, k * F1 + j] += l2 * W[g, k * F1 + j]
         f[g] += 0.5 * l2 * pen
         for u in range(D):
             H[g, u, u] += l2
@@ -408,7 +408,6 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
-@njit(cache=True)
 def softmax_pass(W, active, PhiT, Yt, l2, level):
     """Per group g, f_g(W_g) = -sum_n,k Y[g,k,n] log softmax_k(W_g phi_n) + l2/2 ||W_g||^2, its
     gradient df/dW_gk = sum_n (P_gnk Ysum_gn - Y_gkn) phi_n + l2 W_gk and its Hessian
@@ -416,18 +415,21 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
     Ysum_gn = sum_k Y[g,k,n] and the parameters ordered (k, j) -> k (F+1) + j.
 
     ``W`` (G, K, F1), ``active`` (G,) bool, ``PhiT`` (F1, n), ``Yt`` (G, K, n), all C-contiguous
-    float64; ``level`` as in :func:`logistic_pass`.
+    float64; ``level`` as in :func:`logistic_pass`.  (A Python function: the compiled chunk loop
+    and reduction take W as (G, K F1), the layout of :func:`newton_solve`.)
 
     Returns f (G,), grad (G, K, F1), H (G, K F1, K F1).
     """
     G, K, n = Yt.shape
     F1 = PhiT.shape[0]
-    nc = n_chunks(n)
+    nc = max(1, -(-n // CHUNK))
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, K, F1))
     h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
-    _softmax_chunks(W, active, PhiT, Yt, level, f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
-    return _softmax_reduce(W, l2, f_out, g_out, h_out)
+    W2 = np.ascontiguousarray(np.reshape(W, (G, K * F1)), dtype=np.float64)
+    _softmax_chunks(W2, active, PhiT, Yt, int(level), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
+    f, grad, H = _softmax_reduce(W2, float(l2), f_out, g_out, h_out)
+    return f, grad.reshape((G, K, F1)), H
 
 
 # --------------------------------------------------------------------------------------
@@ -546,6 +548,24 @@ _REFRESH, _TRIAL, _IDLE = 0, 1, 2
 
 
 @njit(cache=True)
+def _copy_row(k, src, dst):
+    # dst[k] = src[k], written out: a slice assignment compiles numba's shape-mismatch error
+    # message machinery (seconds of compile time for nothing)
+    for j in range(src.shape[1]):
+        dst[k, j] = src[k, j]
+
+
+@njit(cache=True)
+def _take_derivatives(k, ge, He, g, H):
+    # g[k] = ge[k], H[k] = He[k] (see _copy_row)
+    D = g.shape[1]
+    for i in range(D):
+        g[k, i] = ge[k, i]
+        for j in range(D):
+            H[k, i, j] = He[k, i, j]
+
+
+@njit(cache=True)
 def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks,
                  rounding, jitter, absmax):
     """Newton's method on G separable objectives, each step accepted on the self-concordance
@@ -612,10 +632,8 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
             _logistic_chunks(Xe, mask, PhiT, P, Q, level, lf_out, lg_out, lh_out, PARALLEL_MIN_SAMPLES)
             fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
         else:
-            W3 = Xe.reshape((G, K, F1))
-            _softmax_chunks(W3, mask, PhiT, Yt, level, sf_out, sg_out, sh_out, PARALLEL_MIN_SAMPLES)
-            fe, g3, He = _softmax_reduce(W3, l2, sf_out, sg_out, sh_out)
-            ge = g3.reshape((G, D))
+            _softmax_chunks(Xe, mask, PhiT, Yt, level, sf_out, sg_out, sh_out, PARALLEL_MIN_SAMPLES)
+            fe, ge, He = _softmax_reduce(Xe, l2, sf_out, sg_out, sh_out)
         passes += 1
         for k in range(G):
             need[k] = False
@@ -623,24 +641,22 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
                 continue
             if state[k] == _REFRESH:
                 f[k] = fe[k]
-                g[k] = ge[k]
-                H[k] = He[k]
+                _take_derivatives(k, ge, He, g, H)
                 if first:
                     f_start[k] = fe[k]
                 need[k] = True
             elif last[k]:
                 # the last step after the stopping test: kept if f does not increase
                 if fe[k] <= f[k]:
-                    X[k] = Xe[k]
+                    _copy_row(k, Xe, X)
                     f[k] = fe[k]
                 converged[k] = True
                 state[k] = _IDLE
             elif fe[k] <= f[k] - armijo * t[k] * lam2[k]:
-                X[k] = Xe[k]
+                _copy_row(k, Xe, X)
                 f[k] = fe[k]
                 if derivs[k]:
-                    g[k] = ge[k]
-                    H[k] = He[k]
+                    _take_derivatives(k, ge, He, g, H)
                     need[k] = True
                 elif steps[k] < max_iter:
                     state[k] = _REFRESH      # accepted after backtracking: gradient and Hessian there
@@ -698,7 +714,10 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
                 derivs[k] = not stop and steps[k] < max_iter
                 for j in range(D):
                     Xe[k, j] = X[k, j] + d[k, j]
-    return X, f_start, f, np.max(steps), passes, converged
+    most = 0
+    for k in range(G):
+        most = max(most, steps[k])
+    return X, f_start, f, most, passes, converged
 
 
 @njit(**_OPTS)
@@ -720,10 +739,8 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
     a = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
-    u = np.empty((K, B))
-    eu = np.empty((K, B))
-    uflat = u.reshape(K * B)
-    euflat = eu.reshape(K * B)
+    u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_chunk
+    eu = np.empty(K * B)
     scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
@@ -734,13 +751,13 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
         for k in range(K):
             for i in range(B):
                 z[i] = 0.0
-                u[k, i] = 0.0
+                u[k * B + i] = 0.0
             for j in range(F1):
                 wt = theta_term[k, j]
                 wi = theta_init[k, j]
                 for i in range(B):
                     z[i] += wt * ph[j, i]
-                    u[k, i] += wi * ph[j, i]
+                    u[k * B + i] += wi * ph[j, i]
             for i in range(B):
                 a[i] = -abs(z[i])
             vexp(a, e, scratch[:B])
@@ -749,20 +766,20 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
                 log_e[b0 + i, k] = min(-z[i], 0.0) - soft[i]
                 log_stay[b0 + i, k] = min(z[i], 0.0) - soft[i]
         for i in range(B):
-            zmax[i] = u[0, i]
+            zmax[i] = u[i]
             s[i] = 0.0
         for k in range(1, K):
             for i in range(B):
-                zmax[i] = max(zmax[i], u[k, i])
+                zmax[i] = max(zmax[i], u[k * B + i])
         for k in range(K):
             for i in range(B):
-                u[k, i] -= zmax[i]
-        vexp(uflat, euflat, scratch)
+                u[k * B + i] -= zmax[i]
+        vexp(u, eu, scratch)
         for k in range(K):
             for i in range(B):
-                s[i] += eu[k, i]
+                s[i] += eu[k * B + i]
         vlog(s, log_s, scratch[:B])
         for k in range(K):
             for i in range(m):
-                log_init[b0 + i, k] = u[k, i] - log_s[i]
+                log_init[b0 + i, k] = u[k * B + i] - log_s[i]
     return log_e, log_stay, log_init

@@ -21,23 +21,39 @@ gradient:
 ((F+1) x (F+1) per logistic, K(F+1) x K(F+1) per softmax; positive definite thanks to the
 L2 penalty).  Why Newton and not a quasi-Newton method: each iteration is one pass over the
 data that returns f, gradient and Hessian together (:mod:`contacthmm.parts._logistic_kernels`),
-the convergence is quadratic, and the optimum is reached to rounding: from the warm start of an
-EM iteration (the current parameters) 3-5 passes per regression, where L-BFGS took ~24 value
-and gradient evaluations and stopped at an iteration cap short of the optimum.  The M-step is
-therefore solved exactly, and the fitted parameters no longer depend on an iteration cap (nor
-on rounding: see docs/engine.md).
+the convergence is quadratic, and the optimum is reached to rounding.
 
-Each step d = -H^-1 g (Cholesky, :func:`~contacthmm.parts._logistic_kernels.newton_directions`)
-is tried in full and backtracked (halving) until the Armijo condition
-f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2 holds, with lambda^2 = g . H^-1 g the squared
-Newton decrement.  The iteration stops when lambda^2 / 2 (an estimate of f(x) - min f) is below
+Each step d = -H^-1 g (Cholesky, :func:`~contacthmm.parts._logistic_kernels._direction`), with
+lambda^2 = g . H^-1 g the squared Newton decrement, must decrease f by the Armijo amount
+f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2.  The full step t = 1 is first checked on a
+bound that needs no pass over the data (:func:`~contacthmm.parts._logistic_kernels.step_bound`):
+along d, the loss of every sample (log(1 + e^z) of a logit z, or the log-sum-exp of a softmax)
+has a third derivative at most r times its second, with r the largest change of a logit along
+d (at most sum_j |d_j| max_n |phi_nj| for a logistic, the largest sum_j |d_kj - d_lj| max_n
+|phi_nj| over class pairs for a softmax); integrating twice,
+
+    f(x + d) - f(x) <= -lambda^2 + (lambda^2 - l2 |d|^2) (e^r - 1 - r) / r^2 + l2/2 |d|^2.
+
+When the bound proves the decrease the step is taken without a pass (steps that change no
+logit by more than about 1.5); otherwise f is evaluated at x + d and the step halved until the
+Armijo condition holds.  The exact solve (the public ``fit_logistic`` / ``fit_softmax``, and
+the fit from the initial labels) stops when lambda^2 / 2 (an estimate of f(x) - min f) is below
 ``NEWTON_TOL`` times the number of samples and the step below ``NEWTON_STEP_TOL`` (or lambda^2
 is below the rounding of f, ``ROUNDING_DECREASE``), after one last Newton step that is kept if
-it does not increase f (it squares the remaining error once more), or after
-``NEWTON_MAX_ITER`` steps.  Every accepted point has a smaller f than the one before, so every
-M-step is a generalised-EM step at worst: the EM objective never decreases.  The loop itself is
-compiled (:func:`~contacthmm.parts._logistic_kernels.newton_solve`), so a small problem costs
-its passes and nothing else.
+it does not increase f (it squares the remaining error once more), or after its step cap.
+
+**The M-step of an EM iteration is one Newton step** (``NEWTON_STEPS_PER_EM_ITERATION``) from
+the current parameters, not the exact optimum: a generalised-EM step, which guarantees a
+decrease of f by at least ``ARMIJO_SLOPE`` t lambda^2 (t the accepted step length), so the EM
+objective never decreases and EM's convergence test sees the true objective.  It costs one pass
+over the data (value, gradient and Hessian at the current point), plus a value pass at the trial
+point when the bound cannot prove the decrease, where the exact solve took 3-10 passes per
+regression; in exchange EM takes a few more iterations from a rough start (see
+docs/performance.md).  The fixed points are the same: EM stops moving only where the Newton
+step is zero, i.e. where the gradient of the M-step objective vanishes, which is the exact
+M-step optimum (a test fits to a tight tolerance and compares with the exact solve from the last
+E-step).  The loop itself is compiled (:func:`~contacthmm.parts._logistic_kernels.newton_solve`),
+so a small problem costs its passes and nothing else.
 
 The L2 penalty acts on *every* entry, the constant column included.  With standardised
 features (see :func:`standardization`) a penalty of ``TRANSITION_L2`` is negligible against the
@@ -83,12 +99,14 @@ NEWTON_TOL = 1e-9
 #: of order its square.
 NEWTON_STEP_TOL = 1e-4
 
-#: Newton steps per EM M-step (warm start from the current parameters).  Two to four are the
-#: rule once EM has settled (more in its first iterations, while the weights of nearly separable
-#: switches still grow); the cap only bounds a pathological case.
+#: Step cap of an exact solve from a warm start (``fit_logistic`` / ``fit_softmax``): two to four
+#: steps are the rule once EM has settled (more in its first iterations, while the weights of
+#: nearly separable switches still grow); the cap only bounds a pathological case.
 NEWTON_MAX_ITER = 20
 
-#: Newton steps of the M-step of an EM iteration (a generalised-EM step, see the module docstring).
+#: Newton steps of the M-step of an EM iteration: one, a generalised-EM step (see the module
+#: docstring).  A second step would cost a second pass (value, gradient and Hessian) per
+#: regression and iteration; it saved about one EM iteration in ten in our fits, not the pass.
 NEWTON_STEPS_PER_EM_ITERATION = 1
 
 #: Newton steps when the parameters are first computed from hard initial labels (start at
@@ -118,10 +136,11 @@ CHOLESKY_JITTER = 1e-12
 class NewtonReport(NamedTuple):
     """What one Newton solve did (``full_output=True`` of the fit functions).
 
-    ``n_iter``: Newton steps taken (the last one after the stopping test excluded);
-    ``n_passes``: passes over the data (value-gradient-Hessian and value-only ones); ``converged``: every group
-    stopped on the decrement; ``f_start``, ``f``: the objective per group, (G,), before and after
-    (the last value computed: a last step below the rounding of f is taken without a pass).
+    ``n_iter``: Newton steps taken (the most of any group; the last one after the stopping test
+    excluded); ``n_passes``: passes over the data (value-gradient-Hessian and value-only ones);
+    ``converged``: every group stopped on the decrement; ``f_start``, ``f``: the objective per
+    group, (G,), before and after (after: the last value computed, or its upper bound when the
+    last step was taken on the step bound without a pass).
     """
 
     n_iter: int
@@ -137,11 +156,13 @@ def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, 
     """Minimise G separable convex objectives f_g(x_g) (G logistics or G softmaxes on one
     design) by Newton's method with backtracking, compiled (no Python per iteration).
 
-    Per group: d = -H^-1 g (Cholesky), tried in full, halved (``BACKTRACK_FACTOR``, at most
-    ``MAX_BACKTRACKS`` times) until f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2; stop when
-    lambda^2 / 2 <= tol n and max |d| <= ``NEWTON_STEP_TOL`` (or lambda^2 <= ``ROUNDING_DECREASE``
-    |f|), then one last step kept if f does not increase; at most ``max_iter`` steps.  One pass
-    over the data serves all groups' trial points.
+    Per group: d = -H^-1 g (Cholesky), taken in full without a pass when the step bound proves
+    f(x + d) <= f(x) - ``ARMIJO_SLOPE`` lambda^2, else tried in full and halved
+    (``BACKTRACK_FACTOR``, at most ``MAX_BACKTRACKS`` times) until
+    f(x + t d) <= f(x) - ``ARMIJO_SLOPE`` t lambda^2; stop when lambda^2 / 2 <= tol n and
+    max |d| <= ``NEWTON_STEP_TOL`` (or lambda^2 <= ``ROUNDING_DECREASE`` |f|), then one last step
+    kept if f does not increase; at most ``max_iter`` steps (``max_iter = 1``: the
+    generalised-EM M-step).  One pass over the data serves all groups' trial points.
 
     Parameters
     ----------
@@ -154,11 +175,14 @@ def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, 
     Yt : array (G, K, n)
         The softmax's targets (anything of that shape for the logistic).
     l2, max_iter, tol : see ``TRANSITION_L2``, ``NEWTON_MAX_ITER``, ``NEWTON_TOL``
+    absmax : array (F+1,), optional
+        max_n |phi_nj| of every column of the design (:func:`column_absmax`, computed when not
+        given; the STARHMM parts pass it cached with their design matrix).
 
     Returns
     -------
     X : array (G, D)
-        With f_g(X_g) <= f_g(X0_g) for every group.
+        With f_g(X_g) <= f_g(X0_g) - ``ARMIJO_SLOPE`` t lambda^2 for every group that moved.
     report : NewtonReport
     """
     if absmax is None:
@@ -266,6 +290,12 @@ class StandardizedFeatures:
             return np.ascontiguousarray(self._phi(batch.features[idx]).T)
 
         return batch.cached(key, make)
+
+    def design_absmax(self, batch: Batch, rows: str) -> np.ndarray:
+        """:func:`column_absmax` of ``design_T(batch, rows)``, (F+1,), computed once per batch (the
+        Newton step bound reads it every M-step)."""
+        key = ("design_absmax", rows, self.feature_mean_.tobytes(), self.feature_scale_.tobytes())
+        return batch.cached(key, lambda: column_absmax(self.design_T(batch, rows)))
 
     def _scaling_dict(self) -> dict:
         return {"feature_mean": self.feature_mean_.tolist(), "feature_scale": self.feature_scale_.tolist()}
@@ -403,9 +433,11 @@ def fit_softmax(Phi: np.ndarray, targets: np.ndarray, W0: np.ndarray, l2: float 
 
 
 def fit_softmax_T(PhiT: np.ndarray, Yt: np.ndarray, W0: np.ndarray, l2: float = TRANSITION_L2,
-                  max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
+                  max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False,
+                  absmax: np.ndarray | None = None):
     """:func:`fit_softmax` in the kernels' layout, without copies: ``PhiT`` (F+1, n) and the soft
-    targets ``Yt`` (G, K, n), both C-contiguous float64; ``W0`` (K, F+1) or (G, K, F+1)."""
+    targets ``Yt`` (G, K, n), both C-contiguous float64; ``W0`` (K, F+1) or (G, K, F+1);
+    ``absmax`` the design's :func:`column_absmax` (computed when not given)."""
     G, K, n = Yt.shape
     F1 = PhiT.shape[0]
     if PhiT.ndim != 2 or PhiT.shape[1] != n or np.size(W0) != G * K * F1:
@@ -413,7 +445,7 @@ def fit_softmax_T(PhiT: np.ndarray, Yt: np.ndarray, W0: np.ndarray, l2: float = 
                          "(expected PhiT (F+1, n), targets (G, K, n), W0 ([G,] K, F+1))")
     unused = np.empty((G, 0))     # the logistic's weights, not read
     X, report = newton_minimize(SOFTMAX, np.reshape(np.asarray(W0, float), (G, K * F1)), _contiguous(PhiT), unused,
-                                unused, _contiguous(Yt), l2, max_iter, tol)
+                                unused, _contiguous(Yt), l2, max_iter, tol, absmax)
     W = X.reshape(np.shape(W0))
     return (W, report) if full_output else W
 
@@ -511,15 +543,17 @@ def fit_logistic(Phi: np.ndarray, pos: np.ndarray, neg: np.ndarray, w0: np.ndarr
 
 
 def fit_logistic_T(PhiT: np.ndarray, P: np.ndarray, Q: np.ndarray, w0: np.ndarray, l2: float = TRANSITION_L2,
-                   max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False):
+                   max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL, full_output: bool = False,
+                   absmax: np.ndarray | None = None):
     """:func:`fit_logistic` in the kernels' layout, without copies: ``PhiT`` (F+1, n), the soft
-    weights ``P``, ``Q`` (G, n), all C-contiguous float64; ``w0`` (F+1,) or (G, F+1)."""
+    weights ``P``, ``Q`` (G, n), all C-contiguous float64; ``w0`` (F+1,) or (G, F+1); ``absmax``
+    the design's :func:`column_absmax` (computed when not given)."""
     G, n = P.shape
     F1 = PhiT.shape[0]
     if PhiT.ndim != 2 or PhiT.shape[1] != n or Q.shape != P.shape or np.size(w0) != G * F1:
         raise ModelError(f"logistic regression: PhiT {PhiT.shape}, pos {P.shape}, neg {Q.shape} and w0 {np.shape(w0)} "
                          "do not fit (expected PhiT (F+1, n), pos/neg (G, n), w0 ([G,] F+1))")
     X, report = newton_minimize(LOGISTIC, np.reshape(np.asarray(w0, float), (G, F1)), _contiguous(PhiT),
-                                _contiguous(P), _contiguous(Q), np.empty((G, 1, 0)), l2, max_iter, tol)
+                                _contiguous(P), _contiguous(Q), np.empty((G, 1, 0)), l2, max_iter, tol, absmax)
     w = X.reshape(np.shape(w0))
     return (w, report) if full_output else w

@@ -29,10 +29,12 @@ rho_t+1 = j | data) and gamma give
                  + sum_s sum_j gamma_s1(j) log init_j(phi_s1) - l2/2 ||theta_init||^2
 
 (the first-mode posteriors are initiation targets at the first rows: that is how
-p(rho_1 | phi_1, eps_0 = 1) is learnt).  Both are solved exactly by Newton's method from the
+p(rho_1 | phi_1, eps_0 = 1) is learnt).  The argmax is approached by Newton's method from the
 current parameters (:mod:`contacthmm.parts.logistic`): the K termination logistics together, in
 one pass over the transitions per Newton step, and the initiation softmax over the transitions
-and the first rows.
+and the first rows.  An EM M-step takes one Newton step of each, which decreases each objective
+(a generalised-EM step: EM stays monotone and has the same fixed points); the fit from the
+initial labels is solved to the optimum.
 
 The initial-mode part of STARHMM-EE, :class:`EntryExitInitial`, holds no parameters of its
 own: it evaluates this part's initiation softmax at the first rows.  That tie is deliberate.
@@ -134,7 +136,7 @@ class EntryExitTransitions(StandardizedFeatures):
 
     # -- learning -----------------------------------------------------------------------
     def fit_weights(self, batch: Batch, stay_T: np.ndarray, term_T: np.ndarray, init_T: np.ndarray,
-                    max_iter: int = NEWTON_STEPS_PER_EM_ITERATION) -> None:
+                    max_iter: int | None = None) -> None:
         """The M-step from its soft weights, in the kernels' layout (K rows, one column per sample).
 
         Parameters
@@ -147,9 +149,12 @@ class EntryExitTransitions(StandardizedFeatures):
             Initiation targets: p(eps_t = 1, rho_t+1 = j | data) at the transitions' columns, then
             the first-step posteriors p(rho_1 = j | data) of every sequence (the column order of
             ``design_T(batch, "all")``).
-        max_iter : int
-            Newton step cap of each regression.
+        max_iter : int, optional
+            Newton step cap of each regression; by default ``NEWTON_STEPS_PER_EM_ITERATION``, the
+            generalised-EM M-step: one Newton step that decreases each objective.
         """
+        if max_iter is None:
+            max_iter = NEWTON_STEPS_PER_EM_ITERATION
         n_tr = int(np.sum(batch.lengths)) - len(batch.lengths)
         K = self.n_modes
         if stay_T.shape != (K, n_tr) or term_T.shape != (K, n_tr) or init_T.shape != (K, n_tr + len(batch.lengths)):
@@ -157,9 +162,9 @@ class EntryExitTransitions(StandardizedFeatures):
                              f"a batch of {n_tr} transitions and {len(batch.lengths)} sequences with {K} modes")
         # eps = 0 is the positive outcome of the paper's theta-hat (p(eps=0) = sigmoid(theta . phi))
         self.theta_term_ = fit_logistic_T(self.design_T(batch, "next"), stay_T, term_T, self.theta_term_, self.l2,
-                                          max_iter)
+                                          max_iter, absmax=self.design_absmax(batch, "next"))
         self.theta_init_ = fit_softmax_T(self.design_T(batch, "all"), init_T[None], self.theta_init_, self.l2,
-                                         max_iter)
+                                         max_iter, absmax=self.design_absmax(batch, "all"))
 
     def m_step(self, batch: Batch, post) -> None:
         """Fit termination and initiation (the latter also serves :class:`EntryExitInitial`).

@@ -15,8 +15,10 @@ gamma_1(j) = p(rho_1 = j | data),
     theta_i. = argmax sum_t sum_j xi_t(i, j) log p(j | i, phi_t+1) - l2/2 ||theta_i.||^2   (every i)
     theta0   = argmax sum_s sum_j gamma_s1(j) log p(rho_1 = j | phi_s1) - l2/2 ||theta0||^2
 
-solved exactly by Newton's method from the current parameters (:mod:`contacthmm.parts.logistic`;
-the K softmaxes of the transitions together, one pass over the transitions per Newton step).
+approached by Newton's method from the current parameters (:mod:`contacthmm.parts.logistic`;
+the K softmaxes of the transitions together, one pass over the transitions per Newton step): one
+Newton step per EM M-step, which decreases the objective (a generalised-EM step, the same fixed
+points as exact EM); the fit from the initial labels is solved to the optimum.
 The features are standardised inside the part with the training mean and standard deviation
 (``feature_mean_``, ``feature_scale_``), so the parameters ``theta_`` act on standardised
 features; :meth:`describe` reports them in raw units.
@@ -78,7 +80,8 @@ class SoftmaxInitial(StandardizedFeatures):
     def _fit(self, batch: Batch, first: np.ndarray, max_iter: int) -> None:
         # first (S, K) -> the kernels' (1, K, S) layout
         Yt = np.ascontiguousarray(np.asarray(first, dtype=float).T)[None]
-        self.theta_ = fit_softmax_T(self.design_T(batch, "first"), Yt, self.theta_, self.l2, max_iter)
+        self.theta_ = fit_softmax_T(self.design_T(batch, "first"), Yt, self.theta_, self.l2, max_iter,
+                                    absmax=self.design_absmax(batch, "first"))
 
     def m_step(self, batch: Batch, post) -> None:
         self._fit(batch, post.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
@@ -172,7 +175,8 @@ class SoftmaxTransitions(StandardizedFeatures):
         # xi (n_tr, K, K) -> one soft-target softmax per source mode i, solved jointly, in the
         # kernels' (G = K sources, K targets, n_tr) layout
         Yt = np.ascontiguousarray(np.asarray(xi, dtype=float).transpose(1, 2, 0))
-        self.theta_ = fit_softmax_T(self.design_T(batch, "next"), Yt, self.theta_, self.l2, max_iter)
+        self.theta_ = fit_softmax_T(self.design_T(batch, "next"), Yt, self.theta_, self.l2, max_iter,
+                                    absmax=self.design_absmax(batch, "next"))
 
     def m_step(self, batch: Batch, post) -> None:
         n_tr = len(batch.next_rows)
