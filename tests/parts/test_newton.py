@@ -271,7 +271,8 @@ def test_passes_and_fits_are_bit_identical_with_one_and_two_threads():
     outs = []
     for parallel_min in (n + 1, 0):          # the serial loop, then the prange one
         f_out, g_out, h_out = np.zeros((nc, G)), np.zeros((nc, G, F + 1)), np.zeros((nc, G, (F + 1) * (F + 2) // 2))
-        kernels._logistic_chunks(w, active, PhiT, P, Q, kernels.HESSIAN, f_out, g_out, h_out, parallel_min)
+        kernels._chunk_sums(kernels.LOGISTIC, w, active, PhiT, P, Q, np.zeros((0, 0, 0)), kernels.HESSIAN, f_out,
+                            g_out, h_out, np.zeros((0, 0)), np.zeros((0, 0, 0, 0)), np.zeros((0, 0, 0, 0)), parallel_min)
         outs.append((f_out, g_out, h_out))
     for a, b in zip(*outs):
         assert np.array_equal(a, b)

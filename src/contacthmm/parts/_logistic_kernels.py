@@ -179,19 +179,6 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
             h_out[c, g, ab] = v
 
 
-@njit(cache=True, parallel=True)
-def _logistic_chunks(W, active, PhiT, P, Q, level, f_out, g_out, h_out, parallel_min):
-    """Every chunk's lane sums (:func:`_logistic_chunk`): on one thread below ``parallel_min``
-    samples, else in parallel over the chunks (the same sums either way)."""
-    if PhiT.shape[1] < parallel_min:
-        for c in range(f_out.shape[0]):
-            _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-    else:
-        for c in prange(f_out.shape[0]):
-            # the prange index is unsigned: cast, so that the chunk body is compiled once
-            _logistic_chunk(np.int64(c), W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-
-
 @njit(cache=True)
 def _logistic_reduce(W, l2, f_out, g_out, h_out):
     # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
@@ -237,7 +224,9 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, F1))
     h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
-    _logistic_chunks(W, active, PhiT, P, Q, int(level), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
+    unused = np.zeros((0, 0, 0))
+    _chunk_sums(LOGISTIC, W, active, PhiT, P, Q, unused, int(level), f_out, g_out, h_out, np.zeros((0, 0)),
+                np.zeros((0, 0, 0, 0)), np.zeros((0, 0, 0, 0)), PARALLEL_MIN_SAMPLES)
     return _logistic_reduce(W, float(l2), f_out, g_out, h_out)
 
 
@@ -354,17 +343,6 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
                 h_out[c, g, kl, ab] = v
 
 
-@njit(cache=True, parallel=True)
-def _softmax_chunks(W, active, PhiT, Yt, level, f_out, g_out, h_out, parallel_min):
-    """Every chunk's lane sums (:func:`_softmax_chunk`), serial below ``parallel_min`` samples."""
-    if PhiT.shape[1] < parallel_min:
-        for c in range(f_out.shape[0]):
-            _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
-    else:
-        for c in prange(f_out.shape[0]):
-            _softmax_chunk(np.int64(c), W, active, PhiT, Yt, level, f_out, g_out, h_out)
-
-
 @njit(cache=True)
 def _softmax_reduce(W, l2, f_out, g_out, h_out):
     nc, G, K, F1 = g_out.shape
@@ -427,9 +405,43 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
     g_out = np.zeros((nc, G, K, F1))
     h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
     W2 = np.ascontiguousarray(np.reshape(W, (G, K * F1)), dtype=np.float64)
-    _softmax_chunks(W2, active, PhiT, Yt, int(level), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
+    _chunk_sums(SOFTMAX, W2, active, PhiT, np.zeros((0, 0)), np.zeros((0, 0)), Yt, int(level), np.zeros((0, 0)),
+                np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
     f, grad, H = _softmax_reduce(W2, float(l2), f_out, g_out, h_out)
     return f, grad.reshape((G, K, F1)), H
+
+
+# --------------------------------------------------------------------------------------
+# the chunk loop of both objectives
+# --------------------------------------------------------------------------------------
+@njit(cache=True, parallel=True)
+def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
+                parallel_min):
+    """Every chunk's lane sums of the logistic (``kind`` ``LOGISTIC``: :func:`_logistic_chunk`
+    into ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective (:func:`_softmax_chunk`
+    into ``sf_out``, ``sg_out``, ``sh_out``; W (G, K F1)): on one thread below ``parallel_min``
+    samples, else in parallel over the chunks, the same sums either way.
+
+    One function for both objectives and both ways: each ``prange`` loop costs seconds of
+    compile time, and the prange index is cast to int64 so that each chunk body is compiled once.
+    """
+    nc = n_chunks(PhiT.shape[1])
+    if PhiT.shape[1] < parallel_min:
+        for c in range(nc):
+            if kind == LOGISTIC:
+                _logistic_chunk(c, W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
+            else:
+                _softmax_chunk(c, W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+    else:
+        for c in prange(nc):
+            if kind == LOGISTIC:
+                _logistic_chunk(np.int64(c), W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
+            else:
+                _softmax_chunk(np.int64(c), W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+
+
+#: Which objective a pass (and :func:`newton_solve`) computes.
+LOGISTIC, SOFTMAX = 0, 1
 
 
 # --------------------------------------------------------------------------------------
@@ -539,9 +551,6 @@ PSI_SERIES_BELOW = 1e-3
 # --------------------------------------------------------------------------------------
 # Newton's method over the groups (the method and its constants: contacthmm.parts.logistic)
 # --------------------------------------------------------------------------------------
-#: Which objective :func:`newton_solve` minimises.
-LOGISTIC, SOFTMAX = 0, 1
-
 #: What a group waits for in :func:`newton_solve`: a pass at its current point (its gradient
 #: and Hessian), a pass at a trial point x + t d (the line search), nothing more.
 _REFRESH, _TRIAL, _IDLE = 0, 1, 2
@@ -628,11 +637,11 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
                     level = np.int64(HESSIAN)
         if n_mask == 0:
             break
+        _chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
+                    PARALLEL_MIN_SAMPLES)
         if kind == LOGISTIC:
-            _logistic_chunks(Xe, mask, PhiT, P, Q, level, lf_out, lg_out, lh_out, PARALLEL_MIN_SAMPLES)
             fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
         else:
-            _softmax_chunks(Xe, mask, PhiT, Yt, level, sf_out, sg_out, sh_out, PARALLEL_MIN_SAMPLES)
             fe, ge, He = _softmax_reduce(Xe, l2, sf_out, sg_out, sh_out)
         passes += 1
         for k in range(G):
