@@ -179,7 +179,7 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
             h_out[c, g, ab] = v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _logistic_reduce(W, l2, f_out, g_out, h_out):
     # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
     nc, G, F1 = g_out.shape
@@ -343,7 +343,7 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
                 h_out[c, g, kl, ab] = v
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _softmax_reduce(W, l2, f_out, g_out, h_out):
     nc, G, K, F1 = g_out.shape
     ia, ib = _pairs(F1)
@@ -447,7 +447,7 @@ LOGISTIC, SOFTMAX = 0, 1
 # --------------------------------------------------------------------------------------
 # the Newton direction and the step bound
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _direction(grad, H, jitter, d, L, u):
     """d = -H^-1 grad and the squared Newton decrement lambda^2 = grad . H^-1 grad of one group
     (``grad`` (D,), ``H`` (D, D); ``d`` (D,) is written, ``L`` (D, D) and ``u`` (D,) are scratch),
@@ -505,7 +505,7 @@ def _direction(grad, H, jitter, d, L, u):
     return s2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def step_bound(kind, d, lam2, l2, absmax, K):
     """An upper bound on f(x + d) - f(x) for the Newton step d of one group, from the pass at x
     alone (no pass at x + d): the self-concordance bound of :mod:`contacthmm.parts.logistic`,
@@ -556,7 +556,7 @@ PSI_SERIES_BELOW = 1e-3
 _REFRESH, _TRIAL, _IDLE = 0, 1, 2
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _copy_row(k, src, dst):
     # dst[k] = src[k], written out: a slice assignment compiles numba's shape-mismatch error
     # message machinery (seconds of compile time for nothing)
@@ -564,7 +564,7 @@ def _copy_row(k, src, dst):
         dst[k, j] = src[k, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _take_derivatives(k, ge, He, g, H):
     # g[k] = ge[k], H[k] = He[k] (see _copy_row)
     D = g.shape[1]
