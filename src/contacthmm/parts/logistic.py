@@ -112,7 +112,7 @@ NEWTON_STEPS_PER_EM_ITERATION = 1
 #: Newton steps when the parameters are first computed from hard initial labels (start at
 #: zero).  Nearly separable switches make the weights grow until the L2 penalty stops them; on
 #: the paper's 15 pushes (three seeds) the fits from the initial labels need 8-10 steps
-#: (STARHMM-EE) and 9-14 (STARHMM-STD), the EM M-steps after them at most 9.
+#: (STARHMM-EE) and 9-14 (STARHMM-STD).
 NEWTON_MAX_ITER_INIT = 50
 
 #: Sufficient-decrease constant c of the Armijo test f(x + t d) <= f(x) - c t lambda^2.
