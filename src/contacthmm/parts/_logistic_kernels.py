@@ -22,6 +22,12 @@ columns (``NH = (F+1)(F+2)/2`` entries, pair index ``ab`` of ``_pairs``), the so
 its K(K-1)/2 off-diagonal (F+1) x (F+1) blocks (k, l), k < l, each symmetric and packed the same
 way; the diagonal blocks are minus the sums of the off-diagonal ones in their block row (because
 sum_k P_k = 1), which halves the work of the softmax Hessian.
+
+Compile time (a cold numba cache compiles all of this on the first STARHMM fit): each chunk body
+is compiled once (the level of a pass is never a literal, the prange index is cast to int64),
+one chunk loop (:func:`_chunk_sums`) serves both objectives serially and in parallel, the driver
+calls it from a single site, and no reshape or slice assignment is compiled (each pulls in
+numba's error-message formatting).
 """
 
 from __future__ import annotations
