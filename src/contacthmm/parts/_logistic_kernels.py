@@ -22,6 +22,12 @@ columns (``NH = (F+1)(F+2)/2`` entries, pair index ``ab`` of ``_pairs``), the so
 its K(K-1)/2 off-diagonal (F+1) x (F+1) blocks (k, l), k < l, each symmetric and packed the same
 way; the diagonal blocks are minus the sums of the off-diagonal ones in their block row (because
 sum_k P_k = 1), which halves the work of the softmax Hessian.
+
+Compile time (a cold numba cache compiles all of this on the first STARHMM fit): each chunk body
+is compiled once (the level of a pass is never a literal, the prange index is cast to int64),
+one chunk loop (:func:`_chunk_sums`) serves both objectives serially and in parallel, the driver
+calls it from a single site, and no reshape or slice assignment is compiled (each pulls in
+numba's error-message formatting).
 """
 
 from __future__ import annotations
@@ -179,19 +185,7 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
             h_out[c, g, ab] = v
 
 
-@njit(cache=True, parallel=True)
-def _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
-    for c in prange(f_out.shape[0]):
-        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
-def _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out):
-    for c in range(f_out.shape[0]):
-        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _logistic_reduce(W, l2, f_out, g_out, h_out):
     # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
     nc, G, F1 = g_out.shape
@@ -218,7 +212,6 @@ def _logistic_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
-@njit(cache=True)
 def logistic_pass(W, active, PhiT, P, Q, l2, level):
     """Per group g, f_g(w_g) = -sum_n [P_gn log sigmoid(z_gn) + Q_gn log sigmoid(-z_gn)] + l2/2 ||w_g||^2
     with z_gn = w_g . phi_n, its gradient sum_n [Q sigmoid(z) - P sigmoid(-z)] phi_n + l2 w_g and its
@@ -228,19 +221,19 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     penalty alone), ``PhiT`` (F1, n), ``P``, ``Q`` (G, n), all C-contiguous float64; ``level``
     one of ``VALUE``, ``GRADIENT``, ``HESSIAN`` (what is not asked for is returned as zeros).
 
-    Returns f (G,), grad (G, F1), H (G, F1, F1).
+    Returns f (G,), grad (G, F1), H (G, F1, F1).  (A Python function around the compiled chunk
+    loop and reduction, which :func:`newton_solve` calls directly.)
     """
     G, n = P.shape
     F1 = PhiT.shape[0]
-    nc = n_chunks(n)
+    nc = max(1, -(-n // CHUNK))
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, F1))
     h_out = np.zeros((nc, G, F1 * (F1 + 1) // 2))
-    if n >= PARALLEL_MIN_SAMPLES:
-        _logistic_chunks_parallel(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-    else:
-        _logistic_chunks_serial(W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-    return _logistic_reduce(W, l2, f_out, g_out, h_out)
+    unused = np.zeros((0, 0, 0))
+    _chunk_sums(LOGISTIC, W, active, PhiT, P, Q, unused, int(level), f_out, g_out, h_out, np.zeros((0, 0)),
+                np.zeros((0, 0, 0, 0)), np.zeros((0, 0, 0, 0)), PARALLEL_MIN_SAMPLES)
+    return _logistic_reduce(W, float(l2), f_out, g_out, h_out)
 
 
 # --------------------------------------------------------------------------------------
@@ -258,10 +251,10 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
     ph = np.empty((F1, B))
     pp = np.empty((NH, B))
     y = np.empty((K, B))
-    z = np.empty((K, B))
-    e = np.empty((K, B))
-    zflat = z.reshape(K * B)
-    eflat = e.reshape(K * B)
+    # the logits and exponentials of the K classes, class k in [k B, (k + 1) B): one flat array
+    # each, so that one vexp call covers them (and no reshape is compiled)
+    z = np.empty(K * B)
+    e = np.empty(K * B)
     scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
@@ -288,40 +281,40 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
             for k in range(K):
                 _load_weights(Yt[g, k], b0, m, y[k])
                 for i in range(B):
-                    z[k, i] = 0.0
+                    z[k * B + i] = 0.0
                 for j in range(F1):
-                    w = W[g, k, j]
+                    w = W[g, k * F1 + j]
                     for i in range(B):
-                        z[k, i] += w * ph[j, i]
+                        z[k * B + i] += w * ph[j, i]
             for i in range(B):
-                zmax[i] = z[0, i]
+                zmax[i] = z[i]
                 ysum[i] = 0.0
                 s[i] = 0.0
             for k in range(1, K):
                 for i in range(B):
-                    zmax[i] = max(zmax[i], z[k, i])
+                    zmax[i] = max(zmax[i], z[k * B + i])
             for k in range(K):
                 for i in range(B):
-                    z[k, i] -= zmax[i]
-            vexp(zflat, eflat, scratch)
+                    z[k * B + i] -= zmax[i]
+            vexp(z, e, scratch)
             for k in range(K):
                 for i in range(B):
-                    s[i] += e[k, i]
+                    s[i] += e[k * B + i]
                     ysum[i] += y[k, i]
             vlog(s, log_s, scratch[:B])
             for k in range(K):
                 for i in range(B):
-                    facc[i] += y[k, i] * (z[k, i] - log_s[i])
+                    facc[i] += y[k, i] * (z[k * B + i] - log_s[i])
             if level < GRADIENT:
                 continue
             for i in range(B):
                 inv_s[i] = 1.0 / s[i]
             for k in range(K):
                 for i in range(B):
-                    e[k, i] *= inv_s[i]          # now the probabilities P_k
+                    e[k * B + i] *= inv_s[i]          # now the probabilities P_k
             for k in range(K):
                 for i in range(B):
-                    cw[i] = e[k, i] * ysum[i] - y[k, i]
+                    cw[i] = e[k * B + i] * ysum[i] - y[k, i]
                 for j in range(F1):
                     for i in range(B):
                         gacc[k, j, i] += cw[i] * ph[j, i]
@@ -333,7 +326,7 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
             for k in range(K):
                 for l in range(k + 1, K):
                     for i in range(B):
-                        cw[i] = -ysum[i] * e[k, i] * e[l, i]
+                        cw[i] = -ysum[i] * e[k * B + i] * e[l * B + i]
                     for ab in range(NH):
                         for i in range(B):
                             hacc[kl, ab, i] += cw[i] * pp[ab, i]
@@ -356,32 +349,20 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
                 h_out[c, g, kl, ab] = v
 
 
-@njit(cache=True, parallel=True)
-def _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out):
-    for c in prange(f_out.shape[0]):
-        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
-def _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out):
-    for c in range(f_out.shape[0]):
-        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
-
-
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _softmax_reduce(W, l2, f_out, g_out, h_out):
     nc, G, K, F1 = g_out.shape
     ia, ib = _pairs(F1)
     D = K * F1
     f = np.zeros(G)
-    grad = np.zeros((G, K, F1))
+    grad = np.zeros((G, K * F1))
     H = np.zeros((G, D, D))
     for c in range(nc):
         for g in range(G):
             f[g] += f_out[c, g]
             for k in range(K):
                 for j in range(F1):
-                    grad[g, k, j] += g_out[c, g, k, j]
+                    grad[g, k * F1 + j] += g_out[c, g, k, j]
             # the off-diagonal blocks (k, l), k < l, and the diagonal ones from them:
             # ysum P_k (1 - P_k) = ysum P_k sum_{l != k} P_l, so H_kk = -sum_{l != k} H_kl
             kl = 0
@@ -401,8 +382,8 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
         pen = 0.0
         for k in range(K):
             for j in range(F1):
-                pen += W[g, k, j] * W[g, k, j]
-                grad[g, k, j] += l2 * W[g, k, j]
+                pen += W[g, k * F1 + j] * W[g, k * F1 + j]
+                grad[g, k * F1 + j] += l2 * W[g, k * F1 + j]
         f[g] += 0.5 * l2 * pen
         for u in range(D):
             H[g, u, u] += l2
@@ -411,7 +392,6 @@ def _softmax_reduce(W, l2, f_out, g_out, h_out):
     return f, grad, H
 
 
-@njit(cache=True)
 def softmax_pass(W, active, PhiT, Yt, l2, level):
     """Per group g, f_g(W_g) = -sum_n,k Y[g,k,n] log softmax_k(W_g phi_n) + l2/2 ||W_g||^2, its
     gradient df/dW_gk = sum_n (P_gnk Ysum_gn - Y_gkn) phi_n + l2 W_gk and its Hessian
@@ -419,122 +399,218 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
     Ysum_gn = sum_k Y[g,k,n] and the parameters ordered (k, j) -> k (F+1) + j.
 
     ``W`` (G, K, F1), ``active`` (G,) bool, ``PhiT`` (F1, n), ``Yt`` (G, K, n), all C-contiguous
-    float64; ``level`` as in :func:`logistic_pass`.
+    float64; ``level`` as in :func:`logistic_pass`.  (A Python function: the compiled chunk loop
+    and reduction take W as (G, K F1), the layout of :func:`newton_solve`.)
 
     Returns f (G,), grad (G, K, F1), H (G, K F1, K F1).
     """
     G, K, n = Yt.shape
     F1 = PhiT.shape[0]
-    nc = n_chunks(n)
+    nc = max(1, -(-n // CHUNK))
     f_out = np.zeros((nc, G))
     g_out = np.zeros((nc, G, K, F1))
     h_out = np.zeros((nc, G, max(K * (K - 1) // 2, 1), F1 * (F1 + 1) // 2))
-    if n >= PARALLEL_MIN_SAMPLES:
-        _softmax_chunks_parallel(W, active, PhiT, Yt, level, f_out, g_out, h_out)
+    W2 = np.ascontiguousarray(np.reshape(W, (G, K * F1)), dtype=np.float64)
+    _chunk_sums(SOFTMAX, W2, active, PhiT, np.zeros((0, 0)), np.zeros((0, 0)), Yt, int(level), np.zeros((0, 0)),
+                np.zeros((0, 0, 0)), np.zeros((0, 0, 0)), f_out, g_out, h_out, PARALLEL_MIN_SAMPLES)
+    f, grad, H = _softmax_reduce(W2, float(l2), f_out, g_out, h_out)
+    return f, grad.reshape((G, K, F1)), H
+
+
+# --------------------------------------------------------------------------------------
+# the chunk loop of both objectives
+# --------------------------------------------------------------------------------------
+@njit(cache=True, parallel=True)
+def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
+                parallel_min):
+    """Every chunk's lane sums of the logistic (``kind`` ``LOGISTIC``: :func:`_logistic_chunk`
+    into ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective (:func:`_softmax_chunk`
+    into ``sf_out``, ``sg_out``, ``sh_out``; W (G, K F1)): on one thread below ``parallel_min``
+    samples, else in parallel over the chunks, the same sums either way.
+
+    One function for both objectives and both ways: each ``prange`` loop costs seconds of
+    compile time, and the prange index is cast to int64 so that each chunk body is compiled once.
+    """
+    nc = n_chunks(PhiT.shape[1])
+    if PhiT.shape[1] < parallel_min:
+        for c in range(nc):
+            if kind == LOGISTIC:
+                _logistic_chunk(c, W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
+            else:
+                _softmax_chunk(c, W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
     else:
-        _softmax_chunks_serial(W, active, PhiT, Yt, level, f_out, g_out, h_out)
-    return _softmax_reduce(W, l2, f_out, g_out, h_out)
+        for c in prange(nc):
+            if kind == LOGISTIC:
+                _logistic_chunk(np.int64(c), W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
+            else:
+                _softmax_chunk(np.int64(c), W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+
+
+#: Which objective a pass (and :func:`newton_solve`) computes.
+LOGISTIC, SOFTMAX = 0, 1
 
 
 # --------------------------------------------------------------------------------------
-# the Newton direction
+# the Newton direction and the step bound
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
-def newton_directions(grad, H, jitter):
-    """d_g = -H_g^-1 grad_g and the squared Newton decrement lambda_g^2 = grad_g . H_g^-1 grad_g of
-    every group, by a Cholesky factorisation of each (D, D) block.
+@njit(cache=True, inline="always")
+def _direction(grad, H, jitter, d, L, u):
+    """d = -H^-1 grad and the squared Newton decrement lambda^2 = grad . H^-1 grad of one group
+    (``grad`` (D,), ``H`` (D, D); ``d`` (D,) is written, ``L`` (D, D) and ``u`` (D,) are scratch),
+    by a Cholesky factorisation; returns lambda^2.
 
     A block that is not numerically positive definite (only possible with l2 = 0) is damped:
     H + mu I with mu = jitter x (its largest diagonal entry), then 10 mu, 100 mu, ... until the
     factorisation succeeds (a Levenberg step, still a descent direction).  Written out here
     because numba cannot catch numpy's LinAlgError, and the blocks are at most (K F1)^2.
-    A group whose block never factorises (non-finite entries) gets d = 0, lambda^2 = 0.
-
-    ``grad`` (G, D), ``H`` (G, D, D); returns d (G, D), lam2 (G,).
+    A block that never factorises (non-finite entries) gives d = 0, lambda^2 = 0.
     """
-    G, D = grad.shape
-    d = np.zeros((G, D))
-    lam2 = np.zeros(G)
-    L = np.empty((D, D))
-    u = np.empty(D)
-    for g in range(G):
-        scale = 0.0
-        for i in range(D):
-            scale = max(scale, abs(H[g, i, i]))
-        mu = 0.0
-        ok = False
-        for attempt in range(40):
-            ok = True
-            for j in range(D):
-                v = H[g, j, j] + mu
+    D = grad.shape[0]
+    for i in range(D):
+        d[i] = 0.0
+    scale = 0.0
+    for i in range(D):
+        scale = max(scale, abs(H[i, i]))
+    mu = 0.0
+    ok = False
+    for attempt in range(40):
+        ok = True
+        for j in range(D):
+            v = H[j, j] + mu
+            for k in range(j):
+                v -= L[j, k] * L[j, k]
+            if not (v > 0.0) or not np.isfinite(v):
+                ok = False
+                break
+            L[j, j] = np.sqrt(v)
+            for i in range(j + 1, D):
+                v = H[i, j]
                 for k in range(j):
-                    v -= L[j, k] * L[j, k]
-                if not (v > 0.0) or not np.isfinite(v):
-                    ok = False
-                    break
-                L[j, j] = np.sqrt(v)
-                for i in range(j + 1, D):
-                    v = H[g, i, j]
-                    for k in range(j):
-                        v -= L[i, k] * L[j, k]
-                    L[i, j] = v / L[j, j]
-            if ok:
-                break
-            mu = jitter * scale if mu == 0.0 else 10.0 * mu
-            if not (mu > 0.0) or not np.isfinite(mu):
-                break
-        if not ok:
-            continue
-        # L u = -grad, L^T d = u;  lambda^2 = |u|^2
-        s2 = 0.0
-        for i in range(D):
-            v = -grad[g, i]
-            for k in range(i):
-                v -= L[i, k] * u[k]
-            u[i] = v / L[i, i]
-            s2 += u[i] * u[i]
-        for i in range(D - 1, -1, -1):
-            v = u[i]
-            for k in range(i + 1, D):
-                v -= L[k, i] * d[g, k]
-            d[g, i] = v / L[i, i]
-        lam2[g] = s2
-    return d, lam2
+                    v -= L[i, k] * L[j, k]
+                L[i, j] = v / L[j, j]
+        if ok:
+            break
+        mu = jitter * scale if mu == 0.0 else 10.0 * mu
+        if not (mu > 0.0) or not np.isfinite(mu):
+            break
+    if not ok:
+        return 0.0
+    # L u = -grad, L^T d = u;  lambda^2 = |u|^2
+    s2 = 0.0
+    for i in range(D):
+        v = -grad[i]
+        for k in range(i):
+            v -= L[i, k] * u[k]
+        u[i] = v / L[i, i]
+        s2 += u[i] * u[i]
+    for i in range(D - 1, -1, -1):
+        v = u[i]
+        for k in range(i + 1, D):
+            v -= L[k, i] * d[k]
+        d[i] = v / L[i, i]
+    return s2
+
+
+@njit(cache=True, inline="always")
+def step_bound(kind, d, lam2, l2, absmax, K):
+    """An upper bound on f(x + d) - f(x) for the Newton step d of one group, from the pass at x
+    alone (no pass at x + d): the self-concordance bound of :mod:`contacthmm.parts.logistic`,
+
+        f(x + d) - f(x) <= -lambda^2 + (lambda^2 - l2 |d|^2) psi(r) / r^2 + l2/2 |d|^2,
+        psi(r) = exp(r) - 1 - r,
+
+    with r >= the largest change of a logit along d: sum_j |d_j| absmax_j (logistic), or the
+    largest sum_j |d_kj - d_lj| absmax_j over pairs of classes k, l (softmax, ``K`` classes,
+    d ordered (k, j)); ``absmax`` (F1,) the largest |phi_j| of each design column.  Non-finite
+    input gives +inf (no bound).
+    """
+    F1 = absmax.shape[0]
+    dd = 0.0
+    for i in range(d.shape[0]):
+        dd += d[i] * d[i]
+    r = 0.0
+    if kind == LOGISTIC:
+        for j in range(F1):
+            r += abs(d[j]) * absmax[j]
+    else:
+        for k in range(K):
+            for l in range(k + 1, K):
+                v = 0.0
+                for j in range(F1):
+                    v += abs(d[k * F1 + j] - d[l * F1 + j]) * absmax[j]
+                r = max(r, v)
+    if not (np.isfinite(r) and np.isfinite(lam2) and np.isfinite(dd)):
+        return np.inf
+    # psi(r) / r^2 = 1/2 + r/6 + r^2/24 + ...: the series where expm1 would cancel
+    if r < PSI_SERIES_BELOW:
+        psi_r2 = 0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r / 120.0))
+    else:
+        psi_r2 = (np.expm1(r) - r) / (r * r)
+    curvature = max(lam2 - l2 * dd, 0.0)        # d^T H_data d (H = H_data + l2 I)
+    return -lam2 + curvature * psi_r2 + 0.5 * l2 * dd
+
+
+#: Below this r the bound's psi(r) / r^2 is summed as its series (truncation below 1e-17).
+PSI_SERIES_BELOW = 1e-3
 
 
 # --------------------------------------------------------------------------------------
 # Newton's method over the groups (the method and its constants: contacthmm.parts.logistic)
 # --------------------------------------------------------------------------------------
-#: Which objective :func:`newton_solve` minimises.
-LOGISTIC, SOFTMAX = 0, 1
+#: What a group waits for in :func:`newton_solve`: a pass at its current point (its gradient
+#: and Hessian), a pass at a trial point x + t d (the line search), nothing more.
+_REFRESH, _TRIAL, _IDLE = 0, 1, 2
 
 
-@njit(cache=True)
-def _evaluate(kind, X, active, level, PhiT, P, Q, Yt, l2):
-    # one pass at the points X (G, D) of the active groups: f (G,), grad (G, D), H (G, D, D)
-    if kind == LOGISTIC:
-        return logistic_pass(X, active, PhiT, P, Q, l2, level)
-    G, K = Yt.shape[0], Yt.shape[1]
-    F1 = PhiT.shape[0]
-    f, g, H = softmax_pass(X.reshape((G, K, F1)), active, PhiT, Yt, l2, level)
-    return f, g.reshape((G, K * F1)), H
+@njit(cache=True, inline="always")
+def _copy_row(k, src, dst):
+    # dst[k] = src[k], written out: a slice assignment compiles numba's shape-mismatch error
+    # message machinery (seconds of compile time for nothing)
+    for j in range(src.shape[1]):
+        dst[k, j] = src[k, j]
+
+
+@njit(cache=True, inline="always")
+def _take_derivatives(k, ge, He, g, H):
+    # g[k] = ge[k], H[k] = He[k] (see _copy_row)
+    D = g.shape[1]
+    for i in range(D):
+        g[k, i] = ge[k, i]
+        for j in range(D):
+            H[k, i, j] = He[k, i, j]
 
 
 @njit(cache=True)
 def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks,
-                 rounding, jitter):
-    """Newton's method with Armijo backtracking on G separable objectives (see
-    :func:`contacthmm.parts.logistic.newton_minimize` for the rules and the constants).
+                 rounding, jitter, absmax):
+    """Newton's method on G separable objectives, each step accepted on the self-concordance
+    bound or by a line search (see :func:`contacthmm.parts.logistic.newton_minimize` for the
+    rules and the constants).
 
     ``kind`` ``LOGISTIC`` (``P``, ``Q`` (G, n); ``Yt`` unused) or ``SOFTMAX`` (``Yt`` (G, K, n);
     ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start; ``threshold`` the stopping bound on
-    lambda^2 / 2 (tol x n).  Returns X (G, D), f_start (G,), f (G,), steps, passes, converged (G,).
+    lambda^2 / 2 (tol x n); ``absmax`` (F1,) the largest |phi_j| of every design column (for
+    :func:`step_bound`).  Returns X (G, D), f_start (G,), f (G,) (the value at X, or its upper
+    bound where the last step was accepted on the bound), steps (the most Newton steps of a
+    group), passes, converged (G,).
 
-    Written as a loop around a single pass call (``phase`` says what the pass was for): every
-    call site of a pass is compiled as a copy of both objectives, and a third less compile time
-    is worth the state machine.
+    Every group has its own state (``_REFRESH``, ``_TRIAL``, ``_IDLE``); one pass serves all groups
+    that wait for one, at the level the most demanding of them needs.  Written as a loop around
+    a single pass call site: every call site of a pass is compiled as a copy of both objectives.
     """
     G, D = X0.shape
+    F1 = PhiT.shape[0]
+    n = PhiT.shape[1]
+    K = Yt.shape[1] if kind == SOFTMAX else 1
+    nc = n_chunks(n)
+    NH = F1 * (F1 + 1) // 2
+    # the chunk sums of both objectives (the one not minimised gets empty arrays)
+    lf_out = np.zeros((nc if kind == LOGISTIC else 0, G))
+    lg_out = np.zeros((nc if kind == LOGISTIC else 0, G, F1))
+    lh_out = np.zeros((nc if kind == LOGISTIC else 0, G, NH))
+    sf_out = np.zeros((nc if kind == SOFTMAX else 0, G))
+    sg_out = np.zeros((nc if kind == SOFTMAX else 0, G, K, F1))
+    sh_out = np.zeros((nc if kind == SOFTMAX else 0, G, max(K * (K - 1) // 2, 1), NH))
     X = X0.copy()
     Xe = X0.copy()                       # the points of the next pass
     f = np.zeros(G)
@@ -542,137 +618,121 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
     g = np.zeros((G, D))
     H = np.zeros((G, D, D))
     d = np.zeros((G, D))
+    L = np.empty((D, D))
+    u = np.empty(D)
     lam2 = np.zeros(G)
-    active = np.ones(G, np.bool_)
+    t = np.ones(G)
+    shrinks = np.zeros(G, np.int64)
+    steps = np.zeros(G, np.int64)
+    state = np.full(G, _REFRESH, np.int64)
+    derivs = np.zeros(G, np.bool_)       # the trial point's gradient and Hessian are wanted
+    last = np.zeros(G, np.bool_)         # the trial of the last step after the stopping test
+    need = np.zeros(G, np.bool_)         # a new direction is due
     converged = np.zeros(G, np.bool_)
-    done = np.zeros(G, np.bool_)
-    mask = np.ones(G, np.bool_)          # the groups of the next pass
-    back = np.zeros(G, np.bool_)
-    phase = 0                            # 0 start, 1 full steps, 2 backtracking, 3 refresh
-    level = HESSIAN
+    mask = np.zeros(G, np.bool_)
+    first = True
     passes = 0
-    steps = 0
-    it = 0
-    t = 1.0
-    n_shrinks = 0
     while True:
-        fe, ge, He = _evaluate(kind, Xe, mask, level, PhiT, P, Q, Yt, l2)
-        passes += 1
-        new_direction = False
-        end_backtracking = False
-        if phase == 0:
-            for k in range(G):
-                f[k] = fe[k]
-                f_start[k] = fe[k]
-                g[k] = ge[k]
-                H[k] = He[k]
-            new_direction = True
-        elif phase == 1:
-            n_active = 0
-            for k in range(G):
-                back[k] = False
-                if done[k]:
-                    # the last step after the test: kept if f does not increase
-                    if fe[k] <= f[k]:
-                        X[k] = Xe[k]
-                        f[k] = fe[k]
-                    converged[k] = True
-                elif active[k]:
-                    n_active += 1
-                    if fe[k] <= f[k] - armijo * lam2[k]:
-                        X[k] = Xe[k]
-                        f[k] = fe[k]
-                        g[k] = ge[k]
-                        H[k] = He[k]
-                    else:
-                        back[k] = True
-            if n_active == 0:
-                break
-            steps += 1
-            t = 1.0
-            n_shrinks = 0
-            end_backtracking = True
-        elif phase == 2:
-            n_ok = 0
-            for k in range(G):
-                mask[k] = back[k] and fe[k] <= f[k] - armijo * t * lam2[k]
-                if mask[k]:
-                    X[k] = Xe[k]
-                    back[k] = False
-                    n_ok += 1
-            if n_ok > 0:
-                phase = 3                # value, gradient and Hessian at the accepted points
-                level = HESSIAN
-                continue
-            end_backtracking = True
+        n_mask = 0
+        level = np.int64(VALUE)          # np.int64: a literal would compile the passes twice
+        for k in range(G):
+            mask[k] = state[k] != _IDLE
+            if mask[k]:
+                n_mask += 1
+                if state[k] == _REFRESH or derivs[k]:
+                    level = np.int64(HESSIAN)
+        if n_mask == 0:
+            break
+        _chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
+                    PARALLEL_MIN_SAMPLES)
+        if kind == LOGISTIC:
+            fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
         else:
-            for k in range(G):
-                if mask[k]:
-                    f[k] = fe[k]
-                    g[k] = ge[k]
-                    H[k] = He[k]
-            end_backtracking = True
-        if end_backtracking:
-            n_back = 0
-            for k in range(G):
-                # a decrease below the rounding of f cannot be tested: stop there
-                back[k] = back[k] and t * lam2[k] > rounding * abs(f[k])
-                if back[k]:
-                    n_back += 1
-            if n_back > 0 and n_shrinks < max_backtracks:
-                t *= shrink
-                n_shrinks += 1
-                for k in range(G):
-                    mask[k] = back[k]
-                    for j in range(D):
-                        Xe[k, j] = X[k, j] + t * d[k, j]
-                phase = 2
-                level = VALUE
+            fe, ge, He = _softmax_reduce(Xe, l2, sf_out, sg_out, sh_out)
+        passes += 1
+        for k in range(G):
+            need[k] = False
+            if not mask[k]:
                 continue
-            for k in range(G):
-                if back[k]:
-                    active[k] = False    # no sufficient decrease along d: stop where it is
-            it += 1
-            new_direction = True
-        if new_direction:
-            d, lam2 = newton_directions(g, H, jitter)
-            n_active = 0
-            n_trial = 0
-            for k in range(G):
-                done[k] = False
-                if not active[k]:
-                    mask[k] = False
-                    continue
-                dmax = 0.0
+            if state[k] == _REFRESH:
+                f[k] = fe[k]
+                _take_derivatives(k, ge, He, g, H)
+                if first:
+                    f_start[k] = fe[k]
+                need[k] = True
+            elif last[k]:
+                # the last step after the stopping test: kept if f does not increase
+                if fe[k] <= f[k]:
+                    _copy_row(k, Xe, X)
+                    f[k] = fe[k]
+                converged[k] = True
+                state[k] = _IDLE
+            elif fe[k] <= f[k] - armijo * t[k] * lam2[k]:
+                _copy_row(k, Xe, X)
+                f[k] = fe[k]
+                if derivs[k]:
+                    _take_derivatives(k, ge, He, g, H)
+                    need[k] = True
+                elif steps[k] < max_iter:
+                    state[k] = _REFRESH      # accepted after backtracking: gradient and Hessian there
+                    derivs[k] = False
+                else:
+                    state[k] = _IDLE
+            else:
+                # backtracking, on values alone; a decrease below the rounding of f cannot be
+                # tested: stop there, as when the shrinks run out (no sufficient decrease along d)
+                t[k] *= shrink
+                shrinks[k] += 1
+                derivs[k] = False
+                if shrinks[k] > max_backtracks or t[k] * lam2[k] <= rounding * abs(f[k]):
+                    state[k] = _IDLE
+                else:
+                    for j in range(D):
+                        Xe[k, j] = X[k, j] + t[k] * d[k, j]
+        first = False
+        for k in range(G):
+            if not need[k]:
+                continue
+            lam2[k] = _direction(g[k], H[k], jitter, d[k], L, u)
+            t[k] = 1.0
+            shrinks[k] = 0
+            last[k] = False
+            dmax = 0.0
+            for j in range(D):
+                dmax = max(dmax, abs(d[k, j]))
+            below_rounding = lam2[k] <= rounding * abs(f[k])
+            stop = (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding
+            if not stop and steps[k] >= max_iter:
+                state[k] = _IDLE             # the step cap
+                continue
+            if not stop:
+                steps[k] += 1
+            bound = step_bound(kind, d[k], lam2[k], l2, absmax, K)
+            if bound <= -armijo * lam2[k] or (stop and below_rounding and f_start[k] - f[k] > rounding * abs(f[k])):
+                # the bound proves a sufficient decrease (or, after the stopping test, the change
+                # is below the rounding of f and f is below its start by more): no pass needed
                 for j in range(D):
-                    dmax = max(dmax, abs(d[k, j]))
-                below_rounding = lam2[k] <= rounding * abs(f[k])
-                if (0.5 * lam2[k] <= threshold and dmax <= step_tol) or below_rounding:
-                    active[k] = False
-                    if below_rounding and f_start[k] - f[k] > rounding * abs(f[k]):
-                        # the change of f is below its rounding, and f is below its start by more
-                        for j in range(D):
-                            X[k, j] += d[k, j]
-                        converged[k] = True
-                    else:
-                        done[k] = True
-                elif it == max_iter:
-                    active[k] = False
-                if active[k]:
-                    n_active += 1
-                mask[k] = active[k] or done[k]
-                if mask[k]:
-                    n_trial += 1
-            if n_trial == 0:
-                break
-            # one pass for the full steps of every group: value, gradient and Hessian for the
-            # groups still iterating, the value alone when all have passed the test
-            for k in range(G):
+                    X[k, j] += d[k, j]
+                f[k] += min(bound, 0.0)
+                if stop:
+                    converged[k] = True
+                    state[k] = _IDLE
+                elif steps[k] < max_iter:
+                    state[k] = _REFRESH
+                    for j in range(D):
+                        Xe[k, j] = X[k, j]
+                else:
+                    state[k] = _IDLE
+            else:
+                state[k] = _TRIAL
+                last[k] = stop
+                derivs[k] = not stop and steps[k] < max_iter
                 for j in range(D):
                     Xe[k, j] = X[k, j] + d[k, j]
-            phase = 1
-            level = HESSIAN if n_active > 0 else VALUE
-    return X, f_start, f, steps, passes, converged
+    most = 0
+    for k in range(G):
+        most = max(most, steps[k])
+    return X, f_start, f, most, passes, converged
 
 
 @njit(**_OPTS)
@@ -694,10 +754,8 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
     a = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
-    u = np.empty((K, B))
-    eu = np.empty((K, B))
-    uflat = u.reshape(K * B)
-    euflat = eu.reshape(K * B)
+    u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_chunk
+    eu = np.empty(K * B)
     scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
@@ -708,13 +766,13 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
         for k in range(K):
             for i in range(B):
                 z[i] = 0.0
-                u[k, i] = 0.0
+                u[k * B + i] = 0.0
             for j in range(F1):
                 wt = theta_term[k, j]
                 wi = theta_init[k, j]
                 for i in range(B):
                     z[i] += wt * ph[j, i]
-                    u[k, i] += wi * ph[j, i]
+                    u[k * B + i] += wi * ph[j, i]
             for i in range(B):
                 a[i] = -abs(z[i])
             vexp(a, e, scratch[:B])
@@ -723,20 +781,20 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
                 log_e[b0 + i, k] = min(-z[i], 0.0) - soft[i]
                 log_stay[b0 + i, k] = min(z[i], 0.0) - soft[i]
         for i in range(B):
-            zmax[i] = u[0, i]
+            zmax[i] = u[i]
             s[i] = 0.0
         for k in range(1, K):
             for i in range(B):
-                zmax[i] = max(zmax[i], u[k, i])
+                zmax[i] = max(zmax[i], u[k * B + i])
         for k in range(K):
             for i in range(B):
-                u[k, i] -= zmax[i]
-        vexp(uflat, euflat, scratch)
+                u[k * B + i] -= zmax[i]
+        vexp(u, eu, scratch)
         for k in range(K):
             for i in range(B):
-                s[i] += eu[k, i]
+                s[i] += eu[k * B + i]
         vlog(s, log_s, scratch[:B])
         for k in range(K):
             for i in range(m):
-                log_init[b0 + i, k] = u[k, i] - log_s[i]
+                log_init[b0 + i, k] = u[k * B + i] - log_s[i]
     return log_e, log_stay, log_init
