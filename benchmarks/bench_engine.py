@@ -167,9 +167,9 @@ em_statistics(np.log(np.full((3, K), 1 / K)), DenseTransitions.stationary(np.log
               y, X, np.zeros((K, Dy, R)), np.tile(np.eye(Dy), (K, 1, 1)), np.zeros(K), lengths,
               layout=LaneLayout.build(y, X, lengths, force=True))
 compile_s = time.perf_counter() - t0
-asm = "\n".join(kernels_lanes.lanes_em_statistics_serial.inspect_asm().values())
-# the hot loops: the block function (forward, backward, statistics) and the emission densities
-hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:block|emissions)\S*:$.*?(?=^\.Lfunc_end)", asm)]
+asm = "\n".join(kernels_lanes._share.inspect_asm().values())
+# the hot loops: the block function (forward, backward), the emission densities and the Gram sums
+hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:block|densities|gram_sums)\S*:$.*?(?=^\.Lfunc_end)", asm)]
 ops = re.findall(r"(?m)^\s*v(?:fn?m(?:add|sub)\d+|mul|add|sub|div|max|min)pd\s+.*?%([xyz]mm)\d+\s*$",
                  "\n".join(hot))
 print(compile_s, len(ops), ops.count("ymm"), ops.count("zmm"))

@@ -37,8 +37,12 @@ in order after the parallel loop: the same bits on any number of threads.
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
 import numpy as np
-from numba import carray, njit, prange, types
+from numba import carray, njit, types
 from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
@@ -55,6 +59,10 @@ MAX_STATES = 8
 #: sum of the statistics); chunk c holds the blocks c, c + n_chunks, ... so that, with the
 #: blocks sorted by length, every chunk gets a similar share of short and long blocks.
 BLOCKS_PER_CHUNK = 4
+#: Flat (step, lane) pairs per tile of the emission densities: 32 steps of 8
+#: lanes, so that a tile's data (R + Dy rows) and scratch (~2 K + Dy + 3 rows) stay in the L1
+#: cache through the tens of passes over it (a whole block of 120 steps is 5x larger than L1).
+TILE = 256
 #: A step normaliser c_t below this fails the lane (the exact log-space fallback recomputes
 #: it). The shifted densities come from ``vexp``, which returns exp(-708) ~ 3.3e-308 instead of
 #: a smaller number or 0; next to c_t >= 1e-280 that substitution is below 1e-27 relative.
@@ -139,50 +147,80 @@ def _total(a, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
-    """L[k, x] = log b(k) - L[K, x] with L[K, x] = max_k log b(k), for the flat steps x < nw of a
-    block (x = u * LANES + lane): long loops over all the block's steps and lanes."""
+def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv):
+    """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
+    ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
+
+    Long loops over the block's steps and lanes, ``TILE`` of them at a time, so that the data
+    of a tile and its scratch (``Lt`` (K, TILE), ``Tt``, ``r`` (Dy, TILE), ``q``, ``wv``) stay in
+    the L1 cache through all the passes over it (each element's arithmetic is the same as over
+    the whole block at once)."""
     K, Dy, R = Aem.shape
-    mxb = L[K]
-    for x in range(nw):
-        mxb[x] = -np.inf
+    for x0 in range(0, nw, TILE):
+        m = min(TILE, nw - x0)
+        b0 = base + x0
+        mxb = mx[x0:x0 + m]
+        for x in range(m):
+            mxb[x] = -np.inf
+        for k in range(K):
+            for i in range(Dy):
+                # views from the tile's first step: loop counters as indices (no wrap-around)
+                zi = z[R + i, b0:b0 + m]
+                ri = r[i]
+                for x in range(m):
+                    ri[x] = zi[x]
+                for j in range(R):
+                    a = Aem[k, i, j]
+                    zj = z[j, b0:b0 + m]
+                    for x in range(m):
+                        ri[x] -= a * zj[x]
+            for x in range(m):
+                q[x] = 0.0
+            for i in range(Dy):
+                c = Linv[k, i, 0]
+                r0 = r[0]
+                for x in range(m):
+                    wv[x] = c * r0[x]
+                for j in range(1, i + 1):
+                    c = Linv[k, i, j]
+                    rj = r[j]
+                    for x in range(m):
+                        wv[x] += c * rj[x]
+                for x in range(m):
+                    q[x] += wv[x] * wv[x]
+            ck = const[k]
+            Lk = Lt[k]
+            for x in range(m):
+                v = ck - 0.5 * q[x]
+                Lk[x] = v
+                mm = mxb[x]
+                mxb[x] = v if v > mm else mm
+        for k in range(K):
+            Lk = Lt[k, :m]
+            for x in range(m):
+                Lk[x] -= mxb[x]
+            Ek = E[k, x0:x0 + m]
+            vexp(Lk, Ek, Tt[:m])
+            for x in range(m):
+                Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
+    """gram_c[k, i, j] += sum_x gamma[k, x] z[i, base + x] z[j, base + x] (j <= i) and
+    weight_c[k] += sum_x gamma[k, x] over the flat steps x < nw of a block; the summation order
+    is fixed by the compiled code, the same on every thread (``q`` holds nw numbers)."""
+    K = gamma.shape[0]
+    P = z.shape[0]
     for k in range(K):
-        for i in range(Dy):
-            # views from the block's first step: loop counters as indices (no wrap-around)
-            zi = z[R + i, base:base + nw]
-            ri = r[i]
+        gk = gamma[k]
+        weight_c[k] += _total(gk, nw)
+        for i in range(P):
+            zi = z[i, base:base + nw]
             for x in range(nw):
-                ri[x] = zi[x]
-            for j in range(R):
-                a = Aem[k, i, j]
-                zj = z[j, base:base + nw]
-                for x in range(nw):
-                    ri[x] -= a * zj[x]
-        for x in range(nw):
-            q[x] = 0.0
-        for i in range(Dy):
-            c = Linv[k, i, 0]
-            r0 = r[0]
-            for x in range(nw):
-                wv[x] = c * r0[x]
-            for j in range(1, i + 1):
-                c = Linv[k, i, j]
-                rj = r[j]
-                for x in range(nw):
-                    wv[x] += c * rj[x]
-            for x in range(nw):
-                q[x] += wv[x] * wv[x]
-        ck = const[k]
-        Lk = L[k]
-        for x in range(nw):
-            v = ck - 0.5 * q[x]
-            Lk[x] = v
-            m = mxb[x]
-            mxb[x] = v if v > m else m
-    for k in range(K):
-        Lk = L[k]
-        for x in range(nw):
-            Lk[x] -= mxb[x]
+                q[x] = gk[x] * zi[x]
+            for j in range(i + 1):
+                gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
 
 
 # The recursions run one loop over the lanes per step, the loops over the K modes inside it
@@ -192,7 +230,7 @@ def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
 # most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
 def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           L, E, T, alpha, gamma, logc, r, q, wv,
+           E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv,
            log_lik, first, counts, gram_c, weight_c, failed):
     K = len(modes)                         # a compile-time constant: see above
     P = z.shape[0]
@@ -222,13 +260,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
         fail[lane] = 0.0
         ll[lane] = 0.0
     # 1. emission densities of every step of the block, shifted and exponentiated
-    _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv)
-    for k in range(K):
-        vexp(L[k, :nw], E[k, :nw], T[:nw])
-        Lk = L[k, :nw]
-        Ek = E[k, :nw]
-        for x in range(nw):
-            Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
+    _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv)
     # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
     # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
     # select per element and turn the loads into gathers)
@@ -236,7 +268,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     E3 = E.reshape((K, longest, W))
     A3 = alpha.reshape((K + 1, longest, W))
     G3 = gamma.reshape((K, longest, W))
-    mx2 = L[K].reshape((longest, W))
+    mx2 = mx.reshape((longest, W))
     c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
     lc2 = logc.reshape((longest, W))
     # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
@@ -269,7 +301,7 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                 a = a if a >= NEGLIGIBLE else 0.0
                 prev[k, lane] = a
                 A3[k, u, lane] = a
-    vlog(cs[:nw], logc[:nw], T[:nw])
+    vlog(cs[:nw], logc[:nw], gamma[0, :nw])       # gamma: scratch here, written below
     for u in range(n):
         for lane in range(W):
             ll[lane] += lc2[u, lane]
@@ -334,18 +366,13 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                     if fail[lane] > 0.0:
                         gamma[k, u * W + lane] = 0.0
     # 5. the block's Gram matrices and weights, added into the chunk's sums
-    for k in range(K):
-        gk = gamma[k]
-        weight_c[k] += _total(gk, nw)
-        for i in range(P):
-            zi = z[i, base:base + nw]
-            for x in range(nw):
-                q[x] = gk[x] * zi[x]
-            for j in range(i + 1):
-                gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
+    _gram_sums(gamma, z, base, nw, q, gram_c, weight_c)
 
 
-@njit(cache=True, error_model="numpy")
+# inlined into _share (numba IR inlining): a K-specific function less for LLVM to optimise again
+# with _block linked in (_block stays a function of its own: its stack buffers are freed when it
+# returns, once per block)
+@njit(cache=True, error_model="numpy", inline="always")
 def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
            log_lik, first, counts, gram, weight, failed):
     K = len(modes)
@@ -357,31 +384,20 @@ def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
         longest = max(longest, block_offsets[b + 1] - block_offsets[b])
     # heap scratch of the chunk, reused by its blocks
     m = longest * W
-    L = np.empty((K + 1, m))
     E = np.empty((K, m))
-    T = np.empty(m)
+    mx = np.empty(m)
     alpha = np.empty((K + 1, m))
     gamma = np.empty((K, m))
     logc = np.empty(m)
-    r = np.empty((Dy, m))
+    Lt = np.empty((K, TILE))
+    Tt = np.empty(TILE)
+    r = np.empty((Dy, TILE))
     q = np.empty(m)
-    wv = np.empty(m)
+    wv = np.empty(TILE)
     for b in range(c, n_blocks, n_chunks):
         _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               L, E, T, alpha, gamma, logc, r, q, wv,
+               E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv,
                log_lik, first, counts, gram[c], weight[c], failed)
-
-
-@njit(cache=True)
-def _outputs(n_seq, n_blocks, K, P):
-    n_chunks = max(1, (n_blocks + BLOCKS_PER_CHUNK - 1) // BLOCKS_PER_CHUNK)
-    log_lik = np.zeros(n_seq)
-    first = np.zeros((n_seq, K))
-    counts = np.zeros((n_seq, K, K))
-    gram = np.zeros((n_chunks, K, P, P))
-    weight = np.zeros((n_chunks, K))
-    failed = np.zeros(n_seq, dtype=np.bool_)
-    return n_chunks, log_lik, first, counts, gram, weight, failed
 
 
 @njit(cache=True)
@@ -399,12 +415,39 @@ def _reduced(gram, weight):
     return G, w
 
 
-@njit(cache=True, parallel=True)
-def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
-    """EM statistics of every sequence, ``LANES`` sequences per block, parallel over chunks.
+@njit(cache=True, nogil=True, error_model="numpy")
+def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+           lane_length, log_lik, first, counts, gram, weight, failed):
+    """The chunks share, share + n_shares, ... (one thread's part; the GIL is released)."""
+    n_chunks = gram.shape[0]
+    for c in range(share, n_chunks, n_shares):
+        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+               lane_length, log_lik, first, counts, gram, weight, failed)
 
-    Compiled once for each number of modes K (``K <= MAX_STATES``): the loops over modes are
-    unrolled inside the vectorised lane loops.
+
+_POOL = None
+_POOL_PID = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The worker threads of the lane kernel, made on first use (again in a forked child, whose
+    copy of the pool has no threads)."""
+    global _POOL, _POOL_PID
+    if _POOL is None or _POOL_PID != os.getpid():
+        _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                   thread_name_prefix="contacthmm-lanes")
+        _POOL_PID = os.getpid()
+    return _POOL
+
+
+def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
+    """EM statistics of every sequence, ``LANES`` sequences per block, on ``n_threads`` threads.
+
+    The compiled part (``_share``, with the GIL released) is compiled once for each number of
+    modes K (``K <= MAX_STATES``): the loops over modes are unrolled inside the vectorised lane
+    loops.  The threads are Python threads, each running one share of the chunks: one compiled
+    kernel per K serves any number of threads (a numba ``prange`` kernel would be a second,
+    separately compiled one per K), and idle workers sleep instead of spinning.
 
     Parameters
     ----------
@@ -420,25 +463,39 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
     Returns
     -------
     log_lik (S,), first (S, K), counts (S, K, K), gram (K, P, P), weight (K,), failed (S,): as
-    ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.
+    ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.  The numbers do
+    not depend on the number of threads (``numba.get_num_threads()``).
     """
-    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
-    for c in prange(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               log_lik, first, counts, gram, weight, failed)
-    G, w = _reduced(gram, weight)
-    return log_lik, first, counts, G, w, failed
+    return _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
+                numba.get_num_threads())
 
 
-@njit(cache=True)
 def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
                                lane_length):
     """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
-    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
-    for c in range(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               log_lik, first, counts, gram, weight, failed)
+    return _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, 1)
+
+
+def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, n_threads):
+    K, P, n_seq = len(modes), z.shape[0], log_pi.shape[0]
+    n_chunks = max(1, -(-lane_sequence.shape[0] // BLOCKS_PER_CHUNK))
+    log_lik = np.zeros(n_seq)
+    first = np.zeros((n_seq, K))
+    counts = np.zeros((n_seq, K, K))
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
+    failed = np.zeros(n_seq, dtype=np.bool_)
+    args = (modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
+            log_lik, first, counts, gram, weight, failed)
+    n_shares = max(1, min(n_chunks, int(n_threads)))
+    if n_shares > 1:
+        # the calling thread runs share 0; each chunk's sums and each sequence's rows have one writer
+        futures = [_pool().submit(_share, s, n_shares, *args) for s in range(1, n_shares)]
+        _share(0, n_shares, *args)
+        for f in futures:
+            f.result()
+    else:
+        _share(0, 1, *args)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed
+
