@@ -21,6 +21,7 @@ from contacthmm.engine.messages import (
     EntryExitTransitions,
     _constant_per_sequence,
     _count_plan,
+    _CountPlan,
     _dense_arrays,
     _offsets,
     _per_sequence_sum,
@@ -201,10 +202,17 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
         return None
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
     log_A, a_idx = _dense_arrays(transitions, n_tr, K)
-    seq_matrix = _sequence_matrices(transitions, offsets, log_A.shape[0])
-    plan = _count_plan(transitions, offsets, log_A.shape[0])
-    if seq_matrix is None or not plan.per_sequence:
-        return None
+    if log_A.shape[0] == 1 and transitions.xi_idx is None and transitions.n_slots is None:
+        # one matrix (stationary; a_idx is all 0, as _dense_arrays checked): every sequence
+        # uses it and sums its counts into slot 0, without the per-sequence scans of the
+        # general case (two reductions over the transitions each, every EM iteration)
+        seq_matrix = np.zeros(len(offsets) - 1, dtype=np.int64)
+        plan = _CountPlan(a_idx, 1, True, seq_matrix, np.diff(offsets) > 1)
+    else:
+        seq_matrix = _sequence_matrices(transitions, offsets, log_A.shape[0])
+        plan = _count_plan(transitions, offsets, log_A.shape[0])
+        if seq_matrix is None or not plan.per_sequence:
+            return None
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
