@@ -239,11 +239,15 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     n = block_offsets[b + 1] - t0
     base = t0 * W
     nw = n * W
-    Ab = carray(_stack_doubles(K * K * W), (K * K, W))
-    prev = carray(_stack_doubles(K * W), (K, W))
-    beta = carray(_stack_doubles(K * W), (K, W))
-    cb = carray(_stack_doubles(K * K * W), (K * K, W))
-    one = carray(_stack_doubles(2 * W), (2, W))
+    # per-lane state on the stack, rows of the compile-time length LANES (= W): LLVM then knows
+    # that the rows lie LANES numbers apart and vectorises the lane loops without run-time overlap
+    # checks between them (with a run-time row length it gave the backward loop up: scalar code)
+    Ab = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    prev = carray(_stack_doubles(K * LANES), (K, LANES))
+    beta = carray(_stack_doubles(K * LANES), (K, LANES))
+    cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    one = carray(_stack_doubles(2 * LANES), (2, LANES))
+    step = carray(_stack_doubles(2 * LANES), (2, LANES))
     fail, ll = one[0], one[1]
     cs = alpha[K]
     # per-lane model: the transition matrix and initial probabilities of each lane's sequence
@@ -316,22 +320,32 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
         sc = (1.0 if u < lane_len[lane] else 0.0) / tot
         for k in range(K):
             G3[k, u, lane] = A3[k, u, lane] * sc
+    # five lane loops per step rather than one: each is small enough for LLVM to unroll its
+    # loops over the modes completely and vectorise it (the single loop stayed scalar code)
     for u in range(n - 2, -1, -1):
         for lane in range(W):
             inv = 1.0 / c2[u + 1, lane]
-            real = u + 1 < lane_len[lane]
-            m1 = 1.0 if real else 0.0
+            m1 = 1.0 if u + 1 < lane_len[lane] else 0.0
+            step[0, lane] = inv
+            step[1, lane] = m1
             for j in range(K):
                 beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
+        for lane in range(W):
+            inv = step[0, lane]
+            m1 = step[1, lane]
             for i in range(K):
                 ai = A3[i, u, lane] * inv * m1
                 for j in range(K):
                     cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
+        for lane in range(W):
+            inv = step[0, lane]
             for i in range(K):
                 acc = 0.0
                 for j in range(K):
                     acc += Ab[i * K + j, lane] * beta[j, lane]
                 prev[i, lane] = acc * inv
+        for lane in range(W):
+            real = u + 1 < lane_len[lane]
             bad = False
             tot = 0.0
             for k in range(K):
@@ -341,7 +355,9 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                 beta[k, lane] = v
                 tot += A3[k, u, lane] * v
             fail[lane] = 1.0 if (real & bad) else fail[lane]
-            sc = (1.0 if u < lane_len[lane] else 0.0) / tot
+            step[0, lane] = (1.0 if u < lane_len[lane] else 0.0) / tot
+        for lane in range(W):
+            sc = step[0, lane]
             for k in range(K):
                 G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
     # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
