@@ -46,11 +46,13 @@ from numba import carray, njit, types
 from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
+from contacthmm.errors import ModelError
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
 #: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
 #: 4, 8 and 16 lanes ran within 10 % of each other; 8 pads less than 16 and leaves the kernel
-#: room for 512-bit vectors. (The kernel reads the width from ``lane_sequence``: any width works.)
+#: room for 512-bit vectors. (The kernel's per-lane state has rows of LANES numbers: a layout must
+#: have exactly LANES lanes, ``lane_sequence.shape[1]``.)
 LANES = 8
 #: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
 #: unrolled); a model with more modes runs on the scalar fused kernel.
@@ -228,10 +230,12 @@ def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
 # vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
 # into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
 # most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
 def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv,
-           log_lik, first, counts, gram_c, weight_c, failed):
+           scratch, state, log_lik, first, counts, gram_c, weight_c, failed):
+    # (tuples: a call with more than 30 arguments is compiled by Python in a form numba cannot inline)
+    E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv = scratch
+    Ab, prev, beta, cb, one, step = state
     K = len(modes)                         # a compile-time constant: see above
     P = z.shape[0]
     W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
@@ -239,15 +243,6 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     n = block_offsets[b + 1] - t0
     base = t0 * W
     nw = n * W
-    # per-lane state on the stack, rows of the compile-time length LANES (= W): LLVM then knows
-    # that the rows lie LANES numbers apart and vectorises the lane loops without run-time overlap
-    # checks between them (with a run-time row length it gave the backward loop up: scalar code)
-    Ab = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
-    prev = carray(_stack_doubles(K * LANES), (K, LANES))
-    beta = carray(_stack_doubles(K * LANES), (K, LANES))
-    cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
-    one = carray(_stack_doubles(2 * LANES), (2, LANES))
-    step = carray(_stack_doubles(2 * LANES), (2, LANES))
     fail, ll = one[0], one[1]
     cs = alpha[K]
     # per-lane model: the transition matrix and initial probabilities of each lane's sequence
@@ -385,37 +380,6 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
     _gram_sums(gamma, z, base, nw, q, gram_c, weight_c)
 
 
-# inlined into _share (numba IR inlining): a K-specific function less for LLVM to optimise again
-# with _block linked in (_block stays a function of its own: its stack buffers are freed when it
-# returns, once per block)
-@njit(cache=True, error_model="numpy", inline="always")
-def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           log_lik, first, counts, gram, weight, failed):
-    K = len(modes)
-    Dy = Aem.shape[1]
-    W = lane_sequence.shape[1]
-    n_blocks = lane_sequence.shape[0]
-    longest = 1
-    for b in range(c, n_blocks, n_chunks):
-        longest = max(longest, block_offsets[b + 1] - block_offsets[b])
-    # heap scratch of the chunk, reused by its blocks
-    m = longest * W
-    E = np.empty((K, m))
-    mx = np.empty(m)
-    alpha = np.empty((K + 1, m))
-    gamma = np.empty((K, m))
-    logc = np.empty(m)
-    Lt = np.empty((K, TILE))
-    Tt = np.empty(TILE)
-    r = np.empty((Dy, TILE))
-    q = np.empty(m)
-    wv = np.empty(TILE)
-    for b in range(c, n_blocks, n_chunks):
-        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv,
-               log_lik, first, counts, gram[c], weight[c], failed)
-
-
 @njit(cache=True)
 def _reduced(gram, weight):
     G = np.zeros(gram.shape[1:])
@@ -431,14 +395,50 @@ def _reduced(gram, weight):
     return G, w
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
+# _block is inlined into _share (numba IR inlining), so that the K-specific code is one function,
+# which LLVM optimises once (the code of a called function is optimised again in each caller);
+# inlined code is compiled with the caller's options, hence _share's fastmath
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
            lane_length, log_lik, first, counts, gram, weight, failed):
-    """The chunks share, share + n_shares, ... (one thread's part; the GIL is released)."""
+    """The chunks share, share + n_shares, ... (one thread's part; the GIL is released). Chunk c
+    holds the blocks c, c + n_chunks, ...; it has its own scratch and partial sums gram[c],
+    weight[c]."""
+    K = len(modes)
+    Dy = Aem.shape[1]
+    W = lane_sequence.shape[1]
+    n_blocks = lane_sequence.shape[0]
     n_chunks = gram.shape[0]
+    # per-lane state on the stack (allocated once, here, outside the loops), rows of the
+    # compile-time length LANES (= W): LLVM then knows that the rows lie LANES numbers apart and
+    # vectorises the lane loops without run-time overlap checks between them (with a run-time row
+    # length it gave the backward loop up: scalar code)
+    Ab = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    prev = carray(_stack_doubles(K * LANES), (K, LANES))
+    beta = carray(_stack_doubles(K * LANES), (K, LANES))
+    cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    one = carray(_stack_doubles(2 * LANES), (2, LANES))
+    step = carray(_stack_doubles(2 * LANES), (2, LANES))
     for c in range(share, n_chunks, n_shares):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
-               lane_length, log_lik, first, counts, gram, weight, failed)
+        longest = 1
+        for b in range(c, n_blocks, n_chunks):
+            longest = max(longest, block_offsets[b + 1] - block_offsets[b])
+        # heap scratch of the chunk, reused by its blocks
+        m = longest * W
+        E = np.empty((K, m))
+        mx = np.empty(m)
+        alpha = np.empty((K + 1, m))
+        gamma = np.empty((K, m))
+        logc = np.empty(m)
+        Lt = np.empty((K, TILE))
+        Tt = np.empty(TILE)
+        r = np.empty((Dy, TILE))
+        q = np.empty(m)
+        wv = np.empty(TILE)
+        for b in range(c, n_blocks, n_chunks):
+            _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
+                   (E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv), (Ab, prev, beta, cb, one, step),
+                   log_lik, first, counts, gram[c], weight[c], failed)
 
 
 _POOL = None
@@ -493,6 +493,8 @@ def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, l
 
 
 def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, n_threads):
+    if lane_sequence.ndim != 2 or lane_sequence.shape[1] != LANES:
+        raise ModelError(f"a lane layout has {LANES} lanes per block, got lane_sequence of shape {lane_sequence.shape}")
     K, P, n_seq = len(modes), z.shape[0], log_pi.shape[0]
     n_chunks = max(1, -(-lane_sequence.shape[0] // BLOCKS_PER_CHUNK))
     log_lik = np.zeros(n_seq)
