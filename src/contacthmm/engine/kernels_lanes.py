@@ -225,161 +225,6 @@ def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
                 gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
 
 
-# The recursions run one loop over the lanes per step, the loops over the K modes inside it
-# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
-# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
-# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
-# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH, inline="always")
-def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           scratch, state, log_lik, first, counts, gram_c, weight_c, failed):
-    # (tuples: a call with more than 30 arguments is compiled by Python in a form numba cannot inline)
-    E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv = scratch
-    Ab, prev, beta, cb, one, step = state
-    K = len(modes)                         # a compile-time constant: see above
-    P = z.shape[0]
-    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
-    t0 = block_offsets[b]
-    n = block_offsets[b + 1] - t0
-    base = t0 * W
-    nw = n * W
-    fail, ll = one[0], one[1]
-    cs = alpha[K]
-    # per-lane model: the transition matrix and initial probabilities of each lane's sequence
-    for lane in range(W):
-        s = lane_sequence[b, lane]
-        s = 0 if s < 0 else s
-        Am = A[seq_matrix[s]]
-        for i in range(K):
-            prev[i, lane] = np.exp(log_pi[s, i])
-            for j in range(K):
-                v = Am[i, j]
-                Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
-                cb[i * K + j, lane] = 0.0
-        fail[lane] = 0.0
-        ll[lane] = 0.0
-    # 1. emission densities of every step of the block, shifted and exponentiated
-    _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv)
-    # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
-    # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
-    # select per element and turn the loads into gathers)
-    longest = E.shape[1] // W
-    E3 = E.reshape((K, longest, W))
-    A3 = alpha.reshape((K + 1, longest, W))
-    G3 = gamma.reshape((K, longest, W))
-    mx2 = mx.reshape((longest, W))
-    c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
-    lc2 = logc.reshape((longest, W))
-    # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
-    lane_len = lane_length[b]
-    # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
-    for u in range(n):
-        for lane in range(W):
-            tot = 0.0
-            for j in range(K):
-                if u == 0:
-                    acc = prev[j, lane]                       # pi
-                else:
-                    acc = 0.0
-                    for i in range(K):
-                        acc += prev[i, lane] * Ab[i * K + j, lane]
-                v = acc * E3[j, u, lane]
-                A3[j, u, lane] = v
-                tot += v
-            mxl = mx2[u, lane]
-            good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
-            real = u < lane_len[lane]
-            k_ = real & good
-            fail[lane] = 1.0 if (real & (not good)) else fail[lane]
-            cc = tot if k_ else 1.0
-            c2[u, lane] = cc
-            inv = 1.0 / cc
-            ll[lane] += mxl if k_ else 0.0
-            for k in range(K):
-                a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
-                a = a if a >= NEGLIGIBLE else 0.0
-                prev[k, lane] = a
-                A3[k, u, lane] = a
-    vlog(cs[:nw], logc[:nw], gamma[0, :nw])       # gamma: scratch here, written below
-    for u in range(n):
-        for lane in range(W):
-            ll[lane] += lc2[u, lane]
-    # 3. scaled backward recursion, the posteriors gamma of every step (weighted 0 on padding)
-    #    and the expected transition counts of every lane
-    u = n - 1
-    for lane in range(W):
-        tot = 0.0
-        for k in range(K):
-            beta[k, lane] = 1.0
-            tot += A3[k, u, lane]
-        sc = (1.0 if u < lane_len[lane] else 0.0) / tot
-        for k in range(K):
-            G3[k, u, lane] = A3[k, u, lane] * sc
-    # five lane loops per step rather than one: each is small enough for LLVM to unroll its
-    # loops over the modes completely and vectorise it (the single loop stayed scalar code)
-    for u in range(n - 2, -1, -1):
-        for lane in range(W):
-            inv = 1.0 / c2[u + 1, lane]
-            m1 = 1.0 if u + 1 < lane_len[lane] else 0.0
-            step[0, lane] = inv
-            step[1, lane] = m1
-            for j in range(K):
-                beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
-        for lane in range(W):
-            inv = step[0, lane]
-            m1 = step[1, lane]
-            for i in range(K):
-                ai = A3[i, u, lane] * inv * m1
-                for j in range(K):
-                    cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
-        for lane in range(W):
-            inv = step[0, lane]
-            for i in range(K):
-                acc = 0.0
-                for j in range(K):
-                    acc += Ab[i * K + j, lane] * beta[j, lane]
-                prev[i, lane] = acc * inv
-        for lane in range(W):
-            real = u + 1 < lane_len[lane]
-            bad = False
-            tot = 0.0
-            for k in range(K):
-                v = prev[k, lane]
-                bad = bad | (not (v <= BACKWARD_CEILING))
-                v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
-                beta[k, lane] = v
-                tot += A3[k, u, lane] * v
-            fail[lane] = 1.0 if (real & bad) else fail[lane]
-            step[0, lane] = (1.0 if u < lane_len[lane] else 0.0) / tot
-        for lane in range(W):
-            sc = step[0, lane]
-            for k in range(K):
-                G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
-    # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
-    any_failed = False
-    for lane in range(W):
-        s = lane_sequence[b, lane]
-        if s < 0:
-            continue
-        if fail[lane] > 0.0:
-            failed[s] = True
-            any_failed = True
-            continue
-        log_lik[s] = ll[lane]
-        for k in range(K):
-            first[s, k] = gamma[k, lane]
-            for j in range(K):
-                counts[s, k, j] = cb[k * K + j, lane]
-    if any_failed:
-        for k in range(K):
-            for u in range(n):
-                for lane in range(W):
-                    if fail[lane] > 0.0:
-                        gamma[k, u * W + lane] = 0.0
-    # 5. the block's Gram matrices and weights, added into the chunk's sums
-    _gram_sums(gamma, z, base, nw, q, gram_c, weight_c)
-
-
 @njit(cache=True)
 def _reduced(gram, weight):
     G = np.zeros(gram.shape[1:])
@@ -395,18 +240,23 @@ def _reduced(gram, weight):
     return G, w
 
 
-# _block is inlined into _share (numba IR inlining), so that the K-specific code is one function,
-# which LLVM optimises once (the code of a called function is optimised again in each caller);
-# inlined code is compiled with the caller's options, hence _share's fastmath
+# The recursions run one loop over the lanes per step, the loops over the K modes inside it
+# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
+# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
+# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
+# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
+# The whole K-specific code is this one function (not a function per block called from it): LLVM
+# optimises a called function's code again in each caller, and numba's own inlining copies its IR
+# in Python, both a large part of the compile time per K.
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
 def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
            lane_length, log_lik, first, counts, gram, weight, failed):
     """The chunks share, share + n_shares, ... (one thread's part; the GIL is released). Chunk c
     holds the blocks c, c + n_chunks, ...; it has its own scratch and partial sums gram[c],
     weight[c]."""
-    K = len(modes)
+    K = len(modes)                         # a compile-time constant: see above
     Dy = Aem.shape[1]
-    W = lane_sequence.shape[1]
+    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
     n_blocks = lane_sequence.shape[0]
     n_chunks = gram.shape[0]
     # per-lane state on the stack (allocated once, here, outside the loops), rows of the
@@ -436,9 +286,145 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
         q = np.empty(m)
         wv = np.empty(TILE)
         for b in range(c, n_blocks, n_chunks):
-            _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-                   (E, mx, Lt, Tt, alpha, gamma, logc, r, q, wv), (Ab, prev, beta, cb, one, step),
-                   log_lik, first, counts, gram[c], weight[c], failed)
+            t0 = block_offsets[b]
+            n = block_offsets[b + 1] - t0
+            base = t0 * W
+            nw = n * W
+            fail, ll = one[0], one[1]
+            cs = alpha[K]
+            # per-lane model: the transition matrix and initial probabilities of each lane's sequence
+            for lane in range(W):
+                s = lane_sequence[b, lane]
+                s = 0 if s < 0 else s
+                Am = A[seq_matrix[s]]
+                for i in range(K):
+                    prev[i, lane] = np.exp(log_pi[s, i])
+                    for j in range(K):
+                        v = Am[i, j]
+                        Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
+                        cb[i * K + j, lane] = 0.0
+                fail[lane] = 0.0
+                ll[lane] = 0.0
+            # 1. emission densities of every step of the block, shifted and exponentiated
+            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv)
+            # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
+            # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
+            # select per element and turn the loads into gathers)
+            longest = E.shape[1] // W
+            E3 = E.reshape((K, longest, W))
+            A3 = alpha.reshape((K + 1, longest, W))
+            G3 = gamma.reshape((K, longest, W))
+            mx2 = mx.reshape((longest, W))
+            c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
+            lc2 = logc.reshape((longest, W))
+            # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
+            lane_len = lane_length[b]
+            # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
+            for u in range(n):
+                for lane in range(W):
+                    tot = 0.0
+                    for j in range(K):
+                        if u == 0:
+                            acc = prev[j, lane]                       # pi
+                        else:
+                            acc = 0.0
+                            for i in range(K):
+                                acc += prev[i, lane] * Ab[i * K + j, lane]
+                        v = acc * E3[j, u, lane]
+                        A3[j, u, lane] = v
+                        tot += v
+                    mxl = mx2[u, lane]
+                    good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
+                    real = u < lane_len[lane]
+                    k_ = real & good
+                    fail[lane] = 1.0 if (real & (not good)) else fail[lane]
+                    cc = tot if k_ else 1.0
+                    c2[u, lane] = cc
+                    inv = 1.0 / cc
+                    ll[lane] += mxl if k_ else 0.0
+                    for k in range(K):
+                        a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
+                        a = a if a >= NEGLIGIBLE else 0.0
+                        prev[k, lane] = a
+                        A3[k, u, lane] = a
+            vlog(cs[:nw], logc[:nw], gamma[0, :nw])       # gamma: scratch here, written below
+            for u in range(n):
+                for lane in range(W):
+                    ll[lane] += lc2[u, lane]
+            # 3. scaled backward recursion, the posteriors gamma of every step (weighted 0 on padding)
+            #    and the expected transition counts of every lane
+            u = n - 1
+            for lane in range(W):
+                tot = 0.0
+                for k in range(K):
+                    beta[k, lane] = 1.0
+                    tot += A3[k, u, lane]
+                sc = (1.0 if u < lane_len[lane] else 0.0) / tot
+                for k in range(K):
+                    G3[k, u, lane] = A3[k, u, lane] * sc
+            # five lane loops per step rather than one: each is small enough for LLVM to unroll its
+            # loops over the modes completely and vectorise it (the single loop stayed scalar code)
+            for u in range(n - 2, -1, -1):
+                for lane in range(W):
+                    inv = 1.0 / c2[u + 1, lane]
+                    m1 = 1.0 if u + 1 < lane_len[lane] else 0.0
+                    step[0, lane] = inv
+                    step[1, lane] = m1
+                    for j in range(K):
+                        beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
+                for lane in range(W):
+                    inv = step[0, lane]
+                    m1 = step[1, lane]
+                    for i in range(K):
+                        ai = A3[i, u, lane] * inv * m1
+                        for j in range(K):
+                            cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
+                for lane in range(W):
+                    inv = step[0, lane]
+                    for i in range(K):
+                        acc = 0.0
+                        for j in range(K):
+                            acc += Ab[i * K + j, lane] * beta[j, lane]
+                        prev[i, lane] = acc * inv
+                for lane in range(W):
+                    real = u + 1 < lane_len[lane]
+                    bad = False
+                    tot = 0.0
+                    for k in range(K):
+                        v = prev[k, lane]
+                        bad = bad | (not (v <= BACKWARD_CEILING))
+                        v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
+                        beta[k, lane] = v
+                        tot += A3[k, u, lane] * v
+                    fail[lane] = 1.0 if (real & bad) else fail[lane]
+                    step[0, lane] = (1.0 if u < lane_len[lane] else 0.0) / tot
+                for lane in range(W):
+                    sc = step[0, lane]
+                    for k in range(K):
+                        G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
+            # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
+            any_failed = False
+            for lane in range(W):
+                s = lane_sequence[b, lane]
+                if s < 0:
+                    continue
+                if fail[lane] > 0.0:
+                    failed[s] = True
+                    any_failed = True
+                    continue
+                log_lik[s] = ll[lane]
+                for k in range(K):
+                    first[s, k] = gamma[k, lane]
+                    for j in range(K):
+                        counts[s, k, j] = cb[k * K + j, lane]
+            if any_failed:
+                for k in range(K):
+                    for u in range(n):
+                        for lane in range(W):
+                            if fail[lane] > 0.0:
+                                gamma[k, u * W + lane] = 0.0
+            # 5. the block's Gram matrices and weights, added into the chunk's sums
+            _gram_sums(gamma, z, base, nw, q, gram[c], weight[c])
 
 
 _POOL = None
