@@ -11,8 +11,11 @@ best of ``--repeat``, in ns per trajectory-step, on 1 thread and on all numba th
   120 steps (parameters: a 2-iteration fit).
 
 Also the layout's padding, whether ``LaneLayout.build`` (without ``force``) picks the lanes, and
-the largest relative difference between the two kernels' statistics. The count of the lane
-kernel's packed vector instructions is in ``bench_engine.py``.
+the largest relative difference between the two kernels' statistics; and the lane kernel's
+compile cost: in a fresh process with an empty ``NUMBA_CACHE_DIR``, the CPU seconds of the first
+``em_statistics`` call with a layout for K = 3 modes (the kernel and the functions it shares
+with every K) and then for K = 2 and K = 4 (one more compiled kernel each). The count of the
+lane kernel's packed vector instructions is in ``bench_engine.py``.
 
 Run:  python benchmarks/bench_lanes.py [--repeat N] [--json]
 """
@@ -20,6 +23,10 @@ Run:  python benchmarks/bench_lanes.py [--repeat N] [--json]
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -67,6 +74,32 @@ def arhmm_problem(n_pushes):
             batch.lengths)
 
 
+_COMPILE_SCRIPT = r"""
+import time
+import numpy as np
+from contacthmm.engine import DenseTransitions, LaneLayout, em_statistics
+rng = np.random.default_rng(0)
+Dy, R, lengths = 2, 3, [5, 7, 3]
+y, X = rng.normal(size=(15, Dy)), rng.normal(size=(15, R))
+layout = LaneLayout.build(y, X, lengths, force=True)
+for K in (3, 2, 4):
+    c0 = time.process_time()
+    em_statistics(np.log(np.full((3, K), 1 / K)), DenseTransitions.stationary(np.log(np.full((K, K), 1 / K)), lengths),
+                  y, X, np.zeros((K, Dy, R)), np.tile(np.eye(Dy), (K, 1, 1)), np.zeros(K), lengths, layout=layout)
+    print(time.process_time() - c0)
+"""
+
+
+def compile_seconds():
+    """CPU seconds of the first lane-kernel call for K = 3, then K = 2 and K = 4, in a fresh
+    process with an empty numba cache (CPU time: the compilation is single-threaded, and CPU
+    time is less disturbed than wall time by other processes)."""
+    with tempfile.TemporaryDirectory() as cache:
+        out = subprocess.run([sys.executable, "-c", _COMPILE_SCRIPT], env=dict(os.environ, NUMBA_CACHE_DIR=cache),
+                             check=True, capture_output=True, text=True).stdout
+    return [float(v) for v in out.split()]
+
+
 def main(argv=None) -> int:
     import numba
 
@@ -112,6 +145,11 @@ def main(argv=None) -> int:
                   f"{'lanes' if picked else 'scalar'}")
         figures[f"lane_padding_fraction_{name}"] = padding
         figures[f"lane_vs_scalar_max_relative_difference_{name}"] = rel
+    first, *further = compile_seconds()
+    figures["lane_kernel_compile_cpu_s_first_k"] = first
+    figures["lane_kernel_compile_cpu_s_per_further_k"] = float(np.mean(further))
+    print(f"lane kernel compile, empty numba cache: first K (K=3, with the parts every K shares) {first:.1f} s CPU, "
+          f"each further K (K=2, K=4) {np.mean(further):.1f} s CPU")
     print("(the lane kernel's vector instructions: benchmarks/bench_engine.py)")
     if args.json:
         from _results import write_results  # benchmarks/_results.py
