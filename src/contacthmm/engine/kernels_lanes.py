@@ -9,9 +9,12 @@ instruction advances several recursions:
 
 * the emission densities (whitened residuals) and the Gram sums run as long loops over all the
   (step, lane) pairs of a block (Dy, R, P runtime values);
-* the scaled forward and backward recursions run one loop over the lanes per step, the loops
-  over the K modes unrolled inside it: K is the length of the tuple ``modes``, a compile-time
-  constant (the kernel is compiled once per K <= ``MAX_STATES``).
+* the scaled forward and backward recursions run a few loops over the lanes per step, the loops
+  over the K modes unrolled inside them: K is the length of the tuple ``modes``, a compile-time
+  constant (the kernel, ``_share``, is compiled once per K <= ``MAX_STATES``).
+
+Threads: ``_share`` releases the GIL and computes one share of the chunks; the calling thread
+and ``numba.get_num_threads() - 1`` worker threads (a pool made on first use) run one share each.
 
 Layout (made once per fit by ``em_stats.LaneLayout``): the sequences sorted by length (stable)
 and grouped ``LANES`` at a time into blocks; block b holds the steps
@@ -32,7 +35,7 @@ best emission log-density is not finite, or whose backward message exceeds
 Determinism: the per-sequence results of a lane depend on that lane alone; a block's Gram
 sums are taken in an order fixed by the compiled code and added into the partial sums of its
 chunk (``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added
-in order after the parallel loop: the same bits on any number of threads.
+in order after all the shares are done: the same bits on any number of threads.
 """
 
 from __future__ import annotations
