@@ -168,8 +168,8 @@ em_statistics(np.log(np.full((3, K), 1 / K)), DenseTransitions.stationary(np.log
               layout=LaneLayout.build(y, X, lengths, force=True))
 compile_s = time.perf_counter() - t0
 asm = "\n".join(kernels_lanes._share.inspect_asm().values())
-# the hot loops: the block function (forward, backward), the emission densities and the Gram sums
-hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:block|densities|gram_sums)\S*:$.*?(?=^\.Lfunc_end)", asm)]
+# the hot loops: the kernel of K modes (forward, backward), the emission densities, the Gram sums
+hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:share|densities|gram_sums)\S*:$.*?(?=^\.Lfunc_end)", asm)]
 ops = re.findall(r"(?m)^\s*v(?:fn?m(?:add|sub)\d+|mul|add|sub|div|max|min)pd\s+.*?%([xyz]mm)\d+\s*$",
                  "\n".join(hot))
 print(compile_s, len(ops), ops.count("ymm"), ops.count("zmm"))
