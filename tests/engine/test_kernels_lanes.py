@@ -269,3 +269,29 @@ def test_arhmm_fit_on_the_lanes_equals_the_scalar_fit(model, scalar_only, lane_c
     X = lanes.design_.batch(data).regressors
     mean = [np.einsum("kij,tj->kti", m.emission_.A_, X) for m in (lanes, scalar)]
     np.testing.assert_allclose(mean[0], mean[1], rtol=1e-8, atol=1e-8 * np.abs(mean[1]).max())
+
+
+def test_any_number_of_shares_gives_the_same_bits():
+    """The chunks split into 1, 2, 3 or 7 shares (more shares than worker threads queue on the
+    pool; more than chunks are capped) give identical statistics."""
+    rng = np.random.default_rng(5)
+    lengths = rng.integers(1, 40, size=200)
+    args, _ = _problem(5, lengths)
+    log_pi, trans, y, X, A, Linv, const, lengths = args
+    lay = LaneLayout.build(y, X, lengths, force=True)
+    kargs = ((0,) * 3, log_pi, np.exp(trans.log_A), np.zeros(len(lengths), dtype=np.int64), A, Linv, const,
+             lay.lane_sequence, lay.block_offsets, lay.z, lay.lane_length)
+    assert -(-lay.lane_sequence.shape[0] // kernels_lanes.BLOCKS_PER_CHUNK) >= 7
+    runs = [kernels_lanes._run(*kargs, n) for n in (1, 2, 3, 7)]
+    for run in runs[1:]:
+        for a, b in zip(runs[0], run):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_layout_with_another_number_of_lanes_is_refused():
+    args, _ = _problem(9, [4, 5, 6])
+    log_pi, trans, y, X, A, Linv, const, lengths = args
+    lay = LaneLayout.build(y, X, lengths, force=True)
+    with pytest.raises(ModelError, match="lanes per block"):
+        kernels_lanes.lanes_em_statistics((0,) * 3, log_pi, np.exp(trans.log_A), np.zeros(3, dtype=np.int64), A, Linv,
+                                          const, lay.lane_sequence[:, :4], lay.block_offsets, lay.z, lay.lane_length)
