@@ -9,9 +9,12 @@ instruction advances several recursions:
 
 * the emission densities (whitened residuals) and the Gram sums run as long loops over all the
   (step, lane) pairs of a block (Dy, R, P runtime values);
-* the scaled forward and backward recursions run one loop over the lanes per step, the loops
-  over the K modes unrolled inside it: K is the length of the tuple ``modes``, a compile-time
-  constant (the kernel is compiled once per K <= ``MAX_STATES``).
+* the scaled forward and backward recursions run a few loops over the lanes per step, the loops
+  over the K modes unrolled inside them: K is the length of the tuple ``modes``, a compile-time
+  constant (the kernel, ``_share``, is compiled once per K <= ``MAX_STATES``).
+
+Threads: ``_share`` releases the GIL and computes one share of the chunks; the calling thread
+and ``numba.get_num_threads() - 1`` worker threads (a pool made on first use) run one share each.
 
 Layout (made once per fit by ``em_stats.LaneLayout``): the sequences sorted by length (stable)
 and grouped ``LANES`` at a time into blocks; block b holds the steps
@@ -32,21 +35,27 @@ best emission log-density is not finite, or whose backward message exceeds
 Determinism: the per-sequence results of a lane depend on that lane alone; a block's Gram
 sums are taken in an order fixed by the compiled code and added into the partial sums of its
 chunk (``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added
-in order after the parallel loop: the same bits on any number of threads.
+in order after all the shares are done: the same bits on any number of threads.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
 import numpy as np
-from numba import carray, njit, prange, types
+from numba import carray, njit, types
 from numba.extending import intrinsic
 
 from contacthmm.engine.vector_math import vexp, vlog
+from contacthmm.errors import ModelError
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
 #: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
 #: 4, 8 and 16 lanes ran within 10 % of each other; 8 pads less than 16 and leaves the kernel
-#: room for 512-bit vectors. (The kernel reads the width from ``lane_sequence``: any width works.)
+#: room for 512-bit vectors. (The kernel's per-lane state has rows of LANES numbers: a layout must
+#: have exactly LANES lanes, ``lane_sequence.shape[1]``.)
 LANES = 8
 #: Largest number of modes the lane kernel is compiled for (once per K, its loops over modes
 #: unrolled); a model with more modes runs on the scalar fused kernel.
@@ -55,6 +64,10 @@ MAX_STATES = 8
 #: sum of the statistics); chunk c holds the blocks c, c + n_chunks, ... so that, with the
 #: blocks sorted by length, every chunk gets a similar share of short and long blocks.
 BLOCKS_PER_CHUNK = 4
+#: Flat (step, lane) pairs per tile of the emission densities: 32 steps of 8
+#: lanes, so that a tile's data (R + Dy rows) and scratch (~2 K + Dy + 3 rows) stay in the L1
+#: cache through the tens of passes over it (a whole block of 120 steps is 5x larger than L1).
+TILE = 256
 #: A step normaliser c_t below this fails the lane (the exact log-space fallback recomputes
 #: it). The shifted densities come from ``vexp``, which returns exp(-708) ~ 3.3e-308 instead of
 #: a smaller number or 0; next to c_t >= 1e-280 that substitution is below 1e-27 relative.
@@ -139,201 +152,71 @@ def _total(a, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv):
-    """L[k, x] = log b(k) - L[K, x] with L[K, x] = max_k log b(k), for the flat steps x < nw of a
-    block (x = u * LANES + lane): long loops over all the block's steps and lanes."""
+def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv):
+    """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
+    ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
+
+    Long loops over the block's steps and lanes, ``TILE`` of them at a time, so that the data
+    of a tile and its scratch (``Lt`` (K, TILE), ``Tt``, ``r`` (Dy, TILE), ``q``, ``wv``) stay in
+    the L1 cache through all the passes over it (each element's arithmetic is the same as over
+    the whole block at once)."""
     K, Dy, R = Aem.shape
-    mxb = L[K]
-    for x in range(nw):
-        mxb[x] = -np.inf
-    for k in range(K):
-        for i in range(Dy):
-            # views from the block's first step: loop counters as indices (no wrap-around)
-            zi = z[R + i, base:base + nw]
-            ri = r[i]
-            for x in range(nw):
-                ri[x] = zi[x]
-            for j in range(R):
-                a = Aem[k, i, j]
-                zj = z[j, base:base + nw]
-                for x in range(nw):
-                    ri[x] -= a * zj[x]
-        for x in range(nw):
-            q[x] = 0.0
-        for i in range(Dy):
-            c = Linv[k, i, 0]
-            r0 = r[0]
-            for x in range(nw):
-                wv[x] = c * r0[x]
-            for j in range(1, i + 1):
-                c = Linv[k, i, j]
-                rj = r[j]
-                for x in range(nw):
-                    wv[x] += c * rj[x]
-            for x in range(nw):
-                q[x] += wv[x] * wv[x]
-        ck = const[k]
-        Lk = L[k]
-        for x in range(nw):
-            v = ck - 0.5 * q[x]
-            Lk[x] = v
-            m = mxb[x]
-            mxb[x] = v if v > m else m
-    for k in range(K):
-        Lk = L[k]
-        for x in range(nw):
-            Lk[x] -= mxb[x]
+    for x0 in range(0, nw, TILE):
+        m = min(TILE, nw - x0)
+        b0 = base + x0
+        mxb = mx[x0:x0 + m]
+        for x in range(m):
+            mxb[x] = -np.inf
+        for k in range(K):
+            for i in range(Dy):
+                # views from the tile's first step: loop counters as indices (no wrap-around)
+                zi = z[R + i, b0:b0 + m]
+                ri = r[i]
+                for x in range(m):
+                    ri[x] = zi[x]
+                for j in range(R):
+                    a = Aem[k, i, j]
+                    zj = z[j, b0:b0 + m]
+                    for x in range(m):
+                        ri[x] -= a * zj[x]
+            for x in range(m):
+                q[x] = 0.0
+            for i in range(Dy):
+                c = Linv[k, i, 0]
+                r0 = r[0]
+                for x in range(m):
+                    wv[x] = c * r0[x]
+                for j in range(1, i + 1):
+                    c = Linv[k, i, j]
+                    rj = r[j]
+                    for x in range(m):
+                        wv[x] += c * rj[x]
+                for x in range(m):
+                    q[x] += wv[x] * wv[x]
+            ck = const[k]
+            Lk = Lt[k]
+            for x in range(m):
+                v = ck - 0.5 * q[x]
+                Lk[x] = v
+                mm = mxb[x]
+                mxb[x] = v if v > mm else mm
+        for k in range(K):
+            Lk = Lt[k, :m]
+            for x in range(m):
+                Lk[x] -= mxb[x]
+            Ek = E[k, x0:x0 + m]
+            vexp(Lk, Ek, Tt[:m])
+            for x in range(m):
+                Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
 
 
-# The recursions run one loop over the lanes per step, the loops over the K modes inside it
-# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
-# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
-# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
-# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           L, E, T, alpha, gamma, logc, r, q, wv,
-           log_lik, first, counts, gram_c, weight_c, failed):
-    K = len(modes)                         # a compile-time constant: see above
+def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
+    """gram_c[k, i, j] += sum_x gamma[k, x] z[i, base + x] z[j, base + x] (j <= i) and
+    weight_c[k] += sum_x gamma[k, x] over the flat steps x < nw of a block; the summation order
+    is fixed by the compiled code, the same on every thread (``q`` holds nw numbers)."""
+    K = gamma.shape[0]
     P = z.shape[0]
-    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
-    t0 = block_offsets[b]
-    n = block_offsets[b + 1] - t0
-    base = t0 * W
-    nw = n * W
-    Ab = carray(_stack_doubles(K * K * W), (K * K, W))
-    prev = carray(_stack_doubles(K * W), (K, W))
-    beta = carray(_stack_doubles(K * W), (K, W))
-    cb = carray(_stack_doubles(K * K * W), (K * K, W))
-    one = carray(_stack_doubles(2 * W), (2, W))
-    fail, ll = one[0], one[1]
-    cs = alpha[K]
-    # per-lane model: the transition matrix and initial probabilities of each lane's sequence
-    for lane in range(W):
-        s = lane_sequence[b, lane]
-        s = 0 if s < 0 else s
-        Am = A[seq_matrix[s]]
-        for i in range(K):
-            prev[i, lane] = np.exp(log_pi[s, i])
-            for j in range(K):
-                v = Am[i, j]
-                Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
-                cb[i * K + j, lane] = 0.0
-        fail[lane] = 0.0
-        ll[lane] = 0.0
-    # 1. emission densities of every step of the block, shifted and exponentiated
-    _emissions(base, nw, z, Aem, Linv, const, L, r, q, wv)
-    for k in range(K):
-        vexp(L[k, :nw], E[k, :nw], T[:nw])
-        Lk = L[k, :nw]
-        Ek = E[k, :nw]
-        for x in range(nw):
-            Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
-    # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
-    # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
-    # select per element and turn the loads into gathers)
-    longest = E.shape[1] // W
-    E3 = E.reshape((K, longest, W))
-    A3 = alpha.reshape((K + 1, longest, W))
-    G3 = gamma.reshape((K, longest, W))
-    mx2 = L[K].reshape((longest, W))
-    c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
-    lc2 = logc.reshape((longest, W))
-    # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
-    lane_len = lane_length[b]
-    # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
-    for u in range(n):
-        for lane in range(W):
-            tot = 0.0
-            for j in range(K):
-                if u == 0:
-                    acc = prev[j, lane]                       # pi
-                else:
-                    acc = 0.0
-                    for i in range(K):
-                        acc += prev[i, lane] * Ab[i * K + j, lane]
-                v = acc * E3[j, u, lane]
-                A3[j, u, lane] = v
-                tot += v
-            mxl = mx2[u, lane]
-            good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
-            real = u < lane_len[lane]
-            k_ = real & good
-            fail[lane] = 1.0 if (real & (not good)) else fail[lane]
-            cc = tot if k_ else 1.0
-            c2[u, lane] = cc
-            inv = 1.0 / cc
-            ll[lane] += mxl if k_ else 0.0
-            for k in range(K):
-                a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
-                a = a if a >= NEGLIGIBLE else 0.0
-                prev[k, lane] = a
-                A3[k, u, lane] = a
-    vlog(cs[:nw], logc[:nw], T[:nw])
-    for u in range(n):
-        for lane in range(W):
-            ll[lane] += lc2[u, lane]
-    # 3. scaled backward recursion, the posteriors gamma of every step (weighted 0 on padding)
-    #    and the expected transition counts of every lane
-    u = n - 1
-    for lane in range(W):
-        tot = 0.0
-        for k in range(K):
-            beta[k, lane] = 1.0
-            tot += A3[k, u, lane]
-        sc = (1.0 if u < lane_len[lane] else 0.0) / tot
-        for k in range(K):
-            G3[k, u, lane] = A3[k, u, lane] * sc
-    for u in range(n - 2, -1, -1):
-        for lane in range(W):
-            inv = 1.0 / c2[u + 1, lane]
-            real = u + 1 < lane_len[lane]
-            m1 = 1.0 if real else 0.0
-            for j in range(K):
-                beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
-            for i in range(K):
-                ai = A3[i, u, lane] * inv * m1
-                for j in range(K):
-                    cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
-            for i in range(K):
-                acc = 0.0
-                for j in range(K):
-                    acc += Ab[i * K + j, lane] * beta[j, lane]
-                prev[i, lane] = acc * inv
-            bad = False
-            tot = 0.0
-            for k in range(K):
-                v = prev[k, lane]
-                bad = bad | (not (v <= BACKWARD_CEILING))
-                v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
-                beta[k, lane] = v
-                tot += A3[k, u, lane] * v
-            fail[lane] = 1.0 if (real & bad) else fail[lane]
-            sc = (1.0 if u < lane_len[lane] else 0.0) / tot
-            for k in range(K):
-                G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
-    # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
-    any_failed = False
-    for lane in range(W):
-        s = lane_sequence[b, lane]
-        if s < 0:
-            continue
-        if fail[lane] > 0.0:
-            failed[s] = True
-            any_failed = True
-            continue
-        log_lik[s] = ll[lane]
-        for k in range(K):
-            first[s, k] = gamma[k, lane]
-            for j in range(K):
-                counts[s, k, j] = cb[k * K + j, lane]
-    if any_failed:
-        for k in range(K):
-            for u in range(n):
-                for lane in range(W):
-                    if fail[lane] > 0.0:
-                        gamma[k, u * W + lane] = 0.0
-    # 5. the block's Gram matrices and weights, added into the chunk's sums
     for k in range(K):
         gk = gamma[k]
         weight_c[k] += _total(gk, nw)
@@ -343,45 +226,6 @@ def _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, blo
                 q[x] = gk[x] * zi[x]
             for j in range(i + 1):
                 gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
-
-
-@njit(cache=True, error_model="numpy")
-def _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-           log_lik, first, counts, gram, weight, failed):
-    K = len(modes)
-    Dy = Aem.shape[1]
-    W = lane_sequence.shape[1]
-    n_blocks = lane_sequence.shape[0]
-    longest = 1
-    for b in range(c, n_blocks, n_chunks):
-        longest = max(longest, block_offsets[b + 1] - block_offsets[b])
-    # heap scratch of the chunk, reused by its blocks
-    m = longest * W
-    L = np.empty((K + 1, m))
-    E = np.empty((K, m))
-    T = np.empty(m)
-    alpha = np.empty((K + 1, m))
-    gamma = np.empty((K, m))
-    logc = np.empty(m)
-    r = np.empty((Dy, m))
-    q = np.empty(m)
-    wv = np.empty(m)
-    for b in range(c, n_blocks, n_chunks):
-        _block(b, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               L, E, T, alpha, gamma, logc, r, q, wv,
-               log_lik, first, counts, gram[c], weight[c], failed)
-
-
-@njit(cache=True)
-def _outputs(n_seq, n_blocks, K, P):
-    n_chunks = max(1, (n_blocks + BLOCKS_PER_CHUNK - 1) // BLOCKS_PER_CHUNK)
-    log_lik = np.zeros(n_seq)
-    first = np.zeros((n_seq, K))
-    counts = np.zeros((n_seq, K, K))
-    gram = np.zeros((n_chunks, K, P, P))
-    weight = np.zeros((n_chunks, K))
-    failed = np.zeros(n_seq, dtype=np.bool_)
-    return n_chunks, log_lik, first, counts, gram, weight, failed
 
 
 @njit(cache=True)
@@ -399,12 +243,216 @@ def _reduced(gram, weight):
     return G, w
 
 
-@njit(cache=True, parallel=True)
-def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
-    """EM statistics of every sequence, ``LANES`` sequences per block, parallel over chunks.
+# The recursions run one loop over the lanes per step, the loops over the K modes inside it
+# unrolled (K = len(modes) of a tuple, a compile-time constant), so that LLVM
+# vectorises the lane loop; W is left a run-time value, else LLVM would unroll the lane loop
+# into scalar code (numba runs no SLP vectoriser). Each lane loop stores to one heap array at
+# most (a few run-time overlap checks); the rest of the per-lane state is on the stack.
+# The whole K-specific code is this one function (not a function per block called from it): LLVM
+# optimises a called function's code again in each caller, and numba's own inlining copies its IR
+# in Python, both a large part of the compile time per K.
+@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+           lane_length, log_lik, first, counts, gram, weight, failed):
+    """The chunks share, share + n_shares, ... (one thread's part; the GIL is released). Chunk c
+    holds the blocks c, c + n_chunks, ...; it has its own scratch and partial sums gram[c],
+    weight[c]."""
+    K = len(modes)                         # a compile-time constant: see above
+    Dy = Aem.shape[1]
+    W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
+    n_blocks = lane_sequence.shape[0]
+    n_chunks = gram.shape[0]
+    # per-lane state on the stack (allocated once, here, outside the loops), rows of the
+    # compile-time length LANES (= W): LLVM then knows that the rows lie LANES numbers apart and
+    # vectorises the lane loops without run-time overlap checks between them (with a run-time row
+    # length it gave the backward loop up: scalar code)
+    Ab = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    prev = carray(_stack_doubles(K * LANES), (K, LANES))
+    beta = carray(_stack_doubles(K * LANES), (K, LANES))
+    cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
+    one = carray(_stack_doubles(2 * LANES), (2, LANES))
+    step = carray(_stack_doubles(2 * LANES), (2, LANES))
+    for c in range(share, n_chunks, n_shares):
+        longest = 1
+        for b in range(c, n_blocks, n_chunks):
+            longest = max(longest, block_offsets[b + 1] - block_offsets[b])
+        # heap scratch of the chunk, reused by its blocks
+        m = longest * W
+        E = np.empty((K, m))
+        mx = np.empty(m)
+        alpha = np.empty((K + 1, m))
+        gamma = np.empty((K, m))
+        logc = np.empty(m)
+        Lt = np.empty((K, TILE))
+        Tt = np.empty(TILE)
+        r = np.empty((Dy, TILE))
+        q = np.empty(m)
+        wv = np.empty(TILE)
+        for b in range(c, n_blocks, n_chunks):
+            t0 = block_offsets[b]
+            n = block_offsets[b + 1] - t0
+            base = t0 * W
+            nw = n * W
+            fail, ll = one[0], one[1]
+            cs = alpha[K]
+            # per-lane model: the transition matrix and initial probabilities of each lane's sequence
+            for lane in range(W):
+                s = lane_sequence[b, lane]
+                s = 0 if s < 0 else s
+                Am = A[seq_matrix[s]]
+                for i in range(K):
+                    prev[i, lane] = np.exp(log_pi[s, i])
+                    for j in range(K):
+                        v = Am[i, j]
+                        Ab[i * K + j, lane] = v if v >= NEGLIGIBLE else 0.0
+                        cb[i * K + j, lane] = 0.0
+                fail[lane] = 0.0
+                ll[lane] = 0.0
+            # 1. emission densities of every step of the block, shifted and exponentiated
+            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv)
+            # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
+            # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
+            # select per element and turn the loads into gathers)
+            longest = E.shape[1] // W
+            E3 = E.reshape((K, longest, W))
+            A3 = alpha.reshape((K + 1, longest, W))
+            G3 = gamma.reshape((K, longest, W))
+            mx2 = mx.reshape((longest, W))
+            c2 = alpha[K].reshape((longest, W))    # the step normalisers c_t, a row of alpha
+            lc2 = logc.reshape((longest, W))
+            # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
+            lane_len = lane_length[b]
+            # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
+            for u in range(n):
+                for lane in range(W):
+                    tot = 0.0
+                    for j in range(K):
+                        if u == 0:
+                            acc = prev[j, lane]                       # pi
+                        else:
+                            acc = 0.0
+                            for i in range(K):
+                                acc += prev[i, lane] * Ab[i * K + j, lane]
+                        v = acc * E3[j, u, lane]
+                        A3[j, u, lane] = v
+                        tot += v
+                    mxl = mx2[u, lane]
+                    good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
+                    real = u < lane_len[lane]
+                    k_ = real & good
+                    fail[lane] = 1.0 if (real & (not good)) else fail[lane]
+                    cc = tot if k_ else 1.0
+                    c2[u, lane] = cc
+                    inv = 1.0 / cc
+                    ll[lane] += mxl if k_ else 0.0
+                    for k in range(K):
+                        a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
+                        a = a if a >= NEGLIGIBLE else 0.0
+                        prev[k, lane] = a
+                        A3[k, u, lane] = a
+            vlog(cs[:nw], logc[:nw], gamma[0, :nw])       # gamma: scratch here, written below
+            for u in range(n):
+                for lane in range(W):
+                    ll[lane] += lc2[u, lane]
+            # 3. scaled backward recursion, the posteriors gamma of every step (weighted 0 on padding)
+            #    and the expected transition counts of every lane
+            u = n - 1
+            for lane in range(W):
+                tot = 0.0
+                for k in range(K):
+                    beta[k, lane] = 1.0
+                    tot += A3[k, u, lane]
+                sc = (1.0 if u < lane_len[lane] else 0.0) / tot
+                for k in range(K):
+                    G3[k, u, lane] = A3[k, u, lane] * sc
+            # five lane loops per step rather than one: each is small enough for LLVM to unroll its
+            # loops over the modes completely and vectorise it (the single loop stayed scalar code)
+            for u in range(n - 2, -1, -1):
+                for lane in range(W):
+                    inv = 1.0 / c2[u + 1, lane]
+                    m1 = 1.0 if u + 1 < lane_len[lane] else 0.0
+                    step[0, lane] = inv
+                    step[1, lane] = m1
+                    for j in range(K):
+                        beta[j, lane] *= E3[j, u + 1, lane]           # b~_u+1 beta_u+1
+                for lane in range(W):
+                    inv = step[0, lane]
+                    m1 = step[1, lane]
+                    for i in range(K):
+                        ai = A3[i, u, lane] * inv * m1
+                        for j in range(K):
+                            cb[i * K + j, lane] += ai * Ab[i * K + j, lane] * beta[j, lane]
+                for lane in range(W):
+                    inv = step[0, lane]
+                    for i in range(K):
+                        acc = 0.0
+                        for j in range(K):
+                            acc += Ab[i * K + j, lane] * beta[j, lane]
+                        prev[i, lane] = acc * inv
+                for lane in range(W):
+                    real = u + 1 < lane_len[lane]
+                    bad = False
+                    tot = 0.0
+                    for k in range(K):
+                        v = prev[k, lane]
+                        bad = bad | (not (v <= BACKWARD_CEILING))
+                        v = (v if v >= NEGLIGIBLE else 0.0) if real else 1.0
+                        beta[k, lane] = v
+                        tot += A3[k, u, lane] * v
+                    fail[lane] = 1.0 if (real & bad) else fail[lane]
+                    step[0, lane] = (1.0 if u < lane_len[lane] else 0.0) / tot
+                for lane in range(W):
+                    sc = step[0, lane]
+                    for k in range(K):
+                        G3[k, u, lane] = A3[k, u, lane] * beta[k, lane] * sc
+            # 4. a failed lane adds nothing; the others' per-sequence results, in lane order
+            any_failed = False
+            for lane in range(W):
+                s = lane_sequence[b, lane]
+                if s < 0:
+                    continue
+                if fail[lane] > 0.0:
+                    failed[s] = True
+                    any_failed = True
+                    continue
+                log_lik[s] = ll[lane]
+                for k in range(K):
+                    first[s, k] = gamma[k, lane]
+                    for j in range(K):
+                        counts[s, k, j] = cb[k * K + j, lane]
+            if any_failed:
+                for k in range(K):
+                    for u in range(n):
+                        for lane in range(W):
+                            if fail[lane] > 0.0:
+                                gamma[k, u * W + lane] = 0.0
+            # 5. the block's Gram matrices and weights, added into the chunk's sums
+            _gram_sums(gamma, z, base, nw, q, gram[c], weight[c])
 
-    Compiled once for each number of modes K (``K <= MAX_STATES``): the loops over modes are
-    unrolled inside the vectorised lane loops.
+
+_POOL = None
+_POOL_PID = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    """The worker threads of the lane kernel, made on first use (again in a forked child, whose
+    copy of the pool has no threads)."""
+    global _POOL, _POOL_PID
+    if _POOL is None or _POOL_PID != os.getpid():
+        _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                   thread_name_prefix="contacthmm-lanes")
+        _POOL_PID = os.getpid()
+    return _POOL
+
+
+def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
+    """EM statistics of every sequence, ``LANES`` sequences per block, on ``n_threads`` threads.
+
+    The compiled part (``_share``, with the GIL released) is compiled once for each number of
+    modes K (``K <= MAX_STATES``): the loops over modes are unrolled inside the vectorised lane
+    loops.  The threads are Python threads, each running one share of the chunks: one compiled
+    kernel per K serves any number of threads (a numba ``prange`` kernel would be a second,
+    separately compiled one per K), and idle workers sleep instead of spinning.
 
     Parameters
     ----------
@@ -420,25 +468,41 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
     Returns
     -------
     log_lik (S,), first (S, K), counts (S, K, K), gram (K, P, P), weight (K,), failed (S,): as
-    ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.
+    ``kernels_fused.fused_em_statistics``; failed sequences contribute nothing.  The numbers do
+    not depend on the number of threads (``numba.get_num_threads()``).
     """
-    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
-    for c in prange(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               log_lik, first, counts, gram, weight, failed)
-    G, w = _reduced(gram, weight)
-    return log_lik, first, counts, G, w, failed
+    return _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
+                numba.get_num_threads())
 
 
-@njit(cache=True)
 def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
                                lane_length):
     """``lanes_em_statistics`` on one thread (small batches); the same numbers."""
-    n_chunks, log_lik, first, counts, gram, weight, failed = _outputs(
-        log_pi.shape[0], lane_sequence.shape[0], len(modes), z.shape[0])
-    for c in range(n_chunks):
-        _chunk(c, n_chunks, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-               log_lik, first, counts, gram, weight, failed)
+    return _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, 1)
+
+
+def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, n_threads):
+    if lane_sequence.ndim != 2 or lane_sequence.shape[1] != LANES:
+        raise ModelError(f"a lane layout has {LANES} lanes per block, got lane_sequence of shape {lane_sequence.shape}")
+    K, P, n_seq = len(modes), z.shape[0], log_pi.shape[0]
+    n_chunks = max(1, -(-lane_sequence.shape[0] // BLOCKS_PER_CHUNK))
+    log_lik = np.zeros(n_seq)
+    first = np.zeros((n_seq, K))
+    counts = np.zeros((n_seq, K, K))
+    gram = np.zeros((n_chunks, K, P, P))
+    weight = np.zeros((n_chunks, K))
+    failed = np.zeros(n_seq, dtype=np.bool_)
+    args = (modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
+            log_lik, first, counts, gram, weight, failed)
+    n_shares = max(1, min(n_chunks, int(n_threads)))
+    if n_shares > 1:
+        # the calling thread runs share 0; each chunk's sums and each sequence's rows have one writer
+        futures = [_pool().submit(_share, s, n_shares, *args) for s in range(1, n_shares)]
+        _share(0, n_shares, *args)
+        for f in futures:
+            f.result()
+    else:
+        _share(0, 1, *args)
     G, w = _reduced(gram, weight)
     return log_lik, first, counts, G, w, failed
+
