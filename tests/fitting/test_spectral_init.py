@@ -186,3 +186,88 @@ def test_distinct_row_count_matches_numpy_unique():
         n_distinct = len(np.unique(Z, axis=0))
         for k in range(1, 8):
             assert _has_distinct_rows(Z, k) == (n_distinct >= k)
+
+
+def _push_changes():
+    from contacthmm.fitting import spectral_init as spectral
+    from contacthmm.models.design import Design
+    from contacthmm.sim import push_dataset
+
+    data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.15, 0.25, 0.35, 0.45), n_steps=100)
+    batch = Design.from_trajectories(data, features="box-hand, desired-hand, mass").batch(data)
+    return batch, spectral._scaled_changes(batch)
+
+
+def test_affinity_factor_is_within_its_residual_trace_of_the_affinity():
+    """W - L^T L is positive semi-definite with trace <= tolerance n, so every entry is within that
+    too; a looser tolerance gives a smaller rank; low-dimensional changes give a low rank."""
+    from contacthmm.fitting.spectral_init import affinity_factor
+
+    rng = np.random.default_rng(15)
+    Z = np.vstack([rng.standard_normal((600, 2)), [[9.0, 0.0], [0.0, -8.0]]])  # two far outliers
+    n = len(Z)
+    W = affinity(Z)
+    ranks = []
+    for tol in (1e-6, 1e-13):
+        L = affinity_factor(Z, tolerance=tol, max_rank=n)
+        R = W - L.T @ L
+        slack = 1e-13  # rounding of the explicit product
+        assert np.trace(R) <= tol * n + slack
+        assert np.linalg.eigvalsh(R).min() >= -slack
+        assert np.abs(R).max() <= tol * n + slack
+        ranks.append(L.shape[0])
+    assert ranks[0] < ranks[1] < n / 3
+
+
+def test_affinity_factor_gives_up_above_its_rank_limit():
+    """Six-dimensional noise has an almost full-rank SE affinity: the factor is abandoned (None)
+    at max_rank, and the default limit sends such data to the exact path."""
+    from contacthmm.fitting.spectral_init import affinity_factor
+
+    Z = np.random.default_rng(16).standard_normal((400, 6))
+    assert affinity_factor(Z, max_rank=50) is None
+    assert affinity_factor(Z) is None
+    L = affinity_factor(Z, max_rank=400)
+    assert L is not None and L.shape[0] > 300
+
+
+@pytest.mark.parametrize("regularization", [0.0, 0.7])
+def test_low_rank_embedding_spans_the_leading_eigenvectors_of_the_normalised_affinity(regularization):
+    """On the factor of the 15 pushes' affinity, the low-rank embedding spans the K leading
+    eigenvectors of the explicitly formed M = D^-1/2 (W + tau d_mean / n) D^-1/2 of the full W,
+    scaled by D^-1/2 (the factor's error is ~1e-13 of W's trace)."""
+    from contacthmm.fitting.spectral_init import affinity_factor, low_rank_embedding
+
+    _, Z = _push_changes()
+    W = affinity(Z)
+    n = len(W)
+    reg = W + regularization * W.sum() / n**2
+    d = reg.sum(axis=1)
+    vals, vecs = np.linalg.eigh(reg / np.sqrt(d)[:, None] / np.sqrt(d)[None, :])
+    want = vecs[:, -3:] / np.sqrt(d)[:, None]
+    assert vals[-3] - vals[-4] > 1e-2
+    L = affinity_factor(Z)
+    assert L.shape[0] < n / 8
+    got = low_rank_embedding(L, 3, regularization=regularization)
+    proj = want @ np.linalg.lstsq(want, got, rcond=None)[0]
+    np.testing.assert_allclose(proj, got, atol=1e-10 * np.abs(got).max())
+    # unit eigenvectors, scaled row-wise by D^-1/2: the columns of got * sqrt(d) are orthonormal
+    U = got * np.sqrt(d)[:, None]
+    np.testing.assert_allclose(U.T @ U, np.eye(3), atol=1e-10)
+
+
+def test_low_rank_and_exact_paths_give_the_same_labels(monkeypatch):
+    """The 15 pushes take the low-rank path; forcing the exact (Lanczos) path gives the same
+    labels, so both draw the same k-means seed from the generator."""
+    from contacthmm.fitting import spectral_init as spectral
+
+    batch, _ = _push_changes()
+    used = []
+    factor = spectral.affinity_factor
+    monkeypatch.setattr(spectral, "affinity_factor", lambda Z: used.append(factor(Z)) or used[-1])
+    low_rank = spectral_labels(batch, 3, np.random.default_rng(0))
+    assert used[-1] is not None
+    monkeypatch.setattr(spectral, "SPECTRAL_LOW_RANK_MAX_FRACTION", 0.0)
+    exact = spectral_labels(batch, 3, np.random.default_rng(0))
+    assert used[-1] is None
+    np.testing.assert_array_equal(low_rank, exact)

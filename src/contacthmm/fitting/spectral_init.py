@@ -41,6 +41,20 @@ SPECTRAL_MAX_SAMPLES = 3000
 #: simulated pushes the adjusted Rand index against the true modes rose from 0.48 to 0.97.
 SPECTRAL_REGULARIZATION = 1.0
 
+#: Accuracy of the low-rank affinity: the pivoted Cholesky factorisation W ~= L^T L stops once
+#: the trace of the residual R = W - L^T L is at most this times n (the trace of W).  R is
+#: positive semi-definite, so its trace also bounds its spectral norm and every |R_ij|.  Below
+#: ~1e-14 the running residual diagonal (1 - sum_k L_ki^2, rounded) stops being meaningful; at
+#: 1e-13 the embedding of the paper's 15 pushes spans the exact eigenvectors to ~1e-13
+#: (relative), so k-means gives the labels of the full matrix (a test pins them).
+SPECTRAL_LOW_RANK_TOLERANCE = 1e-13
+
+#: Largest rank of the low-rank path as a fraction of the number of clustered samples n.  A
+#: factorisation needs ~n r^2 / 2 operations and n r exponentials against ~n^2 (D + 24) for
+#: forming W and ~21 Lanczos products with it; above this rank (many dimensions, or data with
+#: little structure at the SE length scale) the exact path is used instead.
+SPECTRAL_LOW_RANK_MAX_FRACTION = 0.125
+
 
 def _scaled_changes(batch: Batch) -> np.ndarray:
     y = batch.targets if batch.targets is not None else batch.obs
@@ -92,6 +106,90 @@ def affinity(Z: np.ndarray) -> np.ndarray:
     W = np.column_stack([Z, h, one]) @ np.column_stack([Z, one, h]).T
     np.minimum(W, 0.0, out=W)  # rounding can make |z - z|^2 slightly negative
     return np.exp(W, out=W)
+
+
+def affinity_factor(Z: np.ndarray, tolerance: float = SPECTRAL_LOW_RANK_TOLERANCE,
+                    max_rank: int | None = None) -> np.ndarray | None:
+    """A low-rank factor L (r, n) of the affinity, W ~= L^T L, by pivoted Cholesky; or None.
+
+    Greedy diagonal pivoting (the partial Cholesky decomposition of Harbrecht, Peters &
+    Schneider 2012, Appl. Numer. Math.): step k takes the sample p with the largest residual
+    variance R_pp = 1 - sum_j<k L_jp^2, computes column p of W (n exponentials) and
+
+        L_k = (W_:p - L_<k^T L_<k,p) / sqrt(R_pp),
+
+    until trace(R) = sum_i R_ii <= ``tolerance`` n.  Only r columns of W are computed: the SE
+    affinity of low-dimensional changes has few significant eigenvalues (rank ~130 for the 1,500
+    two-dimensional changes of the paper's 15 pushes), so this costs ~n r^2 / 2 operations
+    instead of the n^2 of forming W.
+
+    Parameters
+    ----------
+    Z : array (n, D)
+        Scaled samples (``_scaled_changes``).
+    tolerance : float
+        Residual trace allowed per sample (:data:`SPECTRAL_LOW_RANK_TOLERANCE`).
+    max_rank : int, optional
+        Give up (return None) when the factor would need more rows than this; default
+        ``SPECTRAL_LOW_RANK_MAX_FRACTION`` n.
+
+    Returns
+    -------
+    L : array (r, n) or None
+    """
+    Z = np.asarray(Z, dtype=float)
+    n = Z.shape[0]
+    if max_rank is None:
+        max_rank = int(SPECTRAL_LOW_RANK_MAX_FRACTION * n)
+    max_rank = min(int(max_rank), n)
+    h = -0.5 * np.einsum("ij,ij->i", Z, Z)
+    L = np.empty((max_rank, n))  # pages are touched only as rows are filled
+    residual = np.ones(n)  # diag(W - L^T L): W_ii = 1
+    budget = float(tolerance) * n
+    e = np.empty(n)
+    for k in range(max_rank + 1):
+        if residual.sum() <= budget:
+            return L[:k]
+        if k == max_rank:
+            return None
+        p = int(np.argmax(residual))
+        # column p of W as in ``affinity``: z_i . z_p - |z_i|^2 / 2 - |z_p|^2 / 2, clipped, exp
+        np.dot(Z, Z[p], out=e)
+        e += h
+        e += h[p]
+        np.minimum(e, 0.0, out=e)
+        row = np.exp(e, out=L[k])
+        if k:
+            row -= L[:k, p] @ L[:k]
+        row *= 1.0 / np.sqrt(residual[p])
+        residual -= row * row
+        residual[p] = 0.0  # exactly: the pivot is now interpolated
+    return None  # not reached: the loop returns at k == max_rank
+
+
+def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0) -> np.ndarray:
+    """The spectral embedding (n, K) of the affinity W = L^T L (``spectral_embedding``'s, exactly).
+
+    With degrees d = L^T (L 1) + n shift, s = d^-1/2 and the (r + 1, n) matrix
+    B = [L; sqrt(shift) 1^T] diag(s), the normalised regularised affinity is M = B^T B, so its
+    K leading eigenvectors are u_k = B^T v_k / sqrt(lambda_k) for the K leading eigenpairs
+    (lambda_k, v_k) of the small Gram matrix G = B B^T ((r + 1) x (r + 1)): about n r^2
+    operations in one BLAS product, and no n x n array.  The embedding is u_k / sqrt(d), as in
+    :func:`spectral_embedding`.
+    """
+    L = np.asarray(L, dtype=float)
+    n = L.shape[1]
+    d = L.T @ L.sum(axis=1)
+    shift = float(regularization) * d.sum() / n**2
+    d += n * shift
+    s = 1.0 / np.sqrt(d)
+    B = np.empty((L.shape[0] + 1, n))
+    np.multiply(L, s, out=B[:-1])
+    np.multiply(np.sqrt(shift), s, out=B[-1])
+    vals, vecs = np.linalg.eigh(B @ B.T)
+    U = B.T @ vecs[:, -n_modes:]
+    U /= np.sqrt(vals[-n_modes:])
+    return U * s[:, None]
 
 
 def spectral_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
@@ -180,7 +278,7 @@ def spectral_embedding(W: np.ndarray, n_modes: int, rng: np.random.Generator,
         M *= s[None, :]
         return np.linalg.eigh(M)[1][:, -n_modes:]
 
-    if n <= max(3 * n_modes, 50):
+    if n <= _dense_max_samples(n_modes):
         return dense() * s[:, None]
     upper = W.T  # W's lower triangle as the upper triangle of a Fortran-ordered view (no copy)
 
@@ -199,11 +297,23 @@ def spectral_embedding(W: np.ndarray, n_modes: int, rng: np.random.Generator,
     return V * s[:, None]
 
 
+def _dense_max_samples(n_modes: int) -> int:
+    """Up to this many samples the embedding is a dense eigendecomposition of M."""
+    return max(3 * int(n_modes), 50)
+
+
 def _cluster(Z: np.ndarray, n_modes: int, rng: np.random.Generator) -> np.ndarray:
     from sklearn.cluster import KMeans
 
-    W = affinity(Z)
-    E = spectral_embedding(W, n_modes, rng, regularization=SPECTRAL_REGULARIZATION)
+    n = Z.shape[0]
+    factor = None if n <= _dense_max_samples(n_modes) else affinity_factor(Z)
+    if factor is None:
+        E = spectral_embedding(affinity(Z), n_modes, rng, regularization=SPECTRAL_REGULARIZATION)
+    else:
+        # the exact path's Lanczos start vector, drawn all the same: the k-means seed below, and so
+        # the labels, must not depend on which path computed the embedding
+        rng.uniform(-1.0, 1.0, n)
+        E = low_rank_embedding(factor, n_modes, regularization=SPECTRAL_REGULARIZATION)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
     with warnings.catch_warnings():
         # near-duplicate embedding rows can leave k-means with fewer distinct centres; the
