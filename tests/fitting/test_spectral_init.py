@@ -267,7 +267,7 @@ def test_low_rank_and_exact_paths_give_the_same_labels(monkeypatch):
     monkeypatch.setattr(spectral, "affinity_factor", lambda Z: used.append(factor(Z)) or used[-1])
     low_rank = spectral_labels(batch, 3, np.random.default_rng(0))
     assert used[-1] is not None
-    monkeypatch.setattr(spectral, "SPECTRAL_LOW_RANK_MAX_FRACTION", 0.0)
+    monkeypatch.setattr(spectral, "SPECTRAL_LOW_RANK_MAX_RANK_FACTOR", 0.0)
     exact = spectral_labels(batch, 3, np.random.default_rng(0))
     assert used[-1] is None
     np.testing.assert_array_equal(low_rank, exact)

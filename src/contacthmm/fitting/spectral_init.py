@@ -12,6 +12,16 @@ the constant tau d_mean / n to every affinity (regularised spectral clustering, 
 ``SPECTRAL_REGULARIZATION``; d_mean is the mean row sum of W).  The clusters are the initial
 modes.
 
+Two ways to the same eigenvectors: the SE affinity of low-dimensional changes has few
+significant eigenvalues, so W is first factored as L^T L by pivoted Cholesky
+(:func:`affinity_factor`, r columns of W to a residual trace of ``SPECTRAL_LOW_RANK_TOLERANCE``
+n) and the embedding is read off an (r + 1) x (r + 1) eigenproblem
+(:func:`low_rank_embedding`); when the rank would exceed
+``SPECTRAL_LOW_RANK_MAX_RANK_FACTOR`` sqrt(n), W is formed (:func:`affinity`) and its
+eigenvectors computed by Lanczos iterations (:func:`spectral_embedding`).  Both give the labels
+of the full matrix: the embeddings agree to ~1e-13, and both paths draw the same numbers from
+``rng``.
+
 Large data: the affinity matrix is n x n, so at most ``max_samples`` samples (a random subset
 drawn from ``rng``) are clustered; every other sample gets the cluster whose mean (in the scaled
 space) is nearest.
@@ -49,11 +59,14 @@ SPECTRAL_REGULARIZATION = 1.0
 #: (relative), so k-means gives the labels of the full matrix (a test pins them).
 SPECTRAL_LOW_RANK_TOLERANCE = 1e-13
 
-#: Largest rank of the low-rank path as a fraction of the number of clustered samples n.  A
-#: factorisation needs ~n r^2 / 2 operations and n r exponentials against ~n^2 (D + 24) for
-#: forming W and ~21 Lanczos products with it; above this rank (many dimensions, or data with
-#: little structure at the SE length scale) the exact path is used instead.
-SPECTRAL_LOW_RANK_MAX_FRACTION = 0.125
+#: Largest rank of the low-rank path, as a multiple of sqrt(n) (n clustered samples).  The
+#: factor and its embedding cost ~n r^2, the exact path (forming W, ~21 Lanczos products) ~n^2,
+#: so they break even at r ~ c sqrt(n); measured A/B on the simulated pushes, c ~ 7-8 (600 and
+#: 3,000 samples, ranks 107 and 146: the low-rank path 3.5x and 7x faster).  At 6 sqrt(n) (147
+#: at 600 samples, 329 at 3,000) the pushes' ranks (2.6-4.7 sqrt(n)) stay below the limit, and
+#: data whose factor would exceed it (many dimensions, little structure at the SE length scale)
+#: lose at most ~(6/7.5)^2 ~ 2/3 of an exact computation before the exact path takes over.
+SPECTRAL_LOW_RANK_MAX_RANK_FACTOR = 6.0
 
 
 def _scaled_changes(batch: Batch) -> np.ndarray:
@@ -131,18 +144,25 @@ def affinity_factor(Z: np.ndarray, tolerance: float = SPECTRAL_LOW_RANK_TOLERANC
         Residual trace allowed per sample (:data:`SPECTRAL_LOW_RANK_TOLERANCE`).
     max_rank : int, optional
         Give up (return None) when the factor would need more rows than this; default
-        ``SPECTRAL_LOW_RANK_MAX_FRACTION`` n.
+        ``SPECTRAL_LOW_RANK_MAX_RANK_FACTOR`` sqrt(n).
 
     Returns
     -------
     L : array (r, n) or None
     """
+    from scipy.linalg.blas import dgemv
+
     Z = np.asarray(Z, dtype=float)
     n = Z.shape[0]
     if max_rank is None:
-        max_rank = int(SPECTRAL_LOW_RANK_MAX_FRACTION * n)
+        max_rank = int(SPECTRAL_LOW_RANK_MAX_RANK_FACTOR * np.sqrt(n))
     max_rank = min(int(max_rank), n)
+    # column p of W as in ``affinity``: the exponent z_i . z_p - |z_i|^2 / 2 - |z_p|^2 / 2 is the
+    # product of the rows [z_i, -|z_i|^2 / 2, 1] with [z_p, 1, -|z_p|^2 / 2]
     h = -0.5 * np.einsum("ij,ij->i", Z, Z)
+    one = np.ones(n)
+    rows = np.column_stack([Z, h, one])
+    pivots = np.column_stack([Z, one, h])
     L = np.empty((max_rank, n))  # pages are touched only as rows are filled
     residual = np.ones(n)  # diag(W - L^T L): W_ii = 1
     budget = float(tolerance) * n
@@ -153,16 +173,14 @@ def affinity_factor(Z: np.ndarray, tolerance: float = SPECTRAL_LOW_RANK_TOLERANC
         if k == max_rank:
             return None
         p = int(np.argmax(residual))
-        # column p of W as in ``affinity``: z_i . z_p - |z_i|^2 / 2 - |z_p|^2 / 2, clipped, exp
-        np.dot(Z, Z[p], out=e)
-        e += h
-        e += h[p]
-        np.minimum(e, 0.0, out=e)
+        np.dot(rows, pivots[p], out=e)
+        np.minimum(e, 0.0, out=e)  # rounding can make |z - z|^2 slightly negative
         row = np.exp(e, out=L[k])
-        if k:
-            row -= L[:k, p] @ L[:k]
+        if k:  # row -= L_<k^T L_<k,p in place (L[:k].T is Fortran-ordered: no copy)
+            dgemv(-1.0, L[:k].T, L[:k, p], beta=1.0, y=row, overwrite_y=True)
         row *= 1.0 / np.sqrt(residual[p])
-        residual -= row * row
+        np.multiply(row, row, out=e)
+        residual -= e
         residual[p] = 0.0  # exactly: the pivot is now interpolated
     return None  # not reached: the loop returns at k == max_rank
 
@@ -177,6 +195,8 @@ def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0)
     operations in one BLAS product, and no n x n array.  The embedding is u_k / sqrt(d), as in
     :func:`spectral_embedding`.
     """
+    from scipy.linalg import eigh
+
     L = np.asarray(L, dtype=float)
     n = L.shape[1]
     d = L.T @ L.sum(axis=1)
@@ -186,9 +206,10 @@ def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0)
     B = np.empty((L.shape[0] + 1, n))
     np.multiply(L, s, out=B[:-1])
     np.multiply(np.sqrt(shift), s, out=B[-1])
-    vals, vecs = np.linalg.eigh(B @ B.T)
-    U = B.T @ vecs[:, -n_modes:]
-    U /= np.sqrt(vals[-n_modes:])
+    r1 = B.shape[0]
+    vals, vecs = eigh(B @ B.T, subset_by_index=[r1 - n_modes, r1 - 1])  # ascending, as eigsh's
+    U = B.T @ vecs
+    U /= np.sqrt(vals)
     return U * s[:, None]
 
 
