@@ -271,3 +271,40 @@ def test_low_rank_and_exact_paths_give_the_same_labels(monkeypatch):
     exact = spectral_labels(batch, 3, np.random.default_rng(0))
     assert used[-1] is None
     np.testing.assert_array_equal(low_rank, exact)
+
+
+def test_low_rank_embedding_declines_an_undetermined_subspace():
+    """Four equal clusters of duplicates at the corners of a square: W has rank 4 and the
+    normalised affinity the eigenvalues 1, lambda, lambda, mu.  K = 2 would split the double
+    eigenvalue (gap 0): declined (None); K = 3 (gap lambda - mu) is the exact embedding; K = 5
+    needs six eigenpairs, more than the rank-4 factor's B (5 rows) has: declined."""
+    from contacthmm.fitting.spectral_init import affinity_factor, low_rank_embedding
+
+    Z = np.repeat([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]], 30, axis=0)
+    L = affinity_factor(Z)
+    assert L.shape[0] == 4
+    assert low_rank_embedding(L, 2, 1.0) is None
+    E = low_rank_embedding(L, 3, 1.0)
+    W = affinity(Z) + Z.shape[0] ** -2 * affinity(Z).sum()
+    d = W.sum(axis=1)
+    vals, vecs = np.linalg.eigh(W / np.sqrt(d)[:, None] / np.sqrt(d)[None, :])
+    want = vecs[:, -3:] / np.sqrt(d)[:, None]
+    proj = want @ np.linalg.lstsq(want, E, rcond=None)[0]
+    np.testing.assert_allclose(proj, E, atol=1e-10 * np.abs(E).max())
+    assert low_rank_embedding(L, 5, 1.0) is None
+
+
+def test_near_duplicate_changes_take_the_exact_path(monkeypatch):
+    """Three distinct changes of which two differ by 1e-9 (scaled): the factor stops at rank 2 < K
+    = 3, and the labels are those of the exact path."""
+    from contacthmm.fitting import spectral_init as spectral
+
+    y = np.repeat([[0.0, 0.0], [1.0, 1.0]], 60, axis=0)
+    y[0] += 1e-9
+    batch = Batch(lengths=np.array([120]), targets=y)
+    assert spectral.affinity_factor(spectral._scaled_changes(batch)).shape[0] == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        labels = spectral_labels(batch, 3, np.random.default_rng(0))
+    monkeypatch.setattr(spectral, "SPECTRAL_LOW_RANK_MAX_RANK_FACTOR", 0.0)
+    np.testing.assert_array_equal(labels, spectral_labels(batch, 3, np.random.default_rng(0)))

@@ -17,7 +17,8 @@ significant eigenvalues, so W is first factored as L^T L by pivoted Cholesky
 (:func:`affinity_factor`, r columns of W to a residual trace of ``SPECTRAL_LOW_RANK_TOLERANCE``
 n) and the embedding is read off an (r + 1) x (r + 1) eigenproblem
 (:func:`low_rank_embedding`); when the rank would exceed
-``SPECTRAL_LOW_RANK_MAX_RANK_FACTOR`` sqrt(n), W is formed (:func:`affinity`) and its
+``SPECTRAL_LOW_RANK_MAX_RANK_FACTOR`` sqrt(n), or the K-th eigenvalue is not separated from the
+next (``SPECTRAL_LOW_RANK_MIN_EIGENGAP``), W is formed (:func:`affinity`) and its
 eigenvectors computed by Lanczos iterations (:func:`spectral_embedding`).  Both give the labels
 of the full matrix: the embeddings agree to ~1e-13, and both paths draw the same numbers from
 ``rng``.
@@ -67,6 +68,13 @@ SPECTRAL_LOW_RANK_TOLERANCE = 1e-13
 #: data whose factor would exceed it (many dimensions, little structure at the SE length scale)
 #: lose at most ~(6/7.5)^2 ~ 2/3 of an exact computation before the exact path takes over.
 SPECTRAL_LOW_RANK_MAX_RANK_FACTOR = 6.0
+
+#: Smallest gap lambda_K - lambda_K+1 between the K-th and (K+1)-th eigenvalues of the
+#: factor's normalised affinity (the largest is 1) for which the low-rank embedding is used.
+#: The factor perturbs M by ~1e-13, which turns the K leading eigenvectors by about that over
+#: the gap (Davis & Kahan): below 1e-6 (or with fewer than K + 1 factor rows) the exact path
+#: computes them instead.  The replication's 424 spectral starts have gaps >= 3e-5.
+SPECTRAL_LOW_RANK_MIN_EIGENGAP = 1e-6
 
 
 def _scaled_changes(batch: Batch) -> np.ndarray:
@@ -185,7 +193,7 @@ def affinity_factor(Z: np.ndarray, tolerance: float = SPECTRAL_LOW_RANK_TOLERANC
     return None  # not reached: the loop returns at k == max_rank
 
 
-def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0) -> np.ndarray:
+def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0) -> np.ndarray | None:
     """The spectral embedding (n, K) of the affinity W = L^T L (``spectral_embedding``'s, exactly).
 
     With degrees d = L^T (L 1) + n shift, s = d^-1/2 and the (r + 1, n) matrix
@@ -194,6 +202,9 @@ def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0)
     (lambda_k, v_k) of the small Gram matrix G = B B^T ((r + 1) x (r + 1)): about n r^2
     operations in one BLAS product, and no n x n array.  The embedding is u_k / sqrt(d), as in
     :func:`spectral_embedding`.
+
+    Returns None when the K leading eigenvectors are not well determined by the factor: fewer
+    than K rows (B fewer than K + 1), or lambda_K - lambda_K+1 < ``SPECTRAL_LOW_RANK_MIN_EIGENGAP``.
     """
     from scipy.linalg import eigh
 
@@ -207,9 +218,13 @@ def low_rank_embedding(L: np.ndarray, n_modes: int, regularization: float = 0.0)
     np.multiply(L, s, out=B[:-1])
     np.multiply(np.sqrt(shift), s, out=B[-1])
     r1 = B.shape[0]
-    vals, vecs = eigh(B @ B.T, subset_by_index=[r1 - n_modes, r1 - 1])  # ascending, as eigsh's
-    U = B.T @ vecs
-    U /= np.sqrt(vals)
+    if r1 < n_modes + 1:
+        return None
+    vals, vecs = eigh(B @ B.T, subset_by_index=[r1 - n_modes - 1, r1 - 1])  # ascending
+    if vals[1] - vals[0] < SPECTRAL_LOW_RANK_MIN_EIGENGAP:
+        return None
+    U = B.T @ vecs[:, 1:]  # in eigsh's ascending order
+    U /= np.sqrt(vals[1:])
     return U * s[:, None]
 
 
@@ -328,13 +343,13 @@ def _cluster(Z: np.ndarray, n_modes: int, rng: np.random.Generator) -> np.ndarra
 
     n = Z.shape[0]
     factor = None if n <= _dense_max_samples(n_modes) else affinity_factor(Z)
-    if factor is None:
+    E = None if factor is None else low_rank_embedding(factor, n_modes, regularization=SPECTRAL_REGULARIZATION)
+    if E is None:
         E = spectral_embedding(affinity(Z), n_modes, rng, regularization=SPECTRAL_REGULARIZATION)
     else:
         # the exact path's Lanczos start vector, drawn all the same: the k-means seed below, and so
         # the labels, must not depend on which path computed the embedding
         rng.uniform(-1.0, 1.0, n)
-        E = low_rank_embedding(factor, n_modes, regularization=SPECTRAL_REGULARIZATION)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
     with warnings.catch_warnings():
         # near-duplicate embedding rows can leave k-means with fewer distinct centres; the
