@@ -45,10 +45,10 @@ for any number of threads.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-# the chunk sums are reduced (in chunk order) exactly as the dense fused kernel's
-from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, _reduced
+from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK
+from contacthmm.engine.kernels_scaled import reduce_chunks, split_over_threads
 from contacthmm.engine.vector_math import EXP_MIN, vexp, vlog
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
@@ -261,85 +261,28 @@ def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, sta
             irow[tr0 + u] = lv[u] * ini[k * m + u] * bb
 
 
-@njit(cache=True)
-def _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                 alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, g, w,
-                 log_lik, stay_T, term_T, init_T, first, failed):
-    K = log_pi.shape[1]
-    P = X.shape[1] + y.shape[1]
-    n_tr = stay_T.shape[1]
-    t0 = offsets[s]
-    n = offsets[s + 1] - t0
-    m = n - 1
-    tr0 = t0 - s
-    failed[s] = False
-    # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
-    # terms (layout [k*m + u])
-    _load_sequence(y, X, t0, n, Zb)
-    _densities(Zb, n, Aem, Linv, const, res, mxs, B)
-    for u in range(n):
-        mxs[u] = B[u]
-    for k in range(1, K):
-        for u in range(n):
-            mxs[u] = max(mxs[u], B[k * n + u])
-    total = 0.0
-    for u in range(n):
-        total += mxs[u]
-    if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
-        failed[s] = True
-        return
-    for k in range(K):
-        for u in range(n):
-            B[k * n + u] = max(B[k * n + u] - mxs[u], EXP_MIN)
-    vexp(B[:K * n], ex[:K * n], sc[:K * n])
-    # a density that far below the step's best is 0 (as np.exp gives), so that a step with
-    # no usable mode fails instead of being mis-scaled
-    for i in range(K * n):
-        B[i] = ex[i] if B[i] > EXP_MIN else 0.0
-    if m > 0:
-        _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
-    if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
-        failed[s] = True
-        return
-    if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
-        failed[s] = True
-        return
-    _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
-    # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
-    # Gram statistics
-    vlog(cs[:n], lcs[:n], sc[:n])             # (1 / c_u is no longer needed)
-    ll = 0.0
-    for u in range(n):
-        ll += lcs[u]
-    log_lik[s] = ll + total
-    for u in range(n):
-        sc[u] = 0.0
-    for k in range(K):
-        for u in range(n):
-            alpha[k * n + u] *= beta[k * n + u]
-            sc[u] += alpha[k * n + u]
-    for k in range(K):
-        for u in range(n):
-            alpha[k * n + u] /= sc[u]             # gamma_u(k)
-    for k in range(K):
-        first[s, k] = alpha[k * n]
-        init_T[k, n_tr + s] = alpha[k * n]
-    _add_gram(alpha, Zb, n, K, P, g, w)
+@njit(cache=True, nogil=True)
+def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight):
+    """The sequences of chunks c0 .. c1-1 (``SEQUENCES_PER_CHUNK`` consecutive sequences each):
+    their per-sequence outputs, and the Gram sums of the sequences of chunk c added to gram[c]
+    (K, P, P, lower triangle) and weight[c] (K,).  Releases the GIL, so that threads can run
+    disjoint chunk ranges.
 
-
-@njit(cache=True)
-def _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-              log_lik, stay_T, term_T, init_T, first, gram, weight, failed):
+    The loop over the sequences and the per-sequence pass are one function: every separately
+    compiled function is optimised and turned into machine code again inside each caller, so
+    each level of a call chain adds compile time to the first run (not run time)."""
     n_seq, K = log_pi.shape
-    s0 = c * SEQUENCES_PER_CHUNK
-    s1 = min(n_seq, s0 + SEQUENCES_PER_CHUNK)
-    longest = 1
-    for s in range(s0, s1):
-        longest = max(longest, offsets[s + 1] - offsets[s])
     Dy = y.shape[1]
     P = X.shape[1] + Dy
+    n_tr = stay_T.shape[1]
+    s_lo = c0 * SEQUENCES_PER_CHUNK
+    s_hi = min(n_seq, c1 * SEQUENCES_PER_CHUNK)
+    longest = 1
+    for s in range(s_lo, s_hi):
+        longest = max(longest, offsets[s + 1] - offsets[s])
     nk = longest * K
-    # scratch of the chunk, reused by its sequences (each packed as [mode * length + step])
+    # scratch, reused by every sequence of the range (each packed as [mode * length + step])
     alpha = np.empty(nk)
     beta = np.empty(nk)
     B = np.empty(nk)
@@ -355,10 +298,65 @@ def _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, o
     lcs = np.empty(longest)
     Zb = np.empty(P * longest)
     res = np.empty(Dy * longest)
-    for s in range(s0, s1):
-        _ee_sequence(s, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                     alpha, beta, B, mxs, cs, lcs, e, st, ini, zt, zi, ex, sc, Zb, res, gram[c], weight[c],
-                     log_lik, stay_T, term_T, init_T, first, failed)
+    for s in range(s_lo, s_hi):
+        c = s // SEQUENCES_PER_CHUNK
+        t0 = offsets[s]
+        n = offsets[s + 1] - t0
+        m = n - 1
+        tr0 = t0 - s
+        failed[s] = False
+        # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
+        # terms (layout [k*m + u])
+        _load_sequence(y, X, t0, n, Zb)
+        _densities(Zb, n, Aem, Linv, const, res, mxs, B)
+        for u in range(n):
+            mxs[u] = B[u]
+        for k in range(1, K):
+            for u in range(n):
+                mxs[u] = max(mxs[u], B[k * n + u])
+        total = 0.0
+        for u in range(n):
+            total += mxs[u]
+        if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
+            failed[s] = True
+            continue
+        for k in range(K):
+            for u in range(n):
+                B[k * n + u] = max(B[k * n + u] - mxs[u], EXP_MIN)
+        vexp(B[:K * n], ex[:K * n], sc[:K * n])
+        # a density that far below the step's best is 0 (as np.exp gives), so that a step with
+        # no usable mode fails instead of being mis-scaled
+        for i in range(K * n):
+            B[i] = ex[i] if B[i] > EXP_MIN else 0.0
+        if m > 0:
+            _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
+        if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
+            failed[s] = True
+            continue
+        if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
+            failed[s] = True
+            continue
+        _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
+        # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
+        # Gram statistics
+        vlog(cs[:n], lcs[:n], sc[:n])             # (1 / c_u is no longer needed)
+        ll = 0.0
+        for u in range(n):
+            ll += lcs[u]
+        log_lik[s] = ll + total
+        for u in range(n):
+            sc[u] = 0.0
+        for k in range(K):
+            for u in range(n):
+                alpha[k * n + u] *= beta[k * n + u]
+                sc[u] += alpha[k * n + u]
+        for k in range(K):
+            for u in range(n):
+                alpha[k * n + u] /= sc[u]             # gamma_u(k)
+        for k in range(K):
+            first[s, k] = alpha[k * n]
+            init_T[k, n_tr + s] = alpha[k * n]
+        _add_gram(alpha, Zb, n, K, P, gram[c], weight[c])
 
 
 def new_outputs(n_seq: int, n_tr: int, K: int):
@@ -369,10 +367,18 @@ def new_outputs(n_seq: int, n_tr: int, K: int):
             np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
 
 
-@njit(cache=True, parallel=True)
+def _chunk_sums(log_pi, X, y):
+    """Zeroed per-chunk Gram sums (n_chunks, K, P, P) and weights (n_chunks, K)."""
+    n_seq, K = log_pi.shape
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    P = X.shape[1] + y.shape[1]
+    return np.zeros((n_chunks, K, P, P)), np.zeros((n_chunks, K))
+
+
 def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                      log_lik, stay_T, term_T, init_T, first, failed):
-    """EM statistics of STARHMM-EE for every sequence, parallel over chunks of sequences.
+    """EM statistics of STARHMM-EE for every sequence, the chunks of sequences split over
+    ``numba.get_num_threads()`` threads.
 
     Parameters
     ----------
@@ -390,27 +396,20 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, cons
     -------
     gram (K, P, P), weight (K,) -- sums over the sequences that did not fail.
     """
-    n_seq, K = log_pi.shape
-    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
-    P = X.shape[1] + y.shape[1]
-    gram = np.zeros((n_chunks, K, P, P))
-    weight = np.zeros((n_chunks, K))
-    for c in prange(n_chunks):
-        _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                  log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
-    return _reduced(gram, weight)
+    gram, weight = _chunk_sums(log_pi, X, y)
+
+    def task(c0, c1):
+        ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                                log_lik, stay_T, term_T, init_T, first, failed, gram, weight)
+
+    split_over_threads(task, gram.shape[0])
+    return reduce_chunks(gram, weight)
 
 
-@njit(cache=True)
 def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                             log_lik, stay_T, term_T, init_T, first, failed):
-    """``ee_em_statistics`` on one thread (small batches); the same numbers."""
-    n_seq, K = log_pi.shape
-    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
-    P = X.shape[1] + y.shape[1]
-    gram = np.zeros((n_chunks, K, P, P))
-    weight = np.zeros((n_chunks, K))
-    for c in range(n_chunks):
-        _ee_chunk(c, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                  log_lik, stay_T, term_T, init_T, first, gram, weight, failed)
-    return _reduced(gram, weight)
+    """``ee_em_statistics`` on the calling thread (small batches); the same numbers."""
+    gram, weight = _chunk_sums(log_pi, X, y)
+    ee_em_statistics_chunks(0, gram.shape[0], log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight)
+    return reduce_chunks(gram, weight)

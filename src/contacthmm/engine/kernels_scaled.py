@@ -15,18 +15,86 @@ caller either way.
 Each kernel comes in a parallel (over sequences) and a serial version: below
 ``PARALLEL_MIN_STEPS`` steps the serial one runs.  On an idle 2-core machine the parallel
 kernel is still about 2x faster there (a fraction of a millisecond either way), but when the
-cores are busy (joblib workers, other jobs) numba's thread pool was seen 10-100x slower than
+cores are busy (joblib workers, other jobs) a thread pool was seen 10-100x slower than
 one thread; small batches take the predictable path (``benchmarks/bench_engine.py`` prints
 both).
+
+Both versions run one compiled function, over a range of sequences, that releases the GIL
+(``nogil``): the serial one calls it once on the calling thread, the parallel one calls it on
+contiguous ranges from ``numba.get_num_threads()`` threads (:func:`split_over_threads`).  A
+``prange`` twin would compile the whole kernel a second time (a parallel function links and
+optimises every function it calls anew, and types its loop index differently), which made the
+first run after installing several seconds longer for each kernel; the ranges write disjoint
+rows, so the results do not depend on the number of threads.
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 #: Batches with fewer steps than this run on one thread.
 PARALLEL_MIN_STEPS = 20_000
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_PID: int | None = None
+
+
+def _thread_pool() -> ThreadPoolExecutor:
+    """The process's worker threads for :func:`split_over_threads` (made anew in a forked child,
+    which does not inherit its parent's threads)."""
+    global _POOL, _POOL_PID
+    if _POOL is None or _POOL_PID != os.getpid():
+        import numba
+
+        _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
+                                   thread_name_prefix="contacthmm-kernel")
+        _POOL_PID = os.getpid()
+    return _POOL
+
+
+def split_over_threads(task, n_items: int) -> None:
+    """Run ``task(lo, hi)`` on contiguous ranges that split ``range(n_items)`` into
+    ``numba.get_num_threads()`` parts (at most ``n_items``), one per thread, the calling thread
+    taking the first; returns when every range is done.  ``task`` calls a ``nogil`` kernel, so
+    the ranges run at the same time."""
+    import numba
+
+    n = max(1, min(numba.get_num_threads(), n_items))
+    bounds = [i * n_items // n for i in range(n + 1)]
+    if n == 1:
+        task(0, n_items)
+        return
+    futures = [_thread_pool().submit(task, bounds[i], bounds[i + 1]) for i in range(1, n)]
+    try:
+        task(bounds[0], bounds[1])
+    finally:
+        for f in futures:
+            f.result()
+
+
+@njit(cache=True)
+def reduce_chunks(gram, weight):
+    """The per-chunk sums gram (n_chunks, K, P, P) (lower triangles) and weight (n_chunks, K)
+    added in chunk order, whatever thread computed which chunk (so the sums are the same bits for
+    any number of threads); returns the symmetric G (K, P, P) and w (K,)."""
+    n_chunks, K, P, _ = gram.shape
+    G = np.zeros((K, P, P))
+    w = np.zeros(K)
+    for c in range(n_chunks):
+        for k in range(K):
+            w[k] += weight[c, k]
+            for i in range(P):
+                for j in range(i + 1):
+                    G[k, i, j] += gram[c, k, i, j]
+    for k in range(K):
+        for i in range(P):
+            for j in range(i):
+                G[k, j, i] = G[k, i, j]
+    return G, w
 
 
 @njit(cache=True)
@@ -137,40 +205,51 @@ def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_b
                 counts[o, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
 
 
-@njit(cache=True)
 def _dense_outputs(n_seq, T, K, per_step_counts):
     n_tr = T - n_seq
     counts = np.zeros((n_tr if per_step_counts else n_seq, K, K))
     return np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), counts, np.zeros(n_seq, dtype=np.bool_)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def dense_smooth_range(s0, s1, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                       alpha, gamma, log_c, counts, failed):
+    """The fused dense E-step of the sequences s0 .. s1-1, into the output arrays."""
+    for s in range(s0, s1):
+        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                        alpha, gamma, log_c, counts, failed)
+
+
+def _dense(threads, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
+
+    def task(s0, s1):
+        dense_smooth_range(s0, s1, log_pi, A, a_idx, log_lik, offsets, bool(per_step_counts), bool(do_backward),
+                           alpha, gamma, log_c, counts, failed)
+
+    if threads:
+        split_over_threads(task, n_seq)
+    else:
+        task(0, n_seq)
+    return alpha, log_c, gamma, counts, failed
+
+
 def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """Forward, backward, marginals and pairwise counts for dense transitions, in parallel over
-    sequences.
+    """Forward, backward, marginals and pairwise counts for dense transitions, the sequences
+    split over ``numba.get_num_threads()`` threads.
 
     ``A`` holds the transition matrices as probabilities (M, K, K).  With ``do_backward``
     false only the forward pass runs (``gamma`` and ``counts`` stay zero).  Returns
     ``(filtered (T,K), log_c (T,), gamma (T,K), counts, failed (S,))`` where ``counts`` is
     (n_transitions, K, K) if ``per_step_counts`` else (S, K, K) (summed per sequence).
     """
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
-    for s in prange(n_seq):
-        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
-                        alpha, gamma, log_c, counts, failed)
-    return alpha, log_c, gamma, counts, failed
+    return _dense(True, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward)
 
 
-@njit(cache=True)
 def dense_smooth_serial(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """``dense_smooth`` on one thread (small batches, see the module docstring)."""
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
-    for s in range(n_seq):
-        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
-                        alpha, gamma, log_c, counts, failed)
-    return alpha, log_c, gamma, counts, failed
+    """``dense_smooth`` on the calling thread (small batches, see the module docstring)."""
+    return _dense(False, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward)
 
 
 @njit(cache=True)
@@ -253,36 +332,47 @@ def _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_back
             gamma[t, k] /= tot
 
 
-@njit(cache=True)
 def _ee_outputs(n_seq, T, K):
     n_tr = T - n_seq
     return (np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), np.zeros((n_tr, K)), np.zeros((n_tr, K)),
             np.zeros(n_seq, dtype=np.bool_))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def ee_smooth_range(s0, s1, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                    alpha, gamma, log_c, q_term, q_init, failed):
+    """The fused entry-exit E-step of the sequences s0 .. s1-1, into the output arrays."""
+    for s in range(s0, s1):
+        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                     alpha, gamma, log_c, q_term, q_init, failed)
+
+
+def _ee(threads, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
+
+    def task(s0, s1):
+        ee_smooth_range(s0, s1, log_pi, log_e, log_stay, log_init, log_lik, offsets, bool(do_backward),
+                        alpha, gamma, log_c, q_term, q_init, failed)
+
+    if threads:
+        split_over_threads(task, n_seq)
+    else:
+        task(0, n_seq)
+    return alpha, log_c, gamma, q_term, q_init, failed
+
+
 def ee_smooth(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
-    """Forward, backward, marginals and termination statistics for entry-exit transitions, in
-    parallel over sequences.
+    """Forward, backward, marginals and termination statistics for entry-exit transitions, the
+    sequences split over ``numba.get_num_threads()`` threads.
 
     Returns ``(filtered (T,K), log_c (T,), gamma (T,K), q_term (n_tr,K), q_init (n_tr,K),
     failed (S,))`` with q_term[r, i] = p(rho_t=i, eps_t=1 | data) and
     q_init[r, j] = p(eps_t=1, rho_t+1=j | data).
     """
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
-    for s in prange(n_seq):
-        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
-                     alpha, gamma, log_c, q_term, q_init, failed)
-    return alpha, log_c, gamma, q_term, q_init, failed
+    return _ee(True, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
 
 
-@njit(cache=True)
 def ee_smooth_serial(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
-    """``ee_smooth`` on one thread (small batches)."""
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
-    for s in range(n_seq):
-        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
-                     alpha, gamma, log_c, q_term, q_init, failed)
-    return alpha, log_c, gamma, q_term, q_init, failed
+    """``ee_smooth`` on the calling thread (small batches)."""
+    return _ee(False, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
