@@ -15,10 +15,11 @@ it needs is compiled), then once more in a fresh subprocess on the cache the fir
 Figures: the wall time of each subprocess (interpreter start and imports included, as a user
 waits for it) and its CPU time (user + system; the compiler runs on one thread, so on busy
 cores the CPU time is the steadier figure), cold and warm.  The child processes record numba's
-compile events (public ``numba.core.event``, ``"numba:compile"``): the table below the figures
-lists, per job, the functions with the most compile seconds, exclusive of the compiles they
+compile events (public ``numba.core.event``, ``"numba:compile"``) in CPU seconds of the
+process: the tables below the figures list, per job, the compile seconds of each module of
+contacthmm and the functions with the most compile seconds, exclusive of the compiles they
 trigger (a function compiled from inside another one's compilation is counted once, for
-itself) and how many times each was compiled (more than once: several signatures).
+itself), with how many times each was compiled (more than once: several signatures).
 
 Run: ``python benchmarks/bench_compile.py [--jobs demo,first_fit_starhmm_ee,...] [--top N] [--json]``.
 With ``--json`` the figures go to ``benchmarks/results/bench_compile.json``.
@@ -83,11 +84,11 @@ def _child(job: str, events_path: str) -> int:
 
     class CompileTimes(event.Listener):
         def on_start(self, ev):
-            stack.append([time.perf_counter(), 0.0])
+            stack.append([time.process_time(), 0.0])
 
         def on_end(self, ev):
             t0, inner = stack.pop()
-            seconds = time.perf_counter() - t0
+            seconds = time.process_time() - t0
             func = ev.data["dispatcher"].py_func
             name = f"{func.__module__}.{func.__qualname__}"
             exclusive[name] = exclusive.get(name, 0.0) + seconds - inner
@@ -113,6 +114,17 @@ def _measure(job: str, cache: str, events_path: str) -> tuple[float, float]:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu
+
+
+def _by_module(exclusive: dict) -> dict:
+    """Compile seconds summed per module of contacthmm (``engine.kernels_fused_ee``, ...; numba's
+    own helpers as ``numba``), largest first."""
+    sums: dict[str, float] = {}
+    for name, seconds in exclusive.items():
+        module = name.rsplit(".", 1)[0].split(".<locals>")[0]
+        module = module.removeprefix("contacthmm.") if module.startswith("contacthmm.") else module.split(".")[0]
+        sums[module] = sums.get(module, 0.0) + seconds
+    return dict(sorted(sums.items(), key=lambda kv: -kv[1]))
 
 
 def _key(job: str, what: str) -> str:
@@ -153,11 +165,16 @@ def main(argv=None) -> int:
                             (f"warm_cache_{_key(job, '')}", warm_wall), (f"warm_cache_{_key(job, 'cpu_')}", warm_cpu)):
             figures[name] = value
         if job == "demo":
+            for name, seconds in _by_module(events[job]["exclusive"]).items():
+                figures[f"cold_cache_demo_compile_s_module_{name}"] = seconds
             for name, seconds in sorted(events[job]["exclusive"].items(), key=lambda kv: -kv[1])[:args.top]:
                 figures[f"cold_cache_demo_compile_s_{name}"] = seconds
         print(f"{job:<28} {cold_wall:>11.1f} {cold_cpu:>10.1f} {compile_s:>9.1f} {warm_wall:>11.2f} {warm_cpu:>10.2f}")
     for job in jobs:
         excl, count = events[job]["exclusive"], events[job]["count"]
+        print(f"\n{job}: compile seconds by module (cold cache)")
+        for name, seconds in _by_module(excl).items():
+            print(f"  {seconds:7.2f} s  {name}")
         print(f"\n{job}: top {args.top} of {len(excl)} compiled functions, exclusive compile seconds "
               f"(cold cache), times compiled")
         for name, seconds in sorted(excl.items(), key=lambda kv: -kv[1])[:args.top]:
