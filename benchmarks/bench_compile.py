@@ -128,7 +128,8 @@ def _by_module(exclusive: dict) -> dict:
 
 
 def _key(job: str, what: str) -> str:
-    """``demo_<what>s`` or ``first_fit_<what>s_<model>``: cold_cache_demo_s, cold_cache_first_fit_cpu_s_gaussianhmm, ..."""
+    """``demo_<what>s`` or ``first_fit_<what>s_<model>`` (the keys cold_cache_demo_s,
+    cold_cache_first_fit_cpu_s_gaussianhmm, ...)."""
     if job == "demo":
         return f"demo_{what}s"
     return f"first_fit_{what}s_{job.removeprefix('first_fit_')}"

@@ -31,15 +31,17 @@ no logarithm is taken).  The emission is the linear-Gaussian residual of
    ``init_T``, the initiation targets of the first mode), and the Gram statistics
    G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t], n_k += gamma_t(k).
 
-Scratch is per chunk, each sequence packed mode-major ([k * n + u] for its n steps), so that the
-loops over steps are innermost and vectorise; only the forward and backward chains are
-step-by-step.
+Scratch is allocated once per call of the kernel (a range of chunks, one per thread), each
+sequence packed mode-major ([k * n + u] for its n steps), so that the loops over steps are
+innermost and vectorise; only the forward and backward chains are step-by-step.
 
 A sequence whose scaled recursion under- or overflows is flagged in ``failed`` and adds nothing
 to the Gram statistics (its columns of the weights may hold partial values): the caller
 recomputes it in log space and overwrites them.  As in ``kernels_fused``, sums are kept per
 chunk of ``SEQUENCES_PER_CHUNK`` sequences and added in chunk order, so the result is the same
-for any number of threads.
+for any number of threads.  The threads run disjoint ranges of chunks of the one ``nogil`` kernel
+(``kernels_scaled.split_over_threads``; no ``prange`` twin, which would compile it a second
+time).
 """
 
 from __future__ import annotations
