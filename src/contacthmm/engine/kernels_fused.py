@@ -186,14 +186,24 @@ def _chunk_outputs(n_seq, K, P):
 
 
 @njit(cache=True)
-def _reduced(gram, weight):
-    G = gram.sum(axis=0)                         # chunks in order: thread-count independent
-    K, P, _ = G.shape
+def reduce_chunks(gram, weight):
+    """The per-chunk sums gram (n_chunks, K, P, P) (lower triangles) and weight (n_chunks, K)
+    added in chunk order, whatever thread computed which chunk (so the sums are the same bits for
+    any number of threads); returns the symmetric G (K, P, P) and w (K,)."""
+    n_chunks, K, P, _ = gram.shape
+    G = np.zeros((K, P, P))
+    w = np.zeros(K)
+    for c in range(n_chunks):
+        for k in range(K):
+            w[k] += weight[c, k]
+            for i in range(P):
+                for j in range(i + 1):
+                    G[k, i, j] += gram[c, k, i, j]
     for k in range(K):
         for i in range(P):
             for j in range(i):
                 G[k, j, i] = G[k, i, j]
-    return G, weight.sum(axis=0)
+    return G, w
 
 
 @njit(cache=True, parallel=True)
@@ -219,7 +229,7 @@ def fused_em_statistics(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
     for c in prange(n_chunks):
         _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
                      log_lik, first, counts, gram, weight, failed)
-    G, w = _reduced(gram, weight)
+    G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed
 
 
@@ -231,7 +241,7 @@ def fused_em_statistics_serial(log_pi, A, seq_matrix, y, X, Aem, Linv, const, of
     for c in range(n_chunks):
         _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
                      log_lik, first, counts, gram, weight, failed)
-    G, w = _reduced(gram, weight)
+    G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed
 
 

@@ -40,14 +40,13 @@ in order after all the shares are done: the same bits on any number of threads.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
-
 import numba
 import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
+from contacthmm.engine.kernels_fused import reduce_chunks
+from contacthmm.engine.threads import run_shares
 from contacthmm.engine.vector_math import vexp, vlog
 from contacthmm.errors import ModelError
 
@@ -226,21 +225,6 @@ def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
                 q[x] = gk[x] * zi[x]
             for j in range(i + 1):
                 gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
-
-
-@njit(cache=True)
-def _reduced(gram, weight):
-    G = np.zeros(gram.shape[1:])
-    w = np.zeros(weight.shape[1])
-    for c in range(gram.shape[0]):          # chunks in order: thread-count independent
-        G += gram[c]
-        w += weight[c]
-    K, P, _ = G.shape
-    for k in range(K):
-        for i in range(P):
-            for j in range(i):
-                G[k, j, i] = G[k, i, j]
-    return G, w
 
 
 # The recursions run one loop over the lanes per step, the loops over the K modes inside it
@@ -430,21 +414,6 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
             _gram_sums(gamma, z, base, nw, q, gram[c], weight[c])
 
 
-_POOL = None
-_POOL_PID = None
-
-
-def _pool() -> ThreadPoolExecutor:
-    """The worker threads of the lane kernel, made on first use (again in a forked child, whose
-    copy of the pool has no threads)."""
-    global _POOL, _POOL_PID
-    if _POOL is None or _POOL_PID != os.getpid():
-        _POOL = ThreadPoolExecutor(max_workers=max(1, numba.config.NUMBA_NUM_THREADS - 1),
-                                   thread_name_prefix="contacthmm-lanes")
-        _POOL_PID = os.getpid()
-    return _POOL
-
-
 def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
     """EM statistics of every sequence, ``LANES`` sequences per block, on ``n_threads`` threads.
 
@@ -495,14 +464,8 @@ def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_of
     args = (modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
             log_lik, first, counts, gram, weight, failed)
     n_shares = max(1, min(n_chunks, int(n_threads)))
-    if n_shares > 1:
-        # the calling thread runs share 0; each chunk's sums and each sequence's rows have one writer
-        futures = [_pool().submit(_share, s, n_shares, *args) for s in range(1, n_shares)]
-        _share(0, n_shares, *args)
-        for f in futures:
-            f.result()
-    else:
-        _share(0, 1, *args)
-    G, w = _reduced(gram, weight)
+    # each chunk's sums and each sequence's rows have one writer
+    run_shares(lambda share: _share(share, n_shares, *args), n_shares)
+    G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed
 

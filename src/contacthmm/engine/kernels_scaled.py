@@ -15,15 +15,26 @@ caller either way.
 Each kernel comes in a parallel (over sequences) and a serial version: below
 ``PARALLEL_MIN_STEPS`` steps the serial one runs.  On an idle 2-core machine the parallel
 kernel is still about 2x faster there (a fraction of a millisecond either way), but when the
-cores are busy (joblib workers, other jobs) numba's thread pool was seen 10-100x slower than
+cores are busy (joblib workers, other jobs) a thread pool was seen 10-100x slower than
 one thread; small batches take the predictable path (``benchmarks/bench_engine.py`` prints
 both).
+
+Both versions run one compiled function, over a range of sequences, that releases the GIL
+(``nogil``): the serial one calls it once on the calling thread, the parallel one calls it on
+contiguous ranges from ``numba.get_num_threads()`` threads
+(:func:`contacthmm.engine.threads.split_over_threads`).  A
+``prange`` twin would compile the whole kernel a second time (a parallel function links and
+optimises every function it calls anew, and types its loop index differently), which made the
+first run after installing several seconds longer for each kernel; the ranges write disjoint
+rows, so the results do not depend on the number of threads.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from contacthmm.engine.threads import split_over_threads
 
 #: Batches with fewer steps than this run on one thread.
 PARALLEL_MIN_STEPS = 20_000
@@ -137,40 +148,51 @@ def _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_b
                 counts[o, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
 
 
-@njit(cache=True)
 def _dense_outputs(n_seq, T, K, per_step_counts):
     n_tr = T - n_seq
     counts = np.zeros((n_tr if per_step_counts else n_seq, K, K))
     return np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), counts, np.zeros(n_seq, dtype=np.bool_)
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def dense_smooth_range(s0, s1, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                       alpha, gamma, log_c, counts, failed):
+    """The fused dense E-step of the sequences s0 .. s1-1, into the output arrays."""
+    for s in range(s0, s1):
+        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
+                        alpha, gamma, log_c, counts, failed)
+
+
+def _dense(threads, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
+
+    def task(s0, s1):
+        dense_smooth_range(s0, s1, log_pi, A, a_idx, log_lik, offsets, bool(per_step_counts), bool(do_backward),
+                           alpha, gamma, log_c, counts, failed)
+
+    if threads:
+        split_over_threads(task, n_seq)
+    else:
+        task(0, n_seq)
+    return alpha, log_c, gamma, counts, failed
+
+
 def dense_smooth(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """Forward, backward, marginals and pairwise counts for dense transitions, in parallel over
-    sequences.
+    """Forward, backward, marginals and pairwise counts for dense transitions, the sequences
+    split over ``numba.get_num_threads()`` threads.
 
     ``A`` holds the transition matrices as probabilities (M, K, K).  With ``do_backward``
     false only the forward pass runs (``gamma`` and ``counts`` stay zero).  Returns
     ``(filtered (T,K), log_c (T,), gamma (T,K), counts, failed (S,))`` where ``counts`` is
     (n_transitions, K, K) if ``per_step_counts`` else (S, K, K) (summed per sequence).
     """
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
-    for s in prange(n_seq):
-        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
-                        alpha, gamma, log_c, counts, failed)
-    return alpha, log_c, gamma, counts, failed
+    return _dense(True, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward)
 
 
-@njit(cache=True)
 def dense_smooth_serial(log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward):
-    """``dense_smooth`` on one thread (small batches, see the module docstring)."""
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, counts, failed = _dense_outputs(n_seq, log_lik.shape[0], log_lik.shape[1], per_step_counts)
-    for s in range(n_seq):
-        _dense_sequence(s, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward,
-                        alpha, gamma, log_c, counts, failed)
-    return alpha, log_c, gamma, counts, failed
+    """``dense_smooth`` on the calling thread (small batches, see the module docstring)."""
+    return _dense(False, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_backward)
 
 
 @njit(cache=True)
@@ -253,36 +275,47 @@ def _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_back
             gamma[t, k] /= tot
 
 
-@njit(cache=True)
 def _ee_outputs(n_seq, T, K):
     n_tr = T - n_seq
     return (np.zeros((T, K)), np.zeros((T, K)), np.zeros(T), np.zeros((n_tr, K)), np.zeros((n_tr, K)),
             np.zeros(n_seq, dtype=np.bool_))
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def ee_smooth_range(s0, s1, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                    alpha, gamma, log_c, q_term, q_init, failed):
+    """The fused entry-exit E-step of the sequences s0 .. s1-1, into the output arrays."""
+    for s in range(s0, s1):
+        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
+                     alpha, gamma, log_c, q_term, q_init, failed)
+
+
+def _ee(threads, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
+    n_seq = offsets.shape[0] - 1
+    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
+
+    def task(s0, s1):
+        ee_smooth_range(s0, s1, log_pi, log_e, log_stay, log_init, log_lik, offsets, bool(do_backward),
+                        alpha, gamma, log_c, q_term, q_init, failed)
+
+    if threads:
+        split_over_threads(task, n_seq)
+    else:
+        task(0, n_seq)
+    return alpha, log_c, gamma, q_term, q_init, failed
+
+
 def ee_smooth(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
-    """Forward, backward, marginals and termination statistics for entry-exit transitions, in
-    parallel over sequences.
+    """Forward, backward, marginals and termination statistics for entry-exit transitions, the
+    sequences split over ``numba.get_num_threads()`` threads.
 
     Returns ``(filtered (T,K), log_c (T,), gamma (T,K), q_term (n_tr,K), q_init (n_tr,K),
     failed (S,))`` with q_term[r, i] = p(rho_t=i, eps_t=1 | data) and
     q_init[r, j] = p(eps_t=1, rho_t+1=j | data).
     """
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
-    for s in prange(n_seq):
-        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
-                     alpha, gamma, log_c, q_term, q_init, failed)
-    return alpha, log_c, gamma, q_term, q_init, failed
+    return _ee(True, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
 
 
-@njit(cache=True)
 def ee_smooth_serial(log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward):
-    """``ee_smooth`` on one thread (small batches)."""
-    n_seq = offsets.shape[0] - 1
-    alpha, gamma, log_c, q_term, q_init, failed = _ee_outputs(n_seq, log_lik.shape[0], log_lik.shape[1])
-    for s in range(n_seq):
-        _ee_sequence(s, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward,
-                     alpha, gamma, log_c, q_term, q_init, failed)
-    return alpha, log_c, gamma, q_term, q_init, failed
+    """``ee_smooth`` on the calling thread (small batches)."""
+    return _ee(False, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backward)
