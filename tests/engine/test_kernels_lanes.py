@@ -271,9 +271,12 @@ def test_arhmm_fit_on_the_lanes_equals_the_scalar_fit(model, scalar_only, lane_c
     scalar_only()
     scalar = SwitchingModel(model, 3, init="kmeans", random_state=0, max_iter=8, tol=0.0).fit(data)
     np.testing.assert_allclose(lanes.history_, scalar.history_, rtol=1e-10)
+    # 5e-8: Sigma_k holds the ridge prior's lambda A_k A_k^T / n_k, and so a trace of the direction
+    # of A_k that these collinear regressors leave to rounding (see below)
     for a, b in zip(lanes.parts_[:2], scalar.parts_[:2]):
-        np.testing.assert_allclose(_parameters_of(a), _parameters_of(b), rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(lanes.emission_.Sigma_, scalar.emission_.Sigma_, rtol=1e-8)
+        np.testing.assert_allclose(_parameters_of(a), _parameters_of(b), rtol=5e-8, atol=1e-12)
+    np.testing.assert_allclose(lanes.emission_.Sigma_, scalar.emission_.Sigma_, rtol=1e-8,
+                               atol=1e-8 * np.abs(scalar.emission_.Sigma_).max())
     # the regressors of these pushes are collinear (cond(X^T X) ~ 1e18), so the ridge fixes A_k
     # along one direction only to ~1e-6 under any change of rounding; the regression itself,
     # A_k x_t on the data, is what the two fits must share

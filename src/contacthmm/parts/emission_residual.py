@@ -22,12 +22,23 @@ from contacthmm.parts.base import Batch, as_array, one_hot
 #: defined when a mode sees too few samples or collinear regressors (units of x^2).
 EMISSION_RIDGE = 1e-6
 
-#: Standard deviation (in the state's units, metres) added in quadrature to every residual
-#: variance: 10 micrometres, far below motion-capture noise, so that a mode whose residual is
-#: exactly zero on noiseless data (a hand pressed against a box) keeps a finite density.
+#: Smallest standard deviation (in the state's units, metres) of every residual direction: the
+#: M-step maximises over the covariances whose eigenvalues are all at least its square (the
+#: weighted residual covariance with its smaller eigenvalues raised to it, the exact constrained
+#: maximiser, so EM stays monotone).  10 micrometres, far below motion-capture noise, so that a
+#: mode whose residual is exactly zero on noiseless data (a hand pressed against a box) keeps a
+#: finite density.
 COVARIANCE_FLOOR_STD = 1e-5
 
 _LOG_2PI = np.log(2.0 * np.pi)
+
+
+def floored_covariance(S: np.ndarray, floor: float) -> np.ndarray:
+    """argmax of -log|Sigma| - tr(Sigma^-1 S) over the Sigma with every eigenvalue >= ``floor``:
+    S (D, D), symmetric positive semi-definite, with its eigenvalues below ``floor`` raised to it
+    (the eigenvectors kept)."""
+    w, V = np.linalg.eigh(S)
+    return (V * np.maximum(w, floor)) @ V.T
 
 
 class ResidualGaussianEmission:
@@ -103,16 +114,20 @@ class ResidualGaussianEmission:
     def _fit_gram(self, Gs: np.ndarray, weights: np.ndarray) -> None:
         """A_k and Sigma_k from G_k = sum_t w_tk z_t z_t^T (z = [x, y]) and n_k = sum_t w_tk."""
         K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
-        floor = self.covariance_floor_std ** 2 * np.eye(Dy)
+        floor = self.covariance_floor_std ** 2
         for k in range(K):
             G = Gs[k]
             Sxx, Sxy, Syy = G[:R, :R], G[:R, R:], G[R:, R:]
+            # A's optimum does not depend on Sigma (the ridge prior is scaled by Sigma)
             A = np.linalg.solve(Sxx + self.ridge * np.eye(R), Sxy).T
             n = weights[k]
-            # sum_t w r r^T with r = y - A x, expanded in the sufficient statistics
-            S = (Syy - A @ Sxy - Sxy.T @ A.T + A @ Sxx @ A.T) / n if n > 0 else np.zeros((Dy, Dy))
+            # sum_t w r r^T with r = y - A x, expanded in the sufficient statistics, plus the
+            # ridge prior's lambda A A^T: Sigma's optimum given A is this over n (the prior term
+            # counts where Sigma is near its floor: lambda / Sigma ~ 1e4 on the simulated lifts)
+            S = ((Syy - A @ Sxy - Sxy.T @ A.T + A @ Sxx @ A.T + self.ridge * A @ A.T) / n if n > 0
+                 else np.zeros((Dy, Dy)))
             self.A_[k] = A
-            self.Sigma_[k] = 0.5 * (S + S.T) + floor
+            self.Sigma_[k] = floored_covariance(0.5 * (S + S.T), floor)
 
     def m_step(self, batch: Batch, post) -> None:
         """Weighted least squares from the posterior's marginals ``post.gamma``, or directly from
@@ -126,8 +141,8 @@ class ResidualGaussianEmission:
         self._fit_weighted(batch.targets, batch.regressors, one_hot(labels, self.n_modes))
 
     def log_prior(self) -> float:
-        # the ridge is a Gaussian prior on A: -lambda/2 ||A||^2 per target row, in units of
-        # the residual covariance; reported for the EM objective (approximate for Dy > 1)
+        # the ridge is a Gaussian prior on A: -lambda/2 tr(A^T Sigma^-1 A), in units of the
+        # residual covariance; the M-step maximises the expected log-likelihood plus this
         inv = np.linalg.inv(self.Sigma_)
         return float(-0.5 * self.ridge * np.einsum("kir,kij,kjr->", self.A_, inv, self.A_))
 
