@@ -101,15 +101,19 @@ t0 = time.perf_counter()
 m.em_step(seqs)
 t_iter = time.perf_counter() - t0
 t_in_fit = float("nan")
-if {in_fit}:                      # one iteration inside a fit: the marginal cost of more warm-started ones
-    m.set_params(tol=0.0, warm_start=True)
-    times = []
-    for n in (1, 1 + {extra}):
+if {in_fit}:                      # one iteration inside a fit: the marginal cost of more iterations
+    # fits from the same start (random_state): the initialisation cancels in the difference
+    m.set_params(tol=0.0, warm_start=False, n_init=1)
+    times, iters = [], []
+    for n in (2, 2 + {extra}):
         m.set_params(max_iter=n)
         t0 = time.perf_counter()
         m.fit(seqs)
         times.append(time.perf_counter() - t0)
-    t_in_fit = max(times[1] - times[0], 0.0) / {extra}
+        iters.append(m.n_iter_)
+    # divided by the iterations actually run (EM may converge before max_iter)
+    if iters[1] > iters[0]:
+        t_in_fit = max(times[1] - times[0], 0.0) / (iters[1] - iters[0])
 print(mib, base / 1024, peak / 1024, t_fit, t_iter, t_in_fit)
 """
 
@@ -152,7 +156,7 @@ def memory_figures(figures: dict, in_fit: bool = True) -> bool:
         if form == "list of views":
             figures["gaussianhmm_em_iteration_s_10000x1000"] = t_iter
             figures["gaussianhmm_data_mib_10000x1000"] = mib
-            if in_fit:
+            if in_fit and t_in_fit == t_in_fit:      # (NaN when EM converged before the extra iterations)
                 figures["gaussianhmm_em_iteration_in_fit_s_10000x1000"] = t_in_fit
         print(f"  {form:15s} ({mib:.0f} MiB of data): peak {peak - base:5.0f} MiB above the {base:.0f} MiB held "
               f"before = {(peak - base) / mib:.2f}x the data; fit {t_fit:.1f} s, one EM iteration {t_iter:.2f} s"
