@@ -11,7 +11,6 @@ then compute their initial parameters from these hard assignments.
 
 from __future__ import annotations
 
-import contextlib
 
 import numpy as np
 
@@ -19,11 +18,6 @@ from contacthmm.errors import ModelError
 from contacthmm.names import INIT_METHODS
 from contacthmm.parts.base import Batch
 
-#: k-means on fewer samples than this runs on one OpenMP thread: there scikit-learn's threads
-#: cost more than they gain (on 2 shared cores, 6,250 samples took 60 ms on two threads and 7 ms
-#: on one).  The same threshold as the engine's parallel kernels
-#: (``engine.kernels_scaled.PARALLEL_MIN_STEPS``).
-KMEANS_SINGLE_THREAD_MAX_SAMPLES = 20_000
 
 
 #: Most samples k-means is fitted on.  Above it, the centres are fitted on a random subset
@@ -54,6 +48,12 @@ def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
 
     With more than ``max_samples`` samples the centres are fitted on a random subset of that
     size and every sample is labelled with its nearest centre (:data:`KMEANS_MAX_SAMPLES`).
+
+    k-means runs on one OpenMP thread, whatever the machine: the labels then do not depend on
+    its number of cores, and on 2 cores it was faster at every size we tried (a whole
+    ARHMM-MassIndep fit of 120k steps 180 ms against 278 on two threads; a 1e6-row STARHMM-EE
+    fit 3.7 s against 4.8), also because scikit-learn's OpenMP threads keep spinning after
+    k-means and slow the first EM iterations' engine threads.
     """
     from sklearn.cluster import KMeans
 
@@ -66,13 +66,12 @@ def kmeans_labels(batch: Batch, n_modes: int, rng: np.random.Generator,
         mean, sd = ys.mean(axis=0), ys.std(axis=0)
         sd = np.where(sd > 0, sd, 1.0)
         km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
-        with single_thread_blas(None) if len(ys) < KMEANS_SINGLE_THREAD_MAX_SAMPLES else contextlib.nullcontext():
+        with single_thread_blas(None):
             km.fit((ys - mean) / sd)
         return _nearest_centre(y, mean, sd, km.cluster_centers_)
     Z = _standardized_changes(batch)
     km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
-    small = len(Z) < KMEANS_SINGLE_THREAD_MAX_SAMPLES
-    with single_thread_blas(None) if small else contextlib.nullcontext():
+    with single_thread_blas(None):
         return km.fit_predict(Z).astype(np.int64)
 
 
