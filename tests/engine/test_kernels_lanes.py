@@ -254,7 +254,11 @@ def test_gaussian_hmm_fit_on_the_lanes_equals_the_scalar_fit(scalar_only, lane_c
     assert len(lane_calls) == n_lane_calls            # the reference fit is on the scalar kernel
     for name in ("startprob_", "transmat_", "means_", "covariances_"):
         np.testing.assert_allclose(getattr(lanes, name), getattr(scalar, name), rtol=1e-8, atol=1e-12, err_msg=name)
-    np.testing.assert_allclose(lanes.history_, scalar.history_, rtol=1e-10)
+    # both reach the fixed point; with tol=0 a fit stops at the first exactly repeated objective,
+    # which the kernels' different rounding may meet an iteration apart
+    n = min(len(lanes.history_), len(scalar.history_))
+    assert n >= 12
+    np.testing.assert_allclose(lanes.history_[:n], scalar.history_[:n], rtol=1e-10)
 
 
 @pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep"])

@@ -133,15 +133,6 @@ def _stack_doubles(typingctx, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
-def _dot(a, b, n):
-    """sum_x a[x] b[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
-    acc = 0.0
-    for x in range(n):
-        acc += a[x] * b[x]
-    return acc
-
-
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
 def _total(a, n):
     """sum_x a[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
     acc = 0.0
@@ -209,22 +200,40 @@ def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv):
                 Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
 
 
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
+def _pair_sums(modes, gamma, zi, zj, nw, out):
+    """out[k] = sum_x gamma[k, x] zi[x] zj[x] for every mode k (K = len(modes), a compile-time
+    constant) in one pass over the flat steps x < nw, the K sums in registers."""
+    K = len(modes)
+    acc = carray(_stack_doubles(K), (K,))
+    for k in range(K):
+        acc[k] = 0.0
+    for x in range(nw):
+        zz = zi[x] * zj[x]
+        for k in range(K):
+            acc[k] += gamma[k, x] * zz
+    for k in range(K):
+        out[k] = acc[k]
+
+
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _gram_sums(gamma, z, base, nw, q, gram_c, weight_c):
+def _gram_sums(modes, gamma, z, base, nw, sums, gram_c, weight_c):
     """gram_c[k, i, j] += sum_x gamma[k, x] z[i, base + x] z[j, base + x] (j <= i) and
     weight_c[k] += sum_x gamma[k, x] over the flat steps x < nw of a block; the summation order
-    is fixed by the compiled code, the same on every thread (``q`` holds nw numbers)."""
-    K = gamma.shape[0]
+    is fixed by the compiled code, the same on every thread (``sums`` holds K numbers).
+
+    One pass per pair (i, j) for all K modes at once: 5 loads per step for K = 3 where a pass
+    per mode and pair took 2 per mode (1.6x faster in the ARHMM benchmark)."""
+    K = len(modes)
     P = z.shape[0]
     for k in range(K):
-        gk = gamma[k]
-        weight_c[k] += _total(gk, nw)
-        for i in range(P):
-            zi = z[i, base:base + nw]
-            for x in range(nw):
-                q[x] = gk[x] * zi[x]
-            for j in range(i + 1):
-                gram_c[k, i, j] += _dot(q, z[j, base:base + nw], nw)
+        weight_c[k] += _total(gamma[k], nw)
+    for i in range(P):
+        zi = z[i, base:base + nw]
+        for j in range(i + 1):
+            _pair_sums(modes, gamma, zi, z[j, base:base + nw], nw, sums)
+            for k in range(K):
+                gram_c[k, i, j] += sums[k]
 
 
 # The recursions run one loop over the lanes per step, the loops over the K modes inside it
@@ -270,7 +279,7 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
         Lt = np.empty((K, TILE))
         Tt = np.empty(TILE)
         r = np.empty((Dy, TILE))
-        q = np.empty(m)
+        q = np.empty(TILE)
         wv = np.empty(TILE)
         for b in range(c, n_blocks, n_chunks):
             t0 = block_offsets[b]
@@ -307,6 +316,8 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
             # a step u of a lane is real (weight 1) below the lane's length, padding (weight 0) from it on
             lane_len = lane_length[b]
             # 2. scaled forward recursion; a padded (or failed) step keeps alpha and has c = 1
+            #    (three lane loops per step, as in the backward pass below: one loop held too many values
+            #    at once, and its spills made the step 1.35x slower)
             for u in range(n):
                 for lane in range(W):
                     tot = 0.0
@@ -320,6 +331,9 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
                         v = acc * E3[j, u, lane]
                         A3[j, u, lane] = v
                         tot += v
+                    step[0, lane] = tot
+                for lane in range(W):
+                    tot = step[0, lane]
                     mxl = mx2[u, lane]
                     good = (tot >= SCALE_FLOOR) & (tot <= _FLOAT_MAX) & (mxl >= -_FLOAT_MAX) & (mxl <= _FLOAT_MAX)
                     real = u < lane_len[lane]
@@ -327,8 +341,12 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
                     fail[lane] = 1.0 if (real & (not good)) else fail[lane]
                     cc = tot if k_ else 1.0
                     c2[u, lane] = cc
-                    inv = 1.0 / cc
                     ll[lane] += mxl if k_ else 0.0
+                    step[0, lane] = 1.0 / cc
+                    step[1, lane] = 1.0 if k_ else 0.0
+                for lane in range(W):
+                    inv = step[0, lane]
+                    k_ = step[1, lane] > 0.0
                     for k in range(K):
                         a = A3[k, u, lane] * inv if k_ else (prev[k, lane] if u > 0 else 1.0)
                         a = a if a >= NEGLIGIBLE else 0.0
@@ -411,7 +429,7 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
                             if fail[lane] > 0.0:
                                 gamma[k, u * W + lane] = 0.0
             # 5. the block's Gram matrices and weights, added into the chunk's sums
-            _gram_sums(gamma, z, base, nw, q, gram[c], weight[c])
+            _gram_sums(modes, gamma, z, base, nw, step[0], gram[c], weight[c])     # step: free here
 
 
 def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
