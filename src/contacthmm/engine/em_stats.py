@@ -13,6 +13,7 @@ the exact recursion on every input the kernels accept.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from contacthmm.engine.messages import (
     _smooth_log_space,
     _subset_transitions,
 )
+from contacthmm.engine.threads import split_over_threads
 from contacthmm.errors import ModelError
 
 
@@ -162,7 +164,7 @@ class LaneLayout:
     def build(cls, y, X, lengths, force: bool | None = None) -> "LaneLayout":
         """The layout of targets ``y`` (T, Dy) and regressors ``X`` (T, R) of sequences of
         ``lengths``; ``force=True``/``False`` uses / avoids the lanes whatever the padding."""
-        from contacthmm.engine import kernels_lanes
+        from contacthmm.engine import kernels_lanes, kernels_scaled
 
         offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
         y = np.ascontiguousarray(y, dtype=float)
@@ -174,9 +176,13 @@ class LaneLayout:
             return cls(lengths)
         W = lane_sequence.shape[1]
         rows = int(block_offsets[-1])
-        z = np.zeros((X.shape[1] + y.shape[1], rows * W))
-        lane_length = np.zeros(lane_sequence.shape)
-        kernels_lanes.fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length)
+        z = np.empty((X.shape[1] + y.shape[1], rows * W))      # every column is written, padding too
+        lane_length = np.empty(lane_sequence.shape)
+        fill = partial(kernels_lanes.fill_layout, y, X, offsets, lane_sequence, block_offsets, z, lane_length)
+        if rows * W >= kernels_scaled.PARALLEL_MIN_STEPS:
+            split_over_threads(fill, len(lane_sequence))
+        else:
+            fill(0, len(lane_sequence))
         return cls(lengths, lane_sequence, block_offsets, z, lane_length, X.shape[1])
 
     @classmethod

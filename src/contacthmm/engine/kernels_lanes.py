@@ -46,7 +46,7 @@ from numba import carray, njit, types
 from numba.extending import intrinsic
 
 from contacthmm.engine.kernels_fused import reduce_chunks
-from contacthmm.engine.threads import run_shares
+from contacthmm.engine.threads import run_shares, split_over_threads
 from contacthmm.engine.vector_math import vexp, vlog
 from contacthmm.errors import ModelError
 
@@ -90,32 +90,33 @@ _FASTMATH = {"contract"}
 _FASTMATH_SUM = {"contract", "reassoc", "nsz"}
 
 
-@njit(cache=True)
-def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length):
-    """Copy every sequence into its lane: ``z[:, (block_offsets[b] + u) * LANES + l] = [x_t, y_t]``
-    for step u of the sequence ``lane_sequence[b, l]``, whose length goes to ``lane_length[b, l]``
-    (``z`` and ``lane_length`` arrive zeroed)."""
+@njit(cache=True, nogil=True)
+def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length, lo, hi):
+    """Copy every sequence of the blocks ``lo:hi`` into its lane:
+    ``z[:, (block_offsets[b] + u) * LANES + l] = [x_t, y_t]`` for step u of the sequence
+    ``lane_sequence[b, l]``, whose length goes to ``lane_length[b, l]``; the padding columns get
+    zeros (``z`` and ``lane_length`` may arrive uninitialised). One writer per block: the blocks
+    can be filled by several threads at once."""
     R = X.shape[1]
     Dy = y.shape[1]
-    n_blocks, W = lane_sequence.shape
+    W = lane_sequence.shape[1]
     start = np.zeros(W, dtype=np.int64)
-    for b in range(n_blocks):
+    for b in range(lo, hi):
         r0 = block_offsets[b]
         for lane in range(W):
             s = lane_sequence[b, lane]
-            if s >= 0:
-                start[lane] = offsets[s]
-                lane_length[b, lane] = offsets[s + 1] - offsets[s]
+            start[lane] = offsets[s] if s >= 0 else 0
+            lane_length[b, lane] = offsets[s + 1] - offsets[s] if s >= 0 else 0
         # step by step across the lanes: contiguous writes, one read stream per lane
         for u in range(block_offsets[b + 1] - r0):
             x0 = (r0 + u) * W
             for lane in range(W):
-                if u < lane_length[b, lane]:
-                    t = start[lane] + u
-                    for j in range(R):
-                        z[j, x0 + lane] = X[t, j]
-                    for i in range(Dy):
-                        z[R + i, x0 + lane] = y[t, i]
+                real = u < lane_length[b, lane]
+                t = start[lane] + u if real else 0
+                for j in range(R):
+                    z[j, x0 + lane] = X[t, j] if real else 0.0
+                for i in range(Dy):
+                    z[R + i, x0 + lane] = y[t, i] if real else 0.0
 
 
 @intrinsic

@@ -371,6 +371,10 @@ def _slot_counts(run: _ScaledRun, K: int) -> np.ndarray:
     if plan.per_sequence:
         # bincount adds the weights in sequence order, as np.add.at does (the same sums bit for
         # bit), at a fraction of add.at's per-element cost
+        if plan.n_slots == 1:
+            # a sum over axis 0 adds the rows in order, as bincount does: the same bits (rows of
+            # sequences without a transition hold zeros), without K^2 passes
+            return run.counts_raw.sum(axis=0, keepdims=True)
         slot = plan.seq_slot[plan.has_transition]
         raw = run.counts_raw[plan.has_transition].reshape(len(slot), K * K)
         counts = np.empty((plan.n_slots, K * K))
