@@ -372,9 +372,10 @@ def _slot_counts(run: _ScaledRun, K: int) -> np.ndarray:
         # bincount adds the weights in sequence order, as np.add.at does (the same sums bit for
         # bit), at a fraction of add.at's per-element cost
         if plan.n_slots == 1:
-            # a sum over axis 0 adds the rows in order, as bincount does: the same bits (rows of
-            # sequences without a transition hold zeros), without K^2 passes
-            return run.counts_raw.sum(axis=0, keepdims=True)
+            # a sum over axis 0 adds the rows in order, as bincount does: the same bits, without
+            # K^2 passes
+            has = plan.has_transition
+            return (run.counts_raw if has.all() else run.counts_raw[has]).sum(axis=0, keepdims=True)
         slot = plan.seq_slot[plan.has_transition]
         raw = run.counts_raw[plan.has_transition].reshape(len(slot), K * K)
         counts = np.empty((plan.n_slots, K * K))
