@@ -2,7 +2,15 @@
 
 import numpy as np
 
-from contacthmm.engine.vector_math import EXP_MAX, EXP_MIN, vexp, vlog, vlog1p_unit
+from numba import njit
+
+from contacthmm.engine.vector_math import EXP_MAX, EXP_MIN, exp_fma, vexp, vlog, vlog1p_unit
+
+
+@njit
+def _exp_fma_loop(x, out):
+    for i in range(x.shape[0]):
+        out[i] = exp_fma(x[i])
 
 
 def _ulp_error(got, ref):
@@ -17,6 +25,21 @@ def test_exp_is_within_two_ulp_over_its_range():
     vexp(x, out, scratch)
     assert _ulp_error(out, np.exp(x)) <= 2
     assert out[x == 0.0].tolist() == [1.0, 1.0]
+
+
+def test_exp_fma_is_within_two_ulp_over_its_range_and_clamps_outside():
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.uniform(EXP_MIN, EXP_MAX, 200_000), rng.uniform(-1, 1, 100_000),
+                        rng.uniform(-230, 0, 100_000),      # the lane kernel's shifted log-densities
+                        [0.0, -0.0, EXP_MIN, EXP_MAX, np.log(2) / 2, -np.log(2) / 2, 1e-300]])
+    out = np.empty_like(x)
+    _exp_fma_loop(x, out)
+    assert _ulp_error(out, np.exp(x)) <= 2
+    assert out[x == 0.0].tolist() == [1.0, 1.0]
+    outside = np.array([-1e4, -745.5, EXP_MIN - 0.5, EXP_MAX + 0.5])
+    got = np.empty_like(outside)
+    _exp_fma_loop(outside, got)
+    np.testing.assert_allclose(got, np.exp([EXP_MIN, EXP_MIN, EXP_MIN, EXP_MAX]), rtol=4e-16)
 
 
 def test_exp_clamps_outside_its_range():

@@ -47,7 +47,7 @@ from numba.extending import intrinsic
 
 from contacthmm.engine.kernels_fused import reduce_chunks
 from contacthmm.engine.threads import run_shares, split_over_threads
-from contacthmm.engine.vector_math import vexp, vlog
+from contacthmm.engine.vector_math import exp_fma, vlog
 from contacthmm.errors import ModelError
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
@@ -68,7 +68,7 @@ BLOCKS_PER_CHUNK = 4
 #: cache through the tens of passes over it (a whole block of 120 steps is 5x larger than L1).
 TILE = 256
 #: A step normaliser c_t below this fails the lane (the exact log-space fallback recomputes
-#: it). The shifted densities come from ``vexp``, which returns exp(-708) ~ 3.3e-308 instead of
+#: it). The shifted densities come from ``exp_fma``, which returns exp(-708) ~ 3.3e-308 instead of
 #: a smaller number or 0; next to c_t >= 1e-280 that substitution is below 1e-27 relative.
 SCALE_FLOOR = 1e-280
 #: Shifted densities b~, transition probabilities, normalised forward messages and backward
@@ -143,12 +143,12 @@ def _total(a, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv):
+def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv):
     """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
     ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
 
     Long loops over the block's steps and lanes, ``TILE`` of them at a time, so that the data
-    of a tile and its scratch (``Lt`` (K, TILE), ``Tt``, ``r`` (Dy, TILE), ``q``, ``wv``) stay in
+    of a tile and its scratch (``Lt`` (K, TILE), ``r`` (Dy, TILE), ``q``, ``wv``) stay in
     the L1 cache through all the passes over it (each element's arithmetic is the same as over
     the whole block at once)."""
     K, Dy, R = Aem.shape
@@ -192,13 +192,17 @@ def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv):
                 mm = mxb[x]
                 mxb[x] = v if v > mm else mm
         for k in range(K):
-            Lk = Lt[k, :m]
-            for x in range(m):
-                Lk[x] -= mxb[x]
-            Ek = E[k, x0:x0 + m]
-            vexp(Lk, Ek, Tt[:m])
-            for x in range(m):
-                Ek[x] = Ek[x] if Lk[x] >= FLUSH_BELOW else 0.0
+            _shifted_exp(Lt[k], mxb, E[k, x0:x0 + m], m)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _shifted_exp(L, mx, E, m):
+    """E[x] = exp(L[x] - mx[x]), 0 where that is below ``FLUSH_BELOW``, x < m: one vectorised
+    loop (``exp_fma``; three passes of ``vexp`` and two more took 1.4x as long in the kernel)."""
+    for x in range(m):
+        v = L[x] - mx[x]
+        e = exp_fma(v)
+        E[x] = e if v >= FLUSH_BELOW else 0.0
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
@@ -278,7 +282,6 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
         gamma = np.empty((K, m))
         logc = np.empty(m)
         Lt = np.empty((K, TILE))
-        Tt = np.empty(TILE)
         r = np.empty((Dy, TILE))
         q = np.empty(TILE)
         wv = np.empty(TILE)
@@ -303,7 +306,7 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
                 fail[lane] = 0.0
                 ll[lane] = 0.0
             # 1. emission densities of every step of the block, shifted and exponentiated
-            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, Tt, r, q, wv)
+            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv)
             # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
             # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
             # select per element and turn the loads into gathers)

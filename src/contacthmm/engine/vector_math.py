@@ -15,6 +15,10 @@ Accuracy (measured against numpy on 1e6 random arguments in ``tests/engine/test_
   arguments above ``EXP_MAX`` return exp(EXP_MAX).
 * :func:`vlog1p_unit`: log(1 + e) for e in [0, 1], absolute error <= 2e-16.
 * :func:`vlog`: log(u) for normal u > 0, relative error <= 2 ulp.
+* :func:`exp_fma`: exp of one number (for use inside a loop, which LLVM then vectorises): the
+  same method and range as :func:`vexp`, the polynomial evaluated with fused multiply-adds and
+  the scale 2^k built in the same step (no scratch array, no second pass): relative error
+  <= 2 ulp (1 ulp measured).
 
 Method: exp by Cody-Waite reduction x = k ln 2 + r, |r| <= ln2 / 2, a degree-13 Taylor
 polynomial (truncation 4e-18 relative) and 2^k built from its exponent bits; log by
@@ -25,7 +29,9 @@ s^23, truncation 6e-19).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 #: ln 2 split so that k * LN2_HI is exact for |k| < 2^11 (Cody-Waite reduction)
 LN2_HI = 6.93147180369123816490e-01
@@ -126,3 +132,55 @@ def vlog(u, out, scratch):
         E = out[i] + (1.0 if big else 0.0)
         s = (m - 1.0) / (m + 1.0)                           # m - 1 is exact (Sterbenz)
         out[i] = (E * LN2_HI + _atanh_series(s)) + E * LN2_LO
+
+
+@intrinsic
+def _float_bits(typingctx, x):
+    """The bits of a float64 as an int64 (an LLVM bitcast: no memory round trip, vectorisable)."""
+    sig = types.int64(types.float64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return sig, codegen
+
+
+@intrinsic
+def _bits_float(typingctx, i):
+    """The float64 whose bits are the int64 ``i`` (an LLVM bitcast)."""
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return sig, codegen
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def exp_fma(x):
+    """exp(x) for one float, clamped to [EXP_MIN, EXP_MAX] as :func:`vexp`.
+
+    Written for the inside of a loop (numba inlines it and LLVM vectorises the loop): Cody-Waite
+    reduction x = k ln 2 + r, |r| <= ln 2 / 2, the degree-13 Taylor polynomial of :func:`vexp` by
+    Horner's rule with fused multiply-adds ("contract" only, so the reduction's compensation is
+    kept), and 2^k from the exponent bits by a bitcast.
+    """
+    v = min(max(x, EXP_MIN), EXP_MAX)
+    t = v * LOG2E + SHIFTER
+    k = t - SHIFTER
+    r = (v - k * LN2_HI) - k * LN2_LO
+    p = 1.0 / 6227020800.0
+    p = p * r + 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    return p * _bits_float((_float_bits(t) - SHIFTER_BITS + 1023) << 52)
