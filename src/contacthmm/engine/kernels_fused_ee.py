@@ -14,8 +14,8 @@ no logarithm is taken).  The emission is the linear-Gaussian residual of
 ``kernels_fused`` (log b_t(k) = const_k - 1/2 ||L_k^-1 (y_t - A_k x_t)||^2).  Per sequence:
 
 1. the K densities of every step, shifted by their per-step maximum, and the entry-exit terms
-   of every transition, exponentials computed in blocks with the vectorisable
-   :func:`contacthmm.engine.vector_math.vexp` (an argument below ``EXP_MIN`` gives 0, as the
+   of every transition, exponentials computed in vectorised loops over the steps by
+   :func:`contacthmm.engine.vector_math.exp_fma` (an argument below ``EXP_MIN`` gives 0, as the
    exact exponential nearly does: a step left with no usable mode then fails, see below);
 2. the scaled forward recursion, O(K) per step:
    alpha_t+1(j) = [alpha_t(j) (1 - e_t(j)) + init_t(j) sum_i alpha_t(i) e_t(i)] b~_t+1(j) / c_t+1;
@@ -51,7 +51,7 @@ from numba import njit
 
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.engine.vector_math import EXP_MIN, vexp, vlog
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, vlog
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
 #: sequence goes to the log-space path), which keeps vlog's argument normal.
@@ -81,27 +81,32 @@ def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
     over steps innermost, so that they vectorise)."""
     K, Dy, R = Aem.shape
     for k in range(K):
+        lbk = lb[k * n:(k + 1) * n]
         for i in range(Dy):
+            ri = res[i * n:(i + 1) * n]
+            zi = Zb[(R + i) * n:(R + i + 1) * n]
             for u in range(n):
-                res[i * n + u] = Zb[(R + i) * n + u]
+                ri[u] = zi[u]
             for j in range(R):
                 a = Aem[k, i, j]
+                zj = Zb[j * n:(j + 1) * n]
                 for u in range(n):
-                    res[i * n + u] -= a * Zb[j * n + u]
+                    ri[u] -= a * zj[u]
         for u in range(n):
-            lb[k * n + u] = 0.0
+            lbk[u] = 0.0
         for i in range(Dy):
             for u in range(n):
                 wv[u] = 0.0
             for j in range(i + 1):
                 c = Linv[k, i, j]
+                rj = res[j * n:(j + 1) * n]
                 for u in range(n):
-                    wv[u] += c * res[j * n + u]
+                    wv[u] += c * rj[u]
             for u in range(n):
-                lb[k * n + u] += wv[u] * wv[u]
+                lbk[u] += wv[u] * wv[u]
         c = const[k]
         for u in range(n):
-            lb[k * n + u] = c - 0.5 * lb[k * n + u]
+            lbk[u] = c - 0.5 * lbk[u]
 
 
 @njit(cache=True)
@@ -109,66 +114,83 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
     """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]."""
     F1 = PhiT.shape[0]
     K = theta_term.shape[0]
+    # (views from each row's start, indexed by loop counters: a computed index k * m + i would
+    # need numba's negative-index check per element, and the loops would not vectorise)
     for k in range(K):
+        ztk = zt[k * m:(k + 1) * m]
+        zik = zi[k * m:(k + 1) * m]
         for i in range(m):
-            zt[k * m + i] = 0.0
-            zi[k * m + i] = 0.0
+            ztk[i] = 0.0
+            zik[i] = 0.0
         for j in range(F1):
             wt = theta_term[k, j]
             wi = theta_init[k, j]
+            pj = PhiT[j, r0:r0 + m]
             for i in range(m):
-                p = PhiT[j, r0 + i]
-                zt[k * m + i] += wt * p
-                zi[k * m + i] += wi * p
+                p = pj[i]
+                ztk[i] += wt * p
+                zik[i] += wi * p
     n = K * m
-    # termination: a = exp(-|z|); below EXP_MIN vexp clamps while the exact value underflows
+    # termination: a = exp(-|z|); below EXP_MIN exp_fma clamps while the exact value underflows
     # (or nearly): 0 there, as np.exp gives
+    # (two loops: LLVM left the single one scalar, 2.7x slower)
     for i in range(n):
-        sc[i] = -abs(zt[i])
-    vexp(sc[:n], ex[:n], sc[n:2 * n])
+        z = zt[i]
+        v = min(z, -z)
+        a = exp_fma(v)
+        ex[i] = a if v > EXP_MIN else 0.0
     for i in range(n):
-        a = ex[i] if sc[i] > EXP_MIN else 0.0
+        a = ex[i]
         inv = 1.0 / (1.0 + a)
         pos = zt[i] >= 0.0
         e[i] = (a if pos else 1.0) * inv
         st[i] = (1.0 if pos else a) * inv
     # initiation softmax, shifted by its maximum
+    mx = sc[:m]
     for i in range(m):
-        sc[i] = zi[i]
+        mx[i] = zi[i]
     for k in range(1, K):
+        zik = zi[k * m:(k + 1) * m]
         for i in range(m):
-            sc[i] = max(sc[i], zi[k * m + i])
+            mx[i] = max(mx[i], zik[i])
     for k in range(K):
+        zik = zi[k * m:(k + 1) * m]
+        exk = ex[k * m:(k + 1) * m]
         for i in range(m):
-            zi[k * m + i] -= sc[i]
-    vexp(zi[:n], ex[:n], sc[m:m + n])
-    for i in range(n):
-        ex[i] = ex[i] if zi[i] > EXP_MIN else 0.0
+            v = zik[i] - mx[i]
+            exk[i] = exp_fma(v) if v > EXP_MIN else 0.0
+    tot = sc[:m]
     for i in range(m):
-        sc[i] = 0.0
+        tot[i] = 0.0
     for k in range(K):
+        exk = ex[k * m:(k + 1) * m]
         for i in range(m):
-            sc[i] += ex[k * m + i]
+            tot[i] += exk[i]
     for i in range(m):
-        sc[i] = 1.0 / sc[i]
+        tot[i] = 1.0 / tot[i]
     for k in range(K):
+        exk = ex[k * m:(k + 1) * m]
+        inik = ini[k * m:(k + 1) * m]
         for i in range(m):
-            ini[k * m + i] = ex[k * m + i] * sc[i]
+            inik[i] = exk[i] * tot[i]
 
 
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
 def _add_gram(gam, Zb, n, K, P, g, w):
     """g[k, i, j] += sum_u gam[k*n + u] z_u[i] z_u[j] (j <= i), w[k] += sum_u gam[k*n + u]."""
     for k in range(K):
+        gk = gam[k * n:(k + 1) * n]
         acc = 0.0
         for u in range(n):
-            acc += gam[k * n + u]
+            acc += gk[u]
         w[k] += acc
         for i in range(P):
+            zi = Zb[i * n:(i + 1) * n]
             for j in range(i + 1):
+                zj = Zb[j * n:(j + 1) * n]
                 acc = 0.0
                 for u in range(n):
-                    acc += gam[k * n + u] * Zb[i * n + u] * Zb[j * n + u]
+                    acc += gk[u] * zi[u] * zj[u]
                 g[k, i, j] += acc
 
 
@@ -249,18 +271,26 @@ def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, sta
     for u in range(m):
         lv[u] = 0.0
     for k in range(K):
+        ak = alpha[k * n:k * n + m]
+        ek = e[k * m:(k + 1) * m]
         for u in range(m):
-            lv[u] += alpha[k * n + u] * e[k * m + u]
+            lv[u] += ak[u] * ek[u]
+    ic1 = icw[1:n]
     for k in range(K):
-        srow = stay_T[k]
-        trow = term_T[k]
-        irow = init_T[k]
+        srow = stay_T[k, tr0:tr0 + m]
+        trow = term_T[k, tr0:tr0 + m]
+        irow = init_T[k, tr0:tr0 + m]
+        ak = alpha[k * n:k * n + m]
+        B1 = B[k * n + 1:(k + 1) * n]          # step u + 1
+        b1 = beta[k * n + 1:(k + 1) * n]
+        ek = e[k * m:(k + 1) * m]
+        sk = st[k * m:(k + 1) * m]
+        ik = ini[k * m:(k + 1) * m]
         for u in range(m):
-            bb = B[k * n + u + 1] * beta[k * n + u + 1] * icw[u + 1]
-            ak = alpha[k * n + u]
-            srow[tr0 + u] = ak * st[k * m + u] * bb
-            trow[tr0 + u] = ak * e[k * m + u] * ent[u]
-            irow[tr0 + u] = lv[u] * ini[k * m + u] * bb
+            bb = B1[u] * b1[u] * ic1[u]
+            srow[u] = ak[u] * sk[u] * bb
+            trow[u] = ak[u] * ek[u] * ent[u]
+            irow[u] = lv[u] * ik[u] * bb
 
 
 @njit(cache=True, nogil=True)
@@ -322,14 +352,13 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
         if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
             failed[s] = True
             continue
+        # a density that far below the step's best (EXP_MIN) is 0 (as np.exp gives), so that a
+        # step with no usable mode fails instead of being mis-scaled
         for k in range(K):
+            Bk = B[k * n:(k + 1) * n]
             for u in range(n):
-                B[k * n + u] = max(B[k * n + u] - mxs[u], EXP_MIN)
-        vexp(B[:K * n], ex[:K * n], sc[:K * n])
-        # a density that far below the step's best is 0 (as np.exp gives), so that a step with
-        # no usable mode fails instead of being mis-scaled
-        for i in range(K * n):
-            B[i] = ex[i] if B[i] > EXP_MIN else 0.0
+                v = Bk[u] - mxs[u]
+                Bk[u] = exp_fma(v) if v > EXP_MIN else 0.0
         if m > 0:
             _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
         if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
@@ -349,12 +378,15 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
         for u in range(n):
             sc[u] = 0.0
         for k in range(K):
+            ak = alpha[k * n:(k + 1) * n]
+            bk = beta[k * n:(k + 1) * n]
             for u in range(n):
-                alpha[k * n + u] *= beta[k * n + u]
-                sc[u] += alpha[k * n + u]
+                ak[u] *= bk[u]
+                sc[u] += ak[u]
         for k in range(K):
+            ak = alpha[k * n:(k + 1) * n]
             for u in range(n):
-                alpha[k * n + u] /= sc[u]             # gamma_u(k)
+                ak[u] /= sc[u]                        # gamma_u(k)
         for k in range(K):
             first[s, k] = alpha[k * n]
             init_T[k, n_tr + s] = alpha[k * n]
