@@ -4,13 +4,19 @@ import numpy as np
 
 from numba import njit
 
-from contacthmm.engine.vector_math import EXP_MAX, EXP_MIN, exp_fma, vexp, vlog, vlog1p_unit
+from contacthmm.engine.vector_math import EXP_MAX, EXP_MIN, exp_fma, log_fma, vexp, vlog, vlog1p_unit
 
 
 @njit
 def _exp_fma_loop(x, out):
     for i in range(x.shape[0]):
         out[i] = exp_fma(x[i])
+
+
+@njit
+def _log_fma_loop(x, out):
+    for i in range(x.shape[0]):
+        out[i] = log_fma(x[i])
 
 
 def _ulp_error(got, ref):
@@ -73,3 +79,17 @@ def test_log_is_within_two_ulp_for_normal_numbers():
     nonzero = ref != 0
     assert _ulp_error(out[nonzero], ref[nonzero]) <= 2
     assert out[u == 1.0].tolist() == [0.0]
+
+
+def test_log_fma_is_within_two_ulp_for_normal_numbers():
+    rng = np.random.default_rng(3)
+    tiny = np.finfo(np.float64).tiny
+    u = np.concatenate([10.0 ** rng.uniform(-307, 308, 200_000), rng.uniform(0.5, 2.0, 100_000),
+                        1.0 + rng.uniform(-1e-8, 1e-8, 10_000),
+                        [1.0, 2.0, 0.5, np.sqrt(2), np.nextafter(np.sqrt(2), 2), tiny, np.finfo(np.float64).max]])
+    out = np.empty_like(u)
+    _log_fma_loop(u, out)
+    ref = np.log(u)
+    assert out[u == 1.0].tolist() == [0.0]
+    big = np.abs(ref) > 1e-300
+    assert _ulp_error(out[big], ref[big]) <= 2

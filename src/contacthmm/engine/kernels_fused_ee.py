@@ -51,10 +51,10 @@ from numba import njit
 
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, vlog
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
-#: sequence goes to the log-space path), which keeps vlog's argument normal.
+#: sequence goes to the log-space path), which keeps log_fma's argument normal.
 TINY = float(np.finfo(np.float64).tiny)
 #: Largest double: a normaliser or backward message above it has overflowed.
 HUGE = float(np.finfo(np.float64).max)
@@ -68,11 +68,16 @@ def _load_sequence(y, X, t0, n, Zb):
     """Zb[i*n + u] = z_t0+u[i] with z = [x, y]: the sequence's data, one contiguous row per column."""
     R = X.shape[1]
     Dy = y.shape[1]
-    for u in range(n):
-        for i in range(R):
-            Zb[i * n + u] = X[t0 + u, i]
-        for i in range(Dy):
-            Zb[(R + i) * n + u] = y[t0 + u, i]
+    for i in range(R):
+        Zi = Zb[i * n:(i + 1) * n]
+        Xi = X[t0:t0 + n, i]
+        for u in range(n):
+            Zi[u] = Xi[u]
+    for i in range(Dy):
+        Zi = Zb[(R + i) * n:(R + i + 1) * n]
+        yi = y[t0:t0 + n, i]
+        for u in range(n):
+            Zi[u] = yi[u]
 
 
 @njit(cache=True)
@@ -344,8 +349,9 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
         for u in range(n):
             mxs[u] = B[u]
         for k in range(1, K):
+            Bk = B[k * n:(k + 1) * n]
             for u in range(n):
-                mxs[u] = max(mxs[u], B[k * n + u])
+                mxs[u] = max(mxs[u], Bk[u])
         total = 0.0
         for u in range(n):
             total += mxs[u]
@@ -370,7 +376,8 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
         _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
         # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
         # Gram statistics
-        vlog(cs[:n], lcs[:n], sc[:n])             # (1 / c_u is no longer needed)
+        for u in range(n):
+            lcs[u] = log_fma(cs[u])                # (1 / c_u is no longer needed)
         ll = 0.0
         for u in range(n):
             ll += lcs[u]

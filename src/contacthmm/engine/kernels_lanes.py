@@ -47,7 +47,7 @@ from numba.extending import intrinsic
 
 from contacthmm.engine.kernels_fused import reduce_chunks
 from contacthmm.engine.threads import run_shares, split_over_threads
-from contacthmm.engine.vector_math import exp_fma, vlog
+from contacthmm.engine.vector_math import exp_fma, log_fma
 from contacthmm.errors import ModelError
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
@@ -193,6 +193,13 @@ def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv):
                 mxb[x] = v if v > mm else mm
         for k in range(K):
             _shifted_exp(Lt[k], mxb, E[k, x0:x0 + m], m)
+
+
+@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
+def _logs(c, out, n):
+    """out[x] = log(c[x]) for x < n (normal c[x] > 0), one vectorised loop."""
+    for x in range(n):
+        out[x] = log_fma(c[x])
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -356,7 +363,7 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
                         a = a if a >= NEGLIGIBLE else 0.0
                         prev[k, lane] = a
                         A3[k, u, lane] = a
-            vlog(cs[:nw], logc[:nw], gamma[0, :nw])       # gamma: scratch here, written below
+            _logs(cs, logc, nw)
             for u in range(n):
                 for lane in range(W):
                     ll[lane] += lc2[u, lane]

@@ -19,6 +19,9 @@ Accuracy (measured against numpy on 1e6 random arguments in ``tests/engine/test_
   same method and range as :func:`vexp`, the polynomial evaluated with fused multiply-adds and
   the scale 2^k built in the same step (no scratch array, no second pass): relative error
   <= 2 ulp (1 ulp measured).
+* :func:`log_fma`: log of one normal number > 0, for the inside of a loop: the method of
+  :func:`vlog` with the exponent and mantissa split by bitcasts in the same step (no scratch
+  array, no second pass): relative error <= 2 ulp.
 
 Method: exp by Cody-Waite reduction x = k ln 2 + r, |r| <= ln2 / 2, a degree-13 Taylor
 polynomial (truncation 4e-18 relative) and 2^k built from its exponent bits; log by
@@ -184,3 +187,33 @@ def exp_fma(x):
     p = p * r + 1.0
     p = p * r + 1.0
     return p * _bits_float((_float_bits(t) - SHIFTER_BITS + 1023) << 52)
+
+
+@njit(cache=True, fastmath={"contract"}, error_model="numpy")
+def log_fma(u):
+    """log(u) for one normal float u > 0 (for the inside of a loop, which LLVM then vectorises).
+
+    u = 2^E m with m in [sqrt(1/2), sqrt(2)) from the bits of u, then, as :func:`vlog`,
+    log u = E ln 2 + 2 atanh((m - 1) / (m + 1)), ln 2 in two parts; the series by Horner's rule
+    with fused multiply-adds.
+    """
+    b = _float_bits(u)
+    m = _bits_float((b & MANTISSA_MASK) | ONE_BITS)             # m in [1, 2)
+    E = float(((b & EXPONENT_MASK) >> 52) - 1023)
+    big = m > SQRT2
+    m = 0.5 * m if big else m
+    E = E + (1.0 if big else 0.0)
+    s = (m - 1.0) / (m + 1.0)                                   # m - 1 is exact (Sterbenz)
+    s2 = s * s
+    p = 1.0 / 23.0
+    p = p * s2 + 1.0 / 21.0
+    p = p * s2 + 1.0 / 19.0
+    p = p * s2 + 1.0 / 17.0
+    p = p * s2 + 1.0 / 15.0
+    p = p * s2 + 1.0 / 13.0
+    p = p * s2 + 1.0 / 11.0
+    p = p * s2 + 1.0 / 9.0
+    p = p * s2 + 1.0 / 7.0
+    p = p * s2 + 1.0 / 5.0
+    p = p * s2 + 1.0 / 3.0
+    return (E * LN2_HI + 2.0 * (s + s * s2 * p)) + E * LN2_LO
