@@ -222,7 +222,7 @@ class LaneLayout:
         ``max_abs`` in magnitude (the caller names it).  When the padding rules the lanes out
         the layout holds no copy and the data are not read.
         """
-        from contacthmm.engine import kernels_layout
+        from contacthmm.engine import kernels_layout, kernels_scaled
 
         offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
         if isinstance(obs, np.ndarray):
@@ -254,10 +254,19 @@ class LaneLayout:
         W = lane_sequence.shape[1]
         z = np.empty((1 + D, int(block_offsets[-1]) * W))       # every column is written, padding too
         lane_length = np.empty(lane_sequence.shape)
-        ok = kernels_layout.fill_gaussian_layout(base, span, starts, lengths, D, shift, scale, float(max_abs),
-                                                 lane_sequence, block_offsets, z, lane_length)
+        n_blocks = len(lane_sequence)
+        ok = np.ones(n_blocks, dtype=np.bool_)
+
+        def fill(lo, hi):
+            ok[lo] = kernels_layout.fill_gaussian_layout(base, span, starts, lengths, D, shift, scale, float(max_abs),
+                                                         lane_sequence, block_offsets, z, lane_length, lo, hi)
+
+        if z.shape[1] >= kernels_scaled.PARALLEL_MIN_STEPS:
+            split_over_threads(fill, n_blocks)
+        else:
+            fill(0, n_blocks)
         del pieces                          # (kept alive until here: the kernel read them by address)
-        return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1) if ok else None
+        return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1) if ok.all() else None
 
     def sequence_data(self, seqs) -> tuple[np.ndarray, np.ndarray]:
         """(y, X) of the sequences ``seqs`` back to back, (sum T_s, Dy) and (sum T_s, R), read

@@ -29,10 +29,11 @@ def _doubles_at(typingctx, address):
     return sig, codegen
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def fill_gaussian_layout(base_address, span, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets,
-                         z, lane_length):
-    """Fill ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES).
+                         z, lane_length, lo, hi):
+    """Fill the blocks ``lo:hi`` of ``z`` (1 + D, rows x LANES) and ``lane_length`` (n_blocks, LANES)
+    (one writer per block, so threads can fill disjoint ranges; the GIL is released).
 
     Sequence s is the C-contiguous float64 (lengths[s], D) block starting ``starts[s]`` numbers
     after the address ``base_address``, inside the ``span`` numbers from there (the caller keeps
@@ -49,35 +50,39 @@ def fill_gaussian_layout(base_address, span, starts, lengths, D, shift, scale, m
     # the identity map is skipped: (y - 0) / 1 = y bit for bit, and the divisions cost most of the pass
     if affine:
         return _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length,
-                     True)
-    return _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, False)
+                     lo, hi, True)
+    return _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, lo, hi,
+                 False)
 
 
 @njit(cache=True, inline="always")
-def _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, affine):
-    n_blocks, W = lane_sequence.shape
-    start = np.zeros(W, dtype=np.int64)
-    length = np.zeros(W, dtype=np.int64)
-    for b in range(n_blocks):
+def _fill(flat, starts, lengths, D, shift, scale, max_abs, lane_sequence, block_offsets, z, lane_length, lo, hi,
+          affine):
+    W = lane_sequence.shape[1]
+    for b in range(lo, hi):
         r0 = block_offsets[b]
+        n = block_offsets[b + 1] - r0
+        # lane by lane: one contiguous read stream, writes LANES apart into the block's columns
+        # (a block of 120 steps is ~30 KB: it stays in the L1 cache while its lanes are filled);
+        # the values are checked without a branch per value and the lane rejected at its end
         for lane in range(W):
             s = lane_sequence[b, lane]
-            start[lane] = starts[s] if s >= 0 else 0
-            length[lane] = lengths[s] if s >= 0 else 0
-            lane_length[b, lane] = length[lane]
-        # step by step across the lanes: contiguous writes, one read stream per lane
-        for u in range(block_offsets[b + 1] - r0):
-            c = (r0 + u) * W
-            for lane in range(W):
-                if u < length[lane]:
-                    t = start[lane] + u * D
-                    z[0, c + lane] = 1.0
-                    for i in range(D):
-                        v = flat[t + i]
-                        if not abs(v) <= max_abs:          # NaN fails too
-                            return False
-                        z[1 + i, c + lane] = (v - shift[i]) / scale[i] if affine else v
-                else:
-                    for j in range(D + 1):
-                        z[j, c + lane] = 0.0
+            t0 = starts[s] if s >= 0 else 0
+            m = lengths[s] if s >= 0 else 0
+            lane_length[b, lane] = m
+            bad = False
+            for u in range(m):
+                c = (r0 + u) * W + lane
+                t = t0 + u * D
+                z[0, c] = 1.0
+                for i in range(D):
+                    v = flat[t + i]
+                    bad = bad | (not abs(v) <= max_abs)          # NaN fails too
+                    z[1 + i, c] = (v - shift[i]) / scale[i] if affine else v
+            if bad:
+                return False
+            for u in range(m, n):
+                c = (r0 + u) * W + lane
+                for j in range(D + 1):
+                    z[j, c] = 0.0
     return True
