@@ -13,8 +13,11 @@ instruction advances several recursions:
   over the K modes unrolled inside them: K is the length of the tuple ``modes``, a compile-time
   constant (the kernel, ``_share``, is compiled once per K <= ``MAX_STATES``).
 
-Threads: ``_share`` releases the GIL and computes one share of the chunks; the calling thread
-and ``numba.get_num_threads() - 1`` worker threads (a pool made on first use) run one share each.
+Threads: ``_share`` releases the GIL and computes chunks until none is left, each taken from a
+shared counter by an atomic increment; the calling thread and ``numba.get_num_threads() - 1``
+worker threads (a pool made on first use) run it at once.  So a thread that starts late (the
+hand-off to a sleeping worker takes ~0.1 ms) or is slowed by another process on its core takes
+fewer chunks instead of keeping the others waiting.
 
 Layout (made once per fit by ``em_stats.LaneLayout``): the sequences sorted by length (stable)
 and grouped ``LANES`` at a time into blocks; block b holds the steps
@@ -117,6 +120,24 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length, lo,
                     z[j, x0 + lane] = X[t, j] if real else 0.0
                 for i in range(Dy):
                     z[R + i, x0 + lane] = y[t, i] if real else 0.0
+
+
+@intrinsic
+def _claim(typingctx, counter):
+    """The value of ``counter[0]`` (an int64 array), incremented atomically: the index of the next
+    unit of work, each handed to exactly one of the threads that call this."""
+    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
+        return None
+    sig = types.int64(counter)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        one = context.get_constant(types.int64, 1)
+        # "monotonic": the counter orders nothing else; the threads' results are joined by the
+        # pool's own synchronisation
+        return builder.atomic_rmw("add", ary.data, one, "monotonic")
+
+    return sig, codegen
 
 
 @intrinsic
@@ -257,11 +278,11 @@ def _gram_sums(modes, gamma, z, base, nw, sums, gram_c, weight_c):
 # optimises a called function's code again in each caller, and numba's own inlining copies its IR
 # in Python, both a large part of the compile time per K.
 @njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
-def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
+def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
            lane_length, log_lik, first, counts, gram, weight, failed):
-    """The chunks share, share + n_shares, ... (one thread's part; the GIL is released). Chunk c
-    holds the blocks c, c + n_chunks, ...; it has its own scratch and partial sums gram[c],
-    weight[c]."""
+    """Chunks taken from the counter ``next_chunk`` until none is left (one thread's part; the GIL
+    is released). Chunk c holds the blocks c, c + n_chunks, ...; it has its own scratch and
+    partial sums gram[c], weight[c], so which thread computes it does not matter."""
     K = len(modes)                         # a compile-time constant: see above
     Dy = Aem.shape[1]
     W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
@@ -277,7 +298,10 @@ def _share(share, n_shares, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane
     cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
     one = carray(_stack_doubles(2 * LANES), (2, LANES))
     step = carray(_stack_doubles(2 * LANES), (2, LANES))
-    for c in range(share, n_chunks, n_shares):
+    while True:
+        c = _claim(next_chunk)
+        if c >= n_chunks:
+            break
         longest = 1
         for b in range(c, n_blocks, n_chunks):
             longest = max(longest, block_offsets[b + 1] - block_offsets[b])
@@ -448,7 +472,7 @@ def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_seq
 
     The compiled part (``_share``, with the GIL released) is compiled once for each number of
     modes K (``K <= MAX_STATES``): the loops over modes are unrolled inside the vectorised lane
-    loops.  The threads are Python threads, each running one share of the chunks: one compiled
+    loops.  The threads are Python threads, each taking chunks until none is left: one compiled
     kernel per K serves any number of threads (a numba ``prange`` kernel would be a second,
     separately compiled one per K), and idle workers sleep instead of spinning.
 
@@ -493,8 +517,9 @@ def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_of
     args = (modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
             log_lik, first, counts, gram, weight, failed)
     n_shares = max(1, min(n_chunks, int(n_threads)))
-    # each chunk's sums and each sequence's rows have one writer
-    run_shares(lambda share: _share(share, n_shares, *args), n_shares)
+    # each chunk's sums and each sequence's rows have one writer: the thread that claims the chunk
+    next_chunk = np.zeros(1, dtype=np.int64)
+    run_shares(lambda share: _share(next_chunk, *args), n_shares)
     G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed
 
