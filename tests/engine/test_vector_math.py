@@ -1,7 +1,6 @@
 """The vectorisable exp / log of the compiled kernels against numpy, at their stated accuracy."""
 
 import numpy as np
-
 from numba import njit
 
 from contacthmm.engine.vector_math import EXP_MAX, EXP_MIN, exp_fma, log_fma, vexp, vlog, vlog1p_unit

@@ -39,9 +39,9 @@ A sequence whose scaled recursion under- or overflows is flagged in ``failed`` a
 to the Gram statistics (its columns of the weights may hold partial values): the caller
 recomputes it in log space and overwrites them.  As in ``kernels_fused``, sums are kept per
 chunk of ``SEQUENCES_PER_CHUNK`` sequences and added in chunk order, so the result is the same
-for any number of threads.  The threads run disjoint ranges of chunks of the one ``nogil`` kernel
-(``engine.threads.split_over_threads``; no ``prange`` twin, which would compile it a second
-time).
+for any number of threads.  The threads take the chunks one at a time (``engine.claim``) and
+run the one ``nogil`` kernel on them (``engine.threads.run_shares``; no ``prange`` twin, which
+would compile it a second time).
 """
 
 from __future__ import annotations
@@ -49,8 +49,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from contacthmm.engine.claim import claim, new_counter
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
-from contacthmm.engine.threads import split_over_threads
+from contacthmm.engine.threads import n_threads, run_shares
 from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
@@ -299,12 +300,12 @@ def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, sta
 
 
 @njit(cache=True, nogil=True)
-def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                             log_lik, stay_T, term_T, init_T, first, failed, gram, weight):
-    """The sequences of chunks c0 .. c1-1 (``SEQUENCES_PER_CHUNK`` consecutive sequences each):
-    their per-sequence outputs, and the Gram sums of the sequences of chunk c added to gram[c]
-    (K, P, P, lower triangle) and weight[c] (K,).  Releases the GIL, so that threads can run
-    disjoint chunk ranges.
+    """The sequences of the chunks taken from the counter ``next_chunk`` (``engine.claim``) until
+    none is left (``SEQUENCES_PER_CHUNK`` consecutive sequences each): their per-sequence
+    outputs, and the Gram sums of the sequences of chunk c added to gram[c] (K, P, P, lower
+    triangle) and weight[c] (K,).  Releases the GIL, so that threads can share the chunks.
 
     The loop over the sequences and the per-sequence pass are one function: every separately
     compiled function is optimised and turned into machine code again inside each caller, so
@@ -313,10 +314,9 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
     Dy = y.shape[1]
     P = X.shape[1] + Dy
     n_tr = stay_T.shape[1]
-    s_lo = c0 * SEQUENCES_PER_CHUNK
-    s_hi = min(n_seq, c1 * SEQUENCES_PER_CHUNK)
+    n_chunks = gram.shape[0]
     longest = 1
-    for s in range(s_lo, s_hi):
+    for s in range(n_seq):
         longest = max(longest, offsets[s + 1] - offsets[s])
     nk = longest * K
     # scratch, reused by every sequence of the range (each packed as [mode * length + step])
@@ -335,69 +335,72 @@ def ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, 
     lcs = np.empty(longest)
     Zb = np.empty(P * longest)
     res = np.empty(Dy * longest)
-    for s in range(s_lo, s_hi):
-        c = s // SEQUENCES_PER_CHUNK
-        t0 = offsets[s]
-        n = offsets[s + 1] - t0
-        m = n - 1
-        tr0 = t0 - s
-        failed[s] = False
-        # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
-        # terms (layout [k*m + u])
-        _load_sequence(y, X, t0, n, Zb)
-        _densities(Zb, n, Aem, Linv, const, res, mxs, B)
-        for u in range(n):
-            mxs[u] = B[u]
-        for k in range(1, K):
-            Bk = B[k * n:(k + 1) * n]
+    while True:
+        c = claim(next_chunk)
+        if c >= n_chunks:
+            break
+        for s in range(c * SEQUENCES_PER_CHUNK, min(n_seq, (c + 1) * SEQUENCES_PER_CHUNK)):
+            t0 = offsets[s]
+            n = offsets[s + 1] - t0
+            m = n - 1
+            tr0 = t0 - s
+            failed[s] = False
+            # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
+            # terms (layout [k*m + u])
+            _load_sequence(y, X, t0, n, Zb)
+            _densities(Zb, n, Aem, Linv, const, res, mxs, B)
             for u in range(n):
-                mxs[u] = max(mxs[u], Bk[u])
-        total = 0.0
-        for u in range(n):
-            total += mxs[u]
-        if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
-            failed[s] = True
-            continue
-        # a density that far below the step's best (EXP_MIN) is 0 (as np.exp gives), so that a
-        # step with no usable mode fails instead of being mis-scaled
-        for k in range(K):
-            Bk = B[k * n:(k + 1) * n]
+                mxs[u] = B[u]
+            for k in range(1, K):
+                Bk = B[k * n:(k + 1) * n]
+                for u in range(n):
+                    mxs[u] = max(mxs[u], Bk[u])
+            total = 0.0
             for u in range(n):
-                v = Bk[u] - mxs[u]
-                Bk[u] = exp_fma(v) if v > EXP_MIN else 0.0
-        if m > 0:
-            _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
-        if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
-            failed[s] = True
-            continue
-        if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
-            failed[s] = True
-            continue
-        _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
-        # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
-        # Gram statistics
-        for u in range(n):
-            lcs[u] = log_fma(cs[u])                # (1 / c_u is no longer needed)
-        ll = 0.0
-        for u in range(n):
-            ll += lcs[u]
-        log_lik[s] = ll + total
-        for u in range(n):
-            sc[u] = 0.0
-        for k in range(K):
-            ak = alpha[k * n:(k + 1) * n]
-            bk = beta[k * n:(k + 1) * n]
+                total += mxs[u]
+            if not np.isfinite(total):                    # NaN or infinite densities: the log-space path
+                failed[s] = True
+                continue
+            # a density that far below the step's best (EXP_MIN) is 0 (as np.exp gives), so that a
+            # step with no usable mode fails instead of being mis-scaled
+            for k in range(K):
+                Bk = B[k * n:(k + 1) * n]
+                for u in range(n):
+                    v = Bk[u] - mxs[u]
+                    Bk[u] = exp_fma(v) if v > EXP_MIN else 0.0
+            if m > 0:
+                _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
+            if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
+                failed[s] = True
+                continue
+            if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
+                failed[s] = True
+                continue
+            _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
+            # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
+            # Gram statistics
             for u in range(n):
-                ak[u] *= bk[u]
-                sc[u] += ak[u]
-        for k in range(K):
-            ak = alpha[k * n:(k + 1) * n]
+                lcs[u] = log_fma(cs[u])                # (1 / c_u is no longer needed)
+            ll = 0.0
             for u in range(n):
-                ak[u] /= sc[u]                        # gamma_u(k)
-        for k in range(K):
-            first[s, k] = alpha[k * n]
-            init_T[k, n_tr + s] = alpha[k * n]
-        _add_gram(alpha, Zb, n, K, P, gram[c], weight[c])
+                ll += lcs[u]
+            log_lik[s] = ll + total
+            for u in range(n):
+                sc[u] = 0.0
+            for k in range(K):
+                ak = alpha[k * n:(k + 1) * n]
+                bk = beta[k * n:(k + 1) * n]
+                for u in range(n):
+                    ak[u] *= bk[u]
+                    sc[u] += ak[u]
+            for k in range(K):
+                ak = alpha[k * n:(k + 1) * n]
+                for u in range(n):
+                    ak[u] /= sc[u]                        # gamma_u(k)
+            for k in range(K):
+                first[s, k] = alpha[k * n]
+                init_T[k, n_tr + s] = alpha[k * n]
+            _add_gram(alpha, Zb, n, K, P, gram[c], weight[c])
 
 
 def new_outputs(n_seq: int, n_tr: int, K: int):
@@ -438,12 +441,11 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, cons
     gram (K, P, P), weight (K,) -- sums over the sequences that did not fail.
     """
     gram, weight = _chunk_sums(log_pi, X, y)
-
-    def task(c0, c1):
-        ee_em_statistics_chunks(c0, c1, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                                log_lik, stay_T, term_T, init_T, first, failed, gram, weight)
-
-    split_over_threads(task, gram.shape[0])
+    next_chunk = new_counter()
+    run_shares(lambda share: ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv,
+                                                     const, offsets, log_lik, stay_T, term_T, init_T, first, failed,
+                                                     gram, weight),
+               n_threads(gram.shape[0]))
     return reduce_chunks(gram, weight)
 
 
@@ -451,6 +453,6 @@ def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Lin
                             log_lik, stay_T, term_T, init_T, first, failed):
     """``ee_em_statistics`` on the calling thread (small batches); the same numbers."""
     gram, weight = _chunk_sums(log_pi, X, y)
-    ee_em_statistics_chunks(0, gram.shape[0], log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+    ee_em_statistics_chunks(new_counter(), log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                             log_lik, stay_T, term_T, init_T, first, failed, gram, weight)
     return reduce_chunks(gram, weight)

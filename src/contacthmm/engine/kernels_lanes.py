@@ -14,7 +14,7 @@ instruction advances several recursions:
   constant (the kernel, ``_share``, is compiled once per K <= ``MAX_STATES``).
 
 Threads: ``_share`` releases the GIL and computes chunks until none is left, each taken from a
-shared counter by an atomic increment; the calling thread and ``numba.get_num_threads() - 1``
+shared counter (``engine.claim``); the calling thread and ``numba.get_num_threads() - 1``
 worker threads (a pool made on first use) run it at once.  So a thread that starts late (the
 hand-off to a sleeping worker takes ~0.1 ms) or is slowed by another process on its core takes
 fewer chunks instead of keeping the others waiting.
@@ -48,8 +48,9 @@ import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
+from contacthmm.engine.claim import claim, new_counter
 from contacthmm.engine.kernels_fused import reduce_chunks
-from contacthmm.engine.threads import run_shares, split_over_threads
+from contacthmm.engine.threads import run_shares
 from contacthmm.engine.vector_math import exp_fma, log_fma
 from contacthmm.errors import ModelError
 
@@ -120,24 +121,6 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length, lo,
                     z[j, x0 + lane] = X[t, j] if real else 0.0
                 for i in range(Dy):
                     z[R + i, x0 + lane] = y[t, i] if real else 0.0
-
-
-@intrinsic
-def _claim(typingctx, counter):
-    """The value of ``counter[0]`` (an int64 array), incremented atomically: the index of the next
-    unit of work, each handed to exactly one of the threads that call this."""
-    if not (isinstance(counter, types.Array) and counter.dtype == types.int64):
-        return None
-    sig = types.int64(counter)
-
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        one = context.get_constant(types.int64, 1)
-        # "monotonic": the counter orders nothing else; the threads' results are joined by the
-        # pool's own synchronisation
-        return builder.atomic_rmw("add", ary.data, one, "monotonic")
-
-    return sig, codegen
 
 
 @intrinsic
@@ -299,7 +282,7 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
     one = carray(_stack_doubles(2 * LANES), (2, LANES))
     step = carray(_stack_doubles(2 * LANES), (2, LANES))
     while True:
-        c = _claim(next_chunk)
+        c = claim(next_chunk)
         if c >= n_chunks:
             break
         longest = 1
@@ -518,7 +501,7 @@ def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_of
             log_lik, first, counts, gram, weight, failed)
     n_shares = max(1, min(n_chunks, int(n_threads)))
     # each chunk's sums and each sequence's rows have one writer: the thread that claims the chunk
-    next_chunk = np.zeros(1, dtype=np.int64)
+    next_chunk = new_counter()
     run_shares(lambda share: _share(next_chunk, *args), n_shares)
     G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed

@@ -13,7 +13,6 @@ every value read is checked (finite, |y| <= a bound) in the same pass.
 
 from __future__ import annotations
 
-import numpy as np
 from numba import carray, njit, types
 from numba.extending import intrinsic
 
