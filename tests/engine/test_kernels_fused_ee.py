@@ -254,6 +254,27 @@ def test_bad_transition_inputs_are_clear_errors():
         _fused(q)
 
 
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+@pytest.mark.parametrize("where", ["a_step_that_succeeds", "a_sequence_whose_densities_fail"])
+def test_a_non_finite_design_column_is_an_error_whatever_theta(bad, where):
+    """The kernel checks phi^T through the logits it computes (an infinite entry times a zero weight
+    is NaN, so every bad entry shows); a sequence that fails for another reason first has its
+    columns checked by the fallback."""
+    from contacthmm.errors import ModelError
+
+    p = _problem(np.random.default_rng(16), [5, 4, 6], K=2)
+    theta = p["theta_term"].copy()
+    theta[:, 1] = 0.0                          # the bad feature has weight 0 in the termination
+    q = dict(p, PhiT=p["PhiT"].copy(), theta_term=theta)
+    q["PhiT"][1, 5] = bad                      # a transition of the second sequence
+    if where == "a_sequence_whose_densities_fail":
+        q["y"] = q["y"].copy()
+        q["y"][5:9] = 1e160                    # far from every mode: the scaled recursion fails
+    with pytest.raises(ModelError, match="NaN or infinity in the transition features"):
+        _fused(q)
+    _fused(dict(q, PhiT=p["PhiT"]))            # the same problem with finite columns runs
+
+
 # -- in EM ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_starhmm_ee_fit_equals_the_unfused_fit(seed, monkeypatch):

@@ -506,8 +506,8 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
             or theta_init.shape != theta_term.shape:
         raise ModelError(f"PhiT must be (F+1, n_transitions={n_tr}) and theta_term, theta_init (K={K}, F+1), got "
                          f"{PhiT.shape}, {theta_term.shape}, {theta_init.shape}")
-    if not (np.all(np.isfinite(PhiT)) and np.all(np.isfinite(theta_term)) and np.all(np.isfinite(theta_init))):
-        raise ModelError("NaN or infinity in the transition features or parameters given to the engine")
+    if not (np.all(np.isfinite(theta_term)) and np.all(np.isfinite(theta_init))):
+        raise ModelError(_NON_FINITE_TRANSITION_INPUT)
     args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
@@ -523,6 +523,9 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
                         gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
 
 
+_NON_FINITE_TRANSITION_INPUT = "NaN or infinity in the transition features or parameters given to the engine"
+
+
 def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight):
     """Overwrite / add, in place, the log-space statistics of the sequences the fused EE kernel
     flagged (the weights of ``EntryExitTransitions.m_step`` from a posterior, the Gram as
@@ -534,6 +537,10 @@ def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T,
     n_tr = stay_T.shape[1]
     bad = np.flatnonzero(failed)
     rows, trows = _rows_of(offsets, bad)
+    # the kernel fails a sequence whose design columns are not all finite (and checks no others'):
+    # so the whole phi^T need not be scanned every EM iteration
+    if not np.all(np.isfinite(PhiT[:, trows])):
+        raise ModelError(_NON_FINITE_TRANSITION_INPUT)
     sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
     sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
     if np.any(np.isnan(sub_lik)):

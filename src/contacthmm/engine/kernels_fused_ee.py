@@ -117,7 +117,9 @@ def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
 
 @njit(cache=True)
 def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st, ini):
-    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]."""
+    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]; returns how
+    many of the logits theta . phi are not finite (then a design column holds a NaN or an
+    infinity, as every such entry makes its logits NaN or infinite whatever theta is)."""
     F1 = PhiT.shape[0]
     K = theta_term.shape[0]
     # (views from each row's start, indexed by loop counters: a computed index k * m + i would
@@ -137,6 +139,13 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
                 ztk[i] += wt * p
                 zik[i] += wi * p
     n = K * m
+    # an integer count: a reduction LLVM vectorises without reordering any float sum
+    nonfinite = 0
+    for i in range(n):
+        nonfinite += 0 if abs(zt[i]) <= HUGE else 1
+        nonfinite += 0 if abs(zi[i]) <= HUGE else 1
+    if nonfinite > 0:
+        return nonfinite
     # termination: a = exp(-|z|); below EXP_MIN exp_fma clamps while the exact value underflows
     # (or nearly): 0 there, as np.exp gives
     # (two loops: LLVM left the single one scalar, 2.7x slower)
@@ -179,6 +188,7 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
         inik = ini[k * m:(k + 1) * m]
         for i in range(m):
             inik[i] = exk[i] * tot[i]
+    return 0
 
 
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
@@ -368,8 +378,11 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
                 for u in range(n):
                     v = Bk[u] - mxs[u]
                     Bk[u] = exp_fma(v) if v > EXP_MIN else 0.0
-            if m > 0:
-                _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini)
+            # a non-finite design column fails the sequence: the caller's fallback checks the
+            # columns of every failed sequence (so the whole phi^T is not scanned every iteration)
+            if m > 0 and _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini) > 0:
+                failed[s] = True
+                continue
             if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
                 failed[s] = True
                 continue
