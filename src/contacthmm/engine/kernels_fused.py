@@ -21,15 +21,24 @@ A sequence whose scaled recursion under- or overflows is flagged in ``failed`` a
 nothing: the caller recomputes it in log space.  Statistics are summed per chunk of
 ``SEQUENCES_PER_CHUNK`` consecutive sequences and the chunks added in order afterwards, so the
 result is the same for any number of threads.
+
+The kernel is one compiled function over a range of chunks that releases the GIL (``nogil``):
+``fused_em_statistics`` runs contiguous ranges of chunks on ``numba.get_num_threads()`` Python
+threads (:func:`contacthmm.engine.threads.split_over_threads`), ``fused_em_statistics_serial``
+the whole range on the calling thread.  No OpenMP (``prange``) thread is started (libgomp's
+workers keep spinning after a parallel loop and take a core from the engine's next threaded
+kernel), and one compiled copy serves both.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
-#: Consecutive sequences per chunk (one task of the parallel loop, one set of scratch buffers
-#: and one partial sum of the statistics).
+from contacthmm.engine.threads import split_over_threads
+
+#: Consecutive sequences per chunk (one task of a thread, one set of scratch buffers and one
+#: partial sum of the statistics).
 SEQUENCES_PER_CHUNK = 32
 
 
@@ -206,9 +215,35 @@ def reduce_chunks(gram, weight):
     return G, w
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
+                              log_lik, first, counts, gram, weight, failed):
+    """The chunks c0 .. c1-1 of ``fused_em_statistics``, into its per-sequence outputs and the
+    per-chunk sums ``gram`` (n_chunks, K, P, P) and ``weight`` (n_chunks, K)."""
+    for c in range(c0, c1):
+        _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
+                     log_lik, first, counts, gram, weight, failed)
+
+
+def _fused(threads, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
+    n_chunks, log_lik, first, counts, gram, weight, failed = _chunk_outputs(
+        log_pi.shape[0], log_pi.shape[1], X.shape[1] + y.shape[1])
+
+    def task(c0, c1):
+        fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
+                                  log_lik, first, counts, gram, weight, failed)
+
+    if threads:
+        split_over_threads(task, n_chunks)
+    else:
+        task(0, n_chunks)
+    G, w = reduce_chunks(gram, weight)
+    return log_lik, first, counts, G, w, failed
+
+
 def fused_em_statistics(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
-    """EM statistics of every sequence, parallel over chunks of sequences.
+    """EM statistics of every sequence, the chunks of sequences split over
+    ``numba.get_num_threads()`` threads.
 
     Parameters
     ----------
@@ -224,25 +259,12 @@ def fused_em_statistics(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
     sequence, gram (K, P, P) sum_t gamma_t(k) z_t z_t^T with z = [x, y], weight (K,)
     sum_t gamma_t(k), failed (S,) -- the failed sequences contribute nothing to any of them.
     """
-    n_chunks, log_lik, first, counts, gram, weight, failed = _chunk_outputs(
-        log_pi.shape[0], log_pi.shape[1], X.shape[1] + y.shape[1])
-    for c in prange(n_chunks):
-        _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                     log_lik, first, counts, gram, weight, failed)
-    G, w = reduce_chunks(gram, weight)
-    return log_lik, first, counts, G, w, failed
+    return _fused(True, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
 
 
-@njit(cache=True)
 def fused_em_statistics_serial(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
-    """``fused_em_statistics`` on one thread (small batches); the same numbers."""
-    n_chunks, log_lik, first, counts, gram, weight, failed = _chunk_outputs(
-        log_pi.shape[0], log_pi.shape[1], X.shape[1] + y.shape[1])
-    for c in range(n_chunks):
-        _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                     log_lik, first, counts, gram, weight, failed)
-    G, w = reduce_chunks(gram, weight)
-    return log_lik, first, counts, G, w, failed
+    """``fused_em_statistics`` on the calling thread (small batches); the same numbers."""
+    return _fused(False, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
 
 
 @njit(cache=True)

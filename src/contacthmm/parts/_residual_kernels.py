@@ -1,14 +1,37 @@
-"""numba kernel of the residual linear-Gaussian emission (private to ``emission_residual``)."""
+"""numba kernels of the residual linear-Gaussian emission (private to ``emission_residual``).
+
+The rows are cut into chunks of ``_CHUNK`` rows.  Each kernel is one compiled function over a
+range of chunks that releases the GIL (``nogil``); the threaded variant runs contiguous ranges
+on ``numba.get_num_threads()`` Python threads (:func:`contacthmm.engine.threads.split_over_threads`),
+the serial one the whole range on the calling thread.  No OpenMP (``prange``) thread is started:
+libgomp's workers keep spinning after a parallel loop and took a core from the engine's next
+threaded kernel.  The log-likelihood writes disjoint rows; the Gram matrix is summed per chunk and
+the chunk sums added in chunk order, so both give the same bits on any number of threads.
+"""
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
+
+from contacthmm.engine.threads import split_over_threads
 
 _CHUNK = 4096
 
 #: Batches with fewer rows than this run on one thread.
 PARALLEL_MIN_ROWS = 20_000
+
+
+def _n_chunks(n_rows: int) -> int:
+    return (int(n_rows) + _CHUNK - 1) // _CHUNK
+
+
+def _over_chunks(task, n_chunks: int, threads: bool) -> None:
+    """``task(c0, c1)`` over the chunk range, split over the threads or on the calling thread."""
+    if threads:
+        split_over_threads(task, n_chunks)
+    else:
+        task(0, n_chunks)
 
 
 @njit(cache=True)
@@ -32,26 +55,33 @@ def _loglik_chunk(c, y, X, A, Linv, const, out):
             out[t, k] = const[k] - 0.5 * q
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def residual_log_likelihoods_range(c0, c1, y, X, A, Linv, const, out):
+    """The rows of chunks c0 .. c1-1 of ``residual_log_likelihoods``, into ``out`` (T, K)."""
+    for c in range(c0, c1):
+        _loglik_chunk(c, y, X, A, Linv, const, out)
+
+
+def _log_likelihoods(threads, y, X, A, Linv, const):
+    out = np.empty((y.shape[0], A.shape[0]))
+    _over_chunks(lambda c0, c1: residual_log_likelihoods_range(c0, c1, y, X, A, Linv, const, out),
+                 _n_chunks(y.shape[0]), threads)
+    return out
+
+
 def residual_log_likelihoods(y, X, A, Linv, const):
-    """log N(y_t | A_k x_t, Sigma_k) for every row t and mode k, (T, K), in parallel chunks.
+    """log N(y_t | A_k x_t, Sigma_k) for every row t and mode k, (T, K), the chunks split over
+    ``numba.get_num_threads()`` threads.
 
-    ``Linv[k]`` is the inverse of the lower Cholesky factor of Sigma_k and
-    ``const[k] = -log det(L_k) - Dy/2 log(2 pi)``.
+    ``y`` (T, Dy), ``X`` (T, R), ``A`` (K, Dy, R); ``Linv[k]`` (Dy, Dy) is the inverse of the
+    lower Cholesky factor of Sigma_k and ``const[k] = -log det(L_k) - Dy/2 log(2 pi)``.
     """
-    out = np.empty((y.shape[0], A.shape[0]))
-    for c in prange((y.shape[0] + _CHUNK - 1) // _CHUNK):
-        _loglik_chunk(c, y, X, A, Linv, const, out)
-    return out
+    return _log_likelihoods(True, y, X, A, Linv, const)
 
 
-@njit(cache=True)
 def residual_log_likelihoods_serial(y, X, A, Linv, const):
-    """``residual_log_likelihoods`` on one thread (small batches)."""
-    out = np.empty((y.shape[0], A.shape[0]))
-    for c in range((y.shape[0] + _CHUNK - 1) // _CHUNK):
-        _loglik_chunk(c, y, X, A, Linv, const, out)
-    return out
+    """``residual_log_likelihoods`` on the calling thread (small batches); the same numbers."""
+    return _log_likelihoods(False, y, X, A, Linv, const)
 
 
 @njit(cache=True)
@@ -78,24 +108,31 @@ def _symmetrized(part):
     return G
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def weighted_gram_range(c0, c1, W, Z, part):
+    """The lower triangles of chunks c0 .. c1-1 of ``weighted_gram``, chunk c into ``part[c]``
+    (n_chunks, K, P, P), zeroed before."""
+    for c in range(c0, c1):
+        _gram_chunk(c, W, Z, part[c])
+
+
+def _weighted_gram(threads, W, Z):
+    n_chunks = _n_chunks(Z.shape[0])
+    part = np.zeros((n_chunks, W.shape[1], Z.shape[1], Z.shape[1]))
+    _over_chunks(lambda c0, c1: weighted_gram_range(c0, c1, W, Z, part), n_chunks, threads)
+    return _symmetrized(part)
+
+
 def weighted_gram(W, Z):
-    """G[k] = sum_t W[t, k] z_t z_t^T for every mode k, (K, P, P), one pass, parallel chunks."""
-    n_chunks = (Z.shape[0] + _CHUNK - 1) // _CHUNK
-    part = np.zeros((n_chunks, W.shape[1], Z.shape[1], Z.shape[1]))
-    for c in prange(n_chunks):
-        _gram_chunk(c, W, Z, part[c])
-    return _symmetrized(part)
+    """G[k] = sum_t W[t, k] z_t z_t^T for every mode k, (K, P, P), from ``W`` (T, K) and the rows
+    z_t of ``Z`` (T, P): one pass, the chunks split over ``numba.get_num_threads()`` threads, the
+    chunk sums added in chunk order."""
+    return _weighted_gram(True, W, Z)
 
 
-@njit(cache=True)
 def weighted_gram_serial(W, Z):
-    """``weighted_gram`` on one thread (small batches)."""
-    n_chunks = (Z.shape[0] + _CHUNK - 1) // _CHUNK
-    part = np.zeros((n_chunks, W.shape[1], Z.shape[1], Z.shape[1]))
-    for c in range(n_chunks):
-        _gram_chunk(c, W, Z, part[c])
-    return _symmetrized(part)
+    """``weighted_gram`` on the calling thread (small batches); the same numbers."""
+    return _weighted_gram(False, W, Z)
 
 
 @njit(cache=True)
