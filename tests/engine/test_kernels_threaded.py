@@ -13,7 +13,6 @@ import pytest
 import contacthmm
 from contacthmm.engine import kernels, kernels_fused, threads
 from contacthmm.engine.kernels_scaled import PARALLEL_MIN_STEPS
-
 from tests.engine.test_fused_statistics import _emission
 from tests.engine.test_messages_bruteforce import _random_log_stochastic
 
@@ -158,7 +157,7 @@ def test_fused_statistics_give_the_same_bits_on_1_and_2_threads_and_serially(mon
     one, two = run_on_1_and_2_threads(monkeypatch, kernels_fused, lambda: kernels_fused.fused_em_statistics(*args))
     assert_same_bits(one, two)
     assert_same_bits(two, kernels_fused.fused_em_statistics_serial(*args))
-    log_lik, first, counts, gram, weight, failed = two
+    log_lik, *_, weight, failed = two
     assert not failed.any() and np.all(np.isfinite(log_lik))
     np.testing.assert_allclose(weight.sum(), len(args[3]), rtol=1e-12)   # every step's posterior sums to 1
 

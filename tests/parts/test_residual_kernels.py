@@ -9,7 +9,6 @@ import numpy as np
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.parts import _residual_kernels as kern
 from contacthmm.sim import push_dataset
-
 from tests.engine.test_kernels_threaded import (
     assert_same_bits,
     numba_threads,
