@@ -99,8 +99,16 @@ def _gram_chunk(c, W, Z, g):
 
 @njit(cache=True)
 def _symmetrized(part):
-    G = part.sum(axis=0)
-    K, P, _ = G.shape
+    """The chunk sums ``part`` (n_chunks, K, P, P) (lower triangles) added in chunk order, with
+    the upper triangle filled in: (K, P, P).  Written out rather than ``part.sum(axis=0)`` (the
+    same additions in the same order), which takes numba seconds to compile."""
+    n_chunks, K, P, _ = part.shape
+    G = np.zeros((K, P, P))
+    for c in range(n_chunks):
+        for k in range(K):
+            for i in range(P):
+                for j in range(i + 1):
+                    G[k, i, j] += part[c, k, i, j]
     for k in range(K):
         for i in range(P):
             for j in range(i):
