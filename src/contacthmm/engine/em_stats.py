@@ -281,6 +281,15 @@ class LaneLayout:
         return np.ascontiguousarray(Z[:, R:]), np.ascontiguousarray(Z[:, :R])
 
 
+def _broadcast_stationary(transitions: DenseTransitions, n_tr: int, K: int) -> bool:
+    """Whether ``transitions`` is one (K, K) matrix with the broadcast zero index of
+    ``DenseTransitions.stationary``: valid without a scan of its n_transitions entries."""
+    a = transitions.a_idx
+    return (isinstance(a, np.ndarray) and a.dtype == np.int64 and a.shape == (n_tr,) and a.strides == (0,)
+            and (n_tr == 0 or a[0] == 0) and np.shape(transitions.log_A) == (1, K, K)
+            and transitions.xi_idx is None and transitions.n_slots is None)
+
+
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
                   layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
@@ -334,7 +343,10 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     if not isinstance(transitions, DenseTransitions):
         return None
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
-    log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+    if _broadcast_stationary(transitions, n_tr, K):
+        log_A, a_idx = np.ascontiguousarray(transitions.log_A, dtype=float), transitions.a_idx
+    else:
+        log_A, a_idx = _dense_arrays(transitions, n_tr, K)
     if log_A.shape[0] == 1 and transitions.xi_idx is None and transitions.n_slots is None:
         # one matrix (stationary; a_idx is all 0, as _dense_arrays checked): every sequence
         # uses it and sums its counts into slot 0, without the per-sequence scans of the

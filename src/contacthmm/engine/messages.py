@@ -61,9 +61,10 @@ class DenseTransitions:
 
     @staticmethod
     def stationary(log_A: np.ndarray, lengths) -> "DenseTransitions":
-        """One (K, K) matrix for every transition of every sequence."""
+        """One (K, K) matrix for every transition of every sequence (``a_idx`` is a read-only
+        broadcast of one 0: no n_transitions array is made or scanned every EM iteration)."""
         n_tr = int(np.sum(lengths)) - len(lengths)
-        return DenseTransitions(np.asarray(log_A, float)[None], np.zeros(n_tr, dtype=np.int64))
+        return DenseTransitions(np.asarray(log_A, float)[None], np.broadcast_to(np.zeros(1, dtype=np.int64), (n_tr,)))
 
     @staticmethod
     def per_sequence(log_A: np.ndarray, seq_matrix: np.ndarray, lengths) -> "DenseTransitions":
