@@ -3,7 +3,8 @@
 The Newton passes of the two M-step objectives (value, gradient and Hessian in one pass over
 the samples, no temporaries; or the value alone for the line search), the Newton loop over
 them (:func:`newton_solve`; its rules and constants are documented in
-:mod:`contacthmm.parts.logistic`) and the entry-exit log terms.  The formulas are the ones documented in :mod:`contacthmm.parts.logistic` and
+:mod:`contacthmm.parts.logistic`) and the entry-exit log terms.  The formulas are the ones
+documented in :mod:`contacthmm.parts.logistic` and
 :mod:`contacthmm.parts.transitions_entry_exit`.
 
 Layout: samples are processed in blocks of ``LANES`` with the design matrix transposed
@@ -15,7 +16,13 @@ block is padded with zero weights, which add exactly nothing.
 Threads: the samples are cut into fixed chunks of ``CHUNK`` samples (a multiple of
 ``LANES``), whatever the number of threads; each chunk sums its lanes into its own slot, and
 the chunk sums are added in chunk order.  The result therefore depends on the data only, not on
-the thread count, and a serial run (below ``PARALLEL_MIN_SAMPLES``) gives the same bits.
+the thread count, and a serial run (below ``PARALLEL_MIN_SAMPLES``) gives the same bits.  The
+chunks are shared out on the engine's Python threads (:mod:`contacthmm.engine.threads`, the
+pass releases the GIL), not on numba's OpenMP layer: OpenMP's workers keep spinning after a pass
+returns and take a core from the E-step that runs next on the engine's threads.  Because a
+compiled function cannot start Python threads, the Newton loop is a short Python loop around
+the passes (:func:`newton_solve`), each turn of which is one compiled call holding the whole
+per-group state machine (:func:`_newton_advance`).
 
 The Hessians are stored packed: the logistic one as its upper triangle over the F+1 design
 columns (``NH = (F+1)(F+2)/2`` entries, pair index ``ab`` of ``_pairs``), the softmax one as
@@ -24,17 +31,19 @@ way; the diagonal blocks are minus the sums of the off-diagonal ones in their bl
 sum_k P_k = 1), which halves the work of the softmax Hessian.
 
 Compile time (a cold numba cache compiles all of this on the first STARHMM fit): each chunk body
-is compiled once (the level of a pass is never a literal, the prange index is cast to int64),
-one chunk loop (:func:`_chunk_sums`) serves both objectives serially and in parallel, the driver
-calls it from a single site, and no reshape or slice assignment is compiled (each pulls in
-numba's error-message formatting).
+is compiled once (the level of a pass is never a literal; the chunk loop :func:`_chunk_range` has
+one call site of each body and serves both objectives), no parallel loop of numba's (each one
+is compiled into a second copy of everything it calls, ~16 s of a cold ``contacthmm demo``
+before), and no reshape or slice assignment is
+compiled (each pulls in numba's error-message formatting).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
+from contacthmm.engine.threads import split_over_threads
 from contacthmm.engine.vector_math import vexp, vlog, vlog1p_unit
 
 #: Samples per block (a multiple of the SIMD width, small enough that the per-lane accumulators
@@ -48,6 +57,9 @@ CHUNK = 128 * LANES  # 8,192
 #: Below this many samples the passes run on one thread: a parallel launch costs ~10-50 us,
 #: more than a pass over a few thousand samples.
 PARALLEL_MIN_SAMPLES = 4 * CHUNK  # 32,768
+
+#: Which objective a pass (and :func:`newton_solve`) computes.
+LOGISTIC, SOFTMAX = 0, 1
 
 #: What a pass computes: the value only (line search), value and gradient, or all three.
 VALUE, GRADIENT, HESSIAN = 0, 1, 2
@@ -222,7 +234,7 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
     one of ``VALUE``, ``GRADIENT``, ``HESSIAN`` (what is not asked for is returned as zeros).
 
     Returns f (G,), grad (G, F1), H (G, F1, F1).  (A Python function around the compiled chunk
-    loop and reduction, which :func:`newton_solve` calls directly.)
+    loop and reduction; :func:`newton_solve` calls them directly.)
     """
     G, n = P.shape
     F1 = PhiT.shape[0]
@@ -420,34 +432,37 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
 # --------------------------------------------------------------------------------------
 # the chunk loop of both objectives
 # --------------------------------------------------------------------------------------
-@njit(cache=True, parallel=True)
+@njit(cache=True, nogil=True)
+def _chunk_range(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, lo, hi):
+    """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic (``kind`` ``LOGISTIC``:
+    :func:`_logistic_chunk` into ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective
+    (:func:`_softmax_chunk` into ``sf_out``, ``sg_out``, ``sh_out``; W (G, K F1)).
+
+    One compiled function for both objectives, one call site per chunk body (each call site is
+    compiled as a copy of the body); ``nogil``, so that the engine's threads run ranges of chunks
+    at the same time (:func:`_chunk_sums`).
+    """
+    for c in range(lo, hi):
+        if kind == LOGISTIC:
+            _logistic_chunk(c, W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
+        else:
+            _softmax_chunk(c, W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+
+
 def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
                 parallel_min):
-    """Every chunk's lane sums of the logistic (``kind`` ``LOGISTIC``: :func:`_logistic_chunk`
-    into ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective (:func:`_softmax_chunk`
-    into ``sf_out``, ``sg_out``, ``sh_out``; W (G, K F1)): on one thread below ``parallel_min``
-    samples, else in parallel over the chunks, the same sums either way.
-
-    One function for both objectives and both ways: each ``prange`` loop costs seconds of
-    compile time, and the prange index is cast to int64 so that each chunk body is compiled once.
+    """Every chunk's lane sums (:func:`_chunk_range` over all chunks): on the calling thread below
+    ``parallel_min`` samples, else split into contiguous ranges of chunks over the engine's
+    threads (:func:`contacthmm.engine.threads.split_over_threads`).  Every chunk writes its own
+    slot, so the sums are the same bits either way and on any number of threads.
     """
-    nc = n_chunks(PhiT.shape[1])
-    if PhiT.shape[1] < parallel_min:
-        for c in range(nc):
-            if kind == LOGISTIC:
-                _logistic_chunk(c, W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
-            else:
-                _softmax_chunk(c, W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+    n = PhiT.shape[1]
+    nc = max(1, -(-n // CHUNK))
+    args = (kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out)
+    if n < parallel_min:
+        _chunk_range(*args, 0, nc)
     else:
-        for c in prange(nc):
-            if kind == LOGISTIC:
-                _logistic_chunk(np.int64(c), W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
-            else:
-                _softmax_chunk(np.int64(c), W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
-
-
-#: Which objective a pass (and :func:`newton_solve`) computes.
-LOGISTIC, SOFTMAX = 0, 1
+        split_over_threads(lambda lo, hi: _chunk_range(*args, lo, hi), nc)
 
 
 # --------------------------------------------------------------------------------------
@@ -580,7 +595,6 @@ def _take_derivatives(k, ge, He, g, H):
             H[k, i, j] = He[k, i, j]
 
 
-@njit(cache=True)
 def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks,
                  rounding, jitter, absmax):
     """Newton's method on G separable objectives, each step accepted on the self-concordance
@@ -588,21 +602,23 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
     rules and the constants).
 
     ``kind`` ``LOGISTIC`` (``P``, ``Q`` (G, n); ``Yt`` unused) or ``SOFTMAX`` (``Yt`` (G, K, n);
-    ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start; ``threshold`` the stopping bound on
-    lambda^2 / 2 (tol x n); ``absmax`` (F1,) the largest |phi_j| of every design column (for
-    :func:`step_bound`).  Returns X (G, D), f_start (G,), f (G,) (the value at X, or its upper
-    bound where the last step was accepted on the bound), steps (the most Newton steps of a
-    group), passes, converged (G,).
+    ``P``, ``Q`` unused); ``X0`` (G, D) C-contiguous start (not written); ``threshold`` the
+    stopping bound on lambda^2 / 2 (tol x n); ``absmax`` (F1,) the largest |phi_j| of every
+    design column (for :func:`step_bound`).  Returns X (G, D), f_start (G,), f (G,) (the value at
+    X, or its upper bound where the last step was accepted on the bound), steps (the most Newton
+    steps of a group), passes, converged (G,).
 
     Every group has its own state (``_REFRESH``, ``_TRIAL``, ``_IDLE``); one pass serves all groups
-    that wait for one, at the level the most demanding of them needs.  Written as a loop around
-    a single pass call site: every call site of a pass is compiled as a copy of both objectives.
+    that wait for one, at the level the most demanding of them needs.  A short Python loop:
+    a pass over the data (:func:`_chunk_sums`, on the engine's threads when the data are large),
+    then :func:`_newton_advance` (compiled) consumes its chunk sums and says what the next pass
+    computes.  The state lives in the arrays below, so nothing but the loop itself runs in Python
+    (a few microseconds per pass).
     """
     G, D = X0.shape
-    F1 = PhiT.shape[0]
-    n = PhiT.shape[1]
+    F1, n = PhiT.shape
     K = Yt.shape[1] if kind == SOFTMAX else 1
-    nc = n_chunks(n)
+    nc = max(1, -(-n // CHUNK))
     NH = F1 * (F1 + 1) // 2
     # the chunk sums of both objectives (the one not minimised gets empty arrays)
     lf_out = np.zeros((nc if kind == LOGISTIC else 0, G))
@@ -611,47 +627,64 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
     sf_out = np.zeros((nc if kind == SOFTMAX else 0, G))
     sg_out = np.zeros((nc if kind == SOFTMAX else 0, G, K, F1))
     sh_out = np.zeros((nc if kind == SOFTMAX else 0, G, max(K * (K - 1) // 2, 1), NH))
-    X = X0.copy()
-    Xe = X0.copy()                       # the points of the next pass
+    X = np.array(X0, dtype=np.float64, order="C")
+    Xe = X.copy()                        # the points of the next pass
     f = np.zeros(G)
     f_start = np.zeros(G)
     g = np.zeros((G, D))
     H = np.zeros((G, D, D))
     d = np.zeros((G, D))
-    L = np.empty((D, D))
-    u = np.empty(D)
     lam2 = np.zeros(G)
     t = np.ones(G)
     shrinks = np.zeros(G, np.int64)
     steps = np.zeros(G, np.int64)
     state = np.full(G, _REFRESH, np.int64)
-    derivs = np.zeros(G, np.bool_)       # the trial point's gradient and Hessian are wanted
-    last = np.zeros(G, np.bool_)         # the trial of the last step after the stopping test
-    need = np.zeros(G, np.bool_)         # a new direction is due
-    converged = np.zeros(G, np.bool_)
-    mask = np.zeros(G, np.bool_)
-    first = True
+    flags = np.zeros((_N_FLAGS, G), np.bool_)
+    mask = np.zeros(G, np.bool_)         # the groups of the next pass
+    sums = (lf_out, lg_out, lh_out, sf_out, sg_out, sh_out)
+    rules = (float(l2), int(max_iter), float(threshold), float(step_tol), float(armijo), float(shrink),
+             int(max_backtracks), float(rounding), float(jitter), absmax, K)
+    group_state = (X, Xe, f, f_start, g, H, d, lam2, t, shrinks, steps, state, flags, mask)
+    kind = int(kind)
     passes = 0
-    while True:
-        n_mask = 0
-        level = np.int64(VALUE)          # np.int64: a literal would compile the passes twice
-        for k in range(G):
-            mask[k] = state[k] != _IDLE
-            if mask[k]:
-                n_mask += 1
-                if state[k] == _REFRESH or derivs[k]:
-                    level = np.int64(HESSIAN)
-        if n_mask == 0:
-            break
-        _chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
-                    PARALLEL_MIN_SAMPLES)
+    level = _newton_advance(kind, False, False, *group_state, *sums, *rules)
+    while level >= 0:
+        _chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, *sums, PARALLEL_MIN_SAMPLES)
+        passes += 1
+        level = _newton_advance(kind, True, passes == 1, *group_state, *sums, *rules)
+    return X, f_start, f, int(steps.max()) if G else 0, passes, flags[_CONVERGED].copy()
+
+
+#: Rows of the per-group flags of :func:`_newton_advance`: the trial point's gradient and Hessian
+#: are wanted; the trial is the one of the last step after the stopping test; converged.
+_DERIVS, _LAST, _CONVERGED, _N_FLAGS = 0, 1, 2, 3
+
+
+@njit(cache=True)
+def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, shrinks, steps, state, flags, mask,
+                    lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, l2, max_iter, threshold, step_tol, armijo,
+                    shrink, max_backtracks, rounding, jitter, absmax, K):
+    """One turn of :func:`newton_solve`'s loop: with ``update``, reduce the chunk sums of the pass
+    just made at the points ``Xe`` of the groups in ``mask`` (``first``: the pass at the start),
+    move every such group on (accept, backtrack or stop; new Newton directions, taken on the step
+    bound without a pass where it proves the decrease); then write the next pass's points ``Xe``
+    and groups ``mask``.  Returns the level of the next pass, or -1 when every group is idle.
+
+    The group state is held in the arrays (written in place): ``X``, ``Xe``, ``g``, ``d`` (G, D),
+    ``H`` (G, D, D), ``f``, ``f_start``, ``lam2``, ``t`` (G,), ``shrinks``, ``steps``, ``state``
+    (G,) int64, ``flags`` (``_N_FLAGS``, G) bool.
+    """
+    G, D = X.shape
+    derivs = flags[_DERIVS]
+    last = flags[_LAST]
+    converged = flags[_CONVERGED]
+    if update:
         if kind == LOGISTIC:
             fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
         else:
             fe, ge, He = _softmax_reduce(Xe, l2, sf_out, sg_out, sh_out)
-        passes += 1
+        need = np.zeros(G, np.bool_)     # a new direction is due
         for k in range(G):
-            need[k] = False
             if not mask[k]:
                 continue
             if state[k] == _REFRESH:
@@ -689,7 +722,8 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
                 else:
                     for j in range(D):
                         Xe[k, j] = X[k, j] + t[k] * d[k, j]
-        first = False
+        L = np.empty((D, D))
+        u = np.empty(D)
         for k in range(G):
             if not need[k]:
                 continue
@@ -729,10 +763,16 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
                 derivs[k] = not stop and steps[k] < max_iter
                 for j in range(D):
                     Xe[k, j] = X[k, j] + d[k, j]
-    most = 0
+    # the next pass: every group that waits for one, at the level the most demanding one needs
+    n_mask = 0
+    level = VALUE
     for k in range(G):
-        most = max(most, steps[k])
-    return X, f_start, f, most, passes, converged
+        mask[k] = state[k] != _IDLE
+        if mask[k]:
+            n_mask += 1
+            if state[k] == _REFRESH or derivs[k]:
+                level = HESSIAN
+    return level if n_mask > 0 else -1
 
 
 @njit(**_OPTS)

@@ -52,8 +52,9 @@ regression; in exchange EM takes a few more iterations from a rough start (see
 docs/performance.md).  The fixed points are the same: EM stops moving only where the Newton
 step is zero, i.e. where the gradient of the M-step objective vanishes, which is the exact
 M-step optimum (a test fits to a tight tolerance and compares with the exact solve from the last
-E-step).  The loop itself is compiled (:func:`~contacthmm.parts._logistic_kernels.newton_solve`),
-so a small problem costs its passes and nothing else.
+E-step).  The loop (:func:`~contacthmm.parts._logistic_kernels.newton_solve`) is a few lines of
+Python around two compiled calls per pass, the pass (on the engine's threads for large data) and
+the per-group state machine, so a small problem costs its passes and a few microseconds each.
 
 The L2 penalty acts on *every* entry, the constant column included.  With standardised
 features (see :func:`standardization`) a penalty of ``TRANSITION_L2`` is negligible against the
@@ -154,7 +155,8 @@ def newton_minimize(kind: int, X0: np.ndarray, PhiT: np.ndarray, P: np.ndarray, 
                     l2: float, max_iter: int = NEWTON_MAX_ITER, tol: float = NEWTON_TOL,
                     absmax: np.ndarray | None = None) -> tuple[np.ndarray, NewtonReport]:
     """Minimise G separable convex objectives f_g(x_g) (G logistics or G softmaxes on one
-    design) by Newton's method with backtracking, compiled (no Python per iteration).
+    design) by Newton's method with backtracking (compiled passes and steps, a few microseconds of
+    Python per pass).
 
     Per group: d = -H^-1 g (Cholesky), taken in full without a pass when the step bound proves
     f(x + d) <= f(x) - ``ARMIJO_SLOPE`` lambda^2, else tried in full and halved
