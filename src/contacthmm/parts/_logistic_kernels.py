@@ -33,8 +33,7 @@ sum_k P_k = 1), which halves the work of the softmax Hessian.
 Compile time (a cold numba cache compiles all of this on the first STARHMM fit): each chunk body
 is compiled once (the level of a pass is never a literal; the chunk loop :func:`_chunk_range` has
 one call site of each body and serves both objectives), no parallel loop of numba's (each one
-is compiled into a second copy of everything it calls, ~16 s of a cold ``contacthmm demo``
-before), and no reshape or slice assignment is
+is compiled into a second copy of everything it calls), and no reshape or slice assignment is
 compiled (each pulls in numba's error-message formatting).
 """
 
