@@ -1,6 +1,6 @@
 """The engine's log-space and fused EM kernels on the engine's Python threads (no OpenMP): the same
 bits on 1 and 2 threads and as the serial path, with the batch really split in two; and no
-contacthmm module defines a ``prange`` kernel any more (except the one allowed below)."""
+contacthmm module defines a ``prange`` kernel any more."""
 
 import ast
 import contextlib
@@ -16,9 +16,9 @@ from contacthmm.engine.kernels_scaled import PARALLEL_MIN_STEPS
 from tests.engine.test_fused_statistics import _emission
 from tests.engine.test_messages_bruteforce import _random_log_stochastic
 
-#: Modules (relative to the package) still allowed a ``prange`` / ``parallel=True`` kernel: the
-#: logistic M-step kernels are another piece of work.
-ALLOWED_PARALLEL = {"parts/_logistic_kernels.py"}
+#: Modules (relative to the package) allowed a ``prange`` / ``parallel=True`` kernel: none (the
+#: STARHMM Newton passes, the last ones, run on the engine's threads too).
+ALLOWED_PARALLEL: set = set()
 
 
 def _needs_two_threads():
