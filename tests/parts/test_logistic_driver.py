@@ -21,6 +21,7 @@ import pytest
 
 from contacthmm.parts import _logistic_kernels as kernels
 from contacthmm.parts.logistic import fit_logistic, fit_softmax
+from tests.parts.test_newton import _with_threads
 
 
 def _design(rng, n, F, scale=1.0):
@@ -110,15 +111,6 @@ FORMER_DIGESTS = {
     "large_logistic": "233a38eb9cf02ab9ab306c7cc8f11c78",
     "large_softmax_m1": "0144eeb0bbc8fe17b04a6fa1ddc0f419",
 }
-
-
-def _with_threads(n_threads, fn):
-    old = numba.get_num_threads()
-    try:
-        numba.set_num_threads(n_threads)
-        return fn()
-    finally:
-        numba.set_num_threads(old)
 
 
 def test_the_driver_gives_the_former_bits_on_small_problems():
