@@ -116,6 +116,17 @@ def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
 
 
 @njit(cache=True)
+def _mode_max(v, K, n, out):
+    """out[u] = max_k v[k * n + u] for u < n (mode-major v, K rows of n)."""
+    for u in range(n):
+        out[u] = v[u]
+    for k in range(1, K):
+        vk = v[k * n:(k + 1) * n]
+        for u in range(n):
+            out[u] = max(out[u], vk[u])
+
+
+@njit(cache=True)
 def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st, ini):
     """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]; returns how
     many of the logits theta . phi are not finite (then a design column holds a NaN or an
@@ -162,12 +173,7 @@ def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st
         st[i] = (1.0 if pos else a) * inv
     # initiation softmax, shifted by its maximum
     mx = sc[:m]
-    for i in range(m):
-        mx[i] = zi[i]
-    for k in range(1, K):
-        zik = zi[k * m:(k + 1) * m]
-        for i in range(m):
-            mx[i] = max(mx[i], zik[i])
+    _mode_max(zi, K, m, mx)
     for k in range(K):
         zik = zi[k * m:(k + 1) * m]
         exk = ex[k * m:(k + 1) * m]
@@ -359,12 +365,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
             # terms (layout [k*m + u])
             _load_sequence(y, X, t0, n, Zb)
             _densities(Zb, n, Aem, Linv, const, res, mxs, B)
-            for u in range(n):
-                mxs[u] = B[u]
-            for k in range(1, K):
-                Bk = B[k * n:(k + 1) * n]
-                for u in range(n):
-                    mxs[u] = max(mxs[u], Bk[u])
+            _mode_max(B, K, n, mxs)
             total = 0.0
             for u in range(n):
                 total += mxs[u]
