@@ -84,7 +84,7 @@ def test_fused_statistics_equal_enumeration():
 def test_underflowing_sequence_is_recomputed_in_log_space():
     """Sequence 0 can only be in mode 0, whose density is ~1e-900 there: the scaled recursion
     underflows, the sequence is flagged and its statistics come from the log-space kernels."""
-    K, Dy, R, T = 2, 1, 1, 6
+    T = 6
     A = np.array([[[0.0]], [[0.0]]])
     Sigma = np.array([[[1e-2]], [[1.0]]])
     L = np.sqrt(Sigma)

@@ -79,7 +79,7 @@ def _enumerate_ee(trans, x, log_lik):
     # the seed's sign convention: p(eps = 1 | i, phi) = 1 / (1 + exp(theta_i . phi))
     e_at = [np.array([1.0 / (1.0 + np.exp(trans.theta_term_[i] @ _phi(trans, x[t]))) for i in range(K)])
             for t in range(T)]
-    rho_paths, rho_lp = {}, {}
+    rho_lp = {}
     q_term = np.zeros((T - 1, K))
     q_init = np.zeros((T - 1, K))
     joint = []
