@@ -3,10 +3,10 @@ threads) and a compiled per-group state machine, in place of one compiled ``newt
 passes ran on numba's OpenMP layer.
 
 Checked here: every bit of the results (parameters, objectives before and after, steps, passes,
-convergence) equals what the former compiled driver returned on the same problems -- far starts
-that backtrack, starts near the optimum where the step bound accepts the step without a pass, a
-nearly separable fit, a damped Cholesky without penalty, and problems of several chunks -- pinned
-as sha256 digests recorded from the former code on the day of the change; 1 and 2 threads give
+convergence) on far starts that backtrack, starts near the optimum where the step bound accepts
+the step without a pass, a nearly separable fit, a damped Cholesky without penalty, and problems
+of several chunks, pinned as sha256 digests (at the driver's change they were those of the former
+compiled driver; see ``PINNED_DIGESTS``); 1 and 2 threads give
 the same bits on a problem above ``PARALLEL_MIN_SAMPLES`` and the passes really run on two
 threads there; the kernels module has no numba parallel loop left.
 """
@@ -94,31 +94,35 @@ def _large_problems():
     }
 
 
-#: The former compiled ``newton_solve`` (passes on numba's OpenMP threads) on the problems above.
-FORMER_DIGESTS = {
+#: The driver on the problems above.  Recorded when the passes' exponentials and logarithms
+#: moved to ``vector_math.exp_fma`` / ``log_fma``; before that change the same driver gave the
+#: former compiled ``newton_solve``'s bits on every problem, and the change moved no step, pass
+#: count or convergence flag, W by <= 1e-10 relative and f by <= 4e-12 (the damped problem's W
+#: by 8e-5 along the direction its rank-deficient design leaves undetermined, f by 2e-16).
+PINNED_DIGESTS = {
     "far_softmax_m1": "2e7611c801ada36ec0e7eec2961f1802",
-    "far_logistic_m1": "abef350362da78d0246e67bfe79ba1cc",
-    "far_softmax_m3": "7ace42249db340ddc345891772812f95",
-    "far_logistic_m3": "2981f3591c02e4067ff8380e47d36b4c",
-    "far_softmax_m20": "67a2746249ef9fd391492e3e92bbb7a9",
-    "far_logistic_m20": "92b18d39a0897d15d73488785842f83b",
-    "near_softmax": "019f662314779dae83cba2593ee3d402",
-    "near_logistic": "af051135845fbb54df2ae5e714a7de4a",
-    "near_softmax_exact": "a5c3ea835518ac383667e6761df37755",
-    "separable": "3595499962f10a7c1b282cb34a4cc30f",
-    "damped_softmax": "fc4c19cf64a1c3ba02f855ee353ecb97",
-    "large_softmax": "db64b2668c010d77e9eff01535855c2b",
-    "large_logistic": "233a38eb9cf02ab9ab306c7cc8f11c78",
-    "large_softmax_m1": "0144eeb0bbc8fe17b04a6fa1ddc0f419",
+    "far_logistic_m1": "ead75589baad0fbbd2e15c19ed1f48ae",
+    "far_softmax_m3": "aac44139c84622bb4325bc99e3f9400a",
+    "far_logistic_m3": "8c209e7632dfe64b54c682397da21fd8",
+    "far_softmax_m20": "f3cc1594a93ac2e7aaf046836458a606",
+    "far_logistic_m20": "1db831935ebffbe924555c9b179f8d60",
+    "near_softmax": "344f7a61dcc06f2d3b3d1665a8717dba",
+    "near_logistic": "325d9ced44de570aba8f516b6269d39d",
+    "near_softmax_exact": "998ba116c0279e278b93f0a73e5a3e46",
+    "separable": "1b888b0f806bd0116a5397c4a91ed2ac",
+    "damped_softmax": "b6bb475014779eedfcfd4f91f89de4f4",
+    "large_softmax": "ac9abbd9a4f6b338e6bfb8bef1d72e15",
+    "large_logistic": "4ad278b863c48f49855ed98d842dd562",
+    "large_softmax_m1": "114810edd909dcd682e33e1134bc981f",
 }
 
 
-def test_the_driver_gives_the_former_bits_on_small_problems():
+def test_the_driver_gives_the_pinned_bits_on_small_problems():
     reports = {}
     for name, fit in _small_problems().items():
         W, report = fit()
         reports[name] = report
-        assert _digest(W, report) == FORMER_DIGESTS[name], name
+        assert _digest(W, report) == PINNED_DIGESTS[name], name
     # the problems exercise what they are meant to: backtracking (more passes than one per step),
     # steps accepted on the bound (one Newton step, one pass), the exact solve's convergence
     for name in ("far_softmax_m1", "far_logistic_m1", "far_softmax_m20", "far_logistic_m20"):
@@ -131,12 +135,12 @@ def test_the_driver_gives_the_former_bits_on_small_problems():
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
-def test_the_driver_gives_the_former_bits_above_the_parallel_threshold(n_threads):
+def test_the_driver_gives_the_pinned_bits_above_the_parallel_threshold(n_threads):
     if n_threads > numba.config.NUMBA_NUM_THREADS:
         pytest.skip("numba has fewer than 2 threads")
     for name, fit in _large_problems().items():
         W, report = _with_threads(n_threads, fit)
-        assert _digest(W, report) == FORMER_DIGESTS[name], name
+        assert _digest(W, report) == PINNED_DIGESTS[name], name
 
 
 def test_one_and_two_threads_give_the_same_bits_and_the_passes_run_on_two_threads(monkeypatch):

@@ -43,7 +43,7 @@ import numpy as np
 from numba import njit
 
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.engine.vector_math import vexp, vlog, vlog1p_unit
+from contacthmm.engine.vector_math import exp_fma, log_fma, vexp, vlog, vlog1p_unit
 
 #: Samples per block (a multiple of the SIMD width, small enough that the per-lane accumulators
 #: of a Hessian, 15 KB for K = 3 and F+1 = 4, stay in L1 beside the block of samples).
@@ -132,10 +132,8 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
     p = np.empty(B)
     q = np.empty(B)
     z = np.empty(B)
-    a = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
-    scratch = np.empty(B)
     facc = np.zeros((G, B))
     gacc = np.zeros((G, F1, B))
     hacc = np.zeros((G, NH, B))
@@ -158,8 +156,7 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
                 for i in range(B):
                     z[i] += w * ph[j, i]
             for i in range(B):
-                a[i] = -abs(z[i])
-            vexp(a, e, scratch)
+                e[i] = exp_fma(-abs(z[i]))  # (one loop; vexp took three passes and a scratch array)
             vlog1p_unit(e, soft)          # log(1 + exp(-|z|))
             for i in range(B):
                 zi = z[i]
@@ -263,10 +260,9 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
     pp = np.empty((NH, B))
     y = np.empty((K, B))
     # the logits and exponentials of the K classes, class k in [k B, (k + 1) B): one flat array
-    # each, so that one vexp call covers them (and no reshape is compiled)
+    # each, so that one loop covers them (and no reshape is compiled)
     z = np.empty(K * B)
     e = np.empty(K * B)
-    scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
     inv_s = np.empty(B)
@@ -307,12 +303,14 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
             for k in range(K):
                 for i in range(B):
                     z[k * B + i] -= zmax[i]
-            vexp(z, e, scratch)
+            for x in range(K * B):
+                e[x] = exp_fma(z[x])
             for k in range(K):
                 for i in range(B):
                     s[i] += e[k * B + i]
                     ysum[i] += y[k, i]
-            vlog(s, log_s, scratch[:B])
+            for i in range(B):
+                log_s[i] = log_fma(s[i])
             for k in range(K):
                 for i in range(B):
                     facc[i] += y[k, i] * (z[k * B + i] - log_s[i])
