@@ -39,13 +39,14 @@ def numba_threads(n):
 
 @contextlib.contextmanager
 def recording_shares(monkeypatch, module):
-    """Record, for every ``split_over_threads`` call of ``module``, how many shares it ran."""
+    """Record, for every threaded ``split_over_threads`` call of ``module``, how many shares it ran."""
     shares = []
     original = module.split_over_threads
 
-    def recording(task, n_items):
-        shares.append(threads.n_threads(n_items))
-        return original(task, n_items)
+    def recording(task, n_items, parallel=True):
+        if parallel:
+            shares.append(threads.n_threads(n_items))
+        return original(task, n_items, parallel)
 
     monkeypatch.setattr(module, "split_over_threads", recording)
     yield shares

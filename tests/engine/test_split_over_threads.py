@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from contacthmm.engine.kernels_fused import reduce_chunks
-from contacthmm.engine.threads import run_shares, split_over_threads
+from contacthmm.engine.threads import split_over_threads
 
 
 @pytest.mark.parametrize("n_items", [0, 1, 2, 3, 7, 64])
@@ -74,3 +74,11 @@ def test_chunk_sums_are_added_in_chunk_order_and_symmetrised():
     np.testing.assert_array_equal(G, expect)
     np.testing.assert_array_equal(w, expect_w)
     assert not np.array_equal(G, np.tril(G))       # the upper triangle was filled in
+
+
+def test_not_parallel_is_one_range_on_the_calling_thread():
+    import threading
+
+    calls = []
+    split_over_threads(lambda lo, hi: calls.append((lo, hi, threading.get_ident())), 7, parallel=False)
+    assert calls == [(0, 7, threading.get_ident())]

@@ -179,10 +179,7 @@ class LaneLayout:
         z = np.empty((X.shape[1] + y.shape[1], rows * W))      # every column is written, padding too
         lane_length = np.empty(lane_sequence.shape)
         fill = partial(kernels_lanes.fill_layout, y, X, offsets, lane_sequence, block_offsets, z, lane_length)
-        if rows * W >= kernels_scaled.PARALLEL_MIN_STEPS:
-            split_over_threads(fill, len(lane_sequence))
-        else:
-            fill(0, len(lane_sequence))
+        split_over_threads(fill, len(lane_sequence), rows * W >= kernels_scaled.PARALLEL_MIN_STEPS)
         return cls(lengths, lane_sequence, block_offsets, z, lane_length, X.shape[1])
 
     @classmethod
@@ -261,10 +258,7 @@ class LaneLayout:
             ok[lo] = kernels_layout.fill_gaussian_layout(base, span, starts, lengths, D, shift, scale, float(max_abs),
                                                          lane_sequence, block_offsets, z, lane_length, lo, hi)
 
-        if z.shape[1] >= kernels_scaled.PARALLEL_MIN_STEPS:
-            split_over_threads(fill, n_blocks)
-        else:
-            fill(0, n_blocks)
+        split_over_threads(fill, n_blocks, z.shape[1] >= kernels_scaled.PARALLEL_MIN_STEPS)
         del pieces                          # (kept alive until here: the kernel read them by address)
         return cls(lengths, lane_sequence, block_offsets, z, lane_length, 1) if ok.all() else None
 

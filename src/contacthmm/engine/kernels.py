@@ -37,10 +37,7 @@ def _over_sequences(task, offsets) -> None:
     """``task(s0, s1)`` over every sequence: split over the threads for a batch of at least
     ``PARALLEL_MIN_STEPS`` steps and two sequences, else on the calling thread."""
     n_seq = offsets.shape[0] - 1
-    if int(offsets[-1]) >= PARALLEL_MIN_STEPS and n_seq > 1:
-        split_over_threads(task, n_seq)
-    else:
-        task(0, n_seq)
+    split_over_threads(task, n_seq, int(offsets[-1]) >= PARALLEL_MIN_STEPS and n_seq > 1)
 
 
 @njit(cache=True, inline="always")

@@ -233,10 +233,7 @@ def _fused(threads, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
         fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
                                   log_lik, first, counts, gram, weight, failed)
 
-    if threads:
-        split_over_threads(task, n_chunks)
-    else:
-        task(0, n_chunks)
+    split_over_threads(task, n_chunks, threads)
     G, w = reduce_chunks(gram, weight)
     return log_lik, first, counts, G, w, failed
 

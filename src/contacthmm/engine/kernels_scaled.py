@@ -171,10 +171,7 @@ def _dense(threads, log_pi, A, a_idx, log_lik, offsets, per_step_counts, do_back
         dense_smooth_range(s0, s1, log_pi, A, a_idx, log_lik, offsets, bool(per_step_counts), bool(do_backward),
                            alpha, gamma, log_c, counts, failed)
 
-    if threads:
-        split_over_threads(task, n_seq)
-    else:
-        task(0, n_seq)
+    split_over_threads(task, n_seq, threads)
     return alpha, log_c, gamma, counts, failed
 
 
@@ -298,10 +295,7 @@ def _ee(threads, log_pi, log_e, log_stay, log_init, log_lik, offsets, do_backwar
         ee_smooth_range(s0, s1, log_pi, log_e, log_stay, log_init, log_lik, offsets, bool(do_backward),
                         alpha, gamma, log_c, q_term, q_init, failed)
 
-    if threads:
-        split_over_threads(task, n_seq)
-    else:
-        task(0, n_seq)
+    split_over_threads(task, n_seq, threads)
     return alpha, log_c, gamma, q_term, q_init, failed
 
 

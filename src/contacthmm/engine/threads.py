@@ -56,9 +56,13 @@ def run_shares(task, n_shares: int) -> None:
             f.result()
 
 
-def split_over_threads(task, n_items: int) -> None:
+def split_over_threads(task, n_items: int, parallel: bool = True) -> None:
     """Run ``task(lo, hi)`` on contiguous ranges that split ``range(n_items)`` into
-    :func:`n_threads` parts, one per thread (:func:`run_shares`)."""
+    :func:`n_threads` parts, one per thread (:func:`run_shares`); with ``parallel=False`` (a
+    batch too small to pay for a thread hand-off) as one range on the calling thread."""
+    if not parallel:
+        task(0, n_items)
+        return
     n = n_threads(n_items)
     bounds = [i * n_items // n for i in range(n + 1)]
     run_shares(lambda s: task(bounds[s], bounds[s + 1]), n)

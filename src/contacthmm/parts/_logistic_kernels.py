@@ -456,10 +456,7 @@ def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, 
     n = PhiT.shape[1]
     nc = max(1, -(-n // CHUNK))
     args = (kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out)
-    if n < parallel_min:
-        _chunk_range(*args, 0, nc)
-    else:
-        split_over_threads(lambda lo, hi: _chunk_range(*args, lo, hi), nc)
+    split_over_threads(lambda lo, hi: _chunk_range(*args, lo, hi), nc, n >= parallel_min)
 
 
 # --------------------------------------------------------------------------------------

@@ -26,14 +26,6 @@ def _n_chunks(n_rows: int) -> int:
     return (int(n_rows) + _CHUNK - 1) // _CHUNK
 
 
-def _over_chunks(task, n_chunks: int, threads: bool) -> None:
-    """``task(c0, c1)`` over the chunk range, split over the threads or on the calling thread."""
-    if threads:
-        split_over_threads(task, n_chunks)
-    else:
-        task(0, n_chunks)
-
-
 @njit(cache=True)
 def _loglik_chunk(c, y, X, A, Linv, const, out):
     T, Dy = y.shape
@@ -64,7 +56,7 @@ def residual_log_likelihoods_range(c0, c1, y, X, A, Linv, const, out):
 
 def _log_likelihoods(threads, y, X, A, Linv, const):
     out = np.empty((y.shape[0], A.shape[0]))
-    _over_chunks(lambda c0, c1: residual_log_likelihoods_range(c0, c1, y, X, A, Linv, const, out),
+    split_over_threads(lambda c0, c1: residual_log_likelihoods_range(c0, c1, y, X, A, Linv, const, out),
                  _n_chunks(y.shape[0]), threads)
     return out
 
@@ -127,7 +119,7 @@ def weighted_gram_range(c0, c1, W, Z, part):
 def _weighted_gram(threads, W, Z):
     n_chunks = _n_chunks(Z.shape[0])
     part = np.zeros((n_chunks, W.shape[1], Z.shape[1], Z.shape[1]))
-    _over_chunks(lambda c0, c1: weighted_gram_range(c0, c1, W, Z, part), n_chunks, threads)
+    split_over_threads(lambda c0, c1: weighted_gram_range(c0, c1, W, Z, part), n_chunks, threads)
     return _symmetrized(part)
 
 
