@@ -63,7 +63,7 @@ def test_hold_option_and_header_time(tmp_path):
     desc, clock, hand, _ = series()
     bag = write_ros2_bag(tmp_path / "b", desc)
     held = read_rosbag(bag, {**MAP, "source": {"clock": "/joint_states", "hold": ["/hand.data"]}})[0]
-    kept = clock[(clock >= hand[0]) & (clock <= hand[-1])]
+    kept = clock[clock >= hand[0]]  # a held field extends forward from its last message
     last = hand[np.searchsorted(hand, kept, side="right") - 1]
     np.testing.assert_allclose(held.value("hand"), 3 * last / 1e3 + 1, atol=1e-12)
     only_js = {"state": {"q1": "/joint_states.position[1]"}, "action": {"d": "/joint_states.position[0]"},
@@ -138,7 +138,9 @@ def test_bad_bags_and_maps(tmp_path):
         "/a": ("std_msgs/msg/Float64", [(t * MS, {"data": 1.0}) for t in range(0, 100, 10)]),
         "/b": ("std_msgs/msg/Float64", [(t * MS, {"data": 1.0}) for t in range(200, 300, 10)]),
     })
-    with pytest.raises(DataError, match="no message of the clock topic /a lies inside the time span"):
+    with pytest.raises(DataError, match=r"no sample of the clock /a lies inside the time span every topic covers: "
+                                        r"/a ends \(0.090 s\) before /b starts \(0.200 s\)\. Spans: /a: 10 "
+                                        r"message\(s\) 0.000 s \.\. 0.090 s; /b: 10 message\(s\) 0.200 s"):
         read_rosbag(far, {"state": {"a": "/a.data"}, "action": {"b": "/b.data"}, "source": {"clock": "/a"}})
 
 

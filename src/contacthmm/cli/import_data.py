@@ -23,6 +23,9 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("format", metavar="FORMAT", choices=FORMATS, help=f"one of {', '.join(FORMATS)}")
     p.add_argument("source", metavar="SOURCE", nargs="+", help="the dataset folder, file, or bags")
     p.add_argument("--map", required=True, metavar="MAP.toml", help="the import map")
+    p.add_argument("--msg-path", metavar="DIR", default=None,
+                   help="rosbag: a folder of .msg/.idl definitions (<package>/msg/<Name>.msg) of custom message "
+                        "types, for bags that store none (ROS 2 sqlite3 bags)")
     p.add_argument("--out", required=True, metavar="DATA.csv|DATA.npz",
                    help="file to write; .csv (the trajectory CSV format) or .npz (lossless)")
     return p
@@ -38,6 +41,8 @@ def run(args) -> int:
     out = prepare_output(args.out, inputs=list(args.source) + [args.map])
     if args.format != "rosbag" and len(args.source) != 1:
         raise CLIError(f"{args.format} takes one SOURCE, got {len(args.source)}; only rosbag reads several bags")
+    if args.format != "rosbag" and args.msg_path is not None:
+        raise CLIError(f"--msg-path is for rosbag sources, not {args.format}")
     from contacthmm.io import load_map, read_lerobot, read_robomimic, read_rosbag
 
     mapping = load_map(args.map)
@@ -46,7 +51,7 @@ def run(args) -> int:
     elif args.format == "robomimic":
         data = read_robomimic(args.source[0], mapping)
     else:
-        data = read_rosbag(args.source, mapping)
+        data = read_rosbag(args.source, mapping, msg_path=args.msg_path, log=print)
     if out.suffix.lower() == ".npz":
         from contacthmm.data.npz_format import save_npz
 

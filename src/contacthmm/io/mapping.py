@@ -16,6 +16,8 @@ format)::
     feature = "observation.mass[0]"  # a per-frame field, constant within an episode
     # value = 1.1                    # one mass for every episode (kg)
     # episode = "mass"               # an attribute of the episode's metadata
+    [frames]                       # ROS bags: a frame's pose along the /tf tree, read as
+    hand = { parent = "world", child = "hand_link" }   # "frame:hand.x" (x y z qx qy qz qw)
     [source]                       # options of the format's reader (see each reader)
 
 A ``[command]`` entry gives ``command[t+1] = command[t] + action[t]`` by construction: the
@@ -38,14 +40,19 @@ from contacthmm.errors import DataError
 
 __all__ = ["Field", "ImportMap", "MapError", "load_map", "sanitize_name"]
 
-SECTIONS = ("state", "command", "action", "meta", "mass", "source")
+SECTIONS = ("state", "command", "action", "meta", "mass", "frames", "source")
 MASS_KINDS = ("feature", "value", "episode")
 EXPAND_KEY = "*"
 EPISODE_PREFIX = "episode:"
+FRAME_PREFIX = "frame:"
+#: The components of a ``frame:<name>.<component>`` field: translation, then the unit quaternion.
+FRAME_COMPONENTS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 
 # "<field>" or "<field>[<index>]": the index is the last bracket only, so that a bag's
 # "/tf.transforms[0].transform.translation.x" stays one field name.
 _ADDRESS_RE = re.compile(r"^(?P<name>.*?)(?:\[(?P<index>-?[0-9]+)\])?$")
+# a bag field may end in a selection by value, "/joint_states.position[name=panda_joint1]"
+_SELECTOR_END_RE = re.compile(r"\[[A-Za-z_][A-Za-z0-9_.]*=[^\[\]=]+\]$")
 
 
 class MapError(DataError):
@@ -89,6 +96,8 @@ class ImportMap:
     mass_kind : {"feature", "value", "episode"} or None
     mass : Field, float or str or None
         The mass field, constant, or episode attribute name.
+    frames : dict str -> (str, str)
+        ``[frames]``: name -> (parent frame, child frame), read by the ROS bag reader only.
     source : dict
         The ``[source]`` options, checked by the reader.
     path : str
@@ -102,6 +111,7 @@ class ImportMap:
     meta: dict[str, Any] = field(default_factory=dict)
     mass_kind: str | None = None
     mass: Any = None
+    frames: dict[str, tuple[str, str]] = field(default_factory=dict)
     source: dict[str, Any] = field(default_factory=dict)
     path: str = "<dict>"
 
@@ -118,6 +128,8 @@ class ImportMap:
 
     def check_source_options(self, allowed: dict[str, type | tuple], fmt: str) -> dict[str, Any]:
         """The ``[source]`` options, checked against a reader's ``{key: type}``."""
+        if self.frames and fmt != "ROS bag":
+            raise self.error("[frames]", f"{fmt} sources have no transform tree", "drop the [frames] section")
         for key, value in self.source.items():
             if key not in allowed:
                 known = ", ".join(sorted(allowed)) or "none"
@@ -241,6 +253,15 @@ def _parse(data: dict, path: str) -> ImportMap:
                 raise m.error("[mass] episode", f"is {value!r}", "name the episode attribute as a string")
             m.mass = value
         m.mass_kind = kind
+    for name, value in data.get("frames", {}).items():
+        where = f"[frames] {name}"
+        if not NAME_RE.match(name):
+            raise m.error(where, "the name must match [A-Za-z_][A-Za-z0-9_]*", "rename the entry")
+        ok = isinstance(value, dict) and set(value) == {"parent", "child"} and all(
+            isinstance(value[k], str) and value[k].strip("/") for k in ("parent", "child"))
+        if not ok:
+            raise m.error(where, f"is {value!r}", 'write e.g. { parent = "world", child = "hand_link" }')
+        m.frames[name] = (value["parent"], value["child"])
     m.source = dict(data.get("source", {}))
     if not m.state and "state" not in m.expand:
         raise m.error("[state]", "the map has no state entry (at least one is required)",
@@ -293,7 +314,7 @@ def _field(m: ImportMap, where: str, value) -> Field:
                       'write "<field>" or "<field>[<index>]" in double quotes')
     match = _ADDRESS_RE.match(value.strip())
     name, index = match["name"], match["index"]
-    if not name or "[" in name and name.endswith("]"):
+    if not name or "[" in name and name.endswith("]") and not _SELECTOR_END_RE.search(name):
         raise m.error(where, f"{value!r} is not a field address", 'write "<field>" or "<field>[<index>]"')
     if index is not None and int(index) < 0:
         raise m.error(where, f"index {index} is negative", "indices count from 0")

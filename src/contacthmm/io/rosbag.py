@@ -1,265 +1,346 @@
-"""ROS 1 (``.bag``) and ROS 2 (sqlite3 or MCAP storage) bags, read with the pure-Python
-``rosbags`` package (no ROS installation).
+"""ROS 1 (``.bag``) and ROS 2 (sqlite3 or MCAP bag folders, ``.mcap`` files) bags, read
+without a ROS installation (``rosbags``; ``mcap`` + ``mcap-ros2-support`` for ``.mcap`` files).
 
-A map field is ``"/topic.field.sub[index]"``: the topic, then the message's attributes
-separated by dots, each optionally indexed (``"/tf.transforms[0].transform.translation.x"``,
-``"/joint_states.position[2]"``).  Topics recorded at different rates are put on one clock
-by the rule of :mod:`contacthmm.io.resample`: the clock is the message times of the topic
-named by ``[source] clock`` (needed when the map reads more than one topic), clock times
-outside the overlap of all topics read are dropped, floating-point fields are interpolated
-linearly, integer, boolean and text fields (and the fields listed in ``[source] hold``) hold
-their last value.  Times are the bag's receive times, or the messages' ``header.stamp`` with
-``[source] time = "header"``.
+A map field is ``"/topic.field.sub[selector]"`` (:mod:`contacthmm.io.ros_fields`): a
+position ``[2]`` or a selection by value, ``"/tf.transforms[child_frame_id=hand].transform.
+translation.x"``, ``"/joint_states.position[name=panda_joint1]"``.  A ``[frames]`` entry
+``hand = { parent = "world", child = "hand_link" }`` composes the child's pose in the parent
+along the ``/tf`` + ``/tf_static`` tree (:mod:`contacthmm.io.ros_frames`), read as
+``"frame:hand.x"`` (``x y z qx qy qz qw``).
 
-Episodes: one bag per episode by default; ``[source] split = "/topic"`` starts a new
-episode at every message of that topic (clock times before its first message are dropped),
-``[source] split = "/topic.field"`` makes each run of equal values of that (held) field one
-episode, and ``[source] split_gap = seconds`` starts a new episode wherever the clock has a
-gap longer than that.  Episode ids are the bag's name, with ``-000``, ``-001``, ... when a bag
-is split.
+Topics recorded at different rates are put on one clock (:mod:`contacthmm.io.ros_clock`): the
+samples are the message times of ``[source] clock`` (a topic, or a selection such as
+``"/tf.transforms[child_frame_id=hand]"``); a sample is kept inside every field's span
+(nothing is extrapolated) where held fields (``[source] hold``, integer, boolean and text
+fields, latched topics) extend forward from their last message; floating-point fields are
+interpolated linearly, held ones keep their last value.  Times are the receive times, or with
+``[source] time = "header"`` (or per topic, ``time = { "/joint_states" = "header" }``) the
+stamp of the nearest header on the field's path, topics without one staying on receive time.
+
+Episodes: one bag per episode; ``[source] split = "/topic"`` starts one at every message of
+that topic, ``split = "/topic.field"`` at every change of that (held) field, the last trial
+running to the end; ``split_gap = seconds`` at every longer pause of the clock.  Ids are the
+bag's name without ``.bag`` / ``.mcap``, with ``-000``, ``-001``, ... when split.
+
+What the reader did is reported through ``log`` (the command line prints it): which topics
+use header stamps, and for every bag how many clock samples were dropped and why.
 """
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 import numpy as np
 
 from contacthmm.errors import DataError
-from contacthmm.io._deps import require
-from contacthmm.io.assemble import assemble, source_path
-from contacthmm.io.mapping import EXPAND_KEY, Field, MapError, describe, load_map, sanitize_name
-from contacthmm.io.resample import hold, interpolate, overlap_mask
+from contacthmm.io.assemble import assemble
+from contacthmm.io.mapping import EXPAND_KEY, FRAME_COMPONENTS, FRAME_PREFIX, Field, MapError, describe, load_map, \
+    sanitize_name
+from contacthmm.io.resample import hold, interpolate
+from contacthmm.io.ros_bags import bag_id, check_sources, load_msg_types, stream
+from contacthmm.io.ros_clock import Series, Span, TimeRule, overlap
+from contacthmm.io.ros_fields import Address, parse_address
+from contacthmm.io.ros_frames import TF_TOPICS, TFTree, matrix_to_pose
 
 __all__ = ["read_rosbag"]
 
-SOURCE_OPTIONS = {"clock": str, "time": str, "split": str, "split_gap": (int, float), "hold": list}
-_SEGMENT_RE = re.compile(r"^(?P<attr>[A-Za-z_][A-Za-z0-9_]*)(?P<idx>(?:\[[0-9]+\])*)$")
+SOURCE_OPTIONS = {"clock": str, "time": (str, dict), "split": str, "split_gap": (int, float), "hold": list}
 _NS = 1e-9
 
 
-def read_rosbag(paths, mapping):
+def read_rosbag(paths, mapping, *, msg_path=None, log=None):
     """Read one or more ROS bags into trajectories.
 
     Parameters
     ----------
     paths : str, path-like or sequence of them
-        ROS 1 ``.bag`` files and/or ROS 2 bag folders (sqlite3 or MCAP, with their
-        ``metadata.yaml``); each bag is one episode unless the map splits it.
+        ROS 1 ``.bag`` files, ROS 2 bag folders (sqlite3 or MCAP, with their
+        ``metadata.yaml``) and/or ``.mcap`` files; each is one episode unless the map splits
+        it.  A bag given twice is refused.
     mapping : str, path-like or dict
-        The import map; fields are ``"/topic.field[index]"``.  ``[source]`` options:
-        ``clock`` (topic), ``time`` (``"receive"`` or ``"header"``), ``split`` (topic or
-        field), ``split_gap`` (seconds), ``hold`` (fields to hold rather than interpolate).
+        The import map; fields are ``"/topic.field[selector]"`` or ``"frame:<name>.<x|y|z|qx|
+        qy|qz|qw>"``.  ``[source]`` options: ``clock`` (topic or selection), ``time``
+        (``"receive"``, ``"header"`` or a table of topics), ``split`` (topic or field),
+        ``split_gap`` (seconds), ``hold`` (fields or topics to hold rather than interpolate).
+    msg_path : str or path-like, optional
+        A folder of ``.msg`` / ``.idl`` definitions (``<package>/msg/<Name>.msg``) of custom
+        types, for bags that store none (ROS 2 sqlite3 bags).
+    log : callable, optional
+        Called with one line of text per note (the time sources, the samples dropped).
 
     Returns
     -------
     TrajectorySet
-        Samples at the clock topic's message times (within the overlap); the bags' order.
+        Samples at the clock's message times (within the overlap); the bags' order.
 
     Raises
     ------
     DataError
-        A bag that cannot be read, a topic or field that is not there, an index out of range,
-        a bag with nothing inside the overlap; :class:`~contacthmm.io.mapping.MapError` for
-        a malformed map.
+        A bag that cannot be read, a topic, field, element or frame that is not there, an
+        ambiguous field, an index out of range, a bag with nothing inside the overlap;
+        :class:`~contacthmm.io.mapping.MapError` for a malformed map.
     """
-    require("rosbags", "ROS bags")
-    from rosbags.highlevel import AnyReader
-    from rosbags.typesys import Stores, get_typestore
-
     m = load_map(mapping)
     opts = m.check_source_options(SOURCE_OPTIONS, "ROS bag")
     if isinstance(paths, (str, Path)):
         paths = [paths]
-    paths = [source_path(p) for p in paths]
-    if not paths:
-        raise DataError("no bag given; pass one bag per episode")
+    paths = check_sources(paths)
     if m.mass_kind == "episode":
         raise m.error("[mass] episode", "bags have no episode attributes", "use [mass] feature or [mass] value")
-    time_mode = opts.get("time", "receive")
-    if time_mode not in ("receive", "header"):
-        raise m.error("[source] time", f"is {time_mode!r}", 'use "receive" (the bag\'s times) or "header"')
-    held = set(opts.get("hold", []))
+    rule = TimeRule(opts.get("time", "receive"), lambda r, f: m.error("[source] time", r, f))
+    held = opts.get("hold", [])
     if not all(isinstance(h, str) for h in held):
-        raise m.error("[source] hold", f"is {opts['hold']!r}", 'list fields, e.g. hold = ["/gripper.position"]')
-
-    fields = {f.text: (w, f) for w, f in m.fields()}
-    expand = [(s, x) for s, xs in m.expand.items() for x in xs]
-    topics = {_parse(m, w, f.name)[0] for w, f in fields.values()} | {_parse(m, f"{s}.*", x)[0] for s, x in expand}
-    clock = opts.get("clock")
-    if clock is None:
-        if len(topics) > 1:
-            raise m.error("[source] clock", f"the map reads {len(topics)} topics ({', '.join(sorted(topics))})",
-                          'name the topic whose times are the samples, e.g. clock = "' + sorted(topics)[0] + '"')
-        clock = next(iter(topics))
-    split = opts.get("split")
-    split_topic = None if split is None else split.split(".", 1)[0]
-    if split is not None and "." in split:
-        _parse(m, "[source] split", split)
+        raise m.error("[source] hold", f"is {held!r}", 'list fields or topics, e.g. hold = ["/gripper.position"]')
     gap = opts.get("split_gap")
     if gap is not None and not gap > 0:
         raise m.error("[source] split_gap", f"is {gap}", "give the gap in seconds, a number > 0")
-    wanted = topics | {clock} | ({split_topic} if split_topic else set())
-    typestore = get_typestore(Stores.LATEST)
+    extra_types = load_msg_types(msg_path) if msg_path is not None else None
+    plan = _Plan(m, opts, set(held))
+    say = log or (lambda line: None)
 
     episodes = []  # (id, {(field, index): column on the clock}, samples, bag name)
-    names = [p.name[:-4] if p.suffix == ".bag" else p.name for p in paths]
+    names = [bag_id(p) for p in paths]
     if len(set(names)) != len(names):
         names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
     cols = _BagColumns(m, ", ".join(str(p) for p in paths))
+    time_lines = set()
     for path, name in zip(paths, names):
-        msgs = _read(AnyReader, typestore, path, wanted, time_mode)
-        bag = _Bag(m, path, msgs, held)
-        for s, x in expand:
-            dims = bag.expand(x, f"[{s}] {EXPAND_KEY} = {x!r}")
-            if cols.expansions.setdefault(x, dims) != dims:
-                raise DataError(f"{path}: [{s}] {EXPAND_KEY} = {x!r}: the field has {len(dims)} values here but "
-                                f"{len(cols.expansions[x])} in the bags before; name the dimensions one by one")
-        every = [(describe(w, f), f) for w, f in fields.values()]
-        every += [(f"[{s}] {EXPAND_KEY} = {x!r}", f) for s, x in expand for _, f in cols.expansions[x]]
-        t_clock = msgs[clock][0]
-        spans = [(msgs[t][0][0], msgs[t][0][-1]) for t in topics]
-        keep = overlap_mask(t_clock, spans)
-        labels = np.zeros(t_clock.size, dtype=np.int64)
-        if split is not None:
-            t_split = msgs[split_topic][0]
-            if "." in split:
-                keep &= overlap_mask(t_clock, [(t_split[0], t_split[-1])])
-                v = hold(t_split, bag.series(split, "[source] split"), t_clock)
-                labels = np.concatenate([[0], np.cumsum(v[1:] != v[:-1])])
-            else:
-                keep &= t_clock >= t_split[0]
-                labels = np.searchsorted(t_split, t_clock, side="right")
-        t = t_clock[keep]
-        labels = labels[keep]
-        if t.size == 0:
-            raise DataError(f"{path}: no message of the clock topic {clock} lies inside the time span all the "
-                            f"topics read cover ({', '.join(sorted(topics))}); record them together or read "
-                            "fewer topics")
-        if gap is not None:
-            labels = labels * (t.size + 1) + np.concatenate([[0], np.cumsum(np.diff(t) * _NS > gap)])
-        columns = {}
-        for where, f in every:
-            series = bag.series(f.name, where, f.index)
-            columns[(f.name, f.index)] = bag.resample(f, series, t)
-        cuts = np.flatnonzero(labels[1:] != labels[:-1]) + 1
-        bounds = np.concatenate([[0], cuts, [t.size]])
-        many = split is not None or gap is not None
-        for k in range(bounds.size - 1):
-            a, b = int(bounds[k]), int(bounds[k + 1])
-            eid = f"{name}-{k:03d}" if many else name
-            episodes.append((eid, {key: c[a:b] for key, c in columns.items()}, b - a, name))
+        got = plan.read(path, rule, extra_types)
+        line = rule.summary()
+        if line not in time_lines:
+            time_lines.add(line)
+            say(line)
+        bag_eps, note = plan.episodes(path, name, got, cols)
+        say(note)
+        episodes.extend(bag_eps)
     cols.episodes = episodes
     return assemble(m, cols, [e[2] for e in episodes], [e[0] for e in episodes])
 
 
-def _parse(m, where: str, name: str):
-    """("/topic", [(attribute, [indices]), ...]) of a field name."""
-    topic, dot, rest = name.partition(".")
-    if not topic.startswith("/") or not dot or not rest:
-        raise m.error(where, f"{name!r} is not a bag field", 'write "/topic.field", e.g. "/joint_states.position[0]"')
-    path = []
-    for seg in rest.split("."):
-        match = _SEGMENT_RE.match(seg)
-        if not match:
-            raise m.error(where, f"{seg!r} in {name!r} is not a message field", 'write "/topic.field.sub[index]"')
-        path.append((match["attr"], [int(i) for i in re.findall(r"[0-9]+", match["idx"])]))
-    return topic, path
+class _Plan:
+    """What the map reads from every bag: its fields, frames, clock and split."""
+
+    def __init__(self, m, opts, held):
+        self.m, self.held = m, held
+        self.entries = [(describe(w, f), f) for w, f in m.fields()]
+        self.expand = [(f"[{s}] {EXPAND_KEY} = {x!r}", x) for s, xs in m.expand.items() for x in xs]
+        self.frames = {}  # (frame name) -> where, for frame: fields
+        self.addresses = {}  # address text -> (Address, where)
+        for where, f in self.entries:
+            self._add(where, f.text)
+        for where, x in self.expand:
+            if x.startswith(FRAME_PREFIX):
+                raise m.error(where, "a frame has no list of dimensions", f"name its components ({', '.join(FRAME_COMPONENTS)})")
+            self._add(where, x)
+        topics = {a.topic for a, _ in self.addresses.values()} | ({TF_TOPICS[0]} if self.frames else set())
+        self.topics = topics
+        clock = opts.get("clock")
+        if clock is None:
+            if len(topics) > 1:
+                self.clock = None
+            else:
+                clock = next(iter(topics))
+        self.clock_text = clock
+        self.clock = None if clock is None else self._address(clock, "[source] clock")
+        split = opts.get("split")
+        self.split = None if split is None else self._address(split, "[source] split")
+
+    def _address(self, text, where) -> Address:
+        if "." not in text:
+            if not text.startswith("/"):
+                raise self.m.error(where, f"{text!r} is not a topic", 'write e.g. "/joint_states"')
+            return Address(text, text, ())
+        return parse_address(text, lambda r, f: self.m.error(where, r, f))
+
+    def _add(self, where, text):
+        if text.startswith(FRAME_PREFIX):
+            name, dot, comp = text[len(FRAME_PREFIX):].partition(".")
+            if name not in self.m.frames:
+                known = ", ".join(sorted(self.m.frames)) or "none"
+                raise self.m.error(where, f"frame {name!r} is not in [frames] (it has {known})",
+                                   'add it, e.g. [frames] hand = { parent = "world", child = "hand_link" }')
+            if comp not in FRAME_COMPONENTS:
+                raise self.m.error(where, f"{comp!r} is not a pose component", f"use one of {', '.join(FRAME_COMPONENTS)}")
+            self.frames.setdefault(name, where)
+            return
+        self.addresses.setdefault(text, (self._address(text, where), where))
+
+    def _suggest_clock(self, info):
+        state_topics = []
+        for w, f in self.entries:
+            if w.startswith("[state]") and not f.text.startswith(FRAME_PREFIX):
+                state_topics.append(self.addresses[f.text][0].topic)
+        state_topics += [self.addresses[x][0].topic for w, x in self.expand if w.startswith("[state]")]
+        pool = sorted(set(state_topics) or self.topics)
+        if self.frames and not state_topics:
+            pool = sorted(set(pool) | {TF_TOPICS[0]})
+        best = max(pool, key=lambda t: (info.counts.get(t, 0), t == pool[0]))
+        rates = ", ".join(f"{t} {info.counts.get(t, 0)}" for t in sorted(self.topics))
+        raise self.m.error("[source] clock", f"the map reads {len(self.topics)} topics ({rates} messages)",
+                           f'name the topic whose times are the samples, e.g. clock = "{best}" (the fastest state '
+                           "topic)")
+
+    def read(self, path: Path, rule: TimeRule, extra_types) -> dict:
+        """Stream one bag: every series, the clock, the split, the /tf tree."""
+        source = str(path)
+        rule.used = {}
+        series: dict[str, Series] = {}
+        for text, (addr, where) in self.addresses.items():
+            series[text] = Series(addr, where, source, rule.header(addr.topic),
+                                  vector=any(x == text for _, x in self.expand))
+        clock = self.clock
+        clock_series = None
+        split_series = None
+        tree = TFTree(source, rule.header(TF_TOPICS[0])) if self.frames else None
+        got = {"series": series, "tree": tree, "path": path}
+
+        def handlers(info):
+            if clock is None:
+                self._suggest_clock(info)
+            nonlocal clock_series, split_series
+            self._check_publishers(path, info)
+            clock_series = Series(clock, "[source] clock", source, rule.header(clock.topic), times_only=True)
+            table: dict[str, list] = {}
+            for s in series.values():
+                table.setdefault(s.address.topic, []).append(s)
+            table.setdefault(clock.topic, []).append(clock_series)
+            if self.split is not None:
+                split_series = Series(self.split, "[source] split", source, rule.header(self.split.topic),
+                                      times_only=not self.split.path)
+                table.setdefault(self.split.topic, []).append(split_series)
+            if tree is not None:
+                table.setdefault(TF_TOPICS[0], []).append(tree.handler(False))
+                table.setdefault(TF_TOPICS[1], []).append(tree.handler(True))
+            got["info"] = info
+            return table
+
+        wanted = set(self.topics) | ({clock.topic} if clock else set())
+        if self.split is not None:
+            wanted.add(self.split.topic)
+        optional = set(TF_TOPICS) if self.frames else set()
+        if self.frames:
+            wanted |= set(TF_TOPICS)
+        stream(path, wanted, handlers, typestore_types=extra_types, optional=optional - self._direct_topics())
+        got["clock"], got["split"] = clock_series, split_series
+        for s in [*series.values(), clock_series] + ([split_series] if split_series is not None else []):
+            if not len(s):
+                what = "messages" if not s.address.path else "message with this field"
+                raise DataError(f"{path}: {s.where}: {s.address.text!r}: the bag has no {what} "
+                                f"(topic {s.address.topic}: {got['info'].counts.get(s.address.topic, 0)} "
+                                "messages); record it, fix the selection or drop it from the map")
+            rule.note(s.address.series_label if s.address.path else s.address.topic, rule.header(s.address.topic),
+                      s.stamped)
+        if tree is not None:
+            if not tree.edges:
+                raise DataError(f"{path}: [frames]: the bag has no transform on /tf or /tf_static; record them")
+            rule.note(TF_TOPICS[0], rule.header(TF_TOPICS[0]), rule.header(TF_TOPICS[0]))
+        return got
+
+    def _direct_topics(self) -> set:
+        return {a.topic for a, _ in self.addresses.values()}
+
+    def _check_publishers(self, path, info):
+        for text, (addr, where) in self.addresses.items():
+            n = info.publishers.get(addr.topic, 1)
+            if n > 1 and not addr.selects:
+                raise DataError(f"{path}: {where}: {text!r} is ambiguous: topic {addr.topic} has {n} publishers, "
+                                "whose messages would alternate; select the element by value (e.g. "
+                                "transforms[child_frame_id=hand], position[name=joint1]) or record one publisher")
+
+    def _is_held(self, addr: Address, latched: set, values) -> bool:
+        return (values.dtype.kind in "biuUSb" or addr.text in self.held or addr.topic in self.held
+                or _untouched(addr.text) in self.held or addr.topic in latched)
+
+    def episodes(self, path: Path, name: str, got: dict, cols):
+        """The bag's episodes on the clock, and the note of what was dropped."""
+        m, info = self.m, got["info"]
+        t_clock, _ = got["clock"].arrays()
+        t_clock = np.unique(t_clock)  # one sample per clock time
+        arrays = {text: s.arrays() for text, s in got["series"].items()}
+        spans = []
+        for text, (addr, _) in self.addresses.items():
+            t, v = arrays[text]
+            spans.append(Span(addr.series_label, int(t[0]), int(t[-1]), self._is_held(addr, info.latched, v), t.size))
+        tree = got["tree"]
+        for fname, where in self.frames.items():
+            parent, child = m.frames[fname]
+            for label, a, b in tree.spans(parent, child, f"[frames] {fname}"):
+                spans.append(Span(label, a, b, False, len(tree.samples[label.split("->")[-1]][0])))
+        t0 = min([s.first for s in spans] + [int(t_clock[0])])
+        clock_label = got["clock"].address.series_label if got["clock"].address.path else got["clock"].address.topic
+        spans.append(Span(clock_label, int(t_clock[0]), int(t_clock[-1]), False, t_clock.size))
+        labels = np.zeros(t_clock.size, dtype=np.int64)
+        pre = np.ones(t_clock.size, dtype=bool)
+        if self.split is not None:
+            t_split, v_split = got["split"].arrays()
+            if self.split.path:
+                after = t_clock >= t_split[0]
+                v = hold(t_split, v_split, t_clock)
+                labels = np.concatenate([[0], np.cumsum(v[1:] != v[:-1])]) if v.size else labels
+            else:
+                after = t_clock >= t_split[0]
+                labels = np.searchsorted(t_split, t_clock, side="right")
+            pre = after
+        keep, notes = overlap(str(path), clock_label, t_clock, spans, t0)
+        n_split = int(np.sum(keep & ~pre))
+        if n_split:
+            notes.append(f"{n_split} before the first {self.split.text} message ({(t_split[0] - t0) * _NS:.3f} s)")
+        keep &= pre
+        t = t_clock[keep]
+        labels = labels[keep]
+        if t.size == 0:
+            raise DataError(f"{path}: every sample of the clock {clock_label} lies before the first message of the "
+                            f"split {self.split.text}; record the split marker from the start")
+        gap = m.source.get("split_gap")
+        if gap is not None:
+            labels = labels * (t.size + 1) + np.concatenate([[0], np.cumsum(np.diff(t) * _NS > gap)])
+        columns = {}
+        for where, f in self.entries:
+            columns[(f.name, f.index)] = self._column(f, arrays, tree, t, info)
+        for where, x in self.expand:
+            ts, v = arrays[x]
+            addr = self.addresses[x][0]
+            if v.ndim == 1:
+                dims = [(sanitize_name(x), Field(x, x))]
+                columns[(x, None)] = self._resample(addr, ts, v, t, info)
+            else:
+                dims = [(sanitize_name(f"{x}_{i}"), Field(f"{x}[{i}]", x, i)) for i in range(v.shape[1])]
+                for i in range(v.shape[1]):
+                    columns[(x, i)] = self._resample(addr, ts, v[:, i], t, info)
+            if cols.expansions.setdefault(x, dims) != dims:
+                raise DataError(f"{path}: {where}: the field has {len(dims)} values here but "
+                                f"{len(cols.expansions[x])} in the bags before; name the dimensions one by one")
+        cuts = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+        bounds = np.concatenate([[0], cuts, [t.size]])
+        many = self.split is not None or gap is not None
+        eps = []
+        for k in range(bounds.size - 1):
+            a, b = int(bounds[k]), int(bounds[k + 1])
+            eid = f"{name}-{k:03d}" if many else name
+            eps.append((eid, {key: c[a:b] for key, c in columns.items()}, b - a, name))
+        note = (f"{name}: {t_clock.size} samples of the clock {clock_label}, {t.size} kept"
+                + (f" in {len(eps)} episodes" if many else "") + ("; dropped " + ", ".join(notes) if notes else ""))
+        return eps, note
+
+    def _column(self, f: Field, arrays, tree, t, info) -> np.ndarray:
+        if f.text.startswith(FRAME_PREFIX):
+            fname, _, comp = f.text[len(FRAME_PREFIX):].partition(".")
+            parent, child = self.m.frames[fname]
+            pose = matrix_to_pose(tree.pose(parent, child, t, f"[frames] {fname}"))
+            return pose[:, FRAME_COMPONENTS.index(comp)]
+        addr = self.addresses[f.text][0]
+        ts, v = arrays[f.text]
+        return self._resample(addr, ts, v, t, info)
+
+    def _resample(self, addr, ts, v, t, info) -> np.ndarray:
+        if self._is_held(addr, info.latched, v):
+            return hold(ts, v, t)
+        return interpolate((ts - ts[0]).astype(np.float64), v, (t - ts[0]).astype(np.float64))
 
 
-def _read(AnyReader, typestore, path: Path, wanted: set, time_mode: str) -> dict:
-    """topic -> (times in ns (n,), messages), sorted by time."""
-    out = {t: ([], []) for t in wanted}
-    try:
-        with AnyReader([path], default_typestore=typestore) as reader:
-            have = set(reader.topics)
-            missing = sorted(wanted - have)
-            if missing:
-                raise DataError(f"{path}: no topic {missing[0]} in the bag; it has {sorted(have)}; fix the map")
-            conns = [c for c in reader.connections if c.topic in wanted]
-            for conn, stamp, raw in reader.messages(connections=conns):
-                msg = reader.deserialize(raw, conn.msgtype)
-                if time_mode == "header":
-                    h = getattr(msg, "header", None)
-                    if h is None:
-                        raise DataError(f"{path}: topic {conn.topic} ({conn.msgtype}) has no header; use "
-                                        "[source] time = \"receive\"")
-                    stamp = int(h.stamp.sec) * 1_000_000_000 + int(h.stamp.nanosec)
-                out[conn.topic][0].append(stamp)
-                out[conn.topic][1].append(msg)
-    except DataError:
-        raise
-    except Exception as exc:  # rosbags raises its own error types per storage; keep the reason
-        raise DataError(f"{path}: cannot read the bag ({type(exc).__name__}: {exc}); give a ROS 1 .bag file or a "
-                        "ROS 2 bag folder with its metadata.yaml") from None
-    result = {}
-    for topic, (times, msgs) in out.items():
-        if not times:
-            raise DataError(f"{path}: topic {topic} has no messages; record it or drop it from the map")
-        times = np.asarray(times, dtype=np.int64)
-        order = np.argsort(times, kind="stable")
-        result[topic] = (times[order], [msgs[i] for i in order])
-    return result
-
-
-class _Bag:
-    def __init__(self, m, path, msgs, held):
-        self.m, self.path, self.msgs, self.held = m, path, msgs, held
-        self.t0 = min(t[0] for t, _ in msgs.values())
-
-    def _value(self, msg, path, where, name):
-        v = msg
-        for attr, idxs in path:
-            if not hasattr(v, attr):
-                have = sorted(getattr(v, "__dataclass_fields__", {}) or (a for a in dir(v) if not a.startswith("_")))
-                have = [a for a in have if not a.startswith("_")]
-                raise DataError(f"{self.path}: {where}: {name!r}: the message has no field {attr!r}; it has {have}; "
-                                "fix the map")
-            v = getattr(v, attr)
-            for i in idxs:
-                if i >= len(v):
-                    raise DataError(f"{self.path}: {where}: {name!r}: index {i} is out of range for {attr!r} "
-                                    f"(length {len(v)}); fix the index in the map")
-                v = v[i]
-        return v
-
-    def series(self, name: str, where: str, index: int | None = None) -> np.ndarray:
-        """The field's value in every message of its topic, (n,)."""
-        topic, path = _parse(self.m, where, name)
-        msgs = self.msgs[topic][1]
-        if index is not None:
-            path = path[:-1] + [(path[-1][0], path[-1][1] + [index])]
-        vals = [self._value(msg, path, where, name) for msg in msgs]
-        try:
-            arr = np.asarray(vals)
-        except ValueError:
-            arr = np.asarray(vals, dtype=object)
-        if arr.ndim != 1:
-            raise DataError(f"{self.path}: {where}: {name!r} is an array of {arr.shape[1:] or 'varying'} values per "
-                            f"message; name one element as '{name}[i]', or list it under \"*\"")
-        if arr.dtype.kind == "O":
-            raise DataError(f"{self.path}: {where}: {name!r} is a {type(vals[0]).__name__}, not a number or text; "
-                            "name one of its fields")
-        return arr
-
-    def resample(self, f: Field, series: np.ndarray, t: np.ndarray) -> np.ndarray:
-        topic, _ = _parse(self.m, "", f.name)
-        t_src = self.msgs[topic][0]
-        rel = lambda x: (x - self.t0).astype(np.float64)  # noqa: E731  (ns since the bag's first message)
-        discrete = series.dtype.kind in "biuUS" or f.name in self.held or f.text in self.held
-        if discrete:
-            return hold(t_src, series, t)
-        return interpolate(rel(t_src), series, rel(t))
-
-    def expand(self, name: str, where: str):
-        topic, path = _parse(self.m, where, name)
-        first = self._value(self.msgs[topic][1][0], path, where, name)
-        try:
-            width = len(first)
-        except TypeError:
-            return [(sanitize_name(name), Field(name, name))]
-        return [(sanitize_name(f"{name}_{i}"), Field(f"{name}[{i}]", name, i)) for i in range(width)]
+def _untouched(text: str) -> str:
+    """A held entry may name the field without its trailing index (``/gripper.position``)."""
+    return text.rsplit("[", 1)[0] if text.endswith("]") and text.rsplit("[", 1)[1][:-1].isdigit() else text
 
 
 class _BagColumns:
