@@ -51,9 +51,9 @@ class TimeRule:
     def header(self, topic: str) -> bool:
         return self.table.get(topic, self.default) == "header"
 
-    def note(self, label: str, wanted: bool, stamped: bool) -> None:
-        if label not in self.used:
-            self.used[label] = "header" if stamped else ("receive (no header)" if wanted else "receive")
+    def note(self, topic: str, wanted: bool, stamped: bool) -> None:
+        if stamped or topic not in self.used:
+            self.used[topic] = "header" if stamped else ("receive (no header)" if wanted else "receive")
 
     def summary(self) -> str:
         head = sorted(k for k, v in self.used.items() if v == "header")
@@ -61,7 +61,8 @@ class TimeRule:
         recv = sorted(k for k, v in self.used.items() if v == "receive")
         parts = []
         if head:
-            parts.append("header stamps for " + ", ".join(head))
+            parts.append("header stamps for " + ", ".join(f"{t} (its transforms' stamps)" if t == "/tf" else t
+                                                          for t in head))
         if none:
             parts.append("receive times for " + ", ".join(none) + " (no header)")
         if recv:

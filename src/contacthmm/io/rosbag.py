@@ -228,12 +228,12 @@ class _Plan:
                 raise DataError(f"{path}: {s.where}: {s.address.text!r}: the bag has no {what} "
                                 f"(topic {s.address.topic}: {got['info'].counts.get(s.address.topic, 0)} "
                                 "messages); record it, fix the selection or drop it from the map")
-            rule.note(s.address.series_label if s.address.path else s.address.topic, rule.header(s.address.topic),
-                      s.stamped)
+            rule.note(s.address.topic, rule.header(s.address.topic), s.stamped)
         if tree is not None:
             if not tree.edges:
                 raise DataError(f"{path}: [frames]: the bag has no transform on /tf or /tf_static; record them")
             rule.note(TF_TOPICS[0], rule.header(TF_TOPICS[0]), rule.header(TF_TOPICS[0]))
+            rule.note(TF_TOPICS[1], False, False)
         return got
 
     def _direct_topics(self) -> set:
