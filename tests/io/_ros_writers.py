@@ -95,8 +95,10 @@ def _field(ts, desc, v, ros):
     raise TypeError(f"unsupported field {desc}")
 
 
-def write_ros2(path, recording, *, storage="sqlite3", custom_types=None) -> Path:
-    """A ROS 2 bag folder written by ``rosbags.rosbag2.Writer``."""
+def write_ros2(path, recording, *, storage="sqlite3", custom_types=None, humble=False) -> Path:
+    """A ROS 2 bag folder written by ``rosbags.rosbag2.Writer``; ``humble``: without the message
+    definitions, as Humble's sqlite3 storage writes it (its schema has no definitions table; here
+    the rows rosbags wrote are deleted, which is what the reader then sees)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     ts = _store(2)
@@ -108,6 +110,12 @@ def write_ros2(path, recording, *, storage="sqlite3", custom_types=None) -> Path
             conn = w.add_connection(topic, msgtype, typestore=ts, offered_qos_profiles=rest[0] if rest else ())
             for t, value in msgs:
                 w.write(conn, int(t), ts.serialize_cdr(_build(ts, msgtype, value, 2), msgtype))
+    if humble:
+        import sqlite3
+
+        for db in Path(path).glob("*.db3"):
+            with sqlite3.connect(db) as con:
+                con.execute("DELETE FROM message_definitions")
     return Path(path)
 
 
