@@ -204,30 +204,87 @@ def _run_plot(args) -> int:
 
 # -- featurize ----------------------------------------------------------------------------
 def _add_featurize(sub):
-    p = sub.add_parser("featurize", help="recorded point clouds (or a task's npz) -> a demonstration file",
+    p = sub.add_parser("featurize", help="recorded point clouds (a folder, ROS bags, or a task's npz) -> a "
+                                         "demonstration file",
                        description="Turn a folder of recorded point clouds (reference.npy + <id>.npz with clouds, "
-                                   "optional poses and outputs, or <id>.npy) into the tactile feature columns "
+                                   "optional poses and outputs, or <id>.npy), or ROS bags with a "
+                                   "sensor_msgs/PointCloud2 topic (--cloud; one demonstration per bag, the sensor pose "
+                                   "from /tf, outputs from other topics), into the tactile feature columns "
                                    "(extract_features), or convert the demonstrations.npz / rollouts.npz of a "
                                    "simulated task, into a demonstration file (CSV or .npz).")
-    p.add_argument("source", help="folder of recordings, or a task's demonstrations.npz / rollouts.npz")
+    p.add_argument("source", nargs="+",
+                   help="folder of recordings, a task's demonstrations.npz / rollouts.npz, or with --cloud one or "
+                        "more ROS bags (.bag, ROS 2 bag folder, .mcap)")
     p.add_argument("--spec", default=None,
                    help="feature blocks, comma-separated from c,lambda,e1,e2,e3 (default: c,lambda,e1 for a "
-                        "folder; the recorded inputs for a task file)")
+                        "folder or bags; the recorded inputs for a task file)")
     p.add_argument("--threshold", type=float, default=None, help="deformation threshold in m (default 0.002)")
+    bags = p.add_argument_group("ROS bags")
+    bags.add_argument("--cloud", metavar="TOPIC", default=None,
+                      help="the tactile sensor's sensor_msgs/PointCloud2 topic; makes SOURCE bags")
+    bags.add_argument("--reference", metavar="REF.npy", default=None,
+                      help="the undeformed cloud, (H, W, 3) or (N, 3), shared by every bag")
+    bags.add_argument("--reference-frames", metavar="N", type=positive_int, default=None,
+                      help="instead of --reference: the mean of each bag's first N clouds")
+    bags.add_argument("--pose", metavar="PARENT:SENSOR", default=None,
+                      help="frames of /tf + /tf_static: the sensor frame's pose in PARENT (default: features in "
+                           "the camera frame)")
+    bags.add_argument("--output", metavar="NAME=FIELD", action="append", default=[],
+                      help="a commanded output, e.g. vx=/cmd_vel.twist.linear.x (repeat for each output, in order)")
+    bags.add_argument("--time", choices=("receive", "header"), default="receive",
+                      help="receive times, or header stamps where a topic has them (default receive)")
+    bags.add_argument("--hold", metavar="FIELD", action="append", default=[],
+                      help="an output field or topic to hold rather than interpolate (repeatable)")
+    bags.add_argument("--msg-path", metavar="DIR", default=None,
+                      help="a folder of .msg/.idl definitions of custom types (<package>/msg/<Name>.msg)")
     p.add_argument("--out", required=True, help="demonstration file to write (CSV, or .npz)")
     p.set_defaults(_run=_run_featurize)
 
 
+def _bag_options(args):
+    pose = None
+    if args.pose is not None:
+        parent, sep, child = args.pose.rpartition(":")
+        if not sep or not parent or not child:
+            raise CLIError(f"--pose {args.pose}: give PARENT:SENSOR, e.g. --pose world:tactile_link")
+        pose = (parent, child)
+    outputs = {}
+    for item in args.output:
+        name, sep, field = item.partition("=")
+        if not sep or not name.strip() or not field.strip():
+            raise CLIError(f"--output {item}: give NAME=FIELD, e.g. --output vx=/cmd_vel.twist.linear.x")
+        if name.strip() in outputs:
+            raise CLIError(f"--output {item}: the output {name.strip()!r} is named twice")
+        outputs[name.strip()] = field.strip()
+    return pose, outputs
+
+
 def _run_featurize(args) -> int:
-    prepare_output(args.out, inputs=[args.source])  # also refuses an output inside the recordings folder
+    prepare_output(args.out, inputs=list(args.source))  # also refuses an output inside the recordings folder
     if args.threshold is not None and not args.threshold > 0:
         raise CLIError(f"--threshold must be a positive distance in m, got {args.threshold}")
+    bag_only = [o for o, v in (("--reference", args.reference), ("--reference-frames", args.reference_frames),
+                               ("--pose", args.pose), ("--output", args.output), ("--hold", args.hold),
+                               ("--msg-path", args.msg_path)) if v]
+    if args.cloud is None and (bag_only or len(args.source) > 1):
+        raise CLIError(f"{bag_only[0] if bag_only else 'several sources'}: only for ROS bags, which need --cloud TOPIC")
     from contacthmm.data.demo_format import write_demos
-    from contacthmm.tactile.cloud_features import DEFORMATION_THRESHOLD
-    from contacthmm.lfd.recordings import featurize
+    from contacthmm.tactile.cloud_features import DEFORMATION_THRESHOLD, MANIPULATION_SPEC
 
     spec = _names(args.spec, "--spec")
-    demos = featurize(args.source, spec, threshold=DEFORMATION_THRESHOLD if args.threshold is None else args.threshold)
+    threshold = DEFORMATION_THRESHOLD if args.threshold is None else args.threshold
+    if args.cloud is not None:
+        from contacthmm.lfd.bag_recordings import featurize_bags
+
+        pose, outputs = _bag_options(args)
+        demos = featurize_bags(args.source, args.cloud, reference=args.reference,
+                               reference_frames=args.reference_frames, pose=pose, outputs=outputs, time=args.time,
+                               hold=args.hold, spec=MANIPULATION_SPEC if spec is None else spec, threshold=threshold,
+                               msg_path=args.msg_path, log=print)
+    else:
+        from contacthmm.lfd.recordings import featurize
+
+        demos = featurize(args.source[0], spec, threshold=threshold)
     write_demos(demos, args.out)
     print(f"{len(demos)} sequences, {sum(len(d) for d in demos)} samples, inputs {','.join(demos.input_names)}"
           + (f", outputs {','.join(demos.output_names)}" if demos.output_names else ", no outputs")
