@@ -155,3 +155,23 @@ def test_header_of_a_topic_without_one_and_the_command_line(tmp_path, capsys):
     assert printed[1].startswith("b: 50 samples of the clock /joint_states, 49 kept; dropped 1 before 0.008 s")
     assert main(["import", "rosbag", str(bag), str(bag), "--map", str(mp), "--out", str(tmp_path / "c.csv")]) == 2
     assert "the same bag is given twice" in capsys.readouterr().err
+
+
+def test_progress_bar_only_for_long_reads_on_a_terminal(monkeypatch):
+    import io
+
+    from contacthmm.io import ros_bags
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr("sys.stderr", term)
+    assert ros_bags._progress(ros_bags.PROGRESS_MIN_MESSAGES - 1, "bag") is None
+    bar = ros_bags._progress(ros_bags.PROGRESS_MIN_MESSAGES, "bag")
+    bar.update(ros_bags.PROGRESS_MIN_MESSAGES)
+    bar.close()
+    assert "bag:   0%|" in term.getvalue() and f"0/{ros_bags.PROGRESS_MIN_MESSAGES}" in term.getvalue()  # shown from the start, on stderr
+    monkeypatch.setattr("sys.stderr", io.StringIO())  # a pipe or a file: no bar
+    assert ros_bags._progress(10 ** 6, "bag") is None
