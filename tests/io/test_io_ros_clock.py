@@ -52,7 +52,7 @@ def test_header_time_per_topic_and_headerless_topics(tmp_path):
          "source": {"clock": "/joint_states", "time": "header", "hold": ["/mass.data"]}}
     lines = []
     t = read_rosbag(bag, m, log=lines.append)[0]
-    assert lines[0] == "times: header stamps for /joint_states; receive times for /mass, /trial (no header)"
+    assert lines[0] == "times: header stamps for /joint_states; receive times for /mass (no header), /trial (no header)"
     # the clock is the stamps, 3 ms before receipt: -3 ms .. 977 ms; the mass starts at 0
     assert len(t) == 49 and t.value("q")[0] == 0.02
     table = read_rosbag(bag, {**m, "source": {"clock": "/joint_states", "time": {"/joint_states": "header"},

@@ -57,16 +57,14 @@ class TimeRule:
 
     def summary(self) -> str:
         head = sorted(k for k, v in self.used.items() if v == "header")
-        none = sorted(k for k, v in self.used.items() if v == "receive (no header)")
-        recv = sorted(k for k, v in self.used.items() if v == "receive")
+        recv = sorted(k for k, v in self.used.items() if v != "header")
         parts = []
         if head:
             parts.append("header stamps for " + ", ".join(f"{t} (its transforms' stamps)" if t == "/tf" else t
                                                           for t in head))
-        if none:
-            parts.append("receive times for " + ", ".join(none) + " (no header)")
         if recv:
-            parts.append("receive times for " + ", ".join(recv))
+            parts.append("receive times for " + ", ".join(
+                t + (" (no header)" if self.used[t] == "receive (no header)" else "") for t in recv))
         return "times: " + "; ".join(parts)
 
 
