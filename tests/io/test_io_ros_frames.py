@@ -142,3 +142,13 @@ def test_ambiguous_paths_are_errors(tmp_path):
         read_rosbag(one, {**MAP, "state": {"c": "/tf.transforms[-1].transform.x"}})
     with pytest.raises(MapError, match=r"\[frames\] box: is"):
         read_rosbag(one, {**MAP, "frames": {"box": {"parent": "world"}}})
+
+
+def test_clock_from_a_topic_with_two_publishers(tmp_path):
+    bag = write("sqlite3", tmp_path, lab_recording())
+    with pytest.raises(DataError, match=r"\[source\] clock: topic /tf has 2 publishers, whose messages would all be "
+                                        r"samples; select one by value"):
+        read_rosbag(bag, {**MAP, "source": {"clock": "/tf"}})
+    t = read_rosbag(bag, {**MAP, "source": {"clock": "/tf.transforms[child_frame_id=hand]"}})[0]
+    # the hand's messages at 0, 20, ..., 980 ms; inside the box's span (10..990 ms) from 20 on
+    np.testing.assert_allclose(t.value("hand"), np.arange(20, 1000, 20) / 1e3, atol=1e-15)

@@ -2,7 +2,8 @@
 trajectories, by an import map (``MAP.toml``, :mod:`contacthmm.io.mapping`).
 
 The readers need the optional ``io`` extra (``pip install 'contacthmm[io]'``: pyarrow, h5py,
-rosbags), imported only when a reader runs.  ``docs/importing.md`` shows one map per format.
+rosbags, and mcap + mcap-ros2-support for single ``.mcap`` files), imported only when a reader
+runs.  ``docs/importing.md`` shows one map per format.
 """
 
 from contacthmm.io._deps import MissingDependencyError

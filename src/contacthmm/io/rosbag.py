@@ -140,7 +140,6 @@ class _Plan:
                 self.clock = None
             else:
                 clock = next(iter(topics))
-        self.clock_text = clock
         self.clock = None if clock is None else self._address(clock, "[source] clock")
         split = opts.get("split")
         self.split = None if split is None else self._address(split, "[source] split")
@@ -240,6 +239,10 @@ class _Plan:
         return {a.topic for a, _ in self.addresses.values()}
 
     def _check_publishers(self, path, info):
+        if self.clock is not None and not self.clock.selects and info.publishers.get(self.clock.topic, 1) > 1:
+            raise DataError(f"{path}: [source] clock: topic {self.clock.topic} has "
+                            f"{info.publishers[self.clock.topic]} publishers, whose messages would all be samples; "
+                            'select one by value, e.g. clock = "/tf.transforms[child_frame_id=hand]"')
         for text, (addr, where) in self.addresses.items():
             n = info.publishers.get(addr.topic, 1)
             if n > 1 and not addr.selects:
