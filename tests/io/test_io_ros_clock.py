@@ -172,6 +172,18 @@ def test_progress_bar_only_for_long_reads_on_a_terminal(monkeypatch):
     bar = ros_bags._progress(ros_bags.PROGRESS_MIN_MESSAGES, "bag")
     bar.update(ros_bags.PROGRESS_MIN_MESSAGES)
     bar.close()
-    assert "bag:   0%|" in term.getvalue() and f"0/{ros_bags.PROGRESS_MIN_MESSAGES}" in term.getvalue()  # shown from the start, on stderr
+    shown = term.getvalue()  # from the start, on stderr
+    assert "bag:   0%|" in shown and f"0/{ros_bags.PROGRESS_MIN_MESSAGES}" in shown
     monkeypatch.setattr("sys.stderr", io.StringIO())  # a pipe or a file: no bar
     assert ros_bags._progress(10 ** 6, "bag") is None
+
+
+def test_clock_messages_at_one_time_are_counted(tmp_path):
+    rec = arm()
+    js = rec["/joint_states"][1]
+    rec["/joint_states"] = ("sensor_msgs/msg/JointState", js + js[10:13])  # three sent again at their times
+    lines = []
+    t = read_rosbag(write_ros2(tmp_path / "dup", rec), BASE, log=lines.append)[0]
+    assert len(t) == 50
+    assert lines[-1] == ("dup: 53 samples of the clock /joint_states, 50 kept; dropped 3 clock messages at a time "
+                         "another one already has")

@@ -121,14 +121,16 @@ def test_ambiguous_paths_are_errors(tmp_path):
         read_rosbag(bag, {**MAP, "state": {"h": "/tf.transforms[0].transform.translation.x"}})
     one = write_ros2(tmp_path / "one", lab_recording(publishers=1))
     with pytest.raises(DataError, match=r"is ambiguous: element 0 of 'transforms' is child_frame_id='hand' in some "
-                                        r"messages and child_frame_id='box' in others.*transforms\[child_frame_id=hand\]"):
+                                        r"messages and child_frame_id='box' in others.*"
+                                        r"transforms\[child_frame_id=hand\]"):
         read_rosbag(one, {**MAP, "state": {"h": "/tf.transforms[0].transform.translation.x"}})
     with pytest.raises(DataError, match=r"element 1 of 'position' is name='j2' in some messages and name='j1'"):
         read_rosbag(one, {**MAP, "command": {"j": "/joint_states.position[1]"}})
     two = write_ros2(tmp_path / "two", {"/joint_states": ("sensor_msgs/msg/JointState", [
         (t * MS, joint_state(t * MS, ["j1", "j1"], [1.0, 2.0])) for t in range(0, 100, 10)])})
     with pytest.raises(DataError, match=r"2 elements of 'position' have name='j1' in one message"):
-        read_rosbag(two, {"state": {"q": "/joint_states.position[name=j1]"}, "action": {"d": "/joint_states.position[0]"}})
+        read_rosbag(two, {"state": {"q": "/joint_states.position[name=j1]"},
+                          "action": {"d": "/joint_states.position[0]"}})
     with pytest.raises(DataError, match=r"the bag has no message with this field \(topic /joint_states: 50"):
         read_rosbag(one, {**MAP, "command": {"j": "/joint_states.position[name=elbow]"}})
     with pytest.raises(DataError, match=r"frame 'gripper' is not in /tf or /tf_static; the frames are \['base', 'box', "

@@ -130,7 +130,8 @@ class _Plan:
             self._add(where, f.text)
         for where, x in self.expand:
             if x.startswith(FRAME_PREFIX):
-                raise m.error(where, "a frame has no list of dimensions", f"name its components ({', '.join(FRAME_COMPONENTS)})")
+                raise m.error(where, "a frame has no list of dimensions",
+                              f"name its components ({', '.join(FRAME_COMPONENTS)})")
             self._add(where, x)
         topics = {a.topic for a, _ in self.addresses.values()} | ({TF_TOPICS[0]} if self.frames else set())
         self.topics = topics
@@ -159,7 +160,8 @@ class _Plan:
                 raise self.m.error(where, f"frame {name!r} is not in [frames] (it has {known})",
                                    'add it, e.g. [frames] hand = { parent = "world", child = "hand_link" }')
             if comp not in FRAME_COMPONENTS:
-                raise self.m.error(where, f"{comp!r} is not a pose component", f"use one of {', '.join(FRAME_COMPONENTS)}")
+                raise self.m.error(where, f"{comp!r} is not a pose component",
+                                   f"use one of {', '.join(FRAME_COMPONENTS)}")
             self.frames.setdefault(name, where)
             return
         self.addresses.setdefault(text, (self._address(text, where), where))
@@ -258,6 +260,7 @@ class _Plan:
         """The bag's episodes on the clock, and the note of what was dropped."""
         m, info = self.m, got["info"]
         t_clock, _ = got["clock"].arrays()
+        n_messages = t_clock.size
         t_clock = np.unique(t_clock)  # one sample per clock time
         arrays = {text: s.arrays() for text, s in got["series"].items()}
         spans = []
@@ -285,6 +288,8 @@ class _Plan:
                 labels = np.searchsorted(t_split, t_clock, side="right")
             pre = after
         keep, notes = overlap(str(path), clock_label, t_clock, spans, t0)
+        if n_messages > t_clock.size:
+            notes.append(f"{n_messages - t_clock.size} clock messages at a time another one already has")
         n_split = int(np.sum(keep & ~pre))
         if n_split:
             notes.append(f"{n_split} before the first {self.split.text} message ({(t_split[0] - t0) * _NS:.3f} s)")
@@ -321,7 +326,7 @@ class _Plan:
             a, b = int(bounds[k]), int(bounds[k + 1])
             eid = f"{name}-{k:03d}" if many else name
             eps.append((eid, {key: c[a:b] for key, c in columns.items()}, b - a, name))
-        note = (f"{name}: {t_clock.size} samples of the clock {clock_label}, {t.size} kept"
+        note = (f"{name}: {n_messages} samples of the clock {clock_label}, {t.size} kept"
                 + (f" in {len(eps)} episodes" if many else "") + ("; dropped " + ", ".join(notes) if notes else ""))
         return eps, note
 
