@@ -99,6 +99,15 @@ def test_custom_types_from_msg_and_idl_definitions(tmp_path):
     idl.write_text("module lab_msgs {\n  module msg {\n    struct Gripper {\n      double width;\n      string state;\n"
                    "    };\n  };\n};\n")
     assert read_rosbag(bag, m, msg_path=tmp_path / "idl")[0].equals(t)
+    from contacthmm.cli.main import main
+
+    mp = tmp_path / "MAP.toml"
+    mp.write_text('[state]\nw = "/gripper.width"\n[action]\nd = "/gripper.width"\n')
+    out = tmp_path / "g.npz"
+    assert main(["import", "rosbag", str(bag), "--map", str(mp), "--msg-path", str(tmp_path / "defs"),
+                 "--out", str(out)]) == 0
+    assert main(["import", "robomimic", str(bag), "--map", str(mp), "--msg-path", str(tmp_path / "defs"),
+                 "--out", str(tmp_path / "r.npz")]) == 2
     bad = tmp_path / "flat"
     bad.mkdir()
     (bad / "Gripper.msg").write_text(definition)

@@ -162,6 +162,14 @@ def test_reference_file_camera_frame_and_the_command_line(tmp_path, capsys):
     np.testing.assert_allclose(demos[0].inputs[7], f.vector(("c", "lambda", "e1")), atol=1e-12)
     assert main(["lfd", "featurize", str(bag), "--cloud", "/tactile/points", "--out", str(tmp_path / "x.csv")]) == 2
     assert "give the undeformed reference" in capsys.readouterr().err
+    (tmp_path / "recordings").mkdir()
+    assert main(["lfd", "featurize", str(tmp_path / "recordings"), "--pose", "world:sensor",
+                 "--out", str(tmp_path / "y.csv")]) == 2
+    assert "--pose: only for ROS bags, which need --cloud TOPIC" in capsys.readouterr().err
+    assert main(["lfd", "featurize", str(bag), "--cloud", "/tactile/points", "--reference-frames", "1",
+                 "--output", "vy", "--out", str(tmp_path / "z.csv")]) == 2
+    assert "--output vy: give NAME=FIELD" in capsys.readouterr().err
+    assert not (tmp_path / "z.csv").exists() and not (tmp_path / "x.csv").exists()
 
 
 def test_bag_recording_errors(tmp_path):
