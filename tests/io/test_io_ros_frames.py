@@ -154,3 +154,16 @@ def test_clock_from_a_topic_with_two_publishers(tmp_path):
     t = read_rosbag(bag, {**MAP, "source": {"clock": "/tf.transforms[child_frame_id=hand]"}})[0]
     # the hand's messages at 0, 20, ..., 980 ms; inside the box's span (10..990 ms) from 20 on
     np.testing.assert_allclose(t.value("hand"), np.arange(20, 1000, 20) / 1e3, atol=1e-15)
+
+
+def test_map_addresses_with_selections_and_frames_only_for_bags():
+    from contacthmm.io import load_map
+
+    m = load_map({**MAP, "state": {**MAP["state"], "j": "/joint_states.position[name=panda_joint1]"}})
+    f = m.state["j"]
+    assert (f.name, f.index) == ("/joint_states.position[name=panda_joint1]", None)
+    assert m.state["hand"].index is None and m.frames == {"box": ("world", "box")}
+    with pytest.raises(MapError, match=r"\[frames\]: LeRobot sources have no transform tree; drop the \[frames\]"):
+        m.check_source_options({}, "LeRobot")
+    with pytest.raises(MapError, match=r"is not a field address"):
+        load_map({**MAP, "state": {"j": "/joint_states.position[name]"}})
