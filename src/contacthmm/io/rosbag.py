@@ -233,8 +233,9 @@ class _Plan:
         if tree is not None:
             if not tree.edges:
                 raise DataError(f"{path}: [frames]: the bag has no transform on /tf or /tf_static; record them")
-            rule.note(TF_TOPICS[0], rule.header(TF_TOPICS[0]), rule.header(TF_TOPICS[0]))
-            rule.note(TF_TOPICS[1], False, False)
+            for topic, static in ((TF_TOPICS[0], False), (TF_TOPICS[1], True)):
+                if topic in got["info"].types:
+                    rule.note(topic, rule.header(topic) and not static, rule.header(topic) and not static)
         return got
 
     def _direct_topics(self) -> set:
