@@ -270,7 +270,8 @@ def _stream_mcap(path, topics, handlers, optional, progress) -> BagTopics:
             reader = make_reader(fh, decoder_factories=[DecoderFactory()])
             summary = reader.get_summary()
             if summary is None:
-                raise _incomplete(path, path)
+                raise DataError(f"{path}: the MCAP file has no summary section (its index of topics); rewrite it "
+                                f"with one: `mcap recover {path} -o {path.stem}-indexed.mcap`")
             info = _mcap_topics(summary)
             _missing(path, topics, info.types, optional)
             table = handlers(info)
