@@ -124,6 +124,15 @@ def test_truncated_mcap_duplicates_ids_and_the_suggested_clock(tmp_path):
     with pytest.raises(DataError, match=r"cut\.mcap: the MCAP file cut\.mcap is incomplete .* `mcap recover "
                                         r".*cut\.mcap -o cut-recovered\.mcap`"):
         read_rosbag(cut, BASE)
+    from mcap.writer import IndexType, Writer
+
+    with open(tmp_path / "bare.mcap", "wb") as fh:  # a valid MCAP written without its summary section
+        w = Writer(fh, index_types=IndexType.NONE, repeat_channels=False, repeat_schemas=False, use_statistics=False,
+                   use_summary_offsets=False, use_chunking=False)
+        w.start("ros2", "test")
+        w.finish()
+    with pytest.raises(DataError, match=r"bare\.mcap: the MCAP file has no summary section .*`mcap recover "):
+        read_rosbag(tmp_path / "bare.mcap", BASE)
     folder = write_ros2(tmp_path / "rec", rec, storage="mcap")
     part = next(folder.glob("*.mcap"))
     part.write_bytes(part.read_bytes()[:-100])
