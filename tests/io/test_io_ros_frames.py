@@ -12,7 +12,7 @@ R2 = 2 ** -0.5
 ROT_Z90 = (0.0, 0.0, R2, R2)  # 90 degrees about z
 
 
-def lab_recording(publishers=2):
+def lab_recording(publishers=2, slash=""):
     """/tf from two publishers, one for the hand (even 10 ms ticks), one for the box (odd ones),
     each stamped 1 ms before it is received; /tf_static world -> base (x + 1 m, turned 90 deg
     about z); /joint_states at 50 Hz whose names come in a changing order."""
@@ -20,7 +20,7 @@ def lab_recording(publishers=2):
     for k, t in enumerate(range(0, 1000, 10)):
         child = "hand" if k % 2 == 0 else "box"
         xyz = (t / 1e3, 0.0, 0.0) if child == "hand" else (0.5, t / 1e3, 0.0)
-        tf.append((t * MS, {"transforms": [transform("base", child, t * MS - MS, xyz)]}))
+        tf.append((t * MS, {"transforms": [transform(slash + "base", slash + child, t * MS - MS, xyz)]}))
     js = []
     for k, t in enumerate(range(0, 1000, 20)):
         names, pos = ["j1", "j2"], [t / 1e3, -t / 1e3]
@@ -30,7 +30,7 @@ def lab_recording(publishers=2):
     return {
         "/tf": ("tf2_msgs/msg/TFMessage", tf, qos(n=publishers)),
         "/tf_static": ("tf2_msgs/msg/TFMessage",
-                       [(0, {"transforms": [transform("world", "base", 0, (1.0, 0.0, 0.0), ROT_Z90)]})],
+                       [(0, {"transforms": [transform(slash + "world", slash + "base", 0, (1.0, 0.0, 0.0), ROT_Z90)]})],
                        qos("TRANSIENT_LOCAL")),
         "/joint_states": ("sensor_msgs/msg/JointState", js),
     }
@@ -48,7 +48,8 @@ MAP = {
 def write(kind, tmp_path, rec):
     if kind == "mcap-file":
         return write_mcap(tmp_path / "lab.mcap", rec)
-    if kind == "ros1":
+    if kind == "ros1":  # with ROS 1's leading '/' on the frame names
+        rec = lab_recording(slash="/")
         return write_ros1(tmp_path / "lab.bag", {k: (v[0], v[1], 2 if k == "/tf" else 1) for k, v in rec.items()},
                           latched=("/tf_static",))
     return write_ros2(tmp_path / "lab", rec, storage=kind)

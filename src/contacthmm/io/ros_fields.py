@@ -9,7 +9,8 @@ separated by dots, each followed by any number of selectors:
   key such as ``[header.frame_id=base]`` goes deeper); when it holds numbers, ``key`` is the
   sibling array of the same message whose element at that position reads ``value``
   (``position[name=panda_joint1]``: the position at the index where ``name`` is
-  ``panda_joint1``).
+  ``panda_joint1``).  Frame names (keys ending in ``frame_id``) compare without a leading
+  ``/``, as ROS 1 often writes them.
 
 A message without such an element gives no value (``/tf`` messages of another publisher
 carry other frames); a message with two is ambiguous and an error.  A position ``[i]`` into
@@ -214,8 +215,8 @@ def _matches(array, parent, keys, want, attr, where, text, source) -> list[int]:
                     raise DataError(f"{source}: {where}: {text!r}: the elements of {attr!r} have no field {k!r}; "
                                     f"they have {_fields_of(v)}; fix the selection")
                 v = getattr(v, k)
-            if _text(v) == want:
-                out.append(i)
+            if _text(v) == want or keys[-1].endswith("frame_id") and _text(v).lstrip("/") == want.lstrip("/"):
+                out.append(i)  # frame names compare without ROS 1's leading '/'
         return out
     if len(keys) != 1 or parent is None or not hasattr(parent, keys[0]):
         have = _fields_of(parent) if parent is not None else []
