@@ -15,17 +15,20 @@ refused write leaves no file behind.
 from __future__ import annotations
 
 import codecs
+import contextlib
 import csv
 import io
 import math
 import os
 import re
+import threading
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
 from contacthmm.atomic import atomic_open
+from contacthmm.data.guard import guarded
 from contacthmm.data.trajectory import NAME_RE, RESERVED_NAMES, Trajectory, TrajectorySet
 from contacthmm.errors import DataError
 
@@ -120,6 +123,32 @@ def check_model_range(trajectories, source: str | None = None) -> None:
                                 f"(|x| <= {MAX_ABS_VALUE:g}); rescale the data (for example to other units)")
 
 
+#: Longest field (characters) the CSV readers accept, so that a trajectory id or meta value of
+#: any practical length round-trips.  Python's ``csv`` module stops at 131072 characters by
+#: default; the readers raise its limit to this (the largest every platform's C long holds)
+#: while they parse, and restore it afterwards.
+MAX_FIELD_CHARS = 2**31 - 1
+
+_field_limit_lock = threading.Lock()
+_field_limit_state = {"readers": 0, "restore": 0}  # readers parsing now; the limit to restore after them
+
+
+@contextlib.contextmanager
+def long_fields():
+    """Raise ``csv.field_size_limit`` to :data:`MAX_FIELD_CHARS` while any reader parses."""
+    with _field_limit_lock:
+        if _field_limit_state["readers"] == 0:
+            _field_limit_state["restore"] = csv.field_size_limit(MAX_FIELD_CHARS)
+        _field_limit_state["readers"] += 1
+    try:
+        yield
+    finally:
+        with _field_limit_lock:
+            _field_limit_state["readers"] -= 1
+            if _field_limit_state["readers"] == 0:
+                csv.field_size_limit(_field_limit_state["restore"])
+
+
 # --------------------------------------------------------------------------------- reading
 def read_csv(path: str | os.PathLike) -> TrajectorySet:
     """Read a trajectory CSV file.
@@ -153,7 +182,8 @@ def read_csv(path: str | os.PathLike) -> TrajectorySet:
         raise DataError(f"cannot read {name}: no such file") from None
     except OSError as exc:
         raise DataError(f"cannot read {name}: {exc.strerror or exc}") from None
-    return read_csv_text(_decode(data, name), source=name)
+    with guarded(name, "a trajectory CSV file (docs/data-format.md)"):  # a last net: one DataError
+        return read_csv_text(_decode(data, name), source=name)
 
 
 #: The byte-order mark as a character: what a UTF-8 BOM decodes to.
@@ -177,6 +207,11 @@ def read_csv_text(text: str, *, source: str = "<string>") -> TrajectorySet:
     Same rules and result as :func:`read_csv`, including a leading byte-order mark (U+FEFF, text
     decoded from a file that had one) being dropped: it is not part of the header.
     """
+    with long_fields():  # values of any length (the csv module's own limit is 128 KiB)
+        return _parse_csv_text(text, source)
+
+
+def _parse_csv_text(text: str, source: str) -> TrajectorySet:
     text = text.removeprefix(BYTE_ORDER_MARK)
     reader = csv.reader(io.StringIO(text, newline=""), strict=True)
     layout: _Layout | None = None

@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from contacthmm.atomic import atomic_open, atomic_path
-from contacthmm.data.csv_format import _NON_FINITE, _NUMBER_RE, BYTE_ORDER_MARK, _decode, _quote
+from contacthmm.data.csv_format import _NON_FINITE, _NUMBER_RE, BYTE_ORDER_MARK, _decode, _quote, long_fields
+from contacthmm.data.guard import guarded, read_npz
 from contacthmm.data.trajectory import NAME_RE
 from contacthmm.errors import DataError
 
@@ -244,7 +245,8 @@ def read_demos_csv(path) -> DemonstrationSet:
         text = _decode(data, name)
     except DataError as exc:
         raise DemoFormatError(name, exc.line, exc.rule, exc.fix) from None
-    return read_demos_csv_text(text, source=name)
+    with guarded(name, "a demonstration CSV file"):  # a last net: one DataError
+        return read_demos_csv_text(text, source=name)
 
 
 class _Header:
@@ -317,6 +319,11 @@ def _number(cell: str, source, line, column, sid) -> float:
 def read_demos_csv_text(text: str, *, source: str = "<string>") -> DemonstrationSet:
     """Parse the text of a demonstration CSV file (same rules and result as :func:`read_demos_csv`,
     a leading byte-order mark dropped as there)."""
+    with long_fields():  # values of any length (the csv module's own limit is 128 KiB)
+        return _parse_demos_text(text, source)
+
+
+def _parse_demos_text(text: str, source: str) -> DemonstrationSet:
     text = text.removeprefix(BYTE_ORDER_MARK)
     reader = csv.reader(io.StringIO(text, newline=""), strict=True)
     header = None
@@ -458,20 +465,22 @@ def load_demos_npz(path) -> DemonstrationSet:
     name = str(path)
     if Path(path).is_file() and not zipfile.is_zipfile(path):
         raise DataError(f"{name} is not a .npz file (not a zip archive of arrays)")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            a = {k: z[k] for k in z.files}
-    except FileNotFoundError:
-        raise DataError(f"cannot read {name}: no such file") from None
-    except (zipfile.BadZipFile, OSError, EOFError) as exc:
-        raise DataError(f"{name} is not a .npz file ({exc})") from None
-    except ValueError as exc:  # object arrays need pickle: refused
-        raise DataError(f"{name}: {exc} (object arrays are not read; store strings and numbers)") from None
+    if not Path(path).exists():
+        raise DataError(f"cannot read {name}: no such file")
+    a = read_npz(path, "a demonstration .npz file")  # damage of any kind: one DataError
+    with guarded(name, "a demonstration .npz file"):
+        return _demos_from_arrays(a, name)
+
+
+def _demos_from_arrays(a: dict, name: str) -> DemonstrationSet:
     for key in ("input_names", "output_names", "S", "A", "lengths"):
         if key not in a:
             raise DataError(f"{name}: array {key!r} is missing (a demonstration .npz holds input_names, "
                             "output_names, S, A, lengths)")
     ins, outs = [str(v) for v in a["input_names"].ravel()], [str(v) for v in a["output_names"].ravel()]
+    for key in ("S", "A"):
+        if a[key].dtype.kind not in "biuf":
+            raise DataError(f"{name}: array {key!r} holds {a[key].dtype} values, expected numbers")
     S, A = np.asarray(a["S"], float), np.asarray(a["A"], float)
     lengths = np.asarray(a["lengths"])
     if S.ndim == 1 and len(ins) == 1:

@@ -35,6 +35,7 @@ from typing import Iterable
 import numpy as np
 
 from contacthmm.atomic import atomic_open
+from contacthmm.data.guard import guarded, read_npz
 from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError
 
@@ -139,36 +140,31 @@ def load_npz(path: str | os.PathLike) -> TrajectorySet:
     """
     name = str(path)
     _check_zip(path, name)
-    try:
-        loaded = np.load(path, allow_pickle=False)
-        if not isinstance(loaded, np.lib.npyio.NpzFile):
-            raise DataError(f"{name} holds a single array, not a contacthmm trajectory file; write it with "
-                            "contacthmm.data.save_npz")
-        with loaded as z:
-            files = set(z.files)
-            if "format" not in files or z["format"].dtype.kind != "U" or str(z["format"]) != NPZ_FORMAT:
-                found = repr(str(z["format"])) if "format" in files else "no 'format' key"
-                raise DataError(f"{name} is not a contacthmm trajectory file (format {NPZ_FORMAT!r} expected, "
-                                f"found {found}); write it with contacthmm.data.save_npz")
-            version = z["version"] if "version" in files else None
-            if version is None or version.dtype.kind not in "iu" or version.shape != () or int(version) != NPZ_VERSION:
-                found = "no 'version' key" if version is None else f"version {version!r}"
-                raise DataError(f"{name}: unsupported trajectory file version ({found}; this contacthmm reads "
-                                f"version {NPZ_VERSION}); write it again with this version's save_npz")
-            missing = sorted(set(_KEYS) - files)
-            if missing:
-                raise DataError(f"{name}: trajectory file lacks the keys {missing}; the file is damaged or "
-                                "was not written by save_npz")
-            a = {key: z[key] for key in _KEYS}
-    except DataError:
-        raise
-    except FileNotFoundError:
-        raise DataError(f"cannot read {name}: no such file") from None
-    except (zipfile.BadZipFile, EOFError, OSError) as exc:
-        raise DataError(f"cannot read {name}: not an .npz file ({exc})") from None
-    except ValueError as exc:  # not a numpy file, object arrays (allow_pickle=False), damaged members
-        raise DataError(f"cannot read {name}: not a trajectory .npz file ({exc})") from None
-    return _from_arrays(a, name)
+    if Path(path).is_file() and not zipfile.is_zipfile(path):
+        raise DataError(f"{name} holds a single array, not a contacthmm trajectory file; write it with "
+                        "contacthmm.data.save_npz")
+    if not Path(path).exists():
+        raise DataError(f"cannot read {name}: no such file")
+    # every member checked before it is read, any damage (zlib, CRC, header) one DataError
+    z = read_npz(path, "a trajectory .npz file (written by contacthmm.data.save_npz)")
+    files = set(z)
+    if "format" not in files or z["format"].dtype.kind != "U" or z["format"].shape != () \
+            or str(z["format"]) != NPZ_FORMAT:
+        found = repr(str(z["format"])[:80]) if "format" in files else "no 'format' key"
+        raise DataError(f"{name} is not a contacthmm trajectory file (format {NPZ_FORMAT!r} expected, "
+                        f"found {found}); write it with contacthmm.data.save_npz")
+    version = z["version"] if "version" in files else None
+    if version is None or version.dtype.kind not in "iu" or version.shape != () or int(version) != NPZ_VERSION:
+        found = "no 'version' key" if version is None else f"version {version!r}"
+        raise DataError(f"{name}: unsupported trajectory file version ({found}; this contacthmm reads "
+                        f"version {NPZ_VERSION}); write it again with this version's save_npz")
+    missing = sorted(set(_KEYS) - files)
+    if missing:
+        raise DataError(f"{name}: trajectory file lacks the keys {missing}; the file is damaged or "
+                        "was not written by save_npz")
+    a = {key: z[key] for key in _KEYS}
+    with guarded(name, "a trajectory .npz file"):
+        return _from_arrays(a, name)
 
 
 #: The first bytes of every zip archive, hence of every ``.npz`` file, and of a single ``.npy`` array.

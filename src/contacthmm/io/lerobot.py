@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from contacthmm.data.guard import check_size, guarded, integer
 from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
@@ -71,6 +72,12 @@ def read_lerobot(root, mapping, *, episodes=None):
     pa = require("pyarrow", "LeRobot datasets")
     pq = require("pyarrow.parquet", "LeRobot datasets")
     m = load_map(mapping)
+    # whatever a damaged dataset makes pyarrow, json or numpy raise: one DataError naming the file
+    with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
+        return _read_lerobot(root, m, episodes, pa, pq, r)
+
+
+def _read_lerobot(root, m, episodes, pa, pq, r):
     opts = m.check_source_options(SOURCE_OPTIONS, "LeRobot")
     if episodes is None:
         episodes = opts.get("episodes")
@@ -83,6 +90,9 @@ def read_lerobot(root, mapping, *, episodes=None):
         raise DataError(f"{root}: not a LeRobot dataset (no {info_path}); give the dataset's root folder, the one "
                         "holding meta/ and data/")
     info = _json(info_path)
+    r.at(str(info_path), "a JSON object with codebase_version, features, data_path")
+    if not isinstance(info, dict):
+        raise r.error(f"a JSON {type(info).__name__}")
     version = str(info.get("codebase_version", ""))
     if version.lstrip("v").split(".")[0] not in SUPPORTED_MAJOR:
         raise DataError(f"{info_path}: codebase_version {version or 'missing'!r} is not supported (this reader "
@@ -92,8 +102,13 @@ def read_lerobot(root, mapping, *, episodes=None):
         raise DataError(f"{info_path}: no 'features' table; the file is not a LeRobot info.json")
     if "data_path" not in info:
         raise DataError(f"{info_path}: no 'data_path' template; the file is not a LeRobot info.json")
+    if not isinstance(info["data_path"], str):
+        raise r.at(f"{info_path}: data_path").error(f"a JSON {type(info['data_path']).__name__}",
+                                                   "a text template such as 'data/chunk-{chunk_index:03d}/...'")
+    _check_features(features, info_path, r)
+    r.at(str(info_path))
     v3 = version.lstrip("v").startswith("3")
-    meta_rows, files = (_episodes_v3 if v3 else _episodes_v2)(root, info, info_path, pq)
+    meta_rows, files = (_episodes_v3 if v3 else _episodes_v2)(root, info, info_path, pq, r)
     if episodes is not None:
         wanted = [int(e) for e in episodes]
         have = {r["episode_index"]: r for r in meta_rows}
@@ -127,9 +142,13 @@ def read_lerobot(root, mapping, *, episodes=None):
             if absent:
                 raise DataError(f"{path}: no column {absent[0]!r} (info.json lists the feature, the data file does "
                                 "not have it); the dataset is damaged")
+            # a damaged footer can claim any row count: refuse before pyarrow allocates for it
+            width = sum(cols.width_of(c) for c in read)
+            check_size(r.at(str(path)), (pf.metadata.num_rows, width), 8)
             tables.append(pf.read(columns=read))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
+    r.at("the data files (data/*.parquet)", "columns of the types info.json's features give")
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     ep = _plain(table, "episode_index", root)
     fr = _plain(table, "frame_index", root)
@@ -137,8 +156,8 @@ def read_lerobot(root, mapping, *, episodes=None):
     order = np.lexsort((fr, ep))
     order = order[rows[order]]
     ep, fr = ep[order], fr[order]
-    lengths = np.array([int(r["length"]) for r in meta_rows], dtype=np.int64)
-    index = np.array([r["episode_index"] for r in meta_rows], dtype=np.int64)
+    lengths = np.array([row["length"] for row in meta_rows], dtype=np.int64)
+    index = np.array([row["episode_index"] for row in meta_rows], dtype=np.int64)
     pos = np.minimum(np.searchsorted(index, ep), index.size - 1)
     stray = np.flatnonzero(index[pos] != ep)
     if stray.size:
@@ -168,12 +187,37 @@ def _json(path: Path):
         raise DataError(f"{path}: not valid JSON ({exc}); the dataset's metadata is damaged") from None
 
 
-def _episodes_v2(root: Path, info: dict, info_path: Path, pq):
+def _check_features(features: dict, info_path: Path, r) -> None:
+    """Every feature is an object whose ``shape`` (when given) is a list of whole numbers."""
+    for name, spec in features.items():
+        r.at(f"{info_path}: features.{name}", "an object with dtype and shape (a list of integers >= 1)")
+        if not isinstance(spec, dict):
+            raise r.error(f"a JSON {type(spec).__name__} ({str(spec)[:40]!r})")
+        shape = spec.get("shape")
+        if shape is None:
+            continue
+        if not isinstance(shape, list):
+            raise r.error(f"shape is a JSON {type(shape).__name__}")
+        dims = [integer(r, d, f"shape[{i}]", lo=1) for i, d in enumerate(shape)]
+        check_size(r, dims, 8)
+
+
+def _text(path: Path, r) -> str:
+    r.at(str(path), "UTF-8 text")
+    data = path.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise r.error(f"byte 0x{data[exc.start]:02x} on line {line} is not UTF-8") from None
+
+
+def _episodes_v2(root: Path, info: dict, info_path: Path, pq, r):
     path = root / "meta" / "episodes.jsonl"
     if not path.is_file():
         raise DataError(f"{root}: no {path} (a v2.x dataset lists its episodes there); download the complete dataset")
     rows = []
-    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    for n, line in enumerate(_text(path, r).splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -182,9 +226,12 @@ def _episodes_v2(root: Path, info: dict, info_path: Path, pq):
             raise DataError(f"{path}, line {n}: not valid JSON ({exc}); the episode list is damaged") from None
         if not isinstance(row, dict) or "episode_index" not in row or "length" not in row:
             raise DataError(f"{path}, line {n}: an episode needs 'episode_index' and 'length'; the list is damaged")
+        r.at(f"{path}, line {n}")
+        row["episode_index"] = integer(r, row["episode_index"], "episode_index")
+        row["length"] = integer(r, row["length"], "length")
         rows.append(row)
-    rows.sort(key=lambda r: r["episode_index"])
-    chunks = int(info.get("chunks_size", 1000))
+    rows.sort(key=lambda row: row["episode_index"])
+    chunks = integer(r.at(f"{info_path}: chunks_size"), info.get("chunks_size", 1000), "chunks_size", lo=1)
     template = info["data_path"]
     files = {}
     for r in rows:
@@ -197,7 +244,7 @@ def _episodes_v2(root: Path, info: dict, info_path: Path, pq):
     return rows, files
 
 
-def _episodes_v3(root: Path, info: dict, info_path: Path, pq):
+def _episodes_v3(root: Path, info: dict, info_path: Path, pq, r):
     folder = root / "meta" / "episodes"
     paths = sorted(folder.glob("chunk-*/file-*.parquet"))
     if not paths:
@@ -207,22 +254,28 @@ def _episodes_v3(root: Path, info: dict, info_path: Path, pq):
             "dataset_to_index")
     rows = []
     for path in paths:
+        r.at(str(path), "a parquet table of one row per episode")
         schema = pq.read_schema(path)
         absent = [c for c in need if c not in schema.names]
         if absent:
             raise DataError(f"{path}: no column {absent[0]!r}; the episode metadata is damaged")
         keep = [c for c in schema.names if not c.startswith("stats/")]
-        rows.extend(pq.read_table(path, columns=keep).to_pylist())
-    rows.sort(key=lambda r: r["episode_index"])
+        check_size(r, (pq.ParquetFile(path).metadata.num_rows, len(keep)), 8)
+        for n, row in enumerate(pq.read_table(path, columns=keep).to_pylist()):
+            r.at(f"{path}, row {n}")
+            for c in need:
+                row[c] = integer(r, row[c], c)
+            rows.append(row)
+    rows.sort(key=lambda row: row["episode_index"])
     template = info["data_path"]
     files = {}
-    for r in rows:
-        e = int(r["episode_index"])
-        if int(r["dataset_to_index"]) - int(r["dataset_from_index"]) != int(r["length"]):
-            raise DataError(f"{folder}: episode {e} spans dataset indices {r['dataset_from_index']}.."
-                            f"{r['dataset_to_index']} but has length {r['length']}; the metadata is damaged")
+    for row in rows:
+        e = row["episode_index"]
+        if row["dataset_to_index"] - row["dataset_from_index"] != row["length"]:
+            raise DataError(f"{folder}: episode {e} spans dataset indices {row['dataset_from_index']}.."
+                            f"{row['dataset_to_index']} but has length {row['length']}; the metadata is damaged")
         try:
-            files[e] = template.format(chunk_index=int(r["data/chunk_index"]), file_index=int(r["data/file_index"]))
+            files[e] = template.format(chunk_index=row["data/chunk_index"], file_index=row["data/file_index"])
         except (KeyError, IndexError, ValueError) as exc:
             raise DataError(f"{info_path}: data_path {template!r} does not fit the v3 layout ({exc}); "
                             "the dataset is damaged") from None
@@ -273,6 +326,10 @@ class _LeRobotColumns:
     def _width(self, name: str) -> int:
         shape = self.features[name].get("shape") or [1]
         return int(np.prod(shape))
+
+    def width_of(self, column: str) -> int:
+        """Values per row of a column (1 for the index columns info.json may not list)."""
+        return self._width(column) if column in self.features else 1
 
     def check(self, f: Field, where: str, whole: bool = False) -> None:
         """The field exists, is numeric, and its index fits (``whole``: every dimension is taken)."""

@@ -33,6 +33,7 @@ import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
+from contacthmm.data.guard import guarded
 from contacthmm.data.trajectory import NAME_RE, RESERVED_NAMES
 from contacthmm.errors import DataError
 
@@ -181,14 +182,15 @@ def load_map(mapping, *, what: str = "map") -> ImportMap:
             raise MapError(f"cannot read the {what} {path}: it is a folder, give the MAP.toml file") from None
         except OSError as exc:
             raise MapError(f"cannot read the {what} {path}: {exc.strerror or exc}") from None
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
             raise MapError(f"{path}: not valid TOML ({exc}); fix the syntax (strings in double quotes, "
                            "one [section] header per table)") from None
     elif isinstance(mapping, dict):
         path, data = "<dict>", mapping
     else:
         raise MapError(f"the {what} must be a MAP.toml path or a dict, got {type(mapping).__name__}")
-    return _parse(data, path)
+    with guarded(path, "an import map ([state], [command], ... tables of field addresses)", error=MapError):
+        return _parse(data, path)  # a dict of unexpected types: one MapError, never a TypeError
 
 
 def _parse(data: dict, path: str) -> ImportMap:

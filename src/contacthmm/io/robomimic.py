@@ -24,6 +24,7 @@ import re
 
 import numpy as np
 
+from contacthmm.data.guard import check_size, guarded, integer
 from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
@@ -69,12 +70,19 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
         demos = opts["demos"]
         if not all(isinstance(d, str) for d in demos):
             raise m.error("[source] demos", f"is {demos!r}", 'list demo names, e.g. demos = ["demo_0", "demo_3"]')
+    for where, f in [(w, f) for w, f in m.fields()] + [(f"{s}.*", Field(x, x)) for s, xs in m.expand.items()
+                                                       for x in xs]:
+        if f.name.startswith("/"):  # "/data/demo_0/obs/x" would name one demo's dataset for every demo
+            inside = re.sub(r"^/(data/[^/]*/)?", "", f.text)
+            raise m.error(_Columns._label(where, f), f"{f.text!r} is an absolute HDF5 path, but a field is read "
+                          "inside each demo", f"write the path inside the demo, {inside!r}")
     path = source_path(path)
     try:
         fh = h5py.File(path, "r")
     except OSError as exc:
         raise DataError(f"{path}: not a readable HDF5 file ({exc})") from None
-    with fh:
+    # whatever a damaged file makes h5py or numpy raise: one DataError naming the dataset
+    with fh, guarded(path, "a robomimic HDF5 file (data/demo_<i>/actions, obs/<key>, ...)") as r:
         if "data" not in fh or not isinstance(fh["data"], h5py.Group):
             raise DataError(f"{path}: no 'data' group; a robomimic file keeps its demos in data/demo_<i>")
         data = fh["data"]
@@ -82,9 +90,13 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
         if filter_key is not None:
             mask = f"mask/{filter_key}"
             if mask not in fh:
-                have = sorted(fh["mask"]) if "mask" in fh else []
+                have = sorted(fh["mask"]) if "mask" in fh and isinstance(fh["mask"], h5py.Group) else []
                 raise DataError(f"{path}: no filter key {filter_key!r} (no dataset {mask}); the file has {have}")
-            listed = {_decode(v) for v in np.asarray(fh[mask][()]).ravel()}
+            r.at(mask, "a dataset of demo names (UTF-8 strings)")
+            if not isinstance(fh[mask], h5py.Dataset) or fh[mask].dtype.kind not in "SUO":
+                raise r.error(f"a {_kind(fh[mask])}")
+            check_size(r, fh[mask].shape, fh[mask].dtype.itemsize or 8)
+            listed = {_decode(v, r) for v in np.asarray(fh[mask][()]).ravel()}
             names = [n for n in names if n in listed]
         if demos is not None:
             wanted = [str(d) for d in demos]
@@ -94,29 +106,49 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
             names = [n for n in names if n in set(wanted)]
         if not names:
             raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
-        cols = _Columns(str(path), m, data, names)
+        cols = _Columns(str(path), m, data, names, r, h5py)
         return assemble(m, cols, cols.lengths, names)
 
 
-def _decode(v) -> str:
-    return v.decode("utf-8") if isinstance(v, bytes) else str(v)
+def _decode(v, r) -> str:
+    if isinstance(v, bytes):
+        try:
+            return v.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise r.error(f"the name {v[:40]!r} is not UTF-8 ({exc.reason} at byte {exc.start})") from None
+    return str(v)
+
+
+def _kind(node) -> str:
+    """What an HDF5 node is, for messages: 'group', '0-d dataset', '(N, 3) float64 dataset'."""
+    shape = getattr(node, "shape", None)
+    if shape is None:
+        return "group"
+    return "0-d dataset" if shape == () else f"{shape} {node.dtype} dataset"
 
 
 class _Columns:
-    def __init__(self, source, m, data, names):
+    def __init__(self, source, m, data, names, r, h5py):
         self.source = source
         self.data = data
         self.names = names
+        self.r, self.h5py = r, h5py
         fields = [(w, f) for w, f in m.fields()]
         fields += [(f"{s}.*", Field(x, x)) for s, xs in m.expand.items() for x in xs]
         self.raw: dict[str, list[np.ndarray]] = {}
         self.n_actions = np.empty(len(names), dtype=np.int64)
         for i, demo in enumerate(names):
             g = data[demo]
+            r.at(f"data/{demo}", "a group of the demo's datasets")
+            if not isinstance(g, h5py.Group):
+                raise r.error(f"a {_kind(g)}")
             if "actions" not in g:
                 raise DataError(f"{source}: data/{demo} has no 'actions' dataset; a demo needs its N actions")
-            self.n_actions[i] = g["actions"].shape[0]
+            self.n_actions[i] = self._dataset(demo, "actions").shape[0]
+            r.at(f"data/{demo}", "an attribute num_samples that is an integer >= 0")
             n_attr = g.attrs.get("num_samples")
+            if n_attr is not None:
+                n_attr = integer(r, n_attr, "attribute num_samples")
             if n_attr is not None and int(n_attr) != self.n_actions[i]:
                 raise DataError(f"{source}: data/{demo}: attribute num_samples = {int(n_attr)} but 'actions' has "
                                 f"{self.n_actions[i]} rows; the file is damaged")
@@ -128,6 +160,15 @@ class _Columns:
         rows = np.array([[a.shape[0] for a in self.raw[name]] for name in sorted(sample_fields)]
                         ).reshape(len(sample_fields), len(names))
         self.lengths = rows.min(axis=0) if rows.size else self.n_actions + 1
+
+    def _dataset(self, demo, name):
+        """data/<demo>/<name>, checked to be a dataset of at least one dimension within the size cap."""
+        node = self.data[demo][name]
+        self.r.at(f"data/{demo}/{name}", "a dataset with one row per sample (N, ...) ")
+        if not isinstance(node, self.h5py.Dataset) or node.shape == () or node.shape is None:
+            raise self.r.error(f"a {_kind(node)}")
+        check_size(self.r, node.shape, node.dtype.itemsize)
+        return node
 
     @staticmethod
     def _label(where, f):
@@ -146,11 +187,12 @@ class _Columns:
                 have = sorted(f"obs/{k}" for k in g.get("obs", {})) + sorted(k for k in g if k not in ("obs", "next_obs"))
                 raise DataError(f"{self.source}: {self._label(where, f)}: data/{demo} has no "
                                 f"dataset {f.name!r}; it has {have}; fix the map")
-            arr = np.asarray(g[f.name][()])
+            node = self._dataset(demo, f.name)
             n = g["actions"].shape[0]
-            if arr.ndim > 2:
-                raise DataError(f"{self.source}: {f.name!r} has shape {arr.shape[1:]} per sample (an image?); only "
+            if len(node.shape) > 2:
+                raise DataError(f"{self.source}: {f.name!r} has shape {node.shape[1:]} per sample (an image?); only "
                                 "scalars and vectors can become columns; fix the map")
+            arr = np.asarray(node[()])
             arr = arr.reshape(arr.shape[0], -1)
             if arr.shape[0] != n:
                 raise DataError(f"{self._where(demo, f.name)} has {arr.shape[0]} rows but the demo has {n} actions; "
@@ -158,8 +200,8 @@ class _Columns:
             if f.name.startswith("obs/"):
                 nxt = "next_obs/" + f.name[4:]
                 if nxt in g:
-                    last = np.asarray(g[nxt][()])
-                    if last.shape[0] != n or last[0].size != arr.shape[1]:
+                    last = np.asarray(self._dataset(demo, nxt)[()])
+                    if last.shape[0] != n or last.size != n * arr.shape[1]:
                         raise DataError(f"{self._where(demo, nxt)} has shape {last.shape}, not that of {f.name} "
                                         f"{arr.shape}; the file is damaged")
                     arr = np.concatenate([arr, last[-1:].reshape(1, -1)])
@@ -170,6 +212,10 @@ class _Columns:
             if f.index is None and arr.shape[1] > 1 and not where.endswith(".*"):
                 raise DataError(f"{self.source}: {self._label(where, f)}: {f.name!r} has "
                                 f"{arr.shape[1]} dimensions; name one as '{f.name}[i]', or list it under \"*\"")
+            if arrays and arr.shape[1] != arrays[0].shape[1]:
+                raise DataError(f"{self._where(demo, f.name)} has {arr.shape[1]} values per sample but "
+                                f"{arrays[0].shape[1]} in data/{self.names[0]}; {self._label(where, f)} needs the "
+                                "same width in every demo (the file is damaged, or read the demos apart)")
             arrays.append(arr)
         self.raw[f.name] = arrays
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from contacthmm.data.guard import guarded
 from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
@@ -64,6 +65,13 @@ def read_rosbag(paths, mapping):
         a bag with nothing inside the overlap; :class:`~contacthmm.io.mapping.MapError` for
         a malformed map.
     """
+    shown = paths if isinstance(paths, (str, Path)) else ", ".join(str(p) for p in paths)
+    # a last net for what a damaged bag makes rosbags or numpy raise outside the guarded steps
+    with guarded(shown, "ROS bags (ROS 1 .bag files or ROS 2 bag folders)"):
+        return _read_rosbag(paths, mapping)
+
+
+def _read_rosbag(paths, mapping):
     require("rosbags", "ROS bags")
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
@@ -80,9 +88,10 @@ def read_rosbag(paths, mapping):
     time_mode = opts.get("time", "receive")
     if time_mode not in ("receive", "header"):
         raise m.error("[source] time", f"is {time_mode!r}", 'use "receive" (the bag\'s times) or "header"')
+    if not all(isinstance(h, str) for h in opts.get("hold", [])):  # checked before a set needs them hashable
+        raise m.error("[source] hold", f"is {opts['hold']!r}, expected a list of field names (strings)",
+                      'list fields, e.g. hold = ["/gripper.position"]')
     held = set(opts.get("hold", []))
-    if not all(isinstance(h, str) for h in held):
-        raise m.error("[source] hold", f"is {opts['hold']!r}", 'list fields, e.g. hold = ["/gripper.position"]')
 
     fields = {f.text: (w, f) for w, f in m.fields()}
     expand = [(s, x) for s, xs in m.expand.items() for x in xs]
@@ -218,6 +227,9 @@ class _Bag:
                                 "fix the map")
             v = getattr(v, attr)
             for i in idxs:
+                if not hasattr(v, "__len__") or isinstance(v, str):
+                    raise DataError(f"{self.path}: {where}: {name!r}: {attr!r} is a {type(v).__name__}, not a "
+                                    "list; drop the index in the map")
                 if i >= len(v):
                     raise DataError(f"{self.path}: {where}: {name!r}: index {i} is out of range for {attr!r} "
                                     f"(length {len(v)}); fix the index in the map")
@@ -230,7 +242,8 @@ class _Bag:
         msgs = self.msgs[topic][1]
         if index is not None:
             path = path[:-1] + [(path[-1][0], path[-1][1] + [index])]
-        vals = [self._value(msg, path, where, name) for msg in msgs]
+        with guarded(self.path, "a ROS bag", f"{where}: {name!r}", "a number or text in every message"):
+            vals = [self._value(msg, path, where, name) for msg in msgs]
         try:
             arr = np.asarray(vals)
         except ValueError:

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from contacthmm.data.demo_format import Demonstration, DemonstrationSet, load_demos_npz
+from contacthmm.data.guard import guarded, read_npy, read_npz
 from contacthmm.errors import DataError
 from contacthmm.tactile.cloud_features import (
     DEFORMATION_THRESHOLD, MANIPULATION_SPEC, _spec_tokens, extract_features_batch, feature_names,
@@ -42,18 +43,20 @@ TASK_FILE_TOKENS = ("c", "lambda", "e1")
 
 
 def _load_npy(path: Path) -> np.ndarray:
-    try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise DataError(f"{path}: not a numeric .npy array ({exc})") from None
+    return read_npy(path, "a numeric .npy array")
 
 
 def _load_npz(path: Path) -> dict:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    except (ValueError, OSError, EOFError) as exc:
-        raise DataError(f"{path}: not a .npz of numeric arrays ({exc})") from None
+    return read_npz(path, "a .npz of numeric arrays")
+
+
+_RECORDING = "a point-cloud recording (clouds (T, H, W, 3) or (T, N, 3), numbers)"
+
+
+def _numeric(path: Path, key: str, arr: np.ndarray) -> np.ndarray:
+    if arr.dtype.kind not in "biuf":
+        raise DataError(f"{path}: array {key!r} holds {arr.dtype} values, expected numbers")
+    return arr
 
 
 def _sequence(path: Path, sid: str, clouds, reference, poses, spec, threshold, outputs=None, output_names=()):
@@ -108,16 +111,21 @@ def featurize_folder(folder, spec=MANIPULATION_SPEC, *, threshold: float = DEFOR
             sid = p.stem
             pose_file = folder / f"{sid}{POSES_SUFFIX}"
             poses = _load_npy(pose_file) if pose_file.exists() else None
-            demos.append(_sequence(p, sid, _load_npy(p), shared, poses, spec, threshold))
+            with guarded(p, _RECORDING):  # arrays of the wrong kind or shape: one DataError
+                demos.append(_sequence(p, sid, _numeric(p, "clouds", _load_npy(p)), shared, poses, spec, threshold))
             continue
         a = _load_npz(p)
         if "clouds" not in a:
             raise DataError(f"{p}: array 'clouds' is missing (the readings, (T, H, W, 3) or (T, N, 3))")
         if ("outputs" in a) != ("output_names" in a):
             raise DataError(f"{p}: give 'outputs' and 'output_names' together")
-        names = tuple(str(n) for n in a["output_names"].ravel()) if "output_names" in a else ()
-        demos.append(_sequence(p, p.stem, a["clouds"], a.get("reference", shared), a.get("poses"), spec,
-                               threshold, a.get("outputs"), names))
+        with guarded(p, _RECORDING):
+            for key in ("clouds", "reference", "poses", "outputs"):
+                if key in a:
+                    _numeric(p, key, a[key])
+            names = tuple(str(n) for n in a["output_names"].ravel()) if "output_names" in a else ()
+            demos.append(_sequence(p, p.stem, a["clouds"], a.get("reference", shared), a.get("poses"), spec,
+                                   threshold, a.get("outputs"), names))
     try:
         return DemonstrationSet(demos)
     except DataError as exc:
@@ -144,12 +152,18 @@ def featurize_task_file(path, spec=None) -> DemonstrationSet:
     for key in ("centroid", "variances", "e1", "lengths"):
         if key not in a:
             raise DataError(f"{path}: array {key!r} is missing: this is not a file written by a simulated LfD task")
-    blocks = {"c": a["centroid"], "lambda": a["variances"], "e1": a["e1"]}
-    S = np.concatenate([np.asarray(blocks[t], float) for t in tokens], axis=1)
-    off = np.concatenate([[0], np.cumsum(a["lengths"])])
-    names = feature_names(tokens)
-    return DemonstrationSet([Demonstration(d.id, S[off[m]:off[m + 1]], d.outputs, names, d.output_names, d.meta)
-                             for m, d in enumerate(demos)])
+    with guarded(path, "a simulated LfD task's .npz (centroid, variances, e1: (T_total, 3) numbers)"):
+        blocks = {"c": a["centroid"], "lambda": a["variances"], "e1": a["e1"]}
+        for t in tokens:
+            _numeric(path, {"c": "centroid", "lambda": "variances", "e1": "e1"}[t], blocks[t])
+        S = np.concatenate([np.asarray(blocks[t], float) for t in tokens], axis=1)
+        if S.shape[0] != sum(len(d) for d in demos):
+            raise DataError(f"{path}: the stored features have {S.shape[0]} rows, the demonstrations "
+                            f"{sum(len(d) for d in demos)}; the file is damaged")
+        off = np.concatenate([[0], np.cumsum([len(d) for d in demos])])
+        names = feature_names(tokens)
+        return DemonstrationSet([Demonstration(d.id, S[off[m]:off[m + 1]], d.outputs, names, d.output_names,
+                                               d.meta) for m, d in enumerate(demos)])
 
 
 def featurize(source, spec=None, *, threshold: float = DEFORMATION_THRESHOLD) -> DemonstrationSet:
