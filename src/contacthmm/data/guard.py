@@ -108,7 +108,9 @@ def guarded(source, what: str, key: str | None = None, expected: str | None = No
         raise r.error("nested too deeply to read") from None
     except Exception as exc:  # the reading library's own error types, whatever they are
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else "no reason given"
-        raise r.error(f"{type(exc).__name__}: {reason[:300]}") from None
+        kind = type(exc).__name__ if type(exc).__module__ == "builtins" else \
+            f"{type(exc).__module__.split('.')[0]}.{type(exc).__name__}"  # zlib.error, h5py's, pyarrow's
+        raise r.error(f"{kind}: {reason[:300]}") from None
 
 
 def check_size(r: Reading, shape, itemsize: int, available: int | None = None) -> int:
@@ -239,5 +241,9 @@ def read_npz(path, what: str = "an .npz file of arrays") -> dict:
                     raise r.error("the key appears twice in the archive (damaged)", "one member per key")
                 with zf.open(info) as fh:
                     out[key] = np.lib.format.read_array(fh, allow_pickle=False)
+                    # numpy stops at the array's last byte; reading on to the member's end makes
+                    # zipfile check the CRC, so damaged data is never returned as numbers
+                    if fh.read(1):
+                        raise r.error("bytes after the array's data (damaged)")
         r.at(None)
         return out

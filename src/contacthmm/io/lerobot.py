@@ -90,7 +90,7 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
         raise DataError(f"{root}: not a LeRobot dataset (no {info_path}); give the dataset's root folder, the one "
                         "holding meta/ and data/")
     info = _json(info_path)
-    r.at(str(info_path), "a JSON object with codebase_version, features, data_path")
+    r.at("meta/info.json", "a JSON object with codebase_version, features, data_path")
     if not isinstance(info, dict):
         raise r.error(f"a JSON {type(info).__name__}")
     version = str(info.get("codebase_version", ""))
@@ -103,10 +103,10 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
     if "data_path" not in info:
         raise DataError(f"{info_path}: no 'data_path' template; the file is not a LeRobot info.json")
     if not isinstance(info["data_path"], str):
-        raise r.at(f"{info_path}: data_path").error(f"a JSON {type(info['data_path']).__name__}",
+        raise r.at("meta/info.json: data_path").error(f"a JSON {type(info['data_path']).__name__}",
                                                    "a text template such as 'data/chunk-{chunk_index:03d}/...'")
     _check_features(features, info_path, r)
-    r.at(str(info_path))
+    r.at("meta/info.json")
     v3 = version.lstrip("v").startswith("3")
     meta_rows, files = (_episodes_v3 if v3 else _episodes_v2)(root, info, info_path, pq, r)
     if episodes is not None:
@@ -144,7 +144,7 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
                                 "not have it); the dataset is damaged")
             # a damaged footer can claim any row count: refuse before pyarrow allocates for it
             width = sum(cols.width_of(c) for c in read)
-            check_size(r.at(str(path)), (pf.metadata.num_rows, width), 8)
+            check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
             tables.append(pf.read(columns=read))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
@@ -190,7 +190,7 @@ def _json(path: Path):
 def _check_features(features: dict, info_path: Path, r) -> None:
     """Every feature is an object whose ``shape`` (when given) is a list of whole numbers."""
     for name, spec in features.items():
-        r.at(f"{info_path}: features.{name}", "an object with dtype and shape (a list of integers >= 1)")
+        r.at(f"meta/info.json: features.{name}", "an object with dtype and shape (a list of integers >= 1)")
         if not isinstance(spec, dict):
             raise r.error(f"a JSON {type(spec).__name__} ({str(spec)[:40]!r})")
         shape = spec.get("shape")
@@ -202,8 +202,16 @@ def _check_features(features: dict, info_path: Path, r) -> None:
         check_size(r, dims, 8)
 
 
-def _text(path: Path, r) -> str:
-    r.at(str(path), "UTF-8 text")
+def _rel(root: Path, path: Path) -> str:
+    """A file of the dataset as a path inside it, for messages that already name the dataset."""
+    try:
+        return path.relative_to(root).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def _text(path: Path, r, root: Path) -> str:
+    r.at(_rel(root, path), "UTF-8 text")
     data = path.read_bytes()
     try:
         return data.decode("utf-8")
@@ -217,7 +225,7 @@ def _episodes_v2(root: Path, info: dict, info_path: Path, pq, r):
     if not path.is_file():
         raise DataError(f"{root}: no {path} (a v2.x dataset lists its episodes there); download the complete dataset")
     rows = []
-    for n, line in enumerate(_text(path, r).splitlines(), start=1):
+    for n, line in enumerate(_text(path, r, root).splitlines(), start=1):
         if not line.strip():
             continue
         try:
@@ -226,12 +234,12 @@ def _episodes_v2(root: Path, info: dict, info_path: Path, pq, r):
             raise DataError(f"{path}, line {n}: not valid JSON ({exc}); the episode list is damaged") from None
         if not isinstance(row, dict) or "episode_index" not in row or "length" not in row:
             raise DataError(f"{path}, line {n}: an episode needs 'episode_index' and 'length'; the list is damaged")
-        r.at(f"{path}, line {n}")
+        r.at(f"{_rel(root, path)}, line {n}")
         row["episode_index"] = integer(r, row["episode_index"], "episode_index")
         row["length"] = integer(r, row["length"], "length")
         rows.append(row)
     rows.sort(key=lambda row: row["episode_index"])
-    chunks = integer(r.at(f"{info_path}: chunks_size"), info.get("chunks_size", 1000), "chunks_size", lo=1)
+    chunks = integer(r.at("meta/info.json"), info.get("chunks_size", 1000), "chunks_size", lo=1)
     template = info["data_path"]
     files = {}
     for r in rows:
@@ -254,7 +262,7 @@ def _episodes_v3(root: Path, info: dict, info_path: Path, pq, r):
             "dataset_to_index")
     rows = []
     for path in paths:
-        r.at(str(path), "a parquet table of one row per episode")
+        r.at(_rel(root, path), "a parquet table of one row per episode")
         schema = pq.read_schema(path)
         absent = [c for c in need if c not in schema.names]
         if absent:
@@ -262,7 +270,7 @@ def _episodes_v3(root: Path, info: dict, info_path: Path, pq, r):
         keep = [c for c in schema.names if not c.startswith("stats/")]
         check_size(r, (pq.ParquetFile(path).metadata.num_rows, len(keep)), 8)
         for n, row in enumerate(pq.read_table(path, columns=keep).to_pylist()):
-            r.at(f"{path}, row {n}")
+            r.at(f"{_rel(root, path)}, row {n}")
             for c in need:
                 row[c] = integer(r, row[c], c)
             rows.append(row)

@@ -164,7 +164,7 @@ class _Columns:
     def _dataset(self, demo, name):
         """data/<demo>/<name>, checked to be a dataset of at least one dimension within the size cap."""
         node = self.data[demo][name]
-        self.r.at(f"data/{demo}/{name}", "a dataset with one row per sample (N, ...) ")
+        self.r.at(f"data/{demo}/{name}", "a dataset with one row per sample (N, ...)")
         if not isinstance(node, self.h5py.Dataset) or node.shape == () or node.shape is None:
             raise self.r.error(f"a {_kind(node)}")
         check_size(self.r, node.shape, node.dtype.itemsize)
@@ -193,7 +193,7 @@ class _Columns:
                 raise DataError(f"{self.source}: {f.name!r} has shape {node.shape[1:]} per sample (an image?); only "
                                 "scalars and vectors can become columns; fix the map")
             arr = np.asarray(node[()])
-            arr = arr.reshape(arr.shape[0], -1)
+            arr = arr.reshape(arr.shape[0], int(np.prod(arr.shape[1:])))  # (N, width), also for N = 0
             if arr.shape[0] != n:
                 raise DataError(f"{self._where(demo, f.name)} has {arr.shape[0]} rows but the demo has {n} actions; "
                                 "the file is damaged")
@@ -204,7 +204,11 @@ class _Columns:
                     if last.shape[0] != n or last.size != n * arr.shape[1]:
                         raise DataError(f"{self._where(demo, nxt)} has shape {last.shape}, not that of {f.name} "
                                         f"{arr.shape}; the file is damaged")
-                    arr = np.concatenate([arr, last[-1:].reshape(1, -1)])
+                    arr = np.concatenate([arr, last[-1:].reshape(-1, arr.shape[1])])
+            if arrays and arr.shape[1] != arrays[0].shape[1]:
+                raise DataError(f"{self._where(demo, f.name)} has {arr.shape[1]} values per sample but "
+                                f"{arrays[0].shape[1]} in data/{self.names[0]}; {self._label(where, f)} needs the "
+                                "same width in every demo (the file is damaged, or read the demos apart)")
             if f.index is not None and f.index >= arr.shape[1]:
                 raise DataError(f"{self.source}: {self._label(where, f)}: index {f.index} is "
                                 f"out of range, {f.name!r} has {arr.shape[1]} dimension(s) (0..{arr.shape[1] - 1}); "
@@ -212,10 +216,6 @@ class _Columns:
             if f.index is None and arr.shape[1] > 1 and not where.endswith(".*"):
                 raise DataError(f"{self.source}: {self._label(where, f)}: {f.name!r} has "
                                 f"{arr.shape[1]} dimensions; name one as '{f.name}[i]', or list it under \"*\"")
-            if arrays and arr.shape[1] != arrays[0].shape[1]:
-                raise DataError(f"{self._where(demo, f.name)} has {arr.shape[1]} values per sample but "
-                                f"{arrays[0].shape[1]} in data/{self.names[0]}; {self._label(where, f)} needs the "
-                                "same width in every demo (the file is damaged, or read the demos apart)")
             arrays.append(arr)
         self.raw[f.name] = arrays
 
