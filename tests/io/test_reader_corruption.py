@@ -131,8 +131,11 @@ def array_edit(draw, a: np.ndarray) -> np.ndarray:
     """The array in another dtype or shape, or another array altogether."""
     op = draw(st.sampled_from(["dtype", "rows", "ravel", "axis", "0-d", "values", "other"]))
     if op == "dtype":
-        return a.astype(draw(st.sampled_from(["U3", "S2", "int8", "int64", "float32", "bool", "complex128",
-                                              "uint64", "O"])))
+        dtype = draw(st.sampled_from(["U3", "S2", "int8", "int64", "float32", "bool", "complex128", "uint64", "O"]))
+        try:
+            return a.astype(dtype)
+        except (TypeError, ValueError, OverflowError):  # text that is no number: text of another width
+            return a.astype("U1")
     if op == "rows":
         return a[:draw(st.integers(0, max(a.shape[0] if a.ndim else 0, 0)))] if a.ndim else a
     if op == "ravel":
@@ -152,11 +155,18 @@ def array_edit(draw, a: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- fixtures
-def snapshot(root: Path) -> dict[str, bytes]:
+class Files(dict):
+    """Relative path -> bytes of a valid source (shown by its names only in a falsifying example)."""
+
+    def __repr__(self):
+        return f"Files({sorted(self)})"
+
+
+def snapshot(root: Path) -> Files:
     root = Path(root)
     if root.is_file():
-        return {"": root.read_bytes()}
-    return {p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+        return Files({"": root.read_bytes()})
+    return Files({p.relative_to(root).as_posix(): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()})
 
 
 def restore(files: dict[str, bytes], target: Path) -> Path:
@@ -178,7 +188,7 @@ def restore(files: dict[str, bytes], target: Path) -> Path:
 def made(tmp_path_factory):
     """One valid source per format, written by the real writers; their bytes."""
     root = tmp_path_factory.mktemp("valid")
-    out = {}
+    out = Files()
     same_meta = [Trajectory(id=t.id, states=t.states, state_names=t.state_names, actions=t.actions,
                             action_names=t.action_names, commands=t.commands, command_names=t.command_names,
                             mass=t.mass, meta={"note": np.array(["a,b", '"q"'] + ["ü"] * (len(t) - 2))})
@@ -318,7 +328,7 @@ def h5_edit(draw, nodes):
     node = draw(st.sampled_from(nodes))
     op = draw(st.sampled_from(["group", "0-d", "dtype", "shape", "delete", "attr", "mask"]))
     value = draw(st.sampled_from([np.zeros(()), np.zeros((0, 3)), np.zeros((2, 9)), np.full((3,), b"\xff\xfe"),
-                                  np.arange(4), np.zeros((3, 2, 2)), np.array(["x", "y"]), 2.5, b"\xff", "a",
+                                  np.arange(4), np.zeros((3, 2, 2)), np.array([b"x", b"y"]), 2.5, b"\xff", "a",
                                   -1, 2**40, np.array([1, 2])]))
     return node, op, value
 

@@ -111,7 +111,7 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
     meta_rows, files = (_episodes_v3 if v3 else _episodes_v2)(root, info, info_path, pq, r)
     if episodes is not None:
         wanted = [int(e) for e in episodes]
-        have = {r["episode_index"]: r for r in meta_rows}
+        have = {row["episode_index"]: row for row in meta_rows}
         missing = [e for e in wanted if e not in have]
         if missing:
             raise DataError(f"{root}: episode {missing[0]} is not in the dataset (it has {len(have)} episodes, "
@@ -242,8 +242,8 @@ def _episodes_v2(root: Path, info: dict, info_path: Path, pq, r):
     chunks = integer(r.at("meta/info.json"), info.get("chunks_size", 1000), "chunks_size", lo=1)
     template = info["data_path"]
     files = {}
-    for r in rows:
-        e = int(r["episode_index"])
+    for row in rows:
+        e = row["episode_index"]
         try:
             files[e] = template.format(episode_chunk=e // chunks, episode_index=e, chunk_index=e // chunks)
         except (KeyError, IndexError, ValueError) as exc:

@@ -107,6 +107,7 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
         if not names:
             raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
         cols = _Columns(str(path), m, data, names, r, h5py)
+        r.at(None)  # the datasets are read; what remains is the map's own checks
         return assemble(m, cols, cols.lengths, names)
 
 
@@ -121,10 +122,11 @@ def _decode(v, r) -> str:
 
 def _kind(node) -> str:
     """What an HDF5 node is, for messages: 'group', '0-d dataset', '(N, 3) float64 dataset'."""
-    shape = getattr(node, "shape", None)
-    if shape is None:
+    if not hasattr(node, "dtype"):
         return "group"
-    return "0-d dataset" if shape == () else f"{shape} {node.dtype} dataset"
+    if node.shape is None:
+        return "dataset without data (an empty dataspace)"
+    return "0-d dataset" if node.shape == () else f"{node.shape} {node.dtype} dataset"
 
 
 class _Columns:

@@ -43,7 +43,7 @@ TASK_FILE_TOKENS = ("c", "lambda", "e1")
 
 
 def _load_npy(path: Path) -> np.ndarray:
-    return read_npy(path, "a numeric .npy array")
+    return _numeric(path, "the array", read_npy(path, "a numeric .npy array"))  # clouds, poses, reference
 
 
 def _load_npz(path: Path) -> dict:
@@ -112,7 +112,7 @@ def featurize_folder(folder, spec=MANIPULATION_SPEC, *, threshold: float = DEFOR
             pose_file = folder / f"{sid}{POSES_SUFFIX}"
             poses = _load_npy(pose_file) if pose_file.exists() else None
             with guarded(p, _RECORDING):  # arrays of the wrong kind or shape: one DataError
-                demos.append(_sequence(p, sid, _numeric(p, "clouds", _load_npy(p)), shared, poses, spec, threshold))
+                demos.append(_sequence(p, sid, _load_npy(p), shared, poses, spec, threshold))
             continue
         a = _load_npz(p)
         if "clouds" not in a:
