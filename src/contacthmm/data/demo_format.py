@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
 import re
 import zipfile
 from dataclasses import dataclass, field
@@ -463,10 +464,8 @@ def load_demos_npz(path) -> DemonstrationSet:
         Not a zip of arrays, a missing or mis-shaped array (named), or object arrays.
     """
     name = str(path)
-    if Path(path).is_file() and not zipfile.is_zipfile(path):
+    if Path(path).is_file() and os.access(path, os.R_OK) and not zipfile.is_zipfile(path):
         raise DataError(f"{name} is not a .npz file (not a zip archive of arrays)")
-    if not Path(path).exists():
-        raise DataError(f"cannot read {name}: no such file")
     a = read_npz(path, "a demonstration .npz file")  # damage of any kind: one DataError
     with guarded(name, "a demonstration .npz file"):
         return _demos_from_arrays(a, name)

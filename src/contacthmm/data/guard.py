@@ -215,6 +215,8 @@ def read_npz(path, what: str = "an .npz file of arrays") -> dict:
             size = os.path.getsize(path)
         except FileNotFoundError:
             raise r.error("no such file") from None
+        with open(path, "rb"):
+            pass  # unreadable (permissions, a folder, a link loop): the system's reason, before anything else
         if not zipfile.is_zipfile(path):
             raise r.error("not a zip archive of arrays")
         out = {}

@@ -28,7 +28,6 @@ key                 dtype       shape / meaning
 from __future__ import annotations
 
 import os
-import zipfile
 from pathlib import Path
 from typing import Iterable
 
@@ -139,12 +138,9 @@ def load_npz(path: str | os.PathLike) -> TrajectorySet:
         dtype or shape; the message names the file and the problem.
     """
     name = str(path)
-    _check_zip(path, name)
-    if Path(path).is_file() and not zipfile.is_zipfile(path):
+    if _check_zip(path, name) == _NPY_MAGIC:
         raise DataError(f"{name} holds a single array, not a contacthmm trajectory file; write it with "
                         "contacthmm.data.save_npz")
-    if not Path(path).exists():
-        raise DataError(f"cannot read {name}: no such file")
     # every member checked before it is read, any damage (zlib, CRC, header) one DataError
     z = read_npz(path, "a trajectory .npz file (written by contacthmm.data.save_npz)")
     files = set(z)
@@ -172,17 +168,19 @@ _ZIP_MAGIC = b"PK\x03\x04"
 _NPY_MAGIC = b"\x93NUM"
 
 
-def _check_zip(path, name: str) -> None:
-    """A file that is not a zip archive is named for what it looks like (numpy would suggest pickle)."""
+def _check_zip(path, name: str) -> bytes | None:
+    """A file that is not a zip archive is named for what it looks like (numpy would suggest pickle);
+    returns the file's first bytes, None when it cannot be opened."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(len(_ZIP_MAGIC))
     except OSError:
-        return  # missing or unreadable: load_npz reports it in its own words
+        return None  # missing or unreadable: the reader reports it in its own words
     if head not in (_ZIP_MAGIC, _NPY_MAGIC):
         looks = "a text file (a CSV file? name it .csv)" if head.isascii() and head.strip() else "not a zip archive"
         raise DataError(f"cannot read {name}: not a trajectory .npz file (a zip archive written by save_npz); "
                         f"this is {looks}")
+    return head
 
 
 def _from_arrays(a: dict, name: str) -> TrajectorySet:
