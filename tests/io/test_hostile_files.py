@@ -285,3 +285,16 @@ def test_csv_meta_values_longer_than_the_csv_module_limit_round_trip(tmp_path):
     d = Demonstration("a", np.ones((2, 1)), np.ones((2, 1)), ("i",), ("o",), {"m": np.array([long, ""])})
     assert read_demos_csv(write_demos_csv([d], tmp_path / "d.csv"))[0].meta["m"][0] == long
     assert csv.field_size_limit() == 131072  # the process-wide limit is restored
+
+
+@pytest.mark.parametrize("version", ["v2.1", "v3.0"])
+def test_arrow_row_counts_are_checked_against_the_cap_before_reading(tmp_path, monkeypatch, version):
+    import contacthmm.data.guard as guard
+
+    root = write_lerobot(tmp_path / "ds", lerobot_frames([100, 90, 50]), version=version)
+    assert read_lerobot(root, LR_MAP)
+    # a cap above every feature's per-frame shape and the episode table, below a data file's
+    # 100 rows x 7 values x 8 bytes
+    monkeypatch.setattr(guard, "MAX_ARRAY_BYTES", 2000)
+    which = "data/chunk-000/file-000.parquet" if version == "v3.0" else "data/chunk-000/episode_000000.parquet"
+    _raises(lambda: read_lerobot(root, LR_MAP), which, "the header claims", "MAX_ARRAY_BYTES")
