@@ -213,8 +213,7 @@ def made(tmp_path_factory):
     clouds = np.repeat(ref[None], 3, axis=0)
     clouds[1:, ..., 2] -= 0.01 * np.exp(-(u ** 2 + v ** 2) / 1e-4)
     np.save(rec / "reference.npy", ref)
-    np.savez(rec / "run_a.npz", clouds=clouds, poses=np.eye(4), outputs=rng.normal(size=(3, 2)),
-             output_names=np.array(["v_x", "v_y"]))
+    np.savez(rec / "run_a.npz", clouds=clouds, poses=np.eye(4), reference=ref)  # no outputs: like run_b
     np.save(rec / "run_b.npy", clouds)
     np.save(rec / "run_b.poses.npy", np.repeat(np.eye(4)[None], 3, axis=0))
     out["recordings"] = snapshot(rec)
@@ -517,3 +516,18 @@ def test_damaged_model_file_bytes(model_file, work, data):
         assert str(path) in str(exc)
         return
     assert np.all(np.isfinite(model.means_))
+
+
+def test_the_undamaged_sources_read(made, work):
+    """Each fixture is valid as written: the damage, not the fixture, is what the tests vary."""
+    assert len(read_csv(restore(made["csv"], work / "t.csv"))) == 3
+    assert len(load_npz(restore(made["npz"], work / "t.npz"))) == 3
+    assert len(read_demos_csv(restore(made["demo_csv"], work / "d.csv"))) == 2
+    assert len(load_demos_npz(restore(made["demo_npz"], work / "d.npz"))) == 2
+    assert featurize_folder(restore(made["recordings"], work / "rec")).ids == ["run_a", "run_b"]
+    assert len(read_robomimic(restore(made["robomimic"], work / "rm.hdf5"), RM_MAP, filter_key="train")) == 1
+    for version in ("v2.1", "v3.0"):
+        assert len(read_lerobot(restore(made[version], work / version), LR_MAP)) == 3
+    assert len(read_rosbag(restore(made["ros1"], work / "b.bag"), ROS1_MAP)) == 1
+    for storage in ("sqlite3", "mcap"):
+        assert len(read_rosbag(restore(made[storage], work / storage), BAG_MAP)) == 1
