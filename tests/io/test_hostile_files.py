@@ -14,7 +14,7 @@ import pytest
 from tests.io._io_layouts import lerobot_frames, write_lerobot, write_robomimic, write_ros2_bag
 from contacthmm.data import load_npz, read_csv, save_npz, write_csv
 from contacthmm.data.demo_format import Demonstration, load_demos_npz, read_demos_csv, save_demos_npz, write_demos_csv
-from contacthmm.data.guard import MAX_ARRAY_BYTES, read_npz
+from contacthmm.data.guard import MAX_ARRAY_BYTES
 from contacthmm.errors import DataError
 from contacthmm.io import MapError, load_map, read_lerobot, read_robomimic, read_rosbag
 from contacthmm.lfd.recordings import featurize_folder
@@ -266,7 +266,6 @@ def test_npy_header_claiming_a_huge_shape_is_refused_before_allocating(tmp_path)
             z.writestr(n, b)
     msg = _raises(lambda: load_npz(path), "array 'states'", "the header claims")
     assert "bytes" in msg
-    assert read_npz  # the shared reader is what every .npz reader uses
 
 
 # ------------------------------------------------------------------------------------ CSV

@@ -159,7 +159,7 @@ def integer(r: Reading, value, what: str, lo: int = 0, hi: int | None = None) ->
     return int(v)
 
 
-def _npy_header(fh, r: Reading):
+def _npy_header(fh):
     version = np.lib.format.read_magic(fh)
     if version == (1, 0):
         return np.lib.format.read_array_header_1_0(fh)
@@ -169,7 +169,7 @@ def _npy_header(fh, r: Reading):
 
 
 def _check_header(fh, r: Reading, available: int):
-    shape, _fortran, dtype = _npy_header(fh, r)
+    shape, _fortran, dtype = _npy_header(fh)
     if dtype.hasobject:
         raise r.error("an object array (it would need pickle, which is never loaded)",
                       "numbers or strings (save them as such)")
