@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from contacthmm.data.guard import guarded
 from contacthmm.errors import DataError
 from contacthmm.io.assemble import assemble
 from contacthmm.io.mapping import EXPAND_KEY, FRAME_COMPONENTS, FRAME_PREFIX, Field, MapError, describe, load_map, \
@@ -80,6 +81,13 @@ def read_rosbag(paths, mapping, *, msg_path=None, log=None):
         ambiguous field, an index out of range, a bag with nothing inside the overlap;
         :class:`~contacthmm.io.mapping.MapError` for a malformed map.
     """
+    shown = paths if isinstance(paths, (str, Path)) else ", ".join(str(p) for p in paths)
+    # a last net for what a damaged bag makes rosbags, mcap or numpy raise outside the guarded steps
+    with guarded(shown, "ROS bags (ROS 1 .bag files, ROS 2 bag folders or .mcap files)"):
+        return _read_rosbag(paths, mapping, msg_path, log)
+
+
+def _read_rosbag(paths, mapping, msg_path, log):
     m = load_map(mapping)
     opts = m.check_source_options(SOURCE_OPTIONS, "ROS bag")
     if isinstance(paths, (str, Path)):
