@@ -192,7 +192,7 @@ def test_rosbag_map_option_of_the_wrong_type(tmp_path):
         read_rosbag(bag, {**m, "source": {"clock": 3}})
     # an index on a scalar field names the field, not a TypeError
     _raises(lambda: read_rosbag(bag, {"state": {"h": "/hand.data[0]"}, "action": {"d": "/hand.data"}}),
-            "'data' is a float, not a list")
+            "'data' is a single float, not an array")
 
 
 def test_map_of_unexpected_python_types_is_a_map_error():

@@ -98,7 +98,8 @@ def _read_rosbag(paths, mapping, msg_path, log):
     rule = TimeRule(opts.get("time", "receive"), lambda r, f: m.error("[source] time", r, f))
     held = opts.get("hold", [])
     if not all(isinstance(h, str) for h in held):
-        raise m.error("[source] hold", f"is {held!r}", 'list fields or topics, e.g. hold = ["/gripper.position"]')
+        raise m.error("[source] hold", f"is {held!r}, expected a list of field or topic names (strings)",
+                      'list fields or topics, e.g. hold = ["/gripper.position"]')
     gap = opts.get("split_gap")
     if gap is not None and not gap > 0:
         raise m.error("[source] split_gap", f"is {gap}", "give the gap in seconds, a number > 0")
