@@ -3,7 +3,9 @@
 One row per time sample, one header row, UTF-8, comma separated.  A trajectory with N actions
 has N + 1 rows, ``step`` = 0 ... N.  Columns::
 
-    trajectory, step, mass, state:<name>..., command:<name>..., action:<name>..., meta:<name>...
+    trajectory, step, [time,] mass, state:<name>..., command:<name>..., action:<name>..., meta:<name>...
+
+``time`` (optional) is each sample's time in seconds, strictly increasing inside a trajectory.
 
 Every broken rule raises :class:`CSVError` (a :class:`~contacthmm.errors.DataError`) whose
 message names the file, the 1-based line of the file (the header is line 1), the trajectory
@@ -54,6 +56,8 @@ LOSSLESS_FLOAT_FORMAT = "repr"
 MAX_ABS_VALUE = 1e100
 
 REQUIRED_COLUMNS = ("trajectory", "step", "mass")
+#: Columns a file may have without a prefix besides the required ones: ``time`` (seconds).
+OPTIONAL_COLUMNS = ("time",)
 PREFIXES = ("state", "command", "action", "meta")
 
 # Decimal numbers only: no nan/inf, no hex, no digit-group underscores, ASCII digits only
@@ -61,8 +65,8 @@ PREFIXES = ("state", "command", "action", "meta")
 _NUMBER_RE = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
 _STEP_RE = re.compile(r"[0-9]+")
 _NON_FINITE = {"nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity"}
-_COLUMN_HELP = ("columns are trajectory, step, mass, state:<name>, command:<name>, action:<name> "
-                "and meta:<name>")
+_COLUMN_HELP = ("columns are trajectory, step, time (optional), mass, state:<name>, command:<name>, "
+                "action:<name> and meta:<name>")
 
 
 class CSVError(DataError):
@@ -247,7 +251,7 @@ class _Layout:
                 self._error(f"column {col!r} appears twice in the header (columns {seen[col] + 1} and {i + 1})",
                             "every column name must be unique: remove or rename one")
             seen[col] = i
-            if col in REQUIRED_COLUMNS:
+            if col in REQUIRED_COLUMNS or col in OPTIONAL_COLUMNS:
                 fixed[col] = i
                 continue
             prefix, colon, name = col.partition(":")
@@ -282,6 +286,7 @@ class _Layout:
                                 "use it for the object's mass, which lives in the 'mass' column)",
                                 "rename the dimension")
         self.i_traj, self.i_step, self.i_mass = fixed["trajectory"], fixed["step"], fixed["mass"]
+        self.i_time = fixed.get("time")
         self.state_names = tuple(n for n, _ in groups["state"])
         self.command_names = tuple(n for n, _ in groups["command"])
         self.action_names = tuple(n for n, _ in groups["action"])
@@ -303,10 +308,10 @@ def _show(cell: str) -> str:
 
 def _unknown_column_fix(col: str) -> str:
     stripped = col.strip()
-    if stripped != col and (stripped in REQUIRED_COLUMNS or stripped.partition(":")[0] in PREFIXES):
+    if stripped != col and (stripped in REQUIRED_COLUMNS or stripped in OPTIONAL_COLUMNS or stripped.partition(":")[0] in PREFIXES):
         return f"remove the spaces around {stripped!r}"
     low = col.lower()
-    if low in REQUIRED_COLUMNS or (":" in low and low.partition(":")[0] in PREFIXES):
+    if low in REQUIRED_COLUMNS or low in OPTIONAL_COLUMNS or (":" in low and low.partition(":")[0] in PREFIXES):
         return "column names and prefixes are lower case"
     if NAME_RE.match(col):
         return f"rename it 'meta:{col}' to carry it through, or remove it"
@@ -367,6 +372,7 @@ class _Pending:
                         "add its remaining rows or remove it")
         number = self._number
         mass = self._mass(layout)
+        times = self._times(layout)
         states = np.empty((n1, len(layout.state_cols)))
         commands = np.empty((n1, len(layout.command_cols)))
         actions = np.empty((n1 - 1, len(layout.action_cols)))
@@ -390,7 +396,7 @@ class _Pending:
         try:
             return Trajectory(id=self.id, states=states, state_names=layout.state_names, actions=actions,
                               action_names=layout.action_names, commands=commands,
-                              command_names=layout.command_names, mass=mass, meta=meta)
+                              command_names=layout.command_names, mass=mass, meta=meta, times=times)
         except DataError as exc:  # every rule is checked above; this keeps the file and line if one is not
             raise CSVError(self.source, lines[0], str(exc), "fix the trajectory's rows", self.id) from None
 
@@ -412,6 +418,28 @@ class _Pending:
                 self._error(line, f"mass changes inside the trajectory ({first} on line {self.lines[0]}, {cell} here)",
                             "one trajectory has one object: write the same mass on every row, or split it")
         return mass
+
+    def _times(self, layout: _Layout) -> np.ndarray | None:
+        i = layout.i_time
+        if i is None:
+            return None
+        cells = [row[i].strip() for row in self.rows]
+        blank = [c == "" for c in cells]
+        if all(blank):
+            return None
+        if any(blank):
+            k = blank.index(True) if not blank[0] else blank.index(False)
+            self._error(self.lines[k], f"time is {_show(cells[k])} here but {_show(cells[0])} on the trajectory's "
+                        f"first row (line {self.lines[0]}): the time is either given on every row or blank on every row",
+                        "fill in the time of every sample, or leave the column blank for the whole trajectory")
+        times = np.array([self._number(c, "time", line) for c, line in zip(cells, self.lines)])
+        back = np.flatnonzero(np.diff(times) <= 0)
+        if back.size:
+            k = int(back[0]) + 1
+            self._error(self.lines[k], f"time goes from {cells[k - 1]} s (step {k - 1}) to {cells[k]} s (step {k}); "
+                        "times must be strictly increasing inside a trajectory",
+                        "drop repeated samples, sort the rows, or split the trajectory where its clock restarts")
+        return times
 
     def _check_commands(self, layout: _Layout, commands: np.ndarray, actions: np.ndarray):
         for c, a in enumerate(layout.command_action):
@@ -436,9 +464,10 @@ def write_csv(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os
               float_format: str = LOSSLESS_FLOAT_FORMAT) -> Path:
     """Write trajectories as one CSV file, all-or-nothing.
 
-    Columns are written in the order ``trajectory, step, mass, state:*, command:*, action:*,
-    meta:*`` (names in the trajectories' order); the action cells of each trajectory's last
-    row (step N) are blank, as is ``mass`` when it is unknown.
+    Columns are written in the order ``trajectory, step, time, mass, state:*, command:*,
+    action:*, meta:*`` (names in the trajectories' order; ``time`` only when some trajectory
+    has times, blank on the others, always written losslessly); the action cells of each
+    trajectory's last row (step N) are blank, as is ``mass`` when it is unknown.
 
     Parameters
     ----------
@@ -482,7 +511,8 @@ def write_csv(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os
                 f"{tset[0].id!r} has {sorted(meta_names)}; a CSV file has one header, so give every "
                 "trajectory the same meta columns"
             )
-    header = (list(REQUIRED_COLUMNS) + [f"state:{n}" for n in tset.state_names]
+    timed = any(t.times is not None for t in tset)
+    header = (["trajectory", "step"] + ["time"] * timed + ["mass"] + [f"state:{n}" for n in tset.state_names]
               + [f"command:{n}" for n in tset.command_names] + [f"action:{n}" for n in tset.action_names]
               + [f"meta:{n}" for n in meta_names])
     lines = [",".join(_quote(c) for c in header)]
@@ -495,8 +525,10 @@ def write_csv(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os
         actions = t.actions.tolist() + [[""] * n_actions]
         fmt_actions = [[fmt(v) for v in row] for row in actions[:-1]] + [actions[-1]]
         meta = [[_quote(v) for v in t.meta[k].tolist()] for k in meta_names]
+        times = ([] if not timed else [[""]] * len(t) if t.times is None else [[_time_text(v)] for v in t.times.tolist()])
         for step in range(len(t)):
-            lines.append(",".join([tid, str(step), mass, *map(fmt, states[step]), *map(fmt, commands[step]),
+            lines.append(",".join([tid, str(step), *(times[step] if timed else ()), mass, *map(fmt, states[step]),
+                                   *map(fmt, commands[step]),
                                    *fmt_actions[step], *(m[step] for m in meta)]))
     lines.append("")
     text = "\n".join(lines)
@@ -513,6 +545,11 @@ def write_csv(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os
     with atomic_open(path, "wb") as fh:  # an OSError becomes an OutputError naming ``path``
         fh.write(data)
     return Path(path)
+
+
+def _time_text(v: float) -> str:
+    # times are always written losslessly: a lossy float_format could merge two close samples
+    return repr(v)
 
 
 def _quote(field: str) -> str:

@@ -22,7 +22,12 @@ key                 dtype       shape / meaning
 ``actions``         float64     (R - T, A) (the N actions of each trajectory)
 ``meta``            unicode     (R, M)
 ``meta_present``    bool        (T, M) whether trajectory t has meta column m
+``times``           float64     (R,) sample times in seconds, NaN in trajectories without
+``has_times``       bool        (T,) whether trajectory t has times
 ==================  ==========  ============================================================
+
+Version 1 files (written before the ``time`` column existed) have neither ``times`` nor
+``has_times``; they are read as trajectories without times.
 """
 
 from __future__ import annotations
@@ -42,8 +47,10 @@ __all__ = ["NPZ_FORMAT", "NPZ_VERSION", "save_npz", "load_npz"]
 
 #: Value of the ``format`` key of a trajectory ``.npz`` file.
 NPZ_FORMAT = "contacthmm-trajectories"
-#: Version of the key layout written by :func:`save_npz`; :func:`load_npz` reads this one only.
-NPZ_VERSION = 1
+#: Version of the key layout written by :func:`save_npz`.
+NPZ_VERSION = 2
+#: Every version :func:`load_npz` reads (1: without times).
+READ_VERSIONS = (1, 2)
 
 # key -> (dtype kind, number of dimensions)
 _KEYS = {
@@ -51,6 +58,8 @@ _KEYS = {
     "state_names": ("U", 1), "command_names": ("U", 1), "action_names": ("U", 1), "meta_names": ("U", 1),
     "states": ("f", 2), "commands": ("f", 2), "actions": ("f", 2), "meta": ("U", 2), "meta_present": ("b", 2),
 }
+#: The keys version 2 adds.
+_TIME_KEYS = {"times": ("f", 1), "has_times": ("b", 1)}
 
 
 def _strings(values) -> np.ndarray:
@@ -106,6 +115,8 @@ def save_npz(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os.
         commands=np.concatenate([t.commands for t in tset]),
         actions=np.concatenate([t.actions for t in tset]),
         meta=meta.astype(str) if meta.size else np.zeros(meta.shape, dtype="<U1"), meta_present=present,
+        times=np.concatenate([np.full(len(t), np.nan) if t.times is None else t.times for t in tset]),
+        has_times=np.array([t.times is not None for t in tset], dtype=bool),
     )
     # numpy unicode arrays drop trailing NULs (meta values are numpy strings already, ids are not):
     # refuse rather than lose them silently
@@ -151,15 +162,18 @@ def load_npz(path: str | os.PathLike) -> TrajectorySet:
                 raise DataError(f"{name} is not a contacthmm trajectory file (format {NPZ_FORMAT!r} expected, "
                                 f"found {found}); write it with contacthmm.data.save_npz")
             version = z["version"] if "version" in files else None
-            if version is None or version.dtype.kind not in "iu" or version.shape != () or int(version) != NPZ_VERSION:
+            if version is None or version.dtype.kind not in "iu" or version.shape != () \
+                    or int(version) not in READ_VERSIONS:
                 found = "no 'version' key" if version is None else f"version {version!r}"
                 raise DataError(f"{name}: unsupported trajectory file version ({found}; this contacthmm reads "
-                                f"version {NPZ_VERSION}); write it again with this version's save_npz")
-            missing = sorted(set(_KEYS) - files)
+                                f"versions {', '.join(map(str, READ_VERSIONS))}); write it again with this "
+                                "version's save_npz")
+            keys = dict(_KEYS, **(_TIME_KEYS if int(version) >= 2 else {}))
+            missing = sorted(set(keys) - files)
             if missing:
                 raise DataError(f"{name}: trajectory file lacks the keys {missing}; the file is damaged or "
                                 "was not written by save_npz")
-            a = {key: z[key] for key in _KEYS}
+            a = {key: z[key] for key in keys}
     except DataError:
         raise
     except FileNotFoundError:
@@ -190,7 +204,9 @@ def _check_zip(path, name: str) -> None:
 
 
 def _from_arrays(a: dict, name: str) -> TrajectorySet:
-    for key, (kinds, ndim) in _KEYS.items():
+    for key, (kinds, ndim) in dict(_KEYS, **_TIME_KEYS).items():
+        if key not in a:
+            continue
         if a[key].dtype.kind not in kinds or a[key].ndim != ndim:
             raise DataError(f"{name}: key {key!r} has dtype {a[key].dtype} and {a[key].ndim} dimensions, "
                             f"expected kind {kinds!r} with {ndim}; the file is damaged")
@@ -202,6 +218,8 @@ def _from_arrays(a: dict, name: str) -> TrajectorySet:
                         "lengths >= 2; the file is damaged")
     R = int(lengths.sum())
     expected = {"states": (R, D), "commands": (R, C), "actions": (R - T, A), "meta": (R, M), "meta_present": (T, M)}
+    if "times" in a:
+        expected |= {"times": (R,), "has_times": (T,)}
     for key, shape in expected.items():
         if a[key].shape != shape:
             raise DataError(f"{name}: key {key!r} has shape {a[key].shape}, expected {shape} from the lengths "
@@ -220,6 +238,7 @@ def _from_arrays(a: dict, name: str) -> TrajectorySet:
                 actions=a["actions"][act:act + n1 - 1], action_names=names["action_names"],
                 commands=a["commands"][start:start + n1], command_names=names["command_names"],
                 mass=None if np.isnan(mass) else mass, meta=meta,
+                times=a["times"][start:start + n1] if "times" in a and a["has_times"][i] else None,
             ))
         except DataError as exc:
             raise DataError(f"{name}: trajectory {i}: {exc}") from None

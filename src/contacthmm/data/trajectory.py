@@ -56,6 +56,27 @@ def _check_names(names: Sequence[str], width: int, what: str, traj_id: str) -> t
     return names
 
 
+def _check_times(values, n1: int, traj_id: str) -> np.ndarray:
+    """The (N+1,) sample times in seconds: finite and strictly increasing."""
+    try:
+        arr = np.array(values, dtype=np.float64, order="C")
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"trajectory {traj_id!r}: times must be an array of numbers (seconds) ({exc})") from None
+    if arr.shape != (n1,):
+        raise DataError(f"trajectory {traj_id!r}: times has shape {arr.shape}, expected ({n1},): one time (s) per "
+                        "sample")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise DataError(f"trajectory {traj_id!r}: time {arr[bad[0]]} at sample {int(bad[0])} is not finite; "
+                        "repair the time stamp or drop the sample")
+    back = np.flatnonzero(np.diff(arr) <= 0)
+    if back.size:
+        i = int(back[0])
+        raise DataError(f"trajectory {traj_id!r}: time goes from {arr[i]!r} s at sample {i} to {arr[i + 1]!r} s at "
+                        f"sample {i + 1}; times must be strictly increasing (drop repeated samples or sort them)")
+    return arr
+
+
 def _same_floats(a: np.ndarray, b: np.ndarray) -> bool:
     """Same shape and bitwise-identical values (so -0.0 differs from 0.0)."""
     return a.shape == b.shape and a.tobytes() == b.tobytes()
@@ -85,6 +106,9 @@ class Trajectory:
         The object's mass in kg, or None when unknown.
     meta : mapping str -> array of str, shape (N+1,)
         ``meta:<name>`` columns, carried through untouched (as strings).
+    times : array, shape (N+1,), optional
+        The time of every sample in seconds (the ``time`` column), finite and strictly
+        increasing; None when the recording gave no times.
     """
 
     id: str
@@ -96,6 +120,7 @@ class Trajectory:
     command_names: tuple[str, ...] = ()
     mass: float | None = None
     meta: Mapping[str, np.ndarray] = field(default_factory=dict)
+    times: np.ndarray | None = None
 
     def __post_init__(self):
         tid = str(self.id)
@@ -156,6 +181,7 @@ class Trajectory:
                 raise DataError(f"trajectory {tid!r}: meta {k!r} has shape {arr.shape}, expected ({n1},)")
             meta[str(k)] = arr
         object.__setattr__(self, "meta", meta)
+        object.__setattr__(self, "times", None if self.times is None else _check_times(self.times, n1, tid))
 
     # -- shape -------------------------------------------------------------------------
     @property
@@ -202,7 +228,7 @@ class Trajectory:
         fields = dict(
             id=self.id, states=self.states, state_names=self.state_names, actions=self.actions,
             action_names=self.action_names, commands=self.commands, command_names=self.command_names,
-            mass=self.mass, meta=self.meta,
+            mass=self.mass, meta=self.meta, times=self.times,
         )
         fields.update(changes)
         return Trajectory(**fields)
@@ -226,6 +252,8 @@ class Trajectory:
             and _same_floats(self.commands, other.commands)
             and sorted(self.meta) == sorted(other.meta)
             and all(np.array_equal(self.meta[k], other.meta[k]) for k in self.meta)
+            and (self.times is None) == (other.times is None)
+            and (self.times is None or _same_floats(self.times, other.times))
         )
 
     def __repr__(self) -> str:
@@ -365,7 +393,7 @@ class TrajectorySet(Sequence[Trajectory]):
         """Trajectories from a pandas DataFrame in the CSV contract's long format.
 
         One row per sample with the columns of ``docs/data-format.md`` (``trajectory``,
-        ``step``, ``mass``, ``state:<name>``, ``command:<name>``, ``action:<name>``,
+        ``step``, optionally ``time``, ``mass``, ``state:<name>``, ``command:<name>``, ``action:<name>``,
         ``meta:<name>``); NaN (or None) stands for a blank cell.  The index is ignored.
         Every rule of the contract applies exactly as for a CSV file (the frame is checked by
         the same reader), and floats are taken bit for bit.
@@ -405,8 +433,9 @@ class TrajectorySet(Sequence[Trajectory]):
     def to_dataframe(self):
         """The trajectories as one pandas DataFrame in the CSV contract's long format.
 
-        Columns ``trajectory, step, mass, state:*, command:*, action:*, meta:*`` (as
-        :func:`~contacthmm.data.csv_format.write_csv` orders them); ``mass`` is NaN where unknown
+        Columns ``trajectory, step, [time,] mass, state:*, command:*, action:*, meta:*`` (as
+        :func:`~contacthmm.data.csv_format.write_csv` orders them; ``time`` when some trajectory
+        has times, NaN on the others); ``mass`` is NaN where unknown
         and the actions are NaN on each trajectory's last row (step N).
         ``TrajectorySet.from_dataframe(s.to_dataframe())`` equals ``s`` bit for bit.
         """
@@ -423,8 +452,11 @@ class TrajectorySet(Sequence[Trajectory]):
         cols: dict[str, np.ndarray] = {
             "trajectory": np.concatenate([np.full(len(t), t.id, dtype=object) for t in self._trajs]),
             "step": np.concatenate([np.arange(len(t), dtype=np.int64) for t in self._trajs]),
-            "mass": np.concatenate([np.full(len(t), np.nan if t.mass is None else t.mass) for t in self._trajs]),
         }
+        if any(t.times is not None for t in self._trajs):
+            cols["time"] = np.concatenate([np.full(len(t), np.nan) if t.times is None else t.times
+                                           for t in self._trajs])
+        cols["mass"] = np.concatenate([np.full(len(t), np.nan if t.mass is None else t.mass) for t in self._trajs])
         for i, n in enumerate(first.state_names):
             cols[f"state:{n}"] = np.concatenate([t.states[:, i] for t in self._trajs])
         for i, n in enumerate(first.command_names):
