@@ -83,13 +83,33 @@ def test_plot_dataset_default_pick(tmp_path):
     picked = [data[i] for i in np.linspace(0, len(data) - 1, 6).round().astype(int)]
     for ax, t in zip(visible, picked):
         assert ax.get_title() == f"{t.id} ({t.mass:g} kg)"
-        assert (ax.get_xlabel(), ax.get_ylabel()) == ("step", "position (m)")
+        assert (ax.get_xlabel(), ax.get_ylabel()) == ("time (s)", "position (m)")
         lines = {ln.get_label(): ln for ln in ax.get_lines()}
         assert set(lines) == set(t.names)
         for name in t.names:
             np.testing.assert_array_equal(lines[name].get_ydata(), t.value(name))
-            np.testing.assert_array_equal(lines[name].get_xdata(), np.arange(len(t)))
+            np.testing.assert_array_equal(lines[name].get_xdata(), 0.5 * np.arange(len(t)))  # the paper's 2 Hz
     legend = [x.get_text() for x in fig.legends[0].get_texts()]
     assert legend[:len(picked[0].names)] == [ln.get_label() for ln in visible[0].get_lines()]
     with pytest.raises(FileNotFoundError):
         plot_dataset(push_dataset(0, positions=[0.05]), tmp_path / "no" / "p.png")
+
+
+def test_plot_dataset_without_times_uses_steps(tmp_path):
+    data = push_dataset(0, positions=[0.05])
+    untimed = [t.replace(times=None) for t in data[:2]]
+    fig = plot_dataset(untimed, tmp_path / "p.png")
+    ax = [a for a in fig.axes if a.get_visible()][0]
+    assert ax.get_xlabel() == "step" and ax.get_xlim() == (-0.5, len(untimed[0]) - 0.5)
+    np.testing.assert_array_equal(ax.get_lines()[0].get_xdata(), np.arange(len(untimed[0])))
+
+
+def test_simulators_write_the_paper_rate():
+    from contacthmm.sim import lift_dataset
+
+    push = push_dataset(0, positions=[0.05], masses=[0.1])[0]
+    lift = lift_dataset(0, masses=[0.114], heights=[0.0], repetitions=1)[0]
+    for t in (push, lift):  # 1 cm per sample at 2 cm/s: 0.5 s apart
+        np.testing.assert_allclose(t.times, 0.5 * np.arange(len(t)), rtol=0, atol=1e-12)
+    fast = push_dataset(0, positions=[0.05], masses=[0.1], speed=0.04)[0]
+    np.testing.assert_allclose(np.diff(fast.times), 0.25)

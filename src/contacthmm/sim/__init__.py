@@ -13,23 +13,25 @@ true mode of every sample in ``meta:mode``.
 """
 
 from contacthmm.sim.lift import (
-    LIFT_GAIN, LIFT_HEIGHTS, LIFT_MASSES, LIFT_MODES, LIFT_N_STEPS, LIFT_REPETITIONS, LIFT_STEP, MASS10_OFFSET,
+    LIFT_GAIN, LIFT_HEIGHTS, LIFT_MASSES, LIFT_MODES, LIFT_N_STEPS, LIFT_REPETITIONS, LIFT_SPEED, LIFT_STEP,
+    MASS10_OFFSET,
     lift_dataset, liftoff_offset, noiseless_liftoff_step, simulate_lift,
 )
 from contacthmm.sim.noise import GRAVITY, KINETIC_RATIO, MU_STATIC, LiftNoise, PushNoise, TableFriction
 from contacthmm.sim.plot import plot_dataset
 from contacthmm.sim.push import (
-    MIN_SLIDE, PUSH_GAIN, PUSH_MASSES, PUSH_MODES, PUSH_N_STEPS, PUSH_POSITIONS, PUSH_STEP, noiseless_slip_step,
+    MIN_SLIDE, PUSH_GAIN, PUSH_MASSES, PUSH_MODES, PUSH_N_STEPS, PUSH_POSITIONS, PUSH_SPEED, PUSH_STEP,
+    noiseless_slip_step,
     push_dataset, push_steps_needed, simulate_push, slip_onset_offset, sliding_offset,
 )
 from contacthmm.sim.splits import lift_cv_splits, push_cv_splits
 
 __all__ = [
     "GRAVITY", "MU_STATIC", "KINETIC_RATIO", "PushNoise", "LiftNoise", "TableFriction",
-    "PUSH_GAIN", "PUSH_STEP", "PUSH_MASSES", "PUSH_POSITIONS", "PUSH_N_STEPS", "MIN_SLIDE", "PUSH_MODES",
+    "PUSH_GAIN", "PUSH_STEP", "PUSH_SPEED", "PUSH_MASSES", "PUSH_POSITIONS", "PUSH_N_STEPS", "MIN_SLIDE", "PUSH_MODES",
     "slip_onset_offset", "sliding_offset", "push_steps_needed", "noiseless_slip_step", "simulate_push",
     "push_dataset",
-    "LIFT_GAIN", "LIFT_STEP", "LIFT_N_STEPS", "LIFT_MASSES", "LIFT_HEIGHTS", "LIFT_REPETITIONS", "MASS10_OFFSET",
+    "LIFT_GAIN", "LIFT_STEP", "LIFT_SPEED", "LIFT_N_STEPS", "LIFT_MASSES", "LIFT_HEIGHTS", "LIFT_REPETITIONS", "MASS10_OFFSET",
     "LIFT_MODES", "liftoff_offset", "noiseless_liftoff_step", "simulate_lift", "lift_dataset",
     "push_cv_splits", "lift_cv_splits", "plot_dataset",
 ]

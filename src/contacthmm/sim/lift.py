@@ -32,6 +32,7 @@ from contacthmm.sim.noise import GRAVITY, LiftNoise
 __all__ = [
     "LIFT_GAIN",
     "LIFT_STEP",
+    "LIFT_SPEED",
     "LIFT_N_STEPS",
     "LIFT_MASSES",
     "LIFT_HEIGHTS",
@@ -48,6 +49,9 @@ __all__ = [
 LIFT_GAIN = 80.0
 #: Rise of the desired height per sample (m).
 LIFT_STEP = 0.01
+#: Speed of the desired height (m/s), for the ``time`` column (a sample every step / speed =
+#: 0.5 s).  The paper states no speed for lifting; the pushing task's 2 cm/s is assumed.
+LIFT_SPEED = 0.02
 #: Actions per lifting trajectory: 30 cm in 1 cm steps (31 samples).
 LIFT_N_STEPS = 30
 #: The five mass settings (kg): 0.114 kg plus 0.206 kg steps up to 0.938 kg.
@@ -84,7 +88,8 @@ def noiseless_liftoff_step(mass: float, height: float, *, gain: float = LIFT_GAI
 
 def simulate_lift(mass: float, height: float, *, gain: float = LIFT_GAIN, n_steps: int = LIFT_N_STEPS,
                   step: float = LIFT_STEP, desired_start: float = 0.0, noise: LiftNoise | None = LiftNoise(),
-                  rng=None, id: str | None = None, meta: dict | None = None) -> Trajectory:
+                  rng=None, id: str | None = None, meta: dict | None = None,
+                  speed: float = LIFT_SPEED) -> Trajectory:
     """Simulate one lift of a grasped box off a support.
 
     Parameters
@@ -109,18 +114,21 @@ def simulate_lift(mass: float, height: float, *, gain: float = LIFT_GAIN, n_step
         Trajectory id; default ``lift-m{mass:g}-h{height:g}``.
     meta : dict, optional
         Extra ``meta:`` columns.
+    speed : float, default 0.02
+        Speed of the desired height (m/s), > 0; sample t is at time t * step / speed (s).
 
     Returns
     -------
     Trajectory
         state ``hand`` (N+1, 1) (measured, m); command ``desired`` (N+1, 1) = x_0 + a t
         exactly; action ``desired`` (N, 1) = a; ``mass``; meta ``height`` (nominal h) and
-        ``mode`` (true mode per row, ``load``/``lift``), plus ``meta``.
+        ``mode`` (true mode per row, ``load``/``lift``), plus ``meta``; ``times`` t * step / speed (s).
     """
     mass = check_number(mass, "mass", low=0.0)
     height = check_number(height, "height")
     gain = check_number(gain, "gain", low=0.0, strict=True)
     step = check_number(step, "step", low=0.0, strict=True)
+    speed = check_number(speed, "speed", low=0.0, strict=True)
     desired_start = check_number(desired_start, "desired_start")
     n = check_steps(n_steps)
     if height < desired_start:
@@ -149,14 +157,15 @@ def simulate_lift(mass: float, height: float, *, gain: float = LIFT_GAIN, n_step
         states=(hand + noise.hand_sd * z_hand)[:, None], state_names=("hand",),
         actions=np.full((n, 1), step), action_names=("desired",),
         commands=desired[:, None], command_names=("desired",),
-        mass=mass, meta=all_meta,
+        mass=mass, meta=all_meta, times=np.arange(n + 1) * (step / speed),
     )
 
 
 def lift_dataset(seed: int = 0, *, mass10: bool = False, masses: Iterable[float] = LIFT_MASSES,
                  heights: Iterable[float] = LIFT_HEIGHTS, repetitions: int = LIFT_REPETITIONS,
                  mass10_offset: float = MASS10_OFFSET, gain: float = LIFT_GAIN, n_steps: int = LIFT_N_STEPS,
-                 step: float = LIFT_STEP, noise: LiftNoise | None = None, **noise_overrides) -> TrajectorySet:
+                 step: float = LIFT_STEP, noise: LiftNoise | None = None, speed: float = LIFT_SPEED,
+                 **noise_overrides) -> TrajectorySet:
     """The lifting data set of the ARHMM paper: every mass at every height, ``repetitions`` times.
 
     Parameters
@@ -172,7 +181,7 @@ def lift_dataset(seed: int = 0, *, mass10: bool = False, masses: Iterable[float]
     masses, heights, repetitions
         Settings; default the paper's 5 masses, 4 heights and 3 repetitions (60 trajectories).
     mass10_offset : float, default 0.103
-    gain, n_steps, step
+    gain, n_steps, step, speed
         As :func:`simulate_lift`.
     noise : LiftNoise, optional
         Base noise parameters, default ``LiftNoise()``; ``LiftNoise.none()`` for noiseless data.
@@ -204,7 +213,7 @@ def lift_dataset(seed: int = 0, *, mass10: bool = False, masses: Iterable[float]
         rows.sort(key=lambda row: (row[0], row[2]))
         for m, mi, r, x in rows:
             out.append(simulate_lift(
-                m, h, gain=gain, n_steps=n_steps, step=step, noise=noise, rng=as_rng([seed, x, hi, mi, r]),
+                m, h, gain=gain, n_steps=n_steps, step=step, noise=noise, rng=as_rng([seed, x, hi, mi, r]), speed=speed,
                 id=f"lift-m{m:g}-h{h:g}-r{r}",
                 meta={"mass_index": str(mi), "repetition": str(r), "mass10": str(x)},
             ))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import os
+
+import numpy as np
 from typing import Sequence
 
 from contacthmm.atomic import atomic_path
@@ -41,7 +43,8 @@ def _pick(trajset: TrajectorySet, ids: Sequence[str] | None, max_plotted: int):
 
 def plot_dataset(trajset: TrajectorySet, path: str | os.PathLike, *, ids: Sequence[str] | None = None,
                  max_plotted: int = DEFAULT_MAX_PLOTTED, dpi: int = 120):
-    """Write a PNG of some trajectories: one panel each, positions against the step index.
+    """Write a PNG of some trajectories: one panel each, positions against time in seconds
+    (the trajectory's ``times``), or against the step index for trajectories without times.
 
     Every state and command dimension is drawn (``desired`` dashed, ``hand`` and ``box``
     solid); when the trajectories have ``meta:mode``, the background of step t is coloured
@@ -98,13 +101,16 @@ def plot_dataset(trajset: TrajectorySet, path: str | os.PathLike, *, ids: Sequen
         for ax in axes.flat[len(trajs):]:
             ax.set_visible(False)
         for ax, t in zip(axes.flat, trajs):
-            steps = range(len(t))
+            steps = np.arange(len(t), dtype=float) if t.times is None else t.times
+            # sample i owns the interval between the midpoints to its neighbours
+            edges = np.concatenate([[1.5 * steps[0] - 0.5 * steps[1]], (steps[:-1] + steps[1:]) / 2,
+                                    [1.5 * steps[-1] - 0.5 * steps[-2]]])
             if "mode" in t.meta:
                 mode = t.meta["mode"]
                 start = 0
                 for i in range(1, len(mode) + 1):
                     if i == len(mode) or mode[i] != mode[start]:
-                        ax.axvspan(start - 0.5, i - 0.5, color=colours[str(mode[start])], lw=0)
+                        ax.axvspan(edges[start], edges[i], color=colours[str(mode[start])], lw=0)
                         start = i
             known = [n for n in _LINE_STYLES if n in t.names]
             for name in known + [n for n in t.names if n not in _LINE_STYLES]:
@@ -112,9 +118,9 @@ def plot_dataset(trajset: TrajectorySet, path: str | os.PathLike, *, ids: Sequen
                 ax.plot(steps, t.value(name), style, color=colour, lw=width, label=name)
             mass = "unknown mass" if t.mass is None else f"{t.mass:g} kg"
             ax.set_title(f"{t.id} ({mass})", fontsize=9)
-            ax.set_xlabel("step")
+            ax.set_xlabel("step" if t.times is None else "time (s)")
             ax.set_ylabel("position (m)")
-            ax.set_xlim(-0.5, len(t) - 0.5)
+            ax.set_xlim(edges[0], edges[-1])
         handles, labels = axes.flat[0].get_legend_handles_labels()
         handles += [Patch(color=colours[m], label=m) for m in modes_seen]
         labels += modes_seen

@@ -38,6 +38,7 @@ from contacthmm.sim.noise import GRAVITY, KINETIC_RATIO, MU_STATIC, PushNoise, T
 __all__ = [
     "PUSH_GAIN",
     "PUSH_STEP",
+    "PUSH_SPEED",
     "PUSH_MASSES",
     "PUSH_POSITIONS",
     "PUSH_N_STEPS",
@@ -55,6 +56,9 @@ __all__ = [
 PUSH_GAIN = 20.0
 #: Shift of the desired position per sample (m): 2 cm/s sampled at 1 cm increments.
 PUSH_STEP = 0.01
+#: Speed of the desired position (m/s), the paper's 2 cm/s: a sample every step / speed = 0.5 s
+#: (2 Hz), the ``time`` column the simulator writes.
+PUSH_SPEED = 0.02
 #: The five mass settings (kg): the 100 g box plus 0.5 kg steps up to 2.1 kg.
 PUSH_MASSES = tuple(round(0.1 + 0.5 * i, 10) for i in range(5))
 #: The 25 nominal box start positions (m of the touched face, hand starting at 0): a 48 cm
@@ -114,7 +118,7 @@ def simulate_push(mass: float, box_start: float, *, gain: float = PUSH_GAIN, mu_
                   mu_kinetic: float | None = None, n_steps: int | None = None, step: float = PUSH_STEP,
                   hand_start: float = 0.0, noise: PushNoise | None = PushNoise(), rng=None,
                   table: TableFriction | None = None, id: str | None = None,
-                  meta: dict | None = None) -> Trajectory:
+                  meta: dict | None = None, speed: float = PUSH_SPEED) -> Trajectory:
     """Simulate one push of a box by an impedance-controlled hand.
 
     Parameters
@@ -148,6 +152,8 @@ def simulate_push(mass: float, box_start: float, *, gain: float = PUSH_GAIN, mu_
         ``noise`` is None).
     id : str, optional
         Trajectory id; default ``push-m{mass:g}-b{box_start:g}``.
+    speed : float, default 0.02
+        Speed of the desired position (m/s), > 0; sample t is at time t * step / speed (s).
     meta : dict, optional
         Extra ``meta:`` columns (constant values or (N+1,) arrays).
 
@@ -158,7 +164,7 @@ def simulate_push(mass: float, box_start: float, *, gain: float = PUSH_GAIN, mu_
         x_0 + a t exactly; action ``desired`` (N, 1) = a; ``mass``; meta ``box_start``
         (nominal b_0), ``friction`` (the trial's static coefficient at the true start,
         mu_trial + delta(b_0)), ``mode`` (true mode per row, ``approach``/``load``/``slide``),
-        plus ``meta``.
+        plus ``meta``; ``times`` t * step / speed (s).
     """
     mass = check_number(mass, "mass", low=0.0)
     box_start = check_number(box_start, "box_start")
@@ -169,6 +175,7 @@ def simulate_push(mass: float, box_start: float, *, gain: float = PUSH_GAIN, mu_
         raise DataError(f"mu_kinetic ({mu_kinetic:g}) must not exceed mu_static ({mu_static:g}): "
                         "kinetic friction is at most static friction")
     step = check_number(step, "step", low=0.0, strict=True)
+    speed = check_number(speed, "speed", low=0.0, strict=True)
     hand_start = check_number(hand_start, "hand_start")
     if box_start < hand_start:
         raise DataError(f"box_start ({box_start:g} m) is behind hand_start ({hand_start:g} m): "
@@ -210,7 +217,7 @@ def simulate_push(mass: float, box_start: float, *, gain: float = PUSH_GAIN, mu_
         states=states, state_names=("hand", "box"),
         actions=np.full((n, 1), step), action_names=("desired",),
         commands=desired[:, None], command_names=("desired",),
-        mass=mass, meta=all_meta,
+        mass=mass, meta=all_meta, times=np.arange(n + 1) * (step / speed),
     )
 
 
@@ -256,7 +263,7 @@ def _push_physics(equilibrium: list, hand: float, box: float, weight_over_gain: 
 def push_dataset(seed: int = 0, *, masses: Iterable[float] = PUSH_MASSES, positions: Iterable[float] = PUSH_POSITIONS,
                  gain: float = PUSH_GAIN, mu_static: float = MU_STATIC, mu_kinetic: float | None = None,
                  n_steps: int | None = None, step: float = PUSH_STEP, noise: PushNoise | None = None,
-                 **noise_overrides) -> TrajectorySet:
+                 speed: float = PUSH_SPEED, **noise_overrides) -> TrajectorySet:
     """The pushing data set of the ARHMM paper: every mass at every start position.
 
     Parameters
@@ -269,7 +276,7 @@ def push_dataset(seed: int = 0, *, masses: Iterable[float] = PUSH_MASSES, positi
         trajectories as the full set.
     masses : sequence of float, default (0.1, 0.6, 1.1, 1.6, 2.1)
     positions : sequence of float, default 0.05, 0.07, ..., 0.53 (25 positions)
-    gain, mu_static, mu_kinetic, step
+    gain, mu_static, mu_kinetic, step, speed
         As :func:`simulate_push`.
     n_steps : int, optional
         Actions per trajectory (all equal); default the larger of 100 and
@@ -302,7 +309,7 @@ def push_dataset(seed: int = 0, *, masses: Iterable[float] = PUSH_MASSES, positi
         for pi, p in enumerate(positions):
             out.append(simulate_push(
                 m, p, gain=gain, mu_static=mu_static, mu_kinetic=mu_kinetic, n_steps=n_steps, step=step,
-                noise=noise, rng=as_rng([seed, 1, mi, pi]), table=table, id=f"push-m{m:g}-p{pi:02d}",
+                noise=noise, rng=as_rng([seed, 1, mi, pi]), table=table, id=f"push-m{m:g}-p{pi:02d}", speed=speed,
                 meta={"position_index": str(pi), "mass_index": str(mi)},
             ))
     return TrajectorySet(out)
