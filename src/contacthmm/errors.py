@@ -59,6 +59,10 @@ class TooFewSamplesWarning(ContactHMMWarning):
     """The data hold fewer numbers than the model has free parameters: the fit is degenerate."""
 
 
+class SampleRateWarning(ContactHMMWarning):
+    """Data used with a model are sampled at another rate than the model's training data."""
+
+
 def __getattr__(name: str):
     # NotFittedError subclasses scikit-learn's, whose import costs about a second; built on first
     # use so that the command line (which imports this module to report errors) starts fast.

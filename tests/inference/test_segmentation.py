@@ -160,3 +160,31 @@ def test_gaussian_hmm_segment_equals_its_own_inference():
     np.testing.assert_allclose(seg.log_likelihood, hmm.log_likelihood(list(seqs)))
     assert seg.mapping == {0: "free", 1: "contact"}
     assert seg.agreement > 0.95
+
+
+def test_tables_carry_the_time_of_steps_and_phases(fitted, tmp_path):
+    model, train = fitted
+    period = 0.5 if model.sample_rate_ is None else 1.0 / model.sample_rate_
+    timed = train[0].replace(times=100.0 + period * np.arange(len(train[0])))
+    untimed = train[1].replace(times=None)
+    seg = model.segment([timed, untimed])
+    out, ph = tmp_path / "modes.csv", tmp_path / "phases.csv"
+    seg.to_csv(out)
+    seg.phases_to_csv(ph)
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0])[:4] == ["trajectory", "step", "time", "mode"]
+    first = [r for r in rows if r["trajectory"] == timed.id]
+    assert [float(r["time"]) for r in first] == timed.times[:-1].tolist()  # a step starts at its row's time
+    assert all(r["time"] == "" for r in rows if r["trajectory"] == untimed.id)
+    phases = list(csv.DictReader(ph.open()))
+    mine = [r for r in phases if r["trajectory"] == timed.id]
+    assert [(float(r["start_time"]), float(r["end_time"])) for r in mine] == [
+        (timed.times[p.start], timed.times[p.end + 1]) for p in seg.phases(0)]
+    assert float(mine[-1]["end_time"]) == timed.times[-1]  # the last phase ends with the last row
+    assert all(r["start_time"] == r["end_time"] == "" for r in phases if r["trajectory"] == untimed.id)
+    # without any times the tables are as before: no time columns
+    plain = model.segment([untimed])
+    plain.to_csv(out)
+    plain.phases_to_csv(ph)
+    assert "time" not in out.read_text().splitlines()[0].split(",")
+    assert "start_time" not in ph.read_text().splitlines()[0]

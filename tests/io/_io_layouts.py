@@ -146,8 +146,9 @@ def write_lerobot(root, episodes, *, version="v3.0", episodes_per_file=2, fps=30
     return root
 
 
-def write_robomimic(path, lengths, *, seed=0, next_obs=True, masses=None):
-    """A robomimic-layout file; returns the per-demo arrays written."""
+def write_robomimic(path, lengths, *, seed=0, next_obs=True, masses=None, env_kwargs=None):
+    """A robomimic-layout file; returns the per-demo arrays written.  ``env_kwargs`` goes into
+    ``data.attrs["env_args"]`` (robosuite's, e.g. ``{"control_freq": 20}``)."""
     import h5py
 
     rng = np.random.default_rng(seed)
@@ -155,7 +156,7 @@ def write_robomimic(path, lengths, *, seed=0, next_obs=True, masses=None):
     with h5py.File(path, "w") as fh:
         data = fh.create_group("data")
         data.attrs["total"] = int(sum(lengths))
-        data.attrs["env_args"] = json.dumps({"env_name": "Lift", "type": 1, "env_kwargs": {}})
+        data.attrs["env_args"] = json.dumps({"env_name": "Lift", "type": 1, "env_kwargs": dict(env_kwargs or {})})
         # written out of numeric order on purpose: demo_10 before demo_2 in name order
         order = list(range(len(lengths)))[::-1]
         for i in order:

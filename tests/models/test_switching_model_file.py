@@ -36,7 +36,7 @@ def test_unfitted_model_cannot_be_saved(tmp_path):
 
 @pytest.mark.parametrize("edit, phrase", [
     (lambda d: d.pop("format"), "not a contacthmm"),
-    (lambda d: d.update(version=2), "version 2"),
+    (lambda d: d.update(version=3), "version 3"),
     (lambda d: d["parts"]["emission"].pop("A"), "missing field 'A'"),
     (lambda d: d["parts"]["transitions"].update(T=[[1.0]]), "shape"),
     (lambda d: d["parts"]["transitions"].update(kind="magic"), "unknown transitions part kind"),

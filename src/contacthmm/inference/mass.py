@@ -86,7 +86,8 @@ def mass_log_likelihoods(model, trajectories, candidates) -> np.ndarray:
 
     trajs = trajectory_list(trajectories)
     c = _check_candidates(candidates)
-    return np.column_stack([model.log_likelihood(trajs, mass=m) for m in c])
+    model.check_sample_rate(trajs, "mass estimation", stacklevel=3)
+    return np.column_stack([model._log_likelihood(trajs, mass=m) for m in c])
 
 
 def estimate_mass(model, trajectories, candidates, *, log_prior=None) -> MassEstimate:
@@ -125,7 +126,7 @@ def estimate_mass_continuous(model, trajectories, bounds, *, grid_points: int = 
     for s, t in enumerate(trajs):
         g = int(np.argmax(ll[s]))
         a, b = max(lo, grid[g] - step), min(hi, grid[g] + step)
-        res = minimize_scalar(lambda m: -float(model.log_likelihood([t], mass=m)[0]), bounds=(a, b),
+        res = minimize_scalar(lambda m: -float(model._log_likelihood([t], mass=m)[0]), bounds=(a, b),
                               method="bounded", options={"xatol": xatol})
         out[s] = res.x if -res.fun >= ll[s, g] else grid[g]
     return out

@@ -158,6 +158,7 @@ def sample_trajectory(model, trajectory, n_samples: int = DEFAULT_N_SAMPLES, *, 
     rng : numpy Generator
     """
     m = _check_for_sampling(model, trajectory, n_samples, mass)
+    model.check_sample_rate([trajectory], "prediction")
     rng = np.random.default_rng() if rng is None else rng
     return _sample_group(model, [trajectory], n_samples, [m], [rng])[0]
 
@@ -172,6 +173,7 @@ def predict(model, trajectories, n_samples: int = DEFAULT_N_SAMPLES, *, random_s
     from contacthmm.data.trajectory import trajectory_list
 
     trajs = trajectory_list(trajectories)
+    model.check_sample_rate(trajs, "prediction")
     masses = [_check_for_sampling(model, t, n_samples, None) for t in trajs]
     seeds = check_random_state(random_state).integers(2**63 - 1, size=len(trajs))
     by_length: dict = {}

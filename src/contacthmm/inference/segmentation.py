@@ -8,7 +8,9 @@ demonstration of a :class:`~contacthmm.lfd.hmm.GaussianHMM`) and step t it holds
 * the filtered (online) posterior  p(rho_t = k | data up to step t),
 
 and, from the Viterbi path, the contact *phases*: maximal runs of one mode with their first and
-last step.  Modes are numbered 0 ... K-1 exactly as ``describe()`` / ``contacthmm info`` number
+last step.  For trajectories with times (seconds), step t starts at the time of row t and ends
+at that of row t+1: the tables then also give each step's start time and each phase's start and
+end time.  Modes are numbered 0 ... K-1 exactly as ``describe()`` / ``contacthmm info`` number
 them.  For a switching model "step t" is the step from row t to row t+1 of the trajectory (N
 modes for N + 1 rows; the last row has no mode).
 
@@ -104,9 +106,13 @@ class Segmentation:
         Fraction of all steps whose mode matches the true label after the matching.
     log_likelihood : array (S,)
         log-likelihood of every sequence under the model.
+    times : list of (arrays (N_s + 1,) or None) or None
+        The row times (seconds) of every sequence, None for a sequence without times; None when
+        no sequence has any.
     """
 
-    def __init__(self, ids, n_modes: int, viterbi, posterior, filtered, log_likelihood, true_modes=None):
+    def __init__(self, ids, n_modes: int, viterbi, posterior, filtered, log_likelihood, true_modes=None,
+                 times=None):
         self.ids = [str(i) for i in ids]
         self.n_modes = int(n_modes)
         self.viterbi = [np.asarray(v, dtype=np.int64) for v in viterbi]
@@ -114,6 +120,13 @@ class Segmentation:
         self.filtered = [np.asarray(f, float) for f in filtered]
         self.log_likelihood = np.asarray(log_likelihood, float)
         self.true_modes = None if true_modes is None else [np.asarray(m, dtype=str) for m in true_modes]
+        self.times = None
+        if times is not None and any(t is not None for t in times):
+            self.times = [None if t is None else np.asarray(t, float) for t in times]
+            for i, (v, t) in enumerate(zip(self.viterbi, self.times)):
+                if t is not None and t.shape != (len(v) + 1,):
+                    raise DataError(f"sequence {self.ids[i]!r}: {t.shape[0]} times for {len(v)} steps (need one "
+                                    "per row, steps + 1)")
         self.mapping = self.agreement = None
         if self.true_modes is not None:
             for i, (v, m) in enumerate(zip(self.viterbi, self.true_modes)):
@@ -162,18 +175,25 @@ class Segmentation:
     # -- files ----------------------------------------------------------------------------
     def columns(self) -> list[str]:
         K = self.n_modes
-        cols = ["trajectory", "step", "mode"] + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)]
+        cols = ["trajectory", "step"] + ["time"] * (self.times is not None) + ["mode"] + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)]
         return cols + (["true_mode"] if self.true_modes is not None else [])
 
     def to_csv(self, path, *, id_column: str = "trajectory") -> None:
-        """Write one row per sequence and step (columns :meth:`columns`), all-or-nothing."""
+        """Write one row per sequence and step (columns :meth:`columns`), all-or-nothing.
+
+        ``time`` (when some sequence has times) is the time (s) at which the step starts, the
+        time of row t; blank for a sequence without times."""
         cols = self.columns()
         cols[0] = id_column
         K = self.n_modes
         # column-wise formatting (map over whole columns) is several times faster than row by row
         ids = [q for i, sid in enumerate(self.ids) for q in [_quote(sid)] * len(self.viterbi[i])]
         steps = [str(t) for v in self.viterbi for t in range(len(v))]
-        fields = [ids, steps, list(map(str, np.concatenate(self.viterbi).tolist()))]
+        fields = [ids, steps]
+        if self.times is not None:
+            fields.append([x for v, t in zip(self.viterbi, self.times)
+                           for x in ([""] * len(v) if t is None else map(float.__repr__, t[:len(v)].tolist()))])
+        fields.append(list(map(str, np.concatenate(self.viterbi).tolist())))
         for arrs in (self.posterior, self.filtered):
             stacked = np.concatenate(arrs) if arrs else np.zeros((0, K))
             fields += [list(map(float.__repr__, stacked[:, k].tolist())) for k in range(K)]
@@ -184,15 +204,22 @@ class Segmentation:
             fh.write(",".join(cols) + "\n" + (body + "\n" if body else ""))
 
     def phases_to_csv(self, path, *, id_column: str = "trajectory") -> None:
-        """Write the phases: ``<id_column>,phase,mode,start,end,steps`` (+ ``matched_label``, the
-        true label matched to the mode, with true modes), all-or-nothing."""
+        """Write the phases: ``<id_column>,phase,mode,start,end,steps`` (+ ``start_time,end_time``
+        with times: the phase begins at the time of row ``start`` and ends at that of row
+        ``end + 1``, when its last step is complete; + ``matched_label``, the true label matched
+        to the mode, with true modes), all-or-nothing."""
         cols = [id_column, "phase", "mode", "start", "end", "steps"]
+        if self.times is not None:
+            cols += ["start_time", "end_time"]
         if self.mapping is not None:
             cols.append("matched_label")
         lines = [",".join(cols)]
         for i, sid in enumerate(self.ids):
             for j, p in enumerate(self.phases(i)):
                 row = [_quote(sid), str(j), str(p.mode), str(p.start), str(p.end), str(p.n_steps)]
+                if self.times is not None:
+                    t = self.times[i]
+                    row += ["", ""] if t is None else [repr(float(t[p.start])), repr(float(t[p.end + 1]))]
                 if self.mapping is not None:
                     row.append(_quote(self.mapping.get(p.mode, "")))
                 lines.append(",".join(row))
@@ -247,10 +274,14 @@ def segment_trajectories(model, trajectories, mass=None, true_mode_column: str |
     from contacthmm.data.trajectory import trajectory_list
 
     trajs = trajectory_list(trajectories)
+    model.check_sample_rate(trajs, "segmentation", stacklevel=3)
     b = model.batch(trajs, mass)
     initial, transitions, emission = model.parts_
-    return segment_engine([t.id for t in trajs], initial.log_initial(b), transitions.log_transitions(b),
-                          emission.log_likelihoods(b), b.lengths, _true_modes_of(trajs, true_mode_column))
+    seg = segment_engine([t.id for t in trajs], initial.log_initial(b), transitions.log_transitions(b),
+                         emission.log_likelihoods(b), b.lengths, _true_modes_of(trajs, true_mode_column))
+    if any(t.times is not None for t in trajs):
+        seg.times = [t.times for t in trajs]
+    return seg
 
 
 def segment_sequences(hmm, sequences, ids=None, true_modes=None) -> Segmentation:

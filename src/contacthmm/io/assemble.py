@@ -4,7 +4,8 @@ A reader presents its data as frames concatenated over episodes (``lengths`` fra
 answers, for a map entry, the (R,) column of that field (:class:`Columns`).  This module
 applies the map: states and commands are the columns, a command's action is the difference
 of consecutive commands, a delta action is the column without each episode's last frame, the
-mass is checked constant within each episode.  Everything is done on whole columns.
+mass is checked constant within each episode, and the frames' times (seconds), when the reader
+knows them, become the trajectories' ``time`` column.  Everything is done on whole columns.
 """
 
 from __future__ import annotations
@@ -20,7 +21,11 @@ from contacthmm.io.mapping import EXPAND_KEY, Field, ImportMap, check_names
 
 
 class Columns(Protocol):
-    """What a reader offers :func:`assemble` (R = total frames over the episodes)."""
+    """What a reader offers :func:`assemble` (R = total frames over the episodes).
+
+    A reader that knows when its frames were recorded also has ``times()``: the (R,) time of
+    every frame in seconds (or None), which becomes the trajectories' ``time`` column.
+    """
 
     source: str
 
@@ -108,6 +113,7 @@ def assemble(m: ImportMap, cols: Columns, lengths, ids) -> TrajectorySet:
 
     masses = _masses(m, cols, numbers, starts, ends, ids)
     meta = _meta(m, cols, len(ids), R, lengths)
+    times = cols.times() if hasattr(cols, "times") else None
 
     trajs = []
     astarts = starts - np.arange(len(ids))
@@ -118,6 +124,7 @@ def assemble(m: ImportMap, cols: Columns, lengths, ids) -> TrajectorySet:
                 id=tid, states=states[s:t], state_names=state_names, actions=actions[a:a + t - s - 1],
                 action_names=action_names, commands=commands[s:t], command_names=command_names,
                 mass=masses[e], meta={k: v[s:t] for k, v in meta.items()},
+                times=None if times is None else times[s:t],
             ))
         except DataError as exc:
             raise DataError(f"{cols.source}: {exc}") from None

@@ -37,6 +37,8 @@ __all__ = ["read_lerobot"]
 SUPPORTED_MAJOR = ("2", "3")
 _NON_NUMERIC = ("video", "image", "string")
 SOURCE_OPTIONS = {"episodes": list}
+#: The data files' column of each frame's time in seconds (LeRobot writes frame_index / fps).
+TIMESTAMP = "timestamp"
 
 
 def read_lerobot(root, mapping, *, episodes=None):
@@ -59,7 +61,8 @@ def read_lerobot(root, mapping, *, episodes=None):
     -------
     TrajectorySet
         One trajectory per episode, id ``episode_<index:06d>``, in episode order; an episode of
-        L frames gives L samples and L - 1 actions.
+        L frames gives L samples and L - 1 actions; the ``timestamp`` column (seconds since the
+        episode's start) is the trajectories' ``times`` when the data files have it.
 
     Raises
     ------
@@ -113,6 +116,7 @@ def read_lerobot(root, mapping, *, episodes=None):
         for feat in names:
             cols.check(Field(feat, feat), f"[{section}] * = {feat!r}", whole=True)
     read = sorted(needed | {"episode_index", "frame_index"})
+    optional = [TIMESTAMP]  # read when the data files have it
     selected = {r["episode_index"] for r in meta_rows}
     wanted_files = sorted({files[e] for e in selected})
     tables = []
@@ -127,9 +131,12 @@ def read_lerobot(root, mapping, *, episodes=None):
             if absent:
                 raise DataError(f"{path}: no column {absent[0]!r} (info.json lists the feature, the data file does "
                                 "not have it); the dataset is damaged")
-            tables.append(pf.read(columns=read))
+            tables.append(pf.read(columns=read + [c for c in optional if c not in read
+                                                  and c in pf.schema_arrow.names]))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
+    if len({tuple(t.column_names) for t in tables}) > 1:  # some files with a timestamp, some without
+        tables = [t.select(read) for t in tables]
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     ep = _plain(table, "episode_index", root)
     fr = _plain(table, "frame_index", root)
@@ -308,6 +315,17 @@ class _LeRobotColumns:
             else:
                 arr = col.to_numpy(zero_copy_only=False)[:, None]
             self.arrays[name] = arr[order]
+
+    def times(self) -> np.ndarray | None:
+        arr = self.arrays.get(TIMESTAMP)
+        if arr is None:
+            return None
+        col = arr[:, 0]
+        if col.dtype == np.float32:
+            # LeRobot stores float32 seconds (1/30 s is 0.033333335f): widen through the shortest
+            # decimal text, the time the writer meant
+            return col.astype(str).astype(np.float64)
+        return col.astype(np.float64)
 
     def values(self, f: Field, where: str) -> np.ndarray:
         arr = self.arrays[f.name]

@@ -16,10 +16,17 @@ An observation ``obs/<key>`` gives N + 1 samples: ``obs/<key>`` then the last ro
 mass field has them; when one does not (a field of ``actions``/``states``, or an observation
 without ``next_obs``, as LIBERO files store them), it has N samples and the last action,
 which leads to no recorded state, is dropped.  Demos are read in numeric order.
+
+Times: robomimic stores no time stamps, but its environments step at a fixed control rate,
+``env_kwargs.control_freq`` (Hz) of the ``data`` group's ``env_args``; sample t of a demo is then
+at t / control_freq seconds.  ``[source] control_rate`` (Hz) gives the rate when the file does
+not (or overrides it); without either the trajectories have no times.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import re
 
 import numpy as np
@@ -31,7 +38,7 @@ from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
 
 __all__ = ["read_robomimic"]
 
-SOURCE_OPTIONS = {"filter_key": str, "demos": list}
+SOURCE_OPTIONS = {"filter_key": str, "demos": list, "control_rate": (int, float)}
 _DEMO_RE = re.compile(r"^demo_([0-9]+)$")
 
 
@@ -45,7 +52,9 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
     mapping : str, path-like or dict
         The import map; fields are dataset paths inside a demo (``"obs/<key>[i]"``,
         ``"actions[i]"``); ``"episode:<attr>"`` meta entries and ``[mass] episode`` read the
-        demo group's attributes, or the ``data`` group's (``env_args``) when the demo lacks it.  ``[source] filter_key`` and ``[source] demos`` select demos.
+        demo group's attributes, or the ``data`` group's (``env_args``) when the demo lacks it.
+        ``[source] filter_key`` and ``[source] demos`` select demos; ``[source] control_rate``
+        (Hz) gives the control rate when ``env_args`` does not.
     filter_key : str, optional
         Read only the demos listed in ``mask/<filter_key>`` (e.g. ``"train"``).
     demos : sequence of str, optional
@@ -54,7 +63,8 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
     Returns
     -------
     TrajectorySet
-        One trajectory per demo, id = the demo's name, in numeric order.
+        One trajectory per demo, id = the demo's name, in numeric order; times t / rate (s)
+        when the control rate is known.
 
     Raises
     ------
@@ -95,7 +105,26 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
         if not names:
             raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
         cols = _Columns(str(path), m, data, names)
+        cols.rate = _control_rate(m, opts, data, str(path))
         return assemble(m, cols, cols.lengths, names)
+
+
+def _control_rate(m, opts, data, source: str) -> float | None:
+    """The control rate (Hz): ``[source] control_rate``, else ``env_args``' ``control_freq``."""
+    if "control_rate" in opts:
+        rate = float(opts["control_rate"])
+        if not (math.isfinite(rate) and rate > 0):
+            raise m.error("[source] control_rate", f"is {opts['control_rate']!r}", "give the rate in Hz, a number > 0")
+        return rate
+    raw = data.attrs.get("env_args")
+    try:
+        freq = json.loads(_decode(raw))["env_kwargs"]["control_freq"]
+    except (TypeError, ValueError, KeyError):  # no env_args, not JSON, or no control_freq: no times
+        return None
+    if isinstance(freq, bool) or not isinstance(freq, (int, float)) or not (math.isfinite(freq) and freq > 0):
+        raise DataError(f"{source}: data/ env_args gives env_kwargs.control_freq = {freq!r}, not a rate in Hz; "
+                        "give [source] control_rate in the map")
+    return float(freq)
 
 
 def _decode(v) -> str:
@@ -172,6 +201,13 @@ class _Columns:
                                 f"{arr.shape[1]} dimensions; name one as '{f.name}[i]', or list it under \"*\"")
             arrays.append(arr)
         self.raw[f.name] = arrays
+
+    rate: float | None = None
+
+    def times(self) -> np.ndarray | None:
+        if self.rate is None:
+            return None
+        return np.concatenate([np.arange(L) / self.rate for L in self.lengths])
 
     def values(self, f: Field, where: str) -> np.ndarray:
         parts = []

@@ -8,7 +8,8 @@ by the rule of :mod:`contacthmm.io.resample`: the clock is the message times of 
 named by ``[source] clock`` (needed when the map reads more than one topic), clock times
 outside the overlap of all topics read are dropped, floating-point fields are interpolated
 linearly, integer, boolean and text fields (and the fields listed in ``[source] hold``) hold
-their last value.  Times are the bag's receive times, or the messages' ``header.stamp`` with
+their last value.  The clock's stamps (seconds since the epoch of the bag's clock) are the
+trajectories' ``time`` column.  Times are the bag's receive times, or the messages' ``header.stamp`` with
 ``[source] time = "header"``.
 
 Episodes: one bag per episode by default; ``[source] split = "/topic"`` starts a new
@@ -37,6 +38,8 @@ __all__ = ["read_rosbag"]
 SOURCE_OPTIONS = {"clock": str, "time": str, "split": str, "split_gap": (int, float), "hold": list}
 _SEGMENT_RE = re.compile(r"^(?P<attr>[A-Za-z_][A-Za-z0-9_]*)(?P<idx>(?:\[[0-9]+\])*)$")
 _NS = 1e-9
+#: Where an episode's column dict keeps the clock's times (no field is named "").
+_TIME_KEY = ("", None)
 
 
 def read_rosbag(paths, mapping):
@@ -139,7 +142,7 @@ def read_rosbag(paths, mapping):
                             "fewer topics")
         if gap is not None:
             labels = labels * (t.size + 1) + np.concatenate([[0], np.cumsum(np.diff(t) * _NS > gap)])
-        columns = {}
+        columns = {_TIME_KEY: t * _NS}  # the clock samples' stamps, in seconds
         for where, f in every:
             series = bag.series(f.name, where, f.index)
             columns[(f.name, f.index)] = bag.resample(f, series, t)
@@ -271,6 +274,9 @@ class _BagColumns:
 
     def values(self, f: Field, where: str) -> np.ndarray:
         return np.concatenate([cols[(f.name, f.index)] for _, cols, _, _ in self.episodes])
+
+    def times(self) -> np.ndarray:
+        return np.concatenate([cols[_TIME_KEY] for _, cols, _, _ in self.episodes])
 
     def expand(self, name: str, where: str):
         return self.expansions[name]

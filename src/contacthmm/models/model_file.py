@@ -2,10 +2,14 @@
 
 A model file is one JSON object::
 
-    {"format": "contacthmm-switching-model", "version": 1,
+    {"format": "contacthmm-switching-model", "version": 2,
      "model": "starhmm-ee", "n_modes": 3, "hyper": {...},
      "design": {...}, "parts": {"initial": {...}, "transitions": {...}, "emission": {...}},
-     "fit": {"log_likelihood": ..., "n_iter": ..., "converged": ..., "history": [...]}}
+     "fit": {"log_likelihood": ..., "n_iter": ..., "converged": ..., "history": [...]},
+     "sample_rate": 2.0}
+
+``sample_rate`` (version 2) is the training data's sample rate in Hz, null when they had no
+times.  Version-1 files (without it) are still read, as models that recorded no rate.
 
 :func:`validate` checks every field against the schema (types, shapes, finiteness, probability
 simplices, symmetric positive-definite covariances, and that the model name, its parts and the
@@ -22,7 +26,10 @@ from contacthmm.file_schema import Fields
 from contacthmm.model_files import SWITCHING_FORMAT as FORMAT
 from contacthmm.model_files import load_model, save_model  # noqa: F401  (the one pair, for old imports)
 
-VERSION = 1
+VERSION = 2
+#: Every version :func:`validate` reads (1: without ``sample_rate``).
+READ_VERSIONS = (1, 2)
+_TOP = ("format", "version", "model", "n_modes", "hyper", "design", "parts", "fit")
 _HYPER = ("init", "n_init", "max_iter", "tol", "pseudo_count", "transition_l2", "ridge", "covariance_floor_std")
 
 #: The parts each named model is made of: (initial kind, transition kind); the emission is
@@ -51,6 +58,7 @@ def model_to_dict(model) -> dict:
         "fit": {"log_likelihood": float(getattr(model, "log_likelihood_", 0.0)),
                 "n_iter": int(model.n_iter_), "converged": bool(model.converged_),
                 "history": [float(h) for h in model.history_]},
+        "sample_rate": None if getattr(model, "sample_rate_", None) is None else float(model.sample_rate_),
     }
 
 
@@ -64,10 +72,13 @@ def validate(d, source: str = "model file") -> None:
     if not isinstance(d, dict) or d.get("format") != FORMAT:
         found = d.get("format") if isinstance(d, dict) else None
         f.fail("format", f"is {found!r}: this is not a contacthmm switching-model file (format {FORMAT!r})")
-    f.object(d, "(top level)", ("format", "version", "model", "n_modes", "hyper", "design", "parts", "fit"))
-    if d["version"] != VERSION:
-        f.fail("version", f"model file version {d['version']!r} is not supported (this contacthmm reads version {VERSION}); refit "
-                          "the model or use the contacthmm that wrote it")
+    version = d.get("version")
+    f.object(d, "(top level)", _TOP + (("sample_rate",) if version == 2 and not isinstance(version, bool) else ()))
+    if isinstance(version, bool) or version not in READ_VERSIONS:
+        f.fail("version", f"model file version {version!r} is not supported (this contacthmm reads versions "
+                          f"{', '.join(map(str, READ_VERSIONS))}); refit the model or use the contacthmm that wrote it")
+    if version >= 2:
+        f.number(d["sample_rate"], "sample_rate", positive=True, nullable=True)
     name = f.string(d["model"], "model", tuple(MODEL_PARTS))
     K = f.integer(d["n_modes"], "n_modes", 1)
 
@@ -206,4 +217,6 @@ def model_from_dict(d: dict, where: str = "model file"):
     model.n_iter_ = int(fit["n_iter"])
     model.converged_ = bool(fit["converged"])
     model.log_likelihood_ = float(fit["log_likelihood"])
+    rate = d.get("sample_rate")  # absent in version 1
+    model.sample_rate_ = None if rate is None else float(rate)
     return model

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.base import BaseEstimator
 
+from contacthmm.data.sample_rate import check_sample_rate, sample_rate
 from contacthmm.data.trajectory import trajectory_list
 from contacthmm.engine import em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
@@ -113,6 +114,13 @@ class SwitchingModel(BaseEstimator):
         Number of data columns per sample the model reads (states, commands, actions).
     feature_names_in_ : array of str
         Their CSV names (``state:hand``, ..., ``command:...``, ``action:...``).
+    sample_rate_ : float or None
+        Sample rate (Hz) of the training data, 1 / the median time between samples
+        (:func:`contacthmm.data.sample_rate.sample_rate`); None when they had no times.  Data
+        at another rate (median step off by more than
+        :data:`~contacthmm.data.sample_rate.SAMPLE_RATE_TOLERANCE`) get a
+        :class:`~contacthmm.errors.SampleRateWarning` when scored, decoded, segmented, used for
+        mass estimation or prediction.
     """
 
     def __init__(self, model: str = "starhmm-ee", n_modes: int = 3, *, features=None,
@@ -280,6 +288,7 @@ class SwitchingModel(BaseEstimator):
         self._fitted_model = self.model
         self._parts_given = False
         self._set_input_names(design)
+        self.sample_rate_ = sample_rate(trajs)
         # counted from the fitted parts: some sizes (the mass settings) are known only after initialisation
         fixed = self._fixed_set()
         n_free = sum(p.n_parameters() for name, p in zip(PART_NAMES, parts) if name not in fixed)
@@ -370,6 +379,7 @@ class SwitchingModel(BaseEstimator):
         self._fitted_model = model
         self._parts_given = True
         self._set_input_names(design)
+        self.sample_rate_ = None
         return self
 
     # -- using a fitted model -----------------------------------------------------------
@@ -387,8 +397,21 @@ class SwitchingModel(BaseEstimator):
         self._check_fitted()
         return self.design_.batch(trajectory_list(trajectories), mass)
 
+    def check_sample_rate(self, trajectories, what: str = "scoring", stacklevel: int = 2) -> None:
+        """Warn (:class:`~contacthmm.errors.SampleRateWarning`) when the trajectories' sample
+        rate differs from :attr:`sample_rate_` by more than
+        :data:`~contacthmm.data.sample_rate.SAMPLE_RATE_TOLERANCE`; ``what`` names the use.
+        ``stacklevel`` counts from this method's caller (1), as :func:`warnings.warn` does."""
+        check_sample_rate(getattr(self, "sample_rate_", None), trajectory_list(trajectories), what,
+                          stacklevel=stacklevel + 2)
+
     def log_likelihood(self, trajectories, mass=None) -> np.ndarray:
         """log p(s_1:N+1, a_1:N | m) of every trajectory, (S,) — up to log p(s_1) p(a)."""
+        self.check_sample_rate(trajectories, "scoring")
+        return self._log_likelihood(trajectories, mass)
+
+    def _log_likelihood(self, trajectories, mass=None) -> np.ndarray:
+        # without the rate check: for callers that checked once (mass estimation's candidates)
         b = self.batch(trajectories, mass)
         return np.asarray(self._e_step(self.parts_, b, want_posterior=False))
 
@@ -402,11 +425,13 @@ class SwitchingModel(BaseEstimator):
 
     def predict_proba(self, trajectories, mass=None) -> list[np.ndarray]:
         """Smoothed mode marginals p(rho_t | all data), one (N, K) array per trajectory."""
+        self.check_sample_rate(trajectories, "mode inference")
         post = self.posterior(trajectories, mass)
         return messages.split(post.gamma, post.lengths)
 
     def filter_proba(self, trajectories, mass=None) -> list[np.ndarray]:
         """Filtered mode marginals p(rho_t | data up to s_t+1), one (N, K) array per trajectory."""
+        self.check_sample_rate(trajectories, "mode inference")
         b = self.batch(trajectories, mass)
         initial, transitions, emission = self.parts_
         lf, _ = messages.forward(initial.log_initial(b), transitions.log_transitions(b), emission.log_likelihoods(b),
@@ -415,6 +440,7 @@ class SwitchingModel(BaseEstimator):
 
     def decode(self, trajectories, mass=None) -> list[np.ndarray]:
         """Viterbi mode path of every trajectory, one (N,) int array each."""
+        self.check_sample_rate(trajectories, "decoding")
         b = self.batch(trajectories, mass)
         initial, transitions, emission = self.parts_
         path, _ = messages.viterbi(initial.log_initial(b), transitions.log_transitions(b), emission.log_likelihoods(b),
