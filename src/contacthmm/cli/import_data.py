@@ -25,6 +25,10 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--map", required=True, metavar="MAP.toml", help="the import map")
     p.add_argument("--out", required=True, metavar="DATA.csv|DATA.npz",
                    help="file to write; .csv (the trajectory CSV format) or .npz (lossless)")
+    p.add_argument("--episodes", default=None, metavar="TABLE.csv",
+                   help="per-episode values to join: a CSV with a key column 'episode' (trajectory id) or 'source' "
+                        "(the file an episode came from), an optional 'mass' column (kg) and label columns "
+                        "('split', 'meta:material', ...) that become meta: columns; every episode needs one row")
     return p
 
 
@@ -35,7 +39,7 @@ def run(args) -> int:
 
     if Path(args.out).suffix.lower() not in (".csv", ".npz"):
         raise CLIError(f"--out {args.out}: the output must end in .csv (trajectory CSV) or .npz")
-    out = prepare_output(args.out, inputs=list(args.source) + [args.map])
+    out = prepare_output(args.out, inputs=list(args.source) + [args.map] + ([args.episodes] if args.episodes else []))
     if args.format != "rosbag" and len(args.source) != 1:
         raise CLIError(f"{args.format} takes one SOURCE, got {len(args.source)}; only rosbag reads several bags")
     from contacthmm.io import load_map, read_lerobot, read_robomimic, read_rosbag
@@ -47,6 +51,10 @@ def run(args) -> int:
         data = read_robomimic(args.source[0], mapping)
     else:
         data = read_rosbag(args.source, mapping)
+    if args.episodes:
+        from contacthmm.io.episodes import episode_sources, join_episodes
+
+        data = join_episodes(data, args.episodes, source_of=episode_sources(args.format, args.source, data))
     if out.suffix.lower() == ".npz":
         from contacthmm.data.npz_format import save_npz
 

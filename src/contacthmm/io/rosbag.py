@@ -107,9 +107,7 @@ def read_rosbag(paths, mapping):
     typestore = get_typestore(Stores.LATEST)
 
     episodes = []  # (id, {(field, index): column on the clock}, samples, bag name)
-    names = [p.name[:-4] if p.suffix == ".bag" else p.name for p in paths]
-    if len(set(names)) != len(names):
-        names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
+    names = bag_episode_names(paths)
     cols = _BagColumns(m, ", ".join(str(p) for p in paths))
     for path, name in zip(paths, names):
         msgs = _read(AnyReader, typestore, path, wanted, time_mode)
@@ -155,6 +153,15 @@ def read_rosbag(paths, mapping):
             episodes.append((eid, {key: c[a:b] for key, c in columns.items()}, b - a, name))
     cols.episodes = episodes
     return assemble(m, cols, [e[2] for e in episodes], [e[0] for e in episodes])
+
+
+def bag_episode_names(paths) -> list[str]:
+    """The episode id of each bag (before any split): its name without ``.bag``, numbered
+    ``000_<name>``, ``001_<name>``, ... when two bags share a name."""
+    names = [p.name[:-4] if p.suffix == ".bag" else p.name for p in paths]
+    if len(set(names)) != len(names):
+        names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
+    return names
 
 
 def _parse(m, where: str, name: str):
