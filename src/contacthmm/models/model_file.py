@@ -73,8 +73,11 @@ def validate(d, source: str = "model file") -> None:
         found = d.get("format") if isinstance(d, dict) else None
         f.fail("format", f"is {found!r}: this is not a contacthmm switching-model file (format {FORMAT!r})")
     version = d.get("version")
-    f.object(d, "(top level)", _TOP + (("sample_rate",) if version == 2 and not isinstance(version, bool) else ()))
-    if isinstance(version, bool) or version not in READ_VERSIONS:
+    known = not isinstance(version, bool) and version in READ_VERSIONS
+    # another version may have other fields: only the common ones are required before its version is refused
+    f.object(d, "(top level)", _TOP + (("sample_rate",) if version == 2 else ()) if known
+             else _TOP + tuple(k for k in d if k not in _TOP))
+    if not known:
         f.fail("version", f"model file version {version!r} is not supported (this contacthmm reads versions "
                           f"{', '.join(map(str, READ_VERSIONS))}); refit the model or use the contacthmm that wrote it")
     if version >= 2:
