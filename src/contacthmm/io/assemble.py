@@ -96,11 +96,25 @@ def assemble(m: ImportMap, cols: Columns, lengths, ids) -> TrajectorySet:
     keep = np.ones(R, dtype=bool)
     keep[ends - 1] = False  # the last frame of an episode has no action
 
+    def integrated(name: str, f: Field) -> np.ndarray:
+        # c_0 = start, c_t+1 = c_t + scale a_t within each episode (Field.integrate)
+        deltas = numbers("command", name, f)
+        if isinstance(f.start, Field):
+            first = numbers("command", f"{name} start", f.start)[starts]
+        else:
+            first = np.full(len(ids), 0.0 if f.start is None else f.start)
+        out = np.empty(R)
+        for e, (s, t) in enumerate(zip(starts.tolist(), ends.tolist())):
+            out[s] = first[e]
+            out[s + 1:t] = first[e] + np.cumsum(deltas[s:t - 1])
+        return out
+
     def block(section):
         names = list(sections[section])
         arr = np.empty((R, len(names)))
         for j, name in enumerate(names):
-            arr[:, j] = numbers(section, name, sections[section][name])
+            f = sections[section][name]
+            arr[:, j] = integrated(name, f) if f.integrate else numbers(section, name, f)
         return names, arr
 
     state_names, states = block("state")

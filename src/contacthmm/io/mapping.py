@@ -9,6 +9,8 @@ format)::
     "*" = ["observation.velocity"] # every dimension of these fields, named from the source
     [command]                      # absolute commanded values: command:<name>, and
     desired = "action[0]"          # action:<name> = its change from one frame to the next
+    x = { integrate = "actions[0]", scale = 0.05, start = "obs/robot0_eef_pos[0]" }
+                                   # delta actions summed into a set point (see Field)
     [action]                       # per-step deltas given as such: action:<name>
     [meta]                         # meta:<name>; "episode:<key>" takes an episode attribute
     start = "observation.start[0]"
@@ -66,12 +68,22 @@ class Field:
         The dimension of a list-valued field, None for a scalar field.
     scale : float
         Factor applied to the values (unit conversion), 1.0 by default.
+    integrate : bool
+        A ``[command]`` entry ``{ integrate = "<field>", scale = s, start = ... }``: the field
+        holds per-step deltas a_t (robomimic's delta actions), summed into the absolute set
+        point  c_0 = start,  c_t+1 = c_t + s a_t  (the last frame's delta leads nowhere and is
+        not used).
+    start : Field, float or None
+        The set point's value at an episode's first frame: a field (its value there) or a
+        number; 0.0 when not given.
     """
 
     text: str
     name: str
     index: int | None = None
     scale: float = 1.0
+    integrate: bool = False
+    start: "Field | float | None" = None
 
 
 @dataclass
@@ -111,6 +123,7 @@ class ImportMap:
     def fields(self) -> list[tuple[str, Field]]:
         """Every (``section.name``, Field) the map reads per frame (not the expansions)."""
         out = [(f"{s}.{n}", f) for s in ("state", "command", "action") for n, f in getattr(self, s).items()]
+        out += [(f"command.{n}.start", f.start) for n, f in self.command.items() if isinstance(f.start, Field)]
         out += [(f"meta.{n}", f) for n, f in self.meta.items() if isinstance(f, Field)]
         if self.mass_kind == "feature":
             out.append(("mass.feature", self.mass))
@@ -208,7 +221,10 @@ def _parse(data: dict, path: str) -> ImportMap:
                 m.expand[section] = list(value)
                 continue
             _check_name(m, section, name)
-            getattr(m, section)[name] = _field(m, where, value)
+            if section == "command" and isinstance(value, dict) and "integrate" in value:
+                getattr(m, section)[name] = _integrated(m, where, value)
+            else:
+                getattr(m, section)[name] = _field(m, where, value)
     for name, value in data.get("meta", {}).items():
         where = f"[meta] {name}"
         if not NAME_RE.match(name):
@@ -275,6 +291,23 @@ def _check_name(m: ImportMap, section: str, name: str) -> None:
     if section in ("state", "command") and name in RESERVED_NAMES:
         raise m.error(where, f"{name!r} is reserved (feature expressions use it for the object's mass)",
                       "rename the entry; the mass itself comes from the [mass] section")
+
+
+def _integrated(m: ImportMap, where: str, value: dict) -> Field:
+    """``{ integrate = "<field>", scale = s, start = "<field>" | number }`` of a [command] entry."""
+    extra = sorted(set(value) - {"integrate", "scale", "start"})
+    if extra:
+        raise m.error(where, f"an integrated command takes the keys integrate, scale and start, not {extra[0]!r}",
+                      'write e.g. { integrate = "actions[0]", scale = 0.05, start = "obs/robot0_eef_pos[0]" }')
+    f = _field(m, where, {"field": value["integrate"], "scale": value.get("scale", 1.0)})
+    start = value.get("start", 0.0)
+    if isinstance(start, str):
+        start = _field(m, f"{where} (start)", start)
+    elif isinstance(start, bool) or not isinstance(start, (int, float)) or not math.isfinite(start):
+        raise m.error(where, f"start is {start!r}", "give the set point's first value as a field or a number")
+    else:
+        start = float(start)
+    return Field(f.text, f.name, f.index, f.scale, integrate=True, start=start)
 
 
 def _field(m: ImportMap, where: str, value) -> Field:

@@ -152,7 +152,8 @@ class _Columns:
         sample_fields = set()
         for where, f in fields:
             self._load(f, where)
-            if not where.startswith("action."):
+            # per-action fields (actions, integrated deltas) do not decide how many samples a demo has
+            if not where.startswith("action.") and not f.integrate:
                 sample_fields.add(f.name)
         rows = np.array([[a.shape[0] for a in self.raw[name]] for name in sorted(sample_fields)]
                         ).reshape(len(sample_fields), len(names))
