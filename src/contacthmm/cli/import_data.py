@@ -29,10 +29,14 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                    help="per-episode values to join: a CSV with a key column 'episode' (trajectory id) or 'source' "
                         "(the file an episode came from), an optional 'mass' column (kg) and label columns "
                         "('split', 'meta:material', ...) that become meta: columns; every episode needs one row")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (it is shown on stderr, when that is a terminal, for imports that take "
+                        "more than a second)")
     return p
 
 
 def run(args) -> int:
+    import sys
     from pathlib import Path
 
     from contacthmm.cli._common import CLIError, prepare_output
@@ -45,12 +49,13 @@ def run(args) -> int:
     from contacthmm.io import load_map, read_lerobot, read_robomimic, read_rosbag
 
     mapping = load_map(args.map)
+    progress = not args.quiet and sys.stderr.isatty()
     if args.format == "lerobot":
-        data = read_lerobot(args.source[0], mapping)
+        data = read_lerobot(args.source[0], mapping, progress=progress)
     elif args.format == "robomimic":
-        data = read_robomimic(args.source[0], mapping)
+        data = read_robomimic(args.source[0], mapping, progress=progress)
     else:
-        data = read_rosbag(args.source, mapping)
+        data = read_rosbag(args.source, mapping, progress=progress)
     if args.episodes:
         from contacthmm.io.episodes import episode_sources, join_episodes
 

@@ -31,6 +31,7 @@ from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 
 __all__ = ["read_lerobot"]
 
@@ -41,7 +42,8 @@ SOURCE_OPTIONS = {"episodes": list}
 TIMESTAMP = "timestamp"
 
 
-def read_lerobot(root, mapping, *, episodes=None):
+@closes_bars
+def read_lerobot(root, mapping, *, episodes=None, progress=False):
     """Read a LeRobotDataset folder (v2.1 or v3.0 layout) into trajectories.
 
     Parameters
@@ -56,6 +58,8 @@ def read_lerobot(root, mapping, *, episodes=None):
         selects episodes by index.
     episodes : sequence of int, optional
         Episode indices to read (default: all, or the map's ``[source] episodes``).
+    progress : bool, default False
+        Show a progress bar over the data files on stderr (after a second).
 
     Returns
     -------
@@ -120,6 +124,7 @@ def read_lerobot(root, mapping, *, episodes=None):
     selected = {r["episode_index"] for r in meta_rows}
     wanted_files = sorted({files[e] for e in selected})
     tables = []
+    bar = progress_bar(progress, len(wanted_files), "reading data files", "file")
     for rel in wanted_files:
         path = root / rel
         if not path.is_file():
@@ -135,6 +140,7 @@ def read_lerobot(root, mapping, *, episodes=None):
                                                   and c in pf.schema_arrow.names]))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
+        bar.update(1)
     if len({tuple(t.column_names) for t in tables}) > 1:  # some files with a timestamp, some without
         tables = [t.select(read) for t in tables]
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]

@@ -35,6 +35,7 @@ from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 
 __all__ = ["read_robomimic"]
 
@@ -42,7 +43,8 @@ SOURCE_OPTIONS = {"filter_key": str, "demos": list, "control_rate": (int, float)
 _DEMO_RE = re.compile(r"^demo_([0-9]+)$")
 
 
-def read_robomimic(path, mapping, *, filter_key=None, demos=None):
+@closes_bars
+def read_robomimic(path, mapping, *, filter_key=None, demos=None, progress=False):
     """Read a robomimic-layout HDF5 file into trajectories.
 
     Parameters
@@ -59,6 +61,8 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
         Read only the demos listed in ``mask/<filter_key>`` (e.g. ``"train"``).
     demos : sequence of str, optional
         Read only these demos (e.g. ``["demo_0", "demo_3"]``).
+    progress : bool, default False
+        Show a progress bar over the demos' fields on stderr (after a second).
 
     Returns
     -------
@@ -104,7 +108,7 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
             names = [n for n in names if n in set(wanted)]
         if not names:
             raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
-        cols = _Columns(str(path), m, data, names)
+        cols = _Columns(str(path), m, data, names, progress)
         cols.rate = _control_rate(m, opts, data, str(path))
         return assemble(m, cols, cols.lengths, names)
 
@@ -132,7 +136,7 @@ def _decode(v) -> str:
 
 
 class _Columns:
-    def __init__(self, source, m, data, names):
+    def __init__(self, source, m, data, names, progress=False):
         self.source = source
         self.data = data
         self.names = names
@@ -150,8 +154,11 @@ class _Columns:
                 raise DataError(f"{source}: data/{demo}: attribute num_samples = {int(n_attr)} but 'actions' has "
                                 f"{self.n_actions[i]} rows; the file is damaged")
         sample_fields = set()
+        bar = progress_bar(progress, len({f.name for _, f in fields}) * len(names), "reading demos", "dataset")
+        self._bar = bar
         for where, f in fields:
             self._load(f, where)
+        for where, f in fields:
             # per-action fields (actions, integrated deltas) do not decide how many samples a demo has
             if not where.startswith("action.") and not f.integrate:
                 sample_fields.add(f.name)
@@ -201,6 +208,7 @@ class _Columns:
                 raise DataError(f"{self.source}: {self._label(where, f)}: {f.name!r} has "
                                 f"{arr.shape[1]} dimensions; name one as '{f.name}[i]', or list it under \"*\"")
             arrays.append(arr)
+            self._bar.update(1)
         self.raw[f.name] = arrays
 
     rate: float | None = None

@@ -31,6 +31,7 @@ from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import EXPAND_KEY, Field, MapError, describe, load_map, sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 from contacthmm.io.resample import hold, interpolate, overlap_mask
 
 __all__ = ["read_rosbag"]
@@ -42,7 +43,8 @@ _NS = 1e-9
 _TIME_KEY = ("", None)
 
 
-def read_rosbag(paths, mapping):
+@closes_bars
+def read_rosbag(paths, mapping, *, progress=False):
     """Read one or more ROS bags into trajectories.
 
     Parameters
@@ -54,6 +56,8 @@ def read_rosbag(paths, mapping):
         The import map; fields are ``"/topic.field[index]"``.  ``[source]`` options:
         ``clock`` (topic), ``time`` (``"receive"`` or ``"header"``), ``split`` (topic or
         field), ``split_gap`` (seconds), ``hold`` (fields to hold rather than interpolate).
+    progress : bool, default False
+        Show a progress bar over the bags on stderr (after a second).
 
     Returns
     -------
@@ -109,8 +113,10 @@ def read_rosbag(paths, mapping):
     episodes = []  # (id, {(field, index): column on the clock}, samples, bag name)
     names = bag_episode_names(paths)
     cols = _BagColumns(m, ", ".join(str(p) for p in paths))
+    bar = progress_bar(progress, len(paths), "reading bags", "bag")
     for path, name in zip(paths, names):
         msgs = _read(AnyReader, typestore, path, wanted, time_mode)
+        bar.update(1)
         bag = _Bag(m, path, msgs, held)
         for s, x in expand:
             dims = bag.expand(x, f"[{s}] {EXPAND_KEY} = {x!r}")
