@@ -128,7 +128,8 @@ def test_predict_samples_each_trajectory_as_if_alone(name):
     feats = "box-hand, desired-hand, mass" if name.startswith("starhmm") else None
     m = SwitchingModel(name, 3, features=feats, random_state=0, max_iter=3).fit(data)
     # mixed lengths: two groups of equal length, interleaved
-    trajs = [t if i % 2 else t.replace(states=t.states[:61], actions=t.actions[:60], commands=t.commands[:61], meta={})
+    trajs = [t if i % 2 else t.replace(states=t.states[:61], actions=t.actions[:60], commands=t.commands[:61], meta={},
+                                        times=t.times[:61])
              for i, t in enumerate(data[:5])]
     got = predict(m, trajs, 4, random_state=11)
     seeds = np.random.default_rng(11).integers(2**63 - 1, size=len(trajs))

@@ -64,7 +64,7 @@ def _check_times(values, n1: int, traj_id: str) -> np.ndarray:
         raise DataError(f"trajectory {traj_id!r}: times must be an array of numbers (seconds) ({exc})") from None
     if arr.shape != (n1,):
         raise DataError(f"trajectory {traj_id!r}: times has shape {arr.shape}, expected ({n1},): one time (s) per "
-                        "sample")
+                        "sample (a trajectory cut to fewer samples needs its times cut too)")
     bad = np.flatnonzero(~np.isfinite(arr))
     if bad.size:
         raise DataError(f"trajectory {traj_id!r}: time {arr[bad[0]]} at sample {int(bad[0])} is not finite; "
