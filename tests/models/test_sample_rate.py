@@ -128,3 +128,20 @@ def test_tolerance_boundary(fitted):
         fitted.score([t.replace(times=None) for t in data])  # no times: nothing to compare
     with pytest.warns(SampleRateWarning):
         fitted.score(retimed(data, 0.5 * (1 + 1.2 * SAMPLE_RATE_TOLERANCE)))
+
+
+def test_describe_states_the_rate_and_the_cli_warns_in_one_line(fitted, tmp_path, capsys):
+    from contacthmm.cli.main import main
+    from contacthmm.data import write_csv
+
+    assert "training data sampled at 2 Hz (a step of 0.5 s)" in fitted.describe()
+    save_model(fitted, tmp_path / "m.json")
+    data = push_dataset(seed=0, masses=[0.1], positions=[0.05])
+    write_csv(retimed(data, 0.25), tmp_path / "fast.csv")
+    assert main(["segment", str(tmp_path / "m.json"), str(tmp_path / "fast.csv"), "--out", str(tmp_path / "s.csv"),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("contacthmm segment: warning: segmentation: the data are sampled at 4 Hz")
+    assert err.count("\n") == 1
+    header = (tmp_path / "s.csv").read_text().splitlines()[0]
+    assert header.startswith("trajectory,step,time,mode")

@@ -463,6 +463,8 @@ class SwitchingModel(BaseEstimator):
         if hasattr(self, "log_likelihood_"):
             lines.append(f"training log-likelihood: {self.log_likelihood_:.3f} "
                          f"({self.n_iter_} EM iterations, converged: {self.converged_})")
+        if getattr(self, "sample_rate_", None) is not None:
+            lines.append(f"training data sampled at {self.sample_rate_:.4g} Hz (a step of {1.0 / self.sample_rate_:.4g} s)")
         lines += self.initial_.describe(d.feature_names)
         lines += self.transitions_.describe(d.feature_names)
         lines += self.emission_.describe(d.regressor_names, target_names=d.state_names)
