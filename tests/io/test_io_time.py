@@ -73,3 +73,15 @@ def test_rosbag_clock_stamps_become_times(tmp_path):
     t = data[0]
     np.testing.assert_array_equal(t.times, np.array(clock) * ms * 1e-9)
     np.testing.assert_allclose(np.diff(t.times), 0.02, rtol=0, atol=1e-6)
+
+
+def test_rosbag_clock_with_repeated_stamps_gives_no_times(tmp_path):
+    from contacthmm.errors import ContactHMMWarning
+
+    ms = 1_000_000
+    clock = [0, 20, 20, 40, 60]  # simulated time: two messages within one tick
+    desc = {"/x": ("std_msgs/msg/Float64", [(t * ms, {"data": 0.001 * i}) for i, t in enumerate(clock)])}
+    bag = write_ros2_bag(tmp_path / "sim", desc)
+    with pytest.warns(ContactHMMWarning, match="repeated time stamps in episode 'sim'"):
+        data = read_rosbag(bag, {"state": {"x": "/x.data"}, "action": {"u": "/x.data"}})
+    assert len(data[0]) == 5 and data[0].times is None

@@ -23,11 +23,12 @@ is split.
 from __future__ import annotations
 
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from contacthmm.errors import DataError
+from contacthmm.errors import ContactHMMWarning, DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import EXPAND_KEY, Field, MapError, describe, load_map, sanitize_name
@@ -288,8 +289,17 @@ class _BagColumns:
     def values(self, f: Field, where: str) -> np.ndarray:
         return np.concatenate([cols[(f.name, f.index)] for _, cols, _, _ in self.episodes])
 
-    def times(self) -> np.ndarray:
-        return np.concatenate([cols[_TIME_KEY] for _, cols, _, _ in self.episodes])
+    def times(self) -> np.ndarray | None:
+        per_episode = [cols[_TIME_KEY] for _, cols, _, _ in self.episodes]
+        repeated = [eid for (eid, _, _, _), t in zip(self.episodes, per_episode) if np.any(np.diff(t) <= 0)]
+        if repeated:
+            # a clock with repeated stamps (e.g. simulated time ticking slower than the topic)
+            # still gives samples, but no time column
+            warnings.warn(ContactHMMWarning(
+                f"{self.source}: the clock topic has repeated time stamps in episode {repeated[0]!r}; the "
+                "trajectories get no time column (choose a clock topic whose stamps increase)"), stacklevel=4)
+            return None
+        return np.concatenate(per_episode)
 
     def expand(self, name: str, where: str):
         return self.expansions[name]
