@@ -18,7 +18,7 @@ def pushes():
 
 def test_round_trip_is_bitwise_and_has_the_contract_columns(pushes):
     df = pushes.to_dataframe()
-    assert list(df.columns) == ["trajectory", "step", "mass", "state:hand", "state:box", "command:desired",
+    assert list(df.columns) == ["trajectory", "step", "time", "mass", "state:hand", "state:box", "command:desired",
                                 "action:desired"] + [f"meta:{n}" for n in pushes.meta_names]
     assert len(df) == sum(len(t) for t in pushes)
     last = df.groupby("trajectory", sort=False).tail(1)

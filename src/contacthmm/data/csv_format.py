@@ -308,7 +308,7 @@ def _show(cell: str) -> str:
 
 def _unknown_column_fix(col: str) -> str:
     stripped = col.strip()
-    if stripped != col and (stripped in REQUIRED_COLUMNS or stripped in OPTIONAL_COLUMNS or stripped.partition(":")[0] in PREFIXES):
+    if stripped != col and (stripped in REQUIRED_COLUMNS + OPTIONAL_COLUMNS or stripped.partition(":")[0] in PREFIXES):
         return f"remove the spaces around {stripped!r}"
     low = col.lower()
     if low in REQUIRED_COLUMNS or low in OPTIONAL_COLUMNS or (":" in low and low.partition(":")[0] in PREFIXES):
@@ -430,7 +430,8 @@ class _Pending:
         if any(blank):
             k = blank.index(True) if not blank[0] else blank.index(False)
             self._error(self.lines[k], f"time is {_show(cells[k])} here but {_show(cells[0])} on the trajectory's "
-                        f"first row (line {self.lines[0]}): the time is either given on every row or blank on every row",
+                        f"first row (line {self.lines[0]}): the time is either given on every row or blank on "
+                        "every row",
                         "fill in the time of every sample, or leave the column blank for the whole trajectory")
         times = np.array([self._number(c, "time", line) for c, line in zip(cells, self.lines)])
         back = np.flatnonzero(np.diff(times) <= 0)
@@ -525,7 +526,8 @@ def write_csv(trajectories: TrajectorySet | Iterable[Trajectory], path: str | os
         actions = t.actions.tolist() + [[""] * n_actions]
         fmt_actions = [[fmt(v) for v in row] for row in actions[:-1]] + [actions[-1]]
         meta = [[_quote(v) for v in t.meta[k].tolist()] for k in meta_names]
-        times = ([] if not timed else [[""]] * len(t) if t.times is None else [[_time_text(v)] for v in t.times.tolist()])
+        times = ([] if not timed else [[""]] * len(t) if t.times is None
+                 else [[_time_text(v)] for v in t.times.tolist()])
         for step in range(len(t)):
             lines.append(",".join([tid, str(step), *(times[step] if timed else ()), mass, *map(fmt, states[step]),
                                    *map(fmt, commands[step]),

@@ -175,7 +175,8 @@ class Segmentation:
     # -- files ----------------------------------------------------------------------------
     def columns(self) -> list[str]:
         K = self.n_modes
-        cols = ["trajectory", "step"] + ["time"] * (self.times is not None) + ["mode"] + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)]
+        cols = (["trajectory", "step"] + ["time"] * (self.times is not None) + ["mode"]
+                + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)])
         return cols + (["true_mode"] if self.true_modes is not None else [])
 
     def to_csv(self, path, *, id_column: str = "trajectory") -> None:

@@ -402,6 +402,7 @@ class SwitchingModel(BaseEstimator):
         rate differs from :attr:`sample_rate_` by more than
         :data:`~contacthmm.data.sample_rate.SAMPLE_RATE_TOLERANCE`; ``what`` names the use.
         ``stacklevel`` counts from this method's caller (1), as :func:`warnings.warn` does."""
+        self._check_fitted()
         check_sample_rate(getattr(self, "sample_rate_", None), trajectory_list(trajectories), what,
                           stacklevel=stacklevel + 2)
 
@@ -464,7 +465,8 @@ class SwitchingModel(BaseEstimator):
             lines.append(f"training log-likelihood: {self.log_likelihood_:.3f} "
                          f"({self.n_iter_} EM iterations, converged: {self.converged_})")
         if getattr(self, "sample_rate_", None) is not None:
-            lines.append(f"training data sampled at {self.sample_rate_:.4g} Hz (a step of {1.0 / self.sample_rate_:.4g} s)")
+            rate = self.sample_rate_
+            lines.append(f"training data sampled at {rate:.4g} Hz (a step of {1.0 / rate:.4g} s)")
         lines += self.initial_.describe(d.feature_names)
         lines += self.transitions_.describe(d.feature_names)
         lines += self.emission_.describe(d.regressor_names, target_names=d.state_names)

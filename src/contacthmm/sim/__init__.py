@@ -31,7 +31,8 @@ __all__ = [
     "PUSH_GAIN", "PUSH_STEP", "PUSH_SPEED", "PUSH_MASSES", "PUSH_POSITIONS", "PUSH_N_STEPS", "MIN_SLIDE", "PUSH_MODES",
     "slip_onset_offset", "sliding_offset", "push_steps_needed", "noiseless_slip_step", "simulate_push",
     "push_dataset",
-    "LIFT_GAIN", "LIFT_STEP", "LIFT_SPEED", "LIFT_N_STEPS", "LIFT_MASSES", "LIFT_HEIGHTS", "LIFT_REPETITIONS", "MASS10_OFFSET",
+    "LIFT_GAIN", "LIFT_STEP", "LIFT_SPEED",
+    "LIFT_N_STEPS", "LIFT_MASSES", "LIFT_HEIGHTS", "LIFT_REPETITIONS", "MASS10_OFFSET",
     "LIFT_MODES", "liftoff_offset", "noiseless_liftoff_step", "simulate_lift", "lift_dataset",
     "push_cv_splits", "lift_cv_splits", "plot_dataset",
 ]
