@@ -28,17 +28,25 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                         "types, for bags that store none (ROS 2 sqlite3 bags)")
     p.add_argument("--out", required=True, metavar="DATA.csv|DATA.npz",
                    help="file to write; .csv (the trajectory CSV format) or .npz (lossless)")
+    p.add_argument("--episodes", default=None, metavar="TABLE.csv",
+                   help="per-episode values to join: a CSV with a key column 'episode' (trajectory id) or 'source' "
+                        "(the file an episode came from), an optional 'mass' column (kg) and label columns "
+                        "('split', 'meta:material', ...) that become meta: columns; every episode needs one row")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (it is shown on stderr, when that is a terminal, for imports that take "
+                        "more than a second)")
     return p
 
 
 def run(args) -> int:
+    import sys
     from pathlib import Path
 
     from contacthmm.cli._common import CLIError, prepare_output
 
     if Path(args.out).suffix.lower() not in (".csv", ".npz"):
         raise CLIError(f"--out {args.out}: the output must end in .csv (trajectory CSV) or .npz")
-    out = prepare_output(args.out, inputs=list(args.source) + [args.map])
+    out = prepare_output(args.out, inputs=list(args.source) + [args.map] + ([args.episodes] if args.episodes else []))
     if args.format != "rosbag" and len(args.source) != 1:
         raise CLIError(f"{args.format} takes one SOURCE, got {len(args.source)}; only rosbag reads several bags")
     if args.format != "rosbag" and args.msg_path is not None:
@@ -46,12 +54,18 @@ def run(args) -> int:
     from contacthmm.io import load_map, read_lerobot, read_robomimic, read_rosbag
 
     mapping = load_map(args.map)
+    progress = not args.quiet and sys.stderr.isatty()
     if args.format == "lerobot":
-        data = read_lerobot(args.source[0], mapping)
+        data = read_lerobot(args.source[0], mapping, progress=progress)
     elif args.format == "robomimic":
-        data = read_robomimic(args.source[0], mapping)
+        data = read_robomimic(args.source[0], mapping, progress=progress)
     else:
-        data = read_rosbag(args.source, mapping, msg_path=args.msg_path, log=print)
+        data = read_rosbag(args.source, mapping, msg_path=args.msg_path,
+                           log=None if args.quiet else print, progress=progress)
+    if args.episodes:
+        from contacthmm.io.episodes import episode_sources, join_episodes
+
+        data = join_episodes(data, args.episodes, source_of=episode_sources(args.format, args.source, data))
     if out.suffix.lower() == ".npz":
         from contacthmm.data.npz_format import save_npz
 

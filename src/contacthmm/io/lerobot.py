@@ -32,15 +32,19 @@ from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 
 __all__ = ["read_lerobot"]
 
 SUPPORTED_MAJOR = ("2", "3")
 _NON_NUMERIC = ("video", "image", "string")
 SOURCE_OPTIONS = {"episodes": list}
+#: The data files' column of each frame's time in seconds (LeRobot writes frame_index / fps).
+TIMESTAMP = "timestamp"
 
 
-def read_lerobot(root, mapping, *, episodes=None):
+@closes_bars
+def read_lerobot(root, mapping, *, episodes=None, progress=False):
     """Read a LeRobotDataset folder (v2.1 or v3.0 layout) into trajectories.
 
     Parameters
@@ -55,12 +59,15 @@ def read_lerobot(root, mapping, *, episodes=None):
         selects episodes by index.
     episodes : sequence of int, optional
         Episode indices to read (default: all, or the map's ``[source] episodes``).
+    progress : bool, default False
+        Show a progress bar over the data files on stderr (after a second).
 
     Returns
     -------
     TrajectorySet
         One trajectory per episode, id ``episode_<index:06d>``, in episode order; an episode of
-        L frames gives L samples and L - 1 actions.
+        L frames gives L samples and L - 1 actions; the ``timestamp`` column (seconds since the
+        episode's start) is the trajectories' ``times`` when the data files have it.
 
     Raises
     ------
@@ -74,10 +81,10 @@ def read_lerobot(root, mapping, *, episodes=None):
     m = load_map(mapping)
     # whatever a damaged dataset makes pyarrow, json or numpy raise: one DataError naming the file
     with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
-        return _read_lerobot(root, m, episodes, pa, pq, r)
+        return _read_lerobot(root, m, episodes, pa, pq, r, progress)
 
 
-def _read_lerobot(root, m, episodes, pa, pq, r):
+def _read_lerobot(root, m, episodes, pa, pq, r, progress):
     opts = m.check_source_options(SOURCE_OPTIONS, "LeRobot")
     if episodes is None:
         episodes = opts.get("episodes")
@@ -128,9 +135,11 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
         for feat in names:
             cols.check(Field(feat, feat), f"[{section}] * = {feat!r}", whole=True)
     read = sorted(needed | {"episode_index", "frame_index"})
+    optional = [TIMESTAMP]  # read when the data files have it
     selected = {r["episode_index"] for r in meta_rows}
     wanted_files = sorted({files[e] for e in selected})
     tables = []
+    bar = progress_bar(progress, len(wanted_files), "reading data files", "file")
     for rel in wanted_files:
         path = root / rel
         if not path.is_file():
@@ -142,13 +151,17 @@ def _read_lerobot(root, m, episodes, pa, pq, r):
             if absent:
                 raise DataError(f"{path}: no column {absent[0]!r} (info.json lists the feature, the data file does "
                                 "not have it); the dataset is damaged")
+            extra = [c for c in optional if c not in read and c in pf.schema_arrow.names]
             # a damaged footer can claim any row count: refuse before pyarrow allocates for it
-            width = sum(cols.width_of(c) for c in read)
+            width = sum(cols.width_of(c) for c in read) + len(extra)
             check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
-            tables.append(pf.read(columns=read))
+            tables.append(pf.read(columns=read + extra))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
+        bar.update(1)
     r.at("the data files (data/*.parquet)", "columns of the types info.json's features give")
+    if len({tuple(t.column_names) for t in tables}) > 1:  # some files with a timestamp, some without
+        tables = [t.select(read) for t in tables]
     table = pa.concat_tables(tables) if len(tables) > 1 else tables[0]
     ep = _plain(table, "episode_index", root)
     fr = _plain(table, "frame_index", root)
@@ -373,6 +386,17 @@ class _LeRobotColumns:
             else:
                 arr = col.to_numpy(zero_copy_only=False)[:, None]
             self.arrays[name] = arr[order]
+
+    def times(self) -> np.ndarray | None:
+        arr = self.arrays.get(TIMESTAMP)
+        if arr is None:
+            return None
+        col = arr[:, 0]
+        if col.dtype == np.float32:
+            # LeRobot stores float32 seconds (1/30 s is 0.033333335f): widen through the shortest
+            # decimal text, the time the writer meant
+            return col.astype(str).astype(np.float64)
+        return col.astype(np.float64)
 
     def values(self, f: Field, where: str) -> np.ndarray:
         arr = self.arrays[f.name]

@@ -16,10 +16,17 @@ An observation ``obs/<key>`` gives N + 1 samples: ``obs/<key>`` then the last ro
 mass field has them; when one does not (a field of ``actions``/``states``, or an observation
 without ``next_obs``, as LIBERO files store them), it has N samples and the last action,
 which leads to no recorded state, is dropped.  Demos are read in numeric order.
+
+Times: robomimic stores no time stamps, but its environments step at a fixed control rate,
+``env_kwargs.control_freq`` (Hz) of the ``data`` group's ``env_args``; sample t of a demo is then
+at t / control_freq seconds.  ``[source] control_rate`` (Hz) gives the rate when the file does
+not (or overrides it); without either the trajectories have no times.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import re
 
 import numpy as np
@@ -29,14 +36,16 @@ from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 
 __all__ = ["read_robomimic"]
 
-SOURCE_OPTIONS = {"filter_key": str, "demos": list}
+SOURCE_OPTIONS = {"filter_key": str, "demos": list, "control_rate": (int, float)}
 _DEMO_RE = re.compile(r"^demo_([0-9]+)$")
 
 
-def read_robomimic(path, mapping, *, filter_key=None, demos=None):
+@closes_bars
+def read_robomimic(path, mapping, *, filter_key=None, demos=None, progress=False):
     """Read a robomimic-layout HDF5 file into trajectories.
 
     Parameters
@@ -46,16 +55,21 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
     mapping : str, path-like or dict
         The import map; fields are dataset paths inside a demo (``"obs/<key>[i]"``,
         ``"actions[i]"``); ``"episode:<attr>"`` meta entries and ``[mass] episode`` read the
-        demo group's attributes, or the ``data`` group's (``env_args``) when the demo lacks it.  ``[source] filter_key`` and ``[source] demos`` select demos.
+        demo group's attributes, or the ``data`` group's (``env_args``) when the demo lacks it.
+        ``[source] filter_key`` and ``[source] demos`` select demos; ``[source] control_rate``
+        (Hz) gives the control rate when ``env_args`` does not.
     filter_key : str, optional
         Read only the demos listed in ``mask/<filter_key>`` (e.g. ``"train"``).
     demos : sequence of str, optional
         Read only these demos (e.g. ``["demo_0", "demo_3"]``).
+    progress : bool, default False
+        Show a progress bar over the demos' fields on stderr (after a second).
 
     Returns
     -------
     TrajectorySet
-        One trajectory per demo, id = the demo's name, in numeric order.
+        One trajectory per demo, id = the demo's name, in numeric order; times t / rate (s)
+        when the control rate is known.
 
     Raises
     ------
@@ -106,9 +120,29 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None):
             names = [n for n in names if n in set(wanted)]
         if not names:
             raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
-        cols = _Columns(str(path), m, data, names, r, h5py)
+        cols = _Columns(str(path), m, data, names, r, h5py, progress)
+        r.at("data (attribute env_args)", "JSON with env_kwargs.control_freq, a rate in Hz")
+        cols.rate = _control_rate(m, opts, data, str(path), r)
         r.at(None)  # the datasets are read; what remains is the map's own checks
         return assemble(m, cols, cols.lengths, names)
+
+
+def _control_rate(m, opts, data, source: str, r) -> float | None:
+    """The control rate (Hz): ``[source] control_rate``, else ``env_args``' ``control_freq``."""
+    if "control_rate" in opts:
+        rate = float(opts["control_rate"])
+        if not (math.isfinite(rate) and rate > 0):
+            raise m.error("[source] control_rate", f"is {opts['control_rate']!r}", "give the rate in Hz, a number > 0")
+        return rate
+    raw = data.attrs.get("env_args")
+    try:
+        freq = json.loads(_decode(raw, r))["env_kwargs"]["control_freq"]
+    except (TypeError, ValueError, KeyError, DataError):  # no env_args, not JSON, or no control_freq: no times
+        return None
+    if isinstance(freq, bool) or not isinstance(freq, (int, float)) or not (math.isfinite(freq) and freq > 0):
+        raise DataError(f"{source}: data/ env_args gives env_kwargs.control_freq = {freq!r}, not a rate in Hz; "
+                        "give [source] control_rate in the map")
+    return float(freq)
 
 
 def _decode(v, r) -> str:
@@ -130,7 +164,7 @@ def _kind(node) -> str:
 
 
 class _Columns:
-    def __init__(self, source, m, data, names, r, h5py):
+    def __init__(self, source, m, data, names, r, h5py, progress=False):
         self.source = source
         self.data = data
         self.names = names
@@ -155,9 +189,12 @@ class _Columns:
                 raise DataError(f"{source}: data/{demo}: attribute num_samples = {int(n_attr)} but 'actions' has "
                                 f"{self.n_actions[i]} rows; the file is damaged")
         sample_fields = set()
+        self._bar = progress_bar(progress, len({f.name for _, f in fields}) * len(names), "reading demos", "dataset")
         for where, f in fields:
             self._load(f, where)
-            if not where.startswith("action."):
+        for where, f in fields:
+            # per-action fields (actions, integrated deltas) do not decide how many samples a demo has
+            if not where.startswith("action.") and not f.integrate:
                 sample_fields.add(f.name)
         rows = np.array([[a.shape[0] for a in self.raw[name]] for name in sorted(sample_fields)]
                         ).reshape(len(sample_fields), len(names))
@@ -219,7 +256,15 @@ class _Columns:
                 raise DataError(f"{self.source}: {self._label(where, f)}: {f.name!r} has "
                                 f"{arr.shape[1]} dimensions; name one as '{f.name}[i]', or list it under \"*\"")
             arrays.append(arr)
+            self._bar.update(1)
         self.raw[f.name] = arrays
+
+    rate: float | None = None
+
+    def times(self) -> np.ndarray | None:
+        if self.rate is None:
+            return None
+        return np.concatenate([np.arange(L) / self.rate for L in self.lengths])
 
     def values(self, f: Field, where: str) -> np.ndarray:
         parts = []

@@ -6,7 +6,8 @@ position ``[2]`` or a selection by value, ``"/tf.transforms[child_frame_id=hand]
 translation.x"``, ``"/joint_states.position[name=panda_joint1]"``.  A ``[frames]`` entry
 ``hand = { parent = "world", child = "hand_link" }`` composes the child's pose in the parent
 along the ``/tf`` + ``/tf_static`` tree (:mod:`contacthmm.io.ros_frames`), read as
-``"frame:hand.x"`` (``x y z qx qy qz qw``).
+``"frame:hand.x"`` (``x y z qx qy qz qw``).  The clock samples' stamps (seconds since the
+epoch of the bag's clock) are the trajectories' ``time`` column.
 
 Topics recorded at different rates are put on one clock (:mod:`contacthmm.io.ros_clock`): the
 samples are the message times of ``[source] clock`` (a topic, or a selection such as
@@ -37,6 +38,7 @@ from contacthmm.errors import DataError
 from contacthmm.io.assemble import assemble
 from contacthmm.io.mapping import EXPAND_KEY, FRAME_COMPONENTS, FRAME_PREFIX, Field, MapError, describe, load_map, \
     sanitize_name
+from contacthmm.io.progress import closes_bars, progress_bar
 from contacthmm.io.resample import hold, interpolate
 from contacthmm.io.ros_bags import bag_id, check_sources, load_msg_types, stream
 from contacthmm.io.ros_clock import Series, Span, TimeRule, overlap
@@ -47,9 +49,12 @@ __all__ = ["read_rosbag"]
 
 SOURCE_OPTIONS = {"clock": str, "time": (str, dict), "split": str, "split_gap": (int, float), "hold": list}
 _NS = 1e-9
+#: Where an episode's column dict keeps the clock's times (no field is named "").
+_TIME_KEY = ("", None)
 
 
-def read_rosbag(paths, mapping, *, msg_path=None, log=None):
+@closes_bars
+def read_rosbag(paths, mapping, *, msg_path=None, log=None, progress=False):
     """Read one or more ROS bags into trajectories.
 
     Parameters
@@ -68,6 +73,8 @@ def read_rosbag(paths, mapping, *, msg_path=None, log=None):
         types, for bags that store none (ROS 2 sqlite3 bags).
     log : callable, optional
         Called with one line of text per note (the time sources, the samples dropped).
+    progress : bool, default False
+        Show a progress bar on stderr while a long bag is read (on a terminal only).
 
     Returns
     -------
@@ -84,10 +91,10 @@ def read_rosbag(paths, mapping, *, msg_path=None, log=None):
     shown = paths if isinstance(paths, (str, Path)) else ", ".join(str(p) for p in paths)
     # a last net for what a damaged bag makes rosbags, mcap or numpy raise outside the guarded steps
     with guarded(shown, "ROS bags (ROS 1 .bag files, ROS 2 bag folders or .mcap files)"):
-        return _read_rosbag(paths, mapping, msg_path, log)
+        return _read_rosbag(paths, mapping, msg_path, log, progress)
 
 
-def _read_rosbag(paths, mapping, msg_path, log):
+def _read_rosbag(paths, mapping, msg_path, log, progress):
     m = load_map(mapping)
     opts = m.check_source_options(SOURCE_OPTIONS, "ROS bag")
     if isinstance(paths, (str, Path)):
@@ -108,13 +115,13 @@ def _read_rosbag(paths, mapping, msg_path, log):
     say = log or (lambda line: None)
 
     episodes = []  # (id, {(field, index): column on the clock}, samples, bag name)
-    names = [bag_id(p) for p in paths]
-    if len(set(names)) != len(names):
-        names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
+    names = bag_episode_names(paths)
     cols = _BagColumns(m, ", ".join(str(p) for p in paths))
     time_lines = set()
+    bar = progress_bar(progress, len(paths), "reading bags", "bag")
     for path, name in zip(paths, names):
-        got = plan.read(path, rule, extra_types)
+        got = plan.read(path, rule, extra_types, progress)
+        bar.update(1)
         line = rule.summary()
         if line not in time_lines:
             time_lines.add(line)
@@ -190,7 +197,7 @@ class _Plan:
                            f'name the topic whose times are the samples, e.g. clock = "{best}" (the fastest state '
                            "topic)")
 
-    def read(self, path: Path, rule: TimeRule, extra_types) -> dict:
+    def read(self, path: Path, rule: TimeRule, extra_types, progress=False) -> dict:
         """Stream one bag: every series, the clock, the split, the /tf tree."""
         source = str(path)
         rule.used = {}
@@ -230,7 +237,8 @@ class _Plan:
         optional = set(TF_TOPICS) if self.frames else set()
         if self.frames:
             wanted |= set(TF_TOPICS)
-        stream(path, wanted, handlers, typestore_types=extra_types, optional=optional - self._direct_topics())
+        stream(path, wanted, handlers, typestore_types=extra_types, optional=optional - self._direct_topics(),
+               progress=progress)
         got["clock"], got["split"] = clock_series, split_series
         for s in [*series.values(), clock_series] + ([split_series] if split_series is not None else []):
             if not len(s):
@@ -312,7 +320,7 @@ class _Plan:
         gap = m.source.get("split_gap")
         if gap is not None:
             labels = labels * (t.size + 1) + np.concatenate([[0], np.cumsum(np.diff(t) * _NS > gap)])
-        columns = {}
+        columns = {_TIME_KEY: t * _NS}  # the clock samples' stamps, in seconds
         for where, f in self.entries:
             columns[(f.name, f.index)] = self._column(f, arrays, tree, t, info)
         for where, x in self.expand:
@@ -356,6 +364,15 @@ class _Plan:
         return interpolate((ts - ts[0]).astype(np.float64), v, (t - ts[0]).astype(np.float64))
 
 
+def bag_episode_names(paths) -> list[str]:
+    """The episode id of each bag (before any split): its name without ``.bag`` / ``.mcap``,
+    numbered ``000_<name>``, ``001_<name>``, ... when two bags share a name."""
+    names = [bag_id(Path(p)) for p in paths]
+    if len(set(names)) != len(names):
+        names = [f"{i:03d}_{n}" for i, n in enumerate(names)]
+    return names
+
+
 def _untouched(text: str) -> str:
     """A held entry may name the field without its trailing index (``/gripper.position``)."""
     return text.rsplit("[", 1)[0] if text.endswith("]") and text.rsplit("[", 1)[1][:-1].isdigit() else text
@@ -370,6 +387,10 @@ class _BagColumns:
 
     def values(self, f: Field, where: str) -> np.ndarray:
         return np.concatenate([cols[(f.name, f.index)] for _, cols, _, _ in self.episodes])
+
+    def times(self) -> np.ndarray | None:
+        # the clock is one sample per distinct time, so the stamps increase within an episode
+        return np.concatenate([cols[_TIME_KEY] for _, cols, _, _ in self.episodes])
 
     def expand(self, name: str, where: str):
         return self.expansions[name]
