@@ -23,6 +23,9 @@ def add_parser(sub, name):
     p.add_argument("--init", default="spectral", choices=INIT_METHODS,
                    help="EM initialisation (default: spectral, the paper's)")
     p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per fit (default 100)")
+    p.add_argument("--engine", choices=("analytic", "mujoco"), default="analytic",
+                   help="simulator of the data: analytic (default) or mujoco (the MuJoCo physics engine; the same "
+                        "cells are also fitted on the analytic data and the report shows both beside the paper)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     return p
 
@@ -34,17 +37,22 @@ def run(args) -> int:
     from contacthmm.replicate import OUTPUT_NAMES, replicate
 
     prepare_output(args.out, kind="folder", replaces=OUTPUT_NAMES)
+    if args.engine == "mujoco":
+        from contacthmm.sim.mujoco import require_mujoco
+
+        require_mujoco()  # before any work: one line saying how to install it
 
     tasks = ("push", "lift") if args.task == "all" else (args.task,)
     jobs = args.jobs if args.jobs is not None else (os.cpu_count() or 1)
     command = f"contacthmm replicate {args.task} --out {args.out}" + (" --quick" if args.quick else "") + \
         f" --jobs {jobs} --seed {args.seed}" + (f" --scheduler {args.scheduler}" if args.scheduler else "") + \
         (f" --init {args.init}" if args.init != "spectral" else "") + \
-        (f" --max-iter {args.max_iter}" if args.max_iter != 100 else "")
+        (f" --max-iter {args.max_iter}" if args.max_iter != 100 else "") + \
+        (f" --engine {args.engine}" if args.engine != "analytic" else "")
     t0 = time.perf_counter()
     res = replicate(tasks, args.out, quick=args.quick, jobs=jobs, seed=args.seed, scheduler=args.scheduler,
                     progress=not args.quiet, init=args.init, max_iter=args.max_iter,
-                    command=command)
+                    command=command, engine=args.engine)
     wall = time.perf_counter() - t0
     if not args.quiet:
         print(f"replicated {args.task}: {len(res.cells)} fit cells, {len(res.rows)} result rows; wrote "

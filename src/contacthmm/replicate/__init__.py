@@ -1,5 +1,10 @@
 """One-command replication of the ARHMM paper's Section IV on the built-in simulated data.
 
+The data come from the analytic simulators (:mod:`contacthmm.sim`) or, with ``engine="mujoco"``,
+from the MuJoCo scenes (:mod:`contacthmm.sim.mujoco`); a MuJoCo run also fits the same cells on
+the analytic data, so its report sets the paper's, the analytic and the MuJoCo figures side by
+side (the analytic rows in ``results-analytic.csv``).
+
 :func:`replicate` builds the grid of fit cells (:mod:`.grid`), runs them serially, on local
 processes or on a Dask cluster (:mod:`.runners`; each cell in :mod:`.run_cell`), and writes
 into an output folder:
@@ -16,7 +21,7 @@ from __future__ import annotations
 
 import csv
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from contacthmm.replicate.grid import FULL, QUICK, Cell, GridSpec, RunSettings, build_cells, stable_seed
@@ -38,7 +43,7 @@ class ReplicationResult:
 
 #: Glob patterns of every file :func:`replicate` writes: an existing output folder holding only
 #: such names (an earlier run) is replaced as a whole; one holding anything else is refused.
-OUTPUT_NAMES = ("results.csv", "timings.csv", "fig*.png", "REPORT.md")
+OUTPUT_NAMES = ("results.csv", "results-analytic.csv", "timings.csv", "fig*.png", "REPORT.md")
 
 
 def _collect_segmentations(cells, results) -> dict:
@@ -65,7 +70,8 @@ def _write_timings(path: Path, results) -> None:
 
 def replicate(tasks=("push", "lift"), out=".", *, quick: bool = False, jobs: int = 1, seed: int = 0,
               scheduler=None, progress: bool = False, init: str = "spectral", spec: GridSpec | None = None,
-              command: str = "", max_iter: int = 100) -> ReplicationResult:
+              command: str = "", max_iter: int = 100, engine: str = "analytic", data_cache=None,
+              compare_analytic: bool = True) -> ReplicationResult:
     """Run the replication and write its files into ``out``.
 
     Parameters
@@ -95,6 +101,14 @@ def replicate(tasks=("push", "lift"), out=".", *, quick: bool = False, jobs: int
         The command line, for the report.
     max_iter : int
         EM iterations per fit.
+    engine : {"analytic", "mujoco"}
+        The simulator of the data sets.  "mujoco" simulates them first (on ``jobs`` processes) and
+        caches them on disk, where the workers find them.
+    data_cache : path, optional
+        Cache folder of the MuJoCo data sets (default: :mod:`contacthmm.sim.mujoco.cache`).
+    compare_analytic : bool, default True
+        With the MuJoCo engine, also fit the same cells on the analytic data and show those
+        figures beside the MuJoCo ones in the report (``results-analytic.csv``).
 
     Returns
     -------
@@ -111,14 +125,33 @@ def replicate(tasks=("push", "lift"), out=".", *, quick: bool = False, jobs: int
     final = Path(out)
     base = spec if spec is not None else (QUICK if quick else FULL)
     spec = base.with_tasks(tuple(t for t in ("push", "lift") if t in set(tasks))).validate()
-    settings = RunSettings(seed=int(seed), n_samples=spec.n_samples, init=init, max_iter=int(max_iter))
+    from contacthmm.replicate.grid import ENGINES
+    from contacthmm.errors import DataError
+
+    if engine not in ENGINES:
+        raise DataError(f"unknown engine {engine!r}; choose among {', '.join(ENGINES)}")
+    settings = RunSettings(seed=int(seed), n_samples=spec.n_samples, init=init, max_iter=int(max_iter),
+                           engine=engine, data_cache=None if data_cache is None else str(data_cache))
     cells = build_cells(spec)
+    analytic_rows = None
+    if engine == "mujoco":
+        from contacthmm.replicate.run_cell import dataset
+
+        for task in spec.tasks:  # simulated once here, in parallel, and cached for the workers
+            dataset(task, settings.seed, engine, data_cache=settings.data_cache, jobs=jobs)
+        if compare_analytic:
+            base = run_cells(cells, replace(settings, engine="analytic"), jobs=jobs, scheduler=scheduler,
+                             progress=progress)
+            analytic_rows = [row for r in base for row in r.rows]
     results = run_cells(cells, settings, jobs=jobs, scheduler=scheduler, progress=progress)
     rows = [row for r in results for row in r.rows]
     with staged_folder(final, replaces=OUTPUT_NAMES) as out:
         files = [out / "results.csv", out / "timings.csv"]
         write_csv(rows, files[0])
         _write_timings(files[1], results)
+        if analytic_rows is not None:
+            files.append(out / "results-analytic.csv")
+            write_csv(analytic_rows, files[-1])
         figs = write_figures(rows, _collect_segmentations(cells, results), out, spec.tasks)
         files += figs
         if scheduler is not None:
@@ -130,7 +163,7 @@ def replicate(tasks=("push", "lift"), out=".", *, quick: bool = False, jobs: int
         wall = time.perf_counter() - t0
         write_report(out / "REPORT.md", rows, results, spec=spec, settings=settings, runner=runner,
                      wall_seconds=wall, command=command or f"contacthmm replicate {'/'.join(spec.tasks)}",
-                     figures=figs)
+                     figures=figs, analytic_rows=analytic_rows)
         files.append(out / "REPORT.md")
     files = [final / f.relative_to(out) for f in files]
     return ReplicationResult(rows, cells, results, files, time.perf_counter() - t0)

@@ -37,6 +37,9 @@ FEATURES = {"push": "box-hand, desired-hand, mass", "lift": "desired-hand, mass"
 #: Folds of the paper's cross-validations (pushing five-fold, lifting one fold per height).
 PAPER_FOLDS = {"push": 5, "lift": 4}
 
+#: The simulators a replication can run on.
+ENGINES = ("analytic", "mujoco")
+
 #: Training trajectories per fold that the splits allow at most (pushing: 20 positions x 5
 #: masses outside the test positions; lifting: the 45 base trajectories of the other heights).
 MAX_TRAIN = {"push": 100, "lift": 45}
@@ -243,6 +246,12 @@ class RunSettings:
         EM iterations per fit.
     n_segmentation : int
         Test trajectories whose decoded modes a segmentation cell returns.
+    engine : {"analytic", "mujoco"}
+        Which simulator makes the data sets: the quasi-static closed forms of :mod:`contacthmm.sim`
+        or the MuJoCo scenes of :mod:`contacthmm.sim.mujoco`.
+    data_cache : str, optional
+        Cache folder of the MuJoCo data sets (None: the default, see
+        :mod:`contacthmm.sim.mujoco.cache`); the workers load the data the main process cached.
     """
 
     seed: int = 0
@@ -250,3 +259,5 @@ class RunSettings:
     init: str = "spectral"
     max_iter: int = 100
     n_segmentation: int = 3
+    engine: str = "analytic"
+    data_cache: str | None = None

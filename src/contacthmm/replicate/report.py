@@ -80,7 +80,18 @@ class Headline:
     sentence: str
 
 
-def headline_push_mass(rows, k: int, n: int) -> Headline:
+def _friction_trial_sd(engine: str) -> float:
+    """The default trial-to-trial friction spread of the engine's pushing data."""
+    if engine == "mujoco":
+        from contacthmm.sim.mujoco.push import MUJOCO_PUSH_NOISE
+
+        return MUJOCO_PUSH_NOISE.friction_trial_sd
+    from contacthmm.sim import PushNoise
+
+    return PushNoise().friction_trial_sd
+
+
+def headline_push_mass(rows, k: int, n: int, engine: str = "analytic") -> Headline:
     """ARHMM-MassDep 0.479 kg vs STARHMM-EE 0.298 kg pushing mass RMSE (kappa 3, n 15).
 
     Rule: the ordering agrees when EE's mean < MassDep's mean; magnitudes are similar when
@@ -105,11 +116,12 @@ def headline_push_mass(rows, k: int, n: int) -> Headline:
     else:
         lower = r_md < 1 and r_ee < 1
         higher = r_md > 1 and r_ee > 1
-        from contacthmm.sim import MU_STATIC, PushNoise
+        from contacthmm.sim import MU_STATIC
 
-        rel = PushNoise().friction_trial_sd / MU_STATIC
+        sd = _friction_trial_sd(engine)
+        rel = sd / MU_STATIC
         why = (f"the slip onset offset μ m g / k confounds μ with m, so the simulator's trial-to-trial friction "
-               f"spread (`PushNoise.friction_trial_sd` = {PushNoise().friction_trial_sd:g}, {100 * rel:.0f} % of "
+               f"spread (`PushNoise.friction_trial_sd` = {sd:g}, {100 * rel:.0f} % of "
                f"μ = {MU_STATIC:g}) acts like a mass error of {100 * rel:.0f} % of the mass, the main source of "
                "the pushing mass error")
         if lower:
@@ -328,11 +340,11 @@ def headline_mass10(rows) -> Headline:
     return Headline(claim, paper, ours, "agrees" if ok else ("partly" if pred_ok or mass_drop else "differs"), s)
 
 
-def headlines(rows, k: int = 3, n: int = 15) -> list[Headline]:
+def headlines(rows, k: int = 3, n: int = 15, engine: str = "analytic") -> list[Headline]:
     tasks = {r["task"] for r in rows}
     out = []
     if "push" in tasks:
-        out += [headline_push_mass(rows, k, n), headline_prediction(rows, k, n), headline_std_best(rows),
+        out += [headline_push_mass(rows, k, n, engine), headline_prediction(rows, k, n), headline_std_best(rows),
                 headline_ee_level(rows), headline_shares(rows)]
     if "lift" in tasks:
         out += [headline_lift_exact(rows), headline_mass10(rows)]
@@ -351,16 +363,34 @@ def _cell_times(results) -> list[str]:
     return lines + [""]
 
 
+def _engine_lines(settings) -> list[str]:
+    if settings.engine != "mujoco":
+        return ["- data: the analytic simulators (`contacthmm.sim`, quasi-static closed forms)"]
+    from contacthmm.sim.mujoco import mujoco_version
+    from contacthmm.sim.mujoco.cache import default_cache_dir
+
+    cache = settings.data_cache if settings.data_cache is not None else default_cache_dir()
+    return [f"- data: the MuJoCo engine (`contacthmm.sim.mujoco`, MuJoCo {mujoco_version()}; data sets cached in "
+            f"`{cache}`)"]
+
+
 def write_report(path, rows, results, *, spec, settings, runner: str, wall_seconds: float,
-                 command: str, figures) -> None:
-    """Write REPORT.md (all or nothing)."""
+                 command: str, figures, analytic_rows=None) -> None:
+    """Write REPORT.md (all or nothing).
+
+    ``analytic_rows``: the same cells' rows on the analytic data (a MuJoCo run), shown in the
+    headline table beside the paper's and this run's figures.
+    """
     from contacthmm.atomic import atomic_open
 
     tasks = [t for t in spec.tasks]
-    L = ["# Replication of the ARHMM paper's Section IV (simulated data)", ""]
+    mujoco = settings.engine == "mujoco"
+    L = ["# Replication of the ARHMM paper's Section IV (simulated data"
+         + (", MuJoCo engine)" if mujoco else ")"), ""]
     L += [f"Command: `{command}`", "",
           "## Run settings", "",
           f"- tasks: {', '.join(tasks)}; models: {', '.join(LABELS[m] for m in spec.models)}",
+          *_engine_lines(settings),
           f"- seed: {settings.seed} (data sets `push_dataset({settings.seed})`, `lift_dataset({settings.seed}, "
           "mass10=True)`; split and cell seeds by SHA-256 of the paper and the cell key)",
           f"- EM: init `{settings.init}`, at most {settings.max_iter} iterations; {settings.n_samples} sampled "
@@ -379,11 +409,20 @@ def write_report(path, rows, results, *, spec, settings, runner: str, wall_secon
           "spread between folds (test positions or heights), not between single trajectories. All models of a "
           "grid point share the same training sets.",
           ""]
-    L += ["## Headline numbers: the paper beside ours", "",
-          "| claim | paper | ours | verdict |", "|---|---|---|---|"]
-    hs = headlines(rows, spec.push_kappa, spec.push_n_train)
-    for h in hs:
-        L.append(f"| {h.claim} | {h.paper} | {h.ours} | **{h.verdict}** |")
+    hs = headlines(rows, spec.push_kappa, spec.push_n_train, settings.engine)
+    if analytic_rows is not None:
+        ha = headlines(analytic_rows, spec.push_kappa, spec.push_n_train, "analytic")
+        L += ["## Headline numbers: the paper, the analytic simulator and MuJoCo", "",
+              "The same cells fitted on the analytic simulators' data (`results-analytic.csv`) and on the MuJoCo "
+              "data (`results.csv`); the verdict is MuJoCo's (the analytic one in brackets).", "",
+              "| claim | paper | analytic | MuJoCo | verdict |", "|---|---|---|---|---|"]
+        for h, a in zip(hs, ha):
+            L.append(f"| {h.claim} | {h.paper} | {a.ours} | {h.ours} | **{h.verdict}** ({a.verdict}) |")
+    else:
+        L += ["## Headline numbers: the paper beside ours", "",
+              "| claim | paper | ours | verdict |", "|---|---|---|---|"]
+        for h in hs:
+            L.append(f"| {h.claim} | {h.paper} | {h.ours} | **{h.verdict}** |")
     L.append("")
     for h in hs:
         L.append(f"- **{h.claim}** — {h.verdict}. {h.sentence}")

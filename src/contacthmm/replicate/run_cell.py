@@ -1,7 +1,8 @@
 """One fit cell: build the fold's split, fit the model, evaluate every metric that uses the fit.
 
 A cell re-simulates its data set from the run seed (``push_dataset(seed)`` or
-``lift_dataset(seed, mass10=True)``, tens of milliseconds, cached per process), so a worker
+``lift_dataset(seed, mass10=True)``, tens of milliseconds, cached per process; on the MuJoCo
+engine it loads the data set the main process cached on disk), so a worker
 needs only the :class:`~contacthmm.replicate.grid.Cell` and the
 :class:`~contacthmm.replicate.grid.RunSettings`; the result depends on nothing else.
 
@@ -65,32 +66,42 @@ class CellResult:
     artifacts: dict = field(default_factory=dict)
 
 
-def dataset(task: str, seed: int):
-    """The task's simulated data set for a run seed (cached per process)."""
-    key = (task, int(seed))
-    if key not in _DATA_CACHE:
-        from contacthmm.sim import lift_dataset, push_dataset
+def dataset(task: str, seed: int, engine: str = "analytic", *, data_cache=None, jobs: int = 1):
+    """The task's simulated data set for a run seed (cached per process).
 
+    ``engine`` "mujoco" simulates on MuJoCo (:mod:`contacthmm.sim.mujoco`, ``jobs`` processes)
+    or loads the data set from its disk cache (folder ``data_cache``, None for the default).
+    """
+    key = (task, int(seed), engine)
+    if key not in _DATA_CACHE:
+        if engine == "analytic":
+            from contacthmm import sim
+            opts = {}
+        elif engine == "mujoco":
+            from contacthmm.sim import mujoco as sim
+            opts = {"jobs": jobs, "cache": True if data_cache is None else data_cache}
+        else:
+            raise DataError(f"unknown engine {engine!r}; choose analytic or mujoco")
         if task == "push":
-            _DATA_CACHE[key] = push_dataset(int(seed))
+            _DATA_CACHE[key] = sim.push_dataset(int(seed), **opts)
         elif task == "lift":
-            _DATA_CACHE[key] = lift_dataset(int(seed), mass10=True)
+            _DATA_CACHE[key] = sim.lift_dataset(int(seed), mass10=True, **opts)
         else:
             raise DataError(f"unknown task {task!r}; choose push or lift")
     return _DATA_CACHE[key]
 
 
-def fold_split(task: str, n_train: int, fold: int, seed: int):
+def fold_split(task: str, n_train: int, fold: int, seed: int, engine: str = "analytic", data_cache=None):
     """(train, test, test_mass10) of one fold; ``test_mass10`` is None for pushing.
 
     The lifting Mass10 test set adds the Mass10 trajectories of the test height; its training
     set is the main evaluation's (checked).
     """
-    key = (task, int(n_train), int(seed))
+    key = (task, int(n_train), int(seed), engine)
     if key not in _SPLIT_CACHE:
         from contacthmm.sim import lift_cv_splits, push_cv_splits
 
-        data = dataset(task, seed)
+        data = dataset(task, seed, engine, data_cache=data_cache)
         s = split_seed(seed, task, n_train)
         if task == "push":
             _SPLIT_CACHE[key] = [(tr, te, None) for tr, te in push_cv_splits(data, n_train, s)]
@@ -217,7 +228,8 @@ def run_cell(cell: Cell, settings: RunSettings) -> CellResult:
         rows only under ``horizon``, the Mass10 rows under ``kappa_mass10``.
     """
     t0 = time.perf_counter()
-    train, test, test10 = fold_split(cell.task, cell.n_train, cell.fold, settings.seed)
+    train, test, test10 = fold_split(cell.task, cell.n_train, cell.fold, settings.seed, settings.engine,
+                                     settings.data_cache)
     with warnings.catch_warnings():
         # a fit that stops at max_iter is recorded in the results (em_converged), not warned
         # about once per cell; a decreasing objective still warns
