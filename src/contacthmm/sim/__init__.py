@@ -6,7 +6,9 @@
   :func:`lift_dataset`;
 - :mod:`contacthmm.sim.noise`: the noise parameters and every calibratable default;
 - :mod:`contacthmm.sim.splits`: :func:`push_cv_splits`, :func:`lift_cv_splits`;
-- :mod:`contacthmm.sim.plot`: :func:`plot_dataset` (imports matplotlib only when called).
+- :mod:`contacthmm.sim.plot`: :func:`plot_dataset` (imports matplotlib only when called);
+- :mod:`contacthmm.sim.mujoco`: the same two experiments on the MuJoCo physics engine (the
+  optional ``mujoco`` package; imported only from there).
 
 The output is exactly the CSV contract's layout (``write_csv`` writes it as is), with the
 true mode of every sample in ``meta:mode``.

@@ -45,6 +45,12 @@ SLIP_SPEED = 0.001
 MUJOCO_PUSH_NOISE = PushNoise(friction_trial_sd=0.03, friction_table_sd=0.0)
 
 
+#: Floor of a trial's friction coefficient as a fraction of the nominal one: MuJoCo needs a
+#: positive coefficient, and a draw below the floor (more than 8.7 trial sd below the nominal 0.274
+#: at the default spread) is a set-up error, not a table.
+MIN_FRICTION_FRACTION = 0.05
+
+
 def check_push_noise(noise) -> PushNoise:
     if noise is None:
         return PushNoise.none()
@@ -150,8 +156,7 @@ def simulate_push(mass: float, box_start: float, *, scene: PushScene = PushScene
     z_box = gen.standard_normal(n + 1)
 
     b0 = max(0.0, box_start + noise.placement_sd * z_place)
-    # a coefficient must stay positive; 4 trial sd below the nominal 0.274 at the default 0.03
-    mu_trial = max(0.05 * mu, mu + noise.friction_trial_sd * z_mu)
+    mu_trial = max(MIN_FRICTION_FRACTION * mu, mu + noise.friction_trial_sd * z_mu)
     speeds = scene.speed * (1.0 + noise.action_sd * z_act)
     run = run_push(mass, mu_trial, b0, speeds, scene=scene)
     hands, boxes = run["hand"], run["box"]
