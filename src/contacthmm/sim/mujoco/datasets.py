@@ -29,13 +29,25 @@ def _jobs(jobs, n_tasks: int) -> int:
     return max(1, min(jobs, n_tasks))
 
 
+def _call(fn, task: dict):
+    return fn(**task)
+
+
 def _run_all(fn, tasks: list, jobs: int) -> list:
-    """fn(**task) for every task, in order; on ``jobs`` loky processes when jobs > 1."""
+    """fn(**task) for every task, in order; on ``jobs`` loky processes when jobs > 1.
+
+    The processes are this call's own, shut down at its end: joblib's shared (reusable) workers
+    would carry on to other work, such as a replication's fits, and loky restarts a worker
+    whose memory grows 300 MB beyond what it held after its first task (a MuJoCo trial, little)
+    with a warning about a memory leak, which the fits that follow then trigger.
+    """
     if jobs == 1:
         return [fn(**t) for t in tasks]
-    from joblib import Parallel, delayed
+    from joblib.externals.loky import ProcessPoolExecutor
 
-    return Parallel(n_jobs=jobs, backend="loky")(delayed(fn)(**t) for t in tasks)
+    chunk = max(1, len(tasks) // (4 * jobs))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        return list(pool.map(_call, [fn] * len(tasks), tasks, chunksize=chunk))
 
 
 def _cached(task: str, params: dict, cache, build):
