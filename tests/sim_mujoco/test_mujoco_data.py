@@ -57,6 +57,10 @@ def test_noise_is_drawn_as_documented():
     np.testing.assert_allclose(noisy.value("hand") - exact.value("hand"), 0.001 * z.standard_normal(11))
     with pytest.raises(DataError, match="friction_table_sd"):
         simulate_push(0.6, 0.05, n_steps=5, noise=PushNoise())
+    with pytest.raises(DataError, match="cache must be"):
+        push_dataset(0, cache=3, **SMALL_PUSH)
+    with pytest.raises(DataError, match="jobs must be"):
+        push_dataset(0, jobs=0, cache=False, **SMALL_PUSH)
 
 
 def test_cache_is_keyed_by_parameters_and_reused(tmp_path, monkeypatch):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 from dataclasses import asdict
 from typing import Iterable
@@ -24,9 +25,9 @@ __all__ = ["push_dataset", "lift_dataset"]
 def _jobs(jobs, n_tasks: int) -> int:
     if jobs is None:
         jobs = os.cpu_count() or 1
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or jobs < 1:
+    if isinstance(jobs, bool) or not isinstance(jobs, numbers.Integral) or jobs < 1:
         raise DataError(f"jobs must be a whole number >= 1 (worker processes), got {jobs!r}")
-    return max(1, min(jobs, n_tasks))
+    return max(1, min(int(jobs), n_tasks))
 
 
 def _call(fn, task: dict):
@@ -53,6 +54,8 @@ def _run_all(fn, tasks: list, jobs: int) -> list:
 def _cached(task: str, params: dict, cache, build):
     if cache is False:
         return build()
+    if not (cache is True or cache is None or isinstance(cache, (str, os.PathLike))):
+        raise DataError(f"cache must be True, False or a folder, got {cache!r}")
     path = cache_path(task, {**params, "mujoco": mujoco_version(), "scene_version": SCENE_VERSION},
                       None if cache is True or cache is None else cache)
     data = load_cached(path)
