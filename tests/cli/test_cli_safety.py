@@ -287,4 +287,5 @@ def test_predict_estimates_memory_up_front(folder):
 def test_estimate_on_a_bound_of_the_interval_is_said(folder):
     proc = cli("estimate-mass", "m.json", "push.csv", "--continuous", "5,6", cwd=folder)
     assert proc.returncode == 0, proc.stderr
-    assert "note: 10 of 10 estimates sit on the lower bound 5 kg of --continuous" in proc.stdout
+    assert ("contacthmm estimate-mass: warning: 10 of 10 estimates sit on the lower bound 5 kg of the mass interval"
+            in proc.stderr)

@@ -95,12 +95,13 @@ def test_plot_content(files):
         assert top == pytest.approx(1.0)
         # the true-mode strip: colour of the mode matched to each label
         label_of = {v: k for k, v in seg.mapping.items()}
-        texts = [tx.get_text() for tx in strip.texts]
-        assert texts == [str(v) for v in _runs(seg.true_modes[i])]
-        for patch, lab in zip(strip.patches, texts):
+        labels = [str(v) for v in _runs(seg.true_modes[i])]
+        # integer labels read "true 2", never a bare number beside the mode numbers
+        assert [tx.get_text() for tx in strip.texts] == [f"true {lab}" for lab in labels]
+        for patch, lab in zip(strip.patches, labels):
             assert to_hex(patch.get_facecolor()[:3]) == mode_color(label_of[lab])
     assert [h.get_text() for h in fig.legends[0].get_texts()] == [
-        f"mode {k} = {seg.mapping[k]}" for k in range(seg.n_modes)]
+        f"mode {k} (true {seg.mapping[k]})" for k in range(seg.n_modes)]
 
 
 def _runs(a):
@@ -184,3 +185,171 @@ def test_segment_bad_files(files, tmp_path, capsys):
     rc, out, err = _run(["segment", data, data, "--out", tmp_path / "a.csv"], capsys)
     assert rc == 2 and "not valid JSON" in err
     assert not (tmp_path / "a.csv").exists()
+
+
+def test_select_by_the_task_errors(files, tmp_path, capsys):
+    d, data, model = files
+    out = tmp_path / "SEL"
+    rc, stdout, err = _run(["select", data, "--model", "arhmm-massindep", "--modes", "1-3", "--folds", "2",
+                            "--max-iter", "10", "--criterion", "mass-rmse", "--report", "prediction-rmse",
+                            "--n-samples", "3", "--out", out, "--quiet"], capsys)
+    assert rc == 0, err
+    rows = list(csv.DictReader((out / "selection.csv").open()))
+    assert list(rows[0])[-4:] == ["heldout_mass_rmse", "heldout_mass_rmse_se", "heldout_prediction_rmse",
+                                  "heldout_prediction_rmse_se"]
+    mass = np.array([float(r["heldout_mass_rmse"]) for r in rows])
+    se = np.array([float(r["heldout_mass_rmse_se"]) for r in rows])
+    from contacthmm.selection import one_se_choice
+
+    lines = stdout.strip().splitlines()
+    assert lines[-1] == f"chosen kappa: {one_se_choice([1, 2, 3], -mass, se)}"
+    assert lines[-2].startswith("criterion mass-rmse: the smallest kappa within one standard error")
+    assert lines[-3].startswith("other criteria would choose: loglik ") and "prediction-rmse" in lines[-3]
+    folds = list(csv.DictReader((out / "heldout_folds.csv").open()))
+    assert list(folds[0]) == ["kappa", "fold", "heldout_loglik_per_step", "heldout_mass_rmse",
+                              "heldout_prediction_rmse"]
+
+
+def test_select_warns_at_the_edge_of_the_range(files, tmp_path, capsys):
+    d, data, model = files
+    rc, stdout, err = _run(["select", data, "--model", "arhmm-massindep", "--modes", "1-2", "--folds", "2",
+                            "--max-iter", "10", "--criterion", "bic", "--out", tmp_path / "S", "--quiet"], capsys)
+    assert rc == 0, err
+    assert stdout.strip().splitlines()[-1] == "chosen kappa: 2"
+    warned = [line for line in err.splitlines() if "largest kappa tried" in line]
+    assert len(warned) == 1
+    assert warned[0].startswith("contacthmm select: warning: bic chose kappa 2, the largest kappa tried (1-2)")
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--masses", "0.5,1.5"], "add --criterion mass-rmse"),
+    (["--n-samples", "5"], "add --criterion prediction-rmse"),
+    (["--report", "bic"], "--report takes"),
+    (["--criterion", "mass-rmse", "--masses", "0.5,0.5"], "given twice"),
+])
+def test_select_bad_criterion_options(files, tmp_path, capsys, args, msg):
+    d, data, model = files
+    out = tmp_path / "SEL"
+    rc, stdout, err = _run(["select", data, "--model", "arhmm-massindep", "--modes", "1-2", "--folds", "2", *args,
+                            "--out", out, "--quiet"], capsys)
+    assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def no_mass(files):
+    d, data, model = files
+    path = d / "nomass.csv"
+    write_csv([t.replace(mass=None) for t in read_csv(data)], path)
+    return path
+
+
+def test_select_mass_rmse_needs_masses(files, no_mass, tmp_path, capsys):
+    rc, stdout, err = _run(["select", no_mass, "--model", "arhmm-massindep", "--modes", "1-2", "--folds", "2",
+                            "--criterion", "mass-rmse", "--out", tmp_path / "S", "--quiet"], capsys)
+    assert rc == 2 and "needs the true mass of every trajectory" in err
+    assert not (tmp_path / "S").exists()
+
+
+def test_segment_without_masses_uses_the_map_mass(files, no_mass, tmp_path, capsys):
+    from contacthmm.inference.mass import estimate_mass
+
+    d, data, model = files
+    out = tmp_path / "modes.csv"
+    rc, stdout, err = _run(["segment", model, no_mass, "--out", out, "--quiet"], capsys)
+    assert rc == 2 and "give candidate masses with --masses" in err and not out.exists()
+    rc, stdout, err = _run(["segment", model, no_mass, "--out", out, "--masses", "0.5,1.5", "--quiet"], capsys)
+    assert rc == 0, err
+    m = load_model(model)
+    trajs = read_csv(no_mass)
+    est = estimate_mass(m, trajs, [0.5, 1.5]).mass_map
+    seg = m.segment(trajs, mass=est)
+    rows = list(csv.DictReader(out.open()))
+    np.testing.assert_array_equal([int(r["mode"]) for r in rows], np.concatenate(seg.viterbi))
+    line = next(x for x in stdout.splitlines() if x.startswith("no mass in "))
+    assert line.startswith(f"no mass in {len(trajs)} trajectories: segmented at the MAP mass among --masses: "
+                           f"{trajs[0].id} {est[0]:.3g} kg")
+    # on data with masses --masses changes nothing
+    out2 = tmp_path / "with.csv"
+    rc, stdout, err = _run(["segment", model, data, "--out", out2, "--masses", "0.5,1.5", "--quiet"], capsys)
+    assert rc == 0 and "no mass in" not in stdout
+    own = m.segment(read_csv(data))
+    np.testing.assert_array_equal([int(r["mode"]) for r in csv.DictReader(out2.open())], np.concatenate(own.viterbi))
+
+
+def test_estimate_mass_selected_trajectories(files, tmp_path, capsys):
+    d, data, model = files
+    ids = [t.id for t in read_csv(data)][1:3]
+    out = tmp_path / "m.csv"
+    rc, stdout, err = _run(["estimate-mass", model, data, "--masses", "0.5,1.5", "--trajectories", ",".join(ids),
+                            "--out", out], capsys)
+    assert rc == 0, err
+    assert [r["trajectory"] for r in csv.DictReader(out.open())] == ids
+    rc, stdout, err = _run(["estimate-mass", model, data, "--masses", "0.5,1.5", "--trajectories", "nope"], capsys)
+    assert rc == 2 and "nope" in err
+
+
+class _Timed:
+    """A trajectory with sample times (what the data format's time column gives)."""
+
+    def __init__(self, traj, times):
+        self._t, self.times = traj, times
+
+    def __getattr__(self, name):
+        return getattr(self._t, name)
+
+    def __len__(self):
+        return len(self._t)
+
+
+def test_plot_default_one_per_mass_and_seconds(files):
+    from contacthmm.inference.segmentation_plot import STATE_STYLES, default_indices, time_axis
+
+    d, data, model = files
+    trajs = read_csv(data)
+    masses = [t.mass for t in trajs]
+    picks = default_indices(trajs)
+    assert [masses[i] for i in picks] == sorted(set(masses))            # one per mass, lightest first
+    assert all(masses.index(masses[i]) == i for i in picks)             # the first of each mass
+    same = [t.replace(mass=1.0) for t in trajs]
+    assert default_indices(same, limit=3) == [0, 2, 5]                  # one mass: spread over the set
+    m = load_model(model)
+    seg = m.segment(trajs)
+    fig = plot_segmentation(seg, trajs)
+    ax = fig.axes[0]
+    assert ax.get_xlabel() == "" and fig.axes[2].get_xlabel() == "step" and ax.get_ylabel() == "position (m)"
+    hand, box = ax.lines[0], ax.lines[1]
+    assert hand.get_color() != box.get_color() and hand.get_linestyle() != box.get_linestyle()
+    assert hand.get_linestyle() == "-" and box.get_linestyle() == "-."
+    assert STATE_STYLES[:2] == ("-", "-.")
+    times = 0.05 * np.arange(len(trajs[0])) + 2.0                      # 20 Hz from t = 2 s
+    timed = [_Timed(trajs[0], times)] + list(trajs[1:])
+    x, label = time_axis(timed[0])
+    np.testing.assert_array_equal(x, times)
+    assert label == "time (s)"
+    fig = plot_segmentation(seg, timed, indices=[0])
+    ax, band, strip = fig.axes[:3]
+    np.testing.assert_array_equal(ax.lines[0].get_xdata(), times)
+    assert strip.get_xlabel() == "time (s)"
+    # step k is drawn at row k's time, from half-way after the previous row to half-way to the next (as
+    # k - 0.5 .. k + 0.5 in steps)
+    p = seg.phases(0)[-1]
+    patch = ax.patches[-1]
+    assert patch.get_x() == pytest.approx(times[p.start] - 0.025)
+    assert patch.get_x() + patch.get_width() == pytest.approx(times[p.end] + 0.025)
+    assert time_axis(_Timed(trajs[0], None))[1] == "step"
+
+
+def test_select_cli_offers_the_library_criteria():
+    from contacthmm.cli.select import CRITERIA, RULES
+    from contacthmm.selection import CRITERIA as LIBRARY
+
+    assert CRITERIA == LIBRARY and set(RULES) == set(CRITERIA)
+
+
+def test_install_hints_work_from_an_index_and_from_a_clone():
+    from contacthmm.extras import install_hint
+    from contacthmm.io._deps import INSTALL_HINT
+
+    assert install_hint("io") == "pip install 'contacthmm[io]' (from a clone of the repository: pip install '.[io]')"
+    assert INSTALL_HINT == install_hint("io")

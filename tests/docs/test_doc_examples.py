@@ -198,7 +198,7 @@ def test_quick_start_is_the_two_commands_ci_runs():
     text = (ROOT / "README.md").read_text(encoding="utf-8")
     section = text[text.index("## Quick start"):]
     first = fenced_blocks(section)[0]
-    assert shell_commands(first.text) == ["pip install . && contacthmm demo",
+    assert shell_commands(first.text) == ["pip install '.[io]' && contacthmm demo",
                                           "pip install -e '.[test]' && python -m pytest"]
     ci = [line.strip() for line in (ROOT / ".ci" / "run").read_text().splitlines()]
     assert "pip install -e '.[test]' && python -m pytest" in ci

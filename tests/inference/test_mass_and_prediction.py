@@ -194,3 +194,47 @@ def test_continuous_estimate_for_starhmms_beats_the_grid(name):
     ll = mass_log_likelihoods(m, t, grid)
     for s in range(len(t)):
         assert m.log_likelihood([t[s]], mass=est[s])[0] >= ll[s].max() - 1e-9
+
+
+def test_continuous_estimate_warns_at_a_bound_with_the_cli_rule():
+    """Estimates on an end of the interval are counted in one warning per end; inside, none."""
+    import warnings
+
+    from contacthmm.inference.mass import (
+        BOUND_XATOLS, CONTINUOUS_XATOL, MassAtBoundWarning, bound_counts, bound_messages,
+    )
+
+    assert bound_counts([0.5, 0.5001, 0.9, 2.0], (0.5, 2.0)) == (2, 1)       # within 2 xatol of an end
+    assert bound_counts([0.5003], (0.5, 2.0), BOUND_XATOLS * CONTINUOUS_XATOL) == (0, 0)
+    assert bound_messages([1.0], (0.5, 2.0)) == []
+    m = massindep_model()
+    trajs = sample_set(m, 1, 40, seed=5)
+    lo = 3.0                                       # every true mass (0.5, 1, 1.5 kg) lies below the interval
+    with pytest.warns(MassAtBoundWarning) as rec:
+        est = estimate_mass_continuous(m, trajs, (lo, lo + 1.0))
+    assert len(rec) == 1
+    n_low = int(np.sum(np.abs(est - lo) <= BOUND_XATOLS * CONTINUOUS_XATOL))
+    assert n_low == len(trajs) == 3
+    assert str(rec[0].message) == (f"{n_low} of {len(trajs)} estimates sit on the lower bound {lo:g} kg of the "
+                                   "mass interval: the most likely mass may lie below it; widen the interval")
+    inside = [trajs[0], trajs[2]]  # 0.5 and 1.5 kg: likelihoods peaked inside (the 1 kg one is flat in m)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MassAtBoundWarning)
+        estimate_mass_continuous(m, inside, (0.05, 2.5))
+
+
+def test_plug_in_masses_estimates_only_the_unknown():
+    from contacthmm.inference.mass import plug_in_masses
+
+    m = massindep_model()
+    trajs = sample_set(m, 2, 30, seed=4)
+    blank = [t.replace(mass=None) if i % 2 else t for i, t in enumerate(trajs)]
+    masses, estimated = plug_in_masses(m, blank, MASSES)
+    np.testing.assert_array_equal(estimated, [i % 2 == 1 for i in range(len(trajs))])
+    own = [t.mass for i, t in enumerate(trajs) if i % 2 == 0]
+    np.testing.assert_array_equal(masses[~estimated], own)
+    est = estimate_mass(m, [t for t in blank if t.mass is None], MASSES)
+    np.testing.assert_array_equal(masses[estimated], est.mass_map)
+    # the segmentation at the plugged-in masses is the segmentation at those masses
+    seg = m.segment(blank, mass=masses)
+    np.testing.assert_array_equal(np.concatenate(seg.viterbi), np.concatenate(m.decode(blank, mass=masses)))

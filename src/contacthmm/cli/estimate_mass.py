@@ -5,20 +5,17 @@ from __future__ import annotations
 from contacthmm.cli._common import float_list, load_data, load_switching_model, prepare_output
 
 
-#: An estimate within this many kg of an end of --continuous is reported as sitting on it
-#: (twice the search's ``xatol`` of 1e-4 kg: the bounded search stops that close to an end).
-BOUND_TOLERANCE = 2e-4
-
-
 def add_parser(sub, name):
     p = sub.add_parser(name, help="estimate the mass of every trajectory",
                        description="MAP mass among candidates (uniform prior; ties averaged), or the "
-                                   "maximum-likelihood mass over an interval with --continuous.")
+                                   "maximum-likelihood mass over an interval with --continuous (a warning "
+                                   "says how many estimates sit on an end of the interval).")
     p.add_argument("model", help="model file (JSON)")
     p.add_argument("data", help="trajectories (CSV or .npz); a known mass is used only for the RMSE")
     p.add_argument("--masses", default=None, help="candidate masses in kg, e.g. 0.1,0.6,1.1,1.6,2.1")
     p.add_argument("--continuous", default=None, metavar="LOW,HIGH",
                    help="search the mass over this interval instead of candidates (STARHMMs, MassIndep)")
+    p.add_argument("--trajectories", default=None, help="comma-separated ids to estimate (default: all)")
     p.add_argument("--out", default=None, help="CSV to write: trajectory,mass_true,mass_map,logpost:<m>...")
     return p
 
@@ -39,12 +36,14 @@ def run(args) -> int:
     if bounds is not None and (len(bounds) != 2 or not 0 <= bounds[0] < bounds[1]):
         raise CLIError(f"--continuous takes two numbers LOW,HIGH with 0 <= LOW < HIGH, got {args.continuous!r}")
     model = load_switching_model(args.model)
-    data = load_data(args.data)
+    from contacthmm.cli.segment import select_ids
+
+    data = select_ids(load_data(args.data), args.trajectories)
     truth = data.masses
     if args.continuous is not None:
         if model.model == "arhmm-massdep":
             raise CLIError("arhmm-massdep knows only its training masses: use --masses")
-        est = estimate_mass_continuous(model, list(data), bounds)
+        est = estimate_mass_continuous(model, list(data), bounds)  # warns (one stderr line) at a bound
         header = ["trajectory", "mass_true", "mass_map"]
         rows = [[t.id, "" if np.isnan(m) else repr(float(m)), repr(float(e))] for t, m, e in zip(data, truth, est)]
     else:
@@ -70,12 +69,6 @@ def run(args) -> int:
             print(f"{r[0]}: estimated {float(r[2]):.3f} kg" + (f" (true {float(r[1]):.3f})" if r[1] else ""))
         if len(rows) > 20:
             print(f"... {len(rows) - 20} more (use --out to write them all)")
-    if bounds is not None:
-        for side, b in (("lower", bounds[0]), ("upper", bounds[1])):
-            n = int(np.sum(np.abs(np.asarray(est) - b) <= BOUND_TOLERANCE))
-            if n:
-                print(f"note: {n} of {len(est)} estimates sit on the {side} bound {b:g} kg of --continuous: the "
-                      f"most likely mass may lie {'below' if side == 'lower' else 'above'} it; widen the interval")
     if np.any(np.isfinite(truth)):
         print(f"mass RMSE over {int(np.isfinite(truth).sum())} trajectories: {mass_rmse(est, truth):.4f} kg")
     if args.out:

@@ -17,7 +17,8 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
             "and meta: columns, where the mass comes from) and write the trajectories in the CSV format "
             "or as .npz. lerobot: the dataset's root folder (v2.1 or v3.0 layout); robomimic: the .hdf5 "
             "file; rosbag: one or more bags, one per episode unless the map splits them. "
-            "Needs the io extra: pip install 'contacthmm[io]'. See docs/importing.md."
+            "Needs the io extra: pip install 'contacthmm[io]' (from a clone: pip install '.[io]'). "
+            "See docs/importing.md."
         ),
     )
     p.add_argument("format", metavar="FORMAT", choices=FORMATS, help=f"one of {', '.join(FORMATS)}")

@@ -176,7 +176,9 @@ def main(argv: list[str] | None = None) -> int:
             if guard.broken and exc.code in (0, None):
                 raise SystemExit(_closed_pipe_exit(out)) from None
             raise
-        with warnings.catch_warnings():
+        from contacthmm.cli._compile_notice import compile_notice
+
+        with warnings.catch_warnings(), compile_notice(args.command):
             warnings.showwarning = _one_line_warning(args.command)
             rc = _run(args)
         guard.flush()

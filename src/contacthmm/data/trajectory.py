@@ -413,7 +413,9 @@ class TrajectorySet(Sequence[Trajectory]):
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("to_dataframe needs pandas: pip install 'contacthmm[pandas]'") from None
+            from contacthmm.extras import install_hint
+
+            raise ImportError("to_dataframe needs pandas: " + install_hint("pandas")) from None
         first = self._first()
         meta_names = self.meta_names
         for t in self._trajs:

@@ -7,17 +7,23 @@ MAP over candidate masses with a uniform prior:
 where p(s, a | m) marginalises the modes by the forward pass.  If several candidates have
 equal posteriors (within ``TIE_LOG_TOLERANCE``), their average is the estimate (the paper's
 rule).  ``estimate_mass_continuous`` maximises the same likelihood over an interval (the
-paper mentions this for the STARHMMs and does not do it); :class:`OnlineMassEstimator`
-updates the posterior over the candidates after every new sample, as a control loop needs.
+paper mentions this for the STARHMMs and does not do it) and warns
+(:class:`MassAtBoundWarning`) about estimates on an end of the interval, where the most likely
+mass may lie outside it; :class:`OnlineMassEstimator` updates the posterior over the candidates
+after every new sample, as a control loop needs.  :func:`plug_in_masses` gives trajectories
+without a known mass their MAP mass, for the uses that need one mass per trajectory
+(segmentation, decoding).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import warnings
+
 import numpy as np
 
-from contacthmm.errors import DataError
+from contacthmm.errors import ContactHMMWarning, DataError
 from contacthmm.inference.online import SwitchingFilter, log_normalize
 from contacthmm.logspace import logsumexp
 
@@ -26,6 +32,17 @@ TIE_LOG_TOLERANCE = 1e-9
 
 #: Grid points of the coarse search that brackets the continuous estimate.
 CONTINUOUS_GRID_POINTS = 41
+
+#: Tolerance (kg) of the continuous search (scipy's bounded search stops this close to the optimum).
+CONTINUOUS_XATOL = 1e-4
+
+#: A continuous estimate within this many times the search's ``xatol`` of an end of the interval
+#: sits on it: the bounded search stops that close to an end when the optimum lies beyond it.
+BOUND_XATOLS = 2.0
+
+
+class MassAtBoundWarning(ContactHMMWarning):
+    """Continuous mass estimates sit on an end of the searched interval: widen the interval."""
 
 
 @dataclass(frozen=True)
@@ -104,11 +121,17 @@ def estimate_mass(model, trajectories, candidates, *, log_prior=None) -> MassEst
 
 
 def estimate_mass_continuous(model, trajectories, bounds, *, grid_points: int = CONTINUOUS_GRID_POINTS,
-                             xatol: float = 1e-4) -> np.ndarray:
+                             xatol: float = CONTINUOUS_XATOL) -> np.ndarray:
     """Maximum-likelihood mass of every trajectory over an interval, (S,).
 
     A coarse grid of ``grid_points`` masses brackets the best value (the likelihood in m can be
     multi-modal), then a bounded scalar search (scipy) refines it to ``xatol`` kg.
+
+    Warns
+    -----
+    MassAtBoundWarning
+        Once per end of ``bounds`` that estimates sit on (within ``BOUND_XATOLS * xatol`` kg,
+        :func:`bound_counts`): the most likely mass may lie outside the interval.
     """
     from scipy.optimize import minimize_scalar
 
@@ -128,7 +151,60 @@ def estimate_mass_continuous(model, trajectories, bounds, *, grid_points: int = 
         res = minimize_scalar(lambda m: -float(model.log_likelihood([t], mass=m)[0]), bounds=(a, b),
                               method="bounded", options={"xatol": xatol})
         out[s] = res.x if -res.fun >= ll[s, g] else grid[g]
+    for message in bound_messages(out, (lo, hi), BOUND_XATOLS * xatol):
+        warnings.warn(message, MassAtBoundWarning, stacklevel=2)
     return out
+
+
+def bound_counts(estimates, bounds, tolerance: float = BOUND_XATOLS * CONTINUOUS_XATOL) -> tuple[int, int]:
+    """How many estimates sit on the lower and on the upper end of ``bounds`` (within ``tolerance`` kg)."""
+    est = np.asarray(estimates, float)
+    lo, hi = (float(b) for b in bounds)
+    return int(np.sum(np.abs(est - lo) <= tolerance)), int(np.sum(np.abs(est - hi) <= tolerance))
+
+
+def bound_messages(estimates, bounds, tolerance: float = BOUND_XATOLS * CONTINUOUS_XATOL) -> list[str]:
+    """One sentence per end of ``bounds`` that estimates sit on (what :class:`MassAtBoundWarning` says)."""
+    n = len(np.asarray(estimates).reshape(-1))
+    out = []
+    for side, b, count in zip(("lower", "upper"), bounds, bound_counts(estimates, bounds, tolerance)):
+        if count:
+            out.append(f"{count} of {n} estimates sit on the {side} bound {float(b):g} kg of the mass interval: the "
+                       f"most likely mass may lie {'below' if side == 'lower' else 'above'} it; widen the interval")
+    return out
+
+
+def plug_in_masses(model, trajectories, candidates) -> tuple[np.ndarray, np.ndarray]:
+    """One mass per trajectory: its own where known, else its MAP mass among ``candidates``.
+
+    For uses that need a single mass per trajectory (segmentation, decoding, filtering).  The
+    estimate is :func:`estimate_mass`'s MAP with ties averaged, except for a model whose
+    transitions exist only at its training masses (ARHMM-MassDep), which gets the most probable
+    candidate itself (the first of tied ones).
+
+    Returns
+    -------
+    masses : array (S,)
+    estimated : bool array (S,)
+        True where the mass was estimated.
+    """
+    from contacthmm.data.trajectory import trajectory_list
+
+    trajs = trajectory_list(trajectories)
+    masses = np.array([np.nan if t.mass is None else float(t.mass) for t in trajs])
+    estimated = ~np.isfinite(masses)
+    if np.any(estimated):
+        todo = [t for t, e in zip(trajs, estimated) if e]
+        est = estimate_mass(model, todo, candidates)
+        if getattr(model, "model", None) == "arhmm-massdep":
+            masses[estimated] = est.candidates[np.argmax(est.log_posterior, axis=1)]
+        else:
+            masses[estimated] = est.mass_map
+        if not np.all(np.isfinite(masses)):
+            bad = todo[int(np.flatnonzero(~np.isfinite(masses[estimated]))[0])].id
+            raise DataError(f"the model gives no finite likelihood for trajectory {bad!r} at any candidate mass: its "
+                            "values are outside what the model can represent (check the data's units)")
+    return masses, estimated
 
 
 class OnlineMassEstimator:

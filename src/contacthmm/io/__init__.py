@@ -1,8 +1,8 @@
 """Importers: a lab's recordings (LeRobot datasets, robomimic HDF5 files, ROS bags) as
 trajectories, by an import map (``MAP.toml``, :mod:`contacthmm.io.mapping`).
 
-The readers need the optional ``io`` extra (``pip install 'contacthmm[io]'``: pyarrow, h5py,
-rosbags), imported only when a reader runs.  ``docs/importing.md`` shows one map per format.
+The readers need the optional ``io`` extra (``pip install 'contacthmm[io]'``, from a clone
+``pip install '.[io]'``: pyarrow, h5py, rosbags), imported only when a reader runs.  ``docs/importing.md`` shows one map per format.
 """
 
 from contacthmm.io._deps import MissingDependencyError

@@ -5,8 +5,9 @@ from __future__ import annotations
 import importlib
 
 from contacthmm.errors import ContactHMMError
+from contacthmm.extras import install_hint
 
-INSTALL_HINT = "pip install 'contacthmm[io]'"
+INSTALL_HINT = install_hint("io")
 
 
 class MissingDependencyError(ContactHMMError, ImportError):

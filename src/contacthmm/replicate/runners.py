@@ -137,8 +137,10 @@ def run_dask(cells, settings: RunSettings, address, *, progress: bool = False, t
     try:
         import distributed
     except ImportError:
+        from contacthmm.extras import install_hint
+
         raise DistributedMissing("--scheduler needs the 'distributed' package: install the 'distributed' extra: "
-                                 "pip install contacthmm[distributed]") from None
+                                 + install_hint("distributed")) from None
     from contacthmm.replicate.run_cell import run_cell_task
 
     run_cell_task = task or run_cell_task

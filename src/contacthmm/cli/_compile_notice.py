@@ -1,0 +1,61 @@
+"""A one-line notice on stderr when a command starts compiling numba kernels (a cold cache).
+
+The kernels are compiled on their first use after installing and cached on disk (numba's
+``cache=True``); until then a command is silent for tens of seconds.  numba announces every
+compilation it cannot serve from its cache as a ``"numba:compile"`` event (public API,
+:mod:`numba.core.event`; a kernel loaded from the cache raises none), so the notice is printed
+exactly when compiling starts, once per command, and never on a warm cache.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+
+#: Commands that run numba kernels (the others never import numba, and stay fast).
+COMPUTING_COMMANDS = frozenset({"demo", "fit", "estimate-mass", "predict", "replicate", "lfd", "segment", "select"})
+
+#: What a user waits for the first time, in seconds: ``contacthmm demo`` with an empty numba cache
+#: (``benchmarks/bench_compile.py``, ``cold_cache_demo_s``: 21 s on 2 idle cores, 25-30 s on busy
+#: ones); a first fit of one model compiles part of that.
+FIRST_COMPILE_SECONDS = "20-30"
+
+
+def notice_text(command: str) -> str:
+    """The one line printed when ``command`` starts compiling."""
+    return (f"contacthmm {command}: compiling the numba kernels for their first use (once, about "
+            f"{FIRST_COMPILE_SECONDS} s; later runs load them from the cache on disk)")
+
+
+@contextlib.contextmanager
+def compile_notice(command: str, stream=None):
+    """Print :func:`notice_text` on ``stream`` (default: the current ``sys.stderr``) when the first
+    kernel compilation of the block starts; nothing when every kernel comes from the cache.
+
+    Yields the listener (``.fired`` says whether the notice was printed), or None for a command
+    that runs no kernels.
+    """
+    if command not in COMPUTING_COMMANDS:
+        yield None
+        return
+    from numba.core import event
+
+    class FirstCompile(event.Listener):
+        fired = False
+
+        def on_start(self, ev):
+            if not self.fired:
+                self.fired = True
+                out = sys.stderr if stream is None else stream
+                out.write(notice_text(command) + "\n")
+                out.flush()
+
+        def on_end(self, ev):
+            pass
+
+    listener = FirstCompile()
+    event.register("numba:compile", listener)
+    try:
+        yield listener
+    finally:
+        event.unregister("numba:compile", listener)
