@@ -353,3 +353,26 @@ def test_install_hints_work_from_an_index_and_from_a_clone():
 
     assert install_hint("io") == "pip install 'contacthmm[io]' (from a clone of the repository: pip install '.[io]')"
     assert INSTALL_HINT == install_hint("io")
+
+
+def test_segmenting_at_the_map_mass_costs_little(files):
+    """What docs/own-data.md says of segment --masses: the modes at the MAP mass are those at the
+    true mass, and the mixture over the candidates has the same most probable modes."""
+    from contacthmm.inference.mass import estimate_mass, plug_in_masses
+
+    d, data, model = files
+    m = load_model(model)
+    trajs = read_csv(data)
+    blank = [t.replace(mass=None) for t in trajs]
+    cands = [0.5, 1.5]
+    masses, estimated = plug_in_masses(m, blank, cands)
+    assert estimated.all()
+    at_map = np.concatenate(m.decode(blank, mass=masses))
+    at_true = np.concatenate(m.decode(trajs))
+    assert np.mean(at_map == at_true) >= 0.99
+    post = np.exp(estimate_mass(m, blank, cands).log_posterior)
+    gammas = [m.predict_proba(blank, mass=c) for c in cands]
+    mixed = np.concatenate([sum(post[s, j] * gammas[j][s] for j in range(len(cands))).argmax(1)
+                            for s in range(len(blank))])
+    plug = np.concatenate([g.argmax(1) for g in m.predict_proba(blank, mass=masses)])
+    assert np.mean(mixed == plug) >= 0.99

@@ -207,6 +207,9 @@ def test_continuous_estimate_warns_at_a_bound_with_the_cli_rule():
     assert bound_counts([0.5, 0.5001, 0.9, 2.0], (0.5, 2.0)) == (2, 1)       # within 2 xatol of an end
     assert bound_counts([0.5003], (0.5, 2.0), BOUND_XATOLS * CONTINUOUS_XATOL) == (0, 0)
     assert bound_messages([1.0], (0.5, 2.0)) == []
+    assert bound_messages([0.0, 1.0], (0.0, 1.0)) == ["1 of 2 estimates sit on the upper bound 1 kg of the mass "
+                                                      "interval: the most likely mass may lie above it; widen the "
+                                                      "interval"]                # nothing below 0 kg
     m = massindep_model()
     trajs = sample_set(m, 1, 40, seed=5)
     lo = 3.0                                       # every true mass (0.5, 1, 1.5 kg) lies below the interval

@@ -261,3 +261,12 @@ def test_rmse_columns_csv_and_plot(pushes, tmp_path):
     # the chosen kappa is marked on the axes of the criterion
     chosen = [ln for ax in fig.axes for ln in ax.lines if ln.get_linestyle() == ":"]
     assert len(chosen) == 1 and chosen[0] in mass_ax.lines and chosen[0].get_xdata()[0] == 3
+
+
+def test_task_errors_do_not_depend_on_the_workers(data):
+    kw = dict(folds=3, random_state=2, max_iter=5, criterion="prediction-rmse", report=["mass-rmse"], n_samples=3)
+    serial = select_modes(data, "arhmm-massindep", [1, 2], **kw)
+    par = select_modes(data, "arhmm-massindep", [1, 2], n_jobs=2, **kw)
+    for name in ("mass-rmse", "prediction-rmse"):
+        np.testing.assert_array_equal(par.heldout_errors[name][2], serial.heldout_errors[name][2])
+    assert par.chosen == serial.chosen

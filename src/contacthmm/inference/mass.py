@@ -131,7 +131,8 @@ def estimate_mass_continuous(model, trajectories, bounds, *, grid_points: int = 
     -----
     MassAtBoundWarning
         Once per end of ``bounds`` that estimates sit on (within ``BOUND_XATOLS * xatol`` kg,
-        :func:`bound_counts`): the most likely mass may lie outside the interval.
+        :func:`bound_counts`; a lower bound of 0 kg excepted): the most likely mass may lie
+        outside the interval.
     """
     from scipy.optimize import minimize_scalar
 
@@ -164,11 +165,14 @@ def bound_counts(estimates, bounds, tolerance: float = BOUND_XATOLS * CONTINUOUS
 
 
 def bound_messages(estimates, bounds, tolerance: float = BOUND_XATOLS * CONTINUOUS_XATOL) -> list[str]:
-    """One sentence per end of ``bounds`` that estimates sit on (what :class:`MassAtBoundWarning` says)."""
+    """One sentence per end of ``bounds`` that estimates sit on (what :class:`MassAtBoundWarning` says).
+
+    A lower bound of 0 kg is never reported: a mass cannot be negative, so there is nothing to widen.
+    """
     n = len(np.asarray(estimates).reshape(-1))
     out = []
     for side, b, count in zip(("lower", "upper"), bounds, bound_counts(estimates, bounds, tolerance)):
-        if count:
+        if count and not (side == "lower" and float(b) <= 0.0):
             out.append(f"{count} of {n} estimates sit on the {side} bound {float(b):g} kg of the mass interval: the "
                        f"most likely mass may lie {'below' if side == 'lower' else 'above'} it; widen the interval")
     return out
