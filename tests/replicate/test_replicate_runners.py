@@ -57,5 +57,6 @@ def test_dask_equals_serial(cells, serial):
 
 def test_missing_distributed_is_one_clear_error(monkeypatch, cells):
     monkeypatch.setitem(sys.modules, "distributed", None)  # makes `import distributed` fail
-    with pytest.raises(DistributedMissing, match=r"pip install contacthmm\[distributed\]"):
+    with pytest.raises(DistributedMissing, match=r"pip install 'contacthmm\[distributed\]' \(from a clone of the "
+                                                 r"repository: pip install '\.\[distributed\]'\)"):
         run_dask(cells, SETTINGS, "tcp://127.0.0.1:1")

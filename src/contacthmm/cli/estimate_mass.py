@@ -21,11 +21,13 @@ def add_parser(sub, name):
 
 
 def run(args) -> int:
+    import warnings
+
     import numpy as np
 
     from contacthmm.atomic import atomic_open
     from contacthmm.cli._common import CLIError
-    from contacthmm.inference.mass import estimate_mass, estimate_mass_continuous, mass_rmse
+    from contacthmm.inference.mass import MassAtBoundWarning, estimate_mass, estimate_mass_continuous, mass_rmse
 
     if (args.masses is None) == (args.continuous is None):
         raise CLIError("give exactly one of --masses M1,M2,... or --continuous LOW,HIGH")
@@ -43,7 +45,9 @@ def run(args) -> int:
     if args.continuous is not None:
         if model.model == "arhmm-massdep":
             raise CLIError("arhmm-massdep knows only its training masses: use --masses")
-        est = estimate_mass_continuous(model, list(data), bounds)  # warns (one stderr line) at a bound
+        with warnings.catch_warnings(record=True) as at_bounds:  # said after the checks below: an error stays alone
+            warnings.simplefilter("always", MassAtBoundWarning)
+            est = estimate_mass_continuous(model, list(data), bounds)
         header = ["trajectory", "mass_true", "mass_map"]
         rows = [[t.id, "" if np.isnan(m) else repr(float(m)), repr(float(e))] for t, m, e in zip(data, truth, est)]
     else:
@@ -59,6 +63,8 @@ def run(args) -> int:
         raise CLIError(f"the model gives no finite likelihood for trajectory {bad[0]!r}"
                        f"{f' and {len(bad) - 1} more' if len(bad) > 1 else ''}: its values are outside what "
                        "the model can represent (check the data's units); nothing was written")
+    for w in at_bounds if args.continuous is not None else []:
+        warnings.warn(w.message, w.category)  # one stderr line each, in the command line's format
     if args.out:
         with atomic_open(args.out, "w", encoding="utf-8", newline="") as fh:
             fh.write(",".join(header) + "\n")
