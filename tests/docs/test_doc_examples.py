@@ -209,7 +209,9 @@ _LINK = re.compile(r"\]\(([^)\s#]+)(#[^)\s]*)?\)")
 
 def test_relative_links_point_at_files_of_the_repository():
     for page in PAGES:
-        for target, _anchor in _LINK.findall(page.read_text(encoding="utf-8")):
+        # links live in the prose; a fenced block's `x["a"](b)` is code, not a link
+        prose = re.sub(r"^```.*?^```", "", page.read_text(encoding="utf-8"), flags=re.S | re.M)
+        for target, _anchor in _LINK.findall(prose):
             if re.match(r"[a-z]+://", target):
                 continue
             assert (page.parent / target).exists(), f"{page.relative_to(ROOT)} links to missing {target}"
