@@ -1,4 +1,4 @@
-"""The names a user types, defined once: the models and the EM initialisation methods.
+"""The names a user types, defined once: the models, the EM initialisation methods, the covariance types.
 
 Standard library only, so that the command line can offer them as choices without importing
 numpy (``contacthmm --help`` stays fast).  ``models.registry`` builds the models these names
@@ -14,3 +14,6 @@ STATE_BASED = ("starhmm-std", "starhmm-ee")
 
 #: Initial mode assignments for EM (Section III-D); the first is the default (the paper's).
 INIT_METHODS = ("spectral", "kmeans", "random")
+
+#: Covariance structures of the Gaussian emissions (hmmlearn's names); the first is the default.
+COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")

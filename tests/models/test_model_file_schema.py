@@ -59,8 +59,14 @@ def _parent(d, path):
     return d
 
 
+#: Optional fields and what their absence means: a file that leaves one out says this value.
+ABSENT_MEANS = {"covariance_type": "full"}
+
+
 def _same(a, b) -> bool:
     if isinstance(a, dict):
+        if isinstance(b, dict):
+            b = {**{k: v for k, v in ABSENT_MEANS.items() if k in a and k not in b}, **b}
         return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, list):
         return isinstance(b, list) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))

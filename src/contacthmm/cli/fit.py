@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from contacthmm.cli._common import load_data, non_negative_float, positive_int, prepare_output, seed_int
-from contacthmm.names import INIT_METHODS, MODEL_NAMES as MODELS
+from contacthmm.names import COVARIANCE_TYPES, INIT_METHODS, MODEL_NAMES as MODELS
 
 
 def add_parser(sub, name):
@@ -19,6 +19,9 @@ def add_parser(sub, name):
                    help="initial mode assignments (default: spectral, the paper's)")
     p.add_argument("--emission-inputs", default="mass,actions",
                    help="emission regressors besides the constant: any of mass,actions,state (default mass,actions)")
+    p.add_argument("--covariance-type", default="full", choices=COVARIANCE_TYPES,
+                   help="structure of the residual covariance of every mode: full (the paper's), diag, spherical "
+                        "(one variance per mode) or tied (one matrix shared by the modes); default full")
     p.add_argument("--n-init", type=positive_int, default=1, help="EM restarts, best kept (default 1)")
     p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per restart (default 100)")
     p.add_argument("--tol", type=non_negative_float, default=1e-5,
@@ -65,7 +68,7 @@ def run(args) -> int:
     if args.model.startswith("starhmm") and not args.features:
         raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
     model = SwitchingModel(args.model, args.modes, features=args.features, emission_inputs=inputs, init=args.init,
-                           n_init=args.n_init, max_iter=args.max_iter, tol=args.tol, random_state=args.seed,
+                           covariance_type=args.covariance_type, n_init=args.n_init, max_iter=args.max_iter, tol=args.tol, random_state=args.seed,
                            verbose=args.verbose, progress=not (args.quiet or args.verbose))
     check_features(data, inputs, args.features)
     t0 = time.perf_counter()

@@ -28,7 +28,8 @@ from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterRe
 from contacthmm.lfd.normalization import MinMaxScaler
 from contacthmm.fitting.em import fixed_names, EMRun, best_restart, run_em
 from contacthmm.parts.base import Batch
-from contacthmm.random_state import check_random_state, check_seed
+from contacthmm.random_state import check_random_state, validate_random_state
+from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_gaussian import REG_COVAR, GaussianEmission, check_covariances
 from contacthmm.parts.initial import CategoricalInitial
 from contacthmm.parts.transitions_stationary import StationaryTransitions
@@ -311,18 +312,6 @@ def observations_and_lengths(X, lengths=None, n_dims: int | None = None, what: s
     return obs, L, True, not np.may_share_memory(obs, X)
 
 
-def _covariances_about(X: np.ndarray, W: np.ndarray, means: np.ndarray, reg: float, old: np.ndarray) -> np.ndarray:
-    """Eq. 13 about given (fixed) means: sum_t w_tk (x_t - mu_k)(x_t - mu_k)^T / sum_t w_tk + reg I."""
-    out = old.copy()
-    nk = W.sum(axis=0)
-    for k in range(len(means)):
-        if nk[k] > 0:  # a state without responsibility keeps its covariance (as in eq. 12-13)
-            d = X - means[k]
-            S = (d * W[:, [k]]).T @ d / nk[k]
-            out[k] = 0.5 * (S + S.T) + reg * np.eye(X.shape[1])
-    return out
-
-
 def _keep_zeros(new_log: np.ndarray, old_log: np.ndarray) -> np.ndarray:
     """``new_log`` with the entries that were log 0 in ``old_log`` back at log 0, rows renormalised.
 
@@ -348,6 +337,13 @@ class GaussianHMM(BaseEstimator):
     ----------
     n_states : int
         Number of hidden states N (K); hmmlearn's ``n_components``.
+    covariance_type : {"full", "diag", "spherical", "tied"}
+        hmmlearn's covariance types: one full matrix per state (the paper's), one diagonal
+        matrix per state, one variance per state (sigma_k^2 I), or one full matrix shared by
+        all states (:mod:`contacthmm.parts.covariance`).  The structure holds in the units the
+        model works in; with ``normalize=True`` and ``"spherical"`` every dimension is divided
+        by the same range (the largest), so that a spherical covariance is spherical in the
+        data's units too.  ``covariances_`` is (K, D, D) for every type.
     reg_covar : float
         Variance added to every covariance diagonal after eq. 13 (default
         :data:`~contacthmm.parts.emission_gaussian.REG_COVAR`, in normalised units when
@@ -358,7 +354,7 @@ class GaussianHMM(BaseEstimator):
         Maximum EM iterations per restart; 0 initialises the parameters only (hmmlearn's ``n_iter``).
     tol : float
         Convergence when the log-likelihood changes by at most ``tol * max(|log L|, 1)``.
-    random_state : int, numpy Generator or None
+    random_state : int, numpy Generator, numpy RandomState or None
         Seeds k-means, the random covariances and the restarts.
     normalize : bool
         Min-max normalise every dimension to [0, 1] on the demonstrations (Section IV-B) while
@@ -393,7 +389,8 @@ class GaussianHMM(BaseEstimator):
     means_ : array (K, D)
         In the data's units.
     covariances_ : array (K, D, D)
-        In the data's units.
+        In the data's units, for every ``covariance_type``.  An assignment also takes hmmlearn's
+        compact shape of the type (``covars_``): (K, D) diag, (K,) spherical, (D, D) tied.
     means_normalized_, covariances_normalized_ : arrays (K, D), (K, D, D)
         The same in the normalised units the model works in (equal to the above when
         ``normalize=False``): ``means_ = scaler_.inverse_transform(means_normalized_)``.
@@ -424,10 +421,12 @@ class GaussianHMM(BaseEstimator):
     ``aic`` and ``bic`` equal hmmlearn's for the same parameters and data.
     """
 
-    def __init__(self, n_states: int = 2, *, reg_covar: float = REG_COVAR, n_init: int = 1, max_iter: int = 100,
-                 tol: float = 1e-4, random_state=None, normalize: bool = True, init_covariance: str = "kmeans",
-                 pseudo_count: float = ML_PSEUDO_COUNT, fixed=(), warm_start: bool = False, verbose: bool = False):
+    def __init__(self, n_states: int = 2, *, covariance_type: str = "full", reg_covar: float = REG_COVAR,
+                 n_init: int = 1, max_iter: int = 100, tol: float = 1e-4, random_state=None, normalize: bool = True,
+                 init_covariance: str = "kmeans", pseudo_count: float = ML_PSEUDO_COUNT, fixed=(),
+                 warm_start: bool = False, verbose: bool = False):
         self.n_states = n_states
+        self.covariance_type = covariance_type
         self.reg_covar = reg_covar
         self.n_init = n_init
         self.max_iter = max_iter
@@ -463,6 +462,7 @@ class GaussianHMM(BaseEstimator):
                 raise ModelError(f"{name} must be a {kind} integer, got {v!r}")
         if not (self.tol >= 0):
             raise ModelError(f"tol must be >= 0, got {self.tol!r}")
+        covariance_model(self.covariance_type)
         if not (self.reg_covar >= 0):
             raise ModelError(f"reg_covar must be >= 0, got {self.reg_covar!r}")
         if not (self.pseudo_count >= 0):
@@ -470,8 +470,7 @@ class GaussianHMM(BaseEstimator):
         if self.init_covariance not in INIT_COVARIANCES:
             raise ModelError(f"init_covariance must be one of {', '.join(INIT_COVARIANCES)}, "
                              f"got {self.init_covariance!r}")
-        if self.random_state is not None and not isinstance(self.random_state, np.random.Generator):
-            check_seed(self.random_state)  # before any work, like SwitchingModel
+        validate_random_state(self.random_state)  # before any work, like SwitchingModel
         self._fixed_set()
 
     def _fixed_set(self) -> frozenset:
@@ -480,7 +479,7 @@ class GaussianHMM(BaseEstimator):
     def _new_parts(self, D: int):
         K = int(self.n_states)
         return (CategoricalInitial(K, self.pseudo_count), StationaryTransitions(K, self.pseudo_count),
-                GaussianEmission(K, D, self.reg_covar))
+                GaussianEmission(K, D, self.reg_covar, self.covariance_type))
 
     # -- engine -------------------------------------------------------------------------
     @staticmethod
@@ -513,8 +512,7 @@ class GaussianHMM(BaseEstimator):
         if "means" not in fixed and "covariances" not in fixed:
             emission.m_step(batch, post)      # eq. 12-13
         elif "covariances" not in fixed:      # eq. 13 about the fixed means
-            emission.covariances_ = _covariances_about(batch.obs, post.gamma, emission.means_, self.reg_covar,
-                                                       emission.covariances_)
+            emission.fit_covariances_about_means(batch.obs, post.gamma)
         elif "means" not in fixed:            # eq. 12; the covariances stay
             kept = emission.covariances_.copy()
             emission.m_step(batch, post)
@@ -573,6 +571,8 @@ class GaussianHMM(BaseEstimator):
             D = pending["means"].shape[1]
         elif D is None and "covariances" in pending and name != "covariances":
             D = pending["covariances"].shape[1]
+        if name == "covariances":   # the full shape, or hmmlearn's compact shape of the type
+            v = covariance_model(self.covariance_type).to_full(v, K, D, f"{name}_")
         want = {"startprob": (K,), "transmat": (K, K), "means": (K, D), "covariances": (K, D, D)}[name]
         if v.ndim != len(want) or any(w is not None and s != w for s, w in zip(v.shape, want)) or 0 in v.shape:
             shape = "(" + ", ".join("D" if w is None else str(w) for w in want) + ("," if len(want) == 1 else "") + ")"
@@ -686,6 +686,9 @@ class GaussianHMM(BaseEstimator):
                 f"{n_free} free parameters from only {Xc.size} numbers ({Xc.shape[0]} samples x {D} dimensions): "
                 "the fit is degenerate; use fewer states, fix parameters (fixed=...) or give more data"), stacklevel=2)
         scaler = MinMaxScaler().fit(Xc) if self.normalize else MinMaxScaler.identity(D)
+        if self.normalize and self.covariance_type == "spherical":
+            # one range for every dimension: sigma^2 I in normalised units is sigma'^2 I in the data's
+            scaler = MinMaxScaler(scaler.data_min_, np.full(D, scaler.scale_.max()))
         start_z = {}
         with np.errstate(divide="ignore"):
             if "startprob" in start:
@@ -760,7 +763,8 @@ class GaussianHMM(BaseEstimator):
             emission.initialize(batch, labels)
             del labels  # one int64 per sample: not to be held through EM
             if self.init_covariance == "random":
-                emission.covariances_ = _random_covariances(batch.obs, K, rng, self.reg_covar)
+                emission.covariances_ = covariance_model(self.covariance_type).project(
+                    _random_covariances(batch.obs, K, rng, self.reg_covar))
         if "startprob" in start_z:
             initial.log_pi_ = start_z["startprob"].copy()
         if "transmat" in start_z:
@@ -847,7 +851,7 @@ class GaussianHMM(BaseEstimator):
 
     @classmethod
     def from_params(cls, startprob, transmat, means, covariances, *, scaler: MinMaxScaler | None = None,
-                    reg_covar: float = REG_COVAR) -> "GaussianHMM":
+                    reg_covar: float = REG_COVAR, covariance_type: str = "full") -> "GaussianHMM":
         """A model with known parameters (no fitting).
 
         Parameters
@@ -856,12 +860,14 @@ class GaussianHMM(BaseEstimator):
         transmat : array (K, K)
             Row-stochastic, ``transmat[i, j] = p(q_t+1 = j | q_t = i)``.
         means : array (K, D)
-        covariances : array (K, D, D)
-            Symmetric positive definite.
+        covariances : array (K, D, D), or the compact shape of ``covariance_type``
+            Symmetric positive definite; (K, D) diag, (K,) spherical, (D, D) tied also.
         scaler : MinMaxScaler, optional
             If given, the parameters are in its normalised units; otherwise in the data's units.
         reg_covar : float
             Used if the model is refitted with :meth:`em_step`.
+        covariance_type : {"full", "diag", "spherical", "tied"}
+            The covariances' structure, kept if the model is refitted.
 
         A later ``fit`` with ``warm_start=False`` re-initialises them (and warns).
         """
@@ -877,8 +883,7 @@ class GaussianHMM(BaseEstimator):
         if mu.ndim != 2 or mu.shape[0] != K:
             raise ModelError(f"means must be ({K}, D), got {mu.shape}")
         D = mu.shape[1]
-        if cov.shape != (K, D, D):
-            raise ModelError(f"covariances must be ({K}, {D}, {D}), got {cov.shape}")
+        cov = covariance_model(covariance_type).to_full(cov, K, D, "covariances")
         for name, arr in (("startprob", pi), ("transmat", A), ("means", mu), ("covariances", cov)):
             if not np.all(np.isfinite(arr)):
                 raise ModelError(f"{name} contains NaN or inf")
@@ -888,7 +893,7 @@ class GaussianHMM(BaseEstimator):
         check_covariances(cov, "from_params")
         if scaler is not None and (not isinstance(scaler, MinMaxScaler) or scaler.n_dims != D):
             raise ModelError(f"scaler must be a fitted MinMaxScaler of {D} dimensions")
-        model = cls(K, reg_covar=reg_covar, normalize=scaler is not None)
+        model = cls(K, covariance_type=covariance_type, reg_covar=reg_covar, normalize=scaler is not None)
         model._check_params()
         initial, transitions, emission = model._new_parts(D)
         with np.errstate(divide="ignore"):
@@ -948,13 +953,14 @@ class GaussianHMM(BaseEstimator):
         return self.means_, self.covariances_
 
     # -- model selection ----------------------------------------------------------------
-    @staticmethod
-    def _count_parameters(K: int, D: int, fixed=frozenset()) -> int:
-        counts = {"startprob": K - 1, "transmat": K * (K - 1), "means": K * D, "covariances": K * D * (D + 1) // 2}
+    def _count_parameters(self, K: int, D: int, fixed=frozenset()) -> int:
+        counts = {"startprob": K - 1, "transmat": K * (K - 1), "means": K * D,
+                  "covariances": covariance_model(self.covariance_type).n_parameters(K, D)}
         return int(sum(c for n, c in counts.items() if n not in fixed))
 
     def n_parameters(self) -> int:
-        """Number of free scalar parameters: (K - 1) + K (K - 1) + K D + K D (D + 1) / 2.
+        """Number of free scalar parameters: (K - 1) + K (K - 1) + K D + the covariances' count
+        (K D (D + 1) / 2 full, K D diag, K spherical, D (D + 1) / 2 tied).
 
         The terms of ``fixed`` parameters are left out.  Zero probabilities are counted as
         free, as hmmlearn counts them, so :meth:`aic` and :meth:`bic` equal hmmlearn's.
@@ -1085,7 +1091,7 @@ class GaussianHMM(BaseEstimator):
             row = cum[states[t - 1]]
             states[t] = min(int(np.searchsorted(row, u[t] * row[-1], side="right")), len(pi) - 1)
         if not hasattr(self, "_parts"):  # all four parameters set by the user, in the data's units
-            emission = GaussianEmission(len(pi), self.means_.shape[1], self.reg_covar)
+            emission = GaussianEmission(len(pi), self.means_.shape[1], self.reg_covar, self.covariance_type)
             emission.means_, emission.covariances_ = self.means_, self.covariances_
             return emission.sample(states, rng), states
         Z = self.parts_[2].sample(states, rng)

@@ -5,16 +5,19 @@ Layout (``version`` 1)::
     {"format": "contacthmm-gaussian-hmm", "version": 1,
      "n_states": K, "n_dims": D,
      "hyperparameters": {"reg_covar", "n_init", "max_iter", "tol", "random_state", "normalize",
-                         "init_covariance", "pseudo_count"},
+                         "init_covariance", "pseudo_count", "covariance_type"},
      "scaler": {"kind": "min-max", "data_min": [D], "scale": [D]},
      "initial": {"kind": "categorical", "n_modes": K, "pseudo_count": c, "pi": [K]},
      "transitions": {"kind": "stationary", "n_modes": K, "pseudo_count": c, "T": [K][K]},
      "emission": {"kind": "gaussian", "n_modes": K, "n_dims": D, "reg_covar": r,
+                  "covariance_type": "full" | "diag" | "spherical" | "tied",
                   "means": [K][D], "covariances": [K][D][D]},
      "state_weights": [K],
      "training": {"history": [...], "converged": bool, "n_iter": int, "log_likelihood": float | null}}
 
-Means and covariances are in the scaler's normalised units.  :func:`validate` checks every field
+Means and covariances are in the scaler's normalised units; the covariances are the full
+(K, D, D) matrices for every ``covariance_type`` and must have its structure.  The two
+``covariance_type`` fields are optional: a file without them holds full covariances.  :func:`validate` checks every field
 (rules and tolerances in :mod:`contacthmm.file_schema`) and builds the parts; it does not know
 the model class, so :meth:`contacthmm.lfd.hmm.GaussianHMM.from_dict` imports this module and
 not the other way round.  Files are written and read by
@@ -35,7 +38,16 @@ VERSION = 1
 
 #: The constructor arguments a file records (every one, so loading restates no default).
 HYPERPARAMETERS = ("reg_covar", "n_init", "max_iter", "tol", "random_state", "normalize", "init_covariance",
-                   "pseudo_count")
+                   "pseudo_count", "covariance_type")
+
+#: Fields a file may leave out (written by a contacthmm without covariance types): their meaning
+#: when absent is "full".
+OPTIONAL = ("covariance_type",)
+
+
+def _present(fields: tuple, d) -> tuple:
+    """``fields`` without the :data:`OPTIONAL` ones ``d`` does not hold."""
+    return tuple(k for k in fields if k not in OPTIONAL or (isinstance(d, dict) and k in d))
 
 
 @dataclass
@@ -67,7 +79,7 @@ def to_dict(model) -> dict:
             "reg_covar": float(model.reg_covar), "n_init": int(model.n_init), "max_iter": int(model.max_iter),
             "tol": float(model.tol), "random_state": int(rs) if isinstance(rs, (int, np.integer)) else None,
             "normalize": bool(model.normalize), "init_covariance": str(model.init_covariance),
-            "pseudo_count": float(model.pseudo_count),
+            "pseudo_count": float(model.pseudo_count), "covariance_type": str(model.covariance_type),
         },
         "scaler": model.scaler_.to_dict(),
         "initial": initial.to_dict(),
@@ -92,6 +104,7 @@ def validate(d, source: str = "model file") -> HMMFile:
         Naming the file, the field path and the rule of the first violation.
     """
     from contacthmm.lfd.normalization import MinMaxScaler
+    from contacthmm.parts.covariance import COVARIANCE_TYPES, STRUCTURE_RTOL, covariance_model
     from contacthmm.parts.emission_gaussian import GaussianEmission
     from contacthmm.parts.initial import CategoricalInitial
     from contacthmm.parts.transitions_stationary import StationaryTransitions
@@ -109,7 +122,7 @@ def validate(d, source: str = "model file") -> HMMFile:
     K = f.integer(d["n_states"], "n_states", 1)
     D = f.integer(d["n_dims"], "n_dims", 1)
 
-    h = f.object(d["hyperparameters"], "hyperparameters", HYPERPARAMETERS)
+    h = f.object(d["hyperparameters"], "hyperparameters", _present(HYPERPARAMETERS, d["hyperparameters"]))
     f.number(h["reg_covar"], "hyperparameters.reg_covar", 0.0)
     f.integer(h["n_init"], "hyperparameters.n_init", 1)
     f.integer(h["max_iter"], "hyperparameters.max_iter", 0)  # 0: initialise only
@@ -119,6 +132,7 @@ def validate(d, source: str = "model file") -> HMMFile:
     f.boolean(h["normalize"], "hyperparameters.normalize")
     f.string(h["init_covariance"], "hyperparameters.init_covariance", ("kmeans", "random"))
     f.number(h["pseudo_count"], "hyperparameters.pseudo_count", 0.0)
+    ctype = f.string(h.get("covariance_type", "full"), "hyperparameters.covariance_type", COVARIANCE_TYPES)
 
     s = f.object(d["scaler"], "scaler", ("kind", "data_min", "scale"))
     f.equal(s["kind"], "scaler.kind", "min-max")
@@ -135,13 +149,17 @@ def validate(d, source: str = "model file") -> HMMFile:
     f.equal(t["n_modes"], "transitions.n_modes", K)
     f.number(t["pseudo_count"], "transitions.pseudo_count", 0.0)
     f.simplex(t["T"], "transitions.T", (K, K))
-    e = f.object(d["emission"], "emission", ("kind", "n_modes", "n_dims", "reg_covar", "means", "covariances"))
+    e = f.object(d["emission"], "emission", _present(("kind", "n_modes", "n_dims", "reg_covar", "covariance_type",
+                                                      "means", "covariances"), d["emission"]))
     f.equal(e["kind"], "emission.kind", "gaussian")
     f.equal(e["n_modes"], "emission.n_modes", K)
     f.equal(e["n_dims"], "emission.n_dims", D)
     f.number(e["reg_covar"], "emission.reg_covar", 0.0)
     f.array(e["means"], "emission.means", (K, D))
-    f.covariances(e["covariances"], "emission.covariances", (K, D, D))
+    f.equal(e.get("covariance_type", "full"), "emission.covariance_type", ctype)
+    cov = f.covariances(e["covariances"], "emission.covariances", (K, D, D))
+    if not covariance_model(ctype).has_structure(cov, STRUCTURE_RTOL):
+        f.fail("emission.covariances", f"must be of covariance_type {ctype!r} (the hyperparameter)")
     w = f.simplex(d["state_weights"], "state_weights", (K,))
 
     r = f.object(d["training"], "training", ("history", "converged", "n_iter", "log_likelihood"))
@@ -151,4 +169,4 @@ def validate(d, source: str = "model file") -> HMMFile:
     ll = f.number(r["log_likelihood"], "training.log_likelihood", nullable=True)
 
     parts = (CategoricalInitial.from_dict(i), StationaryTransitions.from_dict(t), GaussianEmission.from_dict(e))
-    return HMMFile(K, D, dict(h), MinMaxScaler(lo, sc), parts, w, history.tolist(), r["converged"], r["n_iter"], ll)
+    return HMMFile(K, D, {**h, "covariance_type": ctype}, MinMaxScaler(lo, sc), parts, w, history.tolist(), r["converged"], r["n_iter"], ll)

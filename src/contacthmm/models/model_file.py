@@ -3,13 +3,14 @@
 A model file is one JSON object::
 
     {"format": "contacthmm-switching-model", "version": 1,
-     "model": "starhmm-ee", "n_modes": 3, "hyper": {...},
+     "model": "starhmm-ee", "n_modes": 3, "hyper": {..., "covariance_type": "full"},
      "design": {...}, "parts": {"initial": {...}, "transitions": {...}, "emission": {...}},
      "fit": {"log_likelihood": ..., "n_iter": ..., "converged": ..., "history": [...]}}
 
 :func:`validate` checks every field against the schema (types, shapes, finiteness, probability
-simplices, symmetric positive-definite covariances, and that the model name, its parts and the
-design agree; the rules and tolerances are in :mod:`contacthmm.file_schema`); every violation is
+simplices, symmetric positive-definite covariances of the ``covariance_type``'s structure, and
+that the model name, its parts and the design agree; the two ``covariance_type`` fields (in
+``hyper`` and in the emission part) are optional, absent meaning full covariances; the rules and tolerances are in :mod:`contacthmm.file_schema`); every violation is
 a :class:`~contacthmm.errors.ModelFileError` naming the file, the field path and the rule.
 Files are written and read by the one pair :func:`contacthmm.model_files.save_model` /
 :func:`~contacthmm.model_files.load_model` (re-exported here).
@@ -23,7 +24,17 @@ from contacthmm.model_files import SWITCHING_FORMAT as FORMAT
 from contacthmm.model_files import load_model, save_model  # noqa: F401  (the one pair, for old imports)
 
 VERSION = 1
-_HYPER = ("init", "n_init", "max_iter", "tol", "pseudo_count", "transition_l2", "ridge", "covariance_floor_std")
+_HYPER = ("init", "n_init", "max_iter", "tol", "pseudo_count", "transition_l2", "ridge", "covariance_floor_std",
+          "covariance_type")
+
+#: Fields a file may leave out (written by a contacthmm without covariance types): absent means
+#: "full".
+_OPTIONAL = ("covariance_type",)
+
+
+def _present(fields: tuple, d) -> tuple:
+    """``fields`` without the :data:`_OPTIONAL` ones ``d`` does not hold."""
+    return tuple(k for k in fields if k not in _OPTIONAL or (isinstance(d, dict) and k in d))
 
 #: The parts each named model is made of: (initial kind, transition kind); the emission is
 #: always ``residual-gaussian``.
@@ -59,6 +70,7 @@ def validate(d, source: str = "model file") -> None:
     from contacthmm.fitting.initialization import INIT_METHODS
     from contacthmm.models.design import EMISSION_INPUTS
     from contacthmm.models.registry import PART_CLASSES
+    from contacthmm.parts.covariance import COVARIANCE_TYPES, STRUCTURE_RTOL, covariance_model
 
     f = Fields(source)
     if not isinstance(d, dict) or d.get("format") != FORMAT:
@@ -71,13 +83,14 @@ def validate(d, source: str = "model file") -> None:
     name = f.string(d["model"], "model", tuple(MODEL_PARTS))
     K = f.integer(d["n_modes"], "n_modes", 1)
 
-    h = f.object(d["hyper"], "hyper", _HYPER)
+    h = f.object(d["hyper"], "hyper", _present(_HYPER, d["hyper"]))
     f.string(h["init"], "hyper.init", INIT_METHODS)
     f.integer(h["n_init"], "hyper.n_init", 1)
     f.integer(h["max_iter"], "hyper.max_iter", 0)  # 0: initialise only
     f.number(h["tol"], "hyper.tol", 0.0)
     for k in ("pseudo_count", "transition_l2", "ridge", "covariance_floor_std"):
         f.number(h[k], f"hyper.{k}", 0.0, nullable=True)
+    ctype = f.string(h.get("covariance_type", "full"), "hyper.covariance_type", COVARIANCE_TYPES)
 
     g = f.object(d["design"], "design", ("state_names", "command_names", "action_names", "emission_inputs",
                                          "features"))
@@ -106,15 +119,19 @@ def validate(d, source: str = "model file") -> None:
     _transitions(f, parts["transitions"], "parts.transitions", tkind, K, F)
     if ikind == "mass-dependent" and parts["initial"]["mass_settings"] != parts["transitions"]["mass_settings"]:
         f.fail("parts.transitions.mass_settings", "must equal parts.initial.mass_settings")
-    e = f.object(parts["emission"], "parts.emission", ("kind", "n_modes", "n_targets", "n_regressors", "ridge",
-                                                       "covariance_floor_std", "A", "Sigma"))
+    e = f.object(parts["emission"], "parts.emission", _present(("kind", "n_modes", "n_targets", "n_regressors", "ridge",
+                                                                "covariance_floor_std", "covariance_type", "A", "Sigma"),
+                                                               parts["emission"]))
     f.equal(e["n_modes"], "parts.emission.n_modes", K)
     f.equal(e["n_targets"], "parts.emission.n_targets", len(states))
     f.equal(e["n_regressors"], "parts.emission.n_regressors", n_reg)
     f.number(e["ridge"], "parts.emission.ridge", 0.0)
     f.number(e["covariance_floor_std"], "parts.emission.covariance_floor_std", 0.0)
     f.array(e["A"], "parts.emission.A", (K, len(states), n_reg))
-    f.covariances(e["Sigma"], "parts.emission.Sigma", (K, len(states), len(states)))
+    f.equal(e.get("covariance_type", "full"), "parts.emission.covariance_type", ctype)
+    sigma = f.covariances(e["Sigma"], "parts.emission.Sigma", (K, len(states), len(states)))
+    if not covariance_model(ctype).has_structure(sigma, STRUCTURE_RTOL):
+        f.fail("parts.emission.Sigma", f"must be of covariance_type {ctype!r} (the hyper-parameter)")
 
     r = f.object(d["fit"], "fit", ("log_likelihood", "n_iter", "converged", "history"))
     f.number(r["log_likelihood"], "fit.log_likelihood")
@@ -197,7 +214,7 @@ def model_from_dict(d: dict, where: str = "model file"):
         else:
             initial = part_class("initial", ikind).from_dict(parts["initial"])
         emission = part_class("emission", parts["emission"]["kind"]).from_dict(parts["emission"])
-        hyper = dict(d["hyper"])
+        hyper = {**d["hyper"], "covariance_type": d["hyper"].get("covariance_type", "full")}
         model = SwitchingModel.from_parts(d["model"], design, initial, trans, emission, **hyper)
     except ContactHMMError as exc:  # a rule the schema does not state (a part's or the design's own)
         raise ModelFileError(f"{where}: {exc}") from None

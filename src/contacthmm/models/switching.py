@@ -24,12 +24,13 @@ from sklearn.base import BaseEstimator
 from contacthmm.data.trajectory import trajectory_list
 from contacthmm.engine import em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
-from contacthmm.random_state import check_random_state, check_seed
+from contacthmm.random_state import check_random_state, validate_random_state
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
 from contacthmm.fitting.em import EMRun, best_restart, fixed_names, run_em
 from contacthmm.fitting.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
+from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
 from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
@@ -77,13 +78,17 @@ class SwitchingModel(BaseEstimator):
         parameters, or with ``warm_start`` the model's own), as hmmlearn's ``n_iter=0``.
     tol : float
         Convergence when the relative change of the EM objective falls below ``tol``.
-    random_state : int, numpy Generator or None
+    random_state : int, numpy Generator, numpy RandomState or None
     pseudo_count : float, optional
         Dirichlet pseudo-count of the ARHMMs' categorical parts (default: the parts' default).
     transition_l2 : float, optional
         L2 penalty of the STARHMMs' logistic / softmax parameters (default: the parts' default).
     ridge, covariance_floor_std : float, optional
         Emission regularisation (see ``contacthmm.parts.emission_residual``).
+    covariance_type : {"full", "diag", "spherical", "tied"}
+        Structure of the residual covariances Sigma_k, with hmmlearn's meanings (one full
+        matrix per mode, the paper's; a diagonal one; sigma_k^2 I; one full matrix shared by the
+        modes), see ``contacthmm.parts.covariance``.
     verbose : bool
         Print the objective after every EM iteration.
     progress : bool
@@ -119,8 +124,8 @@ class SwitchingModel(BaseEstimator):
                  emission_inputs=DEFAULT_EMISSION_INPUTS, init: str = "spectral", n_init: int = 1,
                  max_iter: int = 100, tol: float = 1e-5, random_state=None, pseudo_count: float | None = None,
                  transition_l2: float | None = None, ridge: float | None = None,
-                 covariance_floor_std: float | None = None, verbose: bool = False, progress: bool = False,
-                 warm_start: bool = False, fixed=()):
+                 covariance_floor_std: float | None = None, covariance_type: str = "full", verbose: bool = False,
+                 progress: bool = False, warm_start: bool = False, fixed=()):
         self.model = model
         self.n_modes = n_modes
         self.features = features
@@ -134,6 +139,7 @@ class SwitchingModel(BaseEstimator):
         self.transition_l2 = transition_l2
         self.ridge = ridge
         self.covariance_floor_std = covariance_floor_std
+        self.covariance_type = covariance_type
         self.verbose = verbose
         self.progress = progress
         self.warm_start = warm_start
@@ -170,8 +176,8 @@ class SwitchingModel(BaseEstimator):
             raise ModelError(f"max_iter must be an integer >= 0 (0: initialise only), got {self.max_iter!r}")
         if not (self.tol >= 0):
             raise ModelError(f"tol must be >= 0, got {self.tol!r}")
-        if self.random_state is not None and not isinstance(self.random_state, np.random.Generator):
-            check_seed(self.random_state)
+        covariance_model(self.covariance_type)
+        validate_random_state(self.random_state)
         if self.model not in STATE_BASED and self.features:
             raise ModelError(f"{self.model} does not use transition features; drop --features or pick a STARHMM")
         self._fixed_set()
@@ -188,7 +194,8 @@ class SwitchingModel(BaseEstimator):
             kw["ridge"] = self.ridge
         if self.covariance_floor_std is not None:
             kw["covariance_floor_std"] = self.covariance_floor_std
-        emission = ResidualGaussianEmission(self.n_modes, design.n_targets, design.n_regressors, **kw)
+        emission = ResidualGaussianEmission(self.n_modes, design.n_targets, design.n_regressors,
+                                            covariance_type=self.covariance_type, **kw)
         return initial, transitions, emission
 
     # -- the E-step ---------------------------------------------------------------------
@@ -463,8 +470,8 @@ class SwitchingModel(BaseEstimator):
 
         Counted are the values EM chooses: K - 1 per probability vector, K(K - 1) per transition
         matrix, (K - 1)(F + 1) per softmax over K outcomes (one row is fixed by the softmax's
-        invariance), K (F + 1) for the termination logistics, Dy R + Dy (Dy + 1) / 2 per mode of
-        the emission.  Not counted: the feature standardisation (computed from the data) and the
+        invariance), K (F + 1) for the termination logistics, Dy R per mode of the emission plus
+        its covariances (K Dy (Dy + 1) / 2 full, K Dy diag, K spherical, Dy (Dy + 1) / 2 tied).  Not counted: the feature standardisation (computed from the data) and the
         regularisation constants.
         """
         return int(sum(p.n_parameters() for p in self.parts_))

@@ -7,6 +7,10 @@ M-step (eq. 12-13, weights w_t = gamma_t(k) summed over all demonstrations):
     mu_k    = sum_t w_t o_t / sum_t w_t
     Sigma_k = sum_t w_t (o_t - mu_k)(o_t - mu_k)^T / sum_t w_t + reg_covar I
 
+With ``covariance_type`` other than ``"full"`` (hmmlearn's ``"diag"``, ``"spherical"``,
+``"tied"``) Sigma_k is the constrained maximiser from the same statistics before ``reg_covar``
+is added (:mod:`contacthmm.parts.covariance`); every type is held as the full (K, D, D) stack.
+
 ``reg_covar`` (:data:`REG_COVAR`) is added to the diagonal, as in scikit-learn's
 ``GaussianMixture``: it keeps Sigma_k invertible when a state sees fewer than D + 1 distinct
 points or a dimension that is constant inside the state (the paper's principal variances are
@@ -22,6 +26,7 @@ from scipy.linalg.lapack import dtrtri
 
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.parts.base import Batch, as_array
+from contacthmm.parts.covariance import check_structure, covariance_model
 
 #: Variance added to the diagonal of every state covariance after the M-step (eq. 13).  In the
 #: normalised [0, 1] units of :class:`contacthmm.lfd.GaussianHMM` this is a standard deviation
@@ -113,21 +118,25 @@ class GaussianEmission:
         Observation dimension D.
     reg_covar : float
         Variance added to every covariance diagonal after the M-step (:data:`REG_COVAR`).
+    covariance_type : {"full", "diag", "spherical", "tied"}
+        The covariances' structure (:mod:`contacthmm.parts.covariance`).
 
     Attributes
     ----------
     means_ : array (K, D)
     covariances_ : array (K, D, D)
+        Of the type's structure, held full whatever the type.
     """
 
     kind = "gaussian"
 
-    def __init__(self, n_modes: int, n_dims: int, reg_covar: float = REG_COVAR):
+    def __init__(self, n_modes: int, n_dims: int, reg_covar: float = REG_COVAR, covariance_type: str = "full"):
         self.n_modes = int(n_modes)
         self.n_dims = int(n_dims)
         self.reg_covar = float(reg_covar)
         if not (self.reg_covar >= 0):
             raise ModelError(f"reg_covar must be >= 0, got {reg_covar!r}")
+        self.covariance_type = covariance_model(covariance_type).name
         K, D = self.n_modes, self.n_dims
         self.means_ = np.zeros((K, D))
         self.covariances_ = np.broadcast_to(np.eye(D), (K, D, D)).copy()
@@ -162,7 +171,7 @@ class GaussianEmission:
     def marginal(self, dims) -> "GaussianEmission":
         """The emission of the dimensions ``dims`` only: N(o[dims] | mu_k[dims], Sigma_k[dims, dims])."""
         dims = np.asarray(dims, dtype=np.int64)
-        part = GaussianEmission(self.n_modes, len(dims), self.reg_covar)
+        part = GaussianEmission(self.n_modes, len(dims), self.reg_covar, self.covariance_type)
         part.means_ = self.means_[:, dims].copy()
         part.covariances_ = self.covariances_[:, dims][:, :, dims].copy()
         return part
@@ -178,32 +187,64 @@ class GaussianEmission:
         return self.means_[modes] + np.einsum("nij,nj->ni", L, eps)
 
     # -- learning -----------------------------------------------------------------------
+    def _set_covariances(self, S: np.ndarray, nk: np.ndarray) -> None:
+        """Sigma_k from the per-state full estimates ``S`` (K, D, D; symmetric, any value where
+        n_k = 0) and weights ``nk`` (K,): the covariance type's M-step, plus ``reg_covar``.  A
+        state with no responsibility keeps its covariance (a tied one: all keep theirs when no
+        state has any)."""
+        kind = covariance_model(self.covariance_type)
+        seen = nk > 0
+        if not np.any(seen):
+            return
+        S = np.where(seen[:, None, None], S, 0.0)
+        C = kind.constrain(S, np.where(seen, nk, 0.0)) + self.reg_covar * np.eye(self.n_dims)
+        if kind.name != "tied":
+            C[~seen] = self.covariances_[~seen]
+        self.covariances_ = C
+
     def _fit_weighted(self, X: np.ndarray, W: np.ndarray) -> None:
-        D = self.n_dims
+        K, D = self.n_modes, self.n_dims
         nk = W.sum(axis=0)
-        reg = self.reg_covar * np.eye(D)
-        for k in range(self.n_modes):
+        S = np.zeros((K, D, D))
+        for k in range(K):
             # a state with no responsibility at all keeps its parameters (nothing to learn from)
             if not nk[k] > 0:
                 continue
             w = W[:, k]
             mu = w @ X / nk[k]
             d = X - mu
-            S = (d * w[:, None]).T @ d / nk[k]
+            Sk = (d * w[:, None]).T @ d / nk[k]
             self.means_[k] = mu
-            self.covariances_[k] = 0.5 * (S + S.T) + reg
+            S[k] = 0.5 * (Sk + Sk.T)
+        self._set_covariances(S, nk)
 
     def _fit_gram(self, G: np.ndarray, nk: np.ndarray) -> None:
         """Eq. 12-13 from the statistics G_k = sum_t w_tk [1, o_t][1, o_t]^T and n_k = sum_t w_tk:
-        mu_k = sum w o / n_k, Sigma_k = sum w o o^T / n_k - mu_k mu_k^T (+ ``reg_covar``)."""
-        reg = self.reg_covar * np.eye(self.n_dims)
-        for k in range(self.n_modes):
+        mu_k = sum w o / n_k, Sigma_k = sum w o o^T / n_k - mu_k mu_k^T (constrained to the
+        covariance type, + ``reg_covar``)."""
+        K, D = self.n_modes, self.n_dims
+        S = np.zeros((K, D, D))
+        for k in range(K):
             if not nk[k] > 0:
                 continue
             mu = G[k, 0, 1:] / nk[k]
-            S = G[k, 1:, 1:] / nk[k] - np.outer(mu, mu)
+            Sk = G[k, 1:, 1:] / nk[k] - np.outer(mu, mu)
             self.means_[k] = mu
-            self.covariances_[k] = 0.5 * (S + S.T) + reg
+            S[k] = 0.5 * (Sk + Sk.T)
+        self._set_covariances(S, nk)
+
+    def fit_covariances_about_means(self, X: np.ndarray, W: np.ndarray) -> None:
+        """Eq. 13 about the means held (fixed): S_k = sum_t w_tk (x_t - mu_k)(x_t - mu_k)^T /
+        sum_t w_tk, constrained to the covariance type, + ``reg_covar``; ``X`` (T, D), ``W`` (T, K)."""
+        K, D = self.n_modes, self.n_dims
+        nk = W.sum(axis=0)
+        S = np.zeros((K, D, D))
+        for k in range(K):
+            if nk[k] > 0:
+                d = X - self.means_[k]
+                Sk = (d * W[:, [k]]).T @ d / nk[k]
+                S[k] = 0.5 * (Sk + Sk.T)
+        self._set_covariances(S, nk)
 
     def m_step(self, batch: Batch, post) -> None:
         """Eq. 12-13 with the smoothed marginals ``post.gamma`` (T_total, K), plus ``reg_covar``;
@@ -230,12 +271,14 @@ class GaussianEmission:
     # -- files --------------------------------------------------------------------------
     def to_dict(self) -> dict:
         return {"kind": self.kind, "n_modes": self.n_modes, "n_dims": self.n_dims, "reg_covar": self.reg_covar,
+                "covariance_type": self.covariance_type,
                 "means": self.means_.tolist(), "covariances": self.covariances_.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "GaussianEmission":
         try:
-            part = cls(int(d["n_modes"]), int(d["n_dims"]), float(d.get("reg_covar", REG_COVAR)))
+            part = cls(int(d["n_modes"]), int(d["n_dims"]), float(d.get("reg_covar", REG_COVAR)),
+                       d.get("covariance_type", "full"))   # files without the field: full covariances
         except (KeyError, TypeError, ValueError, ModelError) as exc:
             raise ModelFileError(f"emission part: bad or missing size fields ({exc})") from None
         K, D = part.n_modes, part.n_dims
@@ -244,6 +287,7 @@ class GaussianEmission:
         if not (np.all(np.isfinite(part.means_)) and np.all(np.isfinite(part.covariances_))):
             raise ModelFileError("emission part: means or covariances are not finite")
         check_covariances(part.covariances_, "emission part", ModelFileError)
+        check_structure(part.covariances_, part.covariance_type, "emission part", ModelFileError)
         return part
 
     def describe(self, feature_names=None) -> list[str]:
@@ -262,6 +306,7 @@ class GaussianEmission:
         return lines
 
     def n_parameters(self) -> int:
-        """Free parameters: K (D + D (D + 1) / 2): a mean and a symmetric full covariance per state."""
+        """Free parameters: K D means plus the covariance type's count (K D (D + 1) / 2 full,
+        K D diag, K spherical, D (D + 1) / 2 tied)."""
         D = self.n_dims
-        return self.n_modes * (D + D * (D + 1) // 2)
+        return self.n_modes * D + covariance_model(self.covariance_type).n_parameters(self.n_modes, D)

@@ -9,14 +9,21 @@ see :class:`contacthmm.models.design.Design`.
 M-step (weighted least squares with a ridge, per mode k, weights w_t = gamma_t(k)):
 
     A_k = (sum_t w_t y_t x_t^T) (sum_t w_t x_t x_t^T + lambda I)^-1
-    Sigma_k = sum_t w_t r_t r_t^T / sum_t w_t + sigma_floor^2 I,    r_t = y_t - A_k x_t
+    S_k = (sum_t w_t r_t r_t^T + lambda A_k A_k^T) / sum_t w_t,    r_t = y_t - A_k x_t
+    Sigma_k = S_k constrained to the covariance type, its eigenvalues floored at sigma_floor^2
+
+``covariance_type`` (hmmlearn's ``"full"``, ``"diag"``, ``"spherical"``, ``"tied"``; see
+:mod:`contacthmm.parts.covariance`) constrains Sigma_k; every type is held as the full
+(K, Dy, Dy) stack, so the engine's kernels run on it unchanged.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from contacthmm.errors import ModelFileError
 from contacthmm.parts.base import Batch, as_array, one_hot
+from contacthmm.parts.covariance import check_structure, covariance_model
 
 #: Ridge lambda added to the weighted normal equations of every mode's regression: keeps A_k
 #: defined when a mode sees too few samples or collinear regressors (units of x^2).
@@ -25,20 +32,12 @@ EMISSION_RIDGE = 1e-6
 #: Smallest standard deviation (in the state's units, metres) of every residual direction: the
 #: M-step maximises over the covariances whose eigenvalues are all at least its square (the
 #: weighted residual covariance with its smaller eigenvalues raised to it, the exact constrained
-#: maximiser, so EM stays monotone).  10 micrometres, far below motion-capture noise, so that a
+#: maximiser, so EM stays monotone; ``covariance.FullCovariance.floored``).  10 micrometres, far below motion-capture noise, so that a
 #: mode whose residual is exactly zero on noiseless data (a hand pressed against a box) keeps a
 #: finite density.
 COVARIANCE_FLOOR_STD = 1e-5
 
 _LOG_2PI = np.log(2.0 * np.pi)
-
-
-def floored_covariance(S: np.ndarray, floor: float) -> np.ndarray:
-    """argmax of -log|Sigma| - tr(Sigma^-1 S) over the Sigma with every eigenvalue >= ``floor``:
-    S (D, D), symmetric positive semi-definite, with its eigenvalues below ``floor`` raised to it
-    (the eigenvectors kept)."""
-    w, V = np.linalg.eigh(S)
-    return (V * np.maximum(w, floor)) @ V.T
 
 
 class ResidualGaussianEmission:
@@ -49,18 +48,20 @@ class ResidualGaussianEmission:
     A_ : array (K, Dy, R)
         Regression matrices.
     Sigma_ : array (K, Dy, Dy)
-        Residual covariances.
+        Residual covariances, of the structure of ``covariance_type`` (held full for every type).
     """
 
     kind = "residual-gaussian"
 
     def __init__(self, n_modes: int, n_targets: int, n_regressors: int, *,
-                 ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD):
+                 ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
+                 covariance_type: str = "full"):
         self.n_modes = int(n_modes)
         self.n_targets = int(n_targets)
         self.n_regressors = int(n_regressors)
         self.ridge = float(ridge)
         self.covariance_floor_std = float(covariance_floor_std)
+        self.covariance_type = covariance_model(covariance_type).name
         K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
         self.A_ = np.zeros((K, Dy, R))
         self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
@@ -115,6 +116,7 @@ class ResidualGaussianEmission:
         """A_k and Sigma_k from G_k = sum_t w_tk z_t z_t^T (z = [x, y]) and n_k = sum_t w_tk."""
         K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
         floor = self.covariance_floor_std ** 2
+        S_all = np.empty((K, Dy, Dy))
         for k in range(K):
             G = Gs[k]
             Sxx, Sxy, Syy = G[:R, :R], G[:R, R:], G[R:, R:]
@@ -127,7 +129,10 @@ class ResidualGaussianEmission:
             S = ((Syy - A @ Sxy - Sxy.T @ A.T + A @ Sxx @ A.T + self.ridge * A @ A.T) / n if n > 0
                  else np.zeros((Dy, Dy)))
             self.A_[k] = A
-            self.Sigma_[k] = floored_covariance(0.5 * (S + S.T), floor)
+            S_all[k] = 0.5 * (S + S.T)
+        # the type's M-step (a mode without weight counts nothing in a tied pool), then the floor
+        kind = covariance_model(self.covariance_type)
+        self.Sigma_ = kind.floored(kind.constrain(S_all, np.maximum(weights, 0.0)), floor)
 
     def m_step(self, batch: Batch, post) -> None:
         """Weighted least squares from the posterior's marginals ``post.gamma``, or directly from
@@ -164,26 +169,29 @@ class ResidualGaussianEmission:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "n_modes": self.n_modes, "n_targets": self.n_targets,
                 "n_regressors": self.n_regressors, "ridge": self.ridge,
-                "covariance_floor_std": self.covariance_floor_std,
+                "covariance_floor_std": self.covariance_floor_std, "covariance_type": self.covariance_type,
                 "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "ResidualGaussianEmission":
         part = cls(int(d["n_modes"]), int(d["n_targets"]), int(d["n_regressors"]),
                    ridge=float(d.get("ridge", EMISSION_RIDGE)),
-                   covariance_floor_std=float(d.get("covariance_floor_std", COVARIANCE_FLOOR_STD)))
+                   covariance_floor_std=float(d.get("covariance_floor_std", COVARIANCE_FLOOR_STD)),
+                   covariance_type=d.get("covariance_type", "full"))   # absent: a file of full covariances
         K, Dy, R = part.n_modes, part.n_targets, part.n_regressors
         part.A_ = as_array(d, "A", (K, Dy, R), "emission part")
         part.Sigma_ = as_array(d, "Sigma", (K, Dy, Dy), "emission part")
         try:
             np.linalg.cholesky(part.Sigma_)
         except np.linalg.LinAlgError:
-            from contacthmm.errors import ModelFileError
             raise ModelFileError("emission part: a covariance Sigma is not positive definite") from None
+        check_structure(part.Sigma_, part.covariance_type, "emission part", ModelFileError)
         return part
 
     def n_parameters(self) -> int:
-        """Free parameters: K (Dy R + Dy (Dy + 1) / 2): a regression matrix A_k (Dy, R) and a
-        symmetric covariance Sigma_k per mode (the ridge and the floor are constants)."""
+        """Free parameters: K Dy R (a regression matrix A_k (Dy, R) per mode) plus the covariance
+        type's count (K Dy (Dy + 1) / 2 full, K Dy diag, K spherical, Dy (Dy + 1) / 2 tied); the
+        ridge and the floor are constants."""
         Dy = self.n_targets
-        return self.n_modes * (Dy * self.n_regressors + Dy * (Dy + 1) // 2)
+        return self.n_modes * Dy * self.n_regressors + covariance_model(self.covariance_type).n_parameters(
+            self.n_modes, Dy)
