@@ -62,6 +62,22 @@ def test_round_trip(tmp_path, data_csv, capsys):
     assert {t.meta_value("sample") for t in p} == {"0", "1", "2"}
 
 
+def test_covariance_type_option(tmp_path, data_csv, capsys):
+    model = tmp_path / "m.json"
+    rc, out, err = _run(["fit", data_csv, "--model", "arhmm-massindep", "--modes", "2", "--init", "kmeans",
+                         "--covariance-type", "diag", "--max-iter", "5", "--out", model], capsys)
+    assert rc == 0, err
+    m = load_model(model)
+    assert m.covariance_type == "diag" and m.emission_.covariance_type == "diag"
+    S = m.emission_.Sigma_
+    assert np.all(S[:, 0, 1] == 0) and np.all(S[:, 1, 0] == 0)
+    assert json.loads(model.read_text())["hyper"]["covariance_type"] == "diag"
+    with pytest.raises(SystemExit) as exc:
+        _run(["fit", data_csv, "--model", "arhmm-massindep", "--modes", "2", "--covariance-type", "block",
+              "--out", tmp_path / "n.json"], capsys)
+    assert exc.value.code == 2 and not (tmp_path / "n.json").exists()
+
+
 def test_trajectory_selection(tmp_path, data_csv, capsys):
     model = tmp_path / "m.json"
     ids = [t.id for t in read_csv(data_csv)][:2]
