@@ -17,3 +17,6 @@ INIT_METHODS = ("spectral", "kmeans", "random")
 
 #: Covariance structures of the Gaussian emissions (hmmlearn's names); the first is the default.
 COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")
+
+#: Initial covariances of the LfD side's GaussianHMM (``init_covariance``); the first is the default.
+INIT_COVARIANCES = ("kmeans", "random", "data")

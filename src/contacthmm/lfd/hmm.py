@@ -26,6 +26,7 @@ from contacthmm.engine import em_stats, messages
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.lfd.normalization import MinMaxScaler
+from contacthmm.names import INIT_COVARIANCES
 from contacthmm.fitting.em import fixed_names, EMRun, best_restart, run_em
 from contacthmm.parts.base import Batch
 from contacthmm.random_state import check_random_state, validate_random_state
@@ -46,7 +47,6 @@ PROBABILITY_ATOL = 1e-6
 #: smallest integer offset for which the Wishart mean exists and draws are well conditioned.
 RANDOM_COVARIANCE_EXTRA_DOF = 2
 
-INIT_COVARIANCES = ("kmeans", "random")
 
 
 # -- sequences --------------------------------------------------------------------------
@@ -246,6 +246,16 @@ def _random_covariances(Z: np.ndarray, K: int, rng: np.random.Generator, reg: fl
     return out
 
 
+def _data_covariances(Z: np.ndarray, K: int, reg: float) -> np.ndarray:
+    """The covariance of all the samples (+ reg I) for each of K states: hmmlearn's initialisation
+    (the identity for a single sample)."""
+    D = Z.shape[1]
+    C = np.atleast_2d(np.cov(Z, rowvar=False, bias=True)) + reg * np.eye(D) if Z.shape[0] > 1 else np.eye(D)
+    if not np.all(np.linalg.eigvalsh(C) > 0):   # constant dimensions and reg_covar = 0
+        C = C + np.eye(D)
+    return np.broadcast_to(C, (K, D, D)).copy()
+
+
 def stationary_distribution(transmat: np.ndarray) -> np.ndarray:
     """A distribution p with p A = p (least squares; unique for an irreducible chain), (K,)."""
     A = np.asarray(transmat, float)
@@ -360,10 +370,11 @@ class GaussianHMM(BaseEstimator):
         Min-max normalise every dimension to [0, 1] on the demonstrations (Section IV-B) while
         fitting; the scaler is kept in ``scaler_``.  The learned ``means_`` and
         ``covariances_`` are reported in the data's units either way.
-    init_covariance : {"kmeans", "random"}
+    init_covariance : {"kmeans", "random", "data"}
         Initial Sigma_k: covariances of the k-means clusters (+ ``reg_covar``; the default, more
-        robust), or random Wishart draws with mean the data covariance (the paper's "initialized
-        randomly").  Means start at the k-means centres, pi uniform (the paper), A at
+        robust), random Wishart draws with mean the data covariance (the paper's "initialized
+        randomly"), or the covariance of all the samples for every state (+ ``reg_covar``;
+        hmmlearn's initialisation).  Each is constrained to ``covariance_type``.  Means start at the k-means centres, pi uniform (the paper), A at
         a_ii = (K + 1) / (2K), a_ij = 1 / (2K) (the transition part's default).
     pseudo_count : float
         Dirichlet pseudo-count of pi and A (default :data:`ML_PSEUDO_COUNT` = 0, plain ML).
@@ -765,6 +776,9 @@ class GaussianHMM(BaseEstimator):
             if self.init_covariance == "random":
                 emission.covariances_ = covariance_model(self.covariance_type).project(
                     _random_covariances(batch.obs, K, rng, self.reg_covar))
+            elif self.init_covariance == "data":
+                emission.covariances_ = covariance_model(self.covariance_type).project(
+                    _data_covariances(batch.obs, K, self.reg_covar))
         if "startprob" in start_z:
             initial.log_pi_ = start_z["startprob"].copy()
         if "transmat" in start_z:

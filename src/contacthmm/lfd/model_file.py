@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from contacthmm.file_schema import Fields
+from contacthmm.names import INIT_COVARIANCES
 
 FORMAT = "contacthmm-gaussian-hmm"
 VERSION = 1
@@ -130,7 +131,7 @@ def validate(d, source: str = "model file") -> HMMFile:
     if h["random_state"] is not None:
         f.integer(h["random_state"], "hyperparameters.random_state", 0, SEED_MAX)
     f.boolean(h["normalize"], "hyperparameters.normalize")
-    f.string(h["init_covariance"], "hyperparameters.init_covariance", ("kmeans", "random"))
+    f.string(h["init_covariance"], "hyperparameters.init_covariance", INIT_COVARIANCES)
     f.number(h["pseudo_count"], "hyperparameters.pseudo_count", 0.0)
     ctype = f.string(h.get("covariance_type", "full"), "hyperparameters.covariance_type", COVARIANCE_TYPES)
 
