@@ -2,22 +2,24 @@
 threads) and a compiled per-group state machine, in place of one compiled ``newton_solve`` whose
 passes ran on numba's OpenMP layer.
 
-Checked here: every bit of the results (parameters, objectives before and after, steps, passes,
-convergence) on far starts that backtrack, starts near the optimum where the step bound accepts
-the step without a pass, a nearly separable fit, a damped Cholesky without penalty, and problems
-of several chunks, pinned as sha256 digests (at the driver's change they were those of the former
-compiled driver; see ``PINNED_DIGESTS``); 1 and 2 threads give
-the same bits on a problem above ``PARALLEL_MIN_SAMPLES`` and the passes really run on two
-threads there; the kernels module has no numba parallel loop left.
+Checked here, against the mathematics and not against recorded bits: on far starts that
+backtrack, starts near the optimum where the step bound accepts the step without a pass, a nearly
+separable fit, a damped Cholesky without penalty, and problems of several chunks, the objectives
+the driver reports are those of a plain numpy implementation, a fit never ends above its start,
+and an exact solve has a vanishing gradient and is the minimiser scipy.optimize finds on the
+numpy objective; 1 and 2 threads give the same bits on a problem above ``PARALLEL_MIN_SAMPLES``
+and the passes really run on two threads there; the kernels module has no numba parallel loop
+left.
 """
 
-import hashlib
 import inspect
 import threading
 
 import numba
 import numpy as np
 import pytest
+from scipy.optimize import minimize
+from scipy.special import logsumexp
 
 from contacthmm.parts import _logistic_kernels as kernels
 from contacthmm.parts.logistic import fit_logistic, fit_softmax
@@ -34,19 +36,75 @@ def _soft_targets(rng, G, n, K, zero_frac=0.2):
     return Y
 
 
-def _digest(W, report):
-    """sha256 of every output bit of a fit: W, f_start, f, and the steps, passes, convergence."""
-    h = hashlib.sha256()
-    for a in (W, report.f_start, report.f):
-        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
-    h.update(np.array([report.n_iter, report.n_passes, int(report.converged)], np.int64).tobytes())
-    return h.hexdigest()[:32]
+class Problem:
+    """One fit of the driver and what a plain-numpy reference needs to check it."""
+
+    def __init__(self, kind, Phi, targets, start, l2, max_iter=None):
+        self.kind, self.Phi, self.targets, self.start, self.l2, self.max_iter = kind, Phi, targets, start, l2, max_iter
+
+    def __call__(self):
+        kw = {} if self.max_iter is None else {"max_iter": self.max_iter}
+        if self.kind == "softmax":
+            return fit_softmax(self.Phi, self.targets, self.start, self.l2, full_output=True, **kw)
+        p, q = self.targets
+        return fit_logistic(self.Phi, p, q, self.start, self.l2, full_output=True, **kw)
+
+    def objective(self, W):
+        """Per group, f and its gradient, written out in numpy (independent of the kernels)."""
+        if self.kind == "softmax":
+            return softmax_reference(W, self.Phi, self.targets, self.l2)
+        return logistic_reference(W, self.Phi, *self.targets, self.l2)
+
+    @property
+    def n_samples(self):
+        return self.Phi.shape[0]
+
+
+def softmax_reference(W, Phi, Y, l2):
+    """f_g = -sum_n sum_k Y_gnk log softmax_k(W_g phi_n) + l2/2 ||W_g||^2 and df/dW_g, per group."""
+    W3, Y3 = (W[None], Y[None]) if W.ndim == 2 else (W, Y)
+    Z = np.einsum("gkj,nj->gnk", W3, Phi)
+    logP = Z - logsumexp(Z, axis=2, keepdims=True)
+    f = -np.einsum("gnk,gnk->g", Y3, logP) + 0.5 * l2 * np.einsum("gkj,gkj->g", W3, W3)
+    R = Y3.sum(axis=2, keepdims=True) * np.exp(logP) - Y3
+    g = np.einsum("gnk,nj->gkj", R, Phi) + l2 * W3
+    return f, g.reshape(W.shape)
+
+
+def logistic_reference(w, Phi, p, q, l2):
+    """f_g = -sum_n [p log sigmoid(z) + q log sigmoid(-z)] + l2/2 ||w_g||^2 and df/dw_g, per group."""
+    w2, p2, q2 = (w[None], p[None], q[None]) if w.ndim == 1 else (w, p, q)
+    z = w2 @ Phi.T
+    f = p2 * np.logaddexp(0.0, -z) + q2 * np.logaddexp(0.0, z)
+    f = f.sum(axis=1) + 0.5 * l2 * np.einsum("gj,gj->g", w2, w2)
+    s = 0.5 * (1.0 + np.tanh(0.5 * z))   # sigmoid without overflow
+    g = (q2 * s - p2 * (1.0 - s)) @ Phi + l2 * w2
+    return f, g.reshape(w.shape)
+
+
+_SCIPY = {}
+
+
+def scipy_minimum(name, problem):
+    """The minimiser by scipy's L-BFGS-B on the numpy objective and gradient, from zero (the
+    objective is convex: one minimum, whichever the start), computed once per problem."""
+    if name not in _SCIPY:
+        shape = problem.start.shape
+
+        def fun(x):
+            f, g = problem.objective(x.reshape(shape))
+            return float(f.sum()), g.ravel()
+
+        res = minimize(fun, np.zeros(problem.start.size), jac=True, method="L-BFGS-B",
+                       options={"maxiter": 20_000, "ftol": 1e-15, "gtol": 1e-10, "maxcor": 30})
+        _SCIPY[name] = res.x.reshape(shape)
+    return _SCIPY[name]
 
 
 def _small_problems():
-    """name -> (fit, what it exercises): 300 samples, far starts (full steps overshoot, so the line
-    search backtracks), starts 1e-2 from the optimum (the step bound proves the decrease: one
-    pass), a separable switch from zero, and a rank-deficient design without penalty."""
+    """name -> Problem: 300 samples, far starts (full steps overshoot, so the line search
+    backtracks), starts 1e-2 from the optimum (the step bound proves the decrease: one pass), a
+    separable switch from zero, and a rank-deficient design without penalty."""
     rng = np.random.default_rng(0)
     n, F, K = 300, 2, 3
     Phi = _design(rng, n, F, scale=3.0)
@@ -56,26 +114,20 @@ def _small_problems():
     w0 = rng.normal(scale=20.0, size=(3, F + 1))
     problems = {}
     for mi in (1, 3, 20):
-        problems[f"far_softmax_m{mi}"] = lambda mi=mi: fit_softmax(Phi, Y, W0, 1e-2, max_iter=mi, full_output=True)
-        problems[f"far_logistic_m{mi}"] = lambda mi=mi: fit_logistic(Phi, p, q, w0, 1e-2, max_iter=mi,
-                                                                    full_output=True)
+        problems[f"far_softmax_m{mi}"] = Problem("softmax", Phi, Y, W0, 1e-2, mi)
+        problems[f"far_logistic_m{mi}"] = Problem("logistic", Phi, (p, q), w0, 1e-2, mi)
     Wo = fit_softmax(Phi, Y, np.zeros_like(W0), 1e-2)
     wo = fit_logistic(Phi, p, q, np.zeros_like(w0), 1e-2)
-    Wn = Wo + 1e-2 * rng.normal(size=Wo.shape)
-    wn = wo + 1e-2 * rng.normal(size=wo.shape)
-    Wn2 = Wo + 1e-2 * rng.normal(size=Wo.shape)
-    problems["near_softmax"] = lambda: fit_softmax(Phi, Y, Wn, 1e-2, max_iter=1, full_output=True)
-    problems["near_logistic"] = lambda: fit_logistic(Phi, p, q, wn, 1e-2, max_iter=1, full_output=True)
-    problems["near_softmax_exact"] = lambda: fit_softmax(Phi, Y, Wn2, 1e-2, full_output=True)
+    problems["near_softmax"] = Problem("softmax", Phi, Y, Wo + 1e-2 * rng.normal(size=Wo.shape), 1e-2, 1)
+    problems["near_logistic"] = Problem("logistic", Phi, (p, q), wo + 1e-2 * rng.normal(size=wo.shape), 1e-2, 1)
+    problems["near_softmax_exact"] = Problem("softmax", Phi, Y, Wo + 1e-2 * rng.normal(size=Wo.shape), 1e-2)
     rng = np.random.default_rng(7)
     Phi_s = _design(rng, 1500, 2)
-    problems["separable"] = lambda: fit_logistic(Phi_s, np.ones(1500), np.zeros(1500), np.zeros(3), 1e-2, max_iter=50,
-                                                 full_output=True)
+    problems["separable"] = Problem("logistic", Phi_s, (np.ones(1500), np.zeros(1500)), np.zeros(3), 1e-2, 50)
     Phi0 = Phi_s[:200].copy()
     Phi0[:, 0] = 0.0
-    Yd = _soft_targets(rng, 1, 200, 3)[0]
-    Wd = rng.normal(size=(3, 3))
-    problems["damped_softmax"] = lambda: fit_softmax(Phi0, Yd, Wd, 0.0, full_output=True)
+    problems["damped_softmax"] = Problem("softmax", Phi0, _soft_targets(rng, 1, 200, 3)[0], rng.normal(size=(3, 3)),
+                                         0.0)
     return problems
 
 
@@ -88,59 +140,78 @@ def _large_problems():
     P, Q = rng.uniform(size=(3, n)), rng.uniform(size=(3, n))
     W0, w0 = rng.normal(scale=3.0, size=(3, 3, 4)), rng.normal(scale=3.0, size=(3, 4))
     return {
-        "large_softmax": lambda: fit_softmax(Phi, Y, W0, 1e-2, full_output=True),
-        "large_logistic": lambda: fit_logistic(Phi, P, Q, w0, 1e-2, full_output=True),
-        "large_softmax_m1": lambda: fit_softmax(Phi, Y, W0, 1e-2, max_iter=1, full_output=True),
+        "large_softmax": Problem("softmax", Phi, Y, W0, 1e-2),
+        "large_logistic": Problem("logistic", Phi, (P, Q), w0, 1e-2),
+        "large_softmax_m1": Problem("softmax", Phi, Y, W0, 1e-2, 1),
     }
 
 
-#: The driver on the problems above.  Recorded when the passes' exponentials and logarithms
-#: moved to ``vector_math.exp_fma`` / ``log_fma``; before that change the same driver gave the
-#: former compiled ``newton_solve``'s bits on every problem, and the change moved no step, pass
-#: count or convergence flag, W by <= 1e-10 relative and f by <= 4e-12 (the damped problem's W
-#: by 8e-5 along the direction its rank-deficient design leaves undetermined, f by 2e-16).
-PINNED_DIGESTS = {
-    "far_softmax_m1": "2e7611c801ada36ec0e7eec2961f1802",
-    "far_logistic_m1": "ead75589baad0fbbd2e15c19ed1f48ae",
-    "far_softmax_m3": "aac44139c84622bb4325bc99e3f9400a",
-    "far_logistic_m3": "8c209e7632dfe64b54c682397da21fd8",
-    "far_softmax_m20": "f3cc1594a93ac2e7aaf046836458a606",
-    "far_logistic_m20": "1db831935ebffbe924555c9b179f8d60",
-    "near_softmax": "344f7a61dcc06f2d3b3d1665a8717dba",
-    "near_logistic": "325d9ced44de570aba8f516b6269d39d",
-    "near_softmax_exact": "998ba116c0279e278b93f0a73e5a3e46",
-    "separable": "1b888b0f806bd0116a5397c4a91ed2ac",
-    "damped_softmax": "b6bb475014779eedfcfd4f91f89de4f4",
-    "large_softmax": "ac9abbd9a4f6b338e6bfb8bef1d72e15",
-    "large_logistic": "4ad278b863c48f49855ed98d842dd562",
-    "large_softmax_m1": "114810edd909dcd682e33e1134bc981f",
-}
+#: The exact solves (no step cap reached): Newton stops at lambda^2 / 2 < NEWTON_TOL per sample
+#: and then takes one more step, so the gradient is at rounding level.
+CONVERGED = ("far_softmax_m20", "far_logistic_m20", "near_softmax_exact", "separable", "damped_softmax",
+             "large_softmax", "large_logistic")
+
+#: |gradient| at a converged solve, per sample: the decrement test leaves ~1e-9 per sample of
+#: objective, the last step squares what remains.
+GRADIENT_ATOL_PER_SAMPLE = 1e-9
+
+#: f at the driver's solution may be above scipy's minimum by this, relative (rounding: Newton's
+#: solution is the lower of the two or equal); the parameters may differ by this, relative to
+#: the largest or 1 (scipy's L-BFGS-B stops with parameter errors of ~1e-7).
+F_RTOL = 1e-12
+W_TOL = 1e-5
+
+#: report.f is the value at the solution, or an upper bound of it (a last step accepted on the
+#: step bound); it is computed in the kernels' order of summation, within this of numpy's.
+SUM_RTOL = 1e-12
 
 
-def test_the_driver_gives_the_pinned_bits_on_small_problems():
+def _check(name, problem, W, report):
+    """The driver's result states the mathematics: its objectives are the numpy objective's, it
+    never ends above the start, and an exact solve satisfies the optimality conditions and is
+    scipy's minimiser."""
+    f_start, _ = problem.objective(problem.start)
+    f_end, g_end = problem.objective(W)
+    np.testing.assert_allclose(report.f_start, f_start, rtol=SUM_RTOL, err_msg=name)
+    assert np.all(f_end <= report.f + SUM_RTOL * np.abs(f_end)), name
+    assert np.all(report.f <= report.f_start), name
+    assert np.all(np.isfinite(W)), name
+    if name not in CONVERGED:
+        return
+    assert report.converged, name
+    assert np.abs(g_end).max() <= GRADIENT_ATOL_PER_SAMPLE * problem.n_samples, (name, np.abs(g_end).max())
+    W_ref = scipy_minimum(name, problem)
+    f_ref = float(problem.objective(W_ref)[0].sum())
+    assert float(f_end.sum()) <= f_ref + F_RTOL * abs(f_ref), (name, float(f_end.sum()) - f_ref)
+    if problem.l2 > 0:   # a unique minimiser (the penalty makes f strictly convex)
+        np.testing.assert_allclose(W, W_ref, rtol=0, atol=W_TOL * max(1.0, np.abs(W_ref).max()), err_msg=name)
+
+
+def test_the_driver_minimises_the_objective_on_small_problems():
     reports = {}
-    for name, fit in _small_problems().items():
-        W, report = fit()
+    for name, problem in _small_problems().items():
+        W, report = problem()
         reports[name] = report
-        assert _digest(W, report) == PINNED_DIGESTS[name], name
+        _check(name, problem, W, report)
     # the problems exercise what they are meant to: backtracking (more passes than one per step),
     # steps accepted on the bound (one Newton step, one pass), the exact solve's convergence
     for name in ("far_softmax_m1", "far_logistic_m1", "far_softmax_m20", "far_logistic_m20"):
         assert reports[name].n_passes > 2 * reports[name].n_iter + 1, name
     for name in ("near_softmax", "near_logistic"):
         assert (reports[name].n_iter, reports[name].n_passes) == (1, 1), name
-    for name in ("far_softmax_m20", "far_logistic_m20", "near_softmax_exact", "separable", "damped_softmax"):
-        assert reports[name].converged, name
     assert reports["near_softmax_exact"].n_passes < reports["near_softmax_exact"].n_iter + 2   # a step on the bound
+    # one step from far away already decreases f by the Armijo amount or more: f strictly lower
+    for name in ("far_softmax_m1", "far_logistic_m1"):
+        assert np.all(reports[name].f < reports[name].f_start), name
 
 
 @pytest.mark.parametrize("n_threads", [1, 2])
-def test_the_driver_gives_the_pinned_bits_above_the_parallel_threshold(n_threads):
+def test_the_driver_minimises_the_objective_above_the_parallel_threshold(n_threads):
     if n_threads > numba.config.NUMBA_NUM_THREADS:
         pytest.skip("numba has fewer than 2 threads")
-    for name, fit in _large_problems().items():
-        W, report = _with_threads(n_threads, fit)
-        assert _digest(W, report) == PINNED_DIGESTS[name], name
+    for name, problem in _large_problems().items():
+        W, report = _with_threads(n_threads, problem)
+        _check(name, problem, W, report)
 
 
 def test_one_and_two_threads_give_the_same_bits_and_the_passes_run_on_two_threads(monkeypatch):
