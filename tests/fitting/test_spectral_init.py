@@ -142,39 +142,54 @@ def test_embedding_spans_the_leading_eigenvectors_of_the_normalised_affinity(n):
     np.testing.assert_allclose(proj, got, atol=1e-10 * np.abs(got).max())
 
 
-# sha256 of the int64 labels that the implementation before the implicit-product Lanczos
-# (dense W + tau, M formed in place, full products) returned: the faster code must not change them
-_LABELS_BEFORE = {
-    "15 pushes": "6810bba3b8743a5c3baf3536954ef652a1ce5d9c4ef25c2929079d249e0c7d88",
-    "push/starhmm-ee/k3/n100/f0/mass": "dce00981b480a0933623838df92bf4e8bb7c1af82a5403502ab3d3a7f87b3784",
-}
+def _reference_labels(batch, n_modes, rng, max_samples):
+    """Spectral clustering written out with a plain dense eigendecomposition, drawing from ``rng``
+    what ``spectral_labels`` draws (the subsample, the Lanczos start vector, the k-means seed):
+    the SE affinity of the standardised changes plus tau d_mean / n, the K leading eigenvectors of
+    D^-1/2 (W + shift) D^-1/2 divided by sqrt(D), k-means, the rest to the nearest cluster mean."""
+    from scipy.linalg import eigh
+    from scipy.spatial.distance import cdist
+    from sklearn.cluster import KMeans
+
+    from contacthmm.fitting.spectral_init import SPECTRAL_REGULARIZATION
+
+    y = np.asarray(batch.targets, float)
+    keep = y.std(axis=0) > 0
+    Z = (y[:, keep] - y[:, keep].mean(axis=0)) / y[:, keep].std(axis=0)
+    n = len(Z)
+    sub = np.sort(rng.choice(n, size=max_samples, replace=False)) if n > max_samples else np.arange(n)
+    Zs = Z[sub]
+    W = np.exp(-0.5 * cdist(Zs, Zs, "sqeuclidean"))
+    m = len(Zs)
+    W += SPECTRAL_REGULARIZATION * W.sum() / m**2
+    d = W.sum(axis=1)
+    M = W / np.sqrt(d)[:, None] / np.sqrt(d)[None, :]
+    V = eigh(M, subset_by_index=[m - n_modes, m - 1])[1]
+    rng.uniform(-1.0, 1.0, m)
+    km = KMeans(n_clusters=n_modes, n_init=4, random_state=int(rng.integers(2**31 - 1)))
+    sub_labels = km.fit_predict(V / np.sqrt(d)[:, None])
+    if m == n:
+        return sub_labels
+    means = np.stack([Zs[sub_labels == k].mean(axis=0) for k in range(n_modes)])
+    labels = np.argmin(cdist(Z, means, "sqeuclidean"), axis=1)
+    labels[sub] = sub_labels
+    return labels
 
 
-@pytest.mark.parametrize("case", sorted(_LABELS_BEFORE))
-def test_labels_are_those_of_the_implementation_before(case):
-    """The paper's 15 pushes (1,500 samples, all clustered) and a replication cell (100 pushes,
-    12,000 samples: the subsample path) give exactly the labels of the earlier code."""
-    import hashlib
-
+@pytest.mark.parametrize("max_samples", [3000, 500])
+def test_labels_equal_a_dense_eigendecomposition_reference(max_samples):
+    """The paper's 15 pushes (1,500 samples): all clustered (the low-rank factor's path), and a
+    subsample of 500 clustered with the rest assigned to the nearest cluster mean, give the labels
+    of spectral clustering computed with a plain dense eigendecomposition, up to a permutation."""
     from contacthmm.models.design import Design
     from contacthmm.sim import push_dataset
 
-    features = "box-hand, desired-hand, mass"
-    if case == "15 pushes":
-        data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.15, 0.25, 0.35, 0.45), n_steps=100)
-        rng = np.random.default_rng(0)
-    else:
-        from contacthmm.random_state import check_random_state
-        from contacthmm.replicate.grid import FULL, build_cells
-        from contacthmm.replicate.run_cell import fold_split
-
-        cell = next(c for c in build_cells(FULL.validate()) if c.key == case)
-        data = list(fold_split(cell.task, cell.n_train, cell.fold, 0)[0])
-        # the generator SwitchingModel.fit hands to its one restart
-        rng = np.random.default_rng(check_random_state(cell.seed(0)).integers(2**63 - 1))
-    batch = Design.from_trajectories(data, features=features).batch(data)
-    labels = initial_labels(batch, 3, "spectral", rng)
-    assert hashlib.sha256(labels.astype(np.int64).tobytes()).hexdigest() == _LABELS_BEFORE[case]
+    data = push_dataset(0, masses=(0.1, 1.1, 2.1), positions=(0.05, 0.15, 0.25, 0.35, 0.45), n_steps=100)
+    batch = Design.from_trajectories(data, features="box-hand, desired-hand, mass").batch(data)
+    ours = spectral_labels(batch, 3, np.random.default_rng(0), max_samples=max_samples)
+    reference = _reference_labels(batch, 3, np.random.default_rng(0), max_samples)
+    assert len(np.unique(ours)) == 3
+    assert _agreement(ours, reference) == 1.0
 
 
 def test_distinct_row_count_matches_numpy_unique():
