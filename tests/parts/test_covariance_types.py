@@ -240,6 +240,7 @@ def test_gaussian_hmm_file_round_trip(covariance_type, tmp_path):
     np.testing.assert_array_equal(back.covariances_, m.covariances_)
     assert back.score(X) == m.score(X)
     assert back.n_parameters() == m.n_parameters()
+    assert (f"{covariance_type} covariances" in back.describe()) == (covariance_type != "full")
 
 
 @pytest.mark.parametrize("covariance_type", COVARIANCE_TYPES)
@@ -252,6 +253,7 @@ def test_switching_model_file_round_trip(covariance_type, tmp_path):
     assert back.covariance_type == covariance_type == back.emission_.covariance_type
     np.testing.assert_array_equal(back.emission_.Sigma_, m.emission_.Sigma_)
     assert back.score(data) == m.score(data)
+    assert (f"{covariance_type} Sigma_k" in back.describe()) == (covariance_type != "full")
 
 
 def test_files_without_the_field_are_full_and_a_wrong_structure_is_refused():

@@ -336,7 +336,8 @@ def _keep_zeros(new_log: np.ndarray, old_log: np.ndarray) -> np.ndarray:
 
 
 class GaussianHMM(BaseEstimator):
-    """HMM with full-covariance Gaussian states, fitted by Baum-Welch (Huang & Bajcsy 2020, Section III).
+    """HMM with Gaussian states (full, diagonal, spherical or tied covariances), fitted by Baum-Welch
+    (Huang & Bajcsy 2020, Section III, with full covariances).
 
     A scikit-learn estimator (``get_params``, ``set_params``, ``clone``, ``GridSearchCV``) that
     also takes hmmlearn's calling convention: every method accepts either a list of (T_m, D)
@@ -1190,7 +1191,8 @@ class GaussianHMM(BaseEstimator):
     def describe(self) -> str:
         """The fitted model in words (state means and sd in the normalised units the model works in)."""
         self._check_fitted()
-        lines = [f"Gaussian HMM, {self.n_states} states, {self.n_dims_} dimensions "
+        kind = "" if self.covariance_type == "full" else f", {self.covariance_type} covariances"
+        lines = [f"Gaussian HMM, {self.n_states} states, {self.n_dims_} dimensions{kind} "
                  f"({'min-max normalised' if self.normalize else 'original units'})"]
         if self.history_:
             lines.append(f"training log-likelihood: {self.history_[-1]:.3f} ({self.n_iter_} EM iterations, "

@@ -437,7 +437,8 @@ class SwitchingModel(BaseEstimator):
             f"{self.model}, {self.n_modes} modes",
             f"states (modelled): {', '.join(d.state_names)}; commands: {', '.join(d.command_names) or 'none'}; "
             f"actions: {', '.join(d.action_names)}",
-            f"emission: s_t+1 - s_t ~ N(A_k x_t, Sigma_k), x_t = [{', '.join(d.regressor_names)}]",
+            f"emission: s_t+1 - s_t ~ N(A_k x_t, Sigma_k), x_t = [{', '.join(d.regressor_names)}]"
+            + ("" if self.emission_.covariance_type == "full" else f", {self.emission_.covariance_type} Sigma_k"),
         ]
         if d.features is not None:
             lines.append(f"transition features phi: [{', '.join(d.feature_names)}, 1]")
