@@ -257,8 +257,9 @@ def select_modes(trajectories, model: str = "starhmm-ee", modes=range(1, 8), fea
         Worker processes (joblib); 1 = serial.  Results do not depend on it.
     scheduler : str or distributed.Client, optional
         Run the fits on a Dask cluster instead.
-    random_state : int
-        Run seed: the folds and every fit's seed derive from it.
+    random_state : int or numpy RandomState
+        Run seed: the folds and every fit's seed derive from it (a RandomState gives one seed,
+        drawn from it).
     **model_kwargs
         Passed to :class:`~contacthmm.models.switching.SwitchingModel` (``emission_inputs``,
         ``init``, ``n_init``, ``max_iter``, ``tol``, ...).
@@ -270,6 +271,7 @@ def select_modes(trajectories, model: str = "starhmm-ee", modes=range(1, 8), fea
     from contacthmm.models.registry import check_model_name
     from contacthmm.data.trajectory import trajectory_list
     from contacthmm.replicate.grid import stable_seed
+    from contacthmm.random_state import SEED_MAX, check_random_state
     from contacthmm.replicate.runners import run_cells
 
     check_model_name(model)
@@ -277,6 +279,8 @@ def select_modes(trajectories, model: str = "starhmm-ee", modes=range(1, 8), fea
     ks = _modes_list(modes)
     if not isinstance(folds, (int, np.integer)) or isinstance(folds, bool) or folds < 2:
         raise ModelError(f"folds must be an integer >= 2, got {folds!r}")
+    if isinstance(random_state, np.random.RandomState):   # scikit-learn's convention: draw the run seed
+        random_state = int(check_random_state(random_state).integers(SEED_MAX))
     if not isinstance(random_state, (int, np.integer)) or isinstance(random_state, bool) or random_state < 0:
         raise ModelError(f"random_state must be an integer >= 0 (the run seed), got {random_state!r}")
     if features is not None:

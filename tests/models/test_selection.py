@@ -127,3 +127,15 @@ def test_dask_equals_serial(data):
         par = select_modes(data, "arhmm-massindep", [1, 2], scheduler=c.scheduler_address, **kw)
     np.testing.assert_array_equal(par.heldout_folds, serial.heldout_folds)
     np.testing.assert_array_equal(par.aic, serial.aic)
+
+
+def test_a_numpy_random_state_gives_the_run_seed_drawn_from_it(data):
+    """scikit-learn's convention: a RandomState is accepted, and stands for the seed drawn from it."""
+    from contacthmm.random_state import SEED_MAX
+
+    seed = int(np.random.default_rng(np.random.RandomState(9).randint(0, SEED_MAX, dtype=np.int64)).integers(SEED_MAX))
+    by_state = select_modes(data, "arhmm-massindep", [1, 2], folds=3, random_state=np.random.RandomState(9), max_iter=5)
+    by_seed = select_modes(data, "arhmm-massindep", [1, 2], folds=3, random_state=seed, max_iter=5)
+    np.testing.assert_array_equal(by_state.heldout_folds, by_seed.heldout_folds)
+    with pytest.raises(ContactHMMError, match="random_state"):
+        select_modes(data, "arhmm-massindep", [1], folds=3, random_state=np.random.default_rng(0))

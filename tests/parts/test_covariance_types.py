@@ -312,6 +312,6 @@ def test_numpy_random_state_is_accepted():
     rs = np.random.RandomState(1)
     assert not np.array_equal(a.sample(20, random_state=rs)[0], a.sample(20, random_state=rs)[0])  # it advances
     data = sample_set(massindep_model(), 1, 15, seed=0)
-    m1 = SwitchingModel("arhmm-massindep", 2, init="random", max_iter=2, random_state=np.random.RandomState(3)).fit(data)
-    m2 = SwitchingModel("arhmm-massindep", 2, init="random", max_iter=2, random_state=np.random.RandomState(3)).fit(data)
+    m1, m2 = (SwitchingModel("arhmm-massindep", 2, init="random", max_iter=2, random_state=np.random.RandomState(3))
+              .fit(data) for _ in range(2))
     np.testing.assert_array_equal(m1.emission_.A_, m2.emission_.A_)

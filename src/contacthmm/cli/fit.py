@@ -68,7 +68,8 @@ def run(args) -> int:
     if args.model.startswith("starhmm") and not args.features:
         raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
     model = SwitchingModel(args.model, args.modes, features=args.features, emission_inputs=inputs, init=args.init,
-                           covariance_type=args.covariance_type, n_init=args.n_init, max_iter=args.max_iter, tol=args.tol, random_state=args.seed,
+                           covariance_type=args.covariance_type, n_init=args.n_init, max_iter=args.max_iter,
+                           tol=args.tol, random_state=args.seed,
                            verbose=args.verbose, progress=not (args.quiet or args.verbose))
     check_features(data, inputs, args.features)
     t0 = time.perf_counter()

@@ -375,8 +375,9 @@ class GaussianHMM(BaseEstimator):
         Initial Sigma_k: covariances of the k-means clusters (+ ``reg_covar``; the default, more
         robust), random Wishart draws with mean the data covariance (the paper's "initialized
         randomly"), or the covariance of all the samples for every state (+ ``reg_covar``;
-        hmmlearn's initialisation).  Each is constrained to ``covariance_type``.  Means start at the k-means centres, pi uniform (the paper), A at
-        a_ii = (K + 1) / (2K), a_ij = 1 / (2K) (the transition part's default).
+        hmmlearn's initialisation).  Each is constrained to ``covariance_type``.  Means start at
+        the k-means centres, pi uniform (the paper), A at a_ii = (K + 1) / (2K), a_ij = 1 / (2K)
+        (the transition part's default).
     pseudo_count : float
         Dirichlet pseudo-count of pi and A (default :data:`ML_PSEUDO_COUNT` = 0, plain ML).
     fixed : sequence of {"startprob", "transmat", "means", "covariances"}

@@ -17,11 +17,12 @@ Layout (``version`` 1)::
 
 Means and covariances are in the scaler's normalised units; the covariances are the full
 (K, D, D) matrices for every ``covariance_type`` and must have its structure.  The two
-``covariance_type`` fields are optional: a file without them holds full covariances.  :func:`validate` checks every field
-(rules and tolerances in :mod:`contacthmm.file_schema`) and builds the parts; it does not know
-the model class, so :meth:`contacthmm.lfd.hmm.GaussianHMM.from_dict` imports this module and
-not the other way round.  Files are written and read by
-:func:`contacthmm.model_files.save_model` / :func:`~contacthmm.model_files.load_model`.
+``covariance_type`` fields are optional: a file without them holds full covariances.
+:func:`validate` checks every field (rules and tolerances in :mod:`contacthmm.file_schema`) and
+builds the parts; it does not know the model class, so
+:meth:`contacthmm.lfd.hmm.GaussianHMM.from_dict` imports this module and not the other way
+round.  Files are written and read by :func:`contacthmm.model_files.save_model` /
+:func:`~contacthmm.model_files.load_model`.
 """
 
 from __future__ import annotations
@@ -170,4 +171,5 @@ def validate(d, source: str = "model file") -> HMMFile:
     ll = f.number(r["log_likelihood"], "training.log_likelihood", nullable=True)
 
     parts = (CategoricalInitial.from_dict(i), StationaryTransitions.from_dict(t), GaussianEmission.from_dict(e))
-    return HMMFile(K, D, {**h, "covariance_type": ctype}, MinMaxScaler(lo, sc), parts, w, history.tolist(), r["converged"], r["n_iter"], ll)
+    return HMMFile(K, D, {**h, "covariance_type": ctype}, MinMaxScaler(lo, sc), parts, w, history.tolist(),
+                   r["converged"], r["n_iter"], ll)

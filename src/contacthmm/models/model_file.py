@@ -10,8 +10,9 @@ A model file is one JSON object::
 :func:`validate` checks every field against the schema (types, shapes, finiteness, probability
 simplices, symmetric positive-definite covariances of the ``covariance_type``'s structure, and
 that the model name, its parts and the design agree; the two ``covariance_type`` fields (in
-``hyper`` and in the emission part) are optional, absent meaning full covariances; the rules and tolerances are in :mod:`contacthmm.file_schema`); every violation is
-a :class:`~contacthmm.errors.ModelFileError` naming the file, the field path and the rule.
+``hyper`` and in the emission part) are optional, absent meaning full covariances; the rules
+and tolerances are in :mod:`contacthmm.file_schema`); every violation is a
+:class:`~contacthmm.errors.ModelFileError` naming the file, the field path and the rule.
 Files are written and read by the one pair :func:`contacthmm.model_files.save_model` /
 :func:`~contacthmm.model_files.load_model` (re-exported here).
 """
@@ -119,9 +120,9 @@ def validate(d, source: str = "model file") -> None:
     _transitions(f, parts["transitions"], "parts.transitions", tkind, K, F)
     if ikind == "mass-dependent" and parts["initial"]["mass_settings"] != parts["transitions"]["mass_settings"]:
         f.fail("parts.transitions.mass_settings", "must equal parts.initial.mass_settings")
-    e = f.object(parts["emission"], "parts.emission", _present(("kind", "n_modes", "n_targets", "n_regressors", "ridge",
-                                                                "covariance_floor_std", "covariance_type", "A", "Sigma"),
-                                                               parts["emission"]))
+    emission_fields = ("kind", "n_modes", "n_targets", "n_regressors", "ridge", "covariance_floor_std",
+                       "covariance_type", "A", "Sigma")
+    e = f.object(parts["emission"], "parts.emission", _present(emission_fields, parts["emission"]))
     f.equal(e["n_modes"], "parts.emission.n_modes", K)
     f.equal(e["n_targets"], "parts.emission.n_targets", len(states))
     f.equal(e["n_regressors"], "parts.emission.n_regressors", n_reg)

@@ -472,7 +472,8 @@ class SwitchingModel(BaseEstimator):
         Counted are the values EM chooses: K - 1 per probability vector, K(K - 1) per transition
         matrix, (K - 1)(F + 1) per softmax over K outcomes (one row is fixed by the softmax's
         invariance), K (F + 1) for the termination logistics, Dy R per mode of the emission plus
-        its covariances (K Dy (Dy + 1) / 2 full, K Dy diag, K spherical, Dy (Dy + 1) / 2 tied).  Not counted: the feature standardisation (computed from the data) and the
+        its covariances (K Dy (Dy + 1) / 2 full, K Dy diag, K spherical, Dy (Dy + 1) / 2 tied).
+        Not counted: the feature standardisation (computed from the data) and the
         regularisation constants.
         """
         return int(sum(p.n_parameters() for p in self.parts_))

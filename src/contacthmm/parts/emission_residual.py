@@ -32,9 +32,9 @@ EMISSION_RIDGE = 1e-6
 #: Smallest standard deviation (in the state's units, metres) of every residual direction: the
 #: M-step maximises over the covariances whose eigenvalues are all at least its square (the
 #: weighted residual covariance with its smaller eigenvalues raised to it, the exact constrained
-#: maximiser, so EM stays monotone; ``covariance.FullCovariance.floored``).  10 micrometres, far below motion-capture noise, so that a
-#: mode whose residual is exactly zero on noiseless data (a hand pressed against a box) keeps a
-#: finite density.
+#: maximiser, so EM stays monotone; ``covariance.FullCovariance.floored``).  10 micrometres, far
+#: below motion-capture noise, so that a mode whose residual is exactly zero on noiseless data (a
+#: hand pressed against a box) keeps a finite density.
 COVARIANCE_FLOOR_STD = 1e-5
 
 _LOG_2PI = np.log(2.0 * np.pi)
