@@ -315,3 +315,20 @@ def test_numpy_random_state_is_accepted():
     m1, m2 = (SwitchingModel("arhmm-massindep", 2, init="random", max_iter=2, random_state=np.random.RandomState(3))
               .fit(data) for _ in range(2))
     np.testing.assert_array_equal(m1.emission_.A_, m2.emission_.A_)
+
+
+@pytest.mark.parametrize("covariance_type", CONSTRAINED)
+def test_policy_and_filter_run_on_every_type(covariance_type):
+    """The compiled GMRa step and the engine's filter read the full matrices of any type."""
+    means = np.array([[0.0, 0.0, 0.0], [6.0, -5.0, 4.0]])
+    truth = GaussianHMM.from_params([0.6, 0.4], [[0.9, 0.1], [0.15, 0.85]], means,
+                                    TRUE_COVARIANCES[covariance_type], covariance_type=covariance_type)
+    X = truth.sample(300, random_state=0)[0]
+    m = GaussianHMM(2, covariance_type=covariance_type, max_iter=10, random_state=0).fit(X)
+    policy = m.policy([0, 2], [1])
+    policy.reset()
+    weights = []
+    for s in X[:40, [0, 2]]:
+        policy.step(s)
+        weights.append(policy.weights_.copy())
+    np.testing.assert_allclose(np.array(weights), m.filter_proba([X[:40]], dims=[0, 2])[0], atol=1e-12)
