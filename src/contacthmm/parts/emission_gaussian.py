@@ -193,6 +193,13 @@ class GaussianEmission:
         state with no responsibility keeps its covariance (a tied one: all keep theirs when no
         state has any)."""
         kind = covariance_model(self.covariance_type)
+        if kind.name == "full":   # no tie between the states: each one's estimate as it is (the
+            # common case in a loop of a few operations: an EM iteration on small data is ~100 us)
+            reg = self.reg_covar * np.eye(self.n_dims)
+            for k in range(self.n_modes):
+                if nk[k] > 0:
+                    self.covariances_[k] = S[k] + reg
+            return
         seen = nk > 0
         if not np.any(seen):
             return

@@ -132,7 +132,8 @@ class ResidualGaussianEmission:
             S_all[k] = 0.5 * (S + S.T)
         # the type's M-step (a mode without weight counts nothing in a tied pool), then the floor
         kind = covariance_model(self.covariance_type)
-        self.Sigma_ = kind.floored(kind.constrain(S_all, np.maximum(weights, 0.0)), floor)
+        constrained = S_all if kind.name == "full" else kind.constrain(S_all, np.maximum(weights, 0.0))
+        self.Sigma_ = kind.floored(constrained, floor)
 
     def m_step(self, batch: Batch, post) -> None:
         """Weighted least squares from the posterior's marginals ``post.gamma``, or directly from
