@@ -332,3 +332,14 @@ def test_policy_and_filter_run_on_every_type(covariance_type):
         policy.step(s)
         weights.append(policy.weights_.copy())
     np.testing.assert_allclose(np.array(weights), m.filter_proba([X[:40]], dims=[0, 2])[0], atol=1e-12)
+
+
+def test_predict_takes_a_numpy_random_state():
+    from contacthmm.inference.prediction import predict
+
+    data = sample_set(massindep_model(), 1, 15, seed=0)
+    m = SwitchingModel("arhmm-massindep", 2, init="kmeans", max_iter=2, random_state=0).fit(data)
+    a = predict(m, data[:2], 3, random_state=np.random.RandomState(5))
+    b = predict(m, data[:2], 3, random_state=np.random.RandomState(5))
+    for p, q in zip(a, b):
+        np.testing.assert_array_equal(p.states, q.states)
