@@ -48,7 +48,6 @@ PROBABILITY_ATOL = 1e-6
 RANDOM_COVARIANCE_EXTRA_DOF = 2
 
 
-
 # -- sequences --------------------------------------------------------------------------
 def _check_shape(a: np.ndarray, m: int, what: str, want: int | None) -> None:
     """The shape rules of one sequence (T_m, D): 2-D, at least one step, ``want`` columns."""

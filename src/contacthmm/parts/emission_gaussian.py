@@ -193,8 +193,9 @@ class GaussianEmission:
         state with no responsibility keeps its covariance (a tied one: all keep theirs when no
         state has any)."""
         kind = covariance_model(self.covariance_type)
-        if kind.name == "full":   # no tie between the states: each one's estimate as it is (the
-            # common case in a loop of a few operations: an EM iteration on small data is ~100 us)
+        if kind.name == "full":
+            # no tie between the states: each one's estimate as it is, in a loop of few
+            # operations (an EM iteration on small data costs a few hundred microseconds)
             reg = self.reg_covar * np.eye(self.n_dims)
             for k in range(self.n_modes):
                 if nk[k] > 0:
