@@ -14,6 +14,12 @@ files are removed and the target is left as it was.
 Every ``OSError`` while writing (read-only file system, full disk, permissions) becomes one
 :class:`~contacthmm.errors.OutputError` naming the path the caller gave, never the temporary
 file, with the operating system's reason.
+
+A temporary name is never longer than the folder allows (a 255-byte target name works: the
+name's stem is shortened in the temporary name, which stays hidden and unique), and creating,
+moving and removing temporary files are steps no signal splits
+(:func:`contacthmm.interrupts.deferred`): SIGINT, SIGTERM and SIGHUP on the command line leave
+no temporary file.
 """
 
 from __future__ import annotations
@@ -25,9 +31,34 @@ import tempfile
 from pathlib import Path
 
 from contacthmm.errors import MissingFolderError, OutputError
+from contacthmm.interrupts import deferred
 
 #: Suffix of every temporary output; ``ls -a`` shows them if a process is killed mid-write.
 PART_SUFFIX = ".part"
+
+#: Bytes a file name may have where the file system does not say (NAME_MAX of Linux, the BSDs,
+#: macOS and NTFS alike).
+DEFAULT_NAME_MAX = 255
+
+#: Random characters ``tempfile.mkstemp`` / ``mkdtemp`` put between prefix and suffix.
+_RANDOM_CHARS = 8
+
+
+def _name_max(folder: Path) -> int:
+    try:
+        return int(os.pathconf(folder, "PC_NAME_MAX"))
+    except (AttributeError, OSError, ValueError):
+        return DEFAULT_NAME_MAX
+
+
+def temp_prefix(path: Path, folder: Path, suffix: str) -> str:
+    """``.<name>.``, the name shortened so that prefix + random characters + ``suffix`` fit the
+    folder's limit on a name's bytes (a target named with the full 255 bytes still works)."""
+    budget = _name_max(folder) - 2 - _RANDOM_CHARS - len(os.fsencode(suffix))
+    name = path.name
+    while name and len(os.fsencode(name)) > budget:  # by characters, so no UTF-8 sequence is cut
+        name = name[:-1]
+    return f".{name}."
 
 
 def _reason(exc: OSError) -> str:
@@ -74,22 +105,23 @@ def atomic_path(path: str | os.PathLike):
     """
     path = Path(path)
     folder = _parent(path)
+    tmp = None
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=PART_SUFFIX, dir=folder)
-        os.close(fd)
-        # mkstemp creates 0600; give the file the permissions a plain open() would
-        os.chmod(tmp, 0o666 & ~_umask())
-    except OSError as exc:
-        raise OutputError(path, _reason(exc)) from None
-    try:
+        with deferred():  # a signal cannot fall between creating the file and knowing its name
+            fd, tmp = tempfile.mkstemp(prefix=temp_prefix(path, folder, PART_SUFFIX), suffix=PART_SUFFIX,
+                                       dir=folder)
+            os.close(fd)
+            # mkstemp creates 0600; give the file the permissions a plain open() would
+            os.chmod(tmp, 0o666 & ~_umask())
         yield tmp
         os.replace(tmp, path)
     except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
+        if tmp is not None:
+            with deferred(), contextlib.suppress(OSError):
+                os.unlink(tmp)
         if isinstance(exc, OSError):
             raise OutputError(path, _reason(exc)) from None
-        if isinstance(exc, OutputError):
+        if isinstance(exc, OutputError) and tmp is not None:
             raise _relabel(exc, Path(tmp), path) from None
         raise
 
@@ -112,8 +144,10 @@ def staged_files(*paths: str | os.PathLike):
     with contextlib.ExitStack() as stack:
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
         yield tmps
-    # ExitStack leaves the contexts last-in first-out: every file was complete before the first
-    # rename, so a failure now can only be a rename in an existing folder.
+        # every file is complete: move them all, without a signal between two renames (a failure
+        # now can only be a rename in an existing folder)
+        with deferred():
+            stack.close()
 
 
 def _matches(name: str, patterns) -> bool:
@@ -151,16 +185,26 @@ def staged_folder(path: str | os.PathLike, *, replaces=()):
     path = Path(path)
     parent = _parent(path)
     replaces = tuple(replaces)
+    tmp = None
     try:
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=PART_SUFFIX, dir=parent))
-        os.chmod(tmp, 0o777 & ~_umask())
-    except OSError as exc:
-        raise OutputError(path, _reason(exc)) from None
+        with deferred():
+            tmp = Path(tempfile.mkdtemp(prefix=temp_prefix(path, parent, PART_SUFFIX), suffix=PART_SUFFIX,
+                                        dir=parent))
+            os.chmod(tmp, 0o777 & ~_umask())
+    except BaseException as exc:
+        if tmp is not None:
+            with deferred():
+                shutil.rmtree(tmp, ignore_errors=True)
+        if isinstance(exc, OSError):
+            raise OutputError(path, _reason(exc)) from None
+        raise
     try:
         yield tmp
-        _swap_in(tmp, path, replaces)
+        with deferred():
+            _swap_in(tmp, path, replaces)
     except BaseException as exc:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with deferred():
+            shutil.rmtree(tmp, ignore_errors=True)
         if isinstance(exc, OSError):
             where = Path(exc.filename) if isinstance(exc.filename, str) else tmp
             raise _relabel(OutputError(where, _reason(exc)), tmp, path) from None
@@ -179,7 +223,7 @@ def _swap_in(tmp: Path, path: Path, replaces) -> None:
     if foreign:
         raise OutputError(path, f"the folder holds files this command did not write ({', '.join(foreign[:3])}"
                                 f"{', ...' if len(foreign) > 3 else ''}); give a new or empty folder")
-    old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=tmp.parent))
+    old = Path(tempfile.mkdtemp(prefix=temp_prefix(path, tmp.parent, ".old"), suffix=".old", dir=tmp.parent))
     os.rename(path, old / "previous")
     try:
         os.rename(tmp, path)

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from contacthmm.errors import DataError, ModelError
+from contacthmm.limits import MAX_FOLDS, MAX_JOBS, MAX_MODES, check_count
 
 #: Column order of ``selection.csv``.
 COLUMNS = ("kappa", "heldout_loglik_per_step", "heldout_se", "bic", "aic", "seconds")
@@ -226,12 +227,18 @@ def _groups_of(trajs, groups) -> list:
 
 
 def _modes_list(modes) -> list[int]:
-    try:
-        ks = [int(k) for k in modes]
+    import itertools
+
+    try:  # distinct kappas from 1 to MAX_MODES: more than MAX_MODES of them is refused unread
+        ks = [int(k) for k in itertools.islice(modes, MAX_MODES + 1)]
     except (TypeError, ValueError):
         raise ModelError(f"modes must be a sequence of positive integers, got {modes!r}") from None
+    if len(ks) > MAX_MODES:
+        raise ModelError(f"modes gives more than {MAX_MODES:,} kappas (the limit on modes is {MAX_MODES:,})")
     if not ks or min(ks) < 1 or len(set(ks)) != len(ks):
         raise ModelError(f"modes must be distinct positive integers, got {ks}")
+    if max(ks) > MAX_MODES:
+        raise ModelError(f"modes must be integers from 1 to {MAX_MODES:,} (contacthmm's limit), got {max(ks):,}")
     return sorted(ks)
 
 
@@ -275,8 +282,8 @@ def select_modes(trajectories, model: str = "starhmm-ee", modes=range(1, 8), fea
     check_model_name(model)
     trajs = trajectory_list(trajectories)
     ks = _modes_list(modes)
-    if not isinstance(folds, (int, np.integer)) or isinstance(folds, bool) or folds < 2:
-        raise ModelError(f"folds must be an integer >= 2, got {folds!r}")
+    check_count(folds, "folds", MAX_FOLDS, low=2, error=ModelError)
+    check_count(n_jobs, "n_jobs", MAX_JOBS, error=ModelError)
     if not isinstance(random_state, (int, np.integer)) or isinstance(random_state, bool) or random_state < 0:
         raise ModelError(f"random_state must be an integer >= 0 (the run seed), got {random_state!r}")
     if features is not None:
@@ -285,6 +292,9 @@ def select_modes(trajectories, model: str = "starhmm-ee", modes=range(1, 8), fea
                             np.random.default_rng(stable_seed(int(random_state), "select/folds")))
     settings = SelectionSettings(trajs, test_folds, model, model_kwargs, int(random_state))
     n_steps = sum(t.n_steps for t in trajs)
+    from contacthmm.models.switching import check_fit_size
+
+    check_fit_size(model, max(ks), n_steps)  # before any fold is made or worker started
     cells = [SelectionCell(k, f, float(k * k * n_steps)) for k in ks for f in range(-1, int(folds))]
     results = run_cells(cells, settings, jobs=int(n_jobs), scheduler=scheduler, progress=progress,
                         task=fit_selection_cell)

@@ -27,10 +27,26 @@ ENV = dict(os.environ)
 #   enospc:N  the N-th temporary output file opened for writing fails with ENOSPC (1 = the first)
 #   erofs     creating any temporary output fails with EROFS (a read-only file system)
 #   dask      the replication's scheduler timeout is 1 s instead of 10 (an unreachable scheduler)
+#   memory:B  the system reports B bytes of memory available
+#   hang:N    the N-th temporary output file opened for writing (a file named .part, or one inside
+#             a .part folder) is created, then the process sleeps: a test sends it a signal
 DRIVER = r"""
-import builtins, errno, os, sys, tempfile
+import builtins, errno, os, sys, tempfile, time
 fault = os.environ.get("CONTACTHMM_TEST_FAULT", "")
-if fault.startswith("enospc:"):
+if fault.startswith("hang:"):
+    target, seen, real_open = int(fault.split(":")[1]), [0], builtins.open
+    def hanging_open(file, mode="r", *args, **kwargs):
+        if ".part" in str(file) and any(c in mode for c in "wax"):
+            seen[0] += 1
+            if seen[0] == target:
+                real_open(file, mode, *args, **kwargs).close()
+                time.sleep(600)
+        return real_open(file, mode, *args, **kwargs)
+    builtins.open = hanging_open
+elif fault.startswith("memory:"):
+    import contacthmm.limits
+    contacthmm.limits.available_memory = lambda: int(fault.split(":")[1])
+elif fault.startswith("enospc:"):
     target, seen, real_open = int(fault.split(":")[1]), [0], builtins.open
     def fake_open(file, mode="r", *args, **kwargs):
         if str(file).endswith(".part") and any(c in mode for c in "wax"):
@@ -281,7 +297,11 @@ def test_non_finite_tolerance_and_features_are_refused_before_fitting(folder):
 
 
 def test_predict_estimates_memory_up_front(folder):
-    refused_cleanly(folder, ["predict", "m.json", "push.csv", "--samples", "1000000000"], "GB of memory")
+    # 10 pushes x 121 rows x 4 values (2 states, 1 command, the mode) x 1,000 samples x 32 bytes
+    # = 0.155 GB, more than the 0.1 GB available
+    proc = refused_cleanly(folder, ["predict", "m.json", "push.csv", "--samples", "1000"], "GB of memory",
+                           fault=f"memory:{10**8}")
+    assert "--samples 1000 for 10 trajectories would need about 0.155 GB of memory, and 0.1 GB" in proc.stderr
 
 
 def test_estimate_on_a_bound_of_the_interval_is_said(folder):

@@ -13,6 +13,7 @@ See ``docs/safety.md`` for the promise these keep.
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import os
 from pathlib import Path
@@ -84,6 +85,36 @@ def float_list(text: str, what: str, *, non_negative: bool = False, distinct: bo
     return vals
 
 
+def link_problem(path) -> str | None:
+    """One sentence when ``path`` is, or passes through, a symbolic link loop or a dangling link.
+
+    None for any other path (also a plainly missing one).  Checked from the top folder down, so
+    the first broken link on the way is named.
+    """
+    try:
+        p = Path(os.path.abspath(os.fspath(path)))
+    except TypeError:  # a file descriptor, not a path
+        return None
+    for q in list(reversed(p.parents))[1:] + [p]:
+        if not os.path.islink(q):
+            if not os.path.lexists(q):
+                return None
+            continue
+        where = str(path) if q == p else f"{path}: {q}"
+        try:
+            q.resolve(strict=True)
+        except RuntimeError:  # Python < 3.13 reports a loop so
+            return f"{where} is a symbolic link loop (a link that leads back to itself); fix or remove the link"
+        except OSError as exc:
+            if exc.errno == errno.ELOOP:
+                return f"{where} is a symbolic link loop (a link that leads back to itself); fix or remove the link"
+            if isinstance(exc, FileNotFoundError):
+                return (f"{where} is a symbolic link to {os.readlink(q)}, which does not exist (a dangling link); "
+                        "fix or remove the link")
+            return None
+    return None
+
+
 def _resolved(path) -> Path:
     return Path(os.path.abspath(Path(path).expanduser())).resolve()
 
@@ -127,6 +158,13 @@ def prepare_output(path, *, inputs=(), kind: str = "file", replaces=(), option: 
     if path is None or str(path).strip() == "":
         raise CLIError(f"{option} needs a path")
     p = Path(path)
+    problem = link_problem(p)
+    if problem:  # writing would replace the link itself, not create what it names
+        raise CLIError(f"{option} {problem}")
+    for inp in inputs:
+        problem = None if inp is None else link_problem(inp)
+        if problem:
+            raise CLIError(problem)
     target = _resolved(p)
     for inp in inputs:
         if inp is None:
@@ -205,19 +243,43 @@ def prepare_outputs(outputs: dict, *, inputs=()) -> dict:
     return checked
 
 
+#: Characters of a refused value quoted back in a message (a pasted megabyte is not echoed).
+_QUOTED_CHARS = 40
+
+
+def quoted(text: str) -> str:
+    """``repr(text)``, cut after :data:`_QUOTED_CHARS` characters, for messages."""
+    return repr(text) if len(text) <= _QUOTED_CHARS else repr(text[:_QUOTED_CHARS]) + "..."
+
+
 def _int_in(text: str, low: int, high: int | None, what: str) -> int:
     try:
         v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+    except ValueError:  # also a number of more than 4,300 digits, which int() refuses
+        raise argparse.ArgumentTypeError(f"expected {what}, got {quoted(text)}") from None
     if v < low or (high is not None and v > high):
-        raise argparse.ArgumentTypeError(f"expected {what}, got {v}")
+        shown = str(v) if len(str(v)) <= _QUOTED_CHARS else f"a number of {len(str(v))} digits"
+        raise argparse.ArgumentTypeError(f"expected {what}, got {shown}")
     return v
 
 
 def positive_int(text: str) -> int:
     """argparse type: an integer >= 1."""
     return _int_in(text, 1, None, "a positive integer")
+
+
+def count(high: int, what: str):
+    """argparse type of a count option: an integer from 1 to ``high``, checked while parsing.
+
+    ``what`` names the bound in the message, e.g. ``count(MAX_MODES, "modes")`` refuses
+    ``--modes 1000000`` with "expected a positive integer up to 1,000 (the limit on modes), got 1000000".
+    The limits are in :mod:`contacthmm.limits`.
+    """
+    def parse(text: str) -> int:
+        return _int_in(text, 1, high, f"a positive integer up to {high:,} (the limit on {what})")
+
+    parse.__name__ = f"count of {what}"  # argparse names the type in some messages
+    return parse
 
 
 #: Same bound as :data:`contacthmm.random_state.SEED_MAX` (kept here so ``--help`` imports no numpy).

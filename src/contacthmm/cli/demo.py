@@ -6,7 +6,8 @@ paper's cross-validation), estimate the masses of the 25 held-out pushes and pri
 
 from __future__ import annotations
 
-from contacthmm.cli._common import positive_int, seed_int
+from contacthmm.cli._common import count, positive_int, seed_int
+from contacthmm.limits import MAX_MODES
 from contacthmm.names import MODEL_NAMES as MODELS
 
 PUSH_FEATURES = "box-hand, desired-hand, mass"
@@ -17,7 +18,7 @@ def add_parser(sub, name):
                        description="The main job on built-in data: simulate the pushing experiment, fit a "
                                    "model on 15 pushes, estimate the masses of 25 held-out pushes, print the RMSE.")
     p.add_argument("--model", default="starhmm-ee", choices=MODELS, help="model to fit (default starhmm-ee)")
-    p.add_argument("--modes", type=positive_int, default=3, help="number of modes (default 3)")
+    p.add_argument("--modes", type=count(MAX_MODES, "modes"), default=3, help="number of modes (default 3)")
     p.add_argument("--n-train", type=positive_int, default=15, help="training pushes (multiple of 5; default 15)")
     p.add_argument("--fold", type=int, default=0, choices=range(5), help="cross-validation fold 0-4 (default 0)")
     p.add_argument("--seed", type=seed_int, default=0, help="seed of the simulation, split and fit (default 0)")

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from contacthmm.cli._common import load_data, non_negative_float, positive_int, prepare_output, seed_int
+from contacthmm.cli._common import count, load_data, non_negative_float, prepare_output, seed_int
+from contacthmm.limits import MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS
 from contacthmm.names import INIT_METHODS, MODEL_NAMES as MODELS
 
 
@@ -11,7 +12,7 @@ def add_parser(sub, name):
                        description="Fit one of the four switching models by EM and save it as JSON.")
     p.add_argument("data", help="trajectories (CSV in the data format, or .npz)")
     p.add_argument("--model", required=True, choices=MODELS, help="which model")
-    p.add_argument("--modes", required=True, type=positive_int, help="number of modes kappa")
+    p.add_argument("--modes", required=True, type=count(MAX_MODES, "modes"), help="number of modes kappa")
     p.add_argument("--out", required=True, help="model file to write (JSON)")
     p.add_argument("--features", default=None,
                    help="transition features of the STARHMMs, e.g. 'box-hand,desired-hand,mass'")
@@ -19,8 +20,8 @@ def add_parser(sub, name):
                    help="initial mode assignments (default: spectral, the paper's)")
     p.add_argument("--emission-inputs", default="mass,actions",
                    help="emission regressors besides the constant: any of mass,actions,state (default mass,actions)")
-    p.add_argument("--n-init", type=positive_int, default=1, help="EM restarts, best kept (default 1)")
-    p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per restart (default 100)")
+    p.add_argument("--n-init", type=count(MAX_RESTARTS, "restarts"), default=1, help="EM restarts, best kept (default 1)")
+    p.add_argument("--max-iter", type=count(MAX_EM_ITERATIONS, "EM iterations"), default=100, help="EM iterations per restart (default 100)")
     p.add_argument("--tol", type=non_negative_float, default=1e-5,
                    help="relative objective change for convergence (default 1e-5)")
     p.add_argument("--seed", type=seed_int, default=0, help="random seed, 0 to 2**63 - 1 (default 0)")

@@ -8,7 +8,8 @@ Demonstration files follow ``docs/demonstration-format.md`` (CSV, or ``.npz``, i
 
 from __future__ import annotations
 
-from contacthmm.cli._common import CLIError, positive_int, prepare_output, prepare_outputs, seed_int
+from contacthmm.cli._common import CLIError, count, prepare_output, prepare_outputs, seed_int
+from contacthmm.limits import MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS
 
 
 def _names(text, what):
@@ -50,9 +51,9 @@ def _add_fit(sub):
     p.add_argument("demos", help="demonstration file (CSV or .npz, docs/demonstration-format.md)")
     p.add_argument("--inputs", default=None, help="input column names, e.g. c_x,c_y (default: every input: column)")
     p.add_argument("--outputs", default=None, help="output column names (default: every output: column)")
-    p.add_argument("--states", required=True, type=positive_int, help="number of HMM states K")
-    p.add_argument("--n-init", type=positive_int, default=1, help="Baum-Welch restarts, best kept (default 1)")
-    p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per restart (default 100)")
+    p.add_argument("--states", required=True, type=count(MAX_MODES, "states"), help="number of HMM states K")
+    p.add_argument("--n-init", type=count(MAX_RESTARTS, "restarts"), default=1, help="Baum-Welch restarts, best kept (default 1)")
+    p.add_argument("--max-iter", type=count(MAX_EM_ITERATIONS, "EM iterations"), default=100, help="EM iterations per restart (default 100)")
     p.add_argument("--seed", type=seed_int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="policy file to write (JSON)")
     p.set_defaults(_run=_run_fit)

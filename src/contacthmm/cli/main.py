@@ -8,6 +8,11 @@ stderr and exit status 2.
 A closed pipe (``contacthmm info m.json | head -1``) is not an error: what is printed after
 the reader went away is dropped, the command still finishes its work and its files, and the
 exit status is 141 (128 + SIGPIPE), what a shell reports for a Unix tool stopped by the pipe.
+
+SIGTERM and SIGHUP (``kill``, ``timeout``, CI cancellation, a closed terminal) stop a command
+exactly as Ctrl-C (SIGINT) does (:mod:`contacthmm.interrupts`): the stack unwinds, temporary
+files are removed, worker processes stopped, one line is printed and the exit status is
+128 + the signal's number (130, 143, 129).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import importlib
 import io
 import os
 import re
+import signal
 import sys
 import warnings
 
@@ -142,15 +148,16 @@ def _error(command: str, message: str) -> int:
 
 
 def _run(args) -> int:
-    from contacthmm.cli._common import CLIError
+    from contacthmm.cli._common import CLIError, link_problem
     from contacthmm.errors import ContactHMMError
 
     try:
+        _check_links(args)
         return int(args._run(args) or 0)
     except (ContactHMMError, CLIError) as exc:
         return _error(args.command, " ".join(str(exc).split("\n")))
     except FileNotFoundError as exc:
-        return _error(args.command, f"file not found: {exc.filename or exc}")
+        return _error(args.command, link_problem(exc.filename) or f"file not found: {exc.filename or exc}")
     except IsADirectoryError as exc:
         return _error(args.command, f"{exc.filename} is a folder, expected a file")
     except PermissionError as exc:
@@ -160,14 +167,43 @@ def _run(args) -> int:
     except OSError as exc:
         if isinstance(exc, BrokenPipeError) or exc.errno == errno.EPIPE:
             raise
+        if exc.errno == errno.ELOOP and exc.filename:
+            return _error(args.command, link_problem(exc.filename) or f"{exc.filename}: a symbolic link loop")
         where = f"{exc.filename}: " if exc.filename else ""
         return _error(args.command, f"{where}{exc.strerror or exc}")
+    except RuntimeError as exc:  # pathlib's resolve() reports a link loop so (Python < 3.13)
+        if not str(exc).startswith("Symlink loop"):
+            raise
+        return _error(args.command, f"{str(exc).split(' from ', 1)[-1].strip(chr(39))}: a symbolic link loop "
+                                    "(a link that leads back to itself); fix or remove the link")
+
+
+def _check_links(args) -> None:
+    """Refuse any path argument that is (or passes through) a link loop or a dangling link, in
+    one line before the command starts, whatever reader or writer would meet it first."""
+    from contacthmm.cli._common import CLIError, link_problem
+
+    for dest, value in vars(args).items():
+        if dest.startswith("_"):
+            continue
+        for v in value if isinstance(value, list) else [value]:
+            problem = link_problem(v) if isinstance(v, str) and v else None
+            if problem:
+                raise CLIError(problem)
 
 
 def main(argv: list[str] | None = None) -> int:
+    from contacthmm.interrupts import handling_signals
+
+    with handling_signals():
+        return _main(argv)
+
+
+def _main(argv) -> int:
     out, err = sys.stdout, sys.stderr
     guard = _PipeSafe(out)
     sys.stdout, sys.stderr = guard, _PipeSafe(err)
+    command = ""
     try:
         try:
             args = build_parser().parse_args(argv)   # --help, --version and usage errors exit here
@@ -176,6 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             if guard.broken and exc.code in (0, None):
                 raise SystemExit(_closed_pipe_exit(out)) from None
             raise
+        command = args.command
         with warnings.catch_warnings():
             warnings.showwarning = _one_line_warning(args.command)
             rc = _run(args)
@@ -183,9 +220,11 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         guard.broken = True
         rc = 0
-    except KeyboardInterrupt:
-        sys.stderr.write("contacthmm: interrupted\n")
-        rc = 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, and SIGTERM / SIGHUP (contacthmm.interrupts.Interrupted)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        sys.stderr.write(f"contacthmm{' ' + command if command else ''}: interrupted by "
+                         f"{signal.Signals(signum).name}; no partial output was left\n")
+        rc = 128 + signum
     finally:
         sys.stdout, sys.stderr = out, err
     if guard.broken:

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from contacthmm.cli._common import load_data, load_switching_model, positive_int, prepare_output, seed_int
+from contacthmm.cli._common import count, load_data, load_switching_model, prepare_output, seed_int
+from contacthmm.limits import MAX_SAMPLES, check_memory
 
-#: Bytes of working memory per sampled value (the samples, the draws and the modes, float64).
-BYTES_PER_SAMPLED_VALUE = 4 * 8
 #: Bytes per value written with --out: the Trajectory copy (8) and the CSV text of up to 25
 #: characters held twice (the text and its UTF-8 encoding).
 BYTES_PER_WRITTEN_VALUE = 8 + 2 * 25
@@ -17,26 +16,20 @@ def add_parser(sub, name):
                                    "mass and actions; print the prediction RMSE.")
     p.add_argument("model", help="model file (JSON)")
     p.add_argument("data", help="trajectories (CSV or .npz) giving s_1, mass and actions")
-    p.add_argument("--samples", type=positive_int, default=50, help="samples per trajectory (default 50)")
+    p.add_argument("--samples", type=count(MAX_SAMPLES, "samples"), default=50, help="samples per trajectory (default 50)")
     p.add_argument("--seed", type=seed_int, default=0, help="random seed, 0 to 2**63 - 1 (default 0)")
     p.add_argument("--out", default=None, help="CSV of the predicted trajectories (data format, meta:sample)")
     return p
 
 
-def available_memory() -> int | None:
-    """Physical memory available now, in bytes (None where the system does not say)."""
-    import os
-
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, OSError, ValueError):
-        return None
-
-
 def memory_estimate(data, n_samples: int, writing: bool) -> int:
-    """Bytes ``predict`` needs for ``n_samples`` per trajectory of ``data`` (a rough upper estimate)."""
-    values = sum(len(t) * (t.states.shape[1] + t.commands.shape[1] + 1) for t in data) * int(n_samples)
-    return values * (BYTES_PER_SAMPLED_VALUE + (BYTES_PER_WRITTEN_VALUE + 8 * len(data[0].meta) if writing else 0))
+    """Bytes ``predict`` needs for ``n_samples`` per trajectory of ``data`` (a rough upper estimate):
+    the sampling's (:data:`~contacthmm.inference.prediction.BYTES_PER_SAMPLED_VALUE` per value)
+    and, with ``--out``, the written table's."""
+    from contacthmm.inference.prediction import BYTES_PER_SAMPLED_VALUE, sampled_values
+
+    per_value = BYTES_PER_SAMPLED_VALUE + (BYTES_PER_WRITTEN_VALUE + 8 * len(data[0].meta) if writing else 0)
+    return sampled_values(data, n_samples) * per_value
 
 
 def run(args) -> int:
@@ -50,10 +43,9 @@ def run(args) -> int:
         prepare_output(args.out, inputs=[args.model, args.data])
     model = load_switching_model(args.model)
     data = load_data(args.data)
-    need, have = memory_estimate(data, args.samples, args.out is not None), available_memory()
-    if have is not None and need > have:
-        raise CLIError(f"--samples {args.samples} would need about {need / 1e9:.3g} GB of memory for {len(data)} "
-                       f"trajectories, and {have / 1e9:.3g} GB are available: use fewer samples or trajectories")
+    check_memory(memory_estimate(data, args.samples, args.out is not None),
+                 f"--samples {args.samples} for {len(data)} trajectories", "use fewer samples or trajectories",
+                 error=CLIError)
     preds = predict(model, list(data), args.samples, random_state=args.seed)
     rmse = prediction_rmse(preds, list(data))
     if not np.isfinite(rmse) or not all(np.all(np.isfinite(p.states)) for p in preds):

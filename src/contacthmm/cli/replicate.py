@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from contacthmm.cli._common import positive_int, prepare_output, seed_int
+from contacthmm.cli._common import count, prepare_output, seed_int
+from contacthmm.limits import MAX_EM_ITERATIONS, MAX_JOBS
 from contacthmm.names import INIT_METHODS
 
 
@@ -15,14 +16,14 @@ def add_parser(sub, name):
     p.add_argument("--out", required=True, help="output folder (created if missing; its parent must exist)")
     p.add_argument("--quick", action="store_true",
                    help="reduced grid (2 folds, kappa {1,3}, sizes {5,15}, lifting kappa {1,2}, 10 samples)")
-    p.add_argument("--jobs", type=positive_int, default=None,
+    p.add_argument("--jobs", type=count(MAX_JOBS, "worker processes"), default=None,
                    help="local worker processes (default: the number of CPUs; 1 = serial)")
     p.add_argument("--seed", type=seed_int, default=0, help="run seed: data sets, splits, cells (default 0)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="run the cells on a Dask distributed scheduler, e.g. tcp://host:8786")
     p.add_argument("--init", default="spectral", choices=INIT_METHODS,
                    help="EM initialisation (default: spectral, the paper's)")
-    p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per fit (default 100)")
+    p.add_argument("--max-iter", type=count(MAX_EM_ITERATIONS, "EM iterations"), default=100, help="EM iterations per fit (default 100)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     return p
 

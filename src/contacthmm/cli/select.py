@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from contacthmm.cli._common import CLIError, load_data, positive_int, prepare_output, seed_int
+from contacthmm.cli._common import CLIError, count, load_data, prepare_output, quoted, seed_int
+from contacthmm.limits import MAX_EM_ITERATIONS, MAX_FOLDS, MAX_JOBS, MAX_MODES, MAX_RESTARTS
 
 MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee")
 
@@ -25,17 +26,17 @@ def add_parser(sub, name):
     p.add_argument("--modes", default="1-7", help="kappas to compare: '1-7', '2,3,5' or '4' (default 1-7)")
     p.add_argument("--features", default=None,
                    help="transition features of the STARHMMs, e.g. 'box-hand,desired-hand,mass'")
-    p.add_argument("--folds", type=positive_int, default=5, help="cross-validation folds, >= 2 (default 5)")
+    p.add_argument("--folds", type=count(MAX_FOLDS, "folds"), default=5, help="cross-validation folds, >= 2 (default 5)")
     p.add_argument("--group", default=None, metavar="meta:COL",
                    help="keep all trajectories with the same value of this meta column in one fold")
-    p.add_argument("--jobs", type=positive_int, default=1, help="worker processes (default 1: serial)")
+    p.add_argument("--jobs", type=count(MAX_JOBS, "worker processes"), default=1, help="worker processes (default 1: serial)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run the fits on a Dask scheduler")
     p.add_argument("--init", default="spectral", choices=("spectral", "kmeans", "random"),
                    help="initial mode assignments (default spectral)")
     p.add_argument("--emission-inputs", default="mass,actions",
                    help="emission regressors besides the constant (default mass,actions)")
-    p.add_argument("--n-init", type=positive_int, default=1, help="EM restarts per fit (default 1)")
-    p.add_argument("--max-iter", type=positive_int, default=100, help="EM iterations per restart (default 100)")
+    p.add_argument("--n-init", type=count(MAX_RESTARTS, "restarts"), default=1, help="EM restarts per fit (default 1)")
+    p.add_argument("--max-iter", type=count(MAX_EM_ITERATIONS, "EM iterations"), default=100, help="EM iterations per restart (default 100)")
     p.add_argument("--trajectories", default=None, help="comma-separated ids to use (default: all)")
     p.add_argument("--seed", type=seed_int, default=0, help="run seed: folds and every fit (default 0)")
     p.add_argument("--out", required=True, help="output folder (created if missing; its parent must exist; an earlier run's folder is replaced)")
@@ -44,18 +45,34 @@ def add_parser(sub, name):
 
 
 def parse_modes(text: str) -> list[int]:
-    """'1-7' -> [1..7], '2,3,5' -> [2, 3, 5]; a CLIError naming --modes otherwise."""
-    out = []
+    """'1-7' -> [1..7], '2,3,5' -> [2, 3, 5], '1-3,6' -> [1, 2, 3, 6]; a CLIError naming --modes otherwise.
+
+    Every piece is checked before any list is made: a piece must be a number or LOW-HIGH with
+    LOW <= HIGH, every number from 1 to :data:`~contacthmm.limits.MAX_MODES`; an empty piece
+    ('1,,3', a trailing comma), a reversed range ('5-2') and a kappa given twice are refused.
+    """
+    shape = f"--modes takes kappas like '1-7', '2,3,5' or '1-3,6' (integers from 1 to {MAX_MODES:,})"
+    pieces = []
     for part in (x.strip() for x in text.split(",")):
+        if not part:
+            raise CLIError(f"{shape}; {quoted(text)} has an empty piece (two commas, or one at an end)")
         lo, dash, hi = part.partition("-")
         try:
-            ks = list(range(int(lo), int(hi) + 1)) if dash else [int(part)]
+            a, b = (int(lo), int(hi)) if dash else (int(part), int(part))
         except ValueError:
-            raise CLIError(f"--modes must look like '1-7' or '2,3,5', got {text!r}") from None
-        out += ks
-    if not out or min(out) < 1 or len(set(out)) != len(out):
-        raise CLIError(f"--modes must give distinct positive integers, got {text!r}")
-    return sorted(out)
+            raise CLIError(f"{shape}, got {quoted(part)} in {quoted(text)}") from None
+        if not (1 <= a <= MAX_MODES and 1 <= b <= MAX_MODES):
+            raise CLIError(f"{shape}: {quoted(part)} is outside 1 to {MAX_MODES:,} (the limit on modes)")
+        if a > b:
+            raise CLIError(f"{shape}: the range {quoted(part)} is reversed; write {b}-{a}")
+        pieces.append((a, b))
+    seen: set = set()
+    for a, b in pieces:  # a repeat is found by the (MAX_MODES + 1)-th kappa at the latest
+        for k in range(a, b + 1):
+            if k in seen:
+                raise CLIError(f"--modes gives kappa {k} twice in {quoted(text)}; give every kappa once")
+            seen.add(k)
+    return sorted(seen)
 
 
 def run(args) -> int:

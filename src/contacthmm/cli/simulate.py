@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-from contacthmm.cli._common import positive_int as _positive_int
+from contacthmm.cli._common import count, positive_int as _positive_int
+from contacthmm.limits import MAX_REPETITIONS
 from contacthmm.cli._common import seed_int as _seed
 
 
@@ -27,7 +28,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
                    help="lift only: add the 'Mass10' trajectories (each mass + 0.103 kg, one per height: 20 more)")
     p.add_argument("--n-per-mass", type=_positive_int, default=None, metavar="N",
                    help="push only: simulate only the first N of the 25 start positions for every mass")
-    p.add_argument("--repetitions", type=_positive_int, default=None, metavar="R",
+    p.add_argument("--repetitions", type=count(MAX_REPETITIONS, "repetitions"), default=None, metavar="R",
                    help="lift only: repetitions per mass and height (default 3)")
     p.add_argument("--noiseless", action="store_true", help="no noise: the closed-form physics exactly")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="also write a PNG of a few trajectories")

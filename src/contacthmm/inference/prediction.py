@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from contacthmm.errors import DataError
+from contacthmm.limits import MAX_SAMPLES, check_count, check_memory
 from contacthmm.random_state import check_random_state
 
 #: Number of sampled trajectories per test trajectory (the paper's value).
@@ -129,10 +130,18 @@ def _sample_group(model, trajectories, n_samples: int, masses, rngs) -> list[Pre
             for j, tr in enumerate(trajectories)]
 
 
+#: Bytes of working memory per sampled value (the samples, the draws and the modes, float64).
+BYTES_PER_SAMPLED_VALUE = 4 * 8
+
+
+def sampled_values(trajectories, n_samples: int) -> int:
+    """Values ``predict`` samples: steps x (state + command dimensions + the mode) x samples."""
+    return sum(len(t) * (t.states.shape[1] + t.commands.shape[1] + 1) for t in trajectories) * int(n_samples)
+
+
 def _check_for_sampling(model, trajectory, n_samples, mass) -> float:
     """The mass to predict ``trajectory`` with (NaN: none needed), after checking the inputs."""
-    if not isinstance(n_samples, (int, np.integer)) or n_samples < 1:
-        raise DataError(f"n_samples must be a positive integer, got {n_samples!r}")
+    check_count(n_samples, "n_samples", MAX_SAMPLES, error=DataError)
     model._check_fitted()
     model.design_.check(trajectory)
     m = trajectory.mass if mass is None else float(mass)
@@ -173,6 +182,9 @@ def predict(model, trajectories, n_samples: int = DEFAULT_N_SAMPLES, *, random_s
 
     trajs = trajectory_list(trajectories)
     masses = [_check_for_sampling(model, t, n_samples, None) for t in trajs]
+    check_memory(BYTES_PER_SAMPLED_VALUE * sampled_values(trajs, n_samples),
+                 f"{n_samples} samples of {len(trajs)} trajectories", "use fewer samples or trajectories",
+                 error=DataError)
     seeds = check_random_state(random_state).integers(2**63 - 1, size=len(trajs))
     by_length: dict = {}
     for i, t in enumerate(trajs):

@@ -26,6 +26,8 @@ from contacthmm.engine import em_stats, messages
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.lfd.normalization import MinMaxScaler
+from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
+                               check_memory)
 from contacthmm.fitting.em import fixed_names, EMRun, best_restart, run_em
 from contacthmm.parts.base import Batch
 from contacthmm.random_state import check_random_state, check_seed
@@ -456,11 +458,9 @@ class GaussianHMM(BaseEstimator):
 
     # -- hyper-parameters ---------------------------------------------------------------
     def _check_params(self) -> None:
-        for name, low in (("n_states", 1), ("n_init", 1), ("max_iter", 0)):
-            v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
-                kind = "positive" if low else "non-negative"
-                raise ModelError(f"{name} must be a {kind} integer, got {v!r}")
+        for name, low, high in (("n_states", 1, MAX_MODES), ("n_init", 1, MAX_RESTARTS),
+                                ("max_iter", 0, MAX_EM_ITERATIONS)):
+            check_count(getattr(self, name), name, high, low=low, error=ModelError)
         if not (self.tol >= 0):
             raise ModelError(f"tol must be >= 0, got {self.tol!r}")
         if not (self.reg_covar >= 0):
@@ -664,6 +664,10 @@ class GaussianHMM(BaseEstimator):
         if Xc.shape[0] < K:
             raise DataError(f"{Xc.shape[0]} samples cannot initialise {K} states: use fewer states or more data")
         D = Xc.shape[1]
+        # the (T, K) arrays of a fit, and a few K x D x D covariance stacks
+        check_memory(BYTES_PER_STEP_MODE * Xc.shape[0] * K + 4 * 8 * K * D * D,
+                     f"a Gaussian HMM with {K} states on {Xc.shape[0]} samples", "use fewer states or less data",
+                     error=ModelError)
         fixed = self._fixed_set()
         keep = set(PARAMETERS) if self.warm_start else set(fixed)
         start = {}

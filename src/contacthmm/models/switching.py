@@ -24,6 +24,8 @@ from sklearn.base import BaseEstimator
 from contacthmm.data.trajectory import trajectory_list
 from contacthmm.engine import em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
+from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
+                               check_memory)
 from contacthmm.random_state import check_random_state, check_seed
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
@@ -35,6 +37,37 @@ from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
 #: The parts of a SwitchingModel, by the names ``fixed`` uses.
 PART_NAMES = ("initial", "transitions", "emission")
+
+#: Bytes per step and mode pair of STARHMM-STD, whose transition matrix changes every step:
+#: about six float64 (T, K, K) arrays (logits, log matrices, their exponentials, the expected
+#: transitions and Newton's scratch), measured at about 33.
+BYTES_PER_STEP_MODE_PAIR = 6 * 8
+
+
+def fit_memory(model: str, n_modes: int, n_steps: int) -> int:
+    """Bytes a fit of ``model`` with ``n_modes`` modes on ``n_steps`` steps holds at most (an
+    upper estimate: :data:`~contacthmm.limits.BYTES_PER_STEP_MODE` T K, plus :data:`BYTES_PER_STEP_MODE_PAIR` T K^2
+    for STARHMM-STD)."""
+    need = BYTES_PER_STEP_MODE * n_steps * n_modes
+    if model == "starhmm-std":
+        need += BYTES_PER_STEP_MODE_PAIR * n_steps * n_modes * n_modes
+    return int(need)
+
+
+def check_fit_size(model: str, n_modes: int, n_steps: int) -> None:
+    """Refuse, before any array is made, a number of modes the data cannot initialise or the
+    memory cannot hold.
+
+    Raises
+    ------
+    ModelError
+        ``n_modes`` exceeds the number of steps (every mode needs a step to start from), or
+        :func:`fit_memory` exceeds the memory available.
+    """
+    if n_modes > n_steps:
+        raise ModelError(f"{n_steps} samples cannot initialise {n_modes} modes: use fewer modes or more data")
+    check_memory(fit_memory(model, n_modes, n_steps), f"{model} with {n_modes} modes on {n_steps} steps",
+                 "use fewer modes or less data", error=ModelError)
 
 
 @dataclass
@@ -162,12 +195,9 @@ class SwitchingModel(BaseEstimator):
     # -- construction -------------------------------------------------------------------
     def _check_params(self) -> None:
         check_model_name(self.model)
-        if not isinstance(self.n_modes, (int, np.integer)) or self.n_modes < 1:
-            raise ModelError(f"n_modes must be a positive integer, got {self.n_modes!r}")
-        if not isinstance(self.n_init, (int, np.integer)) or self.n_init < 1:
-            raise ModelError(f"n_init must be a positive integer, got {self.n_init!r}")
-        if not isinstance(self.max_iter, (int, np.integer)) or isinstance(self.max_iter, bool) or self.max_iter < 0:
-            raise ModelError(f"max_iter must be an integer >= 0 (0: initialise only), got {self.max_iter!r}")
+        check_count(self.n_modes, "n_modes", MAX_MODES, error=ModelError)
+        check_count(self.n_init, "n_init", MAX_RESTARTS, error=ModelError)
+        check_count(self.max_iter, "max_iter (0: initialise only)", MAX_EM_ITERATIONS, low=0, error=ModelError)
         if not (self.tol >= 0):
             raise ModelError(f"tol must be >= 0, got {self.tol!r}")
         if self.random_state is not None and not isinstance(self.random_state, np.random.Generator):
@@ -263,6 +293,7 @@ class SwitchingModel(BaseEstimator):
             warnings.warn(ParameterResetWarning(
                 "fit initialises every part from the data, overwriting the parts given to from_parts (or read from a "
                 "model file); pass warm_start=True to start from them, with fixed=(...) to keep some"), stacklevel=2)
+        check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs))
         batch = design.batch(trajs)
         rng = check_random_state(self.random_state)
         seeds = rng.integers(2**63 - 1, size=1 if start is not None else self.n_init)
