@@ -346,3 +346,19 @@ def test_link_loops_and_dangling_links_are_one_line(folder, args, phrase):
     proc = refused_cleanly(folder, args, phrase)
     assert "fix or remove the link" in proc.stderr
     assert not (folder / "nowhere.csv").exists()
+
+
+def test_sigterm_cancels_the_runs_cells_on_a_dask_cluster(folder):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                                  protocol="tcp", host="127.0.0.1") as c:
+        proc = start(SELECT + ["--modes", "1-3", "--folds", "2", "--max-iter", "5", "--scheduler",
+                               c.scheduler_address, "--quiet"], folder)
+        wait_for(lambda: len(c.scheduler.tasks) > 0, proc)
+        proc.send_signal(signal.SIGTERM)
+        stopped_cleanly(proc, signal.SIGTERM)
+        end = time.monotonic() + 30
+        while c.scheduler.tasks and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not c.scheduler.tasks, "the cluster still holds cells of the stopped run"
+    assert sorted(os.listdir(folder)) == ["m.json", "push.csv"]

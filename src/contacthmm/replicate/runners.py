@@ -150,8 +150,8 @@ def run_dask(cells, settings: RunSettings, address, *, progress: bool = False, t
     order = _ordered(cells)
     bar = _Progress(cells, progress, parallel=True)
     out = [None] * len(cells)
+    futures = {}
     try:
-        futures = {}
         for i in order:
             # pure=False: each cell is its own task even if two cells compared equal
             fut = client.submit(run_cell_task, cells[i], settings, pure=False, key=f"cell-{i}-{cells[i].key}")
@@ -160,6 +160,13 @@ def run_dask(cells, settings: RunSettings, address, *, progress: bool = False, t
             i = futures[fut]
             out[i] = fut.result()
             bar.finish(cells[i])
+    except BaseException:
+        # stopped (a failed cell, Ctrl-C, SIGTERM): the cluster stops computing this run's cells
+        try:
+            client.cancel(list(futures), force=True)
+        except Exception:  # the scheduler may be gone already; there is nothing left to stop then
+            pass
+        raise
     finally:
         bar.close()
         if own:
