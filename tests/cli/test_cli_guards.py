@@ -362,3 +362,38 @@ def test_sigterm_cancels_the_runs_cells_on_a_dask_cluster(folder):
             time.sleep(0.1)
         assert not c.scheduler.tasks, "the cluster still holds cells of the stopped run"
     assert sorted(os.listdir(folder)) == ["m.json", "push.csv"]
+
+
+def test_a_signal_inside_a_deferred_step_is_raised_when_the_step_is_done():
+    from contacthmm.interrupts import Interrupted, deferred, handling_signals
+
+    before = signal.getsignal(signal.SIGTERM)
+    steps = []
+    with handling_signals():
+        with pytest.raises(Interrupted) as exc:
+            with deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.01)  # the handler runs here and only records the signal
+                steps.append("done")
+    assert steps == ["done"] and exc.value.signum == signal.SIGTERM and exc.value.exit_status == 143
+    assert isinstance(exc.value, KeyboardInterrupt)  # the path of Ctrl-C
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_signal_while_writing_removes_the_temporary_and_keeps_the_old_file(tmp_path):
+    from contacthmm.atomic import atomic_open, staged_files
+    from contacthmm.interrupts import Interrupted, handling_signals
+
+    (tmp_path / "a.txt").write_text("old")
+    with handling_signals():
+        with pytest.raises(Interrupted):
+            with atomic_open(tmp_path / "a.txt") as fh:
+                fh.write("new, half")
+                os.kill(os.getpid(), signal.SIGHUP)
+                time.sleep(0.01)
+        with pytest.raises(Interrupted):
+            with staged_files(tmp_path / "a.txt", tmp_path / "b.txt") as (ta, tb):
+                open(ta, "w").write("new")
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.01)
+    assert sorted(os.listdir(tmp_path)) == ["a.txt"] and (tmp_path / "a.txt").read_text() == "old"
