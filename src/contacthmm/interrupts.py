@@ -8,6 +8,9 @@ after Ctrl-C, so the writers of :mod:`contacthmm.atomic` remove their temporary 
 stops its worker processes and a Dask client is closed, and ``main`` exits with 128 + the
 signal's number, as a shell reports a program stopped by that signal.
 
+Once one signal has stopped the run, further signals are ignored until the command has cleaned
+up (a second Ctrl-C does not cut the removal of temporary files short; SIGKILL still ends it).
+
 A few steps must not be split by a signal: creating a temporary file and registering it for
 removal, moving several finished files into place, removing temporary files.  Inside
 :func:`deferred` a signal is recorded and raised only when the block ends.
@@ -46,6 +49,8 @@ _arrived = [False]    # a signal arrived: the run is being stopped
 
 
 def _handler(signum, frame):
+    if _arrived[0]:  # already stopping: a second Ctrl-C or SIGTERM must not cut the clean-up short
+        return
     _arrived[0] = True
     if _depth[0] > 0:
         _pending.append(signum)

@@ -375,7 +375,10 @@ def test_a_signal_inside_a_deferred_step_is_raised_when_the_step_is_done():
                 os.kill(os.getpid(), signal.SIGTERM)
                 time.sleep(0.01)  # the handler runs here and only records the signal
                 steps.append("done")
-    assert steps == ["done"] and exc.value.signum == signal.SIGTERM and exc.value.exit_status == 143
+        os.kill(os.getpid(), signal.SIGINT)  # while stopping, a second signal does not cut the clean-up short
+        time.sleep(0.01)
+        steps.append("cleaned up")
+    assert steps == ["done", "cleaned up"] and exc.value.signum == signal.SIGTERM and exc.value.exit_status == 143
     assert isinstance(exc.value, KeyboardInterrupt)  # the path of Ctrl-C
     assert signal.getsignal(signal.SIGTERM) is before
 
@@ -391,6 +394,7 @@ def test_a_signal_while_writing_removes_the_temporary_and_keeps_the_old_file(tmp
                 fh.write("new, half")
                 os.kill(os.getpid(), signal.SIGHUP)
                 time.sleep(0.01)
+    with handling_signals():  # one signal stops one run: a new run takes signals again
         with pytest.raises(Interrupted):
             with staged_files(tmp_path / "a.txt", tmp_path / "b.txt") as (ta, tb):
                 open(ta, "w").write("new")
