@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 
-from contacthmm.cli._common import positive_int as _positive_int
+from contacthmm.cli._common import count, positive_int as _positive_int
+from contacthmm.limits import MAX_REPETITIONS
 from contacthmm.cli._common import seed_int as _seed
 
 
@@ -30,7 +31,7 @@ def add_parser(subparsers, name: str) -> argparse.ArgumentParser:
     p.add_argument("--n-per-mass", type=_positive_int, default=None, metavar="N",
                    help="push only: simulate only the first N of the 25 start positions for every mass (both engines: "
                         "the same trajectories as the first N of the full set)")
-    p.add_argument("--repetitions", type=_positive_int, default=None, metavar="R",
+    p.add_argument("--repetitions", type=count(MAX_REPETITIONS, "repetitions"), default=None, metavar="R",
                    help="lift only: repetitions per mass and height (default 3)")
     p.add_argument("--engine", choices=("analytic", "mujoco"), default="analytic",
                    help="analytic: the quasi-static closed forms (default); mujoco: the MuJoCo physics engine")
