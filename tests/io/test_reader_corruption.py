@@ -531,3 +531,190 @@ def test_the_undamaged_sources_read(made, work):
     assert len(read_rosbag(restore(made["ros1"], work / "b.bag"), ROS1_MAP)) == 1
     for storage in ("sqlite3", "mcap"):
         assert len(read_rosbag(restore(made[storage], work / storage), BAG_MAP)) == 1
+
+
+# ----------------------------------------------------------------------------- tactile clouds in bags
+CLOUD_TOPIC = "/tactile/points"
+CLOUD_MAP = {"state": {"hand": "/hand.data", "sx": "frame:sensor.x", "qw": "frame:sensor.qw"},
+             "command": {"c": "/cmd.data"}, "frames": {"sensor": {"parent": "world", "child": "sensor"}},
+             "source": {"clock": "/cmd"}}
+
+
+def cloud_fields(h=2, w=3, k=0) -> dict:
+    """A small float32 PointCloud2 (x, y, z, intensity; 4 bytes of padding per point), pressed in from k = 2."""
+    y, x = np.mgrid[0:h, 0:w] * 0.004
+    z = np.full((h, w), 0.05) - (0.004 if k >= 2 else 0.0) * np.exp(-(x ** 2 + y ** 2) / 2e-5)
+    rec = np.zeros((h, w), dtype=np.dtype({"names": list("xyz") + ["i"], "formats": ["<f4"] * 4,
+                                          "offsets": [0, 4, 8, 12], "itemsize": 20}))
+    rec["x"], rec["y"], rec["z"], rec["i"] = x, y, z, 7.0
+    fields = [{"name": n, "offset": 4 * j, "datatype": 7, "count": 1} for j, n in enumerate(["x", "y", "z", "i"])]
+    return {"height": h, "width": w, "fields": fields, "is_bigendian": False, "point_step": 20, "row_step": 20 * w,
+            "data": rec.view(np.uint8).tobytes(), "is_dense": False}
+
+
+def cloud_recording(cloud_edit=None, tf_edit=None, frames=4) -> dict:
+    """Clouds at 10 Hz, /tf world -> sensor at 20 Hz, /cmd and /hand (Float64) at 25 Hz; the edits
+    change the message dicts (cloud k, transform k) before they are written."""
+    from tests.io._ros_writers import MS, header, transform
+
+    clouds = []
+    for k in range(frames):
+        d = dict(cloud_fields(k=k), header=header((100 + 100 * k) * MS, "sensor"))
+        clouds.append(((100 + 100 * k) * MS, cloud_edit(k, d) if cloud_edit else d))
+    tf = []
+    for j, t in enumerate(range(0, 100 * frames + 151, 50)):
+        tr = transform("world", "sensor", t * MS, (0.1, t / 1e3, 0.0))
+        tf.append((t * MS, {"transforms": [tf_edit(j, tr) if tf_edit else tr]}))
+    return {CLOUD_TOPIC: ("sensor_msgs/msg/PointCloud2", clouds), "/tf": ("tf2_msgs/msg/TFMessage", tf),
+            "/cmd": ("std_msgs/msg/Float64", [(t * MS, {"data": t / 1e3}) for t in range(0, 100 * frames + 151, 40)]),
+            "/hand": ("std_msgs/msg/Float64", [(t * MS + 7, {"data": t / 7e3}) for t in range(0, 100 * frames + 151, 40)])}
+
+
+def write_cloud_bag(kind: str, target: Path, recording) -> Path:
+    from tests.io._ros_writers import write_mcap, write_ros1, write_ros2
+
+    if kind == "mcap-file":
+        return write_mcap(target.with_suffix(".mcap"), recording)
+    if kind == "ros1":
+        return write_ros1(target.with_suffix(".bag"), recording)
+    return write_ros2(target, recording)
+
+
+def featurize(bag):
+    from contacthmm.lfd.bag_recordings import featurize_bags
+
+    return featurize_bags(bag, CLOUD_TOPIC, reference_frames=1, pose=("world", "sensor"), outputs={"v": "/cmd.data"})
+
+
+@pytest.fixture(scope="module")
+def cloud_bags(tmp_path_factory):
+    """The tactile recording as a single .mcap file, a ROS 1 bag and a ROS 2 sqlite3 folder: their bytes."""
+    root = tmp_path_factory.mktemp("clouds")
+    return {kind: snapshot(write_cloud_bag(kind, root / kind, cloud_recording()))
+            for kind in ("mcap-file", "ros1", "sqlite3")}
+
+
+def restore_bag(files, work: Path, kind: str) -> Path:
+    return restore(files, work / {"mcap-file": "b.mcap", "ros1": "b.bag"}.get(kind, "b"))
+
+
+def test_the_undamaged_cloud_bags_read(cloud_bags, work):
+    for kind, files in cloud_bags.items():
+        demos = read_or_data_error(featurize, restore_bag(files, work, kind))
+        assert demos is not None and len(demos[0]) == 4 and demos[0].meta["in_contact"].tolist() == ["0"] * 2 + ["1"] * 2
+    trajs = read_or_data_error(read_rosbag, restore_bag(cloud_bags["mcap-file"], work, "mcap-file"), CLOUD_MAP)
+    assert trajs is not None and len(trajs[0]) > 10
+
+
+@examples(40)
+@given(data=st.data())
+def test_damaged_cloud_bag_bytes(cloud_bags, work, data):
+    """Bytes of a single .mcap file, a ROS 1 bag or a ROS 2 bag's database damaged: featurize_bags and
+    (on the .mcap file) read_rosbag with [frames] each give a valid set or one DataError."""
+    kind = data.draw(st.sampled_from(sorted(cloud_bags)))
+    files = cloud_bags[kind]
+    target = restore_bag(files, work, kind)
+    name = data.draw(st.sampled_from(sorted(files)))
+    (target / name if name else target).write_bytes(data.draw(damaged(files[name])))
+    read_or_data_error(featurize, target)
+    if kind == "mcap-file":
+        read_or_data_error(read_rosbag, target, CLOUD_MAP)
+
+
+U32 = st.one_of(st.integers(0, 64), st.sampled_from([2**31 - 1, 2**31, 2**32 - 1, 2**16]))
+FIELD_EDITS = st.fixed_dictionaries({}, optional={
+    "name": st.sampled_from(["x", "y", "z", "i", "", "X", "xyz"]), "offset": U32,
+    "datatype": st.integers(0, 255), "count": U32})
+CLOUD_EDITS = st.fixed_dictionaries({}, optional={
+    "height": U32, "width": U32, "point_step": U32, "row_step": U32, "is_bigendian": st.booleans(),
+    "data": st.sampled_from(["truncate", "extend", "empty", "nan", "inf"]),
+    "fields": st.one_of(st.just([]), st.lists(st.tuples(st.integers(0, 3), FIELD_EDITS), min_size=1, max_size=3))})
+TF_EDITS = st.fixed_dictionaries({}, optional={
+    "x": st.sampled_from([np.nan, np.inf, -np.inf, 1e308, -0.0]), "qw": st.sampled_from([0.0, np.nan, np.inf, -1.0]),
+    "qx": st.sampled_from([0.0, np.nan, 1e300]), "child": st.sampled_from(["world", "", "/sensor", "sensor"]),
+    "parent": st.sampled_from(["sensor", "", "world2"]), "sec": st.sampled_from([0, 2**31 - 1])})
+
+
+def apply_cloud_edit(edit: dict, d: dict) -> dict:
+    d = dict(d)
+    for k in ("height", "width", "point_step", "row_step", "is_bigendian"):
+        if k in edit:
+            d[k] = edit[k]
+    data = np.frombuffer(d["data"], dtype=np.uint8).copy()
+    op = edit.get("data")
+    if op == "truncate":
+        data = data[: len(data) // 2 + 1]
+    elif op == "extend":
+        data = np.concatenate([data, np.full(37, 0xEE, np.uint8)])
+    elif op == "empty":
+        data = data[:0]
+    elif op in ("nan", "inf"):
+        data.view("<f4")[::5] = np.nan if op == "nan" else np.inf  # every x
+    d["data"] = data.tobytes()
+    if "fields" in edit:
+        fields = [dict(f) for f in d["fields"]]
+        d["fields"] = [] if not edit["fields"] else fields
+        for j, change in edit["fields"]:
+            if fields:
+                fields[j].update(change)
+    return d
+
+
+def apply_tf_edit(edit: dict, tr: dict) -> dict:
+    tr = json.loads(json.dumps(tr))
+    if "x" in edit:
+        tr["transform"]["translation"]["x"] = edit["x"]
+    for q in ("qw", "qx"):
+        if q in edit:
+            tr["transform"]["rotation"][q[1]] = edit[q]
+    if "child" in edit:
+        tr["child_frame_id"] = edit["child"]
+    if "parent" in edit:
+        tr["header"]["frame_id"] = edit["parent"]
+    if "sec" in edit:
+        tr["header"]["stamp"]["sec"] = edit["sec"]
+    return tr
+
+
+@examples(40)
+@given(data=st.data())
+def test_cloud_and_tf_messages_changed_before_writing(work, data):
+    """PointCloud2 layouts (point_step, width, height, row_step, fields' datatype / offset / count / name,
+    the data) and /tf transforms (non-finite, zero rotations, loops, renamed frames) changed in the
+    messages before the real writers write them: each read is a valid set or one DataError."""
+    kind = data.draw(st.sampled_from(["mcap-file", "ros1", "sqlite3"]))
+    which = data.draw(st.sampled_from(["all", "one"]))
+    cloud = data.draw(CLOUD_EDITS)
+    tf = data.draw(TF_EDITS)
+    cloud_edit = (lambda k, d: apply_cloud_edit(cloud, d) if which == "all" or k == 1 else d) if cloud else None
+    tf_edit = (lambda j, tr: apply_tf_edit(tf, tr) if which == "all" or j == 3 else tr) if tf else None
+    import tempfile
+
+    bag = write_cloud_bag(kind, Path(tempfile.mkdtemp(dir=work)) / "bag", cloud_recording(cloud_edit, tf_edit))
+    read_or_data_error(featurize, bag)
+    if kind == "mcap-file":
+        read_or_data_error(read_rosbag, bag, CLOUD_MAP)
+
+
+@examples(30)
+@given(h=st.integers(-3, 2**32 + 1), w=st.integers(-3, 2**32 + 1), step=st.integers(-5, 2**32 + 1),
+       row=st.integers(-5, 2**33), offset=st.integers(-8, 40), count=st.integers(-1, 3),
+       datatype=st.integers(-1, 9), nbytes=st.sampled_from([0, 1, 119, 120, 121, 10**4]))
+def test_cloud_layout_values_beyond_the_message_types(h, w, step, row, offset, count, datatype, nbytes):
+    """Decoders may hand over any integer (negative, beyond uint32): cloud_points gives points whose
+    layout fits the buffer or one DataError naming the topic and the field, and never allocates
+    beyond the buffer it was given."""
+    from types import SimpleNamespace
+
+    from contacthmm.io.ros_clouds import cloud_points
+
+    fields = [SimpleNamespace(name=n, offset=o, datatype=7, count=1) for n, o in (("x", 0), ("y", 4), ("z", 8))]
+    fields[2] = SimpleNamespace(name="z", offset=offset, datatype=datatype, count=count)
+    msg = SimpleNamespace(height=h, width=w, point_step=step, row_step=row, is_bigendian=False, fields=fields,
+                          data=bytes(nbytes))
+    try:
+        pts = cloud_points(msg, "b.mcap: /tactile/points")
+    except DataError as exc:
+        assert "b.mcap: /tactile/points" in str(exc)
+        return
+    assert pts.shape[-1] == 3 and pts.size // 3 * max(step, 1) <= nbytes

@@ -18,6 +18,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from contacthmm.data.guard import guarded
 from contacthmm.errors import DataError
 from contacthmm.io._deps import require
 
@@ -95,8 +96,11 @@ def load_msg_types(folder) -> dict:
         raise DataError(f"--msg-path {folder}: no .msg or .idl file in it; give the folder holding "
                         "<package>/msg/<Name>.msg files")
     for f in files:
-        try:
-            text = f.read_text()
+        with guarded(f, "a ROS message definition (.msg or .idl text, UTF-8)", "its text") as r:
+            text = f.read_bytes().decode("utf-8")
+            if "\x00" in text:
+                raise r.error("a NUL byte (a binary file)", "the text of a message definition")
+            r.at("its definitions", "ROS .msg / .idl syntax")
             if f.suffix == ".msg":
                 rel = f.relative_to(folder).parts
                 if len(rel) < 3 or rel[-2] != "msg":
@@ -105,10 +109,6 @@ def load_msg_types(folder) -> dict:
                 types.update(get_types_from_msg(text, f"{rel[-3]}/msg/{f.stem}"))
             else:
                 types.update(get_types_from_idl(text))
-        except DataError:
-            raise
-        except Exception as exc:  # rosbags' parser errors: keep the reason
-            raise DataError(f"{f}: not a valid message definition ({type(exc).__name__}: {exc})") from None
     return types
 
 
@@ -216,9 +216,11 @@ def _stream_rosbags(path, topics, handlers, extra_types, optional, progress) -> 
             bar = _progress(sum(info.counts.get(t, 0) for t in topics), bag_id(path)) if progress else None
             # an empty selection would make rosbags read every topic
             for conn, stamp, raw in reader.messages(connections=conns) if conns else ():
-                msg = reader.deserialize(raw, conn.msgtype)
-                for h in table.get(conn.topic, ()):
-                    h(msg, stamp)
+                with guarded(path, "a ROS bag", f"topic {conn.topic}, the message received at {stamp} ns",
+                             f"a valid {conn.msgtype} message"):
+                    msg = reader.deserialize(raw, conn.msgtype)
+                    for h in table.get(conn.topic, ()):
+                        h(msg, stamp)
                 if bar is not None:
                     bar.update()
     except DataError:
@@ -266,8 +268,8 @@ def _stream_mcap(path, topics, handlers, optional, progress) -> BagTopics:
     _check_complete(path)
     bar = None
     try:
-        with open(path, "rb") as fh:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        with guarded(path, "an .mcap file (a ROS 2 recording, CDR)", "its summary") as r, open(path, "rb") as fh:
+            reader = make_reader(fh)
             summary = reader.get_summary()
             if summary is None:
                 raise DataError(f"{path}: the MCAP file has no summary section (its index of topics); rewrite it "
@@ -277,17 +279,25 @@ def _stream_mcap(path, topics, handlers, optional, progress) -> BagTopics:
             table = handlers(info)
             bar = _progress(sum(info.counts.get(t, 0) for t in topics), bag_id(path)) if progress else None
             wanted = [t for t in topics if t in info.types]
-            messages = reader.iter_decoded_messages(topics=wanted, log_time_order=True) if wanted else ()
-            for _, channel, message, decoded in messages:
+            factory, decoders = DecoderFactory(), {}
+            r.at("its messages")
+            for schema, channel, message in reader.iter_messages(topics=wanted, log_time_order=True) if wanted else ():
+                # decoded here, not by the reader, so that a message that does not decode is named
+                r.at(f"topic {channel.topic}, the message logged at {message.log_time} ns",
+                     f"a {schema.name if schema else '?'} message in {channel.message_encoding or '?'}")
+                if channel.id not in decoders:
+                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+                    if decoders[channel.id] is None:
+                        raise r.error(f"the message encoding {channel.message_encoding!r} (schema encoding "
+                                      f"{schema.encoding if schema else None!r})", "cdr with ros2msg schemas")
+                decoded = decoders[channel.id](message.data)
+                r.at(f"topic {channel.topic}, the message logged at {message.log_time} ns",
+                     f"a valid {schema.name} message")
                 for h in table.get(channel.topic, ()):
                     h(decoded, message.log_time)
                 if bar is not None:
                     bar.update()
-    except DataError:
-        raise
-    except Exception as exc:  # the mcap packages' errors: keep the reason
-        raise DataError(f"{path}: cannot read the MCAP file ({type(exc).__name__}: {exc}); it must be a ROS 2 "
-                        "(CDR) recording") from None
+            r.at(None)
     finally:
         if bar is not None:
             bar.close()

@@ -27,6 +27,10 @@ TF_TOPICS = ("/tf", "/tf_static")
 SLERP_LINEAR_BELOW = 1e-6
 
 
+_POSE_FIELDS = ("translation.x", "translation.y", "translation.z", "rotation.x", "rotation.y", "rotation.z",
+                "rotation.w")
+
+
 def _name(frame: str) -> str:
     return str(frame).lstrip("/")
 
@@ -61,10 +65,23 @@ class TFTree:
                 nsec = getattr(st, "nanosec", None)
                 stamp = int(st.sec) * 1_000_000_000 + int(getattr(st, "nsec", 0) if nsec is None else nsec)
                 t, q = tr.transform.translation, tr.transform.rotation
+                v = (float(t.x), float(t.y), float(t.z), float(q.x), float(q.y), float(q.z), float(q.w))
+                self._check(v, TF_TOPICS[1] if static else TF_TOPICS[0], parent, child, stamp)
                 times, vals = self.samples.setdefault(child, ([], []))
                 times.append(stamp if self.use_header and not static else receive_ns)
-                vals.append((t.x, t.y, t.z, q.x, q.y, q.z, q.w))
+                vals.append(v)
         return add
+
+    def _check(self, v, topic, parent, child, stamp):
+        """A transform must be finite with a rotation that can be normalised (a unit quaternion)."""
+        where = f"{self.source}: {topic}: transform {parent!r} -> {child!r} stamped {stamp} ns"
+        bad = [n for n, x in zip(_POSE_FIELDS, v) if not np.isfinite(x)]
+        if bad:
+            raise DataError(f"{where}: {bad[0]} is {v[_POSE_FIELDS.index(bad[0])]}; expected finite numbers "
+                            "(the recording is broken: drop the message or the bag)")
+        if not np.hypot.reduce(v[3:]) > 0:
+            raise DataError(f"{where}: the rotation is the zero quaternion; expected a unit quaternion "
+                            "(the recording is broken: drop the message or the bag)")
 
     def _chain(self, frame: str) -> list[str]:
         """frame, its parent, ..., the root."""
@@ -155,10 +172,12 @@ def _interpolate_poses(ts: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarr
 
 
 def _unit(q: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    if np.any(n == 0):
+    # scaled by the largest component first, so that 1e300-sized components do not overflow the norm
+    m = np.max(np.abs(q), axis=-1, keepdims=True)
+    if np.any(m == 0):
         raise DataError("a /tf rotation is the zero quaternion; the recording is broken")
-    return q / n
+    q = q / m
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from contacthmm.data.demo_format import Demonstration, DemonstrationSet
+from contacthmm.data.guard import guarded, read_npy
 from contacthmm.errors import DataError
 from contacthmm.tactile.cloud_features import (
     BATCH_CHUNK_FRAMES, DEFORMATION_THRESHOLD, MANIPULATION_SPEC, TactileFeatureSeries, _sign_rule, _spec_tokens,
@@ -77,6 +78,15 @@ def featurize_bags(paths, cloud_topic: str, *, reference=None, reference_frames:
         Inputs ``S`` (T, d) = the feature vector of ``spec``; outputs ``A`` (T, O) in the order
         of ``outputs``; id = the bag's name.
     """
+    shown = paths if isinstance(paths, (str, Path)) else ", ".join(str(p) for p in paths)
+    # a last net for what a damaged bag makes rosbags, mcap or numpy raise outside the guarded steps
+    with guarded(shown, "ROS bags with a sensor_msgs/PointCloud2 topic"):
+        return _featurize_bags(paths, cloud_topic, reference, reference_frames, pose, outputs, time, hold, spec,
+                               threshold, msg_path, log)
+
+
+def _featurize_bags(paths, cloud_topic, reference, reference_frames, pose, outputs, time, hold, spec, threshold,
+                    msg_path, log):
     from contacthmm.io.mapping import MapError
     from contacthmm.io.ros_bags import bag_id, check_sources, load_msg_types
     from contacthmm.io.ros_clock import TimeRule
@@ -127,16 +137,20 @@ def featurize_bags(paths, cloud_topic: str, *, reference=None, reference_frames:
 
 
 def _reference(reference) -> np.ndarray:
+    what = "the undeformed cloud: a numeric .npy array (H, W, 3) or (N, 3)"
     if isinstance(reference, (str, Path)):
-        try:
-            ref = np.load(reference, allow_pickle=False)
-        except (ValueError, OSError, EOFError) as exc:
-            raise DataError(f"{reference}: not a numeric .npy array of the undeformed cloud ({exc})") from None
+        ref = read_npy(reference, what)
+        with guarded(reference, what, "its values", "numbers") as r:
+            if ref.dtype.kind not in "biuf":
+                raise r.error(f"{ref.dtype} values")
+            ref = ref.astype(np.float64)
     else:
-        ref = reference
-    ref = np.asarray(ref, dtype=np.float64)
-    if ref.ndim not in (2, 3) or ref.shape[-1] != 3:
-        raise DataError(f"the reference cloud must be (H, W, 3) or (N, 3), got {ref.shape}")
+        ref = np.asarray(reference, dtype=np.float64)
+    name = f"{reference}: " if isinstance(reference, (str, Path)) else ""
+    if ref.ndim not in (2, 3) or ref.shape[-1] != 3 or ref.size == 0:
+        raise DataError(f"{name}the reference cloud must be (H, W, 3) or (N, 3), got {ref.shape}")
+    if np.isinf(ref).any():
+        raise DataError(f"{name}the reference cloud has infinite coordinates; mark missing returns with NaN instead")
     return ref
 
 
