@@ -18,9 +18,11 @@ parser, is a :class:`~contacthmm.errors.ModelFileError`) and then checked field 
 
 from __future__ import annotations
 
+import codecs
 import json
 import math
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +47,8 @@ def read_json(path) -> tuple[dict, str]:
     """The JSON object in ``path`` and the source name for messages, or a ModelFileError."""
     name = os.fspath(path)
     try:
-        text = Path(path).read_bytes().decode("utf-8")
+        # an editor's UTF-8 byte-order mark is not part of the JSON text
+        text = Path(path).read_bytes().removeprefix(codecs.BOM_UTF8).decode("utf-8")
     except FileNotFoundError:
         raise ModelFileError(f"model file {name} does not exist") from None
     except IsADirectoryError:
@@ -55,17 +58,29 @@ def read_json(path) -> tuple[dict, str]:
     except OSError as exc:
         raise ModelFileError(f"cannot read model file {name}: {exc.strerror or exc}") from None
     try:
-        d = json.loads(text, parse_constant=_no_constant)
+        d = json.loads(text, parse_constant=_no_constant, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise ModelFileError(f"model file {name} is not valid JSON (line {exc.lineno}, column {exc.colno}: "
                              f"{exc.msg})") from None
-    except ValueError as exc:  # parse_constant: NaN, Infinity
+    except ValueError as exc:  # parse_constant: NaN, Infinity; a repeated key; an integer too long to convert
+        if "integer string conversion" in str(exc):
+            raise ModelFileError(f"model file {name} holds an integer of more than {sys.get_int_max_str_digits()} "
+                                 "digits, which no model field is (a damaged file)") from None
         raise ModelFileError(f"model file {name}: {exc}") from None
     except RecursionError:
         raise ModelFileError(f"model file {name} is nested too deeply to be a model file") from None
     if not isinstance(d, dict):
         raise ModelFileError(f"model file {name} holds a JSON {type(d).__name__}, expected a JSON object")
     return d, f"model file {name}"
+
+
+def _unique_keys(pairs):
+    d = dict(pairs)
+    if len(d) < len(pairs):
+        seen = set()
+        key = next(k for k, _ in pairs if k in seen or seen.add(k))
+        raise ValueError(f"the key {key!r} appears twice in one object (which one holds?); keep one")
+    return d
 
 
 def _no_constant(text: str):

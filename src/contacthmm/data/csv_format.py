@@ -193,6 +193,10 @@ BYTE_ORDER_MARK = "\ufeff"
 def _decode(data: bytes, name: str) -> str:
     if data.startswith(codecs.BOM_UTF8):  # spreadsheets write one; it is not part of the header
         data = data[len(codecs.BOM_UTF8):]
+    nul = data.find(b"\x00")
+    if nul >= 0:  # no text holds one: a binary file, or one damaged on copy (csv would take it as a value)
+        raise CSVError(name, data[:nul].count(b"\n") + 1, f"a NUL byte (0x00) at byte {nul}, which no text holds",
+                       "give the CSV text file (a binary or damaged file is not one)")
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -28,6 +28,7 @@ the fix.
 
 from __future__ import annotations
 
+import codecs
 import math
 import os
 import re
@@ -187,7 +188,9 @@ def load_map(mapping, *, what: str = "map") -> ImportMap:
         path = str(mapping)
         try:
             with open(mapping, "rb") as fh:
-                data = tomllib.load(fh)
+                raw = fh.read()
+            # an editor's UTF-8 byte-order mark is not part of the text (TOML itself has none)
+            data = tomllib.loads(raw.removeprefix(codecs.BOM_UTF8).decode("utf-8"))
         except FileNotFoundError:
             raise MapError(f"cannot read the {what} {path}: no such file") from None
         except IsADirectoryError:
