@@ -297,3 +297,122 @@ def test_arrow_row_counts_are_checked_against_the_cap_before_reading(tmp_path, m
     monkeypatch.setattr(guard, "MAX_ARRAY_BYTES", 2000)
     which = "data/chunk-000/file-000.parquet" if version == "v3.0" else "data/chunk-000/episode_000000.parquet"
     _raises(lambda: read_lerobot(root, LR_MAP), which, "the header claims", "MAX_ARRAY_BYTES")
+
+
+# ------------------------------------------------------------------------------------ ROS: single .mcap, clouds, /tf
+def _raw_mcap(path, topic, msgtype, payloads, *, encoding="cdr"):
+    """An .mcap file written by the mcap writer with the ROS 2 schema of ``msgtype`` and the given
+    raw message bytes (what a damaged or foreign recorder leaves)."""
+    from mcap.writer import Writer
+    from tests.io._ros_writers import _store
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "test")
+        sid = w.register_schema(msgtype, "ros2msg", _store(2).generate_msgdef(msgtype, ros_version=2)[0].encode())
+        cid = w.register_channel(topic, encoding, sid)
+        for k, data in enumerate(payloads):
+            w.add_message(cid, k * 10**7, data, k * 10**7)
+        w.finish()
+    return path
+
+
+def test_mcap_message_that_does_not_decode_names_the_topic(tmp_path):
+    bag = _raw_mcap(tmp_path / "b.mcap", "/hand", "std_msgs/msg/Float64", [b"\x00\x01\x00\x00" + bytes(8), b"\x00"])
+    _raises(lambda: read_rosbag(bag, {"state": {"h": "/hand.data"}, "action": {"d": "/hand.data"}}),
+            str(bag), "topic /hand, the message logged at 10000000 ns", "ValueError: Invalid CDR data", "expected a std_msgs/msg/Float64 message in cdr")
+
+
+def test_mcap_message_encoding_that_is_not_cdr_is_named(tmp_path):
+    bag = _raw_mcap(tmp_path / "b.mcap", "/hand", "std_msgs/msg/Float64", [b'{"data": 1.0}'], encoding="json")
+    _raises(lambda: read_rosbag(bag, {"state": {"h": "/hand.data"}, "action": {"d": "/hand.data"}}),
+            str(bag), "topic /hand", "the message encoding 'json'", "expected cdr")
+
+
+def _cloud_bag(tmp_path, cloud_edit=None, tf_edit=None):
+    from tests.io._ros_writers import write_mcap
+    from tests.io.test_reader_corruption import cloud_recording
+
+    return write_mcap(tmp_path / "c.mcap", cloud_recording(cloud_edit, tf_edit))
+
+
+def _featurize(bag, **kw):
+    from contacthmm.lfd.bag_recordings import featurize_bags
+
+    return featurize_bags(bag, "/tactile/points", reference_frames=1, **kw)
+
+
+@pytest.mark.parametrize("edit,phrases", [
+    ({"height": 0}, ["PointCloud2 height x width", "0 x 3 points (an empty cloud)", "expected at least one point"]),
+    ({"width": 2**32 - 1}, ["declares 2 x 4294967295 points of 20 bytes", "holds 120 bytes"]),
+    ({"point_step": 0}, ["field 'x' at offset 0 (4 bytes) does not fit the point_step of 0 bytes"]),
+])
+def test_point_cloud_layout_refused_before_allocating(tmp_path, edit, phrases):
+    bag = _cloud_bag(tmp_path, lambda k, d: {**d, **edit} if k == 1 else d)
+    _raises(lambda: _featurize(bag), str(bag), "/tactile/points", *phrases)
+
+
+@pytest.mark.parametrize("field,value,phrase", [
+    ("datatype", 9, "field 'y' has the datatype 9, which is not a PointField type (1..8)"),
+    ("count", 0, "field 'y' has count 0"),
+    ("offset", 2**31, "field 'y' at offset 2147483648 (4 bytes) does not fit the point_step of 20"),
+])
+def test_point_field_entry_damaged(tmp_path, field, value, phrase):
+    def edit(k, d):
+        fields = [dict(f) for f in d["fields"]]
+        fields[1][field] = value
+        return {**d, "fields": fields}
+    bag = _cloud_bag(tmp_path, edit)
+    _raises(lambda: _featurize(bag), str(bag), "/tactile/points", phrase)
+
+
+def test_point_cloud_sizes_beyond_uint32_or_negative_are_named():
+    from types import SimpleNamespace
+
+    from contacthmm.io.ros_clouds import cloud_points
+
+    fields = [SimpleNamespace(name=n, offset=4 * j, datatype=7, count=1) for j, n in enumerate("xyz")]
+    msg = SimpleNamespace(height=-1, width=3, point_step=12, row_step=36, is_bigendian=False, fields=fields,
+                          data=bytes(36))
+    _raises(lambda: cloud_points(msg, "b.bag: /pc"), "b.bag: /pc: PointCloud2 height", "height is -1",
+            "expected an integer from 0 to 4294967295")
+    msg.height, msg.width = 1, 2.5
+    _raises(lambda: cloud_points(msg, "b.bag: /pc"), "PointCloud2 width", "width is 2.5")
+
+
+@pytest.mark.parametrize("edit,phrase", [
+    (lambda tr: tr["transform"]["translation"].update(y=float("nan")), "translation.y is nan; expected finite"),
+    (lambda tr: tr["transform"]["rotation"].update(x=0.0, y=0.0, z=0.0, w=0.0), "the rotation is the zero quaternion"),
+    (lambda tr: tr["transform"]["rotation"].update(w=float("inf")), "rotation.w is inf"),
+])
+def test_tf_transform_damaged_names_topic_and_frames(tmp_path, edit, phrase):
+    def tf_edit(j, tr):
+        if j == 2:
+            edit(tr)
+        return tr
+    bag = _cloud_bag(tmp_path, tf_edit=tf_edit)
+    for read in (lambda: _featurize(bag, pose=("world", "sensor")),
+                 lambda: read_rosbag(bag, {"state": {"x": "frame:s.x"}, "action": {"c": "/cmd.data"},
+                                           "frames": {"s": {"parent": "world", "child": "sensor"}},
+                                           "source": {"clock": "/cmd"}})):
+        _raises(read, str(bag), "/tf: transform 'world' -> 'sensor' stamped 100000000 ns", phrase)
+
+
+def test_tf_rotation_of_huge_components_is_normalised():
+    from contacthmm.io.ros_frames import quaternion_to_matrix
+
+    np.testing.assert_allclose(quaternion_to_matrix(np.array([[1e300, 0.0, 0.0, 1e300]])),
+                               quaternion_to_matrix(np.array([[1.0, 0.0, 0.0, 1.0]])), atol=1e-15)
+
+
+def test_msg_definition_files_garbage_and_not_utf8(tmp_path):
+    from contacthmm.io.ros_bags import load_msg_types
+
+    f = tmp_path / "defs" / "pkg" / "msg" / "Thing.msg"
+    f.parent.mkdir(parents=True)
+    f.write_bytes(b"float64 x\n# \xff\n")
+    _raises(lambda: load_msg_types(tmp_path / "defs"), str(f), "its text", "UnicodeDecodeError", "UTF-8")
+    f.write_bytes(b"float64 x\x00\x01")
+    _raises(lambda: load_msg_types(tmp_path / "defs"), str(f), "a NUL byte")
+    f.write_text("float64[[ x ]] %%\n")
+    _raises(lambda: load_msg_types(tmp_path / "defs"), str(f), "its definitions", "expected ROS .msg / .idl syntax")
