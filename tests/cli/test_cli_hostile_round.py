@@ -13,7 +13,7 @@ import pytest
 
 from contacthmm.cli.main import main
 from contacthmm.data.csv_format import read_csv, write_csv
-from contacthmm.data.demo_format import read_demos
+from contacthmm.data.demo_format import Demonstration, read_demos, write_demos_csv
 from contacthmm.model_files import load_model, save_model
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.sim import PUSH_POSITIONS, push_dataset
@@ -30,6 +30,9 @@ def made(tmp_path_factory):
     write_csv(data, d / "push.csv")
     save_model(SwitchingModel("arhmm-massindep", 2, init="kmeans", max_iter=3, random_state=0).fit(data), d / "m.json")
     write_robomimic(d / "rm.hdf5", [4, 5])
+    rng = np.random.default_rng(0)
+    write_demos_csv([Demonstration(f"d{i}", rng.normal(size=(30, 2)), rng.normal(size=(30, 1)), ("c_x", "c_y"),
+                                   ("v",)) for i in range(3)], d / "demos.csv")
     rec = cloud_recording()
     rec["/js"] = ("sensor_msgs/msg/JointState", [(k * 40 * MS, joint_state(k * 40 * MS, ["a", "b", "a"],
                                                                             [k, 2 * k, 3 * k])) for k in range(12)])
@@ -112,6 +115,15 @@ CASES = {
     "csv-plot-nul": (lambda d, m: _write("x.csv", csv_text(m).replace("\n", "\n\x00", 3))(d),
                      lambda: ["plot", "x.csv", "--out", "out.png"], 2),
     "csv-segment-empty": (lambda d, m: _write("x.csv", b"")(d), lambda: ["segment", "m.json", "x.csv", "--out", "o.csv"], 2),
+    "csv-is-hdf5": (lambda d, m: shutil.copy(m / "rm.hdf5", d / "x.csv"), lambda: _fit("x.csv"), 2),
+    "csv-is-mcap": (lambda d, m: shutil.copy(m / "run.mcap", d / "x.csv"), lambda: ["plot", "x.csv", "--out", "o.png"], 2),
+    "demos-nul": (lambda d, m: _write("dm.csv", (m / "demos.csv").read_bytes().replace(b"\n", b"\n\x00", 2))(d),
+                  lambda: ["lfd", "fit", "dm.csv", "--states", "2", "--out", "p.json"], 2),
+    "demos-bom-crlf": (lambda d, m: _write("dm.csv", b"\xef\xbb\xbf" + (m / "demos.csv").read_bytes().replace(
+        b"\n", b"\r\n"))(d), lambda: ["lfd", "fit", "dm.csv", "--states", "2", "--max-iter", "3", "--out", "p.json"], 0),
+    "policy-nested-predict": (lambda d, m: _model_text(_deep_json())(d),
+                              lambda: ["lfd", "predict", "bad.json", "demos.csv", "--out", "o.csv"], 2),
+    "policy-is-switching-model": (lambda d, m: None, lambda: ["lfd", "predict", "m.json", "demos.csv", "--out", "o.csv"], 2),
     "npz-extra-keys": (lambda d, m: np.savez(d / "x.npz", a=np.zeros(3), b=np.ones((2, 2))), lambda: _fit("x.npz"), 2),
     "npz-is-text": (lambda d, m: _write("x.npz", "not a zip")(d), lambda: _fit("x.npz"), 2),
     "npy-as-data": (lambda d, m: np.save(d / "x.npy", np.zeros(3)), lambda: _fit("x.npy"), 2),
@@ -216,7 +228,7 @@ def snapshot(folder):
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_hostile_input(made, tmp_path, capsys, monkeypatch, case):
     setup, argv, code = CASES[case]
-    for name in ("push.csv", "m.json", "rm.hdf5", "run.mcap", "run.bag"):
+    for name in ("push.csv", "m.json", "rm.hdf5", "run.mcap", "run.bag", "demos.csv"):
         shutil.copy(made / name, tmp_path / name)
     shutil.copytree(made / "empty", tmp_path / "empty")
     monkeypatch.chdir(tmp_path)
@@ -233,11 +245,14 @@ def test_hostile_input(made, tmp_path, capsys, monkeypatch, case):
         assert rc == 0, err
         if "--out" in args:
             out = tmp_path / args[args.index("--out") + 1]
-            if out.suffix == ".json":
+            if out.suffix == ".json" and args[0] == "fit":
                 assert load_model(out).n_modes == 2
+            elif out.suffix == ".json":
+                assert load_model(out).hmm.n_states == 2
             else:
                 assert len(read_csv(out) if args[0] == "import" else read_demos(out)) >= 1
         return
     assert rc == 2, (rc, err)
     assert len(err) == 1 and err[0].startswith("contacthmm ") and ": error: " in err[0], err
     assert snapshot(tmp_path) == before, "an input changed or an output / temporary file was left"
+    print(case, "->", err[0])

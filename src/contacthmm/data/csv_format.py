@@ -190,9 +190,24 @@ def read_csv(path: str | os.PathLike) -> TrajectorySet:
 BYTE_ORDER_MARK = "\ufeff"
 
 
+#: The first bytes of binary files a CSV is mistaken for, and what to do with each.
+BINARY_MAGICS = {
+    b"\x93NUMPY": ("a numpy .npy array", "give the CSV text file, or an .npz archive named .npz"),
+    b"PK\x03\x04": ("a zip archive (an .npz file?)", "name an .npz file .npz"),
+    b"\x89HDF\r\n\x1a\n": ("an HDF5 file", "import robomimic files with `contacthmm import robomimic`"),
+    b"PAR1": ("a Parquet file", "import LeRobot datasets with `contacthmm import lerobot`"),
+    b"#ROSBAG": ("a ROS 1 bag", "import bags with `contacthmm import rosbag`"),
+    b"\x89MCAP": ("an MCAP recording", "import bags with `contacthmm import rosbag`"),
+    b"SQLite format 3\x00": ("an SQLite database (a ROS 2 bag's?)", "import bags with `contacthmm import rosbag`"),
+}
+
+
 def _decode(data: bytes, name: str) -> str:
     if data.startswith(codecs.BOM_UTF8):  # spreadsheets write one; it is not part of the header
         data = data[len(codecs.BOM_UTF8):]
+    for magic, (kind, fix) in BINARY_MAGICS.items():
+        if data.startswith(magic):
+            raise CSVError(name, 1, f"the file is {kind}, not CSV text", fix)
     nul = data.find(b"\x00")
     if nul >= 0:  # no text holds one: a binary file, or one damaged on copy (csv would take it as a value)
         raise CSVError(name, data[:nul].count(b"\n") + 1, f"a NUL byte (0x00) at byte {nul}, which no text holds",
