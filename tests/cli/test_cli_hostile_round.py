@@ -124,6 +124,8 @@ CASES = {
     "policy-nested-predict": (lambda d, m: _model_text(_deep_json())(d),
                               lambda: ["lfd", "predict", "bad.json", "demos.csv", "--out", "o.csv"], 2),
     "policy-is-switching-model": (lambda d, m: None, lambda: ["lfd", "predict", "m.json", "demos.csv", "--out", "o.csv"], 2),
+    "npz-saved-then-a-key-added": (lambda d, m: np.savez(d / "x.npz", **_saved_npz(d, m), zz_extra=np.zeros(3)),
+                                   lambda: _fit("x.npz"), 2),
     "npz-extra-keys": (lambda d, m: np.savez(d / "x.npz", a=np.zeros(3), b=np.ones((2, 2))), lambda: _fit("x.npz"), 2),
     "npz-is-text": (lambda d, m: _write("x.npz", "not a zip")(d), lambda: _fit("x.npz"), 2),
     "npy-as-data": (lambda d, m: np.save(d / "x.npy", np.zeros(3)), lambda: _fit("x.npy"), 2),
@@ -204,6 +206,16 @@ CASES = {
     "featurize-mcap-damaged": (lambda d, m: _write("cut.mcap", _flip((m / "run.mcap").read_bytes()))(d),
                                lambda: _featurize("--reference-frames", "1", bag="cut.mcap")(None), 2),
 }
+
+
+def _saved_npz(d, m) -> dict:
+    from contacthmm.data import read_csv as read, save_npz
+
+    save_npz(read(m / "push.csv"), d / "saved.npz")
+    with np.load(d / "saved.npz") as z:
+        out = dict(z)
+    (d / "saved.npz").unlink()
+    return out
 
 
 def _huge_npy() -> bytes:

@@ -158,6 +158,10 @@ def load_npz(path: str | os.PathLike) -> TrajectorySet:
     if missing:
         raise DataError(f"{name}: trajectory file lacks the keys {missing}; the file is damaged or "
                         "was not written by save_npz")
+    extra = sorted(files - set(_KEYS))
+    if extra:  # an array added after writing would be dropped without a word: say so instead
+        raise DataError(f"{name}: trajectory file holds arrays save_npz does not write, {extra[:5]}; they would "
+                        "not be read: write the data again with contacthmm.data.save_npz (extra columns as meta)")
     a = {key: z[key] for key in _KEYS}
     with guarded(name, "a trajectory .npz file"):
         return _from_arrays(a, name)
