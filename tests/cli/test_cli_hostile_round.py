@@ -40,6 +40,10 @@ def made(tmp_path_factory):
     write_ros1(d / "run.bag", rec)
     write_ros2(d / "empty", {"/hand": ("std_msgs/msg/Float64", []), "/cmd": ("std_msgs/msg/Float64", []),
                              "/tactile/points": ("sensor_msgs/msg/PointCloud2", [])})
+    empty = {"/hand": ("std_msgs/msg/Float64", []), "/cmd": ("std_msgs/msg/Float64", []),
+             "/tactile/points": ("sensor_msgs/msg/PointCloud2", [])}
+    write_mcap(d / "none.mcap", empty)
+    write_ros1(d / "none.bag", empty)
     return d
 
 
@@ -172,6 +176,12 @@ CASES = {
                      lambda: None, 0),
     "bag-zero-messages": (lambda d, m: _import_bag("empty", '[state]\nhand = "/hand.data"\n[command]\nc = "/cmd.data"\n'
                                                    '[source]\nclock = "/cmd"\n')(d), lambda: None, 2),
+    "bag-mcap-zero-messages": (lambda d, m: _import_bag("none.mcap", BAG_MAP.replace("sx", "#"))(d), lambda: None, 2),
+    "bag-ros1-zero-messages": (lambda d, m: _import_bag("none.bag")(d), lambda: None, 2),
+    "featurize-mcap-zero-messages": (lambda d, m: None, lambda: _featurize("--reference-frames", "1",
+                                                                           bag="none.mcap")(None), 2),
+    "featurize-ros1-zero-messages": (lambda d, m: None, lambda: _featurize("--reference-frames", "1",
+                                                                           bag="none.bag")(None), 2),
     "bag-ros1-legal": (lambda d, m: _import_bag("run.bag")(d), lambda: None, 0),
     "bag-mcap-truncated": (lambda d, m: (_write("cut.mcap", (m / "run.mcap").read_bytes()[:-100])(d),
                                          _import_bag("cut.mcap")(d)), lambda: None, 2),
@@ -240,7 +250,7 @@ def snapshot(folder):
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_hostile_input(made, tmp_path, capsys, monkeypatch, case):
     setup, argv, code = CASES[case]
-    for name in ("push.csv", "m.json", "rm.hdf5", "run.mcap", "run.bag", "demos.csv"):
+    for name in ("push.csv", "m.json", "rm.hdf5", "run.mcap", "run.bag", "demos.csv", "none.mcap", "none.bag"):
         shutil.copy(made / name, tmp_path / name)
     shutil.copytree(made / "empty", tmp_path / "empty")
     monkeypatch.chdir(tmp_path)
