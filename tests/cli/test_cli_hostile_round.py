@@ -5,7 +5,6 @@ where the input is legal, exit 0 with a valid result."""
 
 from __future__ import annotations
 
-import json
 import shutil
 
 import numpy as np
@@ -107,7 +106,8 @@ def _msg_path(content: bytes):
 
 CASES = {
     # ------------------------------------------------------------------ CSV data
-    "csv-bom": (lambda d, m: _write("x.csv", b"\xef\xbb\xbf" + (m / "push.csv").read_bytes())(d), lambda: _fit("x.csv"), 0),
+    "csv-bom": (lambda d, m: _write("x.csv", b"\xef\xbb\xbf" + (m / "push.csv").read_bytes())(d),
+                lambda: _fit("x.csv"), 0),
     "csv-crlf": (lambda d, m: _write("x.csv", csv_text(m).replace("\n", "\r\n"))(d), lambda: _fit("x.csv"), 0),
     "csv-nul": (lambda d, m: _write("x.csv", csv_text(m).replace("\n", "\n\x00", 3))(d), lambda: _fit("x.csv"), 2),
     "csv-duplicated-column": (lambda d, m: _write("x.csv", "\n".join(
@@ -118,16 +118,20 @@ CASES = {
     "csv-latin1": (lambda d, m: _write("x.csv", csv_text(m).encode() + b"\xe9\xff\n")(d), lambda: _fit("x.csv"), 2),
     "csv-plot-nul": (lambda d, m: _write("x.csv", csv_text(m).replace("\n", "\n\x00", 3))(d),
                      lambda: ["plot", "x.csv", "--out", "out.png"], 2),
-    "csv-segment-empty": (lambda d, m: _write("x.csv", b"")(d), lambda: ["segment", "m.json", "x.csv", "--out", "o.csv"], 2),
+    "csv-segment-empty": (lambda d, m: _write("x.csv", b"")(d),
+                          lambda: ["segment", "m.json", "x.csv", "--out", "o.csv"], 2),
     "csv-is-hdf5": (lambda d, m: shutil.copy(m / "rm.hdf5", d / "x.csv"), lambda: _fit("x.csv"), 2),
-    "csv-is-mcap": (lambda d, m: shutil.copy(m / "run.mcap", d / "x.csv"), lambda: ["plot", "x.csv", "--out", "o.png"], 2),
+    "csv-is-mcap": (lambda d, m: shutil.copy(m / "run.mcap", d / "x.csv"),
+                    lambda: ["plot", "x.csv", "--out", "o.png"], 2),
     "demos-nul": (lambda d, m: _write("dm.csv", (m / "demos.csv").read_bytes().replace(b"\n", b"\n\x00", 2))(d),
                   lambda: ["lfd", "fit", "dm.csv", "--states", "2", "--out", "p.json"], 2),
     "demos-bom-crlf": (lambda d, m: _write("dm.csv", b"\xef\xbb\xbf" + (m / "demos.csv").read_bytes().replace(
-        b"\n", b"\r\n"))(d), lambda: ["lfd", "fit", "dm.csv", "--states", "2", "--max-iter", "3", "--out", "p.json"], 0),
+        b"\n", b"\r\n"))(d),
+        lambda: ["lfd", "fit", "dm.csv", "--states", "2", "--max-iter", "3", "--out", "p.json"], 0),
     "policy-nested-predict": (lambda d, m: _model_text(_deep_json())(d),
                               lambda: ["lfd", "predict", "bad.json", "demos.csv", "--out", "o.csv"], 2),
-    "policy-is-switching-model": (lambda d, m: None, lambda: ["lfd", "predict", "m.json", "demos.csv", "--out", "o.csv"], 2),
+    "policy-is-switching-model": (lambda d, m: None,
+                                  lambda: ["lfd", "predict", "m.json", "demos.csv", "--out", "o.csv"], 2),
     "npz-saved-then-a-key-added": (lambda d, m: np.savez(d / "x.npz", **_saved_npz(d, m), zz_extra=np.zeros(3)),
                                    lambda: _fit("x.npz"), 2),
     "npz-extra-keys": (lambda d, m: np.savez(d / "x.npz", a=np.zeros(3), b=np.ones((2, 2))), lambda: _fit("x.npz"), 2),
@@ -186,7 +190,8 @@ CASES = {
     "bag-mcap-truncated": (lambda d, m: (_write("cut.mcap", (m / "run.mcap").read_bytes()[:-100])(d),
                                          _import_bag("cut.mcap")(d)), lambda: None, 2),
     "robomimic-map-wrong-key-type": (lambda d, m: _write("MAP.toml", '[state]\nx = 3\n')(d),
-                                     lambda: ["import", "robomimic", "rm.hdf5", "--map", "MAP.toml", "--out", "o.csv"], 2),
+                                     lambda: ["import", "robomimic", "rm.hdf5", "--map", "MAP.toml",
+                                              "--out", "o.csv"], 2),
     "lerobot-not-a-dataset": (lambda d, m: (_write("MAP.toml", RM_MAP)(d), (d / "lr").mkdir()),
                               lambda: ["import", "lerobot", "lr", "--map", "MAP.toml", "--out", "o.csv"], 2),
     "msg-path-garbage": (lambda d, m: (_msg_path(b"\x00\x01garbage %%% [[[")(d), _import_bag()(d)),

@@ -320,7 +320,8 @@ def _raw_mcap(path, topic, msgtype, payloads, *, encoding="cdr"):
 def test_mcap_message_that_does_not_decode_names_the_topic(tmp_path):
     bag = _raw_mcap(tmp_path / "b.mcap", "/hand", "std_msgs/msg/Float64", [b"\x00\x01\x00\x00" + bytes(8), b"\x00"])
     _raises(lambda: read_rosbag(bag, {"state": {"h": "/hand.data"}, "action": {"d": "/hand.data"}}),
-            str(bag), "topic /hand, the message logged at 10000000 ns", "ValueError: Invalid CDR data", "expected a std_msgs/msg/Float64 message in cdr")
+            str(bag), "topic /hand, the message logged at 10000000 ns", "ValueError: Invalid CDR data",
+            "expected a std_msgs/msg/Float64 message in cdr")
 
 
 def test_mcap_message_encoding_that_is_not_cdr_is_named(tmp_path):

@@ -567,7 +567,8 @@ def cloud_recording(cloud_edit=None, tf_edit=None, frames=4) -> dict:
         tf.append((t * MS, {"transforms": [tf_edit(j, tr) if tf_edit else tr]}))
     return {CLOUD_TOPIC: ("sensor_msgs/msg/PointCloud2", clouds), "/tf": ("tf2_msgs/msg/TFMessage", tf),
             "/cmd": ("std_msgs/msg/Float64", [(t * MS, {"data": t / 1e3}) for t in range(0, 100 * frames + 151, 40)]),
-            "/hand": ("std_msgs/msg/Float64", [(t * MS + 7, {"data": t / 7e3}) for t in range(0, 100 * frames + 151, 40)])}
+            "/hand": ("std_msgs/msg/Float64", [(t * MS + 7, {"data": t / 7e3})
+                                              for t in range(0, 100 * frames + 151, 40)])}
 
 
 def write_cloud_bag(kind: str, target: Path, recording) -> Path:
@@ -601,7 +602,8 @@ def restore_bag(files, work: Path, kind: str) -> Path:
 def test_the_undamaged_cloud_bags_read(cloud_bags, work):
     for kind, files in cloud_bags.items():
         demos = read_or_data_error(featurize, restore_bag(files, work, kind))
-        assert demos is not None and len(demos[0]) == 4 and demos[0].meta["in_contact"].tolist() == ["0"] * 2 + ["1"] * 2
+        assert demos is not None and len(demos[0]) == 4
+        assert demos[0].meta["in_contact"].tolist() == ["0", "0", "1", "1"]
     trajs = read_or_data_error(read_rosbag, restore_bag(cloud_bags["mcap-file"], work, "mcap-file"), CLOUD_MAP)
     assert trajs is not None and len(trajs[0]) > 10
 
