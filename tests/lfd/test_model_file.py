@@ -29,7 +29,7 @@ def test_round_trip_keeps_parameters_and_predictions(model, tmp_path):
     assert back.score([X]) == model.score([X])
     np.testing.assert_array_equal(back.policy([0, 2]).predict(X[:, [0, 2]]), model.policy([0, 2]).predict(X[:, [0, 2]]))
     d = json.loads(p.read_text())
-    assert d["format"] == "contacthmm-gaussian-hmm" and d["version"] == 1
+    assert d["format"] == "contacthmm-gaussian-hmm" and d["version"] == 2
 
 
 @pytest.mark.filterwarnings("ignore:EM stopped at max_iter:contacthmm.fitting.em.ConvergenceWarning")
@@ -51,7 +51,7 @@ def _write(tmp_path, d):
 
 @pytest.mark.parametrize("edit,msg", [
     (lambda d: d.update(format="contacthmm-model"), "format"),
-    (lambda d: d.update(version=2), "version 2"),
+    (lambda d: d.update(version=3), "version 3"),
     (lambda d: d["emission"].update(means=[[0.0, 0.0]]), "shape"),
     (lambda d: d["emission"]["covariances"][0][0].__setitem__(0, -1.0), "positive definite"),
     (lambda d: d["transitions"].update(T=[[0.5, 0.6], [0.0, 1.0]]), "sum to 1"),
@@ -89,3 +89,27 @@ def test_an_initialise_only_model_is_a_valid_file(tmp_path):
     back = GaussianHMM.load(tmp_path / "init.json")
     assert back.max_iter == 0 and back.n_iter_ == 0
     np.testing.assert_array_equal(back.means_, m.means_)
+
+
+def test_a_version_1_file_still_loads_as_full_covariances():
+    """A file written by the release before covariance types (fixture and how it was made:
+    tests/lfd/fixtures/README.md) loads as a full-covariance model and scores as it did."""
+    from pathlib import Path
+
+    from contacthmm.lfd.model_file import VERSION
+    from contacthmm.model_files import load_model
+
+    fixture = Path(__file__).parent / "fixtures" / "gaussian-hmm_v1.json"
+    model = load_model(fixture)
+    assert model.covariance_type == "full" and VERSION == 2
+    rng = np.random.default_rng(0)
+    rng.normal(0, 1, (60, 2)), rng.normal(4, 0.5, (60, 2))   # the draws the model was fitted on
+    Y = np.r_[rng.normal(0, 1, (20, 2)), rng.normal(4, 0.5, (20, 2))]
+    np.testing.assert_allclose(model.score([Y]), -96.28515309879803, rtol=1e-12)
+    # a version-1 file with a version-2 field is not a file any contacthmm wrote
+    import json
+
+    d = json.loads(fixture.read_text())
+    d["hyperparameters"]["covariance_type"] = "full"
+    with pytest.raises(ModelFileError, match="covariance_type"):
+        GaussianHMM.from_dict(d)

@@ -1,8 +1,8 @@
 """The Gaussian-HMM file format: versioned JSON, validated field by field (no pickle).
 
-Layout (``version`` 1)::
+Layout (``version`` 2)::
 
-    {"format": "contacthmm-gaussian-hmm", "version": 1,
+    {"format": "contacthmm-gaussian-hmm", "version": 2,
      "n_states": K, "n_dims": D,
      "hyperparameters": {"reg_covar", "n_init", "max_iter", "tol", "random_state", "normalize",
                          "init_covariance", "pseudo_count", "covariance_type"},
@@ -16,8 +16,9 @@ Layout (``version`` 1)::
      "training": {"history": [...], "converged": bool, "n_iter": int, "log_likelihood": float | null}}
 
 Means and covariances are in the scaler's normalised units; the covariances are the full
-(K, D, D) matrices for every ``covariance_type`` and must have its structure.  The two
-``covariance_type`` fields are optional: a file without them holds full covariances.
+(K, D, D) matrices for every ``covariance_type`` and must have its structure.  Version 2 added
+the two ``covariance_type`` fields; version-1 files, which have neither, are still read and hold
+full covariances.
 :func:`validate` checks every field (rules and tolerances in :mod:`contacthmm.file_schema`) and
 builds the parts; it does not know the model class, so
 :meth:`contacthmm.lfd.hmm.GaussianHMM.from_dict` imports this module and not the other way
@@ -35,21 +36,22 @@ from contacthmm.file_schema import Fields
 from contacthmm.names import INIT_COVARIANCES
 
 FORMAT = "contacthmm-gaussian-hmm"
-VERSION = 1
+VERSION = 2
+#: Every version :func:`validate` reads (1: without the ``covariance_type`` fields).
+READ_VERSIONS = (1, 2)
 
 
 #: The constructor arguments a file records (every one, so loading restates no default).
 HYPERPARAMETERS = ("reg_covar", "n_init", "max_iter", "tol", "random_state", "normalize", "init_covariance",
                    "pseudo_count", "covariance_type")
 
-#: Fields a file may leave out (written by a contacthmm without covariance types): their meaning
-#: when absent is "full".
-OPTIONAL = ("covariance_type",)
+#: Fields of version 2 that a version-1 file does not have (their meaning there: "full").
+V1_ABSENT = ("covariance_type",)
 
 
-def _present(fields: tuple, d) -> tuple:
-    """``fields`` without the :data:`OPTIONAL` ones ``d`` does not hold."""
-    return tuple(k for k in fields if k not in OPTIONAL or (isinstance(d, dict) and k in d))
+def _present(fields: tuple, version: int) -> tuple:
+    """The ``fields`` a file of ``version`` holds."""
+    return tuple(k for k in fields if version >= 2 or k not in V1_ABSENT)
 
 
 @dataclass
@@ -118,13 +120,14 @@ def validate(d, source: str = "model file") -> HMMFile:
         f.fail("format", f"is {found!r}: this is not a contacthmm Gaussian-HMM file (format {FORMAT!r})")
     f.object(d, "(top level)", ("format", "version", "n_states", "n_dims", "hyperparameters", "scaler", "initial",
                                 "transitions", "emission", "state_weights", "training"))
-    if d["version"] != VERSION:
-        f.fail("version", f"model file version {d['version']!r} is not supported (this contacthmm reads version {VERSION}); "
-                          "upgrade contacthmm or re-save the model")
+    version = d["version"]
+    if isinstance(version, bool) or version not in READ_VERSIONS:
+        f.fail("version", f"model file version {version!r} is not supported (this contacthmm reads versions "
+                          f"{', '.join(map(str, READ_VERSIONS))}); upgrade contacthmm or re-save the model")
     K = f.integer(d["n_states"], "n_states", 1)
     D = f.integer(d["n_dims"], "n_dims", 1)
 
-    h = f.object(d["hyperparameters"], "hyperparameters", _present(HYPERPARAMETERS, d["hyperparameters"]))
+    h = f.object(d["hyperparameters"], "hyperparameters", _present(HYPERPARAMETERS, version))
     f.number(h["reg_covar"], "hyperparameters.reg_covar", 0.0)
     f.integer(h["n_init"], "hyperparameters.n_init", 1)
     f.integer(h["max_iter"], "hyperparameters.max_iter", 0)  # 0: initialise only
@@ -152,7 +155,7 @@ def validate(d, source: str = "model file") -> HMMFile:
     f.number(t["pseudo_count"], "transitions.pseudo_count", 0.0)
     f.simplex(t["T"], "transitions.T", (K, K))
     e = f.object(d["emission"], "emission", _present(("kind", "n_modes", "n_dims", "reg_covar", "covariance_type",
-                                                      "means", "covariances"), d["emission"]))
+                                                      "means", "covariances"), version))
     f.equal(e["kind"], "emission.kind", "gaussian")
     f.equal(e["n_modes"], "emission.n_modes", K)
     f.equal(e["n_dims"], "emission.n_dims", D)
