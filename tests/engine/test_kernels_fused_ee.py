@@ -9,7 +9,7 @@ from scipy.special import log_softmax, logsumexp
 
 from contacthmm.engine import EntryExitTransitions, kernels_fused_ee, smooth
 from contacthmm.engine.em_stats import ee_em_statistics
-from contacthmm.parts._logistic_kernels import entry_exit_log_terms
+from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
 
 from tests.engine.test_fused_statistics import _emission, _numpy_log_lik
 from tests.engine.test_messages_bruteforce import _random_log_stochastic

@@ -442,16 +442,15 @@ class EEStatistics:
 
 
 def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray) -> EntryExitTransitions:
-    """log e = log sigmoid(-z), log(1 - e) = log sigmoid(z) (z = theta_term . phi) and
-    log softmax(theta_init phi) at the columns of ``PhiT`` (F+1, n), in numpy (the few columns
-    of the sequences that need the log-space path)."""
-    z = theta_term @ PhiT                                   # (K, n)
-    soft = np.log1p(np.exp(-np.abs(z)))
-    u = theta_init @ PhiT
-    u = u - u.max(axis=0)
-    log_init = u - np.log(np.exp(u).sum(axis=0))
-    return EntryExitTransitions(log_e=(np.minimum(-z, 0.0) - soft).T, log_init=log_init.T,
-                                log_stay=(np.minimum(z, 0.0) - soft).T)
+    """log e, log(1 - e) and log init at the columns of ``PhiT`` (F+1, n) (the few columns of
+    the sequences that need the log-space path), by the part's row
+    (:func:`contacthmm.parts.rows_entry_exit.entry_exit_log_terms`)."""
+    from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
+
+    log_e, log_stay, log_init = entry_exit_log_terms(np.ascontiguousarray(PhiT, dtype=float),
+                                                     np.ascontiguousarray(theta_term, dtype=float),
+                                                     np.ascontiguousarray(theta_init, dtype=float))
+    return EntryExitTransitions(log_e=log_e, log_init=log_init, log_stay=log_stay)
 
 
 def _ee_output_arrays(stats: EEStatistics) -> tuple:

@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 
 from contacthmm.engine.threads import split_over_threads
+from contacthmm.parts.rows_gaussian import residual_log_density
 
 #: Consecutive sequences per chunk (one task of a thread, one set of scratch buffers and one
 #: partial sum of the statistics).
@@ -44,22 +45,12 @@ SEQUENCES_PER_CHUNK = 32
 
 @njit(cache=True)
 def _emission_row(y, X, t, Aem, Linv, const, r, lb):
-    """lb[k] = log N(y_t | A_k x_t, L_k L_k^T) for every k; returns max_k lb[k]."""
-    K, Dy, R = Aem.shape
+    """lb[k] = log N(y_t | A_k x_t, L_k L_k^T) for every k (the residual-Gaussian row,
+    ``parts.rows_gaussian``); returns max_k lb[k]."""
+    K = Aem.shape[0]
     mx = -np.inf
     for k in range(K):
-        for i in range(Dy):
-            v = y[t, i]
-            for j in range(R):
-                v -= Aem[k, i, j] * X[t, j]
-            r[i] = v
-        q = 0.0
-        for i in range(Dy):
-            z = 0.0
-            for j in range(i + 1):
-                z += Linv[k, i, j] * r[j]
-            q += z * z
-        v = const[k] - 0.5 * q
+        v = residual_log_density(y, t, X, t, Aem, Linv, const, k, r)
         lb[k] = v
         if v > mx:
             mx = v

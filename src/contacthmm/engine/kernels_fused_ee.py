@@ -53,6 +53,8 @@ from contacthmm.engine.claim import claim, new_counter
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import n_threads, run_shares
 from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma
+from contacthmm.parts.rows_entry_exit import entry_exit_probabilities
+from contacthmm.parts.rows_gaussian import residual_log_density_lane
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
 #: sequence goes to the log-space path), which keeps log_fma's argument normal.
@@ -66,16 +68,16 @@ _GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
 
 @njit(cache=True)
 def _load_sequence(y, X, t0, n, Zb):
-    """Zb[i*n + u] = z_t0+u[i] with z = [x, y]: the sequence's data, one contiguous row per column."""
+    """Zb[i, u] = z_t0+u[i] with z = [x, y], u < n: the sequence's data, one contiguous row per column."""
     R = X.shape[1]
     Dy = y.shape[1]
     for i in range(R):
-        Zi = Zb[i * n:(i + 1) * n]
+        Zi = Zb[i]
         Xi = X[t0:t0 + n, i]
         for u in range(n):
             Zi[u] = Xi[u]
     for i in range(Dy):
-        Zi = Zb[(R + i) * n:(R + i + 1) * n]
+        Zi = Zb[R + i]
         yi = y[t0:t0 + n, i]
         for u in range(n):
             Zi[u] = yi[u]
@@ -83,36 +85,12 @@ def _load_sequence(y, X, t0, n, Zb):
 
 @njit(cache=True)
 def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
-    """lb[k*n + u] = log N(y_u | A_k x_u, Sigma_k) for the n steps of the loaded sequence (loops
-    over steps innermost, so that they vectorise)."""
+    """lb[k*n + u] = log N(y_u | A_k x_u, Sigma_k) for the n steps of the loaded sequence: the
+    residual-Gaussian row of ``parts.rows_gaussian`` over the steps (loops over steps
+    innermost, so that they vectorise); ``res`` (Dy, >= n) and ``wv`` are scratch."""
     K, Dy, R = Aem.shape
     for k in range(K):
-        lbk = lb[k * n:(k + 1) * n]
-        for i in range(Dy):
-            ri = res[i * n:(i + 1) * n]
-            zi = Zb[(R + i) * n:(R + i + 1) * n]
-            for u in range(n):
-                ri[u] = zi[u]
-            for j in range(R):
-                a = Aem[k, i, j]
-                zj = Zb[j * n:(j + 1) * n]
-                for u in range(n):
-                    ri[u] -= a * zj[u]
-        for u in range(n):
-            lbk[u] = 0.0
-        for i in range(Dy):
-            for u in range(n):
-                wv[u] = 0.0
-            for j in range(i + 1):
-                c = Linv[k, i, j]
-                rj = res[j * n:(j + 1) * n]
-                for u in range(n):
-                    wv[u] += c * rj[u]
-            for u in range(n):
-                lbk[u] += wv[u] * wv[u]
-        c = const[k]
-        for u in range(n):
-            lbk[u] = c - 0.5 * lbk[u]
+        residual_log_density_lane(Zb, R, 0, n, Aem, Linv, const, k, res, wv, lb[k * n:(k + 1) * n])
 
 
 @njit(cache=True)
@@ -126,77 +104,6 @@ def _mode_max(v, K, n, out):
             out[u] = max(out[u], vk[u])
 
 
-@njit(cache=True)
-def _transition_terms(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc, e, st, ini):
-    """e, 1 - e and init of the m transitions r0 .. r0+m-1 into e/st/ini[k*m + u]; returns how
-    many of the logits theta . phi are not finite (then a design column holds a NaN or an
-    infinity, as every such entry makes its logits NaN or infinite whatever theta is)."""
-    F1 = PhiT.shape[0]
-    K = theta_term.shape[0]
-    # (views from each row's start, indexed by loop counters: a computed index k * m + i would
-    # need numba's negative-index check per element, and the loops would not vectorise)
-    for k in range(K):
-        ztk = zt[k * m:(k + 1) * m]
-        zik = zi[k * m:(k + 1) * m]
-        for i in range(m):
-            ztk[i] = 0.0
-            zik[i] = 0.0
-        for j in range(F1):
-            wt = theta_term[k, j]
-            wi = theta_init[k, j]
-            pj = PhiT[j, r0:r0 + m]
-            for i in range(m):
-                p = pj[i]
-                ztk[i] += wt * p
-                zik[i] += wi * p
-    n = K * m
-    # an integer count: a reduction LLVM vectorises without reordering any float sum
-    nonfinite = 0
-    for i in range(n):
-        nonfinite += 0 if abs(zt[i]) <= HUGE else 1
-        nonfinite += 0 if abs(zi[i]) <= HUGE else 1
-    if nonfinite > 0:
-        return nonfinite
-    # termination: a = exp(-|z|); below EXP_MIN exp_fma clamps while the exact value underflows
-    # (or nearly): 0 there, as np.exp gives
-    # (two loops: LLVM left the single one scalar, 2.7x slower)
-    for i in range(n):
-        z = zt[i]
-        v = min(z, -z)
-        a = exp_fma(v)
-        ex[i] = a if v > EXP_MIN else 0.0
-    for i in range(n):
-        a = ex[i]
-        inv = 1.0 / (1.0 + a)
-        pos = zt[i] >= 0.0
-        e[i] = (a if pos else 1.0) * inv
-        st[i] = (1.0 if pos else a) * inv
-    # initiation softmax, shifted by its maximum
-    mx = sc[:m]
-    _mode_max(zi, K, m, mx)
-    for k in range(K):
-        zik = zi[k * m:(k + 1) * m]
-        exk = ex[k * m:(k + 1) * m]
-        for i in range(m):
-            v = zik[i] - mx[i]
-            exk[i] = exp_fma(v) if v > EXP_MIN else 0.0
-    tot = sc[:m]
-    for i in range(m):
-        tot[i] = 0.0
-    for k in range(K):
-        exk = ex[k * m:(k + 1) * m]
-        for i in range(m):
-            tot[i] += exk[i]
-    for i in range(m):
-        tot[i] = 1.0 / tot[i]
-    for k in range(K):
-        exk = ex[k * m:(k + 1) * m]
-        inik = ini[k * m:(k + 1) * m]
-        for i in range(m):
-            inik[i] = exk[i] * tot[i]
-    return 0
-
-
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
 def _add_gram(gam, Zb, n, K, P, g, w):
     """g[k, i, j] += sum_u gam[k*n + u] z_u[i] z_u[j] (j <= i), w[k] += sum_u gam[k*n + u]."""
@@ -207,9 +114,9 @@ def _add_gram(gam, Zb, n, K, P, g, w):
             acc += gk[u]
         w[k] += acc
         for i in range(P):
-            zi = Zb[i * n:(i + 1) * n]
+            zi = Zb[i, :n]
             for j in range(i + 1):
-                zj = Zb[j * n:(j + 1) * n]
+                zj = Zb[j, :n]
                 acc = 0.0
                 for u in range(n):
                     acc += gk[u] * zi[u] * zj[u]
@@ -349,8 +256,8 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
     mxs = np.empty(longest)
     cs = np.empty(longest)
     lcs = np.empty(longest)
-    Zb = np.empty(P * longest)
-    res = np.empty(Dy * longest)
+    Zb = np.empty((P, longest))
+    res = np.empty((Dy, longest))
     while True:
         c = claim(next_chunk)
         if c >= n_chunks:
@@ -381,7 +288,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
                     Bk[u] = exp_fma(v) if v > EXP_MIN else 0.0
             # a non-finite design column fails the sequence: the caller's fallback checks the
             # columns of every failed sequence (so the whole phi^T is not scanned every iteration)
-            if m > 0 and _transition_terms(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini) > 0:
+            if m > 0 and entry_exit_probabilities(PhiT, theta_term, theta_init, tr0, m, zt, zi, ex, sc, e, st, ini) > 0:
                 failed[s] = True
                 continue
             if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):

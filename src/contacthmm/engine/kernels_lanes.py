@@ -53,6 +53,7 @@ from contacthmm.engine.kernels_fused import reduce_chunks
 from contacthmm.engine.threads import run_shares
 from contacthmm.engine.vector_math import exp_fma, log_fma
 from contacthmm.errors import ModelError
+from contacthmm.parts.rows_gaussian import residual_log_density_lane
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
 #: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
@@ -147,14 +148,14 @@ def _total(a, n):
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv):
+def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, wv):
     """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
     ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
 
-    Long loops over the block's steps and lanes, ``TILE`` of them at a time, so that the data
-    of a tile and its scratch (``Lt`` (K, TILE), ``r`` (Dy, TILE), ``q``, ``wv``) stay in
-    the L1 cache through all the passes over it (each element's arithmetic is the same as over
-    the whole block at once)."""
+    Long loops over the block's steps and lanes, ``TILE`` of them at a time (the residual-Gaussian
+    row of ``parts.rows_gaussian`` over a tile), so that the data of a tile and its scratch
+    (``Lt`` (K, TILE), ``r`` (Dy, TILE), ``wv``) stay in the L1 cache through all the passes
+    over it (each element's arithmetic is the same as over the whole block at once)."""
     K, Dy, R = Aem.shape
     for x0 in range(0, nw, TILE):
         m = min(TILE, nw - x0)
@@ -163,36 +164,10 @@ def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv):
         for x in range(m):
             mxb[x] = -np.inf
         for k in range(K):
-            for i in range(Dy):
-                # views from the tile's first step: loop counters as indices (no wrap-around)
-                zi = z[R + i, b0:b0 + m]
-                ri = r[i]
-                for x in range(m):
-                    ri[x] = zi[x]
-                for j in range(R):
-                    a = Aem[k, i, j]
-                    zj = z[j, b0:b0 + m]
-                    for x in range(m):
-                        ri[x] -= a * zj[x]
-            for x in range(m):
-                q[x] = 0.0
-            for i in range(Dy):
-                c = Linv[k, i, 0]
-                r0 = r[0]
-                for x in range(m):
-                    wv[x] = c * r0[x]
-                for j in range(1, i + 1):
-                    c = Linv[k, i, j]
-                    rj = r[j]
-                    for x in range(m):
-                        wv[x] += c * rj[x]
-                for x in range(m):
-                    q[x] += wv[x] * wv[x]
-            ck = const[k]
             Lk = Lt[k]
+            residual_log_density_lane(z, R, b0, m, Aem, Linv, const, k, r, wv, Lk)
             for x in range(m):
-                v = ck - 0.5 * q[x]
-                Lk[x] = v
+                v = Lk[x]
                 mm = mxb[x]
                 mxb[x] = v if v > mm else mm
         for k in range(K):
@@ -297,7 +272,6 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
         logc = np.empty(m)
         Lt = np.empty((K, TILE))
         r = np.empty((Dy, TILE))
-        q = np.empty(TILE)
         wv = np.empty(TILE)
         for b in range(c, n_blocks, n_chunks):
             t0 = block_offsets[b]
@@ -320,7 +294,7 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
                 fail[lane] = 0.0
                 ll[lane] = 0.0
             # 1. emission densities of every step of the block, shifted and exponentiated
-            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, q, wv)
+            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, wv)
             # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
             # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
             # select per element and turn the loads into gathers)

@@ -36,6 +36,8 @@ from contacthmm.engine.filter_step import (
 )
 from contacthmm.errors import DataError, ModelError
 from contacthmm.parts.base import Batch
+from contacthmm.parts.rows_entry_exit import entry_exit_log_row, log_softmax_row
+from contacthmm.parts.rows_gaussian import residual_log_density
 
 #: Largest magnitude accepted for a state, command or action value: the square root of the
 #: largest double (about 1.3e154), so that squares and products in the Gaussian densities
@@ -113,28 +115,6 @@ def log_normalize(v, out):
 
 
 # -- the compiled step -------------------------------------------------------------------------
-@njit(cache=True)
-def _log_softmax_into(z, out):
-    m = z[0]
-    for k in range(1, z.shape[0]):
-        if z[k] > m:
-            m = z[k]
-    acc = 0.0
-    for k in range(z.shape[0]):
-        acc += np.exp(z[k] - m)
-    lse = m + np.log(acc)
-    for k in range(z.shape[0]):
-        out[k] = z[k] - lse
-
-
-@njit(cache=True)
-def _log_sigmoid(z):
-    # log(1 / (1 + exp(-z))), stable on both sides
-    if z >= 0:
-        return -np.log1p(np.exp(-z))
-    return z - np.log1p(np.exp(z))
-
-
 # layout of the compiled step's integer array (the parameters are one flat float array, so that
 # a step passes ten arguments to numba instead of thirty: dispatch costs per argument)
 _N, _K, _F, _D, _CC, _NA, _DY, _R, _INIT, _TRANS, _USE_MASS, _USE_ACTIONS, _USE_STATE = range(13)
@@ -179,11 +159,12 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
         for i in range(Cc):
             acc += c[i] * W_sc[D + i, f]
         sc_phi[f] = acc
-    y = np.empty(Dy)
+    # the emission row reads one row of 2-D arrays (y[0], x[0])
+    y = np.empty((1, Dy))
     for i in range(Dy):
-        y[i] = s_next[i] - s[i]
+        y[0, i] = s_next[i] - s[i]
     phi = np.empty(F + 1)
-    x = np.empty(R)
+    x = np.empty((1, R))
     z = np.empty(K)
     zz = np.empty((K, K))
     log_A = np.empty((K, K))
@@ -198,35 +179,23 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
         for f in range(F):
             phi[f] = (sc_phi[f] + m * w_m[f] - f_mean[f]) / f_scale[f]
         phi[F] = 1.0
-        # emission log N(y | A_k x, Sigma_k), x = [m, a, s, 1] as the design lays it out; the same
-        # loop as parts/_residual_kernels.py, written out again on purpose: a shared per-row
-        # function halves the speed of the batch kernel (array views per call)
+        # emission log N(y | A_k x, Sigma_k), x = [m, a, s, 1] as the design lays it out: the
+        # residual-Gaussian row (parts.rows_gaussian)
         j = 0
         if use_mass:
-            x[j] = m
+            x[0, j] = m
             j += 1
         if use_actions:
             for i in range(a.shape[0]):
-                x[j] = a[i]
+                x[0, j] = a[i]
                 j += 1
         if use_state:
             for i in range(D):
-                x[j] = s[i]
+                x[0, j] = s[i]
                 j += 1
-        x[j] = 1.0
+        x[0, j] = 1.0
         for k in range(K):
-            for i in range(Dy):
-                v = y[i]
-                for q in range(R):
-                    v -= A[k, i, q] * x[q]
-                r[i] = v
-            maha = 0.0
-            for i in range(Dy):
-                w = 0.0
-                for q in range(i + 1):
-                    w += Linv[k, i, q] * r[q]
-                maha += w * w
-            log_b[k] = const[k] - 0.5 * maha
+            log_b[k] = residual_log_density(y, 0, x, 0, A, Linv, const, k, r)
         # prediction
         if first:
             if init_kind == _CONST:
@@ -238,7 +207,7 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
                     for f in range(F + 1):
                         acc += theta0[k, f] * phi[f]
                     z[k] = acc
-                _log_softmax_into(z, pred)
+                log_softmax_row(z, pred)
         elif trans_kind == _CONST:
             predict_dense_row(log_alpha[ch], log_A_const[ch], pred)
         elif trans_kind == _SOFTMAX:
@@ -248,42 +217,42 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
                     for f in range(F + 1):
                         acc += theta[i, k, f] * phi[f]
                     zz[i, k] = acc
-                _log_softmax_into(zz[i], log_A[i])
+                log_softmax_row(zz[i], log_A[i])
             predict_dense_row(log_alpha[ch], log_A, pred)
         else:
-            for k in range(K):
-                acc = 0.0
-                for f in range(F + 1):
-                    acc += theta_term[k, f] * phi[f]
-                # the paper's sign: p(eps = 1) = sigmoid(-theta_term . phi)
-                log_e[k] = _log_sigmoid(-acc)
-                log_stay[k] = _log_sigmoid(acc)
-                acc = 0.0
-                for f in range(F + 1):
-                    acc += theta_init[k, f] * phi[f]
-                z[k] = acc
-            _log_softmax_into(z, log_init)
+            entry_exit_log_row(theta_term, theta_init, phi, z, log_e, log_stay, log_init)
             predict_entry_exit_row(log_alpha[ch], log_e, log_stay, log_init, pred)
         log_c[ch] = update_row(pred, log_b, out[ch])
     return _commit(out, log_c, log_like, new_like)
 
 
-def _compiled_arrays(model, masses: np.ndarray):
-    """(P, I) of :func:`_compiled_step` for a model of registry parts, or None for other parts."""
-    from contacthmm.parts.emission_residual import ResidualGaussianEmission
-    from contacthmm.parts.initial import CategoricalInitial, MassDependentInitial
-    from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
-    from contacthmm.parts.transitions_softmax import SoftmaxInitial, SoftmaxTransitions
-    from contacthmm.parts.transitions_stationary import MassDependentTransitions, StationaryTransitions
+#: The compiled rows the step knows, by the name a part's ``row_parameters`` gives.
+_INITIAL_ROWS = {"log-constant": _CONST, "softmax": _SOFTMAX}
+_TRANSITION_ROWS = {"log-constant": _CONST, "softmax": _SOFTMAX, "entry-exit": _ENTRY_EXIT}
+_EMISSION_ROWS = ("residual-gaussian",)
 
+
+def _row_parameters(part, *args):
+    """The part's compiled-row parameters, or None for a part that has no compiled row."""
+    method = getattr(part, "row_parameters", None)
+    return None if method is None else method(*args)
+
+
+def _compiled_arrays(model, masses: np.ndarray):
+    """(P, I) of :func:`_compiled_step` for a model whose parts all have compiled rows the step
+    knows (their ``row_parameters``), or None (then the general path runs)."""
     initial, transitions, emission = model.parts_
     d = model.design_
-    if type(emission) is not ResidualGaussianEmission:
+    em = _row_parameters(emission)
+    init = _row_parameters(initial, masses)
+    trans = _row_parameters(transitions, masses)
+    if (em is None or init is None or trans is None or em["row"] not in _EMISSION_ROWS
+            or init["row"] not in _INITIAL_ROWS or trans["row"] not in _TRANSITION_ROWS):
         return None
     n, K = len(masses), emission.n_modes
     F = len(d.feature_names)
     D, Cc, Na = len(d.state_names), len(d.command_names), len(d.action_names)
-    Dy, R = emission.n_targets, emission.n_regressors
+    Dy, R = em["A"].shape[1], em["A"].shape[2]
     pieces = {"log_pi_const": np.zeros((n, K)), "theta0": np.zeros((K, F + 1)), "log_A_const": np.zeros((n, K, K)),
               "theta": np.zeros((K, K, F + 1)), "theta_term": np.zeros((K, F + 1)), "theta_init": np.zeros((K, F + 1)),
               "f_mean": np.zeros(F), "f_scale": np.ones(F)}
@@ -294,30 +263,21 @@ def _compiled_arrays(model, masses: np.ndarray):
         pieces["w_m"] = d.features_at(np.zeros((1, D)), np.zeros((1, Cc)), np.ones(1))[0]
     else:
         pieces["W_sc"], pieces["w_m"] = np.zeros((D + Cc, 0)), np.zeros(0)
-    if type(initial) in (CategoricalInitial, MassDependentInitial):
-        init_kind, pieces["log_pi_const"] = _CONST, initial.log_initial_at(None, masses)
-    elif type(initial) is SoftmaxInitial:
-        init_kind, pieces["theta0"] = _SOFTMAX, initial.theta_
-        pieces["f_mean"], pieces["f_scale"] = initial.feature_mean_, initial.feature_scale_
-    elif type(initial) is EntryExitInitial:
-        init_kind, pieces["theta0"] = _SOFTMAX, initial.transitions.theta_init_
+    init_kind = _INITIAL_ROWS[init["row"]]
+    if init_kind == _CONST:
+        pieces["log_pi_const"] = init["log_pi"]
     else:
-        return None
-    if type(transitions) in (StationaryTransitions, MassDependentTransitions):
-        trans_kind, pieces["log_A_const"] = _CONST, np.asarray(transitions.log_matrix(None, masses))
-    elif type(transitions) is SoftmaxTransitions:
-        trans_kind, pieces["theta"] = _SOFTMAX, transitions.theta_
-        pieces["f_mean"], pieces["f_scale"] = transitions.feature_mean_, transitions.feature_scale_
-    elif type(transitions) is EntryExitTransitions:
-        trans_kind, pieces["theta_term"], pieces["theta_init"] = (_ENTRY_EXIT, transitions.theta_term_,
-                                                                   transitions.theta_init_)
-        pieces["f_mean"], pieces["f_scale"] = transitions.feature_mean_, transitions.feature_scale_
+        pieces["theta0"], pieces["f_mean"], pieces["f_scale"] = init["theta"], init["feature_mean"], init["feature_scale"]
+    trans_kind = _TRANSITION_ROWS[trans["row"]]
+    if trans_kind == _CONST:
+        pieces["log_A_const"] = trans["log_A"]
     else:
-        return None
-    L = np.linalg.cholesky(emission.Sigma_)
-    pieces["Linv"] = np.linalg.inv(L)
-    pieces["const"] = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * Dy * np.log(2 * np.pi)
-    pieces["A"] = emission.A_
+        if trans_kind == _SOFTMAX:
+            pieces["theta"] = trans["theta"]
+        else:
+            pieces["theta_term"], pieces["theta_init"] = trans["theta_term"], trans["theta_init"]
+        pieces["f_mean"], pieces["f_scale"] = trans["feature_mean"], trans["feature_scale"]
+    pieces["A"], pieces["Linv"], pieces["const"] = em["A"], em["Linv"], em["const"]
     flat = [np.asarray(pieces[name], dtype=np.float64).ravel() for name in _PIECES]
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in flat])])
     inputs = d.emission_inputs

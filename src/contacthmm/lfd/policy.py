@@ -24,6 +24,7 @@ from contacthmm.engine.filter_step import predict_dense_row, update_row
 from contacthmm.errors import DataError, ModelError
 from contacthmm.lfd.gmr import condition, log_responsibilities, mixture_moments
 from contacthmm.lfd.normalization import MinMaxScaler
+from contacthmm.parts.rows_gaussian import whitened_log_density
 
 _NEG_INF = -np.inf
 
@@ -36,13 +37,14 @@ _STATUS = {
 
 
 @njit(cache=True)
-def _gmra_step(s, first, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, prec_chol, log_norm,
+def _gmra_step(s, first, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, Linv_in, log_norm,
                mu_out, W, log_h, out):
     """One GMRa step (eq. 17/18 + the mixture mean); updates ``log_h`` (K,), writes ``out`` (O,).
 
     The filter part is the engine's forward-filter step (``contacthmm.engine.filter_step``) with
-    the input marginal N(S_t | mu_i^S, Sigma_i^SS) as emission.  Returns 0 on success, or a
-    ``_STATUS`` code (state untouched).
+    the input marginal N(S_t | mu_i^S, Sigma_i^SS) as emission, by the Gaussian row
+    (``parts.rows_gaussian``; ``Linv_in`` (K, I, I) the inverse lower Cholesky factors of the
+    Sigma_i^SS).  Returns 0 on success, or a ``_STATUS`` code (state untouched).
     """
     n_in = s.shape[0]
     K = mu_in.shape[0]
@@ -56,14 +58,7 @@ def _gmra_step(s, first, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu
     for k in range(K):
         for d in range(n_in):
             diff[k, d] = (s[d] - in_min[d]) / in_scale[d] - mu_in[k, d]
-        # Mahalanobis distance ||diff P||^2 with the upper-triangular P = L^-T
-        maha = 0.0
-        for e in range(n_in):
-            z = 0.0
-            for d in range(e + 1):
-                z += diff[k, d] * prec_chol[k, d, e]
-            maha += z * z
-        log_b[k] = log_norm[k] - 0.5 * maha
+        log_b[k] = whitened_log_density(Linv_in, log_norm, k, diff[k])
     if first:
         for k in range(K):
             pred[k] = log_pi[k]
@@ -89,11 +84,11 @@ def _gmra_step(s, first, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu
 
 
 @njit(cache=True)
-def _gmra_sequence(S, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, prec_chol, log_norm, mu_out,
+def _gmra_sequence(S, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, Linv_in, log_norm, mu_out,
                    W, log_h, out, weights):
     """``_gmra_step`` over the rows of S (T, I) from a reset filter; returns (status, failing row)."""
     for t in range(S.shape[0]):
-        status = _gmra_step(S[t], t == 0, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, prec_chol,
+        status = _gmra_step(S[t], t == 0, in_min, in_scale, out_min, out_scale, log_pi, log_A, mu_in, Linv_in,
                             log_norm, mu_out, W, log_h, out[t])
         if status != 0:
             return status, t
@@ -166,13 +161,14 @@ class GMRaPolicy:
         self.n_states = int(pi.shape[0])
         self.conditional_ = cond
         c = np.ascontiguousarray
+        # the rows take the lower inverse factor L^-1: the conditional's P = L^-T transposed, once
         with np.errstate(divide="ignore"):
             self._log_pi = c(np.log(pi))
             self._log_A = c(np.log(A))
         self._arrays = (
             c(scaler.data_min_[cond.in_idx]), c(scaler.scale_[cond.in_idx]),
             c(scaler.data_min_[cond.out_idx]), c(scaler.scale_[cond.out_idx]),
-            self._log_pi, self._log_A, c(cond.means_in), c(cond.prec_chol_in), c(cond.log_norm_in),
+            self._log_pi, self._log_A, c(cond.means_in), c(np.swapaxes(cond.prec_chol_in, 1, 2)), c(cond.log_norm_in),
             c(cond.means_out), c(cond.regression),
         )
         self._n_in = len(cond.in_idx)

@@ -3,7 +3,8 @@
 The Newton passes of the two M-step objectives (value, gradient and Hessian in one pass over
 the samples, no temporaries; or the value alone for the line search), the Newton loop over
 them (:func:`newton_solve`; its rules and constants are documented in
-:mod:`contacthmm.parts.logistic`) and the entry-exit log terms.  The formulas are the ones
+:mod:`contacthmm.parts.logistic`); the entry-exit log terms are in
+:mod:`contacthmm.parts.rows_entry_exit`.  The formulas are the ones
 documented in :mod:`contacthmm.parts.logistic` and
 :mod:`contacthmm.parts.transitions_entry_exit`.
 
@@ -43,7 +44,7 @@ import numpy as np
 from numba import njit
 
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.engine.vector_math import exp_fma, log_fma, vexp, vlog, vlog1p_unit
+from contacthmm.engine.vector_math import exp_fma, log_fma, vlog1p_unit
 
 #: Samples per block (a multiple of the SIMD width, small enough that the per-lane accumulators
 #: of a Hessian, 15 KB for K = 3 and F+1 = 4, stay in L1 beside the block of samples).
@@ -767,68 +768,3 @@ def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, sh
             if state[k] == _REFRESH or derivs[k]:
                 level = HESSIAN
     return level if n_mask > 0 else -1
-
-
-@njit(**_OPTS)
-def entry_exit_log_terms(PhiT, theta_term, theta_init):
-    """(log e, log(1 - e), log init), each (n, K), at the columns of the design matrix ``PhiT``
-    (F1, n).
-
-    z_i = theta_term[i] . phi:  log e_i = log sigmoid(-z_i), log(1 - e_i) = log sigmoid(z_i)
-    (both min(+-z, 0) - log(1 + exp(-|z|))); log init = log softmax(theta_init phi).
-    """
-    F1, n = PhiT.shape
-    K = theta_term.shape[0]
-    B = LANES
-    log_e = np.empty((n, K))
-    log_stay = np.empty((n, K))
-    log_init = np.empty((n, K))
-    ph = np.empty((F1, B))
-    z = np.empty(B)
-    a = np.empty(B)
-    e = np.empty(B)
-    soft = np.empty(B)
-    u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_chunk
-    eu = np.empty(K * B)
-    scratch = np.empty(K * B)
-    zmax = np.empty(B)
-    s = np.empty(B)
-    log_s = np.empty(B)
-    for b0 in range(0, n, B):
-        m = min(B, n - b0)
-        _load_block(PhiT, b0, m, ph)
-        for k in range(K):
-            for i in range(B):
-                z[i] = 0.0
-                u[k * B + i] = 0.0
-            for j in range(F1):
-                wt = theta_term[k, j]
-                wi = theta_init[k, j]
-                for i in range(B):
-                    z[i] += wt * ph[j, i]
-                    u[k * B + i] += wi * ph[j, i]
-            for i in range(B):
-                a[i] = -abs(z[i])
-            vexp(a, e, scratch[:B])
-            vlog1p_unit(e, soft)
-            for i in range(m):
-                log_e[b0 + i, k] = min(-z[i], 0.0) - soft[i]
-                log_stay[b0 + i, k] = min(z[i], 0.0) - soft[i]
-        for i in range(B):
-            zmax[i] = u[i]
-            s[i] = 0.0
-        for k in range(1, K):
-            for i in range(B):
-                zmax[i] = max(zmax[i], u[k * B + i])
-        for k in range(K):
-            for i in range(B):
-                u[k * B + i] -= zmax[i]
-        vexp(u, eu, scratch)
-        for k in range(K):
-            for i in range(B):
-                s[i] += eu[k * B + i]
-        vlog(s, log_s, scratch[:B])
-        for k in range(K):
-            for i in range(m):
-                log_init[b0 + i, k] = u[k * B + i] - log_s[i]
-    return log_e, log_stay, log_init

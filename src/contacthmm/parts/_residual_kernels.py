@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 
 from contacthmm.engine.threads import split_over_threads
+from contacthmm.parts.rows_gaussian import residual_log_density
 
 _CHUNK = 4096
 
@@ -28,23 +29,12 @@ def _n_chunks(n_rows: int) -> int:
 
 @njit(cache=True)
 def _loglik_chunk(c, y, X, A, Linv, const, out):
-    T, Dy = y.shape
-    K, _, R = A.shape
-    r = np.empty(Dy)
+    T = y.shape[0]
+    K = A.shape[0]
+    r = np.empty(y.shape[1])
     for t in range(c * _CHUNK, min(T, (c + 1) * _CHUNK)):
         for k in range(K):
-            for i in range(Dy):
-                v = y[t, i]
-                for j in range(R):
-                    v -= A[k, i, j] * X[t, j]
-                r[i] = v
-            q = 0.0
-            for i in range(Dy):
-                z = 0.0
-                for j in range(i + 1):
-                    z += Linv[k, i, j] * r[j]
-                q += z * z
-            out[t, k] = const[k] - 0.5 * q
+            out[t, k] = residual_log_density(y, t, X, t, A, Linv, const, k, r)
 
 
 @njit(cache=True, nogil=True)

@@ -18,21 +18,19 @@ exactly 0 before contact).  It is a floor, not the maximiser of a fixed prior, s
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg.lapack import dtrtri
-
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.parts.base import Batch, as_array
+from contacthmm.parts.rows_gaussian import density_factors, inverse_cholesky, log_normalizer
 
 #: Variance added to the diagonal of every state covariance after the M-step (eq. 13).  In the
 #: normalised [0, 1] units of :class:`contacthmm.lfd.GaussianHMM` this is a standard deviation
 #: of 1e-3, i.e. 0.1 % of a feature's demonstrated range.
 REG_COVAR = 1e-6
 
-_LOG_2PI = float(np.log(2.0 * np.pi))
-
-
 def precision_cholesky(covariances: np.ndarray, what: str = "state") -> np.ndarray:
-    """Upper-triangular P_k = L_k^-T with L_k L_k^T = Sigma_k, for a stack (K, D, D).
+    """Upper-triangular P_k = L_k^-T with L_k L_k^T = Sigma_k, for a stack (K, D, D)
+    (scikit-learn's "precision Cholesky"; the transpose of the rows' ``Linv``,
+    :func:`contacthmm.parts.rows_gaussian.inverse_cholesky`).
 
     Then (x - mu)^T Sigma^-1 (x - mu) = ||(x - mu) P||^2 and log|Sigma|^-1/2 = sum log diag(P).
 
@@ -41,34 +39,20 @@ def precision_cholesky(covariances: np.ndarray, what: str = "state") -> np.ndarr
     ModelError
         If a covariance is not symmetric positive definite.
     """
-    covariances = np.asarray(covariances, float)
-    out = np.empty_like(covariances)
-    for k in range(covariances.shape[0]):
-        try:
-            L = np.linalg.cholesky(covariances[k])
-        except np.linalg.LinAlgError:
-            raise ModelError(
-                f"the covariance of {what} {k} is not positive definite; increase reg_covar or check "
-                "for duplicated or constant dimensions"
-            ) from None
-        # L^-1 by LAPACK's triangular inverse: exact zeros above the diagonal, no pivoting
-        # (scipy's solve_triangular costs milliseconds per call on small matrices)
-        Li, info = dtrtri(L, lower=1)
-        if info != 0:
-            raise ModelError(f"the covariance of {what} {k} is singular; increase reg_covar")
-        out[k] = np.tril(Li).T
-    return out
+    Linv = inverse_cholesky(covariances, what, remedy="increase reg_covar")
+    return np.ascontiguousarray(np.swapaxes(Linv, 1, 2))
 
 
 def log_normalizers(prec_chol: np.ndarray) -> np.ndarray:
-    """-D/2 log(2 pi) - 1/2 log|Sigma_k| of every state, (K,), from :func:`precision_cholesky`."""
-    D = prec_chol.shape[-1]
-    return -0.5 * D * _LOG_2PI + np.sum(np.log(np.diagonal(prec_chol, axis1=1, axis2=2)), axis=1)
+    """-D/2 log(2 pi) - 1/2 log|Sigma_k| of every state, (K,), from :func:`precision_cholesky`
+    (:func:`contacthmm.parts.rows_gaussian.log_normalizer`)."""
+    return log_normalizer(prec_chol)
 
 
 def log_gaussian_density(X: np.ndarray, means: np.ndarray, prec_chol: np.ndarray,
                          log_norm: np.ndarray | None = None) -> np.ndarray:
-    """log N(x_t | mu_k, Sigma_k) for n points and K Gaussians, (n, K).
+    """log N(x_t | mu_k, Sigma_k) for n points and K Gaussians, (n, K): the rows'
+    c_k - 1/2 ||L_k^-1 (x_t - mu_k)||^2 (:mod:`contacthmm.parts.rows_gaussian`).
 
     Parameters
     ----------
@@ -79,15 +63,21 @@ def log_gaussian_density(X: np.ndarray, means: np.ndarray, prec_chol: np.ndarray
     log_norm : array (K,), optional
         From :func:`log_normalizers` (computed when omitted).
     """
-    X = np.asarray(X, float)
+    X = np.ascontiguousarray(X, dtype=float)
     if log_norm is None:
         log_norm = log_normalizers(prec_chol)
-    K = means.shape[0]
-    out = np.empty((X.shape[0], K))
-    for k in range(K):
-        z = (X - means[k]) @ prec_chol[k]
-        out[:, k] = log_norm[k] - 0.5 * np.einsum("nd,nd->n", z, z)
-    return out
+    Linv = np.ascontiguousarray(np.swapaxes(prec_chol, 1, 2), dtype=float)
+    return _gaussian_log_likelihoods(X, np.ascontiguousarray(means, dtype=float), Linv,
+                                     np.ascontiguousarray(log_norm, dtype=float))
+
+
+def _gaussian_log_likelihoods(obs, means, Linv, const):
+    """log N(o_t | mu_k, L_k L_k^T) of every row, (n, K): the residual kernel with x_t = [1], A_k = mu_k."""
+    from contacthmm.parts import _residual_kernels as kern
+
+    kernel = (kern.residual_log_likelihoods if len(obs) >= kern.PARALLEL_MIN_ROWS
+              else kern.residual_log_likelihoods_serial)
+    return kernel(obs, np.ones((len(obs), 1)), np.ascontiguousarray(means[:, :, None]), Linv, const)
 
 
 def check_covariances(covariances: np.ndarray, where: str, error=ModelError) -> None:
@@ -138,8 +128,8 @@ class GaussianEmission:
         X = np.asarray(batch.obs, float)
         if X.ndim != 2 or X.shape[1] != self.n_dims:
             raise ModelError(f"observations must be (T, {self.n_dims}), got {X.shape}")
-        P = precision_cholesky(self.covariances_)
-        return log_gaussian_density(X, self.means_, P)
+        _, Linv, const = self.density_parameters()
+        return _gaussian_log_likelihoods(np.ascontiguousarray(X), np.ascontiguousarray(self.means_), Linv, const)
 
     def density_arrays(self, batch: Batch):
         """(y, X, A, Linv, const) of log N(o_t | mu_k, Sigma_k) written as the engine's
@@ -154,10 +144,17 @@ class GaussianEmission:
     def density_parameters(self):
         """(A, Linv, const) of :meth:`density_arrays` without the data: A_k = mu_k (K, D, 1),
         Linv_k = L_k^-1 (K, D, D) with L_k L_k^T = Sigma_k, const_k = -log det L_k - D/2 log(2 pi)
-        (for a lane layout that holds the data, ``engine.em_stats.LaneLayout.build_gaussian``)."""
-        L = np.linalg.cholesky(self.covariances_)
-        const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_dims * np.log(2.0 * np.pi)
-        return np.ascontiguousarray(self.means_[:, :, None]), np.ascontiguousarray(np.linalg.inv(L)), const
+        (:func:`contacthmm.parts.rows_gaussian.density_factors`; for a lane layout that holds the
+        data, ``engine.em_stats.LaneLayout.build_gaussian``)."""
+        Linv, const = density_factors(self.covariances_, "state", remedy="increase reg_covar")
+        return np.ascontiguousarray(self.means_[:, :, None]), Linv, const
+
+    def row_parameters(self) -> dict:
+        """The parameters of this part's compiled row (:mod:`contacthmm.parts.rows_gaussian`):
+        ``{"row": "residual-gaussian", "A": (K, D, 1), "Linv": (K, D, D), "const": (K,)}``, the
+        Gaussian N(o | mu_k, Sigma_k) as the residual row with x = [1], A_k = mu_k."""
+        A, Linv, const = self.density_parameters()
+        return {"row": "residual-gaussian", "A": A, "Linv": Linv, "const": const}
 
     def marginal(self, dims) -> "GaussianEmission":
         """The emission of the dimensions ``dims`` only: N(o[dims] | mu_k[dims], Sigma_k[dims, dims])."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from contacthmm.parts.base import Batch, as_array, one_hot
+from contacthmm.parts.rows_gaussian import density_factors
 
 #: Ridge lambda added to the weighted normal equations of every mode's regression: keeps A_k
 #: defined when a mode sees too few samples or collinear regressors (units of x^2).
@@ -29,9 +30,6 @@ EMISSION_RIDGE = 1e-6
 #: mode whose residual is exactly zero on noiseless data (a hand pressed against a box) keeps a
 #: finite density.
 COVARIANCE_FLOOR_STD = 1e-5
-
-_LOG_2PI = np.log(2.0 * np.pi)
-
 
 def floored_covariance(S: np.ndarray, floor: float) -> np.ndarray:
     """argmax of -log|Sigma| - tr(Sigma^-1 S) over the Sigma with every eigenvalue >= ``floor``:
@@ -79,13 +77,17 @@ class ResidualGaussianEmission:
         const_k - 1/2 ||Linv_k (y_t - A_k x_t)||^2, for the engine's kernels.
 
         ``Linv[k]`` is the inverse lower Cholesky factor of Sigma_k and
-        ``const[k] = -log det L_k - Dy/2 log(2 pi)``.
+        ``const[k] = -log det L_k - Dy/2 log(2 pi)`` (:mod:`contacthmm.parts.rows_gaussian`).
         """
-        L = np.linalg.cholesky(self.Sigma_)
-        Linv = np.linalg.inv(L)
-        const = -np.log(np.diagonal(L, axis1=1, axis2=2)).sum(axis=1) - 0.5 * self.n_targets * _LOG_2PI
+        p = self.row_parameters()
         return (np.ascontiguousarray(batch.targets, dtype=float), np.ascontiguousarray(batch.regressors, dtype=float),
-                np.ascontiguousarray(self.A_), np.ascontiguousarray(Linv), const)
+                p["A"], p["Linv"], p["const"])
+
+    def row_parameters(self) -> dict:
+        """The parameters of this part's compiled row (:mod:`contacthmm.parts.rows_gaussian`):
+        ``{"row": "residual-gaussian", "A": (K, Dy, R), "Linv": (K, Dy, Dy), "const": (K,)}``."""
+        Linv, const = density_factors(self.Sigma_, "mode")
+        return {"row": "residual-gaussian", "A": np.ascontiguousarray(self.A_), "Linv": Linv, "const": const}
 
     def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
         """E[y | rho, x] for n samples: (n,) modes, (n, R) regressors -> (n, Dy)."""

@@ -36,6 +36,11 @@ class CategoricalInitial:
         """log p(rho_1) for n samples, (n, K) (used when sampling trajectories)."""
         return np.broadcast_to(self.log_pi_, (len(mass), self.n_modes)).copy()
 
+    def row_parameters(self, mass) -> dict:
+        """The parameters of this part's compiled row for n chains of masses ``mass`` (n,):
+        ``{"row": "log-constant", "log_pi": (n, K)}`` (the online filter's compiled step)."""
+        return {"row": "log-constant", "log_pi": np.ascontiguousarray(self.log_initial_at(None, mass))}
+
     def sample(self, features, mass, rng: np.random.Generator) -> np.ndarray:
         """Draw rho_1 for n samples (n = len(mass)), (n,)."""
         return sample_categorical(self.log_initial_at(features, mass), rng)
@@ -93,6 +98,11 @@ class MassDependentInitial:
     def log_initial_at(self, features, mass) -> np.ndarray:
         """log p(rho_1 | m) for n samples, (n, K); every mass must be a training setting."""
         return self.log_pi_[self.index(mass)]
+
+    def row_parameters(self, mass) -> dict:
+        """The parameters of this part's compiled row for n chains of masses ``mass`` (n,):
+        ``{"row": "log-constant", "log_pi": (n, K)}`` (the online filter's compiled step)."""
+        return {"row": "log-constant", "log_pi": np.ascontiguousarray(self.log_initial_at(None, mass))}
 
     def sample(self, features, mass, rng: np.random.Generator) -> np.ndarray:
         """Draw rho_1 for n samples, (n,)."""

@@ -47,7 +47,7 @@ import numpy as np
 from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.logspace import log_softmax
-from contacthmm.parts._logistic_kernels import entry_exit_log_terms
+from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
 from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
     NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
@@ -114,6 +114,14 @@ class EntryExitTransitions(StandardizedFeatures):
         log_e, log_stay, log_init = entry_exit_log_terms(self.design_T(batch, "next"), np.ascontiguousarray(
             self.theta_term_), np.ascontiguousarray(self.theta_init_))
         return EngineEntryExit(log_e=log_e, log_init=log_init, log_stay=log_stay)
+
+    def row_parameters(self, mass=None) -> dict:
+        """The parameters of this part's compiled row (the online filter's compiled step):
+        ``{"row": "entry-exit", "theta_term": (K, F+1), "theta_init": (K, F+1), "feature_mean": (F,),
+        "feature_scale": (F,)}`` (:func:`contacthmm.parts.rows_entry_exit.entry_exit_log_row`)."""
+        return {"row": "entry-exit", "theta_term": np.ascontiguousarray(self.theta_term_),
+                "theta_init": np.ascontiguousarray(self.theta_init_), "feature_mean": self.feature_mean_,
+                "feature_scale": self.feature_scale_}
 
     def log_matrix(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
         """log A[i, j] = log[(1 - e_i) 1{i = j} + e_i init_j] at n samples of raw features, (n, K, K)."""
@@ -286,6 +294,14 @@ class EntryExitInitial:
     def log_initial_at(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
         """log init_j(phi) at n samples of raw features (n, F), (n, K)."""
         return self.transitions.log_initiation_at(features)
+
+    def row_parameters(self, mass=None) -> dict:
+        """The compiled row of the shared initiation softmax (the online filter's compiled step):
+        ``{"row": "softmax", "theta": theta_init_ (K, F+1), "feature_mean": (F,), "feature_scale": (F,)}``
+        of the transition part."""
+        t = self.transitions
+        return {"row": "softmax", "theta": np.ascontiguousarray(t.theta_init_), "feature_mean": t.feature_mean_,
+                "feature_scale": t.feature_scale_}
 
     def sample(self, features: np.ndarray, mass: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         """Draw rho_1 at n samples of raw features (n, F), (n,)."""

@@ -73,6 +73,14 @@ class SoftmaxInitial(StandardizedFeatures):
         (a mass feature is already a column of ``features``)."""
         return log_softmax(self._phi(features) @ self.theta_.T)
 
+    def row_parameters(self, mass=None) -> dict:
+        """The parameters of this part's compiled row (the online filter's compiled step):
+        ``{"row": "softmax", "theta": (K, F+1), "feature_mean": (F,), "feature_scale": (F,)}``,
+        log p = log softmax(theta . phi) with phi the standardised features and a 1
+        (:func:`contacthmm.parts.rows_entry_exit.log_softmax_row`)."""
+        return {"row": "softmax", "theta": np.ascontiguousarray(self.theta_), "feature_mean": self.feature_mean_,
+                "feature_scale": self.feature_scale_}
+
     def sample(self, features: np.ndarray, mass: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         """Draw rho_1 at n samples of raw features (n, F), (n,)."""
         return sample_categorical(self.log_initial_at(features, mass), rng)
@@ -157,6 +165,14 @@ class SoftmaxTransitions(StandardizedFeatures):
         n_tr = log_A.shape[0]
         idx = np.arange(n_tr, dtype=np.int64)
         return DenseTransitions(log_A, idx, xi_idx=idx, n_slots=n_tr)
+
+    def row_parameters(self, mass=None) -> dict:
+        """The parameters of this part's compiled row (the online filter's compiled step):
+        ``{"row": "softmax", "theta": (K, K, F+1) (row i: the source mode), "feature_mean": (F,), "feature_scale": (F,)}``,
+        log p = log softmax(theta . phi) with phi the standardised features and a 1
+        (:func:`contacthmm.parts.rows_entry_exit.log_softmax_row`)."""
+        return {"row": "softmax", "theta": np.ascontiguousarray(self.theta_), "feature_mean": self.feature_mean_,
+                "feature_scale": self.feature_scale_}
 
     def log_matrix(self, features: np.ndarray, mass: np.ndarray | None = None) -> np.ndarray:
         """log p(rho_t+1 = j | rho_t = i, phi) at n samples of raw features (n, F), (n, K, K)."""

@@ -42,6 +42,11 @@ class StationaryTransitions:
     def log_transitions(self, batch: Batch) -> DenseTransitions:
         return DenseTransitions.stationary(self.log_T_, batch.lengths)
 
+    def row_parameters(self, mass) -> dict:
+        """The parameters of this part's compiled row for n chains of masses ``mass`` (n,):
+        ``{"row": "log-constant", "log_A": (n, K, K)}`` (the online filter's compiled step)."""
+        return {"row": "log-constant", "log_A": np.ascontiguousarray(self.log_matrix(None, mass))}
+
     def log_matrix(self, features, mass) -> np.ndarray:
         """log transition matrices for n samples, (n, K, K) (used when sampling)."""
         return np.broadcast_to(self.log_T_, (len(mass), self.n_modes, self.n_modes))
@@ -101,6 +106,11 @@ class MassDependentTransitions:
 
     def log_transitions(self, batch: Batch) -> DenseTransitions:
         return DenseTransitions.per_sequence(self.log_T_, self.index(batch.mass), batch.lengths)
+
+    def row_parameters(self, mass) -> dict:
+        """The parameters of this part's compiled row for n chains of masses ``mass`` (n,):
+        ``{"row": "log-constant", "log_A": (n, K, K)}`` (the online filter's compiled step)."""
+        return {"row": "log-constant", "log_A": np.ascontiguousarray(self.log_matrix(None, mass))}
 
     def log_matrix(self, features, mass) -> np.ndarray:
         """log transition matrices for n samples, (n, K, K); every mass must be a training setting."""
