@@ -52,7 +52,7 @@ from numba import njit
 from contacthmm.engine.claim import claim, new_counter
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import n_threads, run_shares
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max
 from contacthmm.parts.rows_entry_exit import entry_exit_probabilities
 from contacthmm.parts.rows_gaussian import residual_log_density_lane
 
@@ -91,17 +91,6 @@ def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
     K, Dy, R = Aem.shape
     for k in range(K):
         residual_log_density_lane(Zb, R, 0, n, Aem, Linv, const, k, res, wv, lb[k * n:(k + 1) * n])
-
-
-@njit(cache=True)
-def _mode_max(v, K, n, out):
-    """out[u] = max_k v[k * n + u] for u < n (mode-major v, K rows of n)."""
-    for u in range(n):
-        out[u] = v[u]
-    for k in range(1, K):
-        vk = v[k * n:(k + 1) * n]
-        for u in range(n):
-            out[u] = max(out[u], vk[u])
 
 
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
@@ -272,7 +261,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
             # terms (layout [k*m + u])
             _load_sequence(y, X, t0, n, Zb)
             _densities(Zb, n, Aem, Linv, const, res, mxs, B)
-            _mode_max(B, K, n, mxs)
+            row_max(B, K, n, mxs)
             total = 0.0
             for u in range(n):
                 total += mxs[u]

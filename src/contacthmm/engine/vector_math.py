@@ -217,3 +217,16 @@ def log_fma(u):
     p = p * s2 + 1.0 / 5.0
     p = p * s2 + 1.0 / 3.0
     return (E * LN2_HI + 2.0 * (s + s * s2 * p)) + E * LN2_LO
+
+
+@njit(cache=True)
+def row_max(v, K, n, out):
+    """out[u] = max_k v[k * n + u] for u < n: the column maxima of K rows of n packed row-major
+    in ``v`` (a loop over u innermost, vectorised)."""
+    for u in range(n):
+        out[u] = v[u]
+    for k in range(1, K):
+        vk = v[k * n:(k + 1) * n]
+        for u in range(n):
+            out[u] = max(out[u], vk[u])
+

@@ -13,11 +13,13 @@ log-likelihoods and filters equal ``SwitchingModel.log_likelihood`` and ``filter
 
 Two paths compute a step.  The *general* one asks the parts through their contract
 (``log_initial_at``, ``log_transitions_at``, ``log_likelihoods``) and works for any parts.  The
-*compiled* one, used for the registry's parts (the four models of the ARHMM paper), evaluates
+*compiled* one, used when every part gives the parameters of a compiled row the step knows
+(``part.row_parameters``: the registry's parts, the four models of the ARHMM paper), evaluates
 the features, the transitions, the emission and the filter update of all chains in one numba
-call from arrays precomputed at construction (the feature expressions are linear, so phi is an
-affine map of the raw values): a control-loop step costs microseconds instead of a hundred numpy
-calls.  The compiled path takes a snapshot of the model's parameters when the filter is built
+call from arrays precomputed at construction, by the parts' rows
+(:mod:`contacthmm.parts.rows_gaussian`, :mod:`contacthmm.parts.rows_entry_exit`; the feature
+expressions are linear, so phi is an affine map of the raw values): a control-loop step costs
+microseconds instead of a hundred numpy calls.  The compiled path takes a snapshot of the model's parameters when the filter is built
 (build a new filter after changing the model); tests check that both paths agree with each other
 and with the offline engine.
 
@@ -232,10 +234,25 @@ _TRANSITION_ROWS = {"log-constant": _CONST, "softmax": _SOFTMAX, "entry-exit": _
 _EMISSION_ROWS = ("residual-gaussian",)
 
 
-def _row_parameters(part, *args):
-    """The part's compiled-row parameters, or None for a part that has no compiled row."""
-    method = getattr(part, "row_parameters", None)
-    return None if method is None else method(*args)
+def _row_parameters(part, maths: str, *args):
+    """The part's compiled-row parameters, or None for a part that has no compiled row.
+
+    A row stands for the maths of the class that defines ``row_parameters``: a subclass that
+    overrides the method ``maths`` (its log-probabilities) below that class, but not the row,
+    gets None too, so that its own maths run (the general path) instead of the row it inherited.
+    """
+    mro = type(part).__mro__
+
+    def owner(name):
+        return next((i for i, cls in enumerate(mro) if name in vars(cls)), None)
+
+    row_owner = owner("row_parameters")
+    if row_owner is None:
+        return None
+    maths_owner = owner(maths)
+    if maths_owner is not None and maths_owner < row_owner:
+        return None
+    return part.row_parameters(*args)
 
 
 def _compiled_arrays(model, masses: np.ndarray):
@@ -243,9 +260,9 @@ def _compiled_arrays(model, masses: np.ndarray):
     knows (their ``row_parameters``), or None (then the general path runs)."""
     initial, transitions, emission = model.parts_
     d = model.design_
-    em = _row_parameters(emission)
-    init = _row_parameters(initial, masses)
-    trans = _row_parameters(transitions, masses)
+    em = _row_parameters(emission, "log_likelihoods")
+    init = _row_parameters(initial, "log_initial_at", masses)
+    trans = _row_parameters(transitions, "log_transitions_at", masses)
     if (em is None or init is None or trans is None or em["row"] not in _EMISSION_ROWS
             or init["row"] not in _INITIAL_ROWS or trans["row"] not in _TRANSITION_ROWS):
         return None

@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, vexp, vlog, vlog1p_unit
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, row_max, vexp, vlog, vlog1p_unit
 from contacthmm.parts._logistic_kernels import _OPTS, LANES, _load_block
 
 #: numba's inlining of the rows into their kernels.
@@ -193,12 +193,7 @@ def entry_exit_probabilities(PhiT, theta_term, theta_init, r0, m, zt, zi, ex, sc
         st[i] = (1.0 if pos else a) * inv
     # initiation softmax, shifted by its maximum
     mx = sc[:m]
-    for i in range(m):
-        mx[i] = zi[i]
-    for k in range(1, K):
-        zik = zi[k * m:(k + 1) * m]
-        for i in range(m):
-            mx[i] = max(mx[i], zik[i])
+    row_max(zi, K, m, mx)
     for k in range(K):
         zik = zi[k * m:(k + 1) * m]
         exk = ex[k * m:(k + 1) * m]
