@@ -151,7 +151,8 @@ def main(argv=None) -> int:
     ap.add_argument("--calls", type=int, default=20, help="collected calls of each kernel")
     ap.add_argument("--kernels", default=",".join(KERNELS), help="comma-separated subset of " + ", ".join(KERNELS))
     ap.add_argument("--against", metavar="REV", help="also count the package of git revision REV (its src/, "
-                    "extracted to a temporary folder): keys against_*; the working tree's are rows_*")
+                    "extracted to a temporary folder), or of a src folder: keys against_*; the working tree's "
+                    "are rows_*")
     ap.add_argument("--json", action="store_true", help="also write benchmarks/results/bench_rows.json")
     ap.add_argument("--child", nargs=4, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -168,7 +169,9 @@ def main(argv=None) -> int:
         _models(folder)
         kernels = args.kernels.split(",")
         trees = [("rows", Path(__file__).resolve().parents[1] / "src")]
-        if args.against:
+        if args.against and Path(args.against).is_dir():
+            trees.insert(0, ("against", Path(args.against).resolve()))
+        elif args.against:
             (folder / "against").mkdir()
             archive = subprocess.run(["git", "archive", args.against, "src"], check=True, capture_output=True,
                                      cwd=Path(__file__).resolve().parents[1]).stdout
