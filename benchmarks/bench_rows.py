@@ -132,7 +132,12 @@ def count(kernels, folder: Path, calls: int, lib: str, src: Path, name: str) -> 
     out = folder / f"callgrind.{name}.out"
     for old in folder.glob(out.name + ".*"):
         old.unlink()
-    env = dict(os.environ, NUMBA_NUM_THREADS="1", PYTHONHASHSEED="0", OMP_NUM_THREADS="1", PYTHONPATH=str(src))
+    import llvmlite.binding as llvm
+
+    # the host CPU named explicitly: valgrind's emulated CPU would otherwise give numba another
+    # cache key, and every kernel would be compiled again (slowly) under valgrind
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", PYTHONHASHSEED="0", OMP_NUM_THREADS="1", PYTHONPATH=str(src),
+               NUMBA_CPU_NAME=llvm.get_host_cpu_name(), NUMBA_CPU_FEATURES=llvm.get_host_cpu_features().flatten())
     child = [sys.executable, __file__, "--child", ",".join(kernels), str(folder), str(calls), lib]
     subprocess.run(child, env=env, check=True, capture_output=True, text=True)
     res = subprocess.run(["valgrind", "--tool=callgrind", "--collect-atstart=no", f"--callgrind-out-file={out}",
