@@ -1,6 +1,8 @@
 """The first-run notice: printed once when numba starts compiling, never on a warm cache."""
 
 import io
+
+import pytest
 import os
 import subprocess
 import sys
@@ -9,6 +11,11 @@ from pathlib import Path
 
 from contacthmm.cli._compile_notice import COMPUTING_COMMANDS, compile_notice, notice_text
 from contacthmm.cli.main import COMMANDS
+
+
+@pytest.fixture(autouse=True)
+def notice_on(monkeypatch):
+    monkeypatch.setenv("CONTACTHMM_COMPILE_NOTICE", "1")   # the suite turns it off (tests/conftest.py)
 
 
 def test_notice_once_per_block_and_only_when_compiling():
@@ -63,3 +70,9 @@ def test_a_kernel_loaded_from_the_disk_cache_gives_no_notice(tmp_path):
     assert [r.returncode for r in runs] == [0, 0], runs[0].stderr + runs[1].stderr
     assert runs[0].stdout == notice_text("fit") + "\n"
     assert runs[1].stdout == ""
+
+
+def test_the_environment_turns_the_notice_off(monkeypatch):
+    monkeypatch.setenv("CONTACTHMM_COMPILE_NOTICE", "0")
+    with compile_notice("fit") as listener:
+        assert listener is None

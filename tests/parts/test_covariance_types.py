@@ -277,8 +277,13 @@ def test_files_without_the_field_are_full_and_a_wrong_structure_is_refused():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(100, 2))
     h = GaussianHMM(2, max_iter=2, random_state=0).fit(X).to_dict()
-    del h["hyperparameters"]["covariance_type"], h["emission"]["covariance_type"]
-    assert GaussianHMM.from_dict(h).covariance_type == "full"
+    v1 = copy.deepcopy(h)   # a version-1 file: written before covariance types, so full ones
+    del v1["hyperparameters"]["covariance_type"], v1["emission"]["covariance_type"]
+    v1["version"] = 1
+    assert GaussianHMM.from_dict(v1).covariance_type == "full"
+    del h["emission"]["covariance_type"]   # version 2 requires both fields
+    with pytest.raises(ModelFileError, match="covariance_type"):
+        GaussianHMM.from_dict(h)
     h["hyperparameters"]["covariance_type"] = h["emission"]["covariance_type"] = "spherical"
     with pytest.raises(ModelFileError, match="emission.covariances"):
         GaussianHMM.from_dict(h)

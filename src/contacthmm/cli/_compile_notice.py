@@ -5,11 +5,15 @@ The kernels are compiled on their first use after installing and cached on disk 
 compilation it cannot serve from its cache as a ``"numba:compile"`` event (public API,
 :mod:`numba.core.event`; a kernel loaded from the cache raises none), so the notice is printed
 exactly when compiling starts, once per command, and never on a warm cache.
+
+``CONTACTHMM_COMPILE_NOTICE=0`` in the environment turns the notice off (scripts that read
+stderr line by line, the test suite).
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 
 #: Commands that run numba kernels (the others never import numba, and stay fast).
@@ -35,7 +39,7 @@ def compile_notice(command: str, stream=None):
     Yields the listener (``.fired`` says whether the notice was printed), or None for a command
     that runs no kernels.
     """
-    if command not in COMPUTING_COMMANDS:
+    if command not in COMPUTING_COMMANDS or os.environ.get("CONTACTHMM_COMPILE_NOTICE", "1") == "0":
         yield None
         return
     from numba.core import event

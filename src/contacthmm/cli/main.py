@@ -192,9 +192,20 @@ def _check_links(args) -> None:
                 raise CLIError(problem)
 
 
+#: What the worker processes of ``--jobs`` inherit: loky's resource tracker, a process that
+#: outlives a command stopped by a signal, would otherwise warn about the stopped workers'
+#: semaphores on stderr after the command's own one line (the semaphores go with the processes).
+_QUIET_TRACKER = "ignore::UserWarning:joblib.externals.loky.backend.resource_tracker"
+
+
 def main(argv: list[str] | None = None) -> int:
+    import os
+
     from contacthmm.interrupts import handling_signals
 
+    rules = os.environ.get("PYTHONWARNINGS", "")
+    if _QUIET_TRACKER not in rules:
+        os.environ["PYTHONWARNINGS"] = f"{rules},{_QUIET_TRACKER}" if rules else _QUIET_TRACKER
     with handling_signals():
         return _main(argv)
 
