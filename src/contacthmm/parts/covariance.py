@@ -26,6 +26,8 @@ spherical, D (D + 1) / 2 tied.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 
 from contacthmm.errors import ModelError
@@ -37,30 +39,35 @@ from contacthmm.names import COVARIANCE_TYPES  # noqa: F401  (the names, defined
 STRUCTURE_RTOL = 1e-10
 
 
-class _CovarianceType:
+class _CovarianceType(ABC):
     """What every covariance type provides (see the module docstring)."""
 
     name = ""
 
+    @abstractmethod
     def constrain(self, S: np.ndarray, nk: np.ndarray) -> np.ndarray:
         """The type's M-step: the (K, D, D) maximiser from the per-state full estimates ``S``
         (K, D, D) and their weights ``nk`` (K,)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def n_parameters(self, K: int, D: int) -> int:
         """Free scalar parameters of K covariances of dimension D."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def compact_shape(self, K: int, D: int) -> tuple:
         """hmmlearn's shape of ``covars_`` for this type."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def to_compact(self, full: np.ndarray) -> np.ndarray:
         """The compact form (:meth:`compact_shape`) of a (K, D, D) stack of this type."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _from_compact(self, c: np.ndarray, K: int, D: int) -> np.ndarray:
-        raise NotImplementedError
+        ...
 
     def _deviation(self, full: np.ndarray) -> np.ndarray:
         """How far every entry is from the type's structure (0 on it), (K, D, D)."""
