@@ -60,3 +60,21 @@ def mode_labels(moving: np.ndarray, contact: np.ndarray, names: tuple[str, str, 
         stuck, move = names
         modes = np.where(moving, move, stuck)
     return np.append(modes, modes[-1]).astype(str)
+
+
+def lift_trials(heights, masses, reps: int, mass10: bool, mass10_offset: float):
+    """The lifting protocol's trials in the data set's order, one engine or another.
+
+    Yields ``(height_index, height, mass, mass_index, repetition, is_mass10, id, meta)``:
+    by height, then mass (a Mass10 mass, ``mass + mass10_offset``, one repetition per height, in
+    its place between the base masses), then repetition.  A trial's random stream is seeded by
+    ``[seed, is_mass10, height_index, mass_index, repetition]`` in both simulators.
+    """
+    for hi, h in enumerate(heights):
+        rows = [(m, mi, r, 0) for mi, m in enumerate(masses) for r in range(reps)]
+        if mass10:
+            rows += [(round(m + mass10_offset, 10), mi, 0, 1) for mi, m in enumerate(masses)]
+        rows.sort(key=lambda row: (row[0], row[2]))
+        for m, mi, r, x in rows:
+            yield (hi, h, m, mi, r, x, f"lift-m{m:g}-h{h:g}-r{r}",
+                   {"mass_index": str(mi), "repetition": str(r), "mass10": str(x)})

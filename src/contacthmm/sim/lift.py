@@ -26,7 +26,7 @@ import numpy as np
 
 from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError
-from contacthmm.sim._common import as_rng, check_number, check_seed, check_steps, fmt, mode_labels
+from contacthmm.sim._common import as_rng, check_number, check_seed, check_steps, fmt, lift_trials, mode_labels
 from contacthmm.sim.noise import GRAVITY, LiftNoise
 
 __all__ = [
@@ -206,15 +206,7 @@ def lift_dataset(seed: int = 0, *, mass10: bool = False, masses: Iterable[float]
     base = LiftNoise() if noise is None else noise
     noise = base.with_overrides(**noise_overrides)
     out = []
-    for hi, h in enumerate(heights):
-        rows = [(m, mi, r, 0) for mi, m in enumerate(masses) for r in range(reps)]
-        if mass10:
-            rows += [(round(m + mass10_offset, 10), mi, 0, 1) for mi, m in enumerate(masses)]
-        rows.sort(key=lambda row: (row[0], row[2]))
-        for m, mi, r, x in rows:
-            out.append(simulate_lift(
-                m, h, gain=gain, n_steps=n_steps, step=step, noise=noise, rng=as_rng([seed, x, hi, mi, r]), speed=speed,
-                id=f"lift-m{m:g}-h{h:g}-r{r}",
-                meta={"mass_index": str(mi), "repetition": str(r), "mass10": str(x)},
-            ))
+    for hi, h, m, mi, r, x, tid, meta in lift_trials(heights, masses, reps, mass10, mass10_offset):
+        out.append(simulate_lift(m, h, gain=gain, n_steps=n_steps, step=step, noise=noise,
+                                 rng=as_rng([seed, x, hi, mi, r]), speed=speed, id=tid, meta=meta))
     return TrajectorySet(out)

@@ -9,7 +9,7 @@ from typing import Iterable
 
 from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import DataError
-from contacthmm.sim._common import as_rng, check_number, check_seed, check_steps
+from contacthmm.sim._common import as_rng, check_number, check_seed, check_steps, lift_trials
 from contacthmm.sim.lift import LIFT_HEIGHTS, LIFT_MASSES, LIFT_N_STEPS, LIFT_REPETITIONS, MASS10_OFFSET
 from contacthmm.sim.mujoco._deps import mujoco_version
 from contacthmm.sim.mujoco.cache import cache_path, load_cached, store_cached
@@ -163,16 +163,9 @@ def lift_dataset(seed: int = 0, *, mass10: bool = False, masses: Iterable[float]
         raise DataError(f"scene must be a LiftScene, got {type(scene).__name__}")
     n = check_steps(n_steps)
     noise = check_lift_noise((LiftNoise() if noise is None else noise).with_overrides(**noise_overrides))
-    tasks = []
-    for hi, h in enumerate(heights):
-        rows = [(m, mi, r, 0) for mi, m in enumerate(masses) for r in range(reps)]
-        if mass10:
-            rows += [(round(m + mass10_offset, 10), mi, 0, 1) for mi, m in enumerate(masses)]
-        rows.sort(key=lambda row: (row[0], row[2]))
-        for m, mi, r, x in rows:
-            tasks.append(dict(mass=m, height=h, scene=scene, n_steps=n, noise=noise, rng=as_rng([seed, x, hi, mi, r]),
-                              id=f"lift-m{m:g}-h{h:g}-r{r}",
-                              meta={"mass_index": str(mi), "repetition": str(r), "mass10": str(x)}))
+    tasks = [dict(mass=m, height=h, scene=scene, n_steps=n, noise=noise, rng=as_rng([seed, x, hi, mi, r]), id=tid,
+                  meta=meta)
+             for hi, h, m, mi, r, x, tid, meta in lift_trials(heights, masses, reps, mass10, mass10_offset)]
     params = dict(seed=seed, mass10=bool(mass10), masses=masses, heights=heights, repetitions=reps,
                   mass10_offset=mass10_offset, scene=asdict(scene), n_steps=n, noise=asdict(noise))
     return _cached("lift", params, cache, lambda: TrajectorySet(_run_all(simulate_lift, tasks, _jobs(jobs, len(tasks)))))
