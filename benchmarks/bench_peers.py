@@ -3,7 +3,8 @@
 Same data and same start parameters for every library; each prints its first-iteration
 log-likelihood, which must agree (a check that the same computation is timed).
 
-* GaussianHMM, 3 states, 3-D, full covariances, 1,000 x 200 and 100 x 10,000 steps:
+* GaussianHMM, full covariances: 3 states, 3-D, on 1,000 x 200 and 100 x 10,000 steps, and
+  10 states, 6-D, on 1,000 x 200 steps (keys ending ``_k10_d6``):
   contacthmm ``GaussianHMM.em_step``, hmmlearn ``GaussianHMM.fit`` (n_iter=1, scaling
   implementation), dynamax ``GaussianHMM`` (jax on the CPU, float64; e_step + m_step jitted
   once, compile time excluded).
@@ -37,13 +38,17 @@ def median_time(fn, repeat):
     return float(np.median(times))
 
 
-def gaussian_data(n_seq, n_steps, seed=0):
-    """A 3-state, 3-D Gaussian HMM sample: (n_seq, n_steps, 3)."""
+def gaussian_data(n_seq, n_steps, K=3, D=3, seed=0):
+    """A K-state, D-dimensional Gaussian HMM sample: (n_seq, n_steps, D).  K = D = 3 is the
+    fixed 3-state model; other sizes draw the state means from N(0, 4 I)."""
     rng = np.random.default_rng(seed)
-    K, D = 3, 3
-    A = np.full((K, K), 0.05) + np.eye(K) * 0.85
-    mu = np.array([[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-1.5, 1.5, 2.0]])
-    L = np.array([np.linalg.cholesky(np.eye(D) * (0.3 + 0.2 * k) + 0.1) for k in range(K)])
+    if (K, D) == (3, 3):
+        A = np.full((K, K), 0.05) + np.eye(K) * 0.85
+        mu = np.array([[0.0, 0.0, 0.0], [2.0, -1.0, 0.5], [-1.5, 1.5, 2.0]])
+    else:  # stay with probability 0.9, the rest spread evenly
+        A = np.full((K, K), 0.1 / (K - 1)) + np.eye(K) * (0.9 - 0.1 / (K - 1))
+        mu = 2.0 * np.random.default_rng(seed + 1).standard_normal((K, D))
+    L = np.array([np.linalg.cholesky(np.eye(D) * (0.3 + 0.2 * (k % 3)) + 0.1) for k in range(K)])
     z = np.empty((n_seq, n_steps), dtype=np.int64)
     z[:, 0] = rng.integers(K, size=n_seq)
     u = rng.random((n_seq, n_steps))
@@ -54,11 +59,11 @@ def gaussian_data(n_seq, n_steps, seed=0):
     return mu[z] + np.einsum("stij,stj->sti", L[z], eps)
 
 
-def ours_gaussian(X, repeat):
+def ours_gaussian(X, repeat, n_states=3):
     from contacthmm.lfd.hmm import GaussianHMM
 
     seqs = list(X)
-    start = GaussianHMM(3, normalize=False, max_iter=1, random_state=0).fit(seqs)
+    start = GaussianHMM(n_states, normalize=False, max_iter=1, random_state=0).fit(seqs)
     params = (start.startprob_.copy(), start.transmat_.copy(), start.means_.copy(), start.covariances_.copy())
 
     def fresh():
@@ -106,7 +111,7 @@ def hmmlearn_gaussian_in_fit(X, params, repeat):
     lengths = [X.shape[1]] * X.shape[0]
 
     def fit(n):
-        h = GaussianHMM(3, covariance_type="full", n_iter=n, tol=0.0, init_params="", params="stmc",
+        h = GaussianHMM(len(params[0]), covariance_type="full", n_iter=n, tol=0.0, init_params="", params="stmc",
                         implementation="scaling")
         h.startprob_, h.transmat_, h.means_, h.covars_ = (np.array(p) for p in params)
         h.fit(flat, lengths)
@@ -125,7 +130,7 @@ def hmmlearn_gaussian(X, params, repeat):
     lengths = [X.shape[1]] * X.shape[0]
 
     def fresh():
-        h = GaussianHMM(3, covariance_type="full", n_iter=1, tol=0.0, init_params="", params="stmc",
+        h = GaussianHMM(len(params[0]), covariance_type="full", n_iter=1, tol=0.0, init_params="", params="stmc",
                         implementation="scaling")
         h.startprob_, h.transmat_, h.means_, h.covars_ = (np.array(p) for p in params)
         return h
@@ -173,7 +178,7 @@ def dynamax_gaussian(X, params, repeat):
         return None
     jax, dhmm = loaded
     jnp = jax.numpy
-    model = dhmm.GaussianHMM(3, X.shape[2])
+    model = dhmm.GaussianHMM(len(params[0]), X.shape[2])
     p, props = model.initialize(jax.random.PRNGKey(0), initial_probs=jnp.asarray(params[0]),
                                 transition_matrix=jnp.asarray(params[1]), emission_means=jnp.asarray(params[2]),
                                 emission_covariances=jnp.asarray(params[3]))
@@ -244,12 +249,12 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     figures = {}
     print("one EM iteration, ns per trajectory-step (median of", args.repeat, "runs)")
-    for n_seq, n_steps in ((1000, 200), (100, 10_000)):
-        X = gaussian_data(n_seq, n_steps)
+    for K, D, n_seq, n_steps in ((3, 3, 1000, 200), (3, 3, 100, 10_000), (10, 6, 1000, 200)):
+        X = gaussian_data(n_seq, n_steps, K, D)
         steps = n_seq * n_steps
-        tag = f"{n_seq}x{n_steps}"
-        print(f"GaussianHMM K=3 D=3 full covariance, {n_seq} x {n_steps}:")
-        t, ll, params = ours_gaussian(X, args.repeat)
+        tag = f"{n_seq}x{n_steps}" + ("" if (K, D) == (3, 3) else f"_k{K}_d{D}")
+        print(f"GaussianHMM K={K} D={D} full covariance, {n_seq} x {n_steps}:")
+        t, ll, params = ours_gaussian(X, args.repeat, K)
         figures[f"gaussianhmm_em_iteration_ns_per_step_contacthmm_{tag}"] = t / steps * 1e9
         print(f"  contacthmm : {t / steps * 1e9:8.1f} ns/step   first log-lik {ll:.6f}")
         peer = hmmlearn_gaussian(X, params, args.repeat)
