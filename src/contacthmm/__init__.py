@@ -13,6 +13,7 @@ _LAZY = {
     "Trajectory": "contacthmm.data.trajectory",
     "TrajectorySet": "contacthmm.data.trajectory",
     "read_csv": "contacthmm.data.csv_format",
+    "read_dataframe": "contacthmm.data.csv_format",
     "write_csv": "contacthmm.data.csv_format",
     "load_npz": "contacthmm.data.npz_format",
     "save_npz": "contacthmm.data.npz_format",

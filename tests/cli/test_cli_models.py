@@ -10,7 +10,7 @@ from tests.models._arhmm_truth import massindep_model, sample_set
 
 from contacthmm.cli.main import main
 from contacthmm.data.csv_format import read_csv, write_csv
-from contacthmm.models.model_file import load_model
+from contacthmm.model_files import load_model
 
 
 @pytest.fixture()

@@ -11,7 +11,7 @@ from tests.models._synthetic import dataset
 from contacthmm.cli.main import main
 from contacthmm.data.csv_format import read_csv, write_csv
 from contacthmm.inference.segmentation_plot import mode_color, plot_segmentation
-from contacthmm.models.model_file import load_model
+from contacthmm.model_files import load_model
 
 FEATURES = "box-hand,desired-hand,mass"
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from contacthmm.data import Trajectory, TrajectorySet, load_npz, read_csv, save_npz, write_csv
-from contacthmm.data.csv_format import CSVError
+from contacthmm.data.csv_format import CSVError, read_dataframe
 from contacthmm.errors import DataError
 
 FIXTURES = Path(__file__).parent / "fixtures"
@@ -101,7 +101,7 @@ def test_dataframe_round_trip_keeps_times():
     s = TrajectorySet([traj("a", t0=2.0), traj("b").replace(times=None)])
     df = s.to_dataframe()
     assert list(df.columns[:4]) == ["trajectory", "step", "time", "mass"]
-    assert TrajectorySet.from_dataframe(df).equals(s)
+    assert read_dataframe(df).equals(s)
 
 
 def test_set_slicing_selection_and_concatenation_keep_times():

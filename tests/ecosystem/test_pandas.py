@@ -1,10 +1,10 @@
-"""TrajectorySet <-> pandas DataFrame in the CSV contract's long format."""
+"""TrajectorySet.to_dataframe / read_dataframe: pandas DataFrames in the CSV contract's long format."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from contacthmm.data.csv_format import read_csv, write_csv
+from contacthmm.data.csv_format import read_csv, read_dataframe, write_csv
 from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError
 from contacthmm.sim import push_dataset
@@ -23,7 +23,7 @@ def test_round_trip_is_bitwise_and_has_the_contract_columns(pushes):
     assert len(df) == sum(len(t) for t in pushes)
     last = df.groupby("trajectory", sort=False).tail(1)
     assert last["action:desired"].isna().all() and (last["step"].to_numpy() == [t.n_steps for t in pushes]).all()
-    assert TrajectorySet.from_dataframe(df).equals(pushes)
+    assert read_dataframe(df).equals(pushes)
 
 
 def test_unknown_mass_and_irregular_floats_survive():
@@ -32,7 +32,7 @@ def test_unknown_mass_and_irregular_floats_survive():
     s = TrajectorySet([t])
     df = s.to_dataframe()
     assert np.isnan(df["mass"]).all()
-    back = TrajectorySet.from_dataframe(df)
+    back = read_dataframe(df)
     assert back.equals(s)  # bitwise, -0.0 included; meta strings untouched
 
 
@@ -40,14 +40,14 @@ def test_frame_read_by_pandas_from_a_written_csv_gives_the_same_set(pushes, tmp_
     path = write_csv(pushes, tmp_path / "p.csv")
     meta = {c: str for c in pd.read_csv(path, nrows=0).columns if c.startswith("meta:")}
     df = pd.read_csv(path, dtype=meta, keep_default_na=False, na_values={"mass": [""], "action:desired": [""]})
-    assert TrajectorySet.from_dataframe(df).equals(read_csv(path))
+    assert read_dataframe(df).equals(read_csv(path))
 
 
 def test_index_is_ignored_and_a_float_step_column_is_a_count(pushes):
     df = pushes.to_dataframe()
     df.index = np.arange(len(df))[::-1] * 7
     df["step"] = df["step"].astype(float)
-    assert TrajectorySet.from_dataframe(df).equals(pushes)
+    assert read_dataframe(df).equals(pushes)
 
 
 def test_contract_violations_name_the_row_and_the_rule(pushes):
@@ -55,18 +55,18 @@ def test_contract_violations_name_the_row_and_the_rule(pushes):
     gap = df.copy()
     gap.loc[5, "step"] = 9
     with pytest.raises(DataError, match=r"DataFrame row 5 .*push-m0.1-p00.*gap"):
-        TrajectorySet.from_dataframe(gap)
+        read_dataframe(gap)
     with pytest.raises(DataError, match="columns: the required column 'mass' is missing"):
-        TrajectorySet.from_dataframe(df.drop(columns="mass"))
+        read_dataframe(df.drop(columns="mass"))
     last_action = df.copy()
     last_action.loc[len(pushes[0]) - 1, "action:desired"] = 0.01
     with pytest.raises(DataError, match=f"DataFrame row {len(pushes[0]) - 1} .*last row"):
-        TrajectorySet.from_dataframe(last_action)
+        read_dataframe(last_action)
     nan_state = df.copy()
     nan_state.loc[3, "state:box"] = np.nan
     with pytest.raises(DataError, match="DataFrame row 3"):
-        TrajectorySet.from_dataframe(nan_state)
+        read_dataframe(nan_state)
     with pytest.raises(DataError, match="needs a pandas DataFrame"):
-        TrajectorySet.from_dataframe(df.to_numpy())
+        read_dataframe(df.to_numpy())
     with pytest.raises(DataError, match="unknown|not a known"):
-        TrajectorySet.from_dataframe(df.rename(columns={"state:box": "box"}))
+        read_dataframe(df.rename(columns={"state:box": "box"}))

@@ -240,8 +240,8 @@ def test_one_pair_dispatches_on_the_format(valid, tmp_path):
         load_model(tmp_path / "gaussian-hmm.json", expect=SWITCHING_FORMAT)
     with pytest.raises(ModelFileError, match="expected a Gaussian HMM .* holds a switching model"):
         load_model(tmp_path / "starhmm-ee.json", expect=HMM_FORMAT)
-    # GaussianHMM.load refuses a switching-model file too
-    with pytest.raises(ModelFileError, match="field format"):
+    # GaussianHMM.load is load_model with its format expected: it refuses a switching-model file too
+    with pytest.raises(ModelFileError, match="expected a Gaussian HMM .* holds a switching model"):
         GaussianHMM.load(tmp_path / "starhmm-ee.json")
 
 
@@ -253,4 +253,6 @@ def test_lfd_model_file_does_not_import_the_model_class():
 
     tree = ast.parse(inspect.getsource(mf))
     imported = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    assert "contacthmm.lfd.hmm" not in imported and "contacthmm.model_files" not in imported
+    # the format module takes the format string from the registry's module, never the class
+    # (tests/test_import_graph.py checks that nothing closes a cycle)
+    assert "contacthmm.lfd.hmm" not in imported and "contacthmm.model_files" in imported

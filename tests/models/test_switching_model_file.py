@@ -7,7 +7,7 @@ import pytest
 
 from tests.models._arhmm_truth import massdep_model, massindep_model, sample_set
 from contacthmm.errors import ModelFileError
-from contacthmm.models.model_file import load_model, save_model
+from contacthmm.model_files import load_model, save_model
 from contacthmm.models.switching import SwitchingModel
 
 

@@ -58,7 +58,7 @@ def run(args) -> int:
     import time
 
     from contacthmm.cli._common import CLIError
-    from contacthmm.models.model_file import save_model
+    from contacthmm.model_files import save_model
     from contacthmm.models.switching import SwitchingModel
 
     prepare_output(args.out, inputs=[args.data])

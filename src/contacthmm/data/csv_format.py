@@ -1,4 +1,5 @@
-"""The CSV interchange format of ``docs/data-format.md``: ``read_csv`` and ``write_csv``.
+"""The CSV interchange format of ``docs/data-format.md``: ``read_csv`` and ``write_csv``
+(``read_csv_text`` for text, ``read_dataframe`` for the same table in a pandas DataFrame).
 
 One row per time sample, one header row, UTF-8, comma separated.  A trajectory with N actions
 has N + 1 rows, ``step`` = 0 ... N.  Columns::
@@ -232,6 +233,70 @@ def read_csv_text(text: str, *, source: str = "<string>") -> TrajectorySet:
     """
     with long_fields():  # values of any length (the csv module's own limit is 128 KiB)
         return _parse_csv_text(text, source)
+
+
+def read_dataframe(df) -> TrajectorySet:
+    """Trajectories from a pandas DataFrame in the contract's long format (the table
+    :meth:`TrajectorySet.to_dataframe` gives).
+
+    One row per sample with the columns of ``docs/data-format.md`` (``trajectory``, ``step``,
+    optionally ``time``, ``mass``, ``state:<name>``, ``command:<name>``, ``action:<name>``,
+    ``meta:<name>``); NaN (or None) stands for a blank cell.  The index is ignored.  Every rule
+    of the contract applies exactly as for a CSV file (the frame is checked by this module's
+    reader), and floats are taken bit for bit: ``read_dataframe(s.to_dataframe())`` equals ``s``.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+
+    Returns
+    -------
+    TrajectorySet
+
+    Raises
+    ------
+    DataError
+        Naming the DataFrame row (0-based position), the trajectory and the rule broken.
+    """
+    if not (hasattr(df, "columns") and hasattr(df, "itertuples")):
+        raise DataError(f"read_dataframe needs a pandas DataFrame, got {type(df).__name__}")
+    columns = [str(c) for c in df.columns]
+    if len(set(columns)) != len(columns):
+        raise DataError(f"the DataFrame has duplicate column names {columns}; give every column its own name")
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    # a step column that turned float (e.g. after a merge) is still a count: 3.0 is step 3
+    i_step = columns.index("step") if "step" in columns else -1
+    for row in df.itertuples(index=False, name=None):
+        cells = [_cell_text(v) for v in row]
+        if i_step >= 0 and isinstance(row[i_step], (float, np.floating)) and float(row[i_step]).is_integer():
+            cells[i_step] = str(int(row[i_step]))
+        writer.writerow(cells)
+    try:
+        return read_csv_text(buf.getvalue(), source="the DataFrame")
+    except CSVError as exc:
+        who = "" if exc.trajectory is None else f"trajectory {exc.trajectory!r}: "
+        where = "the DataFrame's columns" if exc.line <= 1 else f"DataFrame row {exc.line - 2} (0-based position)"
+        raise DataError(f"{where}: {who}{exc.rule}; {exc.fix}") from None
+
+
+def _cell_text(value) -> str:
+    """The CSV text of one DataFrame cell: blank for None/NaN, shortest exact text for floats."""
+    if value is None:
+        return ""
+    if isinstance(value, (float, np.floating)):
+        return "" if np.isnan(value) else repr(float(value))
+    if isinstance(value, (bool, np.bool_)):
+        return str(value)
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    try:
+        if value != value:  # pandas.NA, NaT and other missing markers
+            return ""
+    except (TypeError, ValueError):
+        return ""
+    return str(value)
 
 
 def _parse_csv_text(text: str, source: str) -> TrajectorySet:

@@ -388,48 +388,6 @@ class TrajectorySet(Sequence[Trajectory]):
         return TrajectorySet(list(self) + list(other))
 
     # -- pandas --------------------------------------------------------------------------
-    @classmethod
-    def from_dataframe(cls, df) -> "TrajectorySet":
-        """Trajectories from a pandas DataFrame in the CSV contract's long format.
-
-        One row per sample with the columns of ``docs/data-format.md`` (``trajectory``,
-        ``step``, optionally ``time``, ``mass``, ``state:<name>``, ``command:<name>``, ``action:<name>``,
-        ``meta:<name>``); NaN (or None) stands for a blank cell.  The index is ignored.
-        Every rule of the contract applies exactly as for a CSV file (the frame is checked by
-        the same reader), and floats are taken bit for bit.
-
-        Raises
-        ------
-        DataError
-            Naming the DataFrame row (0-based position), the trajectory and the rule broken.
-        """
-        import csv
-        import io
-
-        from contacthmm.data.csv_format import CSVError, read_csv_text
-
-        if not (hasattr(df, "columns") and hasattr(df, "itertuples")):
-            raise DataError(f"from_dataframe needs a pandas DataFrame, got {type(df).__name__}")
-        columns = [str(c) for c in df.columns]
-        if len(set(columns)) != len(columns):
-            raise DataError(f"the DataFrame has duplicate column names {columns}; give every column its own name")
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(columns)
-        # a step column that turned float (e.g. after a merge) is still a count: 3.0 is step 3
-        i_step = columns.index("step") if "step" in columns else -1
-        for row in df.itertuples(index=False, name=None):
-            cells = [_cell_text(v) for v in row]
-            if i_step >= 0 and isinstance(row[i_step], (float, np.floating)) and float(row[i_step]).is_integer():
-                cells[i_step] = str(int(row[i_step]))
-            writer.writerow(cells)
-        try:
-            return read_csv_text(buf.getvalue(), source="the DataFrame")
-        except CSVError as exc:
-            who = "" if exc.trajectory is None else f"trajectory {exc.trajectory!r}: "
-            where = "the DataFrame's columns" if exc.line <= 1 else f"DataFrame row {exc.line - 2} (0-based position)"
-            raise DataError(f"{where}: {who}{exc.rule}; {exc.fix}") from None
-
     def to_dataframe(self):
         """The trajectories as one pandas DataFrame in the CSV contract's long format.
 
@@ -437,7 +395,8 @@ class TrajectorySet(Sequence[Trajectory]):
         :func:`~contacthmm.data.csv_format.write_csv` orders them; ``time`` when some trajectory
         has times, NaN on the others); ``mass`` is NaN where unknown
         and the actions are NaN on each trajectory's last row (step N).
-        ``TrajectorySet.from_dataframe(s.to_dataframe())`` equals ``s`` bit for bit.
+        :func:`contacthmm.data.csv_format.read_dataframe` reads it back: ``read_dataframe(s.to_dataframe())``
+        equals ``s`` bit for bit.
         """
         try:
             import pandas as pd
@@ -469,23 +428,6 @@ class TrajectorySet(Sequence[Trajectory]):
             cols[f"meta:{n}"] = np.concatenate([t.meta[n].astype(object) for t in self._trajs])
         return pd.DataFrame(cols)
 
-
-def _cell_text(value) -> str:
-    """The CSV text of one DataFrame cell: blank for None/NaN, shortest exact text for floats."""
-    if value is None:
-        return ""
-    if isinstance(value, (float, np.floating)):
-        return "" if np.isnan(value) else repr(float(value))
-    if isinstance(value, (bool, np.bool_)):
-        return str(value)
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    try:
-        if value != value:  # pandas.NA, NaT and other missing markers
-            return ""
-    except (TypeError, ValueError):
-        return ""
-    return str(value)
 
 def trajectory_list(trajectories) -> list[Trajectory]:
     """One trajectory, or a sequence / TrajectorySet of them, as a non-empty list of Trajectory.

@@ -25,9 +25,11 @@ from contacthmm.data.csv_format import MAX_ABS_VALUE
 from contacthmm.engine import em_stats, messages
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
+from contacthmm.lfd.model_file import READ_VERSIONS, VERSION
 from contacthmm.lfd.normalization import MinMaxScaler
 from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
                                check_memory)
+from contacthmm.model_files import HMM_FORMAT, load_model, register_format, save_model
 from contacthmm.names import INIT_COVARIANCES
 from contacthmm.fitting.em import fixed_names, EMRun, best_restart, run_em
 from contacthmm.parts.base import Batch
@@ -434,6 +436,9 @@ class GaussianHMM(BaseEstimator):
     model's density in normalised units plus T log|dz/dx| of the min-max map.  So ``score``,
     ``aic`` and ``bic`` equal hmmlearn's for the same parameters and data.
     """
+
+    #: The ``format`` of its files (registered below with :func:`contacthmm.model_files.register_format`).
+    file_format = HMM_FORMAT
 
     def __init__(self, n_states: int = 2, *, covariance_type: str = "full", reg_covar: float = REG_COVAR,
                  n_init: int = 1, max_iter: int = 100, tol: float = 1e-4, random_state=None, normalize: bool = True,
@@ -1178,18 +1183,15 @@ class GaussianHMM(BaseEstimator):
         return model
 
     def save(self, path) -> None:
-        """Write the model as versioned JSON, all-or-nothing (see :mod:`contacthmm.lfd.model_file`)."""
-        from contacthmm.file_schema import write_json
-
-        write_json(self.to_dict(), path)
+        """Write the model as versioned JSON, all-or-nothing (:func:`contacthmm.save_model`; the
+        layout is in :mod:`contacthmm.lfd.model_file`)."""
+        save_model(self, path)
 
     @classmethod
     def load(cls, path) -> "GaussianHMM":
-        """Read and validate a model written by :meth:`save` (a ModelFileError on any problem)."""
-        from contacthmm.file_schema import read_json
-
-        d, source = read_json(path)
-        return cls.from_dict(d, source)
+        """Read and validate a model written by :meth:`save` (:func:`contacthmm.load_model` with
+        this format expected; a ModelFileError on any problem)."""
+        return load_model(path, expect=cls.file_format)
 
     # -- description --------------------------------------------------------------------
     def describe(self) -> str:
@@ -1232,3 +1234,7 @@ def _check_dims(dims, n_dims: int) -> np.ndarray:
     from contacthmm.lfd.gmr import dimension_indices
 
     return dimension_indices(dims, n_dims, "dims")
+
+
+register_format(GaussianHMM, version=VERSION, read_versions=READ_VERSIONS,
+                holds="a Gaussian HMM (contacthmm.lfd.GaussianHMM), with no column names")

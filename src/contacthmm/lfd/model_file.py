@@ -22,8 +22,9 @@ full covariances.
 :func:`validate` checks every field (rules and tolerances in :mod:`contacthmm.file_schema`) and
 builds the parts; it does not know the model class, so
 :meth:`contacthmm.lfd.hmm.GaussianHMM.from_dict` imports this module and not the other way
-round.  Files are written and read by :func:`contacthmm.model_files.save_model` /
-:func:`~contacthmm.model_files.load_model`.
+round (``lfd/hmm.py`` registers the format, with :data:`VERSION` and :data:`READ_VERSIONS`,
+in :mod:`contacthmm.model_files`).  Files are written and read by
+:func:`contacthmm.model_files.save_model` / :func:`~contacthmm.model_files.load_model`.
 """
 
 from __future__ import annotations
@@ -33,9 +34,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from contacthmm.file_schema import Fields
+from contacthmm.model_files import HMM_FORMAT
 from contacthmm.names import INIT_COVARIANCES
 
-FORMAT = "contacthmm-gaussian-hmm"
 VERSION = 2
 #: Every version :func:`validate` reads (1: without the ``covariance_type`` fields).
 READ_VERSIONS = (1, 2)
@@ -75,7 +76,7 @@ def to_dict(model) -> dict:
     initial, transitions, emission = model.parts_
     rs = model.random_state
     return {
-        "format": FORMAT,
+        "format": HMM_FORMAT,
         "version": VERSION,
         "n_states": int(initial.n_modes),
         "n_dims": int(model.n_dims_),
@@ -115,9 +116,9 @@ def validate(d, source: str = "model file") -> HMMFile:
     from contacthmm.random_state import SEED_MAX
 
     f = Fields(source)
-    if not isinstance(d, dict) or d.get("format") != FORMAT:
+    if not isinstance(d, dict) or d.get("format") != HMM_FORMAT:
         found = d.get("format") if isinstance(d, dict) else None
-        f.fail("format", f"is {found!r}: this is not a contacthmm Gaussian-HMM file (format {FORMAT!r})")
+        f.fail("format", f"is {found!r}: this is not a contacthmm Gaussian-HMM file (format {HMM_FORMAT!r})")
     f.object(d, "(top level)", ("format", "version", "n_states", "n_dims", "hyperparameters", "scaler", "initial",
                                 "transitions", "emission", "state_weights", "training"))
     version = d["version"]

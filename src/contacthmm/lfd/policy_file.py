@@ -13,15 +13,16 @@ the names of its input and output columns, so that ``lfd predict`` / ``info`` / 
 
 from __future__ import annotations
 
-
 import numpy as np
 
 from contacthmm.data.demo_format import Demonstration, DemonstrationSet
 from contacthmm.data.trajectory import NAME_RE
 from contacthmm.errors import DataError, ModelError, ModelFileError
+from contacthmm.model_files import HMM_FORMAT, POLICY_FORMAT, load_model, register_format, save_model
 
-FORMAT = "contacthmm-lfd-policy"
 VERSION = 1
+#: Every version :meth:`LfDPolicy.from_dict` reads.
+READ_VERSIONS = (1,)
 
 
 class LfDPolicy:
@@ -33,6 +34,9 @@ class LfDPolicy:
     input_names, output_names : sequences of str
     training : dict, optional
     """
+
+    #: The ``format`` of its files (registered below with :func:`contacthmm.model_files.register_format`).
+    file_format = POLICY_FORMAT
 
     def __init__(self, hmm, input_names, output_names, training=None):
         self.hmm = hmm
@@ -137,7 +141,8 @@ class LfDPolicy:
 
     # -- files --------------------------------------------------------------------------
     def to_dict(self) -> dict:
-        return {"format": FORMAT, "version": VERSION, "inputs": list(self.input_names),
+        """The policy as a JSON-ready dict (the layout in this module's docstring)."""
+        return {"format": POLICY_FORMAT, "version": VERSION, "inputs": list(self.input_names),
                 "outputs": list(self.output_names), "hmm": self.hmm.to_dict(), "training": self.training}
 
     @classmethod
@@ -150,16 +155,16 @@ class LfDPolicy:
             Another format or version, bad column names, or an invalid HMM (naming the field).
         """
         from contacthmm.lfd.hmm import GaussianHMM
-        from contacthmm.lfd.model_file import FORMAT as HMM_FORMAT
 
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
+        if not isinstance(d, dict) or d.get("format") != POLICY_FORMAT:
             got = d.get("format") if isinstance(d, dict) else None
             hint = (" (a bare Gaussian-HMM file has no column names: fit it with 'contacthmm lfd fit')"
                     if got == HMM_FORMAT else "")
-            raise ModelFileError(f"{source}: format is {got!r}, expected {FORMAT!r}{hint}")
-        if d.get("version") != VERSION:
-            raise ModelFileError(f"{source}: version {d.get('version')!r} is not supported "
-                                 f"(this contacthmm reads version {VERSION})")
+            raise ModelFileError(f"{source}: format is {got!r}, expected {POLICY_FORMAT!r}{hint}")
+        version = d.get("version")
+        if isinstance(version, bool) or version not in READ_VERSIONS:
+            raise ModelFileError(f"{source}: version {version!r} is not supported "
+                                 f"(this contacthmm reads version {', '.join(map(str, READ_VERSIONS))})")
         unknown = sorted(set(d) - {"format", "version", "inputs", "outputs", "hmm", "training"})
         if unknown:
             raise ModelFileError(f"{source}: unknown field(s) {unknown}")
@@ -177,20 +182,20 @@ class LfDPolicy:
 
     def save(self, path) -> None:
         """Write the policy as versioned JSON, all-or-nothing (:func:`contacthmm.save_model`)."""
-        from contacthmm.model_files import save_model
-
         save_model(self, path)
 
     @classmethod
     def load(cls, path) -> "LfDPolicy":
-        """Read and validate a policy file (:func:`contacthmm.load_model` reads it too).
+        """Read and validate a policy file (:func:`contacthmm.load_model` with this format expected).
 
         Raises
         ------
         ModelFileError
             Missing file, not JSON, another format or version, or an invalid HMM.
         """
-        from contacthmm.file_schema import read_json
+        return load_model(path, expect=cls.file_format)
 
-        d, source = read_json(path)
-        return cls.from_dict(d, source)
+
+register_format(LfDPolicy, version=VERSION, read_versions=READ_VERSIONS,
+                holds="a tactile policy: a Gaussian HMM with the names of its input and output columns "
+                      "(contacthmm lfd fit, predict, info)")

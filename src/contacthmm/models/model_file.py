@@ -26,7 +26,6 @@ from __future__ import annotations
 from contacthmm.errors import ContactHMMError, ModelFileError
 from contacthmm.file_schema import Fields
 from contacthmm.model_files import SWITCHING_FORMAT as FORMAT
-from contacthmm.model_files import load_model, save_model  # noqa: F401  (the one pair, for old imports)
 
 VERSION = 2
 #: Every version :func:`validate` reads (1: without ``sample_rate``).

@@ -25,11 +25,13 @@ from contacthmm.data.sample_rate import check_sample_rate, sample_rate
 from contacthmm.data.trajectory import trajectory_list
 from contacthmm.engine import em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
+from contacthmm.model_files import SWITCHING_FORMAT, register_format
 from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
                                check_memory)
 from contacthmm.random_state import check_random_state, validate_random_state
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
+from contacthmm.models.model_file import READ_VERSIONS, VERSION
 from contacthmm.fitting.em import EMRun, best_restart, fixed_names, run_em
 from contacthmm.fitting.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
@@ -160,6 +162,9 @@ class SwitchingModel(BaseEstimator):
         :class:`~contacthmm.errors.SampleRateWarning` when scored, decoded, segmented, used for
         mass estimation or prediction.
     """
+
+    #: The ``format`` of its files (registered below with :func:`contacthmm.model_files.register_format`).
+    file_format = SWITCHING_FORMAT
 
     def __init__(self, model: str = "starhmm-ee", n_modes: int = 3, *, features=None,
                  emission_inputs=DEFAULT_EMISSION_INPUTS, init: str = "spectral", n_init: int = 1,
@@ -420,6 +425,22 @@ class SwitchingModel(BaseEstimator):
         self.sample_rate_ = None
         return self
 
+    # -- files --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """The fitted model as plain JSON types: the switching-model file
+        (:mod:`contacthmm.models.model_file`)."""
+        from contacthmm.models.model_file import model_to_dict
+
+        return model_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "model file") -> "SwitchingModel":
+        """The model a switching-model file dict describes, every field validated
+        (:class:`~contacthmm.errors.ModelFileError` naming ``source``, the field and the rule)."""
+        from contacthmm.models.model_file import model_from_dict
+
+        return model_from_dict(d, source)
+
     # -- using a fitted model -----------------------------------------------------------
     def _check_fitted(self) -> None:
         if not hasattr(self, "emission_"):
@@ -552,3 +573,7 @@ class SwitchingModel(BaseEstimator):
         trajectory-steps (:meth:`n_observations`, one emission per step); lower is better."""
         n = self.n_observations(trajectories)
         return float(-2.0 * self.score(trajectories, mass) + self.n_parameters() * np.log(n))
+
+
+register_format(SwitchingModel, version=VERSION, read_versions=READ_VERSIONS,
+                holds="a switching model (fit, estimate-mass, predict, info)")
