@@ -4,7 +4,10 @@ The collector reads the Markdown fences of each page (README.md and every ``docs
 by glob, so a new page is tested as soon as it exists) and runs them in document order in one
 fresh, empty temporary folder per page:
 
-* ```python blocks share one namespace (as if pasted in order into one session);
+* ```python blocks share one namespace (as if pasted in order into one script): a module of
+  its own, registered in ``sys.modules`` under the page's name while the page runs (as a
+  script is ``__main__``), so a class or function a page defines pickles and unpickles by
+  reference the way it would in a user's script;
 * ```bash blocks run line by line, each line one shell command (a line ending in ``\\`` is
   joined with the next; blank and ``#`` lines are skipped).  A command starting with
   ``contacthmm`` or ``python`` runs with the interpreter running the tests
@@ -20,11 +23,13 @@ and the command's output.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shlex
 import subprocess
 import sys
+import types
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,12 +110,39 @@ def _environment() -> dict[str, str]:
     return env
 
 
+def page_module_name(page: Path) -> str:
+    """The module name a page's Python blocks run under (``docs_page_<stem>``)."""
+    return "docs_page_" + re.sub(r"\W", "_", page.stem.lower())
+
+
+@contextlib.contextmanager
+def page_module(page: Path):
+    """A fresh module for ``page``'s namespace, in ``sys.modules`` until the page is done.
+
+    pickle finds a class by ``sys.modules[cls.__module__]``: a plain dict namespace would make
+    every class a page defines unpicklable, which a user's script is not.
+    """
+    name = page_module_name(page)
+    if name in sys.modules:
+        raise RuntimeError(f"a module named {name} is already loaded: pages must not share a namespace")
+    module = types.ModuleType(name, f"the Python blocks of {page.name}")
+    sys.modules[name] = module
+    try:
+        yield module
+    finally:
+        sys.modules.pop(name, None)
+
+
 def run_page(page: Path, folder: Path) -> None:
     """Run every executable block of ``page`` in ``folder`` (the current directory is changed)."""
     text = page.read_text(encoding="utf-8")
     if PAGE_OPT_OUT in text:
         return
-    namespace: dict = {"__name__": "__docs__"}
+    with page_module(page) as module:
+        _run_blocks(page, text, folder, module.__dict__)
+
+
+def _run_blocks(page: Path, text: str, folder: Path, namespace: dict) -> None:
     env = _environment()
     os.chdir(folder)
     for block in fenced_blocks(text):
@@ -180,6 +212,42 @@ def test_a_failing_block_fails_the_page(tmp_path):
         page.write_text("```python\nx = 1\n```\n```python\nassert x == 2\n```\n")
         with pytest.raises(AssertionError):
             _run_outside_root(page, tmp_path)
+    finally:
+        os.chdir(cwd)
+
+
+def test_harness_a_class_defined_on_a_page_pickles_as_in_a_script(tmp_path):
+    """A page that defines a class (and a function) and pickles an instance round-trips, as a
+    user's script does; the page's module is gone afterwards and the next page starts fresh."""
+    page = tmp_path / "docs" / "pickling.md"
+    page.parent.mkdir()
+    page.write_text(
+        "```python\n"
+        "import pickle\n"
+        "class Laplace:\n"
+        "    def __init__(self, scale):\n"
+        "        self.scale = scale\n"
+        "def double(x):\n"
+        "    return 2 * x\n"
+        "```\n"
+        "Text between the blocks.\n"
+        "```python\n"
+        "back = pickle.loads(pickle.dumps([Laplace(0.5), double]))\n"
+        "assert type(back[0]) is Laplace and back[0].scale == 0.5 and back[1](3) == 6\n"
+        "assert Laplace.__module__ == __name__ == 'docs_page_pickling'\n"
+        "import sys\n"
+        "assert sys.modules[__name__].Laplace is Laplace\n"
+        "```\n")
+    cwd = os.getcwd()
+    try:
+        _run_outside_root(page, tmp_path)
+        assert page_module_name(page) not in sys.modules
+        page.write_text("```python\nassert 'Laplace' not in globals()\n```\n")  # a fresh namespace
+        _run_outside_root(page, tmp_path)
+        page.write_text("```python\nraise ValueError('boom')\n```\n")
+        with pytest.raises(ValueError, match="boom"):
+            _run_outside_root(page, tmp_path)
+        assert page_module_name(page) not in sys.modules  # removed when a block fails too
     finally:
         os.chdir(cwd)
 
