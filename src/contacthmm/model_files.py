@@ -129,7 +129,7 @@ def file_format(fmt: str, source: str = "model file") -> FileFormat:
     """The registered format ``fmt``, or a ModelFileError naming the registered ones."""
     entry = _lookup(fmt)
     if entry is None:
-        known = ", ".join(repr(e.format) for e in registered_formats())
+        known = ", ".join(map(repr, sorted(set(BUILTIN_MODULES) | set(_REGISTRY))))  # named, not imported
         raise ModelFileError(f"{source}: field format: {fmt!r} is not a contacthmm model file format (those "
                              f"registered: {known}); a format of your own is registered by your code "
                              "(register_format) before its files load")
@@ -139,7 +139,7 @@ def file_format(fmt: str, source: str = "model file") -> FileFormat:
 def _format_of(model) -> FileFormat:
     entry = _REGISTRY.get(getattr(type(model), "file_format", None))
     if entry is None or not issubclass(type(model), entry.model_class):
-        known = ", ".join(e.model_class.__qualname__ for e in registered_formats())
+        known = ", ".join(e.model_class.__qualname__ for e in _REGISTRY.values())
         raise ModelFileError(f"cannot save a {type(model).__name__}: save_model writes the model classes with a "
                              f"registered file format ({known})")
     return entry
