@@ -157,3 +157,16 @@ def test_load_model_alone_imports_the_format_module_named_in_the_code_and_nothin
     assert lines[:2] == ["refused True", "refused True"]
     assert lines[2] == "imported []"
     assert lines[3] == "GaussianHMM True"
+
+
+def test_the_formats_table_of_the_docs_is_the_registry():
+    """docs/safety.md's table of model-file formats states what the registry holds."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "safety.md").read_text(encoding="utf-8")
+    rows = re.findall(r"^\| `(contacthmm-[a-z-]+)` \| `(\w+)`[^|]*\|[^|]*\| (\d+) \| ([\d, ]+) \|$", text, re.M)
+    documented = {fmt: (cls, int(v), tuple(int(x) for x in reads.split(","))) for fmt, cls, v, reads in rows}
+    registered = {e.format: (e.model_class.__name__, e.version, e.read_versions) for e in registered_formats()
+                  if e.format in BUILTIN_MODULES}
+    assert documented == registered
