@@ -5,15 +5,15 @@ Each format is registered once, by the module of the model class it holds, with
 :func:`register_format`: the format string (the class's ``file_format`` attribute), the
 version it writes, the versions it reads, the class, and its reader (the class's
 ``from_dict(d, source)``, which validates every field).  Writing is the model's ``to_dict()``.
-The package's formats:
+The package's formats (their versions: :func:`registered_formats`, ``docs/safety.md``):
 
-=================================  ===================  =======  ============
-``format``                         model class          writes   reads
-=================================  ===================  =======  ============
-``contacthmm-switching-model``     ``SwitchingModel``   2        1, 2
-``contacthmm-gaussian-hmm``        ``GaussianHMM``      2        1, 2
-``contacthmm-lfd-policy``          ``LfDPolicy``        1        1
-=================================  ===================  =======  ============
+=================================  ==========================================================
+``format``                         model class (registered in its module)
+=================================  ==========================================================
+``contacthmm-switching-model``     :class:`contacthmm.models.switching.SwitchingModel`
+``contacthmm-gaussian-hmm``        :class:`contacthmm.lfd.hmm.GaussianHMM`
+``contacthmm-lfd-policy``          :class:`contacthmm.lfd.policy_file.LfDPolicy`
+=================================  ==========================================================
 
 A model file never names code to import: its ``format`` is only looked up in the registry.
 The package's own formats register when their class's module is imported; a file of one of
