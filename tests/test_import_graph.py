@@ -5,8 +5,9 @@ cycle; two modules that each import the other (at any level) are one idea split 
 the order in which they first load decides whether a name exists yet.  The graph is built from
 the source with ``ast`` (nothing is imported): every ``import`` and ``from ... import``
 anywhere in a module, relative ones resolved, ``from pkg import name`` counted as an import of
-the submodule ``pkg.name`` when that is a module; imports under ``if TYPE_CHECKING:`` do not
-run and are left out.
+the submodule ``pkg.name`` when that is a module, and ``from contacthmm import Name`` of one of
+the package's lazily loaded names as an import of the module that defines it; imports under
+``if TYPE_CHECKING:`` do not run and are left out.
 """
 
 import ast
@@ -55,8 +56,13 @@ def _is_type_checking(test: ast.expr) -> bool:
         isinstance(test, ast.Attribute) and test.attr == "TYPE_CHECKING")
 
 
-def import_graph(modules: dict, package: str = PACKAGE) -> dict:
-    """Module -> the set of the package's modules it imports anywhere in its source."""
+def import_graph(modules: dict, package: str = PACKAGE, lazy: dict | None = None) -> dict:
+    """Module -> the set of the package's modules it imports anywhere in its source.
+
+    ``lazy`` maps a name the top-level package loads on first use (its ``__getattr__``) to
+    the module that defines it.
+    """
+    lazy = {} if lazy is None else lazy
     graph = {}
     for name, path in modules.items():
         is_package = path.name == "__init__.py"
@@ -71,7 +77,8 @@ def import_graph(modules: dict, package: str = PACKAGE) -> dict:
                     origin = ".".join(base + ([node.module] if node.module else []))
                 else:
                     origin = node.module or ""
-                targets = [f"{origin}.{a.name}" if f"{origin}.{a.name}" in modules else origin for a in node.names]
+                targets = [f"{origin}.{a.name}" if f"{origin}.{a.name}" in modules
+                           else lazy.get(a.name, origin) if origin == package else origin for a in node.names]
                 targets = [t.lstrip(".") for t in targets]
             for target in targets:
                 # ``import a.b.c`` where a.b.c is not a module of ours: the deepest one that is
@@ -146,7 +153,9 @@ def _cycle_in(graph: dict, comp: set) -> list:
 
 
 def test_the_package_has_no_import_cycle():
-    graph = import_graph(module_files())
+    import contacthmm
+
+    graph = import_graph(module_files(), lazy=contacthmm._LAZY)
     gone = sorted(e for e in ALLOWED_EDGES if e[1] not in graph.get(e[0], ()))
     assert not gone, f"allowed import edges that no longer exist (remove them from ALLOWED_EDGES): {gone}"
     for a, b in ALLOWED_EDGES:
@@ -156,12 +165,12 @@ def test_the_package_has_no_import_cycle():
         "that reach each other):\n" + "\n".join(" -> ".join(c) for c in found)
 
 
-def _tree(tmp_path, files: dict) -> dict:
+def _tree(tmp_path, files: dict, lazy=None) -> dict:
     for rel, text in files.items():
         p = tmp_path / rel
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(text)
-    return import_graph(module_files(tmp_path, "pkg"), "pkg")
+    return import_graph(module_files(tmp_path, "pkg"), "pkg", lazy)
 
 
 def test_the_graph_sees_function_level_relative_and_submodule_imports(tmp_path):
@@ -172,9 +181,10 @@ def test_the_graph_sees_function_level_relative_and_submodule_imports(tmp_path):
         "pkg/sub/b.py": "import pkg.c\nX = 1\n",
         "pkg/c.py": "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from pkg import a\nimport numpy\n",
         "pkg/d.py": "from pkg.sub import X\n",  # a name defined by a package: its __init__
-    })
+        "pkg/e.py": "def f():\n    from pkg import Lazy\n",  # loaded by pkg.__getattr__ from pkg.c
+    }, lazy={"Lazy": "pkg.c"})
     assert graph == {"pkg": set(), "pkg.a": {"pkg.sub.b"}, "pkg.sub": {"pkg.sub.b"}, "pkg.sub.b": {"pkg.c"},
-                     "pkg.c": set(), "pkg.d": {"pkg.sub"}}
+                     "pkg.c": set(), "pkg.d": {"pkg.sub"}, "pkg.e": {"pkg.c"}}
     assert cycles(graph) == []
 
 
