@@ -34,7 +34,7 @@ from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
 from contacthmm.io.progress import closes_bars, progress_bar
 
-__all__ = ["read_lerobot"]
+__all__ = ["LeRobotPlan", "lerobot_plan", "read_lerobot", "read_lerobot_episodes"]
 
 SUPPORTED_MAJOR = ("2", "3")
 _NON_NUMERIC = ("video", "image", "string")
@@ -81,10 +81,52 @@ def read_lerobot(root, mapping, *, episodes=None, progress=False):
     m = load_map(mapping)
     # whatever a damaged dataset makes pyarrow, json or numpy raise: one DataError naming the file
     with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
-        return _read_lerobot(root, m, episodes, pa, pq, r, progress)
+        plan = _plan(root, m, episodes, pq, r)
+        return _read_episodes(plan, plan.meta_rows, pa, pq, r, progress)
 
 
-def _read_lerobot(root, m, episodes, pa, pq, r, progress):
+class LeRobotPlan:
+    """What :func:`read_lerobot` learns from a dataset's metadata before reading frames: the
+    episodes selected (``meta_rows``, in episode order), the data file of each episode
+    (``files``), the layout and the map checked against ``info.json``'s features.  Small and
+    picklable, so that a reader of some episodes (:func:`read_lerobot_episodes`) need not
+    parse the metadata again."""
+
+    def __init__(self, root, m, info_path, features, v3, meta_rows, files, read):
+        self.root, self.m, self.info_path, self.features = root, m, info_path, features
+        self.v3, self.meta_rows, self.files, self.read = v3, meta_rows, files, read
+
+
+def lerobot_plan(root, mapping, *, episodes=None) -> LeRobotPlan:
+    """The metadata pass of :func:`read_lerobot` alone (same arguments, same checks)."""
+    require("pyarrow", "LeRobot datasets")
+    pq = require("pyarrow.parquet", "LeRobot datasets")
+    m = load_map(mapping)
+    with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
+        return _plan(root, m, episodes, pq, r)
+
+
+def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
+    """Some episodes of a planned dataset, exactly as :func:`read_lerobot` reads them.
+
+    Parameters
+    ----------
+    plan : LeRobotPlan
+    episodes : sequence of int
+        Episode indices among ``plan.meta_rows``.
+    row_groups : dict str -> sequence of int, optional
+        For a data file (its path inside the dataset), the only parquet row groups to read
+        (those holding the episodes' frames); other files are read whole.
+    """
+    pa = require("pyarrow", "LeRobot datasets")
+    pq = require("pyarrow.parquet", "LeRobot datasets")
+    have = {row["episode_index"]: row for row in plan.meta_rows}
+    rows = [have[int(e)] for e in sorted(set(int(e) for e in episodes))]
+    with guarded(plan.root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
+        return _read_episodes(plan, rows, pa, pq, r, False, row_groups)
+
+
+def _plan(root, m, episodes, pq, r) -> LeRobotPlan:
     opts = m.check_source_options(SOURCE_OPTIONS, "LeRobot")
     if episodes is None:
         episodes = opts.get("episodes")
@@ -135,6 +177,13 @@ def _read_lerobot(root, m, episodes, pa, pq, r, progress):
         for feat in names:
             cols.check(Field(feat, feat), f"[{section}] * = {feat!r}", whole=True)
     read = sorted(needed | {"episode_index", "frame_index"})
+    return LeRobotPlan(root, m, info_path, features, v3, meta_rows, files, read)
+
+
+def _read_episodes(plan: LeRobotPlan, meta_rows, pa, pq, r, progress, row_groups=None):
+    root, m, info_path, v3, files, read = plan.root, plan.m, plan.info_path, plan.v3, plan.files, plan.read
+    cols = _LeRobotColumns(root, info_path, plan.features, meta_rows)
+    row_groups = row_groups or {}
     optional = [TIMESTAMP]  # read when the data files have it
     selected = {r["episode_index"] for r in meta_rows}
     wanted_files = sorted({files[e] for e in selected})
@@ -154,8 +203,14 @@ def _read_lerobot(root, m, episodes, pa, pq, r, progress):
             extra = [c for c in optional if c not in read and c in pf.schema_arrow.names]
             # a damaged footer can claim any row count: refuse before pyarrow allocates for it
             width = sum(cols.width_of(c) for c in read) + len(extra)
-            check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
-            tables.append(pf.read(columns=read + extra))
+            groups = row_groups.get(rel)
+            if groups is None:
+                check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
+                tables.append(pf.read(columns=read + extra))
+            else:
+                n_rows = sum(pf.metadata.row_group(g).num_rows for g in groups)
+                check_size(r.at(_rel(root, path)), (n_rows, width), 8)
+                tables.append(pf.read_row_groups(list(groups), columns=read + extra))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
         bar.update(1)

@@ -38,7 +38,7 @@ from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
 from contacthmm.io.progress import closes_bars, progress_bar
 
-__all__ = ["read_robomimic"]
+__all__ = ["read_robomimic", "robomimic_demos"]
 
 SOURCE_OPTIONS = {"filter_key": str, "demos": list, "control_rate": (int, float)}
 _DEMO_RE = re.compile(r"^demo_([0-9]+)$")
@@ -77,6 +77,47 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None, progress=False
         A malformed file, or a map that does not fit it (file, field and fix named).
     """
     h5py = require("h5py", "robomimic HDF5 files")
+    m, opts, filter_key, demos = _options(mapping, filter_key, demos)
+    path = source_path(path)
+    fh = _open(h5py, path)
+    # whatever a damaged file makes h5py or numpy raise: one DataError naming the dataset
+    with fh, guarded(path, "a robomimic HDF5 file (data/demo_<i>/actions, obs/<key>, ...)") as r:
+        data, names = _demo_names(fh, path, filter_key, demos, r, h5py)
+        cols = _Columns(str(path), m, data, names, r, h5py, progress)
+        r.at("data (attribute env_args)", "JSON with env_kwargs.control_freq, a rate in Hz")
+        cols.rate = _control_rate(m, opts, data, str(path), r)
+        r.at(None)  # the datasets are read; what remains is the map's own checks
+        return assemble(m, cols, cols.lengths, names)
+
+
+def robomimic_demos(path, mapping, *, filter_key=None, demos=None) -> list[tuple[str, int]]:
+    """The demos :func:`read_robomimic` would read (same arguments and selection), each with its
+    number of actions N, without reading any of their data: ``[(name, N), ...]`` in numeric order."""
+    h5py = require("h5py", "robomimic HDF5 files")
+    _, _, filter_key, demos = _options(mapping, filter_key, demos)
+    path = source_path(path)
+    fh = _open(h5py, path)
+    with fh, guarded(path, "a robomimic HDF5 file (data/demo_<i>/actions, obs/<key>, ...)") as r:
+        data, names = _demo_names(fh, path, filter_key, demos, r, h5py)
+        out = []
+        for demo in names:
+            node = data[demo]
+            r.at(f"data/{demo}/actions", "a dataset with one row per action (N, ...)")
+            if not isinstance(node, h5py.Group) or "actions" not in node or not isinstance(node["actions"], h5py.Dataset) \
+                    or not node["actions"].shape:
+                raise DataError(f"{path}: data/{demo} has no 'actions' dataset; a demo needs its N actions")
+            out.append((demo, int(node["actions"].shape[0])))
+        return out
+
+
+def _open(h5py, path):
+    try:
+        return h5py.File(path, "r")
+    except OSError as exc:
+        raise DataError(f"{path}: not a readable HDF5 file ({exc})") from None
+
+
+def _options(mapping, filter_key, demos):
     m = load_map(mapping)
     opts = m.check_source_options(SOURCE_OPTIONS, "robomimic")
     filter_key = opts.get("filter_key") if filter_key is None else filter_key
@@ -90,41 +131,35 @@ def read_robomimic(path, mapping, *, filter_key=None, demos=None, progress=False
             inside = re.sub(r"^/(data/[^/]*/)?", "", f.text)
             raise m.error(_Columns._label(where, f), f"{f.text!r} is an absolute HDF5 path, but a field is read "
                           "inside each demo", f"write the path inside the demo, {inside!r}")
-    path = source_path(path)
-    try:
-        fh = h5py.File(path, "r")
-    except OSError as exc:
-        raise DataError(f"{path}: not a readable HDF5 file ({exc})") from None
-    # whatever a damaged file makes h5py or numpy raise: one DataError naming the dataset
-    with fh, guarded(path, "a robomimic HDF5 file (data/demo_<i>/actions, obs/<key>, ...)") as r:
-        if "data" not in fh or not isinstance(fh["data"], h5py.Group):
-            raise DataError(f"{path}: no 'data' group; a robomimic file keeps its demos in data/demo_<i>")
-        data = fh["data"]
-        names = sorted((k for k in data if _DEMO_RE.match(k)), key=lambda k: int(_DEMO_RE.match(k)[1]))
-        if filter_key is not None:
-            mask = f"mask/{filter_key}"
-            if mask not in fh:
-                have = sorted(fh["mask"]) if "mask" in fh and isinstance(fh["mask"], h5py.Group) else []
-                raise DataError(f"{path}: no filter key {filter_key!r} (no dataset {mask}); the file has {have}")
-            r.at(mask, "a dataset of demo names (UTF-8 strings)")
-            if not isinstance(fh[mask], h5py.Dataset) or fh[mask].dtype.kind not in "SUO":
-                raise r.error(f"a {_kind(fh[mask])}")
-            check_size(r, fh[mask].shape, fh[mask].dtype.itemsize or 8)
-            listed = {_decode(v, r) for v in np.asarray(fh[mask][()]).ravel()}
-            names = [n for n in names if n in listed]
-        if demos is not None:
-            wanted = [str(d) for d in demos]
-            missing = [d for d in wanted if d not in data]
-            if missing:
-                raise DataError(f"{path}: no demo {missing[0]!r} in data/; the file has {len(names)} demos")
-            names = [n for n in names if n in set(wanted)]
-        if not names:
-            raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
-        cols = _Columns(str(path), m, data, names, r, h5py, progress)
-        r.at("data (attribute env_args)", "JSON with env_kwargs.control_freq, a rate in Hz")
-        cols.rate = _control_rate(m, opts, data, str(path), r)
-        r.at(None)  # the datasets are read; what remains is the map's own checks
-        return assemble(m, cols, cols.lengths, names)
+    return m, opts, filter_key, demos
+
+
+def _demo_names(fh, path, filter_key, demos, r, h5py):
+    """The ``data`` group and the names of the selected demos, in numeric order."""
+    if "data" not in fh or not isinstance(fh["data"], h5py.Group):
+        raise DataError(f"{path}: no 'data' group; a robomimic file keeps its demos in data/demo_<i>")
+    data = fh["data"]
+    names = sorted((k for k in data if _DEMO_RE.match(k)), key=lambda k: int(_DEMO_RE.match(k)[1]))
+    if filter_key is not None:
+        mask = f"mask/{filter_key}"
+        if mask not in fh:
+            have = sorted(fh["mask"]) if "mask" in fh and isinstance(fh["mask"], h5py.Group) else []
+            raise DataError(f"{path}: no filter key {filter_key!r} (no dataset {mask}); the file has {have}")
+        r.at(mask, "a dataset of demo names (UTF-8 strings)")
+        if not isinstance(fh[mask], h5py.Dataset) or fh[mask].dtype.kind not in "SUO":
+            raise r.error(f"a {_kind(fh[mask])}")
+        check_size(r, fh[mask].shape, fh[mask].dtype.itemsize or 8)
+        listed = {_decode(v, r) for v in np.asarray(fh[mask][()]).ravel()}
+        names = [n for n in names if n in listed]
+    if demos is not None:
+        wanted = [str(d) for d in demos]
+        missing = [d for d in wanted if d not in data]
+        if missing:
+            raise DataError(f"{path}: no demo {missing[0]!r} in data/; the file has {len(names)} demos")
+        names = [n for n in names if n in set(wanted)]
+    if not names:
+        raise DataError(f"{path}: no demos (data/demo_<i> groups) to read")
+    return data, names
 
 
 def _control_rate(m, opts, data, source: str, r) -> float | None:

@@ -54,7 +54,7 @@ _TIME_KEY = ("", None)
 
 
 @closes_bars
-def read_rosbag(paths, mapping, *, msg_path=None, log=None, progress=False):
+def read_rosbag(paths, mapping, *, msg_path=None, log=None, progress=False, names=None):
     """Read one or more ROS bags into trajectories.
 
     Parameters
@@ -75,6 +75,10 @@ def read_rosbag(paths, mapping, *, msg_path=None, log=None, progress=False):
         Called with one line of text per note (the time sources, the samples dropped).
     progress : bool, default False
         Show a progress bar on stderr while a long bag is read (on a terminal only).
+    names : sequence of str, optional
+        The episode id of each bag before any split (default :func:`bag_episode_names`): a
+        reader of some bags of a larger set passes the set's names, so ids do not depend on
+        which bags are read together.
 
     Returns
     -------
@@ -91,10 +95,10 @@ def read_rosbag(paths, mapping, *, msg_path=None, log=None, progress=False):
     shown = paths if isinstance(paths, (str, Path)) else ", ".join(str(p) for p in paths)
     # a last net for what a damaged bag makes rosbags, mcap or numpy raise outside the guarded steps
     with guarded(shown, "ROS bags (ROS 1 .bag files, ROS 2 bag folders or .mcap files)"):
-        return _read_rosbag(paths, mapping, msg_path, log, progress)
+        return _read_rosbag(paths, mapping, msg_path, log, progress, names)
 
 
-def _read_rosbag(paths, mapping, msg_path, log, progress):
+def _read_rosbag(paths, mapping, msg_path, log, progress, names=None):
     m = load_map(mapping)
     opts = m.check_source_options(SOURCE_OPTIONS, "ROS bag")
     if isinstance(paths, (str, Path)):
@@ -115,7 +119,9 @@ def _read_rosbag(paths, mapping, msg_path, log, progress):
     say = log or (lambda line: None)
 
     episodes = []  # (id, {(field, index): column on the clock}, samples, bag name)
-    names = bag_episode_names(paths)
+    names = bag_episode_names(paths) if names is None else list(names)
+    if len(names) != len(paths):
+        raise DataError(f"{len(names)} episode names for {len(paths)} bags; give one name per bag")
     cols = _BagColumns(m, ", ".join(str(p) for p in paths))
     time_lines = set()
     bar = progress_bar(progress, len(paths), "reading bags", "bag")
