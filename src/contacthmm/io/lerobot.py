@@ -95,6 +95,13 @@ class LeRobotPlan:
     def __init__(self, root, m, info_path, features, v3, meta_rows, files, read):
         self.root, self.m, self.info_path, self.features = root, m, info_path, features
         self.v3, self.meta_rows, self.files, self.read = v3, meta_rows, files, read
+        self._row_of = None
+
+    def row_of(self, episode: int) -> dict:
+        """The metadata row of an episode (an index made once, not a scan per read)."""
+        if self._row_of is None:
+            self._row_of = {row["episode_index"]: row for row in self.meta_rows}
+        return self._row_of[episode]
 
 
 def lerobot_plan(root, mapping, *, episodes=None) -> LeRobotPlan:
@@ -120,8 +127,11 @@ def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
     """
     pa = require("pyarrow", "LeRobot datasets")
     pq = require("pyarrow.parquet", "LeRobot datasets")
-    have = {row["episode_index"]: row for row in plan.meta_rows}
-    rows = [have[int(e)] for e in sorted(set(int(e) for e in episodes))]
+    try:
+        rows = [plan.row_of(e) for e in sorted(set(int(e) for e in episodes))]
+    except KeyError as exc:
+        raise DataError(f"{plan.root}: episode {exc.args[0]} is not among the planned episodes; read episodes the "
+                        "plan selected") from None
     with guarded(plan.root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
         return _read_episodes(plan, rows, pa, pq, r, False, row_groups)
 
