@@ -8,7 +8,7 @@ columns, row groups of ``row_group_frames`` frames), the episode table
 ``meta/episodes/chunk-000/file-000.parquet`` and ``meta/tasks.parquet``.
 
 The episodes are a pool of simulated pushes (``contacthmm.sim.push``, seeded: five masses,
-five box placements) taken in turn, each with its own sensor noise drawn from a generator
+five box placements, 241 to 529 frames) taken in turn, each with its own sensor noise drawn from a generator
 seeded by the data file's index; a file is generated, written and dropped before the next, so
 writing 10^8 frames holds one file's frames (``file_frames``) in memory, not the data set.
 
@@ -64,7 +64,9 @@ def push_pool(seed: int = 0) -> list[dict]:
     pool = []
     for mass in (0.1, 0.6, 1.1, 1.6, 2.1):
         for box in (0.10, 0.12, 0.14, 0.16, 0.18):
-            t = simulate_push(mass=mass, box_start=box, rng=rng)
+            # 240 to 528 steps, 8 to 18 s at 30 frames per second: the length of a recorded
+            # LeRobot episode, so that 10^8 frames are some 260,000 episodes (not millions)
+            t = simulate_push(mass=mass, box_start=box, n_steps=240 + 12 * len(pool), rng=rng)
             pool.append({"states": t.states, "desired": t.commands[:, 0], "mass": mass})
     return pool
 

@@ -105,3 +105,16 @@ def test_compensated_sum_keeps_what_plain_addition_loses():
     np.testing.assert_array_equal(s.result(), [1.0, 1.001])
     with pytest.raises(ModelError, match="shape"):
         s.add(np.zeros(3))
+
+
+def test_moments_are_those_a_starhmm_fit_standardises_with(data):
+    import warnings
+
+    from contacthmm.models.switching import SwitchingModel
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = SwitchingModel(model="starhmm-ee", n_modes=2, features=FEATURES, max_iter=0, random_state=0).fit(data)
+    (mean, scale), = prepass(split(data, 7), FeatureMoments(m.design_))
+    np.testing.assert_allclose(mean, m.transitions_.feature_mean_, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(scale, m.transitions_.feature_scale_, rtol=1e-12, atol=0)

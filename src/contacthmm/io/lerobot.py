@@ -88,29 +88,115 @@ def read_lerobot(root, mapping, *, episodes=None, progress=False):
 class LeRobotPlan:
     """What :func:`read_lerobot` learns from a dataset's metadata before reading frames: the
     episodes selected (``meta_rows``, in episode order), the data file of each episode
-    (``files``), the layout and the map checked against ``info.json``'s features.  Small and
-    picklable, so that a reader of some episodes (:func:`read_lerobot_episodes`) need not
-    parse the metadata again."""
+    (``files``), the layout and the map checked against ``info.json``'s features.  Picklable,
+    so that a reader of some episodes (:func:`read_lerobot_episodes`) need not parse the
+    metadata again; :meth:`compact` keeps the rows by column (a few bytes per episode instead
+    of a dict each), for data sets of millions of episodes."""
 
     def __init__(self, root, m, info_path, features, v3, meta_rows, files, read):
         self.root, self.m, self.info_path, self.features = root, m, info_path, features
         self.v3, self.meta_rows, self.files, self.read = v3, meta_rows, files, read
-        self._row_of = None
+        self._table = None
+
+    def compact(self) -> "LeRobotPlan":
+        """Hold the episode rows and their files by column; ``meta_rows`` and ``files`` are
+        dropped (:meth:`row_of`, :meth:`file_of`, :attr:`episode_index`, :attr:`lengths` serve
+        them).  Returns self."""
+        if self._table is None:
+            self._table = _EpisodeTable(self.meta_rows, self.files)
+            self.meta_rows = self.files = None
+        return self
+
+    def _rows(self) -> "_EpisodeTable":
+        return self.compact()._table
+
+    @property
+    def episode_index(self) -> np.ndarray:
+        """The selected episodes' indices, increasing."""
+        return self._rows().index
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Frames of every selected episode."""
+        return self._rows().column("length")
 
     def row_of(self, episode: int) -> dict:
-        """The metadata row of an episode (an index made once, not a scan per read)."""
-        if self._row_of is None:
-            self._row_of = {row["episode_index"]: row for row in self.meta_rows}
-        return self._row_of[episode]
+        """The metadata row of an episode (KeyError for one not selected)."""
+        return self._rows().row(episode)
+
+    def file_of(self, episode: int) -> str:
+        """The data file of an episode, a path inside the dataset."""
+        return self.files[episode] if self.files is not None else self._table.file(episode)
+
+
+_ABSENT = object()
+
+
+def _frozen(v):
+    """A hashable stand-in of a metadata value (lists and dicts of hashables), for sharing equal ones."""
+    if isinstance(v, list):
+        return ("list", tuple(_frozen(x) for x in v))
+    if isinstance(v, dict):
+        return ("dict", tuple((k, _frozen(x)) for k, x in v.items()))
+    hash(v)
+    return (type(v), v)
+
+
+class _EpisodeTable:
+    """Episode metadata rows by column: whole-number columns as int64 arrays, others as lists of
+    shared objects (the task lists of a million episodes are a handful of distinct values)."""
+
+    def __init__(self, rows, files):
+        self.index = np.array([row["episode_index"] for row in rows], dtype=np.int64)
+        self.columns: dict = {}
+        for key in dict.fromkeys(k for row in rows for k in row):
+            values = [row.get(key, _ABSENT) for row in rows]
+            if all(type(v) is int for v in values):
+                self.columns[key] = np.array(values, dtype=np.int64)
+                continue
+            shared: dict = {}
+            out = []
+            for v in values:
+                try:
+                    out.append(shared.setdefault(_frozen(v), v))
+                except TypeError:  # an unhashable value: kept as it is
+                    out.append(v)
+            self.columns[key] = out
+        names = sorted(set(files[int(e)] for e in self.index))
+        self.file_names = names
+        number = {n: i for i, n in enumerate(names)}
+        self.file_ids = np.array([number[files[int(e)]] for e in self.index], dtype=np.int64)
+
+    def position(self, episode: int) -> int:
+        i = int(np.searchsorted(self.index, episode))
+        if i >= self.index.size or self.index[i] != episode:
+            raise KeyError(episode)
+        return i
+
+    def column(self, key) -> np.ndarray:
+        return np.asarray(self.columns[key])
+
+    def row(self, episode: int) -> dict:
+        i = self.position(episode)
+        out = {}
+        for key, col in self.columns.items():
+            v = col[i]
+            if v is _ABSENT:
+                continue
+            out[key] = int(v) if isinstance(col, np.ndarray) else v
+        return out
+
+    def file(self, episode: int) -> str:
+        return self.file_names[int(self.file_ids[self.position(episode)])]
 
 
 def lerobot_plan(root, mapping, *, episodes=None) -> LeRobotPlan:
-    """The metadata pass of :func:`read_lerobot` alone (same arguments, same checks)."""
+    """The metadata pass of :func:`read_lerobot` alone (same arguments, same checks), compact."""
     require("pyarrow", "LeRobot datasets")
     pq = require("pyarrow.parquet", "LeRobot datasets")
     m = load_map(mapping)
     with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
-        return _plan(root, m, episodes, pq, r)
+        return _plan(root, m, episodes, pq, r).compact()
 
 
 def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
@@ -120,7 +206,7 @@ def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
     ----------
     plan : LeRobotPlan
     episodes : sequence of int
-        Episode indices among ``plan.meta_rows``.
+        Episode indices among the plan's (``plan.episode_index``).
     row_groups : dict str -> sequence of int, optional
         For a data file (its path inside the dataset), the only parquet row groups to read
         (those holding the episodes' frames); other files are read whole.
@@ -191,12 +277,12 @@ def _plan(root, m, episodes, pq, r) -> LeRobotPlan:
 
 
 def _read_episodes(plan: LeRobotPlan, meta_rows, pa, pq, r, progress, row_groups=None):
-    root, m, info_path, v3, files, read = plan.root, plan.m, plan.info_path, plan.v3, plan.files, plan.read
+    root, m, info_path, v3, read = plan.root, plan.m, plan.info_path, plan.v3, plan.read
     cols = _LeRobotColumns(root, info_path, plan.features, meta_rows)
     row_groups = row_groups or {}
     optional = [TIMESTAMP]  # read when the data files have it
     selected = {r["episode_index"] for r in meta_rows}
-    wanted_files = sorted({files[e] for e in selected})
+    wanted_files = sorted({plan.file_of(e) for e in selected})
     tables = []
     bar = progress_bar(progress, len(wanted_files), "reading data files", "file")
     for rel in wanted_files:

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from contacthmm.data.guard import guarded
 from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError
@@ -58,10 +60,10 @@ class ChunkDescriptor:
         The chunk's place in the source's order (0, 1, ...).
     paths : tuple of str
         What the chunk reads: the dataset folder, the file, the bag(s).
-    episodes : tuple
-        Which episodes: LeRobot episode indices, robomimic demo names, bag episode names, or for
-        an in-memory set the (start, stop) range of its trajectories; empty when the chunk is
-        all of ``paths``.
+    episodes : tuple or range
+        Which episodes: LeRobot episode indices (a ``range`` when consecutive), robomimic demo
+        names, bag episode names, or for an in-memory set the (start, stop) range of its
+        trajectories; empty when the chunk is all of ``paths``.
     row_groups : tuple of (str, tuple of int)
         LeRobot: for a data file (its path inside the dataset), the parquet row groups that
         hold the chunk's frames; a file not listed is read whole.
@@ -233,27 +235,36 @@ class LeRobotSource(_Source):
 
     def _plan(self) -> list[ChunkDescriptor]:
         plan = self.plan()
-        rows = plan.meta_rows
-        self._check_lengths([(f"episode_{r['episode_index']:06d}", r["length"]) for r in rows])
+        index, lengths = plan.episode_index, plan.lengths
+        if self.max_episode_frames is not None and lengths.size and lengths.max() > self.max_episode_frames:
+            e = int(np.argmax(lengths > self.max_episode_frames))
+            self._check_lengths([(f"episode_{int(index[e]):06d}", int(lengths[e]))])
         groups = _row_groups(plan) if plan.v3 else {}
         out = []
-        for i, (a, b) in enumerate(self._chunks_of([r["length"] for r in rows])):
-            eps = tuple(int(r["episode_index"]) for r in rows[a:b])
+        for i, (a, b) in enumerate(self._chunks_of(lengths.tolist())):
+            eps = _compact(index[a:b])
             by_file: dict = {}
             for e in eps:
-                rel = plan.files[e]
+                rel = plan.file_of(e)
                 if rel in groups:
                     by_file.setdefault(rel, set()).update(groups[rel].get(e, ()))
             out.append(ChunkDescriptor(
                 index=i, paths=(self.root,), episodes=eps,
                 row_groups=tuple((rel, tuple(sorted(g))) for rel, g in sorted(by_file.items())),
-                frames=int(sum(r["length"] for r in rows[a:b]))))
+                frames=int(lengths[a:b].sum())))
         return out
 
     def _read(self, d: ChunkDescriptor) -> TrajectorySet:
         from contacthmm.io.lerobot import read_lerobot_episodes
 
         return read_lerobot_episodes(self.plan(), d.episodes, dict(d.row_groups))
+
+
+def _compact(index: np.ndarray):
+    """Episode indices as a ``range`` when consecutive (a few bytes for any number), else a tuple."""
+    if index.size and int(index[-1]) - int(index[0]) == index.size - 1:
+        return range(int(index[0]), int(index[-1]) + 1)
+    return tuple(int(e) for e in index)
 
 
 def _row_groups(plan) -> dict:
@@ -265,8 +276,8 @@ def _row_groups(plan) -> dict:
     root = Path(plan.root)
     out = {}
     wanted: dict = {}
-    for row in plan.meta_rows:
-        wanted.setdefault(plan.files[row["episode_index"]], []).append(row["episode_index"])
+    for e in plan.episode_index.tolist():
+        wanted.setdefault(plan.file_of(e), []).append(e)
     for rel, eps in sorted(wanted.items()):
         path = root / rel
         if not path.is_file():
@@ -286,7 +297,15 @@ def _row_groups(plan) -> dict:
                 spans.append((int(stats.min), int(stats.max)))
         if spans is None:
             continue
-        out[rel] = {e: [g for g, (lo, hi) in enumerate(spans) if lo <= e <= hi] for e in eps}
+        lo, hi = np.array(spans, dtype=np.int64).reshape(-1, 2).T
+        ep = np.asarray(eps, dtype=np.int64)
+        # the row groups [first, last] whose episode range meets e (groups are in frame order)
+        first = np.searchsorted(hi, ep, side="left")
+        last = np.searchsorted(lo, ep, side="right")
+        if np.all(np.diff(lo) >= 0) and np.all(np.diff(hi) >= 0):
+            out[rel] = {int(e): list(range(int(a), int(b))) for e, a, b in zip(ep, first, last)}
+        else:  # frames not in episode order across row groups: test every group
+            out[rel] = {int(e): [g for g in range(lo.size) if lo[g] <= e <= hi[g]] for e in ep}
     return out
 
 
