@@ -212,3 +212,36 @@ def test_open_source_needs_a_map_for_recordings(tmp_path):
         open_source("lerobot", tmp_path)
     with pytest.raises(DataError, match="unknown source format"):
         open_source("parquet", tmp_path)
+
+
+def test_lerobot_file_without_statistics_is_read_whole(tmp_path):
+    import pyarrow.parquet as pq
+
+    eps = lerobot_frames(LENGTHS, seed=5)
+    root = write_lerobot(tmp_path / "ds", eps, version="v3.0", episodes_per_file=4)
+    files = sorted((root / "data").rglob("*.parquet"))
+    pq.write_table(pq.read_table(files[0]), files[0], row_group_size=4, write_statistics=False)
+    source = LeRobotSource(root, MAP, chunk_frames=10)
+    named = {rel for d in source.descriptors() for rel, _ in d.row_groups}
+    assert files[0].relative_to(root).as_posix() not in named
+    assert files[1].relative_to(root).as_posix() in named
+    assert joined(source).equals(read_lerobot(root, MAP))
+
+
+def test_a_missing_data_file_fails_the_chunks_that_read_it(tmp_path):
+    eps = lerobot_frames(LENGTHS, seed=6)
+    root = write_lerobot(tmp_path / "ds", eps, version="v3.0", episodes_per_file=4)
+    last = sorted((root / "data").rglob("*.parquet"))[-1]
+    last.unlink()
+    source = LeRobotSource(root, MAP, chunk_frames=10)
+    descriptors = source.descriptors()
+    assert source.read(descriptors[0]).ids[0] == "episode_000000"
+    with pytest.raises(DataError, match=r"file-001.parquet: data file missing"):
+        source.read(descriptors[-1])
+
+
+def test_robomimic_max_episode_frames_is_checked_before_reading(tmp_path):
+    path = tmp_path / "demo.hdf5"
+    write_robomimic(path, [4, 8, 3], masses=[0.1, 0.2, 0.3])
+    with pytest.raises(DataError, match=r"demo.hdf5: episode 'demo_1' has 9 frames, more than max_episode_frames = 6"):
+        RobomimicSource(path, ROBO_MAP, max_episode_frames=6).descriptors()
