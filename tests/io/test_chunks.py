@@ -5,15 +5,23 @@ import pickle
 import numpy as np
 import pytest
 
-from tests.io._io_layouts import lerobot_frames, write_lerobot, write_robomimic, write_ros1_bag
 from contacthmm.data.csv_format import write_csv
 from contacthmm.data.npz_format import save_npz
 from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import DataError
 from contacthmm.io import read_lerobot, read_robomimic, read_rosbag
-from contacthmm.stream import (ChunkDescriptor, ChunkedSource, LeRobotSource, RobomimicSource, RosbagSource,
-                               TrajectoryChunks, TrajectoryFiles, open_source)
+from contacthmm.stream import (
+    ChunkDescriptor,
+    ChunkedSource,
+    LeRobotSource,
+    RobomimicSource,
+    RosbagSource,
+    TrajectoryChunks,
+    TrajectoryFiles,
+    open_source,
+)
 from contacthmm.stream.chunks import group_episodes
+from tests.io._io_layouts import lerobot_frames, write_lerobot, write_robomimic, write_ros1_bag
 
 LENGTHS = [5, 7, 4, 6, 3, 9, 2, 8]
 MAP = {
@@ -76,7 +84,7 @@ def test_lerobot_v3_reads_only_the_row_groups_of_its_episodes(tmp_path):
     descriptors = source.descriptors()
     assert len(descriptors) > 2
     for d in descriptors:
-        ((rel, groups),) = d.row_groups
+        ((_, groups),) = d.row_groups
         assert 0 < len(groups) < n_groups
         # the row groups named are exactly those holding the chunk's frames
         ep = table.column("episode_index").to_numpy()
@@ -231,7 +239,7 @@ def test_lerobot_file_without_statistics_is_read_whole(tmp_path):
 def test_a_missing_data_file_fails_the_chunks_that_read_it(tmp_path):
     eps = lerobot_frames(LENGTHS, seed=6)
     root = write_lerobot(tmp_path / "ds", eps, version="v3.0", episodes_per_file=4)
-    last = sorted((root / "data").rglob("*.parquet"))[-1]
+    last = max((root / "data").rglob("*.parquet"))
     last.unlink()
     source = LeRobotSource(root, MAP, chunk_frames=10)
     descriptors = source.descriptors()

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from tests.stream._data import CHUNK_COUNTS, pushes, split
 from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError, ModelError
 from contacthmm.lfd.normalization import MinMaxScaler
@@ -11,8 +10,8 @@ from contacthmm.models.design import Design
 from contacthmm.parts.base import mass_settings_of
 from contacthmm.parts.logistic import standardization
 from contacthmm.stream import TrajectoryChunks
-from contacthmm.stream.prepass import (CompensatedSum, FeatureMoments, LayoutCheck, MassSettings, MinMaxRange,
-                                       prepass)
+from contacthmm.stream.prepass import CompensatedSum, FeatureMoments, LayoutCheck, MassSettings, MinMaxRange, prepass
+from tests.stream._data import CHUNK_COUNTS, pushes, split
 
 FEATURES = "box-hand, desired-hand, mass"
 

@@ -5,11 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from tests.stream._data import CHUNK_COUNTS, pushes, split
 from contacthmm.engine import em_stats, messages
 from contacthmm.lfd.hmm import GaussianHMM
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.stream.statistics import gaussian_hmm_statistics, switching_statistics
+from tests.stream._data import CHUNK_COUNTS, pushes, split
 
 RTOL = 1e-12
 
@@ -81,15 +81,17 @@ def test_massdep_counts_keep_their_slots_when_a_chunk_misses_a_mass(data):
 
 def test_starhmm_ee_statistics_and_per_chunk_weights(data):
     m = fitted("starhmm-ee", data, features="box-hand, desired-hand, mass")
-    batch, want = whole_batch(m, data)
+    _, want = whole_batch(m, data)
     assert isinstance(want, em_stats.EEStatistics)
     want = type(want)(**{k: np.copy(v) for k, v in want.__dict__.items()})  # its arrays are reused by the next call
     parts = (m.initial_, m.transitions_, m.emission_)
     for n in CHUNK_COUNTS:
         per_chunk = []
-        got = switching_statistics(parts, m.design_, split(data, n),
-                                   on_chunk=lambda i, b, s: per_chunk.append((i, s.lengths.size, s.stay_T.copy(),
-                                                                              s.term_T.copy(), s.init_T.copy())))
+
+        def keep(i, batch, s, per_chunk=per_chunk):
+            per_chunk.append((i, s.lengths.size, s.stay_T.copy(), s.term_T.copy(), s.init_T.copy()))
+
+        got = switching_statistics(parts, m.design_, split(data, n), on_chunk=keep)
         assert [p[0] for p in per_chunk] == list(range(n))
         close(got.log_likelihood, want.log_likelihood)
         close(got.first_gamma, want.first_gamma)

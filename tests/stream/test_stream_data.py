@@ -30,7 +30,7 @@ def dataset(tmp_path_factory):
 
 
 def test_import_and_source_read_the_same_trajectories(dataset, tmp_path, capsys):
-    sd, root, map_path, info = dataset
+    _, root, map_path, info = dataset
     assert info["total_frames"] == 10_000 and len(list((root / "data").rglob("*.parquet"))) == 4
     out = tmp_path / "push.npz"
     assert main(["import", "lerobot", str(root), "--map", str(map_path), "--out", str(out), "--quiet"]) == 0
@@ -47,7 +47,7 @@ def test_import_and_source_read_the_same_trajectories(dataset, tmp_path, capsys)
 
 
 def test_the_same_seed_writes_the_same_data(dataset, tmp_path):
-    sd, root, map_path, _ = dataset
+    sd, root, _, _ = dataset
     again = tmp_path / "again"
     sd.write_dataset(again, 10_000, seed=0, file_frames=3_000, row_group_frames=1_000)
     import pyarrow.parquet as pq
@@ -57,7 +57,7 @@ def test_the_same_seed_writes_the_same_data(dataset, tmp_path):
         assert pq.read_table(a).equals(pq.read_table(b))
     other = tmp_path / "other"
     sd.write_dataset(other, 10_000, seed=1, file_frames=3_000, row_group_frames=1_000)
-    first = sorted((root / "data").rglob("*.parquet"))[0]
+    first = min((root / "data").rglob("*.parquet"))
     s0 = pq.read_table(first).column("observation.state").combine_chunks().flatten().to_numpy()
     s1 = pq.read_table(other / first.relative_to(root)).column("observation.state").combine_chunks().flatten()
     assert not np.array_equal(s0, s1.to_numpy())

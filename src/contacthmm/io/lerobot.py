@@ -98,7 +98,7 @@ class LeRobotPlan:
         self.v3, self.meta_rows, self.files, self.read = v3, meta_rows, files, read
         self._table = None
 
-    def compact(self) -> "LeRobotPlan":
+    def compact(self) -> LeRobotPlan:
         """Hold the episode rows and their files by column; ``meta_rows`` and ``files`` are
         dropped (:meth:`row_of`, :meth:`file_of`, :attr:`episode_index`, :attr:`lengths` serve
         them).  Returns self."""
@@ -107,7 +107,7 @@ class LeRobotPlan:
             self.meta_rows = self.files = None
         return self
 
-    def _rows(self) -> "_EpisodeTable":
+    def _rows(self) -> _EpisodeTable:
         return self.compact()._table
 
     @property
@@ -162,7 +162,7 @@ class _EpisodeTable:
                 except TypeError:  # an unhashable value: kept as it is
                     out.append(v)
             self.columns[key] = out
-        names = sorted(set(files[int(e)] for e in self.index))
+        names = sorted({files[int(e)] for e in self.index})
         self.file_names = names
         number = {n: i for i, n in enumerate(names)}
         self.file_ids = np.array([number[files[int(e)]] for e in self.index], dtype=np.int64)
@@ -214,7 +214,7 @@ def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
     pa = require("pyarrow", "LeRobot datasets")
     pq = require("pyarrow.parquet", "LeRobot datasets")
     try:
-        rows = [plan.row_of(e) for e in sorted(set(int(e) for e in episodes))]
+        rows = [plan.row_of(e) for e in sorted({int(e) for e in episodes})]
     except KeyError as exc:
         raise DataError(f"{plan.root}: episode {exc.args[0]} is not among the planned episodes; read episodes the "
                         "plan selected") from None

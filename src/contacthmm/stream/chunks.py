@@ -37,9 +37,19 @@ from contacthmm.data.trajectory import Trajectory, TrajectorySet
 from contacthmm.errors import DataError
 from contacthmm.limits import check_count
 
-__all__ = ["ChunkDescriptor", "ChunkedSource", "DEFAULT_CHUNK_FRAMES", "FORMATS", "LeRobotSource",
-           "RobomimicSource", "RosbagSource", "TrajectoryChunks", "TrajectoryFiles", "group_episodes",
-           "open_source"]
+__all__ = [
+    "DEFAULT_CHUNK_FRAMES",
+    "FORMATS",
+    "ChunkDescriptor",
+    "ChunkedSource",
+    "LeRobotSource",
+    "RobomimicSource",
+    "RosbagSource",
+    "TrajectoryChunks",
+    "TrajectoryFiles",
+    "group_episodes",
+    "open_source",
+]
 
 #: The frames (samples) of a chunk when no bound is given: ~100 MB of float64 numbers for a few
 #: columns, small next to a workstation's memory and large enough that a chunk's overhead is noise.

@@ -31,7 +31,7 @@ import numpy as np
 from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import DataError, ModelError
 
-__all__ = ["Layout", "LayoutCheck", "FeatureMoments", "MassSettings", "MinMaxRange", "CompensatedSum", "prepass"]
+__all__ = ["CompensatedSum", "FeatureMoments", "Layout", "LayoutCheck", "MassSettings", "MinMaxRange", "prepass"]
 
 
 class CompensatedSum:
