@@ -253,3 +253,30 @@ def test_robomimic_max_episode_frames_is_checked_before_reading(tmp_path):
     write_robomimic(path, [4, 8, 3], masses=[0.1, 0.2, 0.3])
     with pytest.raises(DataError, match=r"demo.hdf5: episode 'demo_1' has 9 frames, more than max_episode_frames = 6"):
         RobomimicSource(path, ROBO_MAP, max_episode_frames=6).descriptors()
+
+
+def _read_in_worker(source, descriptor):
+    return source.read(descriptor)
+
+
+def test_a_separate_process_reads_its_chunk_itself(lerobot):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    source = LeRobotSource(lerobot, MAP, chunk_frames=12)
+    descriptors = source.descriptors()
+    # a spawned process shares nothing with this one: it gets the pickled source and descriptor
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        got = list(pool.map(_read_in_worker, [source] * len(descriptors), descriptors))
+    assert TrajectorySet([t for c in got for t in c]).equals(read_lerobot(lerobot, MAP))
+
+
+def test_a_dataset_changed_on_disk_is_planned_anew(tmp_path):
+    eps = lerobot_frames(LENGTHS, seed=7)
+    root = write_lerobot(tmp_path / "ds", eps, version="v3.0", episodes_per_file=3)
+    assert len(joined(LeRobotSource(root, MAP))) == len(LENGTHS)
+    import shutil
+
+    shutil.rmtree(root)
+    write_lerobot(root, eps[:3], version="v3.0", episodes_per_file=3)
+    assert len(joined(LeRobotSource(root, MAP))) == 3

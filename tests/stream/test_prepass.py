@@ -74,6 +74,15 @@ def test_min_max_scaler_streamed(n_chunks):
     np.testing.assert_array_equal(got.data_min_, want.data_min_)
     np.testing.assert_array_equal(got.scale_, want.scale_)
     assert got.scale_[1] == 1.0  # the constant column
+    import warnings
+
+    from contacthmm.lfd.hmm import GaussianHMM
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        hmm = GaussianHMM(n_states=2, max_iter=1, random_state=0).fit(demos)
+    np.testing.assert_array_equal(got.data_min_, hmm.scaler_.data_min_)  # what a fit normalises with
+    np.testing.assert_array_equal(got.scale_, hmm.scaler_.scale_)
 
 
 def test_layout_check_names_the_first_chunk_that_differs(data):

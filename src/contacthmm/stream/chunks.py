@@ -193,7 +193,8 @@ class _Source(ABC):
 
 # -- LeRobot ---------------------------------------------------------------------------------
 #: Plans (a dataset's parsed metadata) kept per process, so that a worker reading many chunks
-#: of one dataset parses its metadata once (key: folder, map, episode selection).
+#: of one dataset parses its metadata once (key: folder, map, episode selection, and the size
+#: and time of every metadata file).
 _PLAN_CACHE: dict = {}
 _PLAN_CACHE_SIZE = 4
 
@@ -236,7 +237,7 @@ class LeRobotSource(_Source):
         """The dataset's metadata pass (:func:`contacthmm.io.lerobot.lerobot_plan`), once per process."""
         from contacthmm.io.lerobot import lerobot_plan
 
-        key = (os.path.abspath(self.root), pickle.dumps(self.map), self.episodes)
+        key = (os.path.abspath(self.root), pickle.dumps(self.map), self.episodes, _meta_stamp(Path(self.root)))
         if key not in _PLAN_CACHE:
             while len(_PLAN_CACHE) >= _PLAN_CACHE_SIZE:
                 _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
@@ -268,6 +269,15 @@ class LeRobotSource(_Source):
         from contacthmm.io.lerobot import read_lerobot_episodes
 
         return read_lerobot_episodes(self.plan(), d.episodes, dict(d.row_groups))
+
+
+def _meta_stamp(root: Path) -> tuple:
+    """The size and modification time of every metadata file: a dataset changed on disk is planned anew."""
+    meta = root / "meta"
+    if not meta.is_dir():
+        return ()
+    return tuple(sorted((p.relative_to(meta).as_posix(), st.st_size, st.st_mtime_ns)
+                        for p in meta.rglob("*") if p.is_file() for st in [p.stat()]))
 
 
 def _compact(index: np.ndarray):
