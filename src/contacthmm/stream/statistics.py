@@ -123,6 +123,7 @@ def switching_chunk_statistics(parts, batch, *, lanes: bool = True):
     on the lane kernel where its layout pays), else the posterior."""
     from contacthmm.engine import em_stats, messages
     from contacthmm.parts.emission_residual import ResidualGaussianEmission
+    from contacthmm.parts.logistic import StandardizedFeatures
     from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
     initial, transitions, emission = parts
@@ -134,7 +135,10 @@ def switching_chunk_statistics(parts, batch, *, lanes: bool = True):
     trans = transitions.log_transitions(batch)
     if residual and isinstance(trans, messages.DenseTransitions):
         data = emission.density_arrays(batch)
-        layout = em_stats.LaneLayout.build(data[0], data[1], batch.lengths) if lanes else None
+        # the ARHMMs' transitions (one matrix per sequence) run on the lanes; a state-based
+        # part's (a matrix per step) cannot, so its data are not copied into a layout
+        layout = (em_stats.LaneLayout.build(data[0], data[1], batch.lengths)
+                  if lanes and not isinstance(transitions, StandardizedFeatures) else None)
         stats = em_stats.em_statistics(log_pi, trans, *data, batch.lengths, layout=layout)
         if stats is not None:
             return stats
