@@ -94,7 +94,8 @@ def test_layout_check_names_the_first_chunk_that_differs(data):
                                         r"before have \['hand', 'box'\]") as err:
         prepass(chunks, LayoutCheck())
     assert "\n" not in str(err.value)
-    with pytest.raises(DataError, match=r"chunk 1 \(from trajectory 'p03'\): trajectory id 'p03' is already in chunk 0"):
+    with pytest.raises(DataError, match=r"chunk 1 \(from trajectory 'p03'\): trajectory id 'p03' is already in "
+                                        r"chunk 0"):
         prepass(TrajectoryChunks([data[:5], data[3:6]]), LayoutCheck())
 
 

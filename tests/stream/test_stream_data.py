@@ -1,4 +1,4 @@
-"""The benchmark's LeRobot v3.0 writer: ``contacthmm import`` and the chunked source read it to the same trajectories."""
+"""The benchmark's LeRobot v3.0 writer: ``contacthmm import`` and the chunked source read it alike."""
 
 import importlib.util
 from pathlib import Path

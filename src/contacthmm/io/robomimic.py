@@ -103,10 +103,10 @@ def robomimic_demos(path, mapping, *, filter_key=None, demos=None) -> list[tuple
         for demo in names:
             node = data[demo]
             r.at(f"data/{demo}/actions", "a dataset with one row per action (N, ...)")
-            if not isinstance(node, h5py.Group) or "actions" not in node or not isinstance(node["actions"], h5py.Dataset) \
-                    or not node["actions"].shape:
+            actions = node["actions"] if isinstance(node, h5py.Group) and "actions" in node else None
+            if not isinstance(actions, h5py.Dataset) or not actions.shape:
                 raise DataError(f"{path}: data/{demo} has no 'actions' dataset; a demo needs its N actions")
-            out.append((demo, int(node["actions"].shape[0])))
+            out.append((demo, int(actions.shape[0])))
         return out
 
 

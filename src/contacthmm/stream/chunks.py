@@ -172,9 +172,9 @@ class _Source(ABC):
             return
         for name, frames in episodes:
             if frames > self.max_episode_frames:
-                raise DataError(f"{where or self._name()}: episode {name!r} has {frames:,} frames, more than max_episode_frames "
-                                f"= {self.max_episode_frames:,}; an episode is never cut: raise the bound or drop "
-                                "the episode from the source")
+                raise DataError(f"{where or self._name()}: episode {name!r} has {frames:,} frames, more than "
+                                f"max_episode_frames = {self.max_episode_frames:,}; an episode is never cut: raise "
+                                "the bound or drop the episode from the source")
 
     def _chunks_of(self, frames: Sequence[int]) -> list[tuple[int, int]]:
         return group_episodes(frames, self.chunk_frames or DEFAULT_CHUNK_FRAMES)
