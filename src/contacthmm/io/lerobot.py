@@ -34,7 +34,7 @@ from contacthmm.io.assemble import assemble, source_path
 from contacthmm.io.mapping import Field, describe, load_map, sanitize_name
 from contacthmm.io.progress import closes_bars, progress_bar
 
-__all__ = ["read_lerobot"]
+__all__ = ["LeRobotPlan", "lerobot_plan", "read_lerobot", "read_lerobot_episodes"]
 
 SUPPORTED_MAJOR = ("2", "3")
 _NON_NUMERIC = ("video", "image", "string")
@@ -81,10 +81,148 @@ def read_lerobot(root, mapping, *, episodes=None, progress=False):
     m = load_map(mapping)
     # whatever a damaged dataset makes pyarrow, json or numpy raise: one DataError naming the file
     with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
-        return _read_lerobot(root, m, episodes, pa, pq, r, progress)
+        plan = _plan(root, m, episodes, pq, r)
+        return _read_episodes(plan, plan.meta_rows, pa, pq, r, progress)
 
 
-def _read_lerobot(root, m, episodes, pa, pq, r, progress):
+class LeRobotPlan:
+    """What :func:`read_lerobot` learns from a dataset's metadata before reading frames: the
+    episodes selected (``meta_rows``, in episode order), the data file of each episode
+    (``files``), the layout and the map checked against ``info.json``'s features.  Picklable,
+    so that a reader of some episodes (:func:`read_lerobot_episodes`) need not parse the
+    metadata again; :meth:`compact` keeps the rows by column (a few bytes per episode instead
+    of a dict each), for data sets of millions of episodes."""
+
+    def __init__(self, root, m, info_path, features, v3, meta_rows, files, read):
+        self.root, self.m, self.info_path, self.features = root, m, info_path, features
+        self.v3, self.meta_rows, self.files, self.read = v3, meta_rows, files, read
+        self._table = None
+
+    def compact(self) -> LeRobotPlan:
+        """Hold the episode rows and their files by column; ``meta_rows`` and ``files`` are
+        dropped (:meth:`row_of`, :meth:`file_of`, :attr:`episode_index`, :attr:`lengths` serve
+        them).  Returns self."""
+        if self._table is None:
+            self._table = _EpisodeTable(self.meta_rows, self.files)
+            self.meta_rows = self.files = None
+        return self
+
+    def _rows(self) -> _EpisodeTable:
+        return self.compact()._table
+
+    @property
+    def episode_index(self) -> np.ndarray:
+        """The selected episodes' indices, increasing."""
+        return self._rows().index
+
+    @property
+    def lengths(self) -> np.ndarray:
+        """Frames of every selected episode."""
+        return self._rows().column("length")
+
+    def row_of(self, episode: int) -> dict:
+        """The metadata row of an episode (KeyError for one not selected)."""
+        return self._rows().row(episode)
+
+    def file_of(self, episode: int) -> str:
+        """The data file of an episode, a path inside the dataset."""
+        return self.files[episode] if self.files is not None else self._table.file(episode)
+
+
+_ABSENT = object()
+
+
+def _frozen(v):
+    """A hashable stand-in of a metadata value (lists and dicts of hashables), for sharing equal ones."""
+    if isinstance(v, list):
+        return ("list", tuple(_frozen(x) for x in v))
+    if isinstance(v, dict):
+        return ("dict", tuple((k, _frozen(x)) for k, x in v.items()))
+    hash(v)
+    return (type(v), v)
+
+
+class _EpisodeTable:
+    """Episode metadata rows by column: whole-number columns as int64 arrays, others as lists of
+    shared objects (the task lists of a million episodes are a handful of distinct values)."""
+
+    def __init__(self, rows, files):
+        self.index = np.array([row["episode_index"] for row in rows], dtype=np.int64)
+        self.columns: dict = {}
+        for key in dict.fromkeys(k for row in rows for k in row):
+            values = [row.get(key, _ABSENT) for row in rows]
+            if all(type(v) is int for v in values):
+                self.columns[key] = np.array(values, dtype=np.int64)
+                continue
+            shared: dict = {}
+            out = []
+            for v in values:
+                try:
+                    out.append(shared.setdefault(_frozen(v), v))
+                except TypeError:  # an unhashable value: kept as it is
+                    out.append(v)
+            self.columns[key] = out
+        names = sorted({files[int(e)] for e in self.index})
+        self.file_names = names
+        number = {n: i for i, n in enumerate(names)}
+        self.file_ids = np.array([number[files[int(e)]] for e in self.index], dtype=np.int64)
+
+    def position(self, episode: int) -> int:
+        i = int(np.searchsorted(self.index, episode))
+        if i >= self.index.size or self.index[i] != episode:
+            raise KeyError(episode)
+        return i
+
+    def column(self, key) -> np.ndarray:
+        return np.asarray(self.columns[key])
+
+    def row(self, episode: int) -> dict:
+        i = self.position(episode)
+        out = {}
+        for key, col in self.columns.items():
+            v = col[i]
+            if v is _ABSENT:
+                continue
+            out[key] = int(v) if isinstance(col, np.ndarray) else v
+        return out
+
+    def file(self, episode: int) -> str:
+        return self.file_names[int(self.file_ids[self.position(episode)])]
+
+
+def lerobot_plan(root, mapping, *, episodes=None) -> LeRobotPlan:
+    """The metadata pass of :func:`read_lerobot` alone (same arguments, same checks), compact."""
+    require("pyarrow", "LeRobot datasets")
+    pq = require("pyarrow.parquet", "LeRobot datasets")
+    m = load_map(mapping)
+    with guarded(root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
+        return _plan(root, m, episodes, pq, r).compact()
+
+
+def read_lerobot_episodes(plan: LeRobotPlan, episodes, row_groups=None):
+    """Some episodes of a planned dataset, exactly as :func:`read_lerobot` reads them.
+
+    Parameters
+    ----------
+    plan : LeRobotPlan
+    episodes : sequence of int
+        Episode indices among the plan's (``plan.episode_index``).
+    row_groups : dict str -> sequence of int, optional
+        For a data file (its path inside the dataset), the only parquet row groups to read
+        (those holding the episodes' frames); other files are read whole.
+    """
+    pa = require("pyarrow", "LeRobot datasets")
+    pq = require("pyarrow.parquet", "LeRobot datasets")
+    try:
+        rows = [plan.row_of(e) for e in sorted({int(e) for e in episodes})]
+    except KeyError as exc:
+        raise DataError(f"{plan.root}: episode {exc.args[0]} is not among the planned episodes; read episodes the "
+                        "plan selected") from None
+    with guarded(plan.root, "a LeRobot dataset (meta/info.json, meta/episodes, data/*.parquet)") as r:
+        return _read_episodes(plan, rows, pa, pq, r, False, row_groups)
+
+
+def _plan(root, m, episodes, pq, r) -> LeRobotPlan:
     opts = m.check_source_options(SOURCE_OPTIONS, "LeRobot")
     if episodes is None:
         episodes = opts.get("episodes")
@@ -135,9 +273,16 @@ def _read_lerobot(root, m, episodes, pa, pq, r, progress):
         for feat in names:
             cols.check(Field(feat, feat), f"[{section}] * = {feat!r}", whole=True)
     read = sorted(needed | {"episode_index", "frame_index"})
+    return LeRobotPlan(root, m, info_path, features, v3, meta_rows, files, read)
+
+
+def _read_episodes(plan: LeRobotPlan, meta_rows, pa, pq, r, progress, row_groups=None):
+    root, m, info_path, v3, read = plan.root, plan.m, plan.info_path, plan.v3, plan.read
+    cols = _LeRobotColumns(root, info_path, plan.features, meta_rows)
+    row_groups = row_groups or {}
     optional = [TIMESTAMP]  # read when the data files have it
     selected = {r["episode_index"] for r in meta_rows}
-    wanted_files = sorted({files[e] for e in selected})
+    wanted_files = sorted({plan.file_of(e) for e in selected})
     tables = []
     bar = progress_bar(progress, len(wanted_files), "reading data files", "file")
     for rel in wanted_files:
@@ -154,8 +299,14 @@ def _read_lerobot(root, m, episodes, pa, pq, r, progress):
             extra = [c for c in optional if c not in read and c in pf.schema_arrow.names]
             # a damaged footer can claim any row count: refuse before pyarrow allocates for it
             width = sum(cols.width_of(c) for c in read) + len(extra)
-            check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
-            tables.append(pf.read(columns=read + extra))
+            groups = row_groups.get(rel)
+            if groups is None:
+                check_size(r.at(_rel(root, path)), (pf.metadata.num_rows, width), 8)
+                tables.append(pf.read(columns=read + extra))
+            else:
+                n_rows = sum(pf.metadata.row_group(g).num_rows for g in groups)
+                check_size(r.at(_rel(root, path)), (n_rows, width), 8)
+                tables.append(pf.read_row_groups(list(groups), columns=read + extra))
         except (OSError, pa.ArrowException) as exc:
             raise DataError(f"{path}: not a readable parquet file ({exc})") from None
         bar.update(1)
