@@ -35,9 +35,7 @@ def model_to_dict(model) -> dict:
     from contacthmm.models.switching import SwitchingModel
 
     if isinstance(model, SwitchingModel):
-        from contacthmm.models.model_file import model_to_dict as switching_to_dict
-
-        return switching_to_dict(model)
+        return model.to_dict()
     from contacthmm.lfd.hmm import GaussianHMM
 
     from contacthmm.lfd.policy_file import LfDPolicy
@@ -55,9 +53,9 @@ def model_from_dict(d: dict, source: str = "model file", *, expect: str | None =
         found = f"holds {_WHAT[fmt]}" if fmt in _WHAT else f"has format {fmt!r}"
         raise ModelFileError(f"{source}: expected {_WHAT[expect]} (format {expect!r}), but the file {found}")
     if fmt == SWITCHING_FORMAT:
-        from contacthmm.models.model_file import model_from_dict as switching_from_dict
+        from contacthmm.models.switching import SwitchingModel
 
-        return switching_from_dict(d, source)
+        return SwitchingModel.from_dict(d, source)
     if fmt == HMM_FORMAT:
         from contacthmm.lfd.hmm import GaussianHMM
 

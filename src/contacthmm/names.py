@@ -1,4 +1,4 @@
-"""The names a user types, defined once: the models, the EM initialisation methods, the covariance types.
+"""The names a user types, defined once: the models, the emission kinds, the EM initialisation methods, the covariance types.
 
 Standard library only, so that the command line can offer them as choices without importing
 numpy (``contacthmm --help`` stays fast).  ``models.registry`` builds the models these names
@@ -14,6 +14,10 @@ STATE_BASED = ("starhmm-std", "starhmm-ee")
 
 #: Initial mode assignments for EM (Section III-D); the first is the default (the paper's).
 INIT_METHODS = ("spectral", "kmeans", "random")
+
+#: The emission part kinds of the package's own parts (``models.registry`` registers their
+#: classes; a test checks the two agree); the first is the default, the four presets' emission.
+EMISSION_KINDS = ("residual-gaussian",)
 
 #: Covariance structures of the Gaussian emissions (hmmlearn's names); the first is the default.
 COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")

@@ -15,7 +15,6 @@ import pytest
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.lfd import GaussianHMM
 from contacthmm.model_files import load_model, save_model
-from contacthmm.models.model_file import model_from_dict, model_to_dict
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.parts.base import Batch
 from contacthmm.parts.covariance import COVARIANCE_TYPES, covariance_model
@@ -259,20 +258,20 @@ def test_switching_model_file_round_trip(covariance_type, tmp_path):
 def test_files_without_the_field_are_full_and_a_wrong_structure_is_refused():
     data = sample_set(massindep_model(), 2, 20, seed=0)
     m = SwitchingModel("arhmm-massindep", 3, init="kmeans", max_iter=3, random_state=0).fit(data)
-    d = model_to_dict(m)
+    d = m.to_dict()
     old = copy.deepcopy(d)
     del old["hyper"]["covariance_type"], old["parts"]["emission"]["covariance_type"]
-    back = model_from_dict(old)
+    back = SwitchingModel.from_dict(old)
     assert back.covariance_type == "full" and back.emission_.covariance_type == "full"
     np.testing.assert_array_equal(back.emission_.Sigma_, m.emission_.Sigma_)
     wrong = copy.deepcopy(d)
     wrong["hyper"]["covariance_type"] = wrong["parts"]["emission"]["covariance_type"] = "diag"
     with pytest.raises(ModelFileError, match="covariance_type 'diag'"):
-        model_from_dict(wrong)
+        SwitchingModel.from_dict(wrong)
     clash = copy.deepcopy(d)
     clash["parts"]["emission"]["covariance_type"] = "tied"
     with pytest.raises(ModelFileError, match="parts.emission.covariance_type"):
-        model_from_dict(clash)
+        SwitchingModel.from_dict(clash)
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(100, 2))

@@ -20,22 +20,19 @@ import numpy as np
 import pytest
 
 from contacthmm.engine import messages
+from contacthmm.lfd.hmm import GaussianHMM
 from contacthmm.models.design import Design
-from contacthmm.models.registry import build_mode_parts
+from contacthmm.models.registry import PRESETS, build_parts, registered_parts
 from contacthmm.parts.base import Batch, EmissionPart, InitialPart, TransitionPart
 from contacthmm.parts.emission_gaussian import GaussianEmission
-from contacthmm.parts.emission_residual import ResidualGaussianEmission
-from contacthmm.parts.initial import CategoricalInitial
 from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
-from contacthmm.parts.transitions_stationary import StationaryTransitions
 from tests.models._synthetic import dataset
 
 K = 3
 FEATURES = "box-hand, desired-hand, mass"
-MODEL_NAMES = ["arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee"]
-# (role, composition): the nine parts of the four switching models and the LfD paper's emission
-CASES = ([("initial", m) for m in MODEL_NAMES] + [("transitions", m) for m in MODEL_NAMES]
-         + [("emission", "switching"), ("emission", "gaussian-hmm")])
+# (role, kind): every part of the registry (the switching models' parts), and the LfD paper's
+# Gaussian HMM's emission (its initial and transition parts are registered ones)
+CASES = [(role, kind) for role, kind, _ in registered_parts()] + [("emission", "gaussian-hmm")]
 PROTOCOL = {"initial": InitialPart, "transitions": TransitionPart, "emission": EmissionPart}
 ROLE_INDEX = {"initial": 0, "transitions": 1, "emission": 2}
 
@@ -55,18 +52,18 @@ def data():
     wrong = rng.random(len(labels)) < 1 / 3
     labels[wrong] = rng.integers(K, size=int(wrong.sum()))
     obs = np.hstack([batch.targets, batch.features])
-    return batch, Batch(lengths=batch.lengths, obs=obs, ids=batch.ids), labels
+    return batch, Batch(lengths=batch.lengths, obs=obs, ids=batch.ids), labels, design
 
 
 def _parts(case, data):
-    """Fresh (initial, transitions, emission) of the case's composition and the batch they use."""
-    batch, obs_batch, _ = data
-    role, name = case
-    if name == "gaussian-hmm":
-        return (CategoricalInitial(K), StationaryTransitions(K), GaussianEmission(K, obs_batch.obs.shape[1])), obs_batch
-    model = "arhmm-massindep" if name == "switching" else name
-    initial, transitions = build_mode_parts(model, K, batch.features.shape[1], {})
-    return (initial, transitions, ResidualGaussianEmission(K, batch.targets.shape[1], batch.regressors.shape[1])), batch
+    """Fresh (initial, transitions, emission) of a composition holding the case's part, and the
+    batch they use: the preset with that part, else ARHMM-MassIndep's other parts."""
+    batch, obs_batch, _, design = data
+    role, kind = case
+    if kind == "gaussian-hmm":
+        return GaussianHMM(K)._new_parts(obs_batch.obs.shape[1]), obs_batch
+    preset = next((m for m, kinds in PRESETS.items() if kinds[role] == kind), "arhmm-massindep")
+    return build_parts({role: kind}, preset, K, design, {}), batch
 
 
 def _initialized(case, data):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from contacthmm.cli._common import count, load_data, non_negative_float, prepare_output, seed_int
 from contacthmm.limits import MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS
-from contacthmm.names import COVARIANCE_TYPES, INIT_METHODS, MODEL_NAMES as MODELS
+from contacthmm.names import COVARIANCE_TYPES, EMISSION_KINDS, INIT_METHODS, MODEL_NAMES as MODELS
 
 
 def add_parser(sub, name):
@@ -20,6 +20,9 @@ def add_parser(sub, name):
                    help="initial mode assignments (default: spectral, the paper's)")
     p.add_argument("--emission-inputs", default="mass,actions",
                    help="emission regressors besides the constant: any of mass,actions,state (default mass,actions)")
+    p.add_argument("--emission", default=EMISSION_KINDS[0], choices=EMISSION_KINDS, metavar="KIND",
+                   help=f"the emission part: {', '.join(EMISSION_KINDS)} (default {EMISSION_KINDS[0]}, the "
+                        "paper's residual N(s_t+1 - s_t | A_k x_t, Sigma_k))")
     p.add_argument("--covariance-type", default="full", choices=COVARIANCE_TYPES,
                    help="structure of the residual covariance of every mode: full (the paper's), diag, spherical "
                         "(one variance per mode) or tied (one matrix shared by the modes); default full")
@@ -59,6 +62,7 @@ def run(args) -> int:
 
     from contacthmm.cli._common import CLIError
     from contacthmm.models.model_file import save_model
+    from contacthmm.models.registry import PRESETS
     from contacthmm.models.switching import SwitchingModel
 
     prepare_output(args.out, inputs=[args.data])
@@ -68,7 +72,10 @@ def run(args) -> int:
     inputs = tuple(i.strip() for i in args.emission_inputs.split(",") if i.strip())
     if args.model.startswith("starhmm") and not args.features:
         raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
-    model = SwitchingModel(args.model, args.modes, features=args.features, emission_inputs=inputs, init=args.init,
+    # the preset's own emission is left to the preset (its file then is a preset's, as always)
+    emission = None if args.emission == PRESETS[args.model]["emission"] else args.emission
+    model = SwitchingModel(args.model, args.modes, emission=emission, features=args.features, emission_inputs=inputs,
+                           init=args.init,
                            covariance_type=args.covariance_type, n_init=args.n_init, max_iter=args.max_iter,
                            tol=args.tol, random_state=args.seed,
                            verbose=args.verbose, progress=not (args.quiet or args.verbose))
@@ -76,7 +83,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     model.fit(data)
     save_model(model, args.out)
-    print(f"fitted {args.model} with {args.modes} modes on {len(data)} trajectories in "
+    print(f"fitted {args.model} ({args.emission} emission) with {args.modes} modes on {len(data)} trajectories in "
           f"{time.perf_counter() - t0:.2f} s: log-likelihood {model.log_likelihood_:.3f}, "
           f"{model.n_iter_} EM iterations, converged: {model.converged_}; wrote {args.out}")
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 def add_parser(sub, name):
     p = sub.add_parser(name, help="print a saved model in words",
-                       description="Print a saved model: modes, transition parameters, emission means.")
+                       description="Print a saved model: its parts (their kinds), modes, transition parameters, emission means.")
     p.add_argument("model", help="model file (JSON)")
     return p
 

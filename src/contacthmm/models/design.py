@@ -114,6 +114,11 @@ class Design:
     def n_regressors(self) -> int:
         return len(self.regressor_names)
 
+    @property
+    def n_features(self) -> int:
+        """Number of raw transition features F (0 without features)."""
+        return len(self.feature_names)
+
     # -- building arrays ----------------------------------------------------------------
     def check(self, traj: Trajectory) -> None:
         for attr in ("state_names", "command_names", "action_names"):

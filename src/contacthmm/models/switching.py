@@ -7,7 +7,9 @@ For a trajectory s_1..s_N+1 with actions a_1..a_N and mass m (Kroemer & Peters 2
                                     prod_{t=2}^{N}   p_mode(rho_t | rho_t-1, s_t, m)
 
 with x_t = [m, a_t, 1] by default.  The four models of the paper differ only in p_init and
-p_mode (see ``contacthmm.models.registry``).  Parameters are fitted by EM over many
+p_mode; they are the presets of ``contacthmm.models.registry``, where every part class is
+registered by role and kind, and any part can be replaced by another registered kind or a
+template instance (``SwitchingModel(..., emission=...)``).  Parameters are fitted by EM over many
 trajectories: the E-step is the engine's forward-backward pass, the M-step is each part's own.
 """
 
@@ -32,13 +34,14 @@ from contacthmm.engine.threads import single_thread_blas
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
 from contacthmm.fitting.em import EMRun, best_restart, fixed_names, run_em
 from contacthmm.fitting.initialization import initial_labels
-from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
+from contacthmm.models.registry import (PRESETS, ROLES, STATE_BASED, build_parts, check_model_hyper, check_model_name,
+                                        part_hyper, spec_class)
 from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
 from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
-#: The parts of a SwitchingModel, by the names ``fixed`` uses.
-PART_NAMES = ("initial", "transitions", "emission")
+#: The parts of a SwitchingModel, by the names ``fixed`` (and the constructor) use.
+PART_NAMES = ROLES
 
 #: Bytes per step and mode pair of STARHMM-STD, whose transition matrix changes every step:
 #: about six float64 (T, K, K) arrays (logits, log matrices, their exponentials, the expected
@@ -92,11 +95,44 @@ class SwitchingModel(BaseEstimator):
     A scikit-learn estimator: ``get_params``/``set_params``, ``clone``, and ``GridSearchCV``
     over a list (or TrajectorySet) of trajectories with :meth:`score` (held-out log-likelihood).
 
+    The model is three parts (``contacthmm.models.registry``),
+
+        p(s_1:N+1, a_1:N, rho_1:N | m) ∝ p_initial(rho_1 | phi_1, m)
+                                        prod_{t=1}^{N}   p_emission(s_t+1 - s_t | rho_t, x_t)
+                                        prod_{t=2}^{N}   p_transitions(rho_t | rho_t-1, phi_t, m),
+
+    ``model`` names a preset of the three (the ARHMM paper's four models, Table I) and
+    ``initial``, ``transitions``, ``emission`` replace any of them.
+
     Parameters
     ----------
     model : {"arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee"}
+        The preset: its initial and transition parts, and the emission ``"residual-gaussian"``
+        N(s_t+1 - s_t | A_k x_t, Sigma_k) of all four:
+
+        ===================  =====================  ==================  ================================
+        model                initial                transitions         p(rho_t+1 = j | rho_t = i, ...)
+        ===================  =====================  ==================  ================================
+        ``arhmm-massindep``  ``categorical``        ``stationary``      T_ij
+        ``arhmm-massdep``    ``mass-dependent``     ``mass-dependent``  [T_m]_ij, m a training mass
+        ``starhmm-std``      ``softmax``            ``softmax``         softmax_j(theta_ij . phi_t+1)
+        ``starhmm-ee``       ``shared-initiation``  ``entry-exit``      (1 - e_i) 1{i = j} + e_i init_j
+        ===================  =====================  ==================  ================================
+
+        with e_i = (1 + exp(theta_term_i . phi_t+1))^-1 the termination probability and
+        init_j = softmax_j(theta_init_j . phi_t+1) the shared initiation (also p(rho_1)).
     n_modes : int
         Number of modes kappa.
+    emission, transitions, initial : None, str or part instance
+        None (default): the preset's part.  A registered kind (``registry.part_kinds(role)``,
+        e.g. ``emission="residual-gaussian"``, ``transitions="softmax"``): that part, with the
+        model-level hyper-parameters below that it takes.  A part instance (e.g.
+        ``ResidualGaussianEmission(covariance_type="diag")``, no sizes needed): a template;
+        ``fit`` builds a fresh part of its class with its own hyper-parameters and the sizes of
+        the data (``build(n_modes, design, **hyper)``) and never changes the instance; a
+        model-level hyper-parameter the instance also takes is then an error.  The class of an
+        instance must be registered (``registry.register_part``), so that its files load.  A
+        part that reads the transition features (``needs_features``) needs ``features``.
     features : str or sequence of str, optional
         Transition features phi for the STARHMMs, e.g. ``"box-hand, desired-hand, mass"``
         (a constant is always added).
@@ -114,15 +150,26 @@ class SwitchingModel(BaseEstimator):
         Convergence when the relative change of the EM objective falls below ``tol``.
     random_state : int, numpy Generator, numpy RandomState or None
     pseudo_count : float, optional
-        Dirichlet pseudo-count of the ARHMMs' categorical parts (default: the parts' default).
+        Dirichlet pseudo-count c of the categorical parts (``categorical``, ``mass-dependent``,
+        ``stationary``): pi_k ∝ sum_s gamma_s1(k) + c, T_ij ∝ sum_t xi_t(i, j) + c; passed as
+        ``pseudo_count`` to the initial and transition parts that take it (default: the parts'
+        default).
     transition_l2 : float, optional
-        L2 penalty of the STARHMMs' logistic / softmax parameters (default: the parts' default).
+        L2 penalty l2/2 ||theta||^2 of the logistic / softmax parameters (``softmax``,
+        ``entry-exit``); passed as ``l2`` to the initial and transition parts that take it
+        (default: the parts' default).
     ridge, covariance_floor_std : float, optional
-        Emission regularisation (see ``contacthmm.parts.emission_residual``).
+        Emission regularisation of ``residual-gaussian``, passed to the emission part: the ridge
+        lambda of A_k = S_yx (S_xx + lambda I)^-1 and the smallest residual standard deviation
+        (see ``contacthmm.parts.emission_residual``).
     covariance_type : {"full", "diag", "spherical", "tied"}
         Structure of the residual covariances Sigma_k, with hmmlearn's meanings (one full
         matrix per mode, the paper's; a diagonal one; sigma_k^2 I; one full matrix shared by the
-        modes), see ``contacthmm.parts.covariance``.
+        modes), see ``contacthmm.parts.covariance``; passed to the emission part.
+
+        A model-level hyper-parameter given (other than None, or ``"full"`` for
+        ``covariance_type``) that no part of its roles takes is a ModelError when the model is
+        fitted, never ignored.
     verbose : bool
         Print the objective after every EM iteration.
     progress : bool
@@ -161,7 +208,8 @@ class SwitchingModel(BaseEstimator):
         mass estimation or prediction.
     """
 
-    def __init__(self, model: str = "starhmm-ee", n_modes: int = 3, *, features=None,
+    def __init__(self, model: str = "starhmm-ee", n_modes: int = 3, *, emission=None, transitions=None, initial=None,
+                 features=None,
                  emission_inputs=DEFAULT_EMISSION_INPUTS, init: str = "spectral", n_init: int = 1,
                  max_iter: int = 100, tol: float = 1e-5, random_state=None, pseudo_count: float | None = None,
                  transition_l2: float | None = None, ridge: float | None = None,
@@ -169,6 +217,9 @@ class SwitchingModel(BaseEstimator):
                  progress: bool = False, warm_start: bool = False, fixed=()):
         self.model = model
         self.n_modes = n_modes
+        self.emission = emission
+        self.transitions = transitions
+        self.initial = initial
         self.features = features
         self.emission_inputs = emission_inputs
         self.init = init
@@ -216,25 +267,46 @@ class SwitchingModel(BaseEstimator):
             raise ModelError(f"tol must be >= 0, got {self.tol!r}")
         covariance_model(self.covariance_type)
         validate_random_state(self.random_state)
-        if self.model not in STATE_BASED and self.features:
-            raise ModelError(f"{self.model} does not use transition features; drop --features or pick a STARHMM")
+        classes = self._part_classes()
+        hyper = self._model_hyper()
+        check_model_hyper(classes, hyper)
+        specs = self._part_specs()
+        for role in ROLES:  # a hyper-parameter given both on the model and on a part instance
+            part_hyper(role, specs[role], classes[role], hyper)
+        needs = [f"{role} {cls.kind!r}" for role, cls in classes.items() if getattr(cls, "needs_features", False)]
+        composed = any(spec is not None for spec in specs.values())
+        if needs and not self.features:
+            what = self.model if not composed else f"this model (its {', '.join(needs)} part)"
+            raise ModelError(f"{what} switches modes on the observed state: give transition features, e.g. "
+                             "--features 'box-hand,desired-hand,mass'")
+        if not needs and self.features:
+            if not composed:
+                raise ModelError(f"{self.model} does not use transition features; drop --features or pick a STARHMM")
+            raise ModelError("no part of this model uses transition features; drop --features or choose a part "
+                             "that does (initial or transitions 'softmax', 'entry-exit')")
         self._fixed_set()
 
     def _fixed_set(self) -> frozenset:
         return fixed_names(self.fixed, PART_NAMES, "part")
 
+    def _part_specs(self) -> dict:
+        """role -> what the constructor was given for it (None, a kind, a template instance)."""
+        return {"initial": self.initial, "transitions": self.transitions, "emission": self.emission}
+
+    def _part_classes(self) -> dict:
+        """role -> the class of the part this model builds for it."""
+        return {role: spec_class(role, spec, self.model) for role, spec in self._part_specs().items()}
+
+    def _model_hyper(self) -> dict:
+        """The model-level hyper-parameters that go to the parts (``registry.MODEL_HYPER``)."""
+        return {"pseudo_count": self.pseudo_count, "transition_l2": self.transition_l2, "ridge": self.ridge,
+                "covariance_floor_std": self.covariance_floor_std, "covariance_type": self.covariance_type}
+
     def _new_parts(self, design: Design):
-        n_feat = len(design.feature_names)
-        hyper = {"pseudo_count": self.pseudo_count, "transition_l2": self.transition_l2}
-        initial, transitions = build_mode_parts(self.model, self.n_modes, n_feat, hyper)
-        kw = {}
-        if self.ridge is not None:
-            kw["ridge"] = self.ridge
-        if self.covariance_floor_std is not None:
-            kw["covariance_floor_std"] = self.covariance_floor_std
-        emission = ResidualGaussianEmission(self.n_modes, design.n_targets, design.n_regressors,
-                                            covariance_type=self.covariance_type, **kw)
-        return initial, transitions, emission
+        """Fresh (initial, transitions, emission) sized for ``design``: each part's class ``build``
+        (``contacthmm.models.registry``); a part instance given to the constructor is a template
+        and is never changed."""
+        return build_parts(self._part_specs(), self.model, self.n_modes, design, self._model_hyper())
 
     # -- the E-step ---------------------------------------------------------------------
     @staticmethod
@@ -405,8 +477,16 @@ class SwitchingModel(BaseEstimator):
                                 seconds_em=t_end - t_em)
 
     @classmethod
-    def from_parts(cls, model: str, design: Design, initial, transitions, emission, **hyper) -> "SwitchingModel":
-        """A fitted model from given parts (known parameters, or parts read from a file)."""
+    def from_parts(cls, model: str, design: Design, initial, transitions, emission, /, **hyper) -> "SwitchingModel":
+        """A fitted model from given parts (known parameters, or parts read from a file).
+
+        A part whose kind is not the preset ``model``'s is recorded as that kind (the
+        constructor's ``initial``, ``transitions``, ``emission``) unless ``hyper`` says what it is.
+        """
+        preset = PRESETS.get(model, {})
+        for role, part in zip(ROLES, (initial, transitions, emission)):
+            if role not in hyper and role in preset and part.kind != preset[role]:
+                hyper[role] = part.kind
         self = cls(model=model, n_modes=emission.n_modes,
                    features=None if design.features is None else list(design.feature_names),
                    emission_inputs=design.emission_inputs, **hyper)
@@ -419,6 +499,22 @@ class SwitchingModel(BaseEstimator):
         self._set_input_names(design)
         self.sample_rate_ = None
         return self
+
+    # -- files --------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        """The fitted model as plain JSON types: the switching-model file
+        (:mod:`contacthmm.models.model_file`)."""
+        from contacthmm.models.model_file import model_to_dict
+
+        return model_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "model file") -> "SwitchingModel":
+        """The model a switching-model file dict describes, every field validated
+        (:class:`~contacthmm.errors.ModelFileError` naming ``source``, the field and the rule)."""
+        from contacthmm.models.model_file import model_from_dict
+
+        return model_from_dict(d, source, cls)
 
     # -- using a fitted model -----------------------------------------------------------
     def _check_fitted(self) -> None:
@@ -495,9 +591,12 @@ class SwitchingModel(BaseEstimator):
             f"{self.model}, {self.n_modes} modes",
             f"states (modelled): {', '.join(d.state_names)}; commands: {', '.join(d.command_names) or 'none'}; "
             f"actions: {', '.join(d.action_names)}",
-            f"emission: s_t+1 - s_t ~ N(A_k x_t, Sigma_k), x_t = [{', '.join(d.regressor_names)}]"
-            + ("" if self.emission_.covariance_type == "full" else f", {self.emission_.covariance_type} Sigma_k"),
+            "emission: " + (self.emission_.formula(d.regressor_names) if hasattr(self.emission_, "formula")
+                            else f"the {self.emission_.kind!r} part"),
         ]
+        own = [role for role, part in zip(ROLES, self.parts_) if part.kind != PRESETS[self.model][role]]
+        lines.insert(1, "parts: " + ", ".join(f"{role} {part.kind!r}" for role, part in zip(ROLES, self.parts_))
+                     + (f" (the preset's {', '.join(own)} replaced)" if own else ""))
         if d.features is not None:
             lines.append(f"transition features phi: [{', '.join(d.feature_names)}, 1]")
         if hasattr(self, "log_likelihood_"):

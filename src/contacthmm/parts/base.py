@@ -139,6 +139,22 @@ def as_array(d: dict, key: str, shape: tuple | None = None, where: str = "model 
     return arr
 
 
+def part_reader(cls, fields=None, path: str = "(top level)"):
+    """The :class:`~contacthmm.file_schema.Fields` reader and the field path of a part's
+    ``from_dict``: the model file's own (so a complaint names the file and, e.g.,
+    ``parts.emission.Sigma[1]``), or, for a part read on its own, one that names the part."""
+    if fields is None:
+        from contacthmm.file_schema import Fields
+
+        return Fields(f"{cls.kind} part"), "(top level)"
+    return fields, path
+
+
+def field_path(path: str, key: str) -> str:
+    """The path of field ``key`` inside the object at ``path``."""
+    return key if path in ("", "(top level)") else f"{path}.{key}"
+
+
 def log_normalize_rows(counts: np.ndarray) -> np.ndarray:
     """log(counts / row sums); rows of zeros become uniform."""
     counts = np.asarray(counts, float)
@@ -187,13 +203,21 @@ class Part(Protocol):
     Attributes
     ----------
     kind : str
-        The part's name in model files.
+        The part's name in model files (and, for a registered part, in
+        ``SwitchingModel(emission=...)``).
     n_modes : int
         Number of modes K.
     """
 
     kind: str
     n_modes: int
+
+    @classmethod
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "Part":
+        """The part ``to_dict`` wrote, every field checked by the rules of
+        :class:`~contacthmm.file_schema.Fields` (``fields``: the model file's reader, ``path``:
+        the part's field path in it; see :func:`part_reader`); a violation is a
+        :class:`~contacthmm.errors.ModelFileError` naming the field and the rule."""
 
     def m_step(self, batch: Batch, post) -> None:
         """Maximise the part's term of the expected complete-data log-likelihood under ``post``
@@ -269,3 +293,34 @@ class EmissionPart(Part, Protocol):
     def sample(self, modes: np.ndarray, rng: np.random.Generator, *, regressors: np.ndarray | None = None
                ) -> np.ndarray:
         """Draw y given the modes (n,) (and regressors (n, R) where the emission has them); (n, Dy)."""
+
+
+@runtime_checkable
+class BuildablePart(Protocol):
+    """What a part of ``SwitchingModel`` has besides its role's contract, so that the model can
+    build it (:func:`contacthmm.models.registry.register_part` checks it).
+
+    The constructor called with the hyper-parameters alone gives a *template* (no sizes, no
+    parameters); ``build(n_modes, design, **hyper)`` gives a sized part, its sizes from K and the
+    design (``design.n_targets``, ``design.n_regressors``, ``design.n_features``).  A part tied to
+    the model's transition part (``tied_to = "transitions"``, STARHMM-EE's initial part) also
+    takes ``transitions=`` in ``build`` and ``from_dict``.
+
+    Attributes
+    ----------
+    kind : str
+    hyper_parameters : tuple of str
+        The constructor's hyper-parameters (keywords), held as attributes of the same names;
+        a template's are what ``build`` receives.
+    needs_features : bool
+        True when the part reads the transition features phi (a model with it needs features).
+    """
+
+    kind: str
+    hyper_parameters: tuple
+    needs_features: bool
+
+    @classmethod
+    def build(cls, n_modes: int, design, **hyper) -> "BuildablePart":
+        """A fresh part of K = ``n_modes`` modes sized for ``design`` (a
+        :class:`~contacthmm.models.design.Design`), with the hyper-parameters ``hyper``."""

@@ -21,9 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from contacthmm.errors import ModelFileError
-from contacthmm.parts.base import Batch, as_array, one_hot
-from contacthmm.parts.covariance import check_structure, covariance_model
+from contacthmm.parts.base import Batch, field_path, one_hot, part_reader
+from contacthmm.parts.covariance import COVARIANCE_TYPES, STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.rows_gaussian import density_factors
 
 #: Ridge lambda added to the weighted normal equations of every mode's regression: keeps A_k
@@ -52,19 +51,29 @@ class ResidualGaussianEmission:
     """
 
     kind = "residual-gaussian"
+    hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type")
+    needs_features = False
 
-    def __init__(self, n_modes: int, n_targets: int, n_regressors: int, *,
+    def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
                  covariance_type: str = "full"):
-        self.n_modes = int(n_modes)
-        self.n_targets = int(n_targets)
-        self.n_regressors = int(n_regressors)
+        sizes = (n_modes, n_targets, n_regressors)
+        self.n_modes, self.n_targets, self.n_regressors = (None if n is None else int(n) for n in sizes)
         self.ridge = float(ridge)
         self.covariance_floor_std = float(covariance_floor_std)
         self.covariance_type = covariance_model(covariance_type).name
-        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
-        self.A_ = np.zeros((K, Dy, R))
-        self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
+        if None not in sizes:  # else a template (sized by ``build``)
+            K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+            self.A_ = np.zeros((K, Dy, R))
+            self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, ridge: float = EMISSION_RIDGE,
+              covariance_floor_std: float = COVARIANCE_FLOOR_STD, covariance_type: str = "full"
+              ) -> "ResidualGaussianEmission":
+        """A sized part: K = ``n_modes``, Dy = ``design.n_targets``, R = ``design.n_regressors``."""
+        return cls(n_modes, design.n_targets, design.n_regressors, ridge=ridge,
+                   covariance_floor_std=covariance_floor_std, covariance_type=covariance_type)
 
     # -- likelihood ---------------------------------------------------------------------
     def log_likelihoods(self, batch: Batch) -> np.ndarray:
@@ -156,6 +165,13 @@ class ResidualGaussianEmission:
         inv = np.linalg.inv(self.Sigma_)
         return float(-0.5 * self.ridge * np.einsum("kir,kij,kjr->", self.A_, inv, self.A_))
 
+    def formula(self, regressor_names=None) -> str:
+        """The emission's equation in one line (``SwitchingModel.describe``); ``regressor_names``
+        (R,) name the regressors x."""
+        xs = list(regressor_names) if regressor_names is not None else [f"x{j}" for j in range(self.n_regressors)]
+        return (f"s_t+1 - s_t ~ N(A_k x_t, Sigma_k), x_t = [{', '.join(xs)}]"
+                + ("" if self.covariance_type == "full" else f", {self.covariance_type} Sigma_k"))
+
     def describe(self, feature_names=None, *, target_names=None) -> list[str]:
         """Per mode, every target's regression and residual sd; ``feature_names`` (R,) name the
         regressors x, ``target_names`` (Dy,) the targets (shown as ``d<name>``, a state change)."""
@@ -177,20 +193,30 @@ class ResidualGaussianEmission:
                 "covariance_floor_std": self.covariance_floor_std, "covariance_type": self.covariance_type,
                 "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist()}
 
+    #: The fields of :meth:`to_dict`; ``covariance_type`` may be absent (a file written before
+    #: covariance types: full covariances).
+    FIELDS = ("kind", "n_modes", "n_targets", "n_regressors", "ridge", "covariance_floor_std", "covariance_type",
+              "A", "Sigma")
+
     @classmethod
-    def from_dict(cls, d: dict) -> "ResidualGaussianEmission":
-        part = cls(int(d["n_modes"]), int(d["n_targets"]), int(d["n_regressors"]),
-                   ridge=float(d.get("ridge", EMISSION_RIDGE)),
-                   covariance_floor_std=float(d.get("covariance_floor_std", COVARIANCE_FLOOR_STD)),
-                   covariance_type=d.get("covariance_type", "full"))   # absent: a file of full covariances
-        K, Dy, R = part.n_modes, part.n_targets, part.n_regressors
-        part.A_ = as_array(d, "A", (K, Dy, R), "emission part")
-        part.Sigma_ = as_array(d, "Sigma", (K, Dy, Dy), "emission part")
-        try:
-            np.linalg.cholesky(part.Sigma_)
-        except np.linalg.LinAlgError:
-            raise ModelFileError("emission part: a covariance Sigma is not positive definite") from None
-        check_structure(part.Sigma_, part.covariance_type, "emission part", ModelFileError)
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "ResidualGaussianEmission":
+        """The part of :meth:`to_dict`: sizes K, Dy, R positive integers, ``ridge`` and
+        ``covariance_floor_std`` >= 0, ``covariance_type`` one of the types (absent: full),
+        ``A`` (K, Dy, R), ``Sigma`` (K, Dy, Dy) symmetric positive definite of the type's structure."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, tuple(k for k in cls.FIELDS if k != "covariance_type" or
+                                (isinstance(d, dict) and k in d)))
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+        K, Dy, R = (f.integer(d[k], field_path(path, k), 1) for k in ("n_modes", "n_targets", "n_regressors"))
+        ridge = f.number(d["ridge"], field_path(path, "ridge"), 0.0)
+        floor = f.number(d["covariance_floor_std"], field_path(path, "covariance_floor_std"), 0.0)
+        ctype = f.string(d.get("covariance_type", "full"), field_path(path, "covariance_type"), COVARIANCE_TYPES)
+        A = f.array(d["A"], field_path(path, "A"), (K, Dy, R))
+        sigma = f.covariances(d["Sigma"], field_path(path, "Sigma"), (K, Dy, Dy))
+        if not covariance_model(ctype).has_structure(sigma, STRUCTURE_RTOL):
+            f.fail(field_path(path, "Sigma"), f"must be of covariance_type {ctype!r}")
+        part = cls(K, Dy, R, ridge=ridge, covariance_floor_std=floor, covariance_type=ctype)
+        part.A_, part.Sigma_ = A, sigma
         return part
 
     def n_parameters(self) -> int:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from contacthmm.parts.base import (
-    Batch, as_array, log_normalize_rows, mass_setting_index, mass_settings_of, sample_categorical,
+    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, sample_categorical,
 )
 
 #: Dirichlet pseudo-count added to every initial-mode count (a MAP estimate with a
@@ -23,11 +23,19 @@ class CategoricalInitial:
     """
 
     kind = "categorical"
+    hyper_parameters = ("pseudo_count",)
+    needs_features = False
 
-    def __init__(self, n_modes: int, pseudo_count: float = INITIAL_PSEUDO_COUNT):
-        self.n_modes = int(n_modes)
+    def __init__(self, n_modes: int | None = None, pseudo_count: float = INITIAL_PSEUDO_COUNT):
+        self.n_modes = None if n_modes is None else int(n_modes)
         self.pseudo_count = float(pseudo_count)
-        self.log_pi_ = np.full(self.n_modes, -np.log(self.n_modes))
+        if self.n_modes is not None:  # without n_modes: a template (sized by ``build``)
+            self.log_pi_ = np.full(self.n_modes, -np.log(self.n_modes))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, pseudo_count: float = INITIAL_PSEUDO_COUNT) -> "CategoricalInitial":
+        """A sized part: K = ``n_modes`` (the design gives no size this part needs)."""
+        return cls(n_modes, pseudo_count)
 
     def log_initial(self, batch: Batch) -> np.ndarray:
         return np.broadcast_to(self.log_pi_, (batch.n_sequences, self.n_modes)).copy()
@@ -59,11 +67,22 @@ class CategoricalInitial:
         return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
                 "pi": np.exp(self.log_pi_).tolist()}
 
+    #: The fields of :meth:`to_dict`.
+    FIELDS = ("kind", "n_modes", "pseudo_count", "pi")
+
     @classmethod
-    def from_dict(cls, d: dict) -> "CategoricalInitial":
-        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", INITIAL_PSEUDO_COUNT)))
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "CategoricalInitial":
+        """The part of :meth:`to_dict`: ``n_modes`` a positive integer, ``pseudo_count`` >= 0,
+        ``pi`` a probability vector (K,)."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, cls.FIELDS)
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+        K = f.integer(d["n_modes"], field_path(path, "n_modes"), 1)
+        c = f.number(d["pseudo_count"], field_path(path, "pseudo_count"), 0.0)
+        pi = f.simplex(d["pi"], field_path(path, "pi"), (K,))
+        part = cls(K, c)
         with np.errstate(divide="ignore"):
-            part.log_pi_ = np.log(as_array(d, "pi", (part.n_modes,), "initial part"))
+            part.log_pi_ = np.log(pi)
         return part
 
     def describe(self, feature_names=None) -> list[str]:
@@ -82,12 +101,20 @@ class MassDependentInitial:
     """
 
     kind = "mass-dependent"
+    hyper_parameters = ("pseudo_count",)
+    needs_features = False
 
-    def __init__(self, n_modes: int, pseudo_count: float = INITIAL_PSEUDO_COUNT):
-        self.n_modes = int(n_modes)
+    def __init__(self, n_modes: int | None = None, pseudo_count: float = INITIAL_PSEUDO_COUNT):
+        self.n_modes = None if n_modes is None else int(n_modes)
         self.pseudo_count = float(pseudo_count)
-        self.mass_settings_ = np.zeros(0)
-        self.log_pi_ = np.zeros((0, self.n_modes))
+        if self.n_modes is not None:  # without n_modes: a template (sized by ``build``)
+            self.mass_settings_ = np.zeros(0)
+            self.log_pi_ = np.zeros((0, self.n_modes))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, pseudo_count: float = INITIAL_PSEUDO_COUNT) -> "MassDependentInitial":
+        """A sized part: K = ``n_modes`` (the mass settings come from the data in :meth:`initialize`)."""
+        return cls(n_modes, pseudo_count)
 
     def index(self, mass) -> np.ndarray:
         return mass_setting_index(self.mass_settings_, mass, MASS_SETTING_TOLERANCE)
@@ -128,12 +155,28 @@ class MassDependentInitial:
         return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
                 "mass_settings": self.mass_settings_.tolist(), "pi": np.exp(self.log_pi_).tolist()}
 
+    #: The fields of :meth:`to_dict`.
+    FIELDS = ("kind", "n_modes", "pseudo_count", "mass_settings", "pi")
+
     @classmethod
-    def from_dict(cls, d: dict) -> "MassDependentInitial":
-        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", INITIAL_PSEUDO_COUNT)))
-        part.mass_settings_ = as_array(d, "mass_settings", None, "initial part")
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "MassDependentInitial":
+        """The part of :meth:`to_dict`: ``n_modes`` a positive integer, ``pseudo_count`` >= 0,
+        ``mass_settings`` (M,) at least one, strictly increasing, >= 0; ``pi`` (M, K)
+        probability rows."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, cls.FIELDS)
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+        K = f.integer(d["n_modes"], field_path(path, "n_modes"), 1)
+        c = f.number(d["pseudo_count"], field_path(path, "pseudo_count"), 0.0)
+        m = f.array(d["mass_settings"], field_path(path, "mass_settings"), (None,), low=0.0)
+        if m.size == 0:
+            f.fail(field_path(path, "mass_settings"), "must hold at least one mass")
+        f.increasing(m, field_path(path, "mass_settings"))
+        pi = f.simplex(d["pi"], field_path(path, "pi"), (m.size, K))
+        part = cls(K, c)
+        part.mass_settings_ = m
         with np.errstate(divide="ignore"):
-            part.log_pi_ = np.log(as_array(d, "pi", (len(part.mass_settings_), part.n_modes), "initial part"))
+            part.log_pi_ = np.log(pi)
         return part
 
     def describe(self, feature_names=None) -> list[str]:

@@ -74,11 +74,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.errors import ModelError
 from contacthmm.parts._logistic_kernels import (
     GRADIENT, HESSIAN, LOGISTIC, SOFTMAX, logistic_pass, newton_solve, softmax_pass,
 )
-from contacthmm.parts.base import Batch, as_array
+from contacthmm.parts.base import Batch, field_path, part_reader
 
 #: Default L2 penalty (l2/2 ||theta||^2, on standardised features) of every STARHMM softmax and
 #: logistic parameter.  Small against the data (1e-2 per parameter versus one unit of
@@ -302,24 +302,29 @@ class StandardizedFeatures:
     def _scaling_dict(self) -> dict:
         return {"feature_mean": self.feature_mean_.tolist(), "feature_scale": self.feature_scale_.tolist()}
 
-    def _read_scaling(self, d: dict, where: str) -> None:
-        self.feature_mean_ = as_array(d, "feature_mean", (self.n_features,), where)
-        self.feature_scale_ = as_array(d, "feature_scale", (self.n_features,), where)
-        if np.any(self.feature_scale_ <= 0):
-            raise ModelFileError(f"{where}: feature_scale must be positive")
 
 
-def header_fields(d: dict, where: str, l2_default: float) -> tuple[int, int, float]:
-    """``n_modes``, ``n_features`` and ``l2`` of a STARHMM part's dict, validated."""
-    try:
-        K, F, l2 = int(d["n_modes"]), int(d["n_features"]), float(d.get("l2", l2_default))
-    except KeyError as exc:
-        raise ModelFileError(f"{where}: missing field {exc}") from None
-    except (TypeError, ValueError) as exc:
-        raise ModelFileError(f"{where}: n_modes, n_features and l2 must be numbers ({exc})") from None
-    if K < 1 or F < 0 or not (l2 >= 0):
-        raise ModelFileError(f"{where}: need n_modes >= 1, n_features >= 0 and l2 >= 0, got {K}, {F}, {l2}")
-    return K, F, l2
+#: The fields every logistic part's ``to_dict`` starts with (its own parameters follow).
+STANDARDIZED_FIELDS = ("kind", "n_modes", "n_features", "l2", "feature_mean", "feature_scale")
+
+
+def read_standardized(cls, d, fields, path: str, own: tuple) -> tuple:
+    """The shared fields of a logistic part's dict, checked by the model-file rules.
+
+    ``d`` must hold exactly :data:`STANDARDIZED_FIELDS` and ``own``; ``n_modes`` a positive
+    integer, ``n_features`` an integer >= 0, ``l2`` >= 0, ``feature_mean`` (F,) and
+    ``feature_scale`` (F,) > 0.  Returns ``(fields, path, K, F, l2, feature_mean,
+    feature_scale)`` (``fields`` and ``path`` as :func:`~contacthmm.parts.base.part_reader`).
+    """
+    f, path = part_reader(cls, fields, path)
+    f.object(d, path, STANDARDIZED_FIELDS + tuple(own))
+    f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+    K = f.integer(d["n_modes"], field_path(path, "n_modes"), 1)
+    F = f.integer(d["n_features"], field_path(path, "n_features"), 0)
+    l2 = f.number(d["l2"], field_path(path, "l2"), 0.0)
+    mean = f.array(d["feature_mean"], field_path(path, "feature_mean"), (F,))
+    scale = f.array(d["feature_scale"], field_path(path, "feature_scale"), (F,), positive=True)
+    return f, path, K, F, l2, mean, scale
 
 
 def feature_labels(names, n: int) -> list[str]:

@@ -48,11 +48,14 @@ from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.logspace import log_softmax
 from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
-from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
+from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
     NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_logistic_T, fit_softmax_T, header_fields,
+    fit_logistic_T, fit_softmax_T, read_standardized,
 )
+
+#: The sign convention a model file states (and must state) next to the parameters.
+SIGN_CONVENTION = "p(eps=1 | mode i, phi) = 1 / (1 + exp(theta_term[i] . phi))"
 
 #: Termination probability assumed, at initialisation, wherever consecutive samples share a
 #: cluster (Kroemer & Peters 2017, Section III-D: "a low termination probability of 0.01").
@@ -85,14 +88,22 @@ class EntryExitTransitions(StandardizedFeatures):
 
     kind = "entry-exit"
     where = "STARHMM-EE transition part"
+    hyper_parameters = ("l2",)
+    needs_features = True
 
-    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
-        self.n_modes = int(n_modes)
-        self.n_features = int(n_features)
+    def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
+        self.n_modes = None if n_modes is None else int(n_modes)
+        self.n_features = None if n_features is None else int(n_features)
         self.l2 = float(l2)
-        K, F1 = self.n_modes, self.n_features + 1
-        self.theta_term_ = np.zeros((K, F1))
-        self.theta_init_ = np.zeros((K, F1))
+        if self.n_modes is not None and self.n_features is not None:  # else a template (sized by ``build``)
+            K, F1 = self.n_modes, self.n_features + 1
+            self.theta_term_ = np.zeros((K, F1))
+            self.theta_init_ = np.zeros((K, F1))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, l2: float = TRANSITION_L2) -> "EntryExitTransitions":
+        """A sized part: K = ``n_modes``, F = ``design.n_features`` transition features."""
+        return cls(n_modes, design.n_features, l2)
 
     # -- probabilities ------------------------------------------------------------------
     def _terms(self, Phi: np.ndarray):
@@ -224,18 +235,22 @@ class EntryExitTransitions(StandardizedFeatures):
     # -- files and description ----------------------------------------------------------
     def to_dict(self) -> dict:
         return {"kind": self.kind, "n_modes": self.n_modes, "n_features": self.n_features, "l2": self.l2,
-                "sign_convention": "p(eps=1 | mode i, phi) = 1 / (1 + exp(theta_term[i] . phi))",
+                "sign_convention": SIGN_CONVENTION,
                 **self._scaling_dict(), "theta_term": self.theta_term_.tolist(),
                 "theta_init": self.theta_init_.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EntryExitTransitions":
-        where = "transition part (entry-exit)"
-        part = cls(*header_fields(d, where, TRANSITION_L2))
-        part._read_scaling(d, where)
-        shape = (part.n_modes, part.n_features + 1)
-        part.theta_term_ = as_array(d, "theta_term", shape, where)
-        part.theta_init_ = as_array(d, "theta_init", shape, where)
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "EntryExitTransitions":
+        """The part of :meth:`to_dict`: the shared fields of
+        :func:`~contacthmm.parts.logistic.read_standardized`, ``sign_convention`` (exactly
+        :data:`SIGN_CONVENTION`), ``theta_term`` and ``theta_init`` (K, F+1)."""
+        f, path, K, F, l2, mean, scale = read_standardized(cls, d, fields, path,
+                                                           ("sign_convention", "theta_term", "theta_init"))
+        f.equal(d["sign_convention"], field_path(path, "sign_convention"), SIGN_CONVENTION)
+        term = f.array(d["theta_term"], field_path(path, "theta_term"), (K, F + 1))
+        init = f.array(d["theta_init"], field_path(path, "theta_init"), (K, F + 1))
+        part = cls(K, F, l2)
+        part.feature_mean_, part.feature_scale_, part.theta_term_, part.theta_init_ = mean, scale, term, init
         return part
 
     def describe(self, feature_names=None) -> list[str]:
@@ -274,12 +289,23 @@ class EntryExitInitial:
     """
 
     kind = "shared-initiation"
+    hyper_parameters = ()
+    needs_features = True
+    #: built from (and read with) the model's transition part: ``build(..., transitions=part)``
+    tied_to = "transitions"
 
-    def __init__(self, transitions: EntryExitTransitions):
-        if not isinstance(transitions, EntryExitTransitions):
-            raise ModelError("the shared-initiation initial part needs the model's entry-exit transition part")
-        self.transitions = transitions
-        self.n_modes = transitions.n_modes
+    def __init__(self, transitions: EntryExitTransitions | None = None):
+        if transitions is not None and not isinstance(transitions, EntryExitTransitions):
+            raise ModelError(f"the shared-initiation initial part is the initiation softmax of an entry-exit "
+                             f"transition part, and the model's transition part is {transitions.kind!r}: "
+                             "use transitions='entry-exit' or another initial part")
+        self.transitions = transitions  # None: a template (sized by ``build``)
+        self.n_modes = None if transitions is None else transitions.n_modes
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, transitions: EntryExitTransitions) -> "EntryExitInitial":
+        """The initial part tied to the model's (already built) entry-exit ``transitions``."""
+        return cls(transitions)
 
     @classmethod
     def from_transitions(cls, trans: EntryExitTransitions) -> "EntryExitInitial":
@@ -321,8 +347,13 @@ class EntryExitInitial:
         return {"kind": self.kind}
 
     @classmethod
-    def from_dict(cls, d: dict, transitions: EntryExitTransitions | None = None) -> "EntryExitInitial":
-        """Only with the model's transition part: the parameters live there."""
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)", *,
+                  transitions: EntryExitTransitions | None = None) -> "EntryExitInitial":
+        """Only with the model's transition part, where the parameters live: ``d`` is
+        ``{"kind": "shared-initiation"}``."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, ("kind",))
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
         if transitions is None:
             raise ModelFileError("model file: a shared-initiation initial part is built from its entry-exit "
                                  "transition part (EntryExitInitial.from_transitions)")

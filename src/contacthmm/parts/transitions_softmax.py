@@ -31,10 +31,10 @@ import numpy as np
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.errors import ModelError
 from contacthmm.logspace import log_softmax
-from contacthmm.parts.base import Batch, as_array, one_hot, sample_categorical, sample_next_modes
+from contacthmm.parts.base import Batch, field_path, one_hot, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
     NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
-    fit_softmax_T, header_fields,
+    fit_softmax_T, read_standardized,
 )
 
 
@@ -57,12 +57,20 @@ class SoftmaxInitial(StandardizedFeatures):
 
     kind = "softmax"
     where = "STARHMM-STD initial part"
+    hyper_parameters = ("l2",)
+    needs_features = True
 
-    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
-        self.n_modes = int(n_modes)
-        self.n_features = int(n_features)
+    def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
+        self.n_modes = None if n_modes is None else int(n_modes)
+        self.n_features = None if n_features is None else int(n_features)
         self.l2 = float(l2)
-        self.theta_ = np.zeros((self.n_modes, self.n_features + 1))
+        if self.n_modes is not None and self.n_features is not None:  # else a template (sized by ``build``)
+            self.theta_ = np.zeros((self.n_modes, self.n_features + 1))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, l2: float = TRANSITION_L2) -> "SoftmaxInitial":
+        """A sized part: K = ``n_modes``, F = ``design.n_features`` transition features."""
+        return cls(n_modes, design.n_features, l2)
 
     def log_initial(self, batch: Batch) -> np.ndarray:
         """log p(rho_1 | phi_1) of every sequence, (S, K)."""
@@ -108,11 +116,13 @@ class SoftmaxInitial(StandardizedFeatures):
                 **self._scaling_dict(), "theta": self.theta_.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SoftmaxInitial":
-        where = "initial part (softmax)"
-        part = cls(*header_fields(d, where, TRANSITION_L2))
-        part._read_scaling(d, where)
-        part.theta_ = as_array(d, "theta", (part.n_modes, part.n_features + 1), where)
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "SoftmaxInitial":
+        """The part of :meth:`to_dict`: the shared fields of
+        :func:`~contacthmm.parts.logistic.read_standardized` and ``theta`` (K, F+1)."""
+        f, path, K, F, l2, mean, scale = read_standardized(cls, d, fields, path, ("theta",))
+        theta = f.array(d["theta"], field_path(path, "theta"), (K, F + 1))
+        part = cls(K, F, l2)
+        part.feature_mean_, part.feature_scale_, part.theta_ = mean, scale, theta
         return part
 
     def describe(self, feature_names=None) -> list[str]:
@@ -149,12 +159,20 @@ class SoftmaxTransitions(StandardizedFeatures):
 
     kind = "softmax"
     where = "STARHMM-STD transition part"
+    hyper_parameters = ("l2",)
+    needs_features = True
 
-    def __init__(self, n_modes: int, n_features: int, l2: float = TRANSITION_L2):
-        self.n_modes = int(n_modes)
-        self.n_features = int(n_features)
+    def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
+        self.n_modes = None if n_modes is None else int(n_modes)
+        self.n_features = None if n_features is None else int(n_features)
         self.l2 = float(l2)
-        self.theta_ = np.zeros((self.n_modes, self.n_modes, self.n_features + 1))
+        if self.n_modes is not None and self.n_features is not None:  # else a template (sized by ``build``)
+            self.theta_ = np.zeros((self.n_modes, self.n_modes, self.n_features + 1))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, l2: float = TRANSITION_L2) -> "SoftmaxTransitions":
+        """A sized part: K = ``n_modes``, F = ``design.n_features`` transition features."""
+        return cls(n_modes, design.n_features, l2)
 
     def _log_A(self, Phi: np.ndarray) -> np.ndarray:
         return log_softmax(np.einsum("nf,ijf->nij", Phi, self.theta_))
@@ -219,12 +237,13 @@ class SoftmaxTransitions(StandardizedFeatures):
                 **self._scaling_dict(), "theta": self.theta_.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "SoftmaxTransitions":
-        where = "transition part (softmax)"
-        part = cls(*header_fields(d, where, TRANSITION_L2))
-        part._read_scaling(d, where)
-        K, F1 = part.n_modes, part.n_features + 1
-        part.theta_ = as_array(d, "theta", (K, K, F1), where)
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "SoftmaxTransitions":
+        """The part of :meth:`to_dict`: the shared fields of
+        :func:`~contacthmm.parts.logistic.read_standardized` and ``theta`` (K, K, F+1)."""
+        f, path, K, F, l2, mean, scale = read_standardized(cls, d, fields, path, ("theta",))
+        theta = f.array(d["theta"], field_path(path, "theta"), (K, K, F + 1))
+        part = cls(K, F, l2)
+        part.feature_mean_, part.feature_scale_, part.theta_ = mean, scale, theta
         return part
 
     def describe(self, feature_names=None) -> list[str]:

@@ -13,7 +13,7 @@ import numpy as np
 
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.parts.base import (
-    Batch, as_array, log_normalize_rows, mass_setting_index, mass_settings_of, sample_next_modes,
+    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, sample_next_modes,
 )
 from contacthmm.parts.initial import MASS_SETTING_TOLERANCE
 
@@ -32,12 +32,20 @@ class StationaryTransitions:
     """One transition matrix T (K, K) for every step of every sequence."""
 
     kind = "stationary"
+    hyper_parameters = ("pseudo_count",)
+    needs_features = False
 
-    def __init__(self, n_modes: int, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
-        self.n_modes = int(n_modes)
+    def __init__(self, n_modes: int | None = None, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
+        self.n_modes = None if n_modes is None else int(n_modes)
         self.pseudo_count = float(pseudo_count)
-        K = self.n_modes
-        self.log_T_ = log_normalize_rows(np.full((K, K), 1.0) + np.eye(K) * K)
+        if self.n_modes is not None:  # without n_modes: a template (sized by ``build``)
+            K = self.n_modes
+            self.log_T_ = log_normalize_rows(np.full((K, K), 1.0) + np.eye(K) * K)
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, pseudo_count: float = TRANSITION_PSEUDO_COUNT) -> "StationaryTransitions":
+        """A sized part: K = ``n_modes`` (the design gives no size this part needs)."""
+        return cls(n_modes, pseudo_count)
 
     def log_transitions(self, batch: Batch) -> DenseTransitions:
         return DenseTransitions.stationary(self.log_T_, batch.lengths)
@@ -74,11 +82,22 @@ class StationaryTransitions:
         return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
                 "T": np.exp(self.log_T_).tolist()}
 
+    #: The fields of :meth:`to_dict`.
+    FIELDS = ("kind", "n_modes", "pseudo_count", "T")
+
     @classmethod
-    def from_dict(cls, d: dict) -> "StationaryTransitions":
-        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", TRANSITION_PSEUDO_COUNT)))
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "StationaryTransitions":
+        """The part of :meth:`to_dict`: ``n_modes`` a positive integer, ``pseudo_count`` >= 0,
+        ``T`` (K, K) probability rows."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, cls.FIELDS)
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+        K = f.integer(d["n_modes"], field_path(path, "n_modes"), 1)
+        c = f.number(d["pseudo_count"], field_path(path, "pseudo_count"), 0.0)
+        T = f.simplex(d["T"], field_path(path, "T"), (K, K))
+        part = cls(K, c)
         with np.errstate(divide="ignore"):
-            part.log_T_ = np.log(as_array(d, "T", (part.n_modes, part.n_modes), "transition part"))
+            part.log_T_ = np.log(T)
         return part
 
     def describe(self, feature_names=None) -> list[str]:
@@ -94,12 +113,21 @@ class MassDependentTransitions:
     """One transition matrix per discrete mass setting seen in training (ARHMM-MassDep)."""
 
     kind = "mass-dependent"
+    hyper_parameters = ("pseudo_count",)
+    needs_features = False
 
-    def __init__(self, n_modes: int, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
-        self.n_modes = int(n_modes)
+    def __init__(self, n_modes: int | None = None, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
+        self.n_modes = None if n_modes is None else int(n_modes)
         self.pseudo_count = float(pseudo_count)
-        self.mass_settings_ = np.zeros(0)
-        self.log_T_ = np.zeros((0, self.n_modes, self.n_modes))
+        if self.n_modes is not None:  # without n_modes: a template (sized by ``build``)
+            self.mass_settings_ = np.zeros(0)
+            self.log_T_ = np.zeros((0, self.n_modes, self.n_modes))
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, pseudo_count: float = TRANSITION_PSEUDO_COUNT
+              ) -> "MassDependentTransitions":
+        """A sized part: K = ``n_modes`` (the mass settings come from the data in :meth:`initialize`)."""
+        return cls(n_modes, pseudo_count)
 
     def index(self, mass) -> np.ndarray:
         return mass_setting_index(self.mass_settings_, mass, MASS_SETTING_TOLERANCE)
@@ -145,13 +173,24 @@ class MassDependentTransitions:
         return {"kind": self.kind, "n_modes": self.n_modes, "pseudo_count": self.pseudo_count,
                 "mass_settings": self.mass_settings_.tolist(), "T": np.exp(self.log_T_).tolist()}
 
+    #: The fields of :meth:`to_dict`.
+    FIELDS = ("kind", "n_modes", "pseudo_count", "mass_settings", "T")
+
     @classmethod
-    def from_dict(cls, d: dict) -> "MassDependentTransitions":
-        part = cls(int(d["n_modes"]), float(d.get("pseudo_count", TRANSITION_PSEUDO_COUNT)))
-        part.mass_settings_ = as_array(d, "mass_settings", None, "transition part")
-        K = part.n_modes
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "MassDependentTransitions":
+        """The part of :meth:`to_dict`: ``n_modes`` a positive integer, ``pseudo_count`` >= 0,
+        ``mass_settings`` (M,) >= 0, ``T`` (M, K, K) probability rows."""
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, cls.FIELDS)
+        f.equal(d["kind"], field_path(path, "kind"), cls.kind)
+        K = f.integer(d["n_modes"], field_path(path, "n_modes"), 1)
+        c = f.number(d["pseudo_count"], field_path(path, "pseudo_count"), 0.0)
+        m = f.array(d["mass_settings"], field_path(path, "mass_settings"), (None,), low=0.0)
+        T = f.simplex(d["T"], field_path(path, "T"), (m.size, K, K))
+        part = cls(K, c)
+        part.mass_settings_ = m
         with np.errstate(divide="ignore"):
-            part.log_T_ = np.log(as_array(d, "T", (len(part.mass_settings_), K, K), "transition part"))
+            part.log_T_ = np.log(T)
         return part
 
     def describe(self, feature_names=None) -> list[str]:
