@@ -57,7 +57,8 @@ def test_a_preset_is_its_explicit_composition_bit_for_bit(data, name):
     preset = _fit(data, name)
     kinds = PRESETS[name]
     by_name = _fit(data, name, **kinds)
-    template = {"emission": ResidualGaussianEmission(), "transitions": part_class("transitions", kinds["transitions"])()}
+    template = {"emission": ResidualGaussianEmission(),
+                "transitions": part_class("transitions", kinds["transitions"])()}
     by_instance = _fit(data, name, **template)
     assert _parameters(by_name) == _parameters(preset)
     assert _parameters(by_instance) == _parameters(preset)
@@ -253,3 +254,9 @@ def test_a_user_part_is_saved_and_loaded_and_unregistered_it_is_refused(data, cl
     message = str(info.value)
     assert "\n" not in message and message.startswith(f"model file {path}: field hyper.emission: ")
     assert f"unknown emission part kind {_Doubled.kind!r}; registered emission kinds: residual-gaussian" in message
+
+
+def test_the_model_repr_shows_a_template_s_hyper_parameters():
+    m = SwitchingModel("starhmm-ee", 3, emission=ResidualGaussianEmission(covariance_type="diag"))
+    assert "emission=ResidualGaussianEmission(ridge=1e-06, covariance_floor_std=1e-05, covariance_type='diag')" \
+        in repr(m)

@@ -150,6 +150,14 @@ def part_reader(cls, fields=None, path: str = "(top level)"):
     return fields, path
 
 
+def part_repr(part) -> str:
+    """``Class(n_modes=K, <hyper-parameters>)`` (``n_modes`` left out on a template): what
+    ``SwitchingModel``'s repr shows of a part given to it."""
+    items = ([] if getattr(part, "n_modes", None) is None else [f"n_modes={part.n_modes!r}"]) + \
+        [f"{h}={getattr(part, h)!r}" for h in type(part).hyper_parameters]
+    return f"{type(part).__name__}({', '.join(items)})"
+
+
 def field_path(path: str, key: str) -> str:
     """The path of field ``key`` inside the object at ``path``."""
     return key if path in ("", "(top level)") else f"{path}.{key}"
@@ -211,13 +219,6 @@ class Part(Protocol):
 
     kind: str
     n_modes: int
-
-    @classmethod
-    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "Part":
-        """The part ``to_dict`` wrote, every field checked by the rules of
-        :class:`~contacthmm.file_schema.Fields` (``fields``: the model file's reader, ``path``:
-        the part's field path in it; see :func:`part_reader`); a violation is a
-        :class:`~contacthmm.errors.ModelFileError` naming the field and the rule."""
 
     def m_step(self, batch: Batch, post) -> None:
         """Maximise the part's term of the expected complete-data log-likelihood under ``post``
@@ -324,3 +325,10 @@ class BuildablePart(Protocol):
     def build(cls, n_modes: int, design, **hyper) -> "BuildablePart":
         """A fresh part of K = ``n_modes`` modes sized for ``design`` (a
         :class:`~contacthmm.models.design.Design`), with the hyper-parameters ``hyper``."""
+
+    @classmethod
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "BuildablePart":
+        """The part its ``to_dict`` wrote, every field checked by the rules of
+        :class:`~contacthmm.file_schema.Fields` (``fields``: the model file's reader, ``path``:
+        the part's field path in it; see :func:`part_reader`); a violation is a
+        :class:`~contacthmm.errors.ModelFileError` naming the field and the rule."""

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from contacthmm.parts.base import Batch, field_path, one_hot, part_reader
+from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, part_repr
 from contacthmm.parts.covariance import COVARIANCE_TYPES, STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.rows_gaussian import density_factors
 
@@ -53,6 +53,7 @@ class ResidualGaussianEmission:
     kind = "residual-gaussian"
     hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type")
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,

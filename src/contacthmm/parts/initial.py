@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from contacthmm.parts.base import (
-    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, sample_categorical,
+    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, part_repr,
+    sample_categorical,
 )
 
 #: Dirichlet pseudo-count added to every initial-mode count (a MAP estimate with a
@@ -25,6 +26,7 @@ class CategoricalInitial:
     kind = "categorical"
     hyper_parameters = ("pseudo_count",)
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, pseudo_count: float = INITIAL_PSEUDO_COUNT):
         self.n_modes = None if n_modes is None else int(n_modes)
@@ -103,6 +105,7 @@ class MassDependentInitial:
     kind = "mass-dependent"
     hyper_parameters = ("pseudo_count",)
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, pseudo_count: float = INITIAL_PSEUDO_COUNT):
         self.n_modes = None if n_modes is None else int(n_modes)

@@ -48,7 +48,9 @@ from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.logspace import log_softmax
 from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
-from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, sample_categorical, sample_next_modes
+from contacthmm.parts.base import (
+    Batch, field_path, one_hot, part_reader, part_repr, sample_categorical, sample_next_modes,
+)
 from contacthmm.parts.logistic import (
     NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
     fit_logistic_T, fit_softmax_T, read_standardized,
@@ -90,6 +92,7 @@ class EntryExitTransitions(StandardizedFeatures):
     where = "STARHMM-EE transition part"
     hyper_parameters = ("l2",)
     needs_features = True
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
         self.n_modes = None if n_modes is None else int(n_modes)
@@ -291,6 +294,7 @@ class EntryExitInitial:
     kind = "shared-initiation"
     hyper_parameters = ()
     needs_features = True
+    __repr__ = part_repr
     #: built from (and read with) the model's transition part: ``build(..., transitions=part)``
     tied_to = "transitions"
 

@@ -31,7 +31,7 @@ import numpy as np
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.errors import ModelError
 from contacthmm.logspace import log_softmax
-from contacthmm.parts.base import Batch, field_path, one_hot, sample_categorical, sample_next_modes
+from contacthmm.parts.base import Batch, field_path, one_hot, part_repr, sample_categorical, sample_next_modes
 from contacthmm.parts.logistic import (
     NEWTON_MAX_ITER_INIT, NEWTON_STEPS_PER_EM_ITERATION, TRANSITION_L2, StandardizedFeatures, describe_linear, feature_labels,
     fit_softmax_T, read_standardized,
@@ -59,6 +59,7 @@ class SoftmaxInitial(StandardizedFeatures):
     where = "STARHMM-STD initial part"
     hyper_parameters = ("l2",)
     needs_features = True
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
         self.n_modes = None if n_modes is None else int(n_modes)
@@ -161,6 +162,7 @@ class SoftmaxTransitions(StandardizedFeatures):
     where = "STARHMM-STD transition part"
     hyper_parameters = ("l2",)
     needs_features = True
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, n_features: int | None = None, l2: float = TRANSITION_L2):
         self.n_modes = None if n_modes is None else int(n_modes)

@@ -13,7 +13,8 @@ import numpy as np
 
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.parts.base import (
-    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, sample_next_modes,
+    Batch, field_path, log_normalize_rows, mass_setting_index, mass_settings_of, part_reader, part_repr,
+    sample_next_modes,
 )
 from contacthmm.parts.initial import MASS_SETTING_TOLERANCE
 
@@ -34,6 +35,7 @@ class StationaryTransitions:
     kind = "stationary"
     hyper_parameters = ("pseudo_count",)
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
         self.n_modes = None if n_modes is None else int(n_modes)
@@ -115,6 +117,7 @@ class MassDependentTransitions:
     kind = "mass-dependent"
     hyper_parameters = ("pseudo_count",)
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, pseudo_count: float = TRANSITION_PSEUDO_COUNT):
         self.n_modes = None if n_modes is None else int(n_modes)
