@@ -152,7 +152,7 @@ class _Doubled(ResidualGaussianEmission):
 
 
 def test_a_user_part_is_registered_and_used(data, clean_registry):
-    with pytest.raises(ModelError, match="is not registered as a emission part: register it first"):
+    with pytest.raises(ModelError, match="is not registered for the emission role: register it first"):
         SwitchingModel("arhmm-massindep", 2, emission=_Doubled(), max_iter=1).fit(data)
     register_part("emission", _Doubled.kind, _Doubled)
     assert _Doubled.kind in part_kinds("emission")
@@ -260,3 +260,14 @@ def test_the_model_repr_shows_a_template_s_hyper_parameters():
     m = SwitchingModel("starhmm-ee", 3, emission=ResidualGaussianEmission(covariance_type="diag"))
     assert "emission=ResidualGaussianEmission(ridge=1e-06, covariance_floor_std=1e-05, covariance_type='diag')" \
         in repr(m)
+
+
+def test_a_file_with_a_hyper_parameter_no_part_takes_loads_as_it_says(data):
+    """Written before such were refused (a STARHMM's pseudo_count was ignored): the file loads
+    as it says, and fitting afresh refuses the value."""
+    d = _fit(data, "starhmm-ee").to_dict()
+    d["hyper"]["pseudo_count"] = 0.1
+    back = SwitchingModel.from_dict(d)
+    assert back.pseudo_count == 0.1 and back.to_dict() == d
+    with pytest.raises(ModelError, match="pseudo_count=0.1 is a hyper-parameter of the initial and transitions"):
+        clone(back).fit(data)

@@ -156,8 +156,8 @@ def spec_class(role: str, spec, model: str) -> type:
         raise ModelError(f"{role} must be None, a registered kind ({', '.join(part_kinds(role))}) or a part instance, "
                          f"got {spec!r}")
     if _PARTS.get((role, kind)) is not type(spec):
-        raise ModelError(f"the {role} part {type(spec).__name__} (kind {kind!r}) is not registered as a {role} part: "
-                         f"register it first, contacthmm.models.registry.register_part({role!r}, {kind!r}, "
+        raise ModelError(f"the {role} part {type(spec).__name__} (kind {kind!r}) is not registered for the {role} "
+                         f"role: register it first, contacthmm.models.registry.register_part({role!r}, {kind!r}, "
                          f"{type(spec).__name__}), so that its model files can be read")
     return type(spec)
 
@@ -165,14 +165,14 @@ def spec_class(role: str, spec, model: str) -> type:
 def part_hyper(role: str, spec, cls: type, model_hyper: dict) -> dict:
     """The hyper-parameters the part of ``role`` is built with.
 
-    A kind name (or None) takes the model-level ones routed to it by :data:`MODEL_HYPER`; an
-    instance takes its own, and a model-level one given for its role as well is a conflict.
+    A kind name (or None) takes the model-level ones routed to it by :data:`MODEL_HYPER` (the
+    ones it takes; :func:`check_model_hyper` refuses one that no part of its roles takes); an
+    instance takes its own.
 
     Raises
     ------
     ModelError
-        A model-level hyper-parameter is given that the part does not take, or is given both
-        on the model and on the part instance.
+        A model-level hyper-parameter that the part instance takes is given on the model too.
     """
     own = set(cls.hyper_parameters)
     instance = spec is not None and not isinstance(spec, str)

@@ -258,7 +258,11 @@ class SwitchingModel(BaseEstimator):
         self.n_features_in_ = len(names)
 
     # -- construction -------------------------------------------------------------------
-    def _check_params(self) -> None:
+    def _check_params(self, parts_given: bool = False) -> None:
+        """Refuse what cannot be fitted, before any work.  ``parts_given`` (:meth:`from_parts`, a
+        model file): the parts exist, so a model-level hyper-parameter that none of them takes
+        is kept as given (a file written before such were refused still loads as it says) and
+        refused only when the model is fitted afresh."""
         check_model_name(self.model)
         check_count(self.n_modes, "n_modes", MAX_MODES, error=ModelError)
         check_count(self.n_init, "n_init", MAX_RESTARTS, error=ModelError)
@@ -269,7 +273,8 @@ class SwitchingModel(BaseEstimator):
         validate_random_state(self.random_state)
         classes = self._part_classes()
         hyper = self._model_hyper()
-        check_model_hyper(classes, hyper)
+        if not parts_given:
+            check_model_hyper(classes, hyper)
         specs = self._part_specs()
         for role in ROLES:  # a hyper-parameter given both on the model and on a part instance
             part_hyper(role, specs[role], classes[role], hyper)
@@ -490,7 +495,7 @@ class SwitchingModel(BaseEstimator):
         self = cls(model=model, n_modes=emission.n_modes,
                    features=None if design.features is None else list(design.feature_names),
                    emission_inputs=design.emission_inputs, **hyper)
-        self._check_params()
+        self._check_params(parts_given=True)
         self.design_ = design
         self.initial_, self.transitions_, self.emission_ = initial, transitions, emission
         self.history_, self.converged_, self.n_iter_, self.fit_reports_ = [], False, 0, []
