@@ -271,3 +271,23 @@ def test_a_file_with_a_hyper_parameter_no_part_takes_loads_as_it_says(data):
     assert back.pseudo_count == 0.1 and back.to_dict() == d
     with pytest.raises(ModelError, match="pseudo_count=0.1 is a hyper-parameter of the initial and transitions"):
         clone(back).fit(data)
+
+
+def test_a_composed_model_runs_online_and_in_mass_estimation_and_prediction(data):
+    """A softmax first mode with entry-exit transitions (no preset's pair): the online filter
+    equals the offline one, and mass estimation and prediction take it as any model."""
+    from contacthmm import OnlineModeFilter
+    from contacthmm.inference.mass import estimate_mass
+    from contacthmm.inference.prediction import predict
+    from contacthmm.sim import PUSH_MASSES
+
+    m = _fit(data, "arhmm-massindep", initial="softmax", transitions="entry-exit", with_features=True)
+    push = data[2]
+    f = OnlineModeFilter(m, mass=push.mass)
+    f.reset(push.states[0], push.commands[0])
+    rows = np.array([f.step(s, a) for s, a in zip(push.states[1:], push.actions)])
+    np.testing.assert_allclose(rows, m.filter_proba([push])[0], rtol=1e-9, atol=1e-12)
+    est = estimate_mass(m, data[:2], PUSH_MASSES)
+    assert np.all(np.isin(est.mass_map, PUSH_MASSES))
+    (pred,) = predict(m, [push], 2, random_state=0)
+    assert np.all(np.isfinite(pred.states))
