@@ -17,6 +17,7 @@ _LAZY = {
     "load_npz": "contacthmm.data.npz_format",
     "save_npz": "contacthmm.data.npz_format",
     "SwitchingModel": "contacthmm.models.switching",
+    "register_part": "contacthmm.models.registry",
     "FeatureSet": "contacthmm.data.feature_expressions",
     "estimate_mass": "contacthmm.inference.mass",
     "OnlineMassEstimator": "contacthmm.inference.mass",
