@@ -11,6 +11,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from sklearn.base import clone
 from sklearn.exceptions import ConvergenceWarning
 
@@ -22,6 +24,7 @@ from contacthmm.models.switching import SwitchingModel
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
 from contacthmm.parts.transitions_softmax import SoftmaxTransitions
 from contacthmm.sim import PUSH_POSITIONS, push_dataset
+from tests.models.test_model_file_schema import _same, corruption
 
 FEATURES = "box-hand, mass"
 
@@ -291,3 +294,21 @@ def test_a_composed_model_runs_online_and_in_mass_estimation_and_prediction(data
     assert np.all(np.isin(est.mass_map, PUSH_MASSES))
     (pred,) = predict(m, [push], 2, random_state=0)
     assert np.all(np.isfinite(pred.states))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(draw=st.data())
+def test_a_corrupted_composed_file_loads_as_it_says_or_is_a_model_file_error(composed_file, draw):
+    name, d = draw.draw(corruption({"composed": composed_file}))
+    try:
+        model = SwitchingModel.from_dict(copy.deepcopy(d), "corrupted.json")
+    except ModelFileError as exc:
+        assert "corrupted.json" in str(exc)
+        return
+    assert _same(model.to_dict(), d), "loaded a model that is not what the file says"
+
+
+@pytest.fixture(scope="module")
+def composed_file(data):
+    return _fit(data, "arhmm-massdep", initial="softmax", transitions="softmax", with_features=True,
+                emission=ResidualGaussianEmission(covariance_type="diag", ridge=1e-4)).to_dict()
