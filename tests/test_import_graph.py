@@ -16,15 +16,8 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = "contacthmm"
 
-#: Edges left out of the cycle check, each with why.  Exactly the edges that close a cycle
-#: today; an entry whose edge is gone fails the test, so the list only shrinks.
-ALLOWED_EDGES = {
-    # models/model_file.model_from_dict imports SwitchingModel inside the function while
-    # SwitchingModel.to_dict / from_dict import models/model_file: the switching-model format
-    # module is being rebuilt over the parts' own schemas, where from_dict hands its class to
-    # model_from_dict, which then imports nothing above it.
-    ("contacthmm.models.model_file", "contacthmm.models.switching"),
-}
+#: Edges left out of the cycle check (none today); an entry whose edge is gone fails the test.
+ALLOWED_EDGES: set = set()
 
 
 def module_files(src: Path = SRC, package: str = PACKAGE) -> dict:
