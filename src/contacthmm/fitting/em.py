@@ -1,4 +1,4 @@
-"""The EM iteration shared by every model (SwitchingModel, GaussianHMM).
+"""The EM iteration loop of the one EM driver (:mod:`contacthmm.fitting.driver`), shared by every model.
 
 One loop: E-step, objective, convergence test on the relative change, M-step.  The models
 supply the steps; restarts keep the run with the best final objective.
@@ -50,12 +50,13 @@ def converged(history: list, tol: float) -> bool:
 
 
 def run_em(e_step: Callable, objective: Callable, m_step: Callable, *, max_iter: int, tol: float,
-           non_finite: str, on_iteration: Callable | None = None) -> EMRun:
+           non_finite: str, on_iteration: Callable | None = None, stacklevel: int = 2) -> EMRun:
     """Iterate ``post = e_step(); obj = objective(post); m_step(post)`` until convergence.
 
     The objective is recorded after every E-step (so ``history[-1]`` belongs to the final
     parameters when the run converged).  ``non_finite`` is the message of the ModelError raised
-    when the objective is not finite; ``on_iteration(it, obj)`` reports progress.
+    when the objective is not finite; ``on_iteration(it, obj)`` reports progress; ``stacklevel``
+    of the warnings counts from this function (2: its caller).
     """
     history: list[float] = []
     n_iter = 0
@@ -72,7 +73,7 @@ def run_em(e_step: Callable, objective: Callable, m_step: Callable, *, max_iter:
             warned_decrease = True
             warnings.warn(f"the EM objective decreased at iteration {it}, from {history[-2]:.10g} to {obj:.10g} "
                           f"(more than the relative tolerance {OBJECTIVE_DECREASE_TOLERANCE:g}); an M-step does "
-                          "not maximise the objective it is measured by", ConvergenceWarning, stacklevel=2)
+                          "not maximise the objective it is measured by", ConvergenceWarning, stacklevel=stacklevel)
         if converged(history, tol):
             return EMRun(history, True, n_iter)
         m_step(post)
@@ -81,7 +82,7 @@ def run_em(e_step: Callable, objective: Callable, m_step: Callable, *, max_iter:
             if len(history) > 1 else f"{len(history)} iteration(s) only")
     warnings.warn(f"EM stopped at max_iter={int(max_iter)} before the relative change of the objective fell below "
                   f"tol={tol:g} ({last}); raise max_iter (or tol) if the fit matters", ConvergenceWarning,
-                  stacklevel=2)
+                  stacklevel=stacklevel)
     return EMRun(history, False, n_iter)
 
 

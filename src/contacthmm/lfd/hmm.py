@@ -15,23 +15,19 @@ At run time the action is predicted by GMRa (eq. 17-18), see :meth:`GaussianHMM.
 
 from __future__ import annotations
 
-import time
-import warnings
-
 import numpy as np
 from sklearn.base import BaseEstimator
 
 from contacthmm.data.csv_format import MAX_ABS_VALUE
 from contacthmm.engine import em_stats, messages
-from contacthmm.engine.threads import single_thread_blas
-from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
+from contacthmm.errors import DataError, ModelError, NotFittedError
+from contacthmm.fitting.driver import (check_em_params, em_iteration, fit_em, objective, record_fit, resolve_fixed,
+                                       starting_parts)
 from contacthmm.lfd.normalization import MinMaxScaler
-from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
-                               check_memory)
+from contacthmm.limits import BYTES_PER_STEP_MODE, MAX_MODES, check_count, check_memory
 from contacthmm.names import INIT_COVARIANCES
-from contacthmm.fitting.em import fixed_names, EMRun, best_restart, run_em
 from contacthmm.parts.base import Batch
-from contacthmm.random_state import check_random_state, validate_random_state
+from contacthmm.random_state import check_random_state
 from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_gaussian import REG_COVAR, GaussianEmission, check_covariances
 from contacthmm.parts.initial import CategoricalInitial
@@ -270,8 +266,13 @@ def stationary_distribution(transmat: np.ndarray) -> np.ndarray:
 
 
 #: The parameters a GaussianHMM learns, by the names ``fixed``, ``n_parameters`` and the
-#: warnings use (the attributes are these names plus ``_``).
+#: warnings use (the attributes are these names plus ``_``): hmmlearn's, the finest parts EM
+#: can hold.
 PARAMETERS = ("startprob", "transmat", "means", "covariances")
+
+#: The part names every model's ``fixed`` understands (a SwitchingModel's), for the parameters
+#: each part holds.
+PART_ALIASES = {"initial": ("startprob",), "transitions": ("transmat",), "emission": ("means", "covariances")}
 
 
 def observations_and_lengths(X, lengths=None, n_dims: int | None = None, what: str = "sequence"):
@@ -385,7 +386,9 @@ class GaussianHMM(BaseEstimator):
         Parameters EM holds at their starting values (hmmlearn: the letters left out of
         ``params``).  A fixed parameter starts from the value the model holds (set by the user,
         by :meth:`from_params` or by an earlier fit); one without a value is initialised as
-        usual and then held.
+        usual and then held.  The part names every model's ``fixed`` takes are accepted too
+        (:data:`PART_ALIASES`): ``"initial"`` (startprob), ``"transitions"`` (transmat),
+        ``"emission"`` (means and covariances).
     warm_start : bool
         False (default): ``fit`` initialises every parameter that is not ``fixed`` from the
         data, and warns (:class:`~contacthmm.errors.ParameterResetWarning`) when that
@@ -394,6 +397,12 @@ class GaussianHMM(BaseEstimator):
         letters).
     verbose : bool
         Print the log-likelihood after every EM iteration.
+    progress : bool
+        Show a progress bar (tqdm) over the EM iterations of every restart.
+
+    The restarts, their seeds (one child seed per restart from ``random_state``), convergence,
+    the warnings, ``fixed`` and ``warm_start`` follow the one EM driver of the package
+    (:mod:`contacthmm.fitting.driver`), as for :class:`~contacthmm.models.switching.SwitchingModel`.
 
     Attributes
     ----------
@@ -423,6 +432,8 @@ class GaussianHMM(BaseEstimator):
     n_iter_ : int
     restart_objectives_ : list of float
         Final objective of every restart.
+    fit_reports_ : list of :class:`~contacthmm.fitting.driver.FitReport`
+        What every restart did (objective per iteration, convergence, times).
 
     The four parameters can be assigned before ``fit`` (``model.transmat_ = A``, in the data's
     units) and are then used by ``fixed`` and ``warm_start``; on a fitted model an assignment
@@ -438,7 +449,7 @@ class GaussianHMM(BaseEstimator):
     def __init__(self, n_states: int = 2, *, covariance_type: str = "full", reg_covar: float = REG_COVAR,
                  n_init: int = 1, max_iter: int = 100, tol: float = 1e-4, random_state=None, normalize: bool = True,
                  init_covariance: str = "kmeans", pseudo_count: float = ML_PSEUDO_COUNT, fixed=(),
-                 warm_start: bool = False, verbose: bool = False):
+                 warm_start: bool = False, verbose: bool = False, progress: bool = False):
         self.n_states = n_states
         self.covariance_type = covariance_type
         self.reg_covar = reg_covar
@@ -452,6 +463,7 @@ class GaussianHMM(BaseEstimator):
         self.fixed = fixed
         self.warm_start = warm_start
         self.verbose = verbose
+        self.progress = progress
 
     # -- scikit-learn -------------------------------------------------------------------
     def __sklearn_is_fitted__(self) -> bool:
@@ -469,11 +481,8 @@ class GaussianHMM(BaseEstimator):
 
     # -- hyper-parameters ---------------------------------------------------------------
     def _check_params(self) -> None:
-        for name, low, high in (("n_states", 1, MAX_MODES), ("n_init", 1, MAX_RESTARTS),
-                                ("max_iter", 0, MAX_EM_ITERATIONS)):
-            check_count(getattr(self, name), name, high, low=low, error=ModelError)
-        if not (self.tol >= 0):
-            raise ModelError(f"tol must be >= 0, got {self.tol!r}")
+        check_count(self.n_states, "n_states", MAX_MODES, error=ModelError)
+        check_em_params(self)   # n_init, max_iter, tol, random_state, verbose, progress, warm_start
         covariance_model(self.covariance_type)
         if not (self.reg_covar >= 0):
             raise ModelError(f"reg_covar must be >= 0, got {self.reg_covar!r}")
@@ -482,11 +491,11 @@ class GaussianHMM(BaseEstimator):
         if self.init_covariance not in INIT_COVARIANCES:
             raise ModelError(f"init_covariance must be one of {', '.join(INIT_COVARIANCES)}, "
                              f"got {self.init_covariance!r}")
-        validate_random_state(self.random_state)  # before any work, like SwitchingModel
         self._fixed_set()
 
     def _fixed_set(self) -> frozenset:
-        return fixed_names(self.fixed, PARAMETERS, "parameter")
+        """The parameters ``fixed`` holds (part names expanded, :data:`PART_ALIASES`)."""
+        return resolve_fixed(self.fixed, PARAMETERS, PART_ALIASES, "parameter")
 
     def _new_parts(self, D: int):
         K = int(self.n_states)
@@ -514,34 +523,16 @@ class GaussianHMM(BaseEstimator):
     def _fused_statistics_ok(self) -> bool:
         """Whether EM can run on the fused kernel's statistics: all but the covariance step about
         fixed means, which needs the per-step posteriors."""
-        fixed = self._fixed_set()
-        return not ("means" in fixed and "covariances" not in fixed)
+        return _GaussianEM.fused(self._fixed_set())
 
     def _m_step(self, parts, batch: Batch, post) -> None:
         """Eq. 11-14 for the parameters not ``fixed``; zero probabilities stay zero."""
-        initial, transitions, emission = parts
-        fixed = self._fixed_set()
-        if "means" not in fixed and "covariances" not in fixed:
-            emission.m_step(batch, post)      # eq. 12-13
-        elif "covariances" not in fixed:      # eq. 13 about the fixed means
-            emission.fit_covariances_about_means(batch.obs, post.gamma)
-        elif "means" not in fixed:            # eq. 12; the covariances stay
-            kept = emission.covariances_.copy()
-            emission.m_step(batch, post)
-            emission.covariances_ = kept
-        if "startprob" not in fixed:
-            old = initial.log_pi_
-            initial.m_step(batch, post)       # eq. 11
-            initial.log_pi_ = _keep_zeros(initial.log_pi_, old)
-        if "transmat" not in fixed:
-            old = transitions.log_T_
-            transitions.m_step(batch, post)   # eq. 14
-            transitions.log_T_ = _keep_zeros(transitions.log_T_, old)
+        free = frozenset(PARAMETERS) - self._fixed_set()
+        for _, step in _GaussianEM(self, batch, self.scaler_).m_steps(free):
+            step(parts, post)
 
     def _objective(self, parts, post, batch: Batch, scaler: MinMaxScaler | None = None) -> float:
-        scaler = self.scaler_ if scaler is None else scaler
-        return (post.total_log_likelihood + float(np.sum(batch.lengths)) * scaler.log_det_jacobian()
-                + float(sum(p.log_prior() for p in parts)))
+        return objective(_GaussianEM(self, batch, self.scaler_ if scaler is None else scaler), parts, post)
 
     def _batch(self, seqs, dims=None) -> Batch:
         """Batch of normalised observations; ``seqs`` hold all D dims, or only ``dims`` (in that order).
@@ -642,7 +633,9 @@ class GaussianHMM(BaseEstimator):
 
     # -- fitting ------------------------------------------------------------------------
     def fit(self, X, lengths=None) -> "GaussianHMM":
-        """Baum-Welch over demonstrations of any lengths.
+        """Baum-Welch over demonstrations of any lengths, on the EM driver
+        (:mod:`contacthmm.fitting.driver`: restarts, convergence, warnings, ``fixed``,
+        ``warm_start`` as every model of the package).
 
         Parameters
         ----------
@@ -663,6 +656,8 @@ class GaussianHMM(BaseEstimator):
         TooFewSamplesWarning
             When the data hold fewer numbers (n_samples * D) than the free parameters
             (:meth:`n_parameters`): the fit is degenerate.
+        ConvergenceWarning
+            When EM stops at ``max_iter`` before converging, or its objective decreases.
         """
         self._check_params()
         # one (n_samples, D) array, the caller's own memory when it is one already: no copy is
@@ -681,26 +676,19 @@ class GaussianHMM(BaseEstimator):
                      f"a Gaussian HMM with {K} states on {Xc.shape[0]} samples", "use fewer states or less data",
                      error=ModelError)
         fixed = self._fixed_set()
-        keep = set(PARAMETERS) if self.warm_start else set(fixed)
+        held = self._current_values()
+        kept = starting_parts(PARAMETERS, set(held), fixed, self.warm_start, set(getattr(self, "_user_set", ())),
+                              "you set", label=lambda n: n + "_")
         start = {}
-        for name, v in self._current_values().items():
-            if name not in keep:
+        for name in PARAMETERS:
+            if name not in kept:
                 continue
+            v = held[name]
             want = {"startprob": (K,), "transmat": (K, K), "means": (K, D), "covariances": (K, D, D)}[name]
             if v.shape != want:
                 raise ModelError(f"{name}_ has shape {v.shape}, but n_states={K} and the data have {D} dimensions "
                                  f"need {want}: set {name}_ again, or drop it from fixed / set warm_start=False")
             start[name] = v
-        reset = [n for n in PARAMETERS if n in getattr(self, "_user_set", ()) and n not in start]
-        if reset:
-            warnings.warn(ParameterResetWarning(
-                f"fit initialises {', '.join(n + '_' for n in reset)} from the data, overwriting the values you set; "
-                "pass warm_start=True to start from them, or fixed=(...) to keep them"), stacklevel=2)
-        n_free = self._count_parameters(K, D, fixed)
-        if Xc.size < n_free:
-            warnings.warn(TooFewSamplesWarning(
-                f"{n_free} free parameters from only {Xc.size} numbers ({Xc.shape[0]} samples x {D} dimensions): "
-                "the fit is degenerate; use fewer states, fix parameters (fixed=...) or give more data"), stacklevel=2)
         scaler = MinMaxScaler().fit(Xc) if self.normalize else MinMaxScaler.identity(D)
         if self.normalize and self.covariance_type == "spherical":
             # one range for every dimension: sigma^2 I in normalised units is sigma'^2 I in the data's
@@ -721,54 +709,30 @@ class GaussianHMM(BaseEstimator):
         copied = pieces is not None or (not owned and not scaler.is_identity)
         batch = Batch(lengths=seq_lengths, obs=scaler.transform_without_copy(Xc, overwrite=owned))
         del Xc  # normalised in place when owned: only the batch refers to it now
-        rng = check_random_state(self.random_state)
+        problem = _GaussianEM(self, batch, scaler, fixed, start_z=start_z, raw=raw, copied=copied)
+        del raw, batch   # the problem holds them, and drops the batch's copy if the lane layout holds the data
         # restarts differ only in their initialisation: with every parameter given there is one
-        n_runs = 1 if len(start_z) == len(PARAMETERS) else int(self.n_init)
-        seeds = rng.integers(2**63 - 1, size=n_runs)
-        # every restart's initialisation first (each from its own generator, so the order does not
-        # change them): then the batch's copy of the data can be dropped before the lane layout is
-        # made, and the two are never held together
-        starts = [self._initialized(batch, start_z, np.random.default_rng(seed)) for seed in seeds]
-        fused = self._fused_statistics_ok()
-        layout = None
-        if fused and copied and em_stats.LaneLayout.would_serve(seq_lengths, K):
-            # the layout will hold the data for EM: drop the batch's copy (its only reference) and
-            # copy the caller's memory, normalised on the way (the same bits); one copy, not two
-            batch = Batch(lengths=seq_lengths)
-            layout = em_stats.LaneLayout.build_gaussian(raw, seq_lengths, scaler.data_min_, scaler.scale_)
-            if layout is None:   # the values were valid when checked: the caller changed them meanwhile
-                raise DataError("the demonstrations changed while fit was reading them (a NaN or inf appeared)")
-            if not layout.serves(K):   # only if the layout's own rule disagrees (forced): the batch's copy again
-                obs = np.concatenate(raw) if isinstance(raw, list) else raw
-                batch = Batch(lengths=seq_lengths,
-                              obs=scaler.transform_without_copy(obs, overwrite=isinstance(raw, list)))
-        elif fused:
-            layout = em_stats.LaneLayout.build_gaussian(batch.obs, seq_lengths)
-        del raw
-        runs = [self._fit_once(batch, scaler, parts, layout, restart, t_init)
-                for restart, (parts, t_init) in enumerate(starts)]
-        parts, report = best_restart(runs)
-        self.restart_objectives_ = [r.history[-1] for _, r in runs]
+        result = fit_em(problem, self, fixed, n_runs=1 if len(start_z) == len(PARAMETERS) else None)
+        parts = result.parts
+        self.restart_objectives_ = [r.history[-1] for r in result.reports]
         self._parts = parts
         self.scaler_ = scaler
         self.n_dims_ = D
-        self.history_ = report.history
-        self.converged_ = report.converged
-        self.n_iter_ = report.n_iter
-        self.fit_seconds_ = report.seconds
-        stats = self._e_step(parts, batch, statistics_only=fused, layout=layout)  # no (T, K) arrays
-        self.log_likelihood_ = self._objective(parts, stats, batch)
+        record_fit(self, result)
+        self.fit_seconds_ = result.report.seconds
+        stats = problem.e_step(parts)  # no (T, K) arrays on the fused path
+        self.log_likelihood_ = objective(problem, parts, stats)
         weight = stats.weight if hasattr(stats, "weight") else stats.gamma.sum(axis=0)
-        self.state_weights_ = weight / float(np.sum(batch.lengths))
+        self.state_weights_ = weight / float(np.sum(problem.batch.lengths))
         self._pending = {}
         self._user_set = frozenset()
         return self
 
     def _initialized(self, batch: Batch, start_z: dict, rng: np.random.Generator):
-        """(parts, seconds): the parts of one restart, initialised (k-means or the given values)."""
+        """The parts of one restart, initialised: k-means (``init_covariance``), and the given
+        values ``start_z`` (normalised units, log probabilities) where there are some."""
         from contacthmm.fitting.initialization import kmeans_labels
 
-        t0 = time.perf_counter()
         K = int(self.n_states)
         parts = self._new_parts(batch.obs.shape[1])
         initial, transitions, emission = parts
@@ -792,51 +756,23 @@ class GaussianHMM(BaseEstimator):
             emission.means_ = start_z["means"].copy()
         if "covariances" in start_z:
             emission.covariances_ = start_z["covariances"].copy()
-        return parts, time.perf_counter() - t0
-
-    def _fit_once(self, batch: Batch, scaler: MinMaxScaler, parts, layout, restart: int, t_init: float):
-        """Baum-Welch from the initialised ``parts``; the run's seconds include ``t_init``."""
-        t0 = time.perf_counter() - t_init
-
-        def report(it, obj):
-            if self.verbose:
-                print(f"  restart {restart} iter {it:3d}  log-likelihood {obj:.6f}")
-
-        def objective(post):
-            return self._objective(parts, post, batch, scaler)
-
-        fused = self._fused_statistics_ok()
-
-        def e_step():
-            return self._e_step(parts, batch, statistics_only=fused, layout=layout)
-
-        with single_thread_blas():  # small products; next to numba's threads BLAS threads only oversubscribe
-            if self.max_iter == 0:  # initialise only: the objective of the initial parameters
-                run = EMRun([objective(e_step())], False, 0)
-            else:
-                run = run_em(e_step, objective, lambda post: self._m_step(parts, batch, post),
-                             max_iter=self.max_iter, tol=self.tol, on_iteration=report,
-                             non_finite="Baum-Welch reached a non-finite log-likelihood; check the demonstrations "
-                                        "for outliers or increase reg_covar")
-        run.seconds = time.perf_counter() - t0
-        return parts, run
+        return parts
 
     def em_step(self, seqs) -> float:
-        """One Baum-Welch iteration (E-step, then eq. 11-14) on ``seqs`` from the current parameters.
+        """One Baum-Welch iteration (E-step, then eq. 11-14) on ``seqs`` from the current parameters
+        (the EM driver's :func:`~contacthmm.fitting.driver.em_iteration`).
 
         The scaler is kept as it is; ``fixed`` parameters and zero probabilities stay.  Returns
         the log-likelihood of ``seqs`` before the update.
         """
         self._check_fitted()
-        if not self._fused_statistics_ok():
-            batch = self._batch(seqs)
-            post = self._e_step(self._parts, batch)
+        fixed = self._fixed_set()
+        if not _GaussianEM.fused(fixed):
+            batch, layout = self._batch(seqs), None
         else:
             batch, layout = self._laid_out(seqs)
-            post = self._e_step(self._parts, batch, statistics_only=True, layout=layout)
-        obj = self._objective(self._parts, post, batch)
-        self._m_step(self._parts, batch, post)
-        return obj
+        problem = _GaussianEM(self, batch, self.scaler_, fixed, layout=layout)
+        return em_iteration(problem, self._parts, frozenset(PARAMETERS) - fixed)
 
     def _laid_out(self, seqs):
         """(batch, lane layout) of ``seqs`` for one fused E-step, the validation and the
@@ -1226,6 +1162,103 @@ class GaussianHMM(BaseEstimator):
         from contacthmm.inference.segmentation import segment_sequences
 
         return segment_sequences(self, seqs, ids, true_modes)
+
+
+class _GaussianEM:
+    """A GaussianHMM's configuration of the EM driver (:class:`~contacthmm.fitting.driver.EMProblem`)
+    for one batch: k-means initialisation, the fused E-step (or the posterior), eq. 11-14 for the
+    free parameters, the pseudo-counts' log prior, and T log|dz/dx| of the min-max map as the
+    objective's constant (so the log-likelihood is the data's density in their own units).
+
+    ``raw`` and ``copied`` (from ``fit``): the caller's own memory, from which :meth:`prepare`
+    copies the lane layout instead of from the batch's copy (which it then drops);
+    ``layout``: a lane layout made already (``em_step``).
+    """
+
+    part_names = PARAMETERS
+    objective_name = "log-likelihood"
+    non_finite = ("Baum-Welch reached a non-finite log-likelihood; check the demonstrations for outliers or "
+                  "increase reg_covar")
+    too_few_hint = "use fewer states, fix parameters (fixed=...) or give more data"
+
+    def __init__(self, model: GaussianHMM, batch: Batch, scaler: MinMaxScaler, fixed: frozenset = frozenset(), *,
+                 start_z: dict | None = None, raw=None, copied: bool = False, layout=None):
+        self.model, self.batch, self.scaler = model, batch, scaler
+        self.start_z = {} if start_z is None else start_z
+        self.raw, self.copied, self.layout = raw, copied, layout
+        self.is_fused = self.fused(fixed)
+        self.log_likelihood_offset = float(np.sum(batch.lengths)) * scaler.log_det_jacobian()
+        self.n_samples = int(np.sum(batch.lengths))
+        self.n_dims = None if batch.obs is None else int(batch.obs.shape[1])
+
+    @staticmethod
+    def fused(fixed: frozenset) -> bool:
+        """Whether EM can run on the fused kernel's statistics: all but the covariance step about
+        fixed means, which needs the per-step posteriors."""
+        return not ("means" in fixed and "covariances" not in fixed)
+
+    def initialize(self, rng: np.random.Generator):
+        return self.model._initialized(self.batch, self.start_z, rng)
+
+    def prepare(self, starts) -> None:
+        raw, self.raw = self.raw, None
+        if not self.is_fused:
+            return
+        lengths, K, sc = self.batch.lengths, int(self.model.n_states), self.scaler
+        if self.copied and em_stats.LaneLayout.would_serve(lengths, K):
+            # the layout will hold the data for EM: drop the batch's copy (its only reference) and
+            # copy the caller's memory, normalised on the way (the same bits); one copy, not two
+            self.batch = Batch(lengths=lengths)
+            self.layout = em_stats.LaneLayout.build_gaussian(raw, lengths, sc.data_min_, sc.scale_)
+            if self.layout is None:   # the values were valid when checked: the caller changed them meanwhile
+                raise DataError("the demonstrations changed while fit was reading them (a NaN or inf appeared)")
+            if not self.layout.serves(K):   # only if the layout's own rule disagrees (forced): the batch's copy again
+                obs = np.concatenate(raw) if isinstance(raw, list) else raw
+                self.batch = Batch(lengths=lengths, obs=sc.transform_without_copy(obs, overwrite=isinstance(raw, list)))
+        else:
+            self.layout = em_stats.LaneLayout.build_gaussian(self.batch.obs, lengths)
+
+    def e_step(self, parts):
+        return self.model._e_step(parts, self.batch, statistics_only=self.is_fused, layout=self.layout)
+
+    def m_steps(self, free: frozenset):
+        """Eq. 12-13 (one joint step when both are free), eq. 11, eq. 14; zero probabilities stay."""
+        batch = self.batch
+        steps = []
+        if "means" in free and "covariances" in free:
+            steps.append(("emission", lambda parts, post: parts[2].m_step(batch, post)))      # eq. 12-13
+        elif "covariances" in free:                                                          # eq. 13 about fixed means
+            steps.append(("emission",
+                          lambda parts, post: parts[2].fit_covariances_about_means(batch.obs, post.gamma)))
+        elif "means" in free:                                                                # eq. 12; covariances stay
+            def means_only(parts, post):
+                kept = parts[2].covariances_.copy()
+                parts[2].m_step(batch, post)
+                parts[2].covariances_ = kept
+            steps.append(("emission", means_only))
+        if "startprob" in free:
+            def startprob(parts, post):                                                      # eq. 11
+                old = parts[0].log_pi_
+                parts[0].m_step(batch, post)
+                parts[0].log_pi_ = _keep_zeros(parts[0].log_pi_, old)
+            steps.append(("initial", startprob))
+        if "transmat" in free:
+            def transmat(parts, post):                                                       # eq. 14
+                old = parts[1].log_T_
+                parts[1].m_step(batch, post)
+                parts[1].log_T_ = _keep_zeros(parts[1].log_T_, old)
+            steps.append(("transitions", transmat))
+        return steps
+
+    def log_prior(self, parts) -> float:
+        return float(sum(p.log_prior() for p in parts))
+
+    def n_free_parameters(self, parts, free: frozenset) -> int:
+        D = parts[2].means_.shape[1]
+        return self.model._count_parameters(int(self.model.n_states), D, frozenset(PARAMETERS) - free)
+
+    def data_numbers(self):
+        return self.n_samples * self.n_dims, f"{self.n_samples} samples x {self.n_dims} dimensions"
 
 
 def _check_dims(dims, n_dims: int) -> np.ndarray:

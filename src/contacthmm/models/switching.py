@@ -14,9 +14,6 @@ trajectories: the E-step is the engine's forward-backward pass, the M-step is ea
 from __future__ import annotations
 
 import copy
-import time
-import warnings
-from dataclasses import dataclass
 
 import numpy as np
 from sklearn.base import BaseEstimator
@@ -24,13 +21,11 @@ from sklearn.base import BaseEstimator
 from contacthmm.data.sample_rate import check_sample_rate, sample_rate
 from contacthmm.data.trajectory import trajectory_list
 from contacthmm.engine import em_stats, messages
-from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
-from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
-                               check_memory)
-from contacthmm.random_state import check_random_state, validate_random_state
-from contacthmm.engine.threads import single_thread_blas
+from contacthmm.errors import ModelError, NotFittedError
+from contacthmm.limits import BYTES_PER_STEP_MODE, MAX_MODES, check_count, check_memory
 from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
-from contacthmm.fitting.em import EMRun, best_restart, fixed_names, run_em
+from contacthmm.fitting.driver import FitReport, check_em_params  # noqa: F401 (FitReport: fit_reports_' type)
+from contacthmm.fitting.driver import fit_em, record_fit, resolve_fixed, starting_parts
 from contacthmm.fitting.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
 from contacthmm.parts.covariance import covariance_model
@@ -72,18 +67,72 @@ def check_fit_size(model: str, n_modes: int, n_steps: int) -> None:
                  "use fewer modes or less data", error=ModelError)
 
 
-@dataclass
-class FitReport:
-    """What one EM run did: objective per iteration, convergence, time."""
+class _SwitchingEM:
+    """A SwitchingModel's configuration of the EM driver (:class:`~contacthmm.fitting.driver.EMProblem`)
+    for one fit on one batch: the parts from the initial mode assignments, the engine's E-step,
+    each part's own M-step, the parts' log priors.
 
-    history: list
-    converged: bool
-    n_iter: int
-    seconds: float
-    seconds_transition_m_step: float
-    restart: int
-    #: wall time of the EM iterations alone (E-steps and M-steps, without the initialisation)
-    seconds_em: float = 0.0
+    ``start`` holds the parts EM starts from as the model holds them (warm start, fixed parts);
+    the others are initialised from the labels of ``init``.
+    """
+
+    part_names = PART_NAMES
+    objective_name = "objective"
+    log_likelihood_offset = 0.0
+    non_finite = ("EM reached a non-finite log-likelihood; the data may contain a trajectory that no mode can "
+                  "explain (check units and outliers)")
+    too_few_hint = "use fewer modes, fewer features or emission inputs, or give more data"
+    #: the order of the M-steps (each reads only the statistics; the transitions' are timed, FitReport)
+    m_step_order = ("emission", "initial", "transitions")
+
+    def __init__(self, model: "SwitchingModel", design: Design, batch, start: dict):
+        self.model, self.design, self.batch, self.start = model, design, batch, start
+        self.layout = None
+
+    def initialize(self, rng: np.random.Generator):
+        if len(self.start) == len(PART_NAMES):   # every part held: nothing to draw
+            # one deep copy of all three: a tie between parts (STARHMM-EE's initial part reads
+            # its transition part) holds in the copy
+            return copy.deepcopy(tuple(self.start[n] for n in PART_NAMES))
+        parts = self.model._new_parts(self.design)
+        labels = initial_labels(self.batch, self.model.n_modes, self.model.init, rng)
+        # every part computes its initial parameters from the labels alone
+        for p in parts:
+            p.initialize(self.batch, labels)
+        del labels  # one int64 per step: not to be held through EM
+        for name, p in zip(PART_NAMES, parts):
+            if name in self.start:   # its learnt values into the new part object, so ties stay
+                for key, value in vars(self.start[name]).items():
+                    if key.endswith("_"):
+                        setattr(p, key, copy.deepcopy(value))
+        return parts
+
+    def prepare(self, starts) -> None:
+        # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel: the
+        # lane-major copy of their data is made once and reused by every iteration of every restart
+        emission = starts[0][2]
+        if self.model.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission):
+            self.layout = em_stats.LaneLayout.build(*emission.density_arrays(self.batch)[:2], self.batch.lengths)
+
+    def e_step(self, parts):
+        return self.model._e_step(parts, self.batch, statistics_only=True, layout=self.layout)
+
+    def m_steps(self, free: frozenset):
+        def step(i):
+            return lambda parts, stats: parts[i].m_step(self.batch, stats)
+
+        return [(name, step(PART_NAMES.index(name))) for name in self.m_step_order if name in free]
+
+    def log_prior(self, parts) -> float:
+        return SwitchingModel._log_prior(parts)
+
+    def n_free_parameters(self, parts, free: frozenset) -> int:
+        return int(sum(p.n_parameters() for name, p in zip(PART_NAMES, parts) if name in free))
+
+    def data_numbers(self):
+        # the numbers the model explains: the targets, observed steps x state dimensions
+        y = self.batch.targets
+        return y.size, f"{y.shape[0]} steps x {y.shape[1]} state dimensions"
 
 
 class SwitchingModel(BaseEstimator):
@@ -128,13 +177,20 @@ class SwitchingModel(BaseEstimator):
     progress : bool
         Show a progress bar (tqdm) over the EM iterations of every restart.
     warm_start : bool
-        False (default): ``fit`` initialises the parts from ``init`` (and warns,
-        :class:`~contacthmm.errors.ParameterResetWarning`, if they came from :meth:`from_parts`
-        or a model file).  True, on a fitted model (or one from :meth:`from_parts` or a model
-        file): ``fit`` starts EM from the current parts (one run; the trajectories must have the
-        layout the model was built on).
+        False (default): ``fit`` initialises the parts that are not ``fixed`` from ``init`` (and
+        warns, :class:`~contacthmm.errors.ParameterResetWarning`, if they came from
+        :meth:`from_parts` or a model file).  True, on a fitted model (or one from
+        :meth:`from_parts` or a model file): ``fit`` starts EM from the current parts (one run;
+        the trajectories must have the layout the model was built on).
     fixed : sequence of {"initial", "transitions", "emission"}
-        Parts EM holds at their starting values (e.g. with ``warm_start=True`` a known emission).
+        Parts EM holds at their starting values.  A fixed part starts from the value the model
+        holds (fitted, from :meth:`from_parts` or a model file; the trajectories must then have
+        the layout the model was built on); one without a value is initialised from ``init``
+        and then held.
+
+    Restarts, their seeds (one child seed per restart from ``random_state``), convergence, the
+    warnings, ``fixed`` and ``warm_start`` follow the one EM driver of the package
+    (:mod:`contacthmm.fitting.driver`), as for :class:`~contacthmm.lfd.hmm.GaussianHMM`.
 
     Attributes
     ----------
@@ -147,7 +203,7 @@ class SwitchingModel(BaseEstimator):
         Training log-likelihood of the fitted model.
     converged_ : bool
     n_iter_ : int
-    fit_reports_ : list of FitReport (one per restart)
+    fit_reports_ : list of :class:`~contacthmm.fitting.driver.FitReport` (one per restart)
     n_features_in_ : int
         Number of data columns per sample the model reads (states, commands, actions).
     feature_names_in_ : array of str
@@ -210,18 +266,14 @@ class SwitchingModel(BaseEstimator):
     def _check_params(self) -> None:
         check_model_name(self.model)
         check_count(self.n_modes, "n_modes", MAX_MODES, error=ModelError)
-        check_count(self.n_init, "n_init", MAX_RESTARTS, error=ModelError)
-        check_count(self.max_iter, "max_iter (0: initialise only)", MAX_EM_ITERATIONS, low=0, error=ModelError)
-        if not (self.tol >= 0):
-            raise ModelError(f"tol must be >= 0, got {self.tol!r}")
+        check_em_params(self)   # n_init, max_iter, tol, random_state, verbose, progress, warm_start
         covariance_model(self.covariance_type)
-        validate_random_state(self.random_state)
         if self.model not in STATE_BASED and self.features:
             raise ModelError(f"{self.model} does not use transition features; drop --features or pick a STARHMM")
         self._fixed_set()
 
     def _fixed_set(self) -> frozenset:
-        return fixed_names(self.fixed, PART_NAMES, "part")
+        return resolve_fixed(self.fixed, PART_NAMES)
 
     def _new_parts(self, design: Design):
         n_feat = len(design.feature_names)
@@ -293,116 +345,43 @@ class SwitchingModel(BaseEstimator):
             When the data hold fewer numbers (observed steps x state dimensions, the targets the
             model explains) than the free parameters (:meth:`n_parameters`, without the parts
             in ``fixed``): the fit is degenerate.
+        ParameterResetWarning
+            When initialisation overwrites parts given to :meth:`from_parts` (or read from a
+            model file) that are neither warm-started nor fixed.
+        ConvergenceWarning
+            When EM stops at ``max_iter`` before converging, or its objective decreases.
         """
         self._check_params()
         trajs = trajectory_list(trajectories)
         design = Design.from_trajectories(trajs, self.emission_inputs, self.features)
-        start = None
-        if self.warm_start and hasattr(self, "emission_"):
+        fixed = self._fixed_set()
+        fitted = hasattr(self, "emission_")
+        kept = starting_parts(PART_NAMES, set(PART_NAMES) if fitted else set(), fixed, self.warm_start,
+                              set(PART_NAMES) if getattr(self, "_parts_given", False) else set(),
+                              "given to from_parts (or read from a model file)", label=lambda n: f"the {n} part")
+        start = {}
+        if kept:
             if design.to_dict() != self.design_.to_dict() or self.n_modes != self.emission_.n_modes \
                     or self.model != getattr(self, "_fitted_model", self.model):
-                raise ModelError("warm_start=True needs the model, n_modes, features, emission_inputs and data layout "
-                                 "the model was fitted with; set warm_start=False to fit afresh")
-            design, start = self.design_, copy.deepcopy(self.parts_)
-        elif getattr(self, "_parts_given", False):
-            warnings.warn(ParameterResetWarning(
-                "fit initialises every part from the data, overwriting the parts given to from_parts (or read from a "
-                "model file); pass warm_start=True to start from them, with fixed=(...) to keep some"), stacklevel=2)
+                raise ModelError("starting from the fitted parts (warm_start=True, or fixed parts) needs the model, "
+                                 "n_modes, features, emission_inputs and data layout the model was fitted with; set "
+                                 "warm_start=False and fixed=() to fit afresh")
+            design = self.design_
+            start = {n: p for n, p in zip(PART_NAMES, self.parts_) if n in kept}   # copied by initialize
         check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs))
         batch = design.batch(trajs)
-        rng = check_random_state(self.random_state)
-        seeds = rng.integers(2**63 - 1, size=1 if start is not None else self.n_init)
-        runs = [self._fit_once(design, batch, np.random.default_rng(seed), restart, start)
-                for restart, seed in enumerate(seeds)]
-        reports = [report for _, report in runs]
-        parts, report = best_restart(runs)
+        result = fit_em(_SwitchingEM(self, design, batch, start), self, fixed,
+                        n_runs=1 if len(start) == len(PART_NAMES) else None)
+        parts = result.parts
         self.design_ = design
         self.initial_, self.transitions_, self.emission_ = parts
-        self.history_ = list(report.history)
-        self.converged_ = report.converged
-        self.n_iter_ = report.n_iter
-        self.fit_reports_ = reports
+        record_fit(self, result)
         self.log_likelihood_ = float(np.sum(self._e_step(parts, batch, want_posterior=False)))
         self._fitted_model = self.model
         self._parts_given = False
         self._set_input_names(design)
         self.sample_rate_ = sample_rate(trajs)
-        # counted from the fitted parts: some sizes (the mass settings) are known only after initialisation
-        fixed = self._fixed_set()
-        n_free = sum(p.n_parameters() for name, p in zip(PART_NAMES, parts) if name not in fixed)
-        if batch.targets.size < n_free:
-            warnings.warn(TooFewSamplesWarning(
-                f"{n_free} free parameters from only {batch.targets.size} numbers ({batch.targets.shape[0]} steps x "
-                f"{batch.targets.shape[1]} state dimensions): the fit is degenerate; use fewer modes, fewer "
-                "features or emission inputs, or give more data"), stacklevel=2)
         return self
-
-    def _fit_once(self, design: Design, batch, rng: np.random.Generator, restart: int, start=None):
-        t_start = time.perf_counter()
-        if start is None:
-            parts = self._new_parts(design)
-            labels = initial_labels(batch, self.n_modes, self.init, rng)
-            # every part computes its initial parameters from the labels alone
-            for p in parts:
-                p.initialize(batch, labels)
-            del labels  # one int64 per step: not to be held through EM
-        else:
-            parts = start
-        initial, transitions, emission = parts
-        fixed = self._fixed_set()
-        t_trans = [0.0]
-        bar = None
-        if self.progress:
-            from tqdm.auto import tqdm
-
-            bar = tqdm(total=self.max_iter, desc=f"EM restart {restart + 1}/{self.n_init}", unit="iter", leave=False)
-
-        def report(it, obj):
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(objective=f"{obj:.1f}")
-            if self.verbose:
-                print(f"  restart {restart} iter {it:3d}  objective {obj:.6f}")
-
-        def m_step(post):
-            if "emission" not in fixed:
-                emission.m_step(batch, post)
-            if "initial" not in fixed:
-                initial.m_step(batch, post)
-            t0 = time.perf_counter()
-            if "transitions" not in fixed:
-                transitions.m_step(batch, post)
-            t_trans[0] += time.perf_counter() - t0
-
-        t_em = time.perf_counter()
-        try:
-            # BLAS on one thread inside EM: its products are small, and next to numba's threads
-            # a multi-threaded BLAS only oversubscribes the cores
-            # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel:
-            # the lane-major copy of their data is made once and reused by every iteration
-            layout = (em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
-                      if self.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission) else None)
-
-            def e_step():
-                return self._e_step(parts, batch, statistics_only=True, layout=layout)
-
-            def objective(post):
-                return post.total_log_likelihood + self._log_prior(parts)
-
-            with single_thread_blas():
-                if self.max_iter == 0:  # initialise only: the objective of the initial parameters
-                    run = EMRun([objective(e_step())], False, 0)
-                else:
-                    run = run_em(e_step, objective, m_step, max_iter=self.max_iter, tol=self.tol,
-                                 on_iteration=report,
-                                 non_finite="EM reached a non-finite log-likelihood; the data may contain a "
-                                            "trajectory that no mode can explain (check units and outliers)")
-        finally:
-            if bar is not None:
-                bar.close()
-        t_end = time.perf_counter()
-        return parts, FitReport(run.history, run.converged, run.n_iter, t_end - t_start, t_trans[0], restart,
-                                seconds_em=t_end - t_em)
 
     @classmethod
     def from_parts(cls, model: str, design: Design, initial, transitions, emission, **hyper) -> "SwitchingModel":
