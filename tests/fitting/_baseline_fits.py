@@ -3,7 +3,7 @@ models shared one EM driver (``fixtures/driver_baseline.json``): the driver must
 number of every fit as it was (restart seeds, restart choice, fixed parts, warm starts).
 
 ``python -m tests.fitting._baseline_fits OUT.json`` writes the values of the code it runs on;
-the fixture was written by the code before the driver (the two models' own EM loops).
+the fixture was written by the code before the driver (the two models' own EM loops, commit 3ec0f7d).
 """
 
 from __future__ import annotations

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from contacthmm.errors import ModelError, ParameterResetWarning, TooFewSamplesWarning
-from contacthmm.fitting.driver import (SEED_BOUND, check_em_params, em_iteration, fit_em, record_fit, resolve_fixed,
-                                       starting_parts)
+from contacthmm.fitting.driver import (EM_HYPERPARAMETERS, SEED_BOUND, check_em_params, em_iteration, fit_em,
+                                       record_fit, resolve_fixed, starting_parts)
 from contacthmm.fitting.em import ConvergenceWarning
 from contacthmm.lfd import GaussianHMM
 from contacthmm.models.switching import SwitchingModel
@@ -338,3 +338,10 @@ def test_the_warnings_point_at_the_callers_fit():
             [simulate(0.5, np.random.default_rng(0), n_steps=6)])
     assert {r.category for r in record} == {TooFewSamplesWarning, ConvergenceWarning}
     assert {r.filename for r in record} == {__file__}
+
+
+def test_both_models_take_the_shared_hyper_parameters():
+    for model in (SwitchingModel(), GaussianHMM()):
+        assert set(EM_HYPERPARAMETERS) <= set(model.get_params())
+        with pytest.raises(ModelError, match="progress must be True or False"):
+            model.set_params(progress="on")._check_params()

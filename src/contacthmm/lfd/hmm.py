@@ -520,11 +520,6 @@ class GaussianHMM(BaseEstimator):
                 return stats
         return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
 
-    def _fused_statistics_ok(self) -> bool:
-        """Whether EM can run on the fused kernel's statistics: all but the covariance step about
-        fixed means, which needs the per-step posteriors."""
-        return _GaussianEM.fused(self._fixed_set())
-
     def _m_step(self, parts, batch: Batch, post) -> None:
         """Eq. 11-14 for the parameters not ``fixed``; zero probabilities stay zero."""
         free = frozenset(PARAMETERS) - self._fixed_set()
