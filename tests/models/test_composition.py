@@ -312,3 +312,12 @@ def test_a_corrupted_composed_file_loads_as_it_says_or_is_a_model_file_error(com
 def composed_file(data):
     return _fit(data, "arhmm-massdep", initial="softmax", transitions="softmax", with_features=True,
                 emission=ResidualGaussianEmission(covariance_type="diag", ridge=1e-4)).to_dict()
+
+
+def test_known_masses_come_from_the_parts_not_the_model_name(data):
+    """Mass-dependent parts know only their training settings, whatever the preset's name."""
+    settings = sorted({float(t.mass) for t in data})
+    assert _fit(data, "arhmm-massindep").known_masses() is None
+    np.testing.assert_array_equal(_fit(data, "arhmm-massdep").known_masses(), settings)
+    composed = _fit(data, "arhmm-massindep", transitions="mass-dependent")
+    np.testing.assert_array_equal(composed.known_masses(), settings)

@@ -43,8 +43,8 @@ def run(args) -> int:
     data = select_ids(load_data(args.data), args.trajectories)
     truth = data.masses
     if args.continuous is not None:
-        if model.model == "arhmm-massdep":
-            raise CLIError("arhmm-massdep knows only its training masses: use --masses")
+        if model.known_masses() is not None:
+            raise CLIError(f"{model.model} knows only its training masses: use --masses")
         with warnings.catch_warnings(record=True) as at_bounds:  # said after the checks below: an error stays alone
             warnings.simplefilter("always", MassAtBoundWarning)
             est = estimate_mass_continuous(model, list(data), bounds)

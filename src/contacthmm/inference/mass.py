@@ -201,7 +201,7 @@ def plug_in_masses(model, trajectories, candidates) -> tuple[np.ndarray, np.ndar
     if np.any(estimated):
         todo = [t for t, e in zip(trajs, estimated) if e]
         est = estimate_mass(model, todo, candidates)
-        if getattr(model, "model", None) == "arhmm-massdep":
+        if model.known_masses() is not None:  # only the training settings: the most probable of them
             masses[estimated] = est.candidates[np.argmax(est.log_posterior, axis=1)]
         else:
             masses[estimated] = est.mass_map

@@ -615,6 +615,16 @@ class SwitchingModel(BaseEstimator):
 
         return segment_trajectories(self, trajectories, mass, true_mode_column)
 
+    def known_masses(self) -> np.ndarray | None:
+        """The masses the model can explain, when a part knows only its training mass settings
+        (ARHMM-MassDep's mass-dependent parts: ``mass_settings_``), else None (any mass >= 0).
+
+        Mass estimation over such a model picks among these settings; a continuous search is
+        refused."""
+        self._check_fitted()
+        settings = [p.mass_settings_ for p in self.parts_ if getattr(p, "mass_settings_", None) is not None]
+        return None if not settings else np.asarray(settings[0], dtype=float)
+
     def n_parameters(self) -> int:
         """Number of free parameters: the sum of the parts' ``n_parameters()``.
 
