@@ -138,8 +138,22 @@ def run_page(page: Path, folder: Path) -> None:
     text = page.read_text(encoding="utf-8")
     if PAGE_OPT_OUT in text:
         return
-    with page_module(page) as module:
+    with page_module(page) as module, registries_restored():
         _run_blocks(page, text, folder, module.__dict__)
+
+
+@contextlib.contextmanager
+def registries_restored():
+    """The part registry as it was before the page: what a page registers (its own part) ends
+    with the page, as it would with the user's script, and does not reach the other tests."""
+    from contacthmm.models import registry
+
+    saved = dict(registry._PARTS)
+    try:
+        yield
+    finally:
+        registry._PARTS.clear()
+        registry._PARTS.update(saved)
 
 
 def _run_blocks(page: Path, text: str, folder: Path, namespace: dict) -> None:
