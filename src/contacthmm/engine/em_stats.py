@@ -334,7 +334,7 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     log_pi = np.ascontiguousarray(log_pi, dtype=float)
     if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
         raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
-    if not isinstance(transitions, DenseTransitions):
+    if getattr(transitions, "structure", None) != DenseTransitions.structure:
         return None
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
     if _broadcast_stationary(transitions, n_tr, K):

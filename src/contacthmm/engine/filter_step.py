@@ -180,7 +180,8 @@ def filter_step(log_alpha, transitions, log_b, log_pi=None):
     log_alpha = np.ascontiguousarray(log_alpha, dtype=np.float64)
     if log_alpha.shape != (n, K):
         raise ModelError(f"log_alpha must be {(n, K)} like log_b, got {log_alpha.shape}")
-    if isinstance(transitions, DenseTransitions):
+    structure = getattr(transitions, "structure", None)
+    if structure == DenseTransitions.structure:
         log_A = np.ascontiguousarray(transitions.log_A, dtype=np.float64)
         a_idx = np.ascontiguousarray(transitions.a_idx, dtype=np.int64)
         if log_A.ndim != 3 or log_A.shape[1:] != (K, K) or a_idx.shape != (n,):
@@ -189,7 +190,7 @@ def filter_step(log_alpha, transitions, log_b, log_pi=None):
         if np.any((a_idx < 0) | (a_idx >= log_A.shape[0])):
             raise ModelError("a_idx refers to a matrix outside log_A")
         _dense_step(log_alpha, log_A, a_idx, log_b, out, log_c)
-    elif isinstance(transitions, EntryExitTransitions):
+    elif structure == EntryExitTransitions.structure:
         arrs = [np.ascontiguousarray(a, dtype=np.float64)
                 for a in (transitions.log_e, transitions.stay(), transitions.log_init)]
         if any(a.shape != (n, K) for a in arrs):

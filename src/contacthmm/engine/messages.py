@@ -22,6 +22,7 @@ log-likelihood), so nothing underflows on sequences of any length.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -52,8 +53,12 @@ class DenseTransitions:
         ``expected_counts``; defaults to ``a_idx`` (counts per matrix).
     n_slots : int or None
         Number of slots (defaults to M).
+
+    The engine tells the two descriptions apart by their ``structure`` (``"dense"``,
+    ``"entry-exit"``), not by their class.
     """
 
+    structure: ClassVar[str] = "dense"
     log_A: np.ndarray
     a_idx: np.ndarray
     xi_idx: np.ndarray | None = None
@@ -94,6 +99,7 @@ class EntryExitTransitions:
         log(1 - e); pass it when it is known more precisely than ``log1p(-exp(log_e))``.
     """
 
+    structure: ClassVar[str] = "entry-exit"
     log_e: np.ndarray
     log_init: np.ndarray
     log_stay: np.ndarray | None = None
@@ -154,6 +160,11 @@ class Posterior:
     def first_gamma(self) -> np.ndarray:
         """p(rho_1 = k | data) of every sequence, (S, K)."""
         return self.gamma[_offsets(self.lengths)[:-1]]
+
+
+def _is_entry_exit(transitions) -> bool:
+    """Whether a transition description has the entry-exit structure (else it is dense)."""
+    return getattr(transitions, "structure", None) == EntryExitTransitions.structure
 
 
 def _check(log_pi, log_lik, lengths):
@@ -227,7 +238,7 @@ def _smooth_log_space(log_pi, transitions, log_lik, offsets):
 
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
     K = log_lik.shape[1]
-    if isinstance(transitions, EntryExitTransitions):
+    if _is_entry_exit(transitions):
         log_e, log_stay, log_init = _ee_arrays(transitions, n_tr, K)
         la, lc = kernels.ee_forward(log_pi, log_e, log_stay, log_init, log_lik, offsets)
         lb = kernels.ee_backward(log_e, log_stay, log_init, log_lik, lc, offsets)
@@ -244,7 +255,7 @@ def _smooth_log_space(log_pi, transitions, log_lik, offsets):
 
 
 def _subset_transitions(transitions, trows):
-    if isinstance(transitions, EntryExitTransitions):
+    if _is_entry_exit(transitions):
         return EntryExitTransitions(transitions.log_e[trows], transitions.log_init[trows],
                                     None if transitions.log_stay is None else transitions.log_stay[trows])
     return DenseTransitions(transitions.log_A, np.asarray(transitions.a_idx)[trows])
@@ -396,7 +407,7 @@ def _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward: bool, retur
 
     log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
-    run_kernel = _run_entry_exit if isinstance(transitions, EntryExitTransitions) else _run_dense
+    run_kernel = _run_entry_exit if _is_entry_exit(transitions) else _run_dense
     run = run_kernel(log_pi, transitions, log_lik, offsets, do_backward, parallel)
     if np.any(run.failed):
         _recompute_failed(run, log_pi, transitions, log_lik, offsets)
@@ -410,7 +421,7 @@ def _scaled_pass(log_pi, transitions, log_lik, lengths, do_backward: bool, retur
 def pairwise_marginals(log_pi, transitions, log_lik, lengths) -> np.ndarray:
     """p(rho_t = i, rho_t+1 = j | data) for every transition row, (n_transitions, K, K)."""
     log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
-    if isinstance(transitions, EntryExitTransitions):
+    if _is_entry_exit(transitions):
         transitions = transitions.dense()
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
     per_step = DenseTransitions(transitions.log_A, transitions.a_idx, np.arange(n_tr, dtype=np.int64), n_tr)
@@ -430,7 +441,7 @@ def viterbi(log_pi, transitions, log_lik, lengths):
     from contacthmm.engine import kernels
 
     log_pi, log_lik, offsets = _check(log_pi, log_lik, lengths)
-    if isinstance(transitions, EntryExitTransitions):
+    if _is_entry_exit(transitions):
         transitions = transitions.dense()
     n_tr = int(offsets[-1]) - (len(offsets) - 1)
     log_A, a_idx = _dense_arrays(transitions, n_tr, log_lik.shape[1])

@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from contacthmm.engine.dispatch import part_row
 from contacthmm.engine.filter_step import (
     check_step_result, filter_step, predict_dense_row, predict_entry_exit_row, update_row,
 )
@@ -235,24 +236,10 @@ _EMISSION_ROWS = ("residual-gaussian",)
 
 
 def _row_parameters(part, maths: str, *args):
-    """The part's compiled-row parameters, or None for a part that has no compiled row.
-
-    A row stands for the maths of the class that defines ``row_parameters``: a subclass that
-    overrides the method ``maths`` (its log-probabilities) below that class, but not the row,
-    gets None too, so that its own maths run (the general path) instead of the row it inherited.
-    """
-    mro = type(part).__mro__
-
-    def owner(name):
-        return next((i for i, cls in enumerate(mro) if name in vars(cls)), None)
-
-    row_owner = owner("row_parameters")
-    if row_owner is None:
-        return None
-    maths_owner = owner(maths)
-    if maths_owner is not None and maths_owner < row_owner:
-        return None
-    return part.row_parameters(*args)
+    """The part's compiled-row parameters, or None for a part that has no compiled row (the
+    engine's rule, :func:`contacthmm.engine.dispatch.part_row`: a subclass that overrides
+    ``maths`` but not the row gets None, so that its own maths run on the general path)."""
+    return part_row(part, maths, *args)
 
 
 def _compiled_arrays(model, masses: np.ndarray):

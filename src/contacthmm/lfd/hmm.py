@@ -22,7 +22,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from contacthmm.data.csv_format import MAX_ABS_VALUE
-from contacthmm.engine import em_stats, messages
+from contacthmm.engine import dispatch, em_stats, messages
 from contacthmm.engine.threads import single_thread_blas
 from contacthmm.errors import DataError, ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.lfd.normalization import MinMaxScaler
@@ -497,19 +497,10 @@ class GaussianHMM(BaseEstimator):
     @staticmethod
     def _e_step(parts, batch: Batch, statistics_only: bool = False, layout: em_stats.LaneLayout | None = None):
         """The posterior, or for EM (``statistics_only``) the fused kernel's sufficient statistics
-        (with ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes;
-        a layout that serves the model holds the data, and ``batch.obs`` is then not read)."""
-        initial, transitions, emission = parts
-        log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
-        if statistics_only:
-            if layout is not None and layout.serves(emission.n_modes):
-                data = (None, None, *emission.density_parameters())   # the data are in the layout
-            else:
-                data = emission.density_arrays(batch)
-            stats = em_stats.em_statistics(log_pi, trans, *data, batch.lengths, layout=layout)
-            if stats is not None:
-                return stats
-        return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
+        (``engine.dispatch.e_step``; with ``layout``, the batch's lane layout, several sequences at
+        once in the SIMD lanes; a layout that serves the model holds the data, and ``batch.obs``
+        is then not read)."""
+        return dispatch.e_step(parts, batch, "statistics" if statistics_only else "posterior", layout=layout)
 
     def _fused_statistics_ok(self) -> bool:
         """Whether EM can run on the fused kernel's statistics: all but the covariance step about

@@ -23,7 +23,7 @@ from sklearn.base import BaseEstimator
 
 from contacthmm.data.sample_rate import check_sample_rate, sample_rate
 from contacthmm.data.trajectory import trajectory_list
-from contacthmm.engine import em_stats, messages
+from contacthmm.engine import dispatch, em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError, ParameterResetWarning, TooFewSamplesWarning
 from contacthmm.limits import (BYTES_PER_STEP_MODE, MAX_EM_ITERATIONS, MAX_MODES, MAX_RESTARTS, check_count,
                                check_memory)
@@ -35,7 +35,6 @@ from contacthmm.fitting.initialization import initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
 from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
-from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
 #: The parts of a SwitchingModel, by the names ``fixed`` uses.
 PART_NAMES = ("initial", "transitions", "emission")
@@ -242,36 +241,14 @@ class SwitchingModel(BaseEstimator):
                 layout: em_stats.LaneLayout | None = None):
         """The posterior (or, ``want_posterior=False``, the per-sequence log-likelihoods).
 
-        ``statistics_only``: for EM, the fused kernel's sufficient statistics
-        (``em_stats.EMStatistics``, no per-step arrays) where the parts allow it -- dense
-        transitions with one matrix per sequence and the residual emission (the ARHMMs; with
-        ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes) --
-        and ``em_stats.EEStatistics`` for entry-exit transitions with the residual emission
-        (STARHMM-EE), valid until the next such E-step on the same batch (EM's loop: the arrays
-        are reused).
+        ``statistics_only``: for EM, the fused kernels' sufficient statistics where the parts'
+        rows allow it (``engine.dispatch.e_step``: ``em_stats.EMStatistics`` for dense
+        transitions with one matrix per sequence, with ``layout`` several sequences at once in
+        the SIMD lanes; ``em_stats.EEStatistics`` for entry-exit transitions, valid until the next
+        such E-step on the same batch), else the posterior.
         """
-        initial, transitions, emission = parts
-        log_pi = initial.log_initial(batch)
-        if statistics_only and isinstance(emission, ResidualGaussianEmission) \
-                and isinstance(transitions, EntryExitTransitions):
-            # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel, whose output
-            # arrays are reused from the batch's previous EM iteration
-            last = batch.cached("ee_em_statistics", list)
-            stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
-                                              transitions.theta_init_, *emission.density_arrays(batch), batch.lengths,
-                                              out=last.pop() if last else None)
-            last.append(stats)
-            return stats
-        trans = transitions.log_transitions(batch)
-        if statistics_only and isinstance(emission, ResidualGaussianEmission):
-            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
-                                           layout=layout)
-            if stats is not None:
-                return stats
-        log_lik = emission.log_likelihoods(batch)
-        if want_posterior:
-            return messages.smooth(log_pi, trans, log_lik, batch.lengths)
-        return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
+        want = "statistics" if statistics_only else "posterior" if want_posterior else "log_likelihood"
+        return dispatch.e_step(parts, batch, want, layout=layout)
 
     @staticmethod
     def _log_prior(parts) -> float:
@@ -380,8 +357,7 @@ class SwitchingModel(BaseEstimator):
             # a multi-threaded BLAS only oversubscribes the cores
             # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel:
             # the lane-major copy of their data is made once and reused by every iteration
-            layout = (em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
-                      if self.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission) else None)
+            layout = dispatch.lane_layout(parts, batch)
 
             def e_step():
                 return self._e_step(parts, batch, statistics_only=True, layout=layout)

@@ -1,0 +1,144 @@
+"""Which kernel computes a model's E-step: chosen by the rows its parts declare, never by their class.
+
+A part declares its compiled row with ``row_parameters(...)``, a dict whose ``"row"`` names the
+row and holds its parameters (:mod:`contacthmm.parts.rows_gaussian`,
+:mod:`contacthmm.parts.rows_entry_exit`).  The rows the fused EM kernels compile in:
+
+=================================  ==========================================================
+part and row                       what the part then provides besides its ``row_parameters``
+=================================  ==========================================================
+emission ``"residual-gaussian"``   ``density_arrays(batch)`` -> (y, X, A, Linv, const), and an
+                                   ``m_step`` that takes the Gram statistics
+                                   (:class:`~contacthmm.engine.em_stats.EMStatistics`)
+transitions ``"log-constant"``     ``log_transitions(batch)``: dense, one matrix per sequence
+                                   (stationary, or one per mass setting)
+transitions ``"entry-exit"``       ``design_T(batch, "next")``, the design columns (F+1,
+                                   n_transitions), and an ``m_step`` that takes
+                                   :class:`~contacthmm.engine.em_stats.EEStatistics`
+=================================  ==========================================================
+
+Every other combination -- a part without ``row_parameters``, a row the kernels do not know
+(``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
+not its row (:func:`part_row`) -- runs the general log-space path: the emission's
+``log_likelihoods(batch)`` (T, K) array, the transitions' ``log_transitions(batch)`` and
+:func:`contacthmm.engine.messages.smooth`, with each part's own M-step on the
+:class:`~contacthmm.engine.messages.Posterior`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.engine import em_stats, messages
+
+#: The emission row of the fused EM kernels.
+RESIDUAL_GAUSSIAN = "residual-gaussian"
+#: Transition rows: dense with one matrix per sequence, and the entry-exit form.
+LOG_CONSTANT, ENTRY_EXIT = "log-constant", "entry-exit"
+
+#: What the fused kernels compute from, per kind of part: the methods whose maths a row stands for.
+EMISSION_MATHS = ("log_likelihoods", "m_step")
+TRANSITION_MATHS = ("log_transitions", "m_step")
+
+
+def part_row(part, maths, *args) -> dict | None:
+    """The part's compiled-row parameters (``part.row_parameters(*args)``), or None for a part
+    that has no compiled row.
+
+    A row stands for the maths of the class that defines ``row_parameters``: a subclass that
+    overrides one of the methods ``maths`` (a name or a tuple of names: its log-probabilities,
+    its M-step) below that class, but not the row, gets None too, so that its own maths run
+    (the general path) instead of the row it inherited.
+    """
+    mro = type(part).__mro__
+
+    def owner(name):
+        return next((i for i, cls in enumerate(mro) if name in vars(cls)), None)
+
+    row_owner = owner("row_parameters")
+    if row_owner is None:
+        return None
+    for name in (maths,) if isinstance(maths, str) else maths:
+        maths_owner = owner(name)
+        if maths_owner is not None and maths_owner < row_owner:
+            return None
+    return part.row_parameters(*args)
+
+
+def _masses(batch) -> np.ndarray:
+    # a transition row of mass-indexed parts is asked at the batch's masses (zeros when the
+    # batch has none: parts that do not use the mass ignore them)
+    return np.zeros(batch.n_sequences) if batch.mass is None else np.asarray(batch.mass, dtype=float)
+
+
+def fused_kind(parts, batch) -> str | None:
+    """``"dense"`` or ``"entry-exit"`` when a fused EM kernel serves the parts (module docstring),
+    else None (the general path)."""
+    _, transitions, emission = parts
+    em = part_row(emission, EMISSION_MATHS)
+    if em is None or em.get("row") != RESIDUAL_GAUSSIAN:
+        return None
+    tr = part_row(transitions, TRANSITION_MATHS, _masses(batch))
+    row = None if tr is None else tr.get("row")
+    return {LOG_CONSTANT: "dense", ENTRY_EXIT: "entry-exit"}.get(row)
+
+
+def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
+    """The lane layout of the batch's data, made once per fit, for parts the dense fused kernel
+    serves (:func:`fused_kind` ``"dense"``); None for the others (they do not use it)."""
+    if fused_kind(parts, batch) != "dense":
+        return None
+    return em_stats.LaneLayout.build(*parts[2].density_arrays(batch)[:2], batch.lengths)
+
+
+def _emission_data(emission, batch, layout):
+    """(y, X, A, Linv, const) of the residual-Gaussian row; y = X = None when the layout holds
+    the data (then the batch's arrays are not read)."""
+    p = emission.row_parameters()
+    if layout is not None and layout.serves(len(p["const"])):
+        return None, None, p["A"], p["Linv"], p["const"]
+    return emission.density_arrays(batch)
+
+
+def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | None = None):
+    """The E-step of a model's parts (initial, transitions, emission) on a batch.
+
+    Parameters
+    ----------
+    parts : (initial, transitions, emission)
+    batch : Batch
+    want : {"posterior", "log_likelihood", "statistics"}
+        The smoothed posterior (:class:`~contacthmm.engine.messages.Posterior`), the
+        per-sequence log-likelihoods (S,), or for EM the sufficient statistics: the fused
+        kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
+        one matrix per sequence, :class:`~contacthmm.engine.em_stats.EEStatistics` for
+        entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
+        until then) where the parts' rows allow it (module docstring), else the posterior.
+    layout : LaneLayout, optional
+        The batch's lane layout (:func:`lane_layout`) for the dense fused kernel.
+    """
+    if want not in ("posterior", "log_likelihood", "statistics"):
+        raise ValueError(f"want must be 'posterior', 'log_likelihood' or 'statistics', got {want!r}")
+    initial, transitions, emission = parts
+    log_pi = initial.log_initial(batch)
+    kind = fused_kind(parts, batch) if want == "statistics" else None
+    if kind == "entry-exit":
+        tr = transitions.row_parameters(_masses(batch))
+        # the entry-exit terms are evaluated inside the fused kernel, whose output arrays are
+        # reused from the batch's previous EM iteration
+        last = batch.cached("ee_em_statistics", list)
+        stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths,
+                                          out=last.pop() if last else None)
+        last.append(stats)
+        return stats
+    trans = transitions.log_transitions(batch)
+    if kind == "dense":
+        stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
+                                       layout=layout)
+        if stats is not None:
+            return stats
+    log_lik = emission.log_likelihoods(batch)
+    if want == "log_likelihood":
+        return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
+    return messages.smooth(log_pi, trans, log_lik, batch.lengths)
