@@ -275,6 +275,76 @@ def test_a_non_finite_design_column_is_an_error_whatever_theta(bad, where):
     _fused(dict(q, PhiT=p["PhiT"]))            # the same problem with finite columns runs
 
 
+# -- scoring on the same kernel ----------------------------------------------------------------
+def _log_likelihood(p):
+    from contacthmm.engine.em_stats import ee_log_likelihood
+
+    return ee_log_likelihood(p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], p["y"], p["X"], p["A"],
+                             p["Linv"], p["const"], p["lengths"])
+
+
+@pytest.mark.parametrize("lengths", [[50], [1, 2, 50], [1, 1, 1], [7, 1, 12, 3, 40, 1, 2]])
+def test_the_forward_pass_alone_gives_the_log_likelihoods(lengths):
+    p = _problem(np.random.default_rng(len(lengths) + 40), lengths, K=3)
+    ll = _log_likelihood(p)
+    np.testing.assert_allclose(ll, _reference(p)["log_likelihood"], rtol=1e-12)
+    # the same forward recursion as the statistics' pass, so the same bits
+    np.testing.assert_array_equal(ll, _fused(p).log_likelihood)
+
+
+def test_the_forward_pass_equals_enumeration_and_recomputes_underflows():
+    p = _underflowing_problem()
+    ll = _log_likelihood(p)
+    assert np.all(np.isfinite(ll))
+    np.testing.assert_allclose(ll, _reference(p)["log_likelihood"], rtol=1e-12)
+    rng = np.random.default_rng(11)
+    q = _problem(rng, [4, 1, 3], K=2, F1=3, Dy=1, R=2)
+    log_lik = _numpy_log_lik(q["y"], q["X"], q["A"], q["Sigma"])
+    z = (q["theta_term"] @ q["PhiT"]).T
+    log_e, log_stay = -np.logaddexp(0, z), -np.logaddexp(0, -z)
+    log_init = log_softmax((q["theta_init"] @ q["PhiT"]).T, axis=1)
+    got = _log_likelihood(q)
+    offsets = [0, 4, 5, 8]
+    for s in range(3):
+        t0, t1 = offsets[s], offsets[s + 1]
+        r0, r1 = t0 - s, t1 - s - 1
+        ll_s = _brute_ee(q["log_pi"][s], log_e[r0:r1], log_stay[r0:r1], log_init[r0:r1], log_lik[t0:t1])[0]
+        np.testing.assert_allclose(got[s], ll_s, rtol=1e-12)
+
+
+def test_the_forward_pass_refuses_what_the_statistics_refuse():
+    from contacthmm.errors import ModelError
+
+    p = _problem(np.random.default_rng(15), [3, 4], K=2)
+    with pytest.raises(ModelError, match="n_transitions"):
+        _log_likelihood(dict(p, PhiT=p["PhiT"][:, :-1]))
+    q = dict(p, y=p["y"].copy())
+    q["y"][2] = np.nan
+    with pytest.raises(ModelError, match="NaN"):
+        _log_likelihood(q)
+    q = dict(p, PhiT=p["PhiT"].copy())
+    q["PhiT"][0, 1] = np.inf
+    with pytest.raises(ModelError, match="NaN or infinity in the transition features"):
+        _log_likelihood(q)
+
+
+def test_a_starhmm_ee_scores_on_its_em_kernel():
+    """SwitchingModel.log_likelihood of a STARHMM-EE runs the fused kernel's forward pass; the
+    general path (entry-exit log terms, densities, the scaled forward pass) gives the same."""
+    from contacthmm.engine import messages
+    from contacthmm.models.switching import SwitchingModel
+    from contacthmm.sim import push_dataset
+
+    data = push_dataset(0, masses=(0.1, 1.1), positions=(0.05, 0.25, 0.45))
+    m = SwitchingModel("starhmm-ee", 3, features=FEATURES, random_state=0, max_iter=3, tol=0.0).fit(data)
+    b = m.batch(data)
+    initial, transitions, emission = m.parts_
+    general = messages.log_likelihood(initial.log_initial(b), transitions.log_transitions(b),
+                                      emission.log_likelihoods(b), b.lengths)
+    np.testing.assert_allclose(m.log_likelihood(data), general, rtol=1e-12)
+    np.testing.assert_allclose(m.log_likelihood_, general.sum(), rtol=1e-12)
+
+
 # -- in EM ---------------------------------------------------------------------------------
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_starhmm_ee_fit_equals_the_unfused_fit(seed, monkeypatch):

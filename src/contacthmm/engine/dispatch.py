@@ -109,7 +109,10 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     batch : Batch
     want : {"posterior", "log_likelihood", "statistics"}
         The smoothed posterior (:class:`~contacthmm.engine.messages.Posterior`), the
-        per-sequence log-likelihoods (S,), or for EM the sufficient statistics: the fused
+        per-sequence log-likelihoods (S,) (from the kernel EM runs where the rows allow it: the
+        forward pass of the fused STARHMM-EE kernel,
+        :func:`~contacthmm.engine.em_stats.ee_log_likelihood`, or the dense fused kernel's
+        statistics), or for EM the sufficient statistics: the fused
         kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
         one matrix per sequence, :class:`~contacthmm.engine.em_stats.EEStatistics` for
         entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
@@ -121,7 +124,12 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
         raise ValueError(f"want must be 'posterior', 'log_likelihood' or 'statistics', got {want!r}")
     initial, transitions, emission = parts
     log_pi = initial.log_initial(batch)
-    kind = fused_kind(parts, batch) if want == "statistics" else None
+    kind = fused_kind(parts, batch) if want != "posterior" else None
+    if kind == "entry-exit" and want == "log_likelihood":
+        # the forward pass of the kernel EM runs: scoring compiles nothing more
+        tr = transitions.row_parameters(_masses(batch))
+        return em_stats.ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths)
     if kind == "entry-exit":
         tr = transitions.row_parameters(_masses(batch))
         # the entry-exit terms are evaluated inside the fused kernel, whose output arrays are
@@ -134,10 +142,14 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
         return stats
     trans = transitions.log_transitions(batch)
     if kind == "dense":
+        if want == "log_likelihood" and layout is None:
+            # scoring runs the kernel EM compiled (the lanes where they pay), not the posterior
+            # kernels and the (T, K) emission kernel
+            layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
         stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
                                        layout=layout)
         if stats is not None:
-            return stats
+            return stats.log_likelihood if want == "log_likelihood" else stats
     log_lik = emission.log_likelihoods(batch)
     if want == "log_likelihood":
         return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)

@@ -441,15 +441,19 @@ class EEStatistics:
         return float(np.sum(self.log_likelihood))
 
 
-def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray) -> EntryExitTransitions:
-    """log e, log(1 - e) and log init at the columns of ``PhiT`` (F+1, n) (the few columns of
+def _entry_exit_log_arrays(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray):
+    """(log e, log(1 - e), log init) at the columns of ``PhiT`` (F+1, n) (the few columns of
     the sequences that need the log-space path), by the part's row
     (:func:`contacthmm.parts.rows_entry_exit.entry_exit_log_terms`)."""
     from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
 
-    log_e, log_stay, log_init = entry_exit_log_terms(np.ascontiguousarray(PhiT, dtype=float),
-                                                     np.ascontiguousarray(theta_term, dtype=float),
-                                                     np.ascontiguousarray(theta_init, dtype=float))
+    return entry_exit_log_terms(np.ascontiguousarray(PhiT, dtype=float), np.ascontiguousarray(theta_term, dtype=float),
+                                np.ascontiguousarray(theta_init, dtype=float))
+
+
+def _entry_exit_log_terms(PhiT: np.ndarray, theta_term: np.ndarray, theta_init: np.ndarray) -> EntryExitTransitions:
+    """The engine's entry-exit description of :func:`_entry_exit_log_arrays`."""
+    log_e, log_stay, log_init = _entry_exit_log_arrays(PhiT, theta_term, theta_init)
     return EntryExitTransitions(log_e=log_e, log_init=log_init, log_stay=log_stay)
 
 
@@ -491,8 +495,65 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
         passes the last iteration's: its ~10 bytes x K x 3 per step are then not allocated and
         page-faulted again every iteration).  ``out`` is invalid afterwards.
     """
+    from contacthmm.engine import kernels_fused_ee
+
+    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths)
+    n_seq = len(offsets) - 1
+    n_tr = int(offsets[-1]) - n_seq
+    K = len(args[8])
+    outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
+    if out is not None and all(o.shape == a.shape for o, a in zip(_ee_output_arrays(out), outputs)):
+        outputs = _ee_output_arrays(out)
+    gram, weight = _ee_kernel(offsets)(*args, *outputs)
+    log_lik, stay_T, term_T, init_T, first, failed = outputs
+    if np.any(failed):
+        _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
+    return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,
+                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
+
+
+def ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths) -> np.ndarray:
+    """log p(x_1:T_s) of every sequence, (S,), under STARHMM-EE's entry-exit transitions and the
+    linear-Gaussian emission (arguments as :func:`ee_em_statistics`): the forward pass of the
+    fused kernel alone, so that scoring a STARHMM-EE runs the kernel its EM compiled (a cold
+    start then compiles no posterior kernel and no (T, K) emission kernel for it).  A sequence
+    whose scaled recursion under- or overflows is recomputed in pure log space."""
+    from contacthmm.engine import kernels, kernels_fused
+
+    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths)
+    n_seq = len(offsets) - 1
+    K = len(args[8])
+    log_lik, failed = np.empty(n_seq), np.empty(n_seq, dtype=np.bool_)
+    no_columns = np.empty((K, 0))
+    _ee_kernel(offsets)(*args, log_lik, no_columns, no_columns, no_columns, np.empty((n_seq, K)), failed,
+                        statistics=False)
+    if np.any(failed):
+        log_pi, PhiT, theta_term, theta_init, y, X, A_em, Linv, const, _ = args
+        bad = np.flatnonzero(failed)
+        rows, trows = _rows_of(offsets, bad)
+        if not np.all(np.isfinite(PhiT[:, trows])):
+            raise ModelError(_NON_FINITE_TRANSITION_INPUT)
+        sub_off = np.concatenate([[0], np.cumsum(np.diff(offsets)[bad])]).astype(np.int64)
+        sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
+        if np.any(np.isnan(sub_lik)):
+            raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+        log_e, log_stay, log_init = (np.ascontiguousarray(a) for a in
+                                     _entry_exit_log_arrays(PhiT[:, trows], theta_term, theta_init))
+        _, lc = kernels.ee_forward(np.ascontiguousarray(log_pi[bad]), log_e, log_stay, log_init, sub_lik, sub_off)
+        log_lik[bad] = _per_sequence_sum(lc, sub_off)
+    return log_lik
+
+
+def _ee_kernel(offsets):
+    """The fused STARHMM-EE kernel for a batch: on the engine's threads for large batches."""
     from contacthmm.engine import kernels_fused_ee, kernels_scaled
 
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
+    return kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
+
+
+def _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths):
+    """The fused STARHMM-EE kernel's inputs, checked and C-contiguous, and the batch's offsets."""
     offsets = _offsets(lengths)
     n_seq = len(offsets) - 1
     n_tr = int(offsets[-1]) - n_seq
@@ -515,17 +576,7 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
         raise ModelError(_NON_FINITE_TRANSITION_INPUT)
     args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
-    outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
-    if out is not None and all(o.shape == a.shape for o, a in zip(_ee_output_arrays(out), outputs)):
-        outputs = _ee_output_arrays(out)
-    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and n_seq > 1
-    kernel = kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
-    gram, weight = kernel(*args, *outputs)
-    log_lik, stay_T, term_T, init_T, first, failed = outputs
-    if np.any(failed):
-        _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
-    return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,
-                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
+    return args, offsets
 
 
 _NON_FINITE_TRANSITION_INPUT = "NaN or infinity in the transition features or parameters given to the engine"

@@ -213,11 +213,15 @@ def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, sta
 
 @njit(cache=True, nogil=True)
 def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight):
+                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight, statistics):
     """The sequences of the chunks taken from the counter ``next_chunk`` (``engine.claim``) until
     none is left (``SEQUENCES_PER_CHUNK`` consecutive sequences each): their per-sequence
     outputs, and the Gram sums of the sequences of chunk c added to gram[c] (K, P, P, lower
     triangle) and weight[c] (K,).  Releases the GIL, so that threads can share the chunks.
+
+    ``statistics`` False: the forward pass alone, which writes ``log_lik`` and ``failed`` only
+    (scoring shares the kernel EM compiled instead of compiling the posterior kernels; the
+    weight arrays may then have no columns).
 
     The loop over the sequences and the per-sequence pass are one function: every separately
     compiled function is optimised and turned into machine code again inside each caller, so
@@ -283,6 +287,12 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
             if not _forward(log_pi, s, n, B, e, st, ini, alpha, cs, lcs):
                 failed[s] = True
                 continue
+            if not statistics:
+                ll = 0.0
+                for u in range(n):
+                    ll += log_fma(cs[u])
+                log_lik[s] = ll + total
+                continue
             if not _backward(K, n, B, e, st, ini, beta, lcs, ex):
                 failed[s] = True
                 continue
@@ -330,7 +340,7 @@ def _chunk_sums(log_pi, X, y):
 
 
 def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                     log_lik, stay_T, term_T, init_T, first, failed):
+                     log_lik, stay_T, term_T, init_T, first, failed, statistics=True):
     """EM statistics of STARHMM-EE for every sequence, the chunks of sequences split over
     ``numba.get_num_threads()`` threads.
 
@@ -345,6 +355,8 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, cons
     log_lik (S,), stay_T (K, n_tr), term_T (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)
         Outputs, overwritten (:func:`new_outputs`; reused across EM iterations by the caller,
         so that no page of them is allocated anew): see the module docstring.
+    statistics : bool
+        False: the log-likelihoods alone (the forward pass; nothing else is written).
 
     Returns
     -------
@@ -354,15 +366,15 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, cons
     next_chunk = new_counter()
     run_shares(lambda share: ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv,
                                                      const, offsets, log_lik, stay_T, term_T, init_T, first, failed,
-                                                     gram, weight),
+                                                     gram, weight, bool(statistics)),
                n_threads(gram.shape[0]))
     return reduce_chunks(gram, weight)
 
 
 def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                            log_lik, stay_T, term_T, init_T, first, failed):
+                            log_lik, stay_T, term_T, init_T, first, failed, statistics=True):
     """``ee_em_statistics`` on the calling thread (small batches); the same numbers."""
     gram, weight = _chunk_sums(log_pi, X, y)
     ee_em_statistics_chunks(new_counter(), log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight)
+                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight, bool(statistics))
     return reduce_chunks(gram, weight)

@@ -31,9 +31,10 @@ its K(K-1)/2 off-diagonal (F+1) x (F+1) blocks (k, l), k < l, each symmetric and
 way; the diagonal blocks are minus the sums of the off-diagonal ones in their block row (because
 sum_k P_k = 1), which halves the work of the softmax Hessian.
 
-Compile time (a cold numba cache compiles all of this on the first STARHMM fit): each chunk body
-is compiled once (the level of a pass is never a literal; the chunk loop :func:`_chunk_range` has
-one call site of each body and serves both objectives), no parallel loop of numba's (each one
+Compile time (a cold numba cache compiles this on the first STARHMM fit): each chunk body is
+compiled once (the level of a pass is never a literal), in its own chunk loop
+(:func:`_logistic_range`, :func:`_softmax_range`) and with its own reduction, so that a model
+compiles only the objectives it fits (STARHMM-STD no logistic), no parallel loop of numba's (each one
 is compiled into a second copy of everything it calls), and no reshape or slice assignment is
 compiled (each pulls in numba's error-message formatting).
 """
@@ -194,7 +195,7 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
             h_out[c, g, ab] = v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _logistic_reduce(W, l2, f_out, g_out, h_out):
     # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
     nc, G, F1 = g_out.shape
@@ -359,7 +360,7 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
                 h_out[c, g, kl, ab] = v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _softmax_reduce(W, l2, f_out, g_out, h_out):
     nc, G, K, F1 = g_out.shape
     ia, ib = _pairs(F1)
@@ -428,23 +429,38 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
 
 
 # --------------------------------------------------------------------------------------
-# the chunk loop of both objectives
+# the chunk loops, one per objective
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def _chunk_range(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, lo, hi):
-    """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic (``kind`` ``LOGISTIC``:
-    :func:`_logistic_chunk` into ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective
-    (:func:`_softmax_chunk` into ``sf_out``, ``sg_out``, ``sh_out``; W (G, K F1)).
-
-    One compiled function for both objectives, one call site per chunk body (each call site is
-    compiled as a copy of the body); ``nogil``, so that the engine's threads run ranges of chunks
-    at the same time (:func:`_chunk_sums`).
-    """
+def _logistic_range(W, active, PhiT, P, Q, level, f_out, g_out, h_out, lo, hi):
+    """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic objective
+    (:func:`_logistic_chunk`); ``nogil``, so that the engine's threads run ranges of chunks at
+    the same time (:func:`_chunk_sums`)."""
     for c in range(lo, hi):
-        if kind == LOGISTIC:
-            _logistic_chunk(c, W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out)
-        else:
-            _softmax_chunk(c, W, active, PhiT, Yt, level, sf_out, sg_out, sh_out)
+        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
+
+
+@njit(cache=True, nogil=True)
+def _softmax_range(W, active, PhiT, Yt, level, f_out, g_out, h_out, lo, hi):
+    """The lane sums of chunks ``lo`` to ``hi - 1`` of the softmax objective
+    (:func:`_softmax_chunk`; W (G, K F1)), as :func:`_logistic_range`."""
+    for c in range(lo, hi):
+        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
+
+
+def _chunk_range(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, lo, hi):
+    """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic (``kind`` ``LOGISTIC``, into
+    ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective (into ``sf_out``, ``sg_out``,
+    ``sh_out``).
+
+    One compiled loop per objective, chosen here in Python: a model compiles only the objectives
+    it fits (STARHMM-STD fits softmaxes alone), and the two chunk bodies are not optimised again
+    together inside one caller.
+    """
+    if kind == LOGISTIC:
+        _logistic_range(W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out, lo, hi)
+    else:
+        _softmax_range(W, active, PhiT, Yt, level, sf_out, sg_out, sh_out, lo, hi)
 
 
 def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
@@ -641,12 +657,17 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
              int(max_backtracks), float(rounding), float(jitter), absmax, K)
     group_state = (X, Xe, f, f_start, g, H, d, lam2, t, shrinks, steps, state, flags, mask)
     kind = int(kind)
+    # the chunk sums reduced by the objective's own compiled function (so that a model compiles
+    # only the objectives it fits); nothing to reduce before the first pass
+    reduce = _logistic_reduce if kind == LOGISTIC else _softmax_reduce
+    kind_sums = sums[:3] if kind == LOGISTIC else sums[3:]
     passes = 0
-    level = _newton_advance(kind, False, False, *group_state, *sums, *rules)
+    level = _newton_advance(kind, False, False, *group_state, np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0, 0)),
+                            *rules)
     while level >= 0:
         _chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, *sums, PARALLEL_MIN_SAMPLES)
         passes += 1
-        level = _newton_advance(kind, True, passes == 1, *group_state, *sums, *rules)
+        level = _newton_advance(kind, True, passes == 1, *group_state, *reduce(Xe, rules[0], *kind_sums), *rules)
     return X, f_start, f, int(steps.max()) if G else 0, passes, flags[_CONVERGED].copy()
 
 
@@ -657,10 +678,12 @@ _DERIVS, _LAST, _CONVERGED, _N_FLAGS = 0, 1, 2, 3
 
 @njit(cache=True)
 def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, shrinks, steps, state, flags, mask,
-                    lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, l2, max_iter, threshold, step_tol, armijo,
-                    shrink, max_backtracks, rounding, jitter, absmax, K):
-    """One turn of :func:`newton_solve`'s loop: with ``update``, reduce the chunk sums of the pass
-    just made at the points ``Xe`` of the groups in ``mask`` (``first``: the pass at the start),
+                    fe, ge, He, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks, rounding, jitter,
+                    absmax, K):
+    """One turn of :func:`newton_solve`'s loop: with ``update``, take the values ``fe`` (G,),
+    gradients ``ge`` (G, D) and Hessians ``He`` (G, D, D) of the pass just made (its chunk sums
+    reduced by :func:`_logistic_reduce` or :func:`_softmax_reduce`) at the points ``Xe`` of the
+    groups in ``mask`` (``first``: the pass at the start),
     move every such group on (accept, backtrack or stop; new Newton directions, taken on the step
     bound without a pass where it proves the decrease); then write the next pass's points ``Xe``
     and groups ``mask``.  Returns the level of the next pass, or -1 when every group is idle.
@@ -674,10 +697,6 @@ def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, sh
     last = flags[_LAST]
     converged = flags[_CONVERGED]
     if update:
-        if kind == LOGISTIC:
-            fe, ge, He = _logistic_reduce(Xe, l2, lf_out, lg_out, lh_out)
-        else:
-            fe, ge, He = _softmax_reduce(Xe, l2, sf_out, sg_out, sh_out)
         need = np.zeros(G, np.bool_)     # a new direction is due
         for k in range(G):
             if not mask[k]:

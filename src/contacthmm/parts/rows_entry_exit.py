@@ -14,7 +14,8 @@ A = diag(1 - e) + e init^T.  Three forms of the same terms:
 
 * :func:`entry_exit_log_row` -- the log terms at one column (the online filter step);
 * :func:`entry_exit_log_terms` -- the log terms at every column of a design matrix, in blocks
-  of ``LANES`` columns with vectorised exponentials and logarithms (the posterior, Viterbi, the
+  of ``LANES`` columns with vectorised exponentials and logarithms (``exp_fma`` / ``log_fma``
+  inside the loops, the functions the fused kernels and the Newton passes compile anyway) (the posterior, Viterbi, the
   log-space fallback of EM);
 * :func:`entry_exit_probabilities` -- e, 1 - e and init themselves at a range of columns (the
   fused EM kernel, whose scaled recursion needs no logarithm).
@@ -28,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, row_max, vexp, vlog, vlog1p_unit
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max, vlog1p_unit
 from contacthmm.parts._logistic_kernels import _OPTS, LANES, _load_block
 
 #: numba's inlining of the rows into their kernels.
@@ -92,12 +93,10 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
     log_init = np.empty((n, K))
     ph = np.empty((F1, B))
     z = np.empty(B)
-    a = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
     u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_chunk
     eu = np.empty(K * B)
-    scratch = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
     log_s = np.empty(B)
@@ -115,8 +114,7 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
                     z[i] += wt * ph[j, i]
                     u[k * B + i] += wi * ph[j, i]
             for i in range(B):
-                a[i] = -abs(z[i])
-            vexp(a, e, scratch[:B])
+                e[i] = exp_fma(-abs(z[i]))
             vlog1p_unit(e, soft)
             for i in range(m):
                 log_e[b0 + i, k] = min(-z[i], 0.0) - soft[i]
@@ -130,11 +128,13 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
         for k in range(K):
             for i in range(B):
                 u[k * B + i] -= zmax[i]
-        vexp(u, eu, scratch)
+        for i in range(K * B):
+            eu[i] = exp_fma(u[i])
         for k in range(K):
             for i in range(B):
                 s[i] += eu[k * B + i]
-        vlog(s, log_s, scratch[:B])
+        for i in range(B):
+            log_s[i] = log_fma(s[i])
         for k in range(K):
             for i in range(m):
                 log_init[b0 + i, k] = u[k * B + i] - log_s[i]
