@@ -17,6 +17,10 @@ transitions ``"entry-exit"``       ``design_T(batch, "next")``, the design colum
                                    :class:`~contacthmm.engine.em_stats.EEStatistics`
 =================================  ==========================================================
 
+An emission whose row declares a row function (``"log_density"``: the per-step log-density as
+plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel generated from it
+(:mod:`contacthmm.engine.generated`) on the general path below.
+
 Every other combination -- a part without ``row_parameters``, a row the kernels do not know
 (``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
 not its row (:func:`part_row`) -- runs the general log-space path: the emission's
@@ -100,6 +104,18 @@ def _emission_data(emission, batch, layout):
     return emission.density_arrays(batch)
 
 
+def _log_likelihoods(emission, batch) -> np.ndarray:
+    """The (T, K) emission log-likelihoods of the general path: by the kernel generated from the
+    part's row function where it declares one (``"log_density"``, :mod:`contacthmm.engine.generated`;
+    the row reads the batch's targets and regressors), else by the part's ``log_likelihoods``."""
+    em = part_row(emission, EMISSION_MATHS)
+    if em is not None and "log_density" in em:
+        from contacthmm.engine import generated
+
+        return generated.emission_log_likelihoods(em, batch.targets, batch.regressors)
+    return emission.log_likelihoods(batch)
+
+
 def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | None = None):
     """The E-step of a model's parts (initial, transitions, emission) on a batch.
 
@@ -150,7 +166,7 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
                                        layout=layout)
         if stats is not None:
             return stats.log_likelihood if want == "log_likelihood" else stats
-    log_lik = emission.log_likelihoods(batch)
+    log_lik = _log_likelihoods(emission, batch)
     if want == "log_likelihood":
         return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
     return messages.smooth(log_pi, trans, log_lik, batch.lengths)
