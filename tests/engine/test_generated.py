@@ -97,6 +97,9 @@ def test_the_engine_runs_a_part_with_a_row_function_through_the_generated_kernel
     monkeypatch.setitem(generated._BUILT, (laplace_log_density, 3), lambda *a: calls.append(1) or kernel(*a))
     post = dispatch.e_step(parts, batch, "posterior")
     assert calls == [1]
+    np.testing.assert_allclose(dispatch.emission_log_likelihoods(part, batch), part.log_likelihoods(batch),
+                               rtol=1e-12, atol=1e-12)
+    assert calls == [1, 1]
     np.testing.assert_allclose(post.gamma, reference.gamma, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(post.log_likelihood, reference.log_likelihood, rtol=1e-10)
     np.testing.assert_allclose(dispatch.e_step(parts, batch, "log_likelihood"), reference.log_likelihood, rtol=1e-10)

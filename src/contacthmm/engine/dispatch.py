@@ -31,6 +31,8 @@ not its row (:func:`part_row`) -- runs the general log-space path: the emission'
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from contacthmm.engine import em_stats, messages
@@ -69,6 +71,25 @@ def part_row(part, maths, *args) -> dict | None:
     return part.row_parameters(*args)
 
 
+_ROWS = weakref.WeakKeyDictionary()
+
+
+def row_kind(part, maths, *args) -> tuple[str | None, bool]:
+    """(the row's name, whether it declares a row function ``"log_density"``) of a part, or
+    (None, False) without a row (:func:`part_row`).
+
+    A row's name is a property of the part's class: it is asked once per class and maths and
+    remembered, so that an E-step does not compute the row's parameters (a Cholesky
+    factorisation per mode for a Gaussian) only to learn its name.
+    """
+    known = _ROWS.setdefault(type(part), {})
+    key = maths if isinstance(maths, str) else tuple(maths)
+    if key not in known:
+        row = part_row(part, maths, *args)
+        known[key] = (None, False) if row is None else (row.get("row"), "log_density" in row)
+    return known[key]
+
+
 def _masses(batch) -> np.ndarray:
     # a transition row of mass-indexed parts is asked at the batch's masses (zeros when the
     # batch has none: parts that do not use the mass ignore them)
@@ -79,11 +100,9 @@ def fused_kind(parts, batch) -> str | None:
     """``"dense"`` or ``"entry-exit"`` when a fused EM kernel serves the parts (module docstring),
     else None (the general path)."""
     _, transitions, emission = parts
-    em = part_row(emission, EMISSION_MATHS)
-    if em is None or em.get("row") != RESIDUAL_GAUSSIAN:
+    if row_kind(emission, EMISSION_MATHS)[0] != RESIDUAL_GAUSSIAN:
         return None
-    tr = part_row(transitions, TRANSITION_MATHS, _masses(batch))
-    row = None if tr is None else tr.get("row")
+    row = row_kind(transitions, TRANSITION_MATHS, _masses(batch))[0]
     return {LOG_CONSTANT: "dense", ENTRY_EXIT: "entry-exit"}.get(row)
 
 
@@ -98,21 +117,20 @@ def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
 def _emission_data(emission, batch, layout):
     """(y, X, A, Linv, const) of the residual-Gaussian row; y = X = None when the layout holds
     the data (then the batch's arrays are not read)."""
-    p = emission.row_parameters()
-    if layout is not None and layout.serves(len(p["const"])):
+    if layout is not None and layout.serves(emission.n_modes):
+        p = emission.row_parameters()
         return None, None, p["A"], p["Linv"], p["const"]
-    return emission.density_arrays(batch)
+    return emission.density_arrays(batch)       # (one factorisation of the covariances per E-step)
 
 
-def _log_likelihoods(emission, batch) -> np.ndarray:
+def emission_log_likelihoods(emission, batch) -> np.ndarray:
     """The (T, K) emission log-likelihoods of the general path: by the kernel generated from the
     part's row function where it declares one (``"log_density"``, :mod:`contacthmm.engine.generated`;
     the row reads the batch's targets and regressors), else by the part's ``log_likelihoods``."""
-    em = part_row(emission, EMISSION_MATHS)
-    if em is not None and "log_density" in em:
+    if row_kind(emission, EMISSION_MATHS)[1]:
         from contacthmm.engine import generated
 
-        return generated.emission_log_likelihoods(em, batch.targets, batch.regressors)
+        return generated.emission_log_likelihoods(emission.row_parameters(), batch.targets, batch.regressors)
     return emission.log_likelihoods(batch)
 
 
@@ -125,10 +143,8 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     batch : Batch
     want : {"posterior", "log_likelihood", "statistics"}
         The smoothed posterior (:class:`~contacthmm.engine.messages.Posterior`), the
-        per-sequence log-likelihoods (S,) (from the kernel EM runs where the rows allow it: the
-        forward pass of the fused STARHMM-EE kernel,
-        :func:`~contacthmm.engine.em_stats.ee_log_likelihood`, or the dense fused kernel's
-        statistics), or for EM the sufficient statistics: the fused
+        per-sequence log-likelihoods (S,) (for entry-exit rows the forward pass of the fused
+        STARHMM-EE kernel, :func:`~contacthmm.engine.em_stats.ee_log_likelihood`), or for EM the sufficient statistics: the fused
         kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
         one matrix per sequence, :class:`~contacthmm.engine.em_stats.EEStatistics` for
         entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
@@ -157,16 +173,14 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
         last.append(stats)
         return stats
     trans = transitions.log_transitions(batch)
-    if kind == "dense":
-        if want == "log_likelihood" and layout is None:
-            # scoring runs the kernel EM compiled (the lanes where they pay), not the posterior
-            # kernels and the (T, K) emission kernel
-            layout = em_stats.LaneLayout.build(*emission.density_arrays(batch)[:2], batch.lengths)
+    if kind == "dense" and want == "statistics":
+        # (scoring stays on the scaled forward pass: the statistics kernel on a layout made for
+        # the batch would compile nothing more, but scored about 1.25x slower)
         stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
                                        layout=layout)
         if stats is not None:
-            return stats.log_likelihood if want == "log_likelihood" else stats
-    log_lik = _log_likelihoods(emission, batch)
+            return stats
+    log_lik = emission_log_likelihoods(emission, batch)
     if want == "log_likelihood":
         return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
     return messages.smooth(log_pi, trans, log_lik, batch.lengths)
