@@ -144,8 +144,8 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     want : {"posterior", "log_likelihood", "statistics"}
         The smoothed posterior (:class:`~contacthmm.engine.messages.Posterior`), the
         per-sequence log-likelihoods (S,) (for entry-exit rows the forward pass of the fused
-        STARHMM-EE kernel, :func:`~contacthmm.engine.em_stats.ee_log_likelihood`), or for EM the sufficient statistics: the fused
-        kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
+        STARHMM-EE kernel, :func:`~contacthmm.engine.em_stats.ee_log_likelihood`), or for EM
+        the sufficient statistics: the fused kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
         one matrix per sequence, :class:`~contacthmm.engine.em_stats.EEStatistics` for
         entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
         until then) where the parts' rows allow it (module docstring), else the posterior.
