@@ -22,7 +22,7 @@ from sklearn.base import BaseEstimator
 
 from contacthmm.data.sample_rate import check_sample_rate, sample_rate
 from contacthmm.data.trajectory import trajectory_list
-from contacthmm.engine import em_stats, messages
+from contacthmm.engine import dispatch, em_stats, messages
 from contacthmm.errors import ModelError, NotFittedError
 from contacthmm.model_files import SWITCHING_FORMAT, register_format
 from contacthmm.limits import BYTES_PER_STEP_MODE, MAX_MODES, check_count, check_memory
@@ -31,11 +31,9 @@ from contacthmm.models.model_file import READ_VERSIONS, VERSION
 from contacthmm.fitting.driver import FitReport, check_em_params  # noqa: F401 (FitReport: fit_reports_' type)
 from contacthmm.fitting.driver import fit_em, record_fit, resolve_fixed, starting_parts
 from contacthmm.fitting.initialization import initial_labels
-from contacthmm.models.registry import (PRESETS, ROLES, STATE_BASED, build_parts, check_model_hyper, check_model_name,
-                                        part_hyper, spec_class)
+from contacthmm.models.registry import (PRESETS, ROLES, build_parts, check_model_hyper, check_model_name, part_hyper,
+                                        spec_class)
 from contacthmm.parts.covariance import covariance_model
-from contacthmm.parts.emission_residual import ResidualGaussianEmission
-from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
 
 #: The parts of a SwitchingModel, by the names ``fixed`` (and the constructor) use.
 PART_NAMES = ROLES
@@ -115,9 +113,7 @@ class _SwitchingEM:
     def prepare(self, starts) -> None:
         # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel: the
         # lane-major copy of their data is made once and reused by every iteration of every restart
-        emission = starts[0][2]
-        if self.model.model not in STATE_BASED and isinstance(emission, ResidualGaussianEmission):
-            self.layout = em_stats.LaneLayout.build(*emission.density_arrays(self.batch)[:2], self.batch.lengths)
+        self.layout = dispatch.lane_layout(starts[0], self.batch)
 
     def e_step(self, parts):
         return self.model._e_step(parts, self.batch, statistics_only=True, layout=self.layout)
@@ -376,36 +372,14 @@ class SwitchingModel(BaseEstimator):
                 layout: em_stats.LaneLayout | None = None):
         """The posterior (or, ``want_posterior=False``, the per-sequence log-likelihoods).
 
-        ``statistics_only``: for EM, the fused kernel's sufficient statistics
-        (``em_stats.EMStatistics``, no per-step arrays) where the parts allow it -- dense
-        transitions with one matrix per sequence and the residual emission (the ARHMMs; with
-        ``layout``, the batch's lane layout, several sequences at once in the SIMD lanes) --
-        and ``em_stats.EEStatistics`` for entry-exit transitions with the residual emission
-        (STARHMM-EE), valid until the next such E-step on the same batch (EM's loop: the arrays
-        are reused).
+        ``statistics_only``: for EM, the fused kernels' sufficient statistics where the parts'
+        rows allow it (``engine.dispatch.e_step``: ``em_stats.EMStatistics`` for dense
+        transitions with one matrix per sequence, with ``layout`` several sequences at once in
+        the SIMD lanes; ``em_stats.EEStatistics`` for entry-exit transitions, valid until the next
+        such E-step on the same batch), else the posterior.
         """
-        initial, transitions, emission = parts
-        log_pi = initial.log_initial(batch)
-        if statistics_only and isinstance(emission, ResidualGaussianEmission) \
-                and isinstance(transitions, EntryExitTransitions):
-            # STARHMM-EE: the entry-exit terms are evaluated inside the fused kernel, whose output
-            # arrays are reused from the batch's previous EM iteration
-            last = batch.cached("ee_em_statistics", list)
-            stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
-                                              transitions.theta_init_, *emission.density_arrays(batch), batch.lengths,
-                                              out=last.pop() if last else None)
-            last.append(stats)
-            return stats
-        trans = transitions.log_transitions(batch)
-        if statistics_only and isinstance(emission, ResidualGaussianEmission):
-            stats = em_stats.em_statistics(log_pi, trans, *emission.density_arrays(batch), batch.lengths,
-                                           layout=layout)
-            if stats is not None:
-                return stats
-        log_lik = emission.log_likelihoods(batch)
-        if want_posterior:
-            return messages.smooth(log_pi, trans, log_lik, batch.lengths)
-        return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
+        want = "statistics" if statistics_only else "posterior" if want_posterior else "log_likelihood"
+        return dispatch.e_step(parts, batch, want, layout=layout)
 
     @staticmethod
     def _log_prior(parts) -> float:

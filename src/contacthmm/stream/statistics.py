@@ -121,28 +121,11 @@ def switching_chunk_statistics(parts, batch, *, lanes: bool = True):
     """One chunk's E-step statistics for a switching model's parts, as an in-memory fit's EM
     computes them: ``EEStatistics`` (STARHMM-EE), ``EMStatistics`` (the ARHMMs; with ``lanes``
     on the lane kernel where its layout pays), else the posterior."""
-    from contacthmm.engine import em_stats, messages
-    from contacthmm.parts.emission_residual import ResidualGaussianEmission
-    from contacthmm.parts.logistic import StandardizedFeatures
-    from contacthmm.parts.transitions_entry_exit import EntryExitTransitions
+    from contacthmm.engine import dispatch
 
-    initial, transitions, emission = parts
-    log_pi = initial.log_initial(batch)
-    residual = isinstance(emission, ResidualGaussianEmission)
-    if residual and isinstance(transitions, EntryExitTransitions):
-        return em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), transitions.theta_term_,
-                                         transitions.theta_init_, *emission.density_arrays(batch), batch.lengths)
-    trans = transitions.log_transitions(batch)
-    if residual and isinstance(trans, messages.DenseTransitions):
-        data = emission.density_arrays(batch)
-        # the ARHMMs' transitions (one matrix per sequence) run on the lanes; a state-based
-        # part's (a matrix per step) cannot, so its data are not copied into a layout
-        layout = (em_stats.LaneLayout.build(data[0], data[1], batch.lengths)
-                  if lanes and not isinstance(transitions, StandardizedFeatures) else None)
-        stats = em_stats.em_statistics(log_pi, trans, *data, batch.lengths, layout=layout)
-        if stats is not None:
-            return stats
-    return messages.smooth(log_pi, trans, emission.log_likelihoods(batch), batch.lengths)
+    # the engine's own choice of kernel, by the parts' rows, as in memory
+    layout = dispatch.lane_layout(parts, batch) if lanes else None
+    return dispatch.e_step(parts, batch, "statistics", layout=layout)
 
 
 def switching_statistics(parts, design, source, *, on_chunk=None, lanes: bool = True) -> SummedStatistics:

@@ -1,0 +1,186 @@
+"""Which kernel computes a model's E-step: chosen by the rows its parts declare, never by their class.
+
+A part declares its compiled row with ``row_parameters(...)``, a dict whose ``"row"`` names the
+row and holds its parameters (:mod:`contacthmm.parts.rows_gaussian`,
+:mod:`contacthmm.parts.rows_entry_exit`).  The rows the fused EM kernels compile in:
+
+=================================  ==========================================================
+part and row                       what the part then provides besides its ``row_parameters``
+=================================  ==========================================================
+emission ``"residual-gaussian"``   ``density_arrays(batch)`` -> (y, X, A, Linv, const), and an
+                                   ``m_step`` that takes the Gram statistics
+                                   (:class:`~contacthmm.engine.em_stats.EMStatistics`)
+transitions ``"log-constant"``     ``log_transitions(batch)``: dense, one matrix per sequence
+                                   (stationary, or one per mass setting)
+transitions ``"entry-exit"``       ``design_T(batch, "next")``, the design columns (F+1,
+                                   n_transitions), and an ``m_step`` that takes
+                                   :class:`~contacthmm.engine.em_stats.EEStatistics`
+=================================  ==========================================================
+
+An emission whose row declares a row function (``"log_density"``: the per-step log-density as
+plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel generated from it
+(:mod:`contacthmm.engine.generated`) on the general path below.
+
+Every other combination -- a part without ``row_parameters``, a row the kernels do not know
+(``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
+not its row (:func:`part_row`) -- runs the general log-space path: the emission's
+``log_likelihoods(batch)`` (T, K) array, the transitions' ``log_transitions(batch)`` and
+:func:`contacthmm.engine.messages.smooth`, with each part's own M-step on the
+:class:`~contacthmm.engine.messages.Posterior`.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import numpy as np
+
+from contacthmm.engine import em_stats, messages
+
+#: The emission row of the fused EM kernels.
+RESIDUAL_GAUSSIAN = "residual-gaussian"
+#: Transition rows: dense with one matrix per sequence, and the entry-exit form.
+LOG_CONSTANT, ENTRY_EXIT = "log-constant", "entry-exit"
+
+#: What the fused kernels compute from, per kind of part: the methods whose maths a row stands for.
+EMISSION_MATHS = ("log_likelihoods", "m_step")
+TRANSITION_MATHS = ("log_transitions", "m_step")
+
+
+def part_row(part, maths, *args) -> dict | None:
+    """The part's compiled-row parameters (``part.row_parameters(*args)``), or None for a part
+    that has no compiled row.
+
+    A row stands for the maths of the class that defines ``row_parameters``: a subclass that
+    overrides one of the methods ``maths`` (a name or a tuple of names: its log-probabilities,
+    its M-step) below that class, but not the row, gets None too, so that its own maths run
+    (the general path) instead of the row it inherited.
+    """
+    mro = type(part).__mro__
+
+    def owner(name):
+        return next((i for i, cls in enumerate(mro) if name in vars(cls)), None)
+
+    row_owner = owner("row_parameters")
+    if row_owner is None:
+        return None
+    for name in (maths,) if isinstance(maths, str) else maths:
+        maths_owner = owner(name)
+        if maths_owner is not None and maths_owner < row_owner:
+            return None
+    return part.row_parameters(*args)
+
+
+_ROWS = weakref.WeakKeyDictionary()
+
+
+def row_kind(part, maths, *args) -> tuple[str | None, bool]:
+    """(the row's name, whether it declares a row function ``"log_density"``) of a part, or
+    (None, False) without a row (:func:`part_row`).
+
+    A row's name is a property of the part's class: it is asked once per class and maths and
+    remembered, so that an E-step does not compute the row's parameters (a Cholesky
+    factorisation per mode for a Gaussian) only to learn its name.
+    """
+    known = _ROWS.setdefault(type(part), {})
+    key = maths if isinstance(maths, str) else tuple(maths)
+    if key not in known:
+        row = part_row(part, maths, *args)
+        known[key] = (None, False) if row is None else (row.get("row"), "log_density" in row)
+    return known[key]
+
+
+def _masses(batch) -> np.ndarray:
+    # a transition row of mass-indexed parts is asked at the batch's masses (zeros when the
+    # batch has none: parts that do not use the mass ignore them)
+    return np.zeros(batch.n_sequences) if batch.mass is None else np.asarray(batch.mass, dtype=float)
+
+
+def fused_kind(parts, batch) -> str | None:
+    """``"dense"`` or ``"entry-exit"`` when a fused EM kernel serves the parts (module docstring),
+    else None (the general path)."""
+    _, transitions, emission = parts
+    if row_kind(emission, EMISSION_MATHS)[0] != RESIDUAL_GAUSSIAN:
+        return None
+    row = row_kind(transitions, TRANSITION_MATHS, _masses(batch))[0]
+    return {LOG_CONSTANT: "dense", ENTRY_EXIT: "entry-exit"}.get(row)
+
+
+def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
+    """The lane layout of the batch's data, made once per fit, for parts the dense fused kernel
+    serves (:func:`fused_kind` ``"dense"``); None for the others (they do not use it)."""
+    if fused_kind(parts, batch) != "dense":
+        return None
+    return em_stats.LaneLayout.build(*parts[2].density_arrays(batch)[:2], batch.lengths)
+
+
+def _emission_data(emission, batch, layout):
+    """(y, X, A, Linv, const) of the residual-Gaussian row; y = X = None when the layout holds
+    the data (then the batch's arrays are not read)."""
+    if layout is not None and layout.serves(emission.n_modes):
+        p = emission.row_parameters()
+        return None, None, p["A"], p["Linv"], p["const"]
+    return emission.density_arrays(batch)       # (one factorisation of the covariances per E-step)
+
+
+def emission_log_likelihoods(emission, batch) -> np.ndarray:
+    """The (T, K) emission log-likelihoods of the general path: by the kernel generated from the
+    part's row function where it declares one (``"log_density"``, :mod:`contacthmm.engine.generated`;
+    the row reads the batch's targets and regressors), else by the part's ``log_likelihoods``."""
+    if row_kind(emission, EMISSION_MATHS)[1]:
+        from contacthmm.engine import generated
+
+        return generated.emission_log_likelihoods(emission.row_parameters(), batch.targets, batch.regressors)
+    return emission.log_likelihoods(batch)
+
+
+def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | None = None):
+    """The E-step of a model's parts (initial, transitions, emission) on a batch.
+
+    Parameters
+    ----------
+    parts : (initial, transitions, emission)
+    batch : Batch
+    want : {"posterior", "log_likelihood", "statistics"}
+        The smoothed posterior (:class:`~contacthmm.engine.messages.Posterior`), the
+        per-sequence log-likelihoods (S,) (for entry-exit rows the forward pass of the fused
+        STARHMM-EE kernel, :func:`~contacthmm.engine.em_stats.ee_log_likelihood`), or for EM
+        the sufficient statistics: the fused kernel's (:class:`~contacthmm.engine.em_stats.EMStatistics` for dense transitions with
+        one matrix per sequence, :class:`~contacthmm.engine.em_stats.EEStatistics` for
+        entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
+        until then) where the parts' rows allow it (module docstring), else the posterior.
+    layout : LaneLayout, optional
+        The batch's lane layout (:func:`lane_layout`) for the dense fused kernel.
+    """
+    if want not in ("posterior", "log_likelihood", "statistics"):
+        raise ValueError(f"want must be 'posterior', 'log_likelihood' or 'statistics', got {want!r}")
+    initial, transitions, emission = parts
+    log_pi = initial.log_initial(batch)
+    kind = fused_kind(parts, batch) if want != "posterior" else None
+    if kind == "entry-exit" and want == "log_likelihood":
+        # the forward pass of the kernel EM runs: scoring compiles nothing more
+        tr = transitions.row_parameters(_masses(batch))
+        return em_stats.ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths)
+    if kind == "entry-exit":
+        tr = transitions.row_parameters(_masses(batch))
+        # the entry-exit terms are evaluated inside the fused kernel, whose output arrays are
+        # reused from the batch's previous EM iteration
+        last = batch.cached("ee_em_statistics", list)
+        stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths,
+                                          out=last.pop() if last else None)
+        last.append(stats)
+        return stats
+    trans = transitions.log_transitions(batch)
+    if kind == "dense" and want == "statistics":
+        # (scoring stays on the scaled forward pass: the statistics kernel on a layout made for
+        # the batch would compile nothing more, but scored about 1.25x slower)
+        stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
+                                       layout=layout)
+        if stats is not None:
+            return stats
+    log_lik = emission_log_likelihoods(emission, batch)
+    if want == "log_likelihood":
+        return messages.log_likelihood(log_pi, trans, log_lik, batch.lengths)
+    return messages.smooth(log_pi, trans, log_lik, batch.lengths)
