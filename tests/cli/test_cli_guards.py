@@ -156,6 +156,9 @@ def test_fit_memory_estimate_grows_as_documented():
 
     assert fit_memory("starhmm-ee", 10, 1000) == BYTES_PER_STEP_MODE * 10 * 1000
     assert fit_memory("starhmm-std", 10, 1000) == (BYTES_PER_STEP_MODE * 10 + BYTES_PER_STEP_MODE_PAIR * 100) * 1000
+    # the transition part decides, not the preset's name
+    assert fit_memory("arhmm-massindep", 10, 1000, "softmax") == fit_memory("starhmm-std", 10, 1000)
+    assert fit_memory("starhmm-std", 10, 1000, "entry-exit") == fit_memory("starhmm-ee", 10, 1000)
 
 
 def test_memory_check_in_the_library(monkeypatch):

@@ -44,17 +44,18 @@ PART_NAMES = ROLES
 BYTES_PER_STEP_MODE_PAIR = 6 * 8
 
 
-def fit_memory(model: str, n_modes: int, n_steps: int) -> int:
+def fit_memory(model: str, n_modes: int, n_steps: int, transitions: str | None = None) -> int:
     """Bytes a fit of ``model`` with ``n_modes`` modes on ``n_steps`` steps holds at most (an
     upper estimate: :data:`~contacthmm.limits.BYTES_PER_STEP_MODE` T K, plus :data:`BYTES_PER_STEP_MODE_PAIR` T K^2
-    for STARHMM-STD)."""
+    for softmax transitions, STARHMM-STD's, a matrix per step).  ``transitions``: the kind of
+    the transition part, when it is not the preset's."""
     need = BYTES_PER_STEP_MODE * n_steps * n_modes
-    if model == "starhmm-std":
+    if (transitions or PRESETS.get(model, {}).get("transitions")) == "softmax":
         need += BYTES_PER_STEP_MODE_PAIR * n_steps * n_modes * n_modes
     return int(need)
 
 
-def check_fit_size(model: str, n_modes: int, n_steps: int) -> None:
+def check_fit_size(model: str, n_modes: int, n_steps: int, transitions: str | None = None) -> None:
     """Refuse, before any array is made, a number of modes the data cannot initialise or the
     memory cannot hold.
 
@@ -66,7 +67,7 @@ def check_fit_size(model: str, n_modes: int, n_steps: int) -> None:
     """
     if n_modes > n_steps:
         raise ModelError(f"{n_steps} samples cannot initialise {n_modes} modes: use fewer modes or more data")
-    check_memory(fit_memory(model, n_modes, n_steps), f"{model} with {n_modes} modes on {n_steps} steps",
+    check_memory(fit_memory(model, n_modes, n_steps, transitions), f"{model} with {n_modes} modes on {n_steps} steps",
                  "use fewer modes or less data", error=ModelError)
 
 
@@ -424,7 +425,8 @@ class SwitchingModel(BaseEstimator):
                                  "warm_start=False and fixed=() to fit afresh")
             design = self.design_
             start = {n: p for n, p in zip(PART_NAMES, self.parts_) if n in kept}   # copied by initialize
-        check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs))
+        check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs),
+                       self._part_classes()["transitions"].kind)
         batch = design.batch(trajs)
         result = fit_em(_SwitchingEM(self, design, batch, start), self, fixed,
                         n_runs=1 if len(start) == len(PART_NAMES) else None)
