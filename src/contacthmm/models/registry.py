@@ -29,6 +29,7 @@ PART_CLASSES = {
     ("transitions", "softmax"): "contacthmm.parts.transitions_softmax:SoftmaxTransitions",
     ("transitions", "entry-exit"): "contacthmm.parts.transitions_entry_exit:EntryExitTransitions",
     ("emission", "residual-gaussian"): "contacthmm.parts.emission_residual:ResidualGaussianEmission",
+    ("emission", "student-t"): "contacthmm.parts.emission_student_t:StudentTResidualEmission",
 }
 
 

@@ -1,0 +1,414 @@
+"""A robust autoregressive emission: a linear Student-t residual per mode.
+
+    s_t+1 - s_t | rho_t = k  ~  t_nu_k(A_k x_t, Sigma_k)
+                             =  int N(y | A_k x_t, Sigma_k / u) Gamma(u | nu_k/2, rate nu_k/2) du
+
+with the regressors x_t of the model's design (default [m, a_t, 1]), as
+:class:`~contacthmm.parts.emission_residual.ResidualGaussianEmission` but with heavier tails:
+a sample far from every mode's regression (an impact, a sensor spike) costs a log-likelihood
+that grows like log delta^2 instead of delta^2 / 2, so it neither drags a mode's regression nor
+decides the modes around it.  nu_k -> inf is the Gaussian residual.
+
+EM over the latent scales u_t (Liu & Rubin 1995; Peel & McLachlan 2000 for mixtures, here with
+the modes' posteriors gamma_t(k) from the engine's forward-backward):
+
+* E-step, every step and mode: E[u | y_t, k] = (nu_k + Dy) / (nu_k + delta_tk^2), delta_tk^2 the
+  squared Mahalanobis distance ||L_k^-1 (y_t - A_k x_t)||^2 at the current parameters;
+* M-step for A_k and Sigma_k: the Gaussian residual's weighted least squares with the weights
+  w_tk = gamma_t(k) E[u | y_t, k] and the normaliser n_k = sum_t gamma_t(k):
+
+      A_k     = (sum_t w_tk y_t x_t^T) (sum_t w_tk x_t x_t^T + lambda I)^-1
+      S_k     = (sum_t w_tk r_t r_t^T + lambda A_k A_k^T) / n_k,     r_t = y_t - A_k x_t
+      Sigma_k = S_k constrained to the covariance type, its eigenvalues floored at sigma_floor^2
+
+  (the same ridge, floor and covariance types, :mod:`contacthmm.parts.covariance`);
+* degrees of freedom (ECME: the observed-data objective, at the new A_k and Sigma_k): nu_k
+  maximises sum_t gamma_t(k) log t_nu(y_t | A_k x_t, Sigma_k), whose stationarity equation
+
+      psi((nu + Dy)/2) - psi(nu/2) + (1/n_k) sum_t gamma_t(k) [ (delta_tk^2 - Dy) / (nu + delta_tk^2)
+                                                                - log(1 + delta_tk^2 / nu) ] = 0
+
+  is solved by ``scipy.optimize.brentq`` on [:data:`DOF_MIN`, :data:`DOF_MAX`]; the root, both
+  ends and the current nu_k are compared by the objective itself and the best is kept, so the
+  step never lowers it.  With ``fit_dof=False`` nu_k stays at ``dof``.
+
+Each step raises the expected complete-data log-likelihood of the modes plus :meth:`log_prior`
+(the E-step over u is exact, each M-step block a maximiser), so EM stays monotone.
+
+The part has no compiled row the engine's fused kernels or the online filter's compiled step
+know (no ``row_parameters``): models with it run the engine's general log-space path -- the
+log-likelihoods (T_total, K) of this module's kernels, the posteriors from
+``engine.messages.smooth``, then this part's own M-step -- and the online filters their general
+step through the part contract.  Its kernels (the log-likelihoods, the Mahalanobis distances)
+are compiled and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's
+threads; the u-weighted Gram matrices are the residual emission's kernel
+(:func:`contacthmm.parts._residual_kernels.weighted_gram`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.optimize import brentq
+from scipy.special import digamma, gammaincinv
+
+from contacthmm.engine.threads import split_over_threads
+from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.parts.base import Batch, one_hot
+from contacthmm.names import COVARIANCE_TYPES
+from contacthmm.parts.covariance import check_structure, covariance_model
+from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
+from contacthmm.parts.rows_gaussian import density_factors
+from contacthmm.parts.rows_student_t import (
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_log_density, student_t_log_normalizer,
+)
+
+#: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
+#: a Gaussian's (an excess kurtosis of 6 / (nu - 4) = 1) while still close to it in the bulk.
+DOF_START = 10.0
+
+#: Smallest degrees of freedom (the Cauchy residual): below it the residual has no mean and a
+#: mode's regression A_k x would no longer be its expected state change.
+DOF_MIN = 1.0
+
+#: Largest degrees of freedom: at nu = 1e6 the density differs from the Gaussian's by about
+#: (delta^4 - 2 D delta^2) / (4 nu) nats, nothing a fit can tell apart; the bound also keeps
+#: the log-gamma terms accurate.
+DOF_MAX = 1e6
+
+#: brentq's tolerances for nu (absolute and relative): far below what the data can resolve.
+DOF_XTOL = 1e-10
+DOF_RTOL = 1e-12
+
+#: Rows per chunk of the kernels (chunks are the unit of the thread split).
+_CHUNK = 4096
+
+#: Batches with fewer rows than this run on one thread.
+PARALLEL_MIN_ROWS = 20_000
+
+
+# -- the compiled kernels ------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _mahalanobis_range(c0, c1, y, X, A, Linv, out):
+    T, Dy = y.shape
+    K = A.shape[0]
+    zero = np.zeros(K)
+    r = np.empty(Dy)
+    for t in range(c0 * _CHUNK, min(T, c1 * _CHUNK)):
+        for k in range(K):
+            out[t, k] = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+
+
+@njit(cache=True, nogil=True)
+def _log_likelihood_range(c0, c1, y, X, A, Linv, nu, log_const, out):
+    T, Dy = y.shape
+    K = A.shape[0]
+    zero = np.zeros(K)
+    r = np.empty(Dy)
+    for t in range(c0 * _CHUNK, min(T, c1 * _CHUNK)):
+        for k in range(K):
+            d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+            out[t, k] = student_t_log_density(d2, nu[k], log_const[k], Dy)
+
+
+@njit(cache=True)
+def _scale_weights(d2, nu, Dy):
+    T, K = d2.shape
+    out = np.empty((T, K))
+    for t in range(T):
+        for k in range(K):
+            out[t, k] = scale_weight(d2[t, k], nu[k], Dy)
+    return out
+
+
+def _run_chunks(kernel, n_rows: int, *args) -> None:
+    n_chunks = (int(n_rows) + _CHUNK - 1) // _CHUNK
+    split_over_threads(lambda c0, c1: kernel(c0, c1, *args), n_chunks, n_rows >= PARALLEL_MIN_ROWS)
+
+
+def check_dof(value, what: str = "dof", error=ModelError) -> float:
+    """``value`` as a float degrees of freedom in [DOF_MIN, DOF_MAX], or ``error`` naming it."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise error(f"{what} must be a number in [{DOF_MIN:g}, {DOF_MAX:g}], got {value!r}")
+    v = float(value)
+    if not (DOF_MIN <= v <= DOF_MAX):   # also refuses NaN
+        raise error(f"{what} must be in [{DOF_MIN:g}, {DOF_MAX:g}] (degrees of freedom of the Student-t "
+                    f"residual; larger is closer to the Gaussian), got {value!r}")
+    return v
+
+
+@njit(cache=True)
+def _weighted_log1p(g, d2, nu):
+    """sum_t g_t log(1 + d2_t / nu)."""
+    acc = 0.0
+    for t in range(g.shape[0]):
+        acc += g[t] * np.log1p(d2[t] / nu)
+    return acc
+
+
+@njit(cache=True)
+def _weighted_score_terms(g, d2, nu, D):
+    """sum_t g_t [(d2_t - D) / (nu + d2_t) - log(1 + d2_t / nu)]."""
+    acc = 0.0
+    for t in range(g.shape[0]):
+        acc += g[t] * ((d2[t] - D) / (nu + d2[t]) - np.log1p(d2[t] / nu))
+    return acc
+
+
+def _dof_objective(nu: float, g: np.ndarray, d2: np.ndarray, D: int, n: float) -> float:
+    """sum_t g_t [g(nu) - (nu + D)/2 log(1 + d2_t / nu)]: the nu-dependent part of
+    sum_t g_t log t_nu(y_t), n = sum_t g_t."""
+    return float(n * dof_log_term(nu, D) - 0.5 * (nu + D) * _weighted_log1p(g, d2, nu))
+
+
+def _dof_score(nu: float, g: np.ndarray, d2: np.ndarray, D: int, n: float) -> float:
+    """2 / n times the derivative of :func:`_dof_objective` in nu (the ECME equation)."""
+    return float(digamma(0.5 * (nu + D)) - digamma(0.5 * nu) + _weighted_score_terms(g, d2, nu, float(D)) / n)
+
+
+def fit_dof(g: np.ndarray, d2: np.ndarray, D: int, current: float) -> float:
+    """The degrees of freedom in [DOF_MIN, DOF_MAX] that maximise sum_t g_t log t_nu(y_t) given
+    the weights g (T,) and the squared Mahalanobis distances d2 (T,) of one mode: the root of
+    the ECME equation (module docstring) if it changes sign on the interval, compared with both
+    ends and ``current`` by the objective (the best is returned, so the objective never drops)."""
+    keep = g > 0   # steps of another mode add nothing
+    g, d2 = np.ascontiguousarray(g[keep], dtype=float), np.ascontiguousarray(d2[keep], dtype=float)
+    n = float(g.sum())
+    if not n > 0:
+        return float(current)
+    candidates = [float(current), DOF_MIN, DOF_MAX]
+    lo, hi = _dof_score(DOF_MIN, g, d2, D, n), _dof_score(DOF_MAX, g, d2, D, n)
+    if lo > 0 > hi:
+        candidates.append(brentq(_dof_score, DOF_MIN, DOF_MAX, args=(g, d2, D, n), xtol=DOF_XTOL, rtol=DOF_RTOL))
+    values = [_dof_objective(c, g, d2, D, n) for c in candidates]
+    return candidates[int(np.argmax(values))]   # the first of equal values: the current nu
+
+
+class StudentTResidualEmission:
+    """Per-mode linear Student-t model of the state change (see the module docstring).
+
+    Parameters
+    ----------
+    n_modes, n_targets, n_regressors : int
+        K, Dy (the modelled state dimensions) and R (the regressors x).
+    ridge : float
+        lambda of the regressions (as :data:`contacthmm.parts.emission_residual.EMISSION_RIDGE`).
+    covariance_floor_std : float
+        Smallest standard deviation of every residual direction of Sigma_k.
+    covariance_type : {"full", "diag", "spherical", "tied"}
+        Structure of the scale matrices Sigma_k (:mod:`contacthmm.parts.covariance`).
+    dof : float
+        Degrees of freedom nu: the start of every mode's nu_k (``fit_dof=True``) or their fixed
+        value (``fit_dof=False``); in [:data:`DOF_MIN`, :data:`DOF_MAX`].
+    fit_dof : bool
+        Fit nu_k per mode in the M-step (default) or keep them at ``dof``.
+
+    Attributes
+    ----------
+    A_ : array (K, Dy, R)
+        Regression matrices (the residual's location is A_k x).
+    Sigma_ : array (K, Dy, Dy)
+        Scale matrices; the residual's covariance is Sigma_k nu_k / (nu_k - 2) for nu_k > 2.
+    dof_ : array (K,)
+        Degrees of freedom nu_k.
+    """
+
+    kind = "student-t"
+
+    def __init__(self, n_modes: int, n_targets: int, n_regressors: int, *,
+                 ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
+                 covariance_type: str = "full", dof: float = DOF_START, fit_dof: bool = True):
+        self.n_modes = int(n_modes)
+        self.n_targets = int(n_targets)
+        self.n_regressors = int(n_regressors)
+        self.ridge = float(ridge)
+        self.covariance_floor_std = float(covariance_floor_std)
+        self.covariance_type = covariance_model(covariance_type).name
+        self.dof = check_dof(dof)
+        if not isinstance(fit_dof, (bool, np.bool_)):
+            raise ModelError(f"fit_dof must be True or False, got {fit_dof!r}")
+        self.fit_dof = bool(fit_dof)
+        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+        self.A_ = np.zeros((K, Dy, R))
+        self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
+        self.dof_ = np.full(K, self.dof)
+
+    # -- densities ------------------------------------------------------------------------
+    def _data(self, batch: Batch):
+        return (np.ascontiguousarray(batch.targets, dtype=float), np.ascontiguousarray(batch.regressors, dtype=float))
+
+    def _factors(self):
+        Linv, _ = density_factors(self.Sigma_, "mode")
+        return np.ascontiguousarray(self.A_, dtype=float), Linv
+
+    def mahalanobis(self, batch: Batch) -> np.ndarray:
+        """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""
+        y, X = self._data(batch)
+        A, Linv = self._factors()
+        out = np.empty((len(y), self.n_modes))
+        _run_chunks(_mahalanobis_range, len(y), y, X, A, Linv, out)
+        return out
+
+    def log_likelihoods(self, batch: Batch) -> np.ndarray:
+        """log t_nu_k(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
+        y, X = self._data(batch)
+        A, Linv = self._factors()
+        nu = np.ascontiguousarray(self.dof_, dtype=float)
+        log_const = student_t_log_normalizer(Linv, nu)
+        out = np.empty((len(y), self.n_modes))
+        _run_chunks(_log_likelihood_range, len(y), y, X, A, Linv, nu, log_const, out)
+        return out
+
+    def expected_scales(self, batch: Batch) -> np.ndarray:
+        """E[u_t | y_t, rho_t = k] = (nu_k + Dy) / (nu_k + delta_tk^2), (T_total, K)."""
+        return _scale_weights(self.mahalanobis(batch), np.ascontiguousarray(self.dof_, dtype=float),
+                              self.n_targets)
+
+    def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
+        """E[y | rho, x] = A_rho x (the location; nu_k >= 1 keeps it the mean): (n,) modes,
+        (n, R) regressors -> (n, Dy)."""
+        return np.einsum("nij,nj->ni", self.A_[modes], regressors)
+
+    def sample(self, modes: np.ndarray, rng: np.random.Generator, *, regressors: np.ndarray | None = None
+               ) -> np.ndarray:
+        """Draw y ~ t_nu_rho(A_rho x, Sigma_rho) for n samples: u ~ Gamma(nu/2, rate nu/2) by
+        inverse CDF from ``rng.random(n)``, then y = A_rho x + L_rho eps / sqrt(u) with
+        eps = ``rng.standard_normal((n, Dy))``.  modes (n,), regressors (n, R) -> (n, Dy).
+
+        Drawn this way (uniforms, then normals, one call each) the samples of several
+        trajectories can be computed together (``inference.prediction``)."""
+        if regressors is None:
+            raise ModelError("the Student-t residual emission samples y given the regressors x: pass regressors=(n, R)")
+        modes = np.asarray(modes, dtype=np.int64)
+        half = 0.5 * self.dof_[modes]
+        # 1 - U lies in (0, 1]: u > 0, and u = inf (y at the location) only for U = 0
+        u = gammaincinv(half, 1.0 - rng.random(len(modes))) / half
+        L = np.linalg.cholesky(self.Sigma_)[modes]
+        eps = rng.standard_normal((len(modes), self.n_targets))
+        return self.mean(modes, regressors) + np.einsum("nij,nj->ni", L, eps) / np.sqrt(u)[:, None]
+
+    # -- learning -------------------------------------------------------------------------
+    def _fit_gram(self, G: np.ndarray, n: np.ndarray) -> None:
+        """A_k and Sigma_k from G_k = sum_t w_tk z_t z_t^T (z = [x, y]) and n_k = sum_t gamma_t(k)."""
+        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+        S_all = np.empty((K, Dy, Dy))
+        for k in range(K):
+            Sxx, Sxy, Syy = G[k, :R, :R], G[k, :R, R:], G[k, R:, R:]
+            A = np.linalg.solve(Sxx + self.ridge * np.eye(R), Sxy).T
+            S = ((Syy - A @ Sxy - Sxy.T @ A.T + A @ Sxx @ A.T + self.ridge * A @ A.T) / n[k] if n[k] > 0
+                 else np.zeros((Dy, Dy)))
+            self.A_[k] = A
+            S_all[k] = 0.5 * (S + S.T)
+        kind = covariance_model(self.covariance_type)
+        constrained = S_all if kind.name == "full" else kind.constrain(S_all, np.maximum(n, 0.0))
+        self.Sigma_ = kind.floored(constrained, self.covariance_floor_std ** 2)
+
+    def _fit_weighted(self, batch: Batch, gamma: np.ndarray, weights: np.ndarray) -> None:
+        from contacthmm.parts import _residual_kernels as kern
+
+        y, X = self._data(batch)
+        gram = kern.weighted_gram if len(y) >= kern.PARALLEL_MIN_ROWS else kern.weighted_gram_serial
+        self._fit_gram(gram(np.ascontiguousarray(weights, dtype=float), np.hstack([X, y])), gamma.sum(axis=0))
+
+    def m_step(self, batch: Batch, post) -> None:
+        """The E-step over the scales at the current parameters, A_k and Sigma_k by weighted
+        least squares, then (``fit_dof``) nu_k by ECME at the new A_k, Sigma_k (module
+        docstring), from the posterior's marginals ``post.gamma`` (T_total, K)."""
+        gamma = np.asarray(post.gamma, dtype=float)
+        self._fit_weighted(batch, gamma, gamma * self.expected_scales(batch))
+        if self.fit_dof:
+            d2 = self.mahalanobis(batch)
+            self.dof_ = np.array([fit_dof(gamma[:, k], d2[:, k], self.n_targets, self.dof_[k])
+                                  for k in range(self.n_modes)])
+
+    def initialize(self, batch: Batch, labels: np.ndarray) -> None:
+        """A_k, Sigma_k by least squares on the labelled steps (every scale u = 1), nu_k = ``dof``."""
+        W = one_hot(labels, self.n_modes)
+        self._fit_weighted(batch, W, W)
+        self.dof_ = np.full(self.n_modes, self.dof)
+
+    def log_prior(self) -> float:
+        """The ridge as a Gaussian prior on A: -lambda/2 sum_k tr(A_k^T Sigma_k^-1 A_k)."""
+        inv = np.linalg.inv(self.Sigma_)
+        return float(-0.5 * self.ridge * np.einsum("kir,kij,kjr->", self.A_, inv, self.A_))
+
+    def n_parameters(self) -> int:
+        """Free parameters: the Gaussian residual's (K Dy R and the covariance type's count) plus
+        K degrees of freedom when they are fitted."""
+        Dy = self.n_targets
+        n = self.n_modes * Dy * self.n_regressors + covariance_model(self.covariance_type).n_parameters(
+            self.n_modes, Dy)
+        return n + (self.n_modes if self.fit_dof else 0)
+
+    # -- text -----------------------------------------------------------------------------
+    def formula(self, regressor_names) -> str:
+        """The emission in one line, for a model's description."""
+        cov = "" if self.covariance_type == "full" else f", {self.covariance_type} Sigma_k"
+        dof = "nu_k fitted" if self.fit_dof else f"nu = {self.dof:g} fixed"
+        return f"s_t+1 - s_t ~ Student-t_nu_k(A_k x_t, Sigma_k), x_t = [{', '.join(regressor_names)}]{cov}, {dof}"
+
+    def describe(self, feature_names=None, *, target_names=None) -> list[str]:
+        """Per mode, nu_k, every target's regression and its scale; ``feature_names`` (R,) name
+        the regressors x, ``target_names`` (Dy,) the targets (shown as ``d<name>``)."""
+        xs = list(feature_names) if feature_names is not None else [f"x{j}" for j in range(self.n_regressors)]
+        ys = list(target_names) if target_names is not None else [f"y{i}" for i in range(self.n_targets)]
+        lines = []
+        for k in range(self.n_modes):
+            lines.append(f"mode {k}: Student-t, nu = {self.dof_[k]:.3g}")
+            for i, s in enumerate(ys):
+                coef = " ".join(f"{c:+.4g}*{n}" for c, n in zip(self.A_[k, i], xs))
+                lines.append(f"  d{s} = {coef}   (scale {np.sqrt(self.Sigma_[k, i, i]):.3g})")
+        return lines
+
+    # -- files ----------------------------------------------------------------------------
+    #: The fields of the part in a model file.
+    FIELDS = ("kind", "n_modes", "n_targets", "n_regressors", "ridge", "covariance_floor_std", "covariance_type",
+              "dof", "fit_dof", "A", "Sigma", "nu")
+
+    def to_dict(self) -> dict:
+        return {"kind": self.kind, "n_modes": self.n_modes, "n_targets": self.n_targets,
+                "n_regressors": self.n_regressors, "ridge": self.ridge,
+                "covariance_floor_std": self.covariance_floor_std, "covariance_type": self.covariance_type,
+                "dof": self.dof, "fit_dof": self.fit_dof,
+                "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist(), "nu": self.dof_.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "model file", path: str = "parts.emission"
+                  ) -> "StudentTResidualEmission":
+        """The part from :meth:`to_dict`'s fields, each checked by the shared field rules
+        (:class:`contacthmm.file_schema.Fields`); ``source`` names the file, ``path`` the part in it.
+
+        Raises
+        ------
+        ModelFileError
+            Naming the file, the field and the rule it breaks."""
+        from contacthmm.file_schema import Fields
+
+        f = Fields(source)
+        d = f.object(d, path, cls.FIELDS)
+
+        def at(name):
+            return f"{path}.{name}"
+
+        f.equal(d["kind"], at("kind"), cls.kind)
+        K = f.integer(d["n_modes"], at("n_modes"), 1)
+        Dy = f.integer(d["n_targets"], at("n_targets"), 1)
+        R = f.integer(d["n_regressors"], at("n_regressors"), 1)
+        ridge = f.number(d["ridge"], at("ridge"), 0.0)
+        floor = f.number(d["covariance_floor_std"], at("covariance_floor_std"), positive=True)
+        ctype = f.string(d["covariance_type"], at("covariance_type"), COVARIANCE_TYPES)
+        dof = f.number(d["dof"], at("dof"))
+        fit = f.boolean(d["fit_dof"], at("fit_dof"))
+        if not DOF_MIN <= dof <= DOF_MAX:
+            f.fail(at("dof"), f"degrees of freedom must be in [{DOF_MIN:g}, {DOF_MAX:g}], got {dof!r}")
+        A = f.array(d["A"], at("A"), (K, Dy, R))
+        Sigma = f.covariances(d["Sigma"], at("Sigma"), (K, Dy, Dy))
+        nu = f.array(d["nu"], at("nu"), (K,), low=DOF_MIN)
+        if np.any(nu > DOF_MAX):
+            f.fail(at("nu"), f"degrees of freedom must be <= {DOF_MAX:g}")
+        if not fit and np.any(nu != dof):
+            f.fail(at("nu"), f"with fit_dof false every nu must equal dof = {dof!r}")
+        check_structure(Sigma, ctype, f"{source}: field {at('Sigma')}", ModelFileError)
+        part = cls(K, Dy, R, ridge=ridge, covariance_floor_std=floor, covariance_type=ctype, dof=dof, fit_dof=fit)
+        part.A_, part.Sigma_, part.dof_ = A, Sigma, nu
+        return part

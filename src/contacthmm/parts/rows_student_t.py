@@ -1,0 +1,72 @@
+"""The Student-t residual log-density, written once: the rows of the Student-t emission's kernels.
+
+For mode k with location A_k x, scale matrix Sigma_k = L_k L_k^T and degrees of freedom nu_k,
+with D the dimension of y and delta^2 the squared Mahalanobis distance of the residual,
+
+    log t_nu_k(y | A_k x, Sigma_k) = c_k + g(nu_k) - (nu_k + D)/2 log(1 + delta^2 / nu_k),
+    delta^2 = ||W_k (y - A_k x)||^2,    W_k = L_k^-1,
+    g(nu)   = lgamma((nu + D)/2) - lgamma(nu/2) - D/2 log(nu/2),
+
+where c_k = sum_i log (W_k)_ii - D/2 log(2 pi) is the Gaussian normaliser of
+:mod:`contacthmm.parts.rows_gaussian` (this module reuses it and that module's whitened
+quadratic form instead of writing either again).  As nu -> inf, g(nu) -> 0 and the last term
+-> -delta^2 / 2: the Gaussian log-density.  The density is the scale mixture
+
+    t_nu(y | mu, Sigma) = int N(y | mu, Sigma / u) Gamma(u | nu/2, rate nu/2) du,
+
+whose latent scale u has the posterior mean (the E-step's weight, Liu & Rubin 1995)
+
+    E[u | y] = (nu + D) / (nu + delta^2).
+
+The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows_gaussian`):
+
+* :func:`residual_mahalanobis` -- delta^2 of one step (the residual left in a scratch);
+* :func:`student_t_log_density` -- the log-density from delta^2;
+* :func:`scale_weight` -- E[u | y] from delta^2.
+
+This module imports only numpy, scipy, numba and the Gaussian rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.special import betaln, gammaln
+
+from contacthmm.parts.rows_gaussian import INLINE, log_normalizer, residual_log_density
+
+
+@njit(cache=True, inline=INLINE)
+def residual_mahalanobis(y, ty, X, tx, A, Linv, zero, k, r):
+    """delta^2 = ||W_k (y[ty] - A_k X[tx])||^2 of one step, the residual left in the scratch r
+    (Dy,): the Gaussian row evaluated with a zero normaliser ``zero`` (K,) is -delta^2 / 2."""
+    return -2.0 * residual_log_density(y, ty, X, tx, A, Linv, zero, k, r)
+
+
+@njit(cache=True, inline=INLINE)
+def student_t_log_density(delta2, nu, log_const, D):
+    """log t_nu(y | A_k x, Sigma_k) from delta^2, with ``log_const`` = c_k + g(nu_k)
+    (:func:`student_t_log_normalizer`) and D the dimension of y."""
+    return log_const - 0.5 * (nu + D) * np.log1p(delta2 / nu)
+
+
+@njit(cache=True, inline=INLINE)
+def scale_weight(delta2, nu, D):
+    """E[u | y] = (nu + D) / (nu + delta^2): the posterior mean of the latent scale."""
+    return (nu + D) / (nu + delta2)
+
+
+def dof_log_term(nu, D):
+    """g(nu) = lgamma((nu + D)/2) - lgamma(nu/2) - D/2 log(nu/2), elementwise.
+
+    The difference of log-gammas is computed as lgamma(D/2) - log B(nu/2, D/2), which stays
+    accurate for large nu, where each log-gamma is large and their difference small."""
+    nu = np.asarray(nu, dtype=float)
+    return gammaln(0.5 * D) - betaln(0.5 * nu, 0.5 * D) - 0.5 * D * np.log(0.5 * nu)
+
+
+def student_t_log_normalizer(inverse_factor: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """c_k + g(nu_k) of every mode, (K,), from the inverse Cholesky factors (K, D, D) and the
+    degrees of freedom (K,)."""
+    D = inverse_factor.shape[-1]
+    return log_normalizer(inverse_factor) + dof_log_term(nu, D)
