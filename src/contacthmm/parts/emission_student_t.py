@@ -189,8 +189,9 @@ class StudentTResidualEmission:
 
     Parameters
     ----------
-    n_modes, n_targets, n_regressors : int
-        K, Dy (the modelled state dimensions) and R (the regressors x).
+    n_modes, n_targets, n_regressors : int, optional
+        K, Dy (the modelled state dimensions) and R (the regressors x); without them the part is
+        a template of hyper-parameters, sized by :meth:`build` from a model's design.
     ridge : float
         lambda of the regressions (as :data:`contacthmm.parts.emission_residual.EMISSION_RIDGE`).
     covariance_floor_std : float
@@ -214,13 +215,14 @@ class StudentTResidualEmission:
     """
 
     kind = "student-t"
+    hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type", "dof", "fit_dof")
+    needs_features = False
 
-    def __init__(self, n_modes: int, n_targets: int, n_regressors: int, *,
+    def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
                  covariance_type: str = "full", dof: float = DOF_START, fit_dof: bool = True):
-        self.n_modes = int(n_modes)
-        self.n_targets = int(n_targets)
-        self.n_regressors = int(n_regressors)
+        sizes = (n_modes, n_targets, n_regressors)
+        self.n_modes, self.n_targets, self.n_regressors = (None if n is None else int(n) for n in sizes)
         self.ridge = float(ridge)
         self.covariance_floor_std = float(covariance_floor_std)
         self.covariance_type = covariance_model(covariance_type).name
@@ -228,10 +230,19 @@ class StudentTResidualEmission:
         if not isinstance(fit_dof, (bool, np.bool_)):
             raise ModelError(f"fit_dof must be True or False, got {fit_dof!r}")
         self.fit_dof = bool(fit_dof)
-        K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
-        self.A_ = np.zeros((K, Dy, R))
-        self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
-        self.dof_ = np.full(K, self.dof)
+        if None not in sizes:   # else a template, sized by ``build``
+            K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
+            self.A_ = np.zeros((K, Dy, R))
+            self.Sigma_ = np.broadcast_to(np.eye(Dy), (K, Dy, Dy)).copy()
+            self.dof_ = np.full(K, self.dof)
+
+    @classmethod
+    def build(cls, n_modes: int, design, *, ridge: float = EMISSION_RIDGE,
+              covariance_floor_std: float = COVARIANCE_FLOOR_STD, covariance_type: str = "full",
+              dof: float = DOF_START, fit_dof: bool = True) -> "StudentTResidualEmission":
+        """A sized part: K = ``n_modes``, Dy = ``design.n_targets``, R = ``design.n_regressors``."""
+        return cls(n_modes, design.n_targets, design.n_regressors, ridge=ridge, covariance_floor_std=covariance_floor_std,
+                   covariance_type=covariance_type, dof=dof, fit_dof=fit_dof)
 
     # -- densities ------------------------------------------------------------------------
     def _data(self, batch: Batch):
