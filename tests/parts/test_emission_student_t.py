@@ -272,3 +272,17 @@ def _hostile(change):
 def test_hostile_files_are_refused(change, message):
     with pytest.raises(ModelFileError, match=message):
         StudentTResidualEmission.from_dict(_hostile(change), source="m.json")
+
+
+def test_parameters_changed_in_place_are_seen():
+    rng = np.random.default_rng(13)
+    part = _random_part(2, 2, 3, rng)
+    X, y = rng.normal(size=(20, 3)), rng.normal(size=(20, 2))
+    before = part.log_likelihoods(_batch(y, X))
+    part.Sigma_[1] *= 2.0
+    part.dof_[0] = 3.0
+    part.A_[1, 0, 0] += 1.0
+    fresh = StudentTResidualEmission.from_dict(json.loads(json.dumps(part.to_dict())))
+    after = part.log_likelihoods(_batch(y, X))
+    np.testing.assert_array_equal(after, fresh.log_likelihoods(_batch(y, X)))
+    assert not np.any(after == before)

@@ -249,13 +249,22 @@ class StudentTResidualEmission:
         return (np.ascontiguousarray(batch.targets, dtype=float), np.ascontiguousarray(batch.regressors, dtype=float))
 
     def _factors(self):
-        Linv, _ = density_factors(self.Sigma_, "mode")
-        return np.ascontiguousarray(self.A_, dtype=float), Linv
+        """(A, Linv, nu, log_const) of the kernels.  Kept for the parameters they were computed
+        from (compared by value, so that changing a parameter in place is seen): an online filter
+        calls :meth:`log_likelihoods` once per sample with the same parameters."""
+        key = (self.A_.tobytes(), self.Sigma_.tobytes(), np.asarray(self.dof_, dtype=float).tobytes())
+        cached = getattr(self, "_factor_cache", None)
+        if cached is None or cached[0] != key:
+            Linv, _ = density_factors(self.Sigma_, "mode")
+            nu = np.ascontiguousarray(self.dof_, dtype=float)
+            cached = (key, (np.ascontiguousarray(self.A_, dtype=float), Linv, nu, student_t_log_normalizer(Linv, nu)))
+            self._factor_cache = cached
+        return cached[1]
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""
         y, X = self._data(batch)
-        A, Linv = self._factors()
+        A, Linv, _, _ = self._factors()
         out = np.empty((len(y), self.n_modes))
         _run_chunks(_mahalanobis_range, len(y), y, X, A, Linv, out)
         return out
@@ -263,17 +272,14 @@ class StudentTResidualEmission:
     def log_likelihoods(self, batch: Batch) -> np.ndarray:
         """log t_nu_k(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
         y, X = self._data(batch)
-        A, Linv = self._factors()
-        nu = np.ascontiguousarray(self.dof_, dtype=float)
-        log_const = student_t_log_normalizer(Linv, nu)
+        A, Linv, nu, log_const = self._factors()
         out = np.empty((len(y), self.n_modes))
         _run_chunks(_log_likelihood_range, len(y), y, X, A, Linv, nu, log_const, out)
         return out
 
     def expected_scales(self, batch: Batch) -> np.ndarray:
         """E[u_t | y_t, rho_t = k] = (nu_k + Dy) / (nu_k + delta_tk^2), (T_total, K)."""
-        return _scale_weights(self.mahalanobis(batch), np.ascontiguousarray(self.dof_, dtype=float),
-                              self.n_targets)
+        return _scale_weights(self.mahalanobis(batch), self._factors()[2], self.n_targets)
 
     def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
         """E[y | rho, x] = A_rho x (the location; nu_k >= 1 keeps it the mean): (n,) modes,
