@@ -221,6 +221,28 @@ def test_fixed_dof_stays_fixed_and_counts_no_parameter():
     gauss = ResidualGaussianEmission(2, 2, 3)
     assert fixed.n_parameters() == gauss.n_parameters()
     assert fitted.n_parameters() == gauss.n_parameters() + 2
+    assert StudentTResidualEmission(2, 2, 3, tied_dof=True).n_parameters() == gauss.n_parameters() + 1
+
+
+def test_tied_dof_is_one_nu_fitted_to_every_mode():
+    rng = np.random.default_rng(14)
+    A = np.array([[[0.5, -1.0, 0.2]], [[-2.0, 0.3, 1.0]]])
+    modes = rng.integers(2, size=16_000)
+    y, X = _sampled(A, np.array([[[0.01]], [[0.25]]]), np.array([5.0, 5.0]), len(modes), rng, modes)
+    batch = _batch(y, X)
+    gamma = one_hot(modes, 2)
+    part = StudentTResidualEmission(2, 1, 3, tied_dof=True)
+    part.initialize(batch, modes)
+    history = _em(part, batch, gamma, 40)
+    assert np.all(np.diff(history) >= -1e-9 * abs(history[-1]))
+    assert part.dof_[0] == part.dof_[1]
+    assert part.dof_[0] == pytest.approx(5.0, rel=0.15)
+    # the shared nu maximises the objective summed over the modes: no other nu does better
+    d2 = part.mahalanobis(batch)
+    best = fit_dof(gamma.ravel(), d2.ravel(), 1, 10.0)
+    for nu in (0.8 * best, 1.25 * best):
+        other = StudentTResidualEmission.from_dict({**part.to_dict(), "nu": [nu, nu]})
+        assert np.sum(gamma * other.log_likelihoods(batch)) < np.sum(gamma * part.log_likelihoods(batch))
 
 
 @pytest.mark.parametrize("dof", [0.5, 0.0, -3.0, DOF_MAX * 10, float("nan"), float("inf"), "5", True, None])
@@ -229,9 +251,10 @@ def test_invalid_dof_is_refused(dof):
         StudentTResidualEmission(2, 2, 3, dof=dof)
 
 
-def test_fit_dof_must_be_a_bool():
-    with pytest.raises(ModelError, match="fit_dof"):
-        StudentTResidualEmission(2, 2, 3, fit_dof="yes")
+@pytest.mark.parametrize("name", ["fit_dof", "tied_dof"])
+def test_dof_switches_must_be_bools(name):
+    with pytest.raises(ModelError, match=name):
+        StudentTResidualEmission(2, 2, 3, **{name: "yes"})
 
 
 def test_file_round_trip_and_pickle():
@@ -264,6 +287,8 @@ def _hostile(change):
     (lambda d: d.update(nu=[4.0]), r"parts\.emission\.nu: must have shape"),
     (lambda d: d.update(nu=[4.0, 5.0]), r"with fit_dof false every nu must equal dof"),
     (lambda d: d.update(fit_dof=1), r"parts\.emission\.fit_dof: must be true or false"),
+    (lambda d: d.update(tied_dof=None), r"parts\.emission\.tied_dof: must be true or false"),
+    (lambda d: d.update(fit_dof=True, tied_dof=True, nu=[4.0, 5.0]), r"with tied_dof true every mode has the same nu"),
     (lambda d: d.pop("nu"), r"missing field 'nu'"),
     (lambda d: d.update(extra=1), r"parts\.emission\.extra: is not a field"),
     (lambda d: d.update(kind="residual-gaussian"), r"parts\.emission\.kind: must be 'student-t'"),

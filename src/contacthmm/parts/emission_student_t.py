@@ -30,7 +30,9 @@ the modes' posteriors gamma_t(k) from the engine's forward-backward):
 
   is solved by ``scipy.optimize.brentq`` on [:data:`DOF_MIN`, :data:`DOF_MAX`]; the root, both
   ends and the current nu_k are compared by the objective itself and the best is kept, so the
-  step never lowers it.  With ``fit_dof=False`` nu_k stays at ``dof``.
+  step never lowers it.  With ``tied_dof=True`` one nu maximises the sum of that objective over
+  the modes (the same equation with the sums over t and k); with ``fit_dof=False`` nu_k stays
+  at ``dof``.
 
 Each step raises the expected complete-data log-likelihood of the modes plus :meth:`log_prior`
 (the E-step over u is exact, each M-step block a maximiser), so EM stays monotone.
@@ -202,7 +204,12 @@ class StudentTResidualEmission:
         Degrees of freedom nu: the start of every mode's nu_k (``fit_dof=True``) or their fixed
         value (``fit_dof=False``); in [:data:`DOF_MIN`, :data:`DOF_MAX`].
     fit_dof : bool
-        Fit nu_k per mode in the M-step (default) or keep them at ``dof``.
+        Fit the degrees of freedom in the M-step (default) or keep them at ``dof``.
+    tied_dof : bool
+        Fit one nu shared by all modes (maximising the objective summed over the modes) instead
+        of one per mode (default).  With spikes in the data, a mode with its own nu can turn
+        into a heavy-tailed mode that collects the outliers; a shared nu cannot
+        (``benchmarks/bench_robust.py`` measures both).
 
     Attributes
     ----------
@@ -215,21 +222,24 @@ class StudentTResidualEmission:
     """
 
     kind = "student-t"
-    hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type", "dof", "fit_dof")
+    hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type", "dof", "fit_dof", "tied_dof")
     needs_features = False
 
     def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
-                 covariance_type: str = "full", dof: float = DOF_START, fit_dof: bool = True):
+                 covariance_type: str = "full", dof: float = DOF_START, fit_dof: bool = True,
+                 tied_dof: bool = False):
         sizes = (n_modes, n_targets, n_regressors)
         self.n_modes, self.n_targets, self.n_regressors = (None if n is None else int(n) for n in sizes)
         self.ridge = float(ridge)
         self.covariance_floor_std = float(covariance_floor_std)
         self.covariance_type = covariance_model(covariance_type).name
         self.dof = check_dof(dof)
-        if not isinstance(fit_dof, (bool, np.bool_)):
-            raise ModelError(f"fit_dof must be True or False, got {fit_dof!r}")
+        for name, value in (("fit_dof", fit_dof), ("tied_dof", tied_dof)):
+            if not isinstance(value, (bool, np.bool_)):
+                raise ModelError(f"{name} must be True or False, got {value!r}")
         self.fit_dof = bool(fit_dof)
+        self.tied_dof = bool(tied_dof)
         if None not in sizes:   # else a template, sized by ``build``
             K, Dy, R = self.n_modes, self.n_targets, self.n_regressors
             self.A_ = np.zeros((K, Dy, R))
@@ -239,10 +249,10 @@ class StudentTResidualEmission:
     @classmethod
     def build(cls, n_modes: int, design, *, ridge: float = EMISSION_RIDGE,
               covariance_floor_std: float = COVARIANCE_FLOOR_STD, covariance_type: str = "full",
-              dof: float = DOF_START, fit_dof: bool = True) -> "StudentTResidualEmission":
+              dof: float = DOF_START, fit_dof: bool = True, tied_dof: bool = False) -> "StudentTResidualEmission":
         """A sized part: K = ``n_modes``, Dy = ``design.n_targets``, R = ``design.n_regressors``."""
         return cls(n_modes, design.n_targets, design.n_regressors, ridge=ridge, covariance_floor_std=covariance_floor_std,
-                   covariance_type=covariance_type, dof=dof, fit_dof=fit_dof)
+                   covariance_type=covariance_type, dof=dof, fit_dof=fit_dof, tied_dof=tied_dof)
 
     # -- densities ------------------------------------------------------------------------
     def _data(self, batch: Batch):
@@ -335,8 +345,11 @@ class StudentTResidualEmission:
         self._fit_weighted(batch, gamma, gamma * self.expected_scales(batch))
         if self.fit_dof:
             d2 = self.mahalanobis(batch)
-            self.dof_ = np.array([fit_dof(gamma[:, k], d2[:, k], self.n_targets, self.dof_[k])
-                                  for k in range(self.n_modes)])
+            if self.tied_dof:   # one nu: the objective summed over the modes
+                self.dof_ = np.full(self.n_modes, fit_dof(gamma.ravel(), d2.ravel(), self.n_targets, self.dof_[0]))
+            else:
+                self.dof_ = np.array([fit_dof(gamma[:, k], d2[:, k], self.n_targets, self.dof_[k])
+                                      for k in range(self.n_modes)])
 
     def initialize(self, batch: Batch, labels: np.ndarray) -> None:
         """A_k, Sigma_k by least squares on the labelled steps (every scale u = 1), nu_k = ``dof``."""
@@ -351,17 +364,21 @@ class StudentTResidualEmission:
 
     def n_parameters(self) -> int:
         """Free parameters: the Gaussian residual's (K Dy R and the covariance type's count) plus
-        K degrees of freedom when they are fitted."""
+        the fitted degrees of freedom (K, 1 with ``tied_dof``, 0 with ``fit_dof=False``)."""
         Dy = self.n_targets
         n = self.n_modes * Dy * self.n_regressors + covariance_model(self.covariance_type).n_parameters(
             self.n_modes, Dy)
-        return n + (self.n_modes if self.fit_dof else 0)
+        return n + ((1 if self.tied_dof else self.n_modes) if self.fit_dof else 0)
 
     # -- text -----------------------------------------------------------------------------
-    def formula(self, regressor_names) -> str:
-        """The emission in one line, for a model's description."""
+    def formula(self, regressor_names=None) -> str:
+        """The emission's equation in one line (``SwitchingModel.describe``); ``regressor_names``
+        (R,) name the regressors x."""
+        regressor_names = (list(regressor_names) if regressor_names is not None
+                           else [f"x{j}" for j in range(self.n_regressors)])
         cov = "" if self.covariance_type == "full" else f", {self.covariance_type} Sigma_k"
-        dof = "nu_k fitted" if self.fit_dof else f"nu = {self.dof:g} fixed"
+        dof = (f"nu = {self.dof:g} fixed" if not self.fit_dof else "one nu fitted" if self.tied_dof
+               else "nu_k fitted")
         return f"s_t+1 - s_t ~ Student-t_nu_k(A_k x_t, Sigma_k), x_t = [{', '.join(regressor_names)}]{cov}, {dof}"
 
     def describe(self, feature_names=None, *, target_names=None) -> list[str]:
@@ -380,13 +397,13 @@ class StudentTResidualEmission:
     # -- files ----------------------------------------------------------------------------
     #: The fields of the part in a model file.
     FIELDS = ("kind", "n_modes", "n_targets", "n_regressors", "ridge", "covariance_floor_std", "covariance_type",
-              "dof", "fit_dof", "A", "Sigma", "nu")
+              "dof", "fit_dof", "tied_dof", "A", "Sigma", "nu")
 
     def to_dict(self) -> dict:
         return {"kind": self.kind, "n_modes": self.n_modes, "n_targets": self.n_targets,
                 "n_regressors": self.n_regressors, "ridge": self.ridge,
                 "covariance_floor_std": self.covariance_floor_std, "covariance_type": self.covariance_type,
-                "dof": self.dof, "fit_dof": self.fit_dof,
+                "dof": self.dof, "fit_dof": self.fit_dof, "tied_dof": self.tied_dof,
                 "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist(), "nu": self.dof_.tolist()}
 
     @classmethod
@@ -416,6 +433,7 @@ class StudentTResidualEmission:
         ctype = f.string(d["covariance_type"], at("covariance_type"), COVARIANCE_TYPES)
         dof = f.number(d["dof"], at("dof"))
         fit = f.boolean(d["fit_dof"], at("fit_dof"))
+        tied = f.boolean(d["tied_dof"], at("tied_dof"))
         if not DOF_MIN <= dof <= DOF_MAX:
             f.fail(at("dof"), f"degrees of freedom must be in [{DOF_MIN:g}, {DOF_MAX:g}], got {dof!r}")
         A = f.array(d["A"], at("A"), (K, Dy, R))
@@ -425,7 +443,10 @@ class StudentTResidualEmission:
             f.fail(at("nu"), f"degrees of freedom must be <= {DOF_MAX:g}")
         if not fit and np.any(nu != dof):
             f.fail(at("nu"), f"with fit_dof false every nu must equal dof = {dof!r}")
+        if tied and np.any(nu != nu[0]):
+            f.fail(at("nu"), "with tied_dof true every mode has the same nu")
         check_structure(Sigma, ctype, f"{source}: field {at('Sigma')}", ModelFileError)
-        part = cls(K, Dy, R, ridge=ridge, covariance_floor_std=floor, covariance_type=ctype, dof=dof, fit_dof=fit)
+        part = cls(K, Dy, R, ridge=ridge, covariance_floor_std=floor, covariance_type=ctype, dof=dof, fit_dof=fit,
+                   tied_dof=tied)
         part.A_, part.Sigma_, part.dof_ = A, Sigma, nu
         return part
