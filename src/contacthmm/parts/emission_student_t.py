@@ -51,7 +51,6 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.optimize import brentq
 from scipy.special import digamma, gammaincinv
 
 from contacthmm.engine.threads import split_over_threads
@@ -173,6 +172,8 @@ def fit_dof(g: np.ndarray, d2: np.ndarray, D: int, current: float) -> float:
     the weights g (T,) and the squared Mahalanobis distances d2 (T,) of one mode: the root of
     the ECME equation (module docstring) if it changes sign on the interval, compared with both
     ends and ``current`` by the objective (the best is returned, so the objective never drops)."""
+    from scipy.optimize import brentq   # here: scipy.optimize costs the registry's import a tenth of a second
+
     keep = g > 0   # steps of another mode add nothing
     g, d2 = np.ascontiguousarray(g[keep], dtype=float), np.ascontiguousarray(d2[keep], dtype=float)
     n = float(g.sum())
