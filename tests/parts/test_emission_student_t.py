@@ -311,3 +311,24 @@ def test_parameters_changed_in_place_are_seen():
     after = part.log_likelihoods(_batch(y, X))
     np.testing.assert_array_equal(after, fresh.log_likelihoods(_batch(y, X)))
     assert not np.any(after == before)
+
+
+def test_template_is_built_with_its_hyper_parameters():
+    from contacthmm.models.design import Design
+
+    template = StudentTResidualEmission(dof=4.0, fit_dof=False, covariance_type="diag")
+    assert template.n_modes is None and not hasattr(template, "A_")
+    design = Design(("hand", "box"), ("desired",), ("desired",))
+    part = StudentTResidualEmission.build(3, design, **{k: getattr(template, k) for k in template.hyper_parameters})
+    assert (part.n_modes, part.n_targets, part.n_regressors) == (3, 2, design.n_regressors)
+    assert part.covariance_type == "diag" and not part.fit_dof
+    np.testing.assert_array_equal(part.dof_, [4.0] * 3)
+
+
+def test_describe_names_the_dof_and_the_regressions():
+    part = _random_part(2, 2, 3, np.random.default_rng(15), nus=(3.5, 12.0))
+    lines = part.describe(["m", "a", "1"], target_names=["hand", "box"])
+    assert lines[0] == "mode 0: Student-t, nu = 3.5" and lines[3] == "mode 1: Student-t, nu = 12"
+    assert lines[1].startswith("  dhand = ") and "*m" in lines[1]
+    assert "Student-t_nu_k(A_k x_t, Sigma_k), x_t = [m, a, 1]" in part.formula(["m", "a", "1"])
+    assert "one nu fitted" in StudentTResidualEmission(2, 2, 3, tied_dof=True).formula()
