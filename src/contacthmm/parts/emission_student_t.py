@@ -34,8 +34,9 @@ the modes' posteriors gamma_t(k) from the engine's forward-backward):
   the modes (the same equation with the sums over t and k); with ``fit_dof=False`` nu_k stays
   at ``dof``.
 
-Each step raises the expected complete-data log-likelihood of the modes plus :meth:`log_prior`
-(the E-step over u is exact, each M-step block a maximiser), so EM stays monotone.
+No step lowers sum_t sum_k gamma_t(k) log t_nu_k(y_t | A_k x_t, Sigma_k) plus :meth:`log_prior`
+(the E-step over u is exact and each block of the M-step a constrained maximiser: an EM step
+for the scales inside the EM step for the modes), so the switching model's EM stays monotone.
 
 The part has no compiled row the engine's fused kernels or the online filter's compiled step
 know (no ``row_parameters``): models with it run the engine's general log-space path -- the
@@ -55,8 +56,8 @@ from scipy.special import digamma, gammaincinv
 
 from contacthmm.engine.threads import split_over_threads
 from contacthmm.errors import ModelError, ModelFileError
-from contacthmm.parts.base import Batch, one_hot
 from contacthmm.names import COVARIANCE_TYPES
+from contacthmm.parts.base import Batch, one_hot
 from contacthmm.parts.covariance import check_structure, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
