@@ -17,7 +17,7 @@ INIT_METHODS = ("spectral", "kmeans", "random")
 
 #: The emission part kinds of the package's own parts (``models.registry`` registers their
 #: classes; a test checks the two agree); the first is the default, the four presets' emission.
-EMISSION_KINDS = ("residual-gaussian",)
+EMISSION_KINDS = ("residual-gaussian", "student-t")
 
 #: Covariance structures of the Gaussian emissions (hmmlearn's names); the first is the default.
 COVARIANCE_TYPES = ("full", "diag", "spherical", "tied")

@@ -289,14 +289,19 @@ def _hostile(change):
     (lambda d: d.update(fit_dof=1), r"parts\.emission\.fit_dof: must be true or false"),
     (lambda d: d.update(tied_dof=None), r"parts\.emission\.tied_dof: must be true or false"),
     (lambda d: d.update(fit_dof=True, tied_dof=True, nu=[4.0, 5.0]), r"with tied_dof true every mode has the same nu"),
-    (lambda d: d.pop("nu"), r"missing field 'nu'"),
+    (lambda d: d.pop("nu"), r"missing field 'nu' in parts\.emission"),
     (lambda d: d.update(extra=1), r"parts\.emission\.extra: is not a field"),
     (lambda d: d.update(kind="residual-gaussian"), r"parts\.emission\.kind: must be 'student-t'"),
     (lambda d: d["Sigma"][0].__setitem__(0, [-1.0, 0.0]), r"parts\.emission\.Sigma\[0\]"),
 ])
 def test_hostile_files_are_refused(change, message):
-    with pytest.raises(ModelFileError, match=message):
-        StudentTResidualEmission.from_dict(_hostile(change), source="m.json")
+    from contacthmm.file_schema import Fields
+
+    with pytest.raises(ModelFileError, match="^m.json: (field )?.*" + message):
+        StudentTResidualEmission.from_dict(_hostile(change), Fields("m.json"), "parts.emission")
+    # read on its own, the part names itself and the field
+    with pytest.raises(ModelFileError, match="^student-t part: "):
+        StudentTResidualEmission.from_dict(_hostile(change))
 
 
 def test_parameters_changed_in_place_are_seen():

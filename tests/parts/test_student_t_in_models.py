@@ -8,8 +8,8 @@ from contacthmm import OnlineMassEstimator, OnlineModeFilter
 from contacthmm.inference.mass import estimate_mass
 from contacthmm.inference.online import SwitchingFilter
 from contacthmm.inference.prediction import predict, sample_trajectory
-from contacthmm.models.design import Design
-from contacthmm.models.registry import build_mode_parts, part_class
+from contacthmm.model_files import load_model, save_model
+from contacthmm.models.registry import part_class
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.names import STATE_BASED
 from contacthmm.parts.emission_student_t import StudentTResidualEmission
@@ -32,23 +32,14 @@ def data():
     return trajs
 
 
-def _from_parts(name, trajs, **emission_kw):
-    """A model of ``name`` with the Student-t emission, its parts initialised from the true modes,
-    then fitted by EM from them (``warm_start=True``)."""
-    design = Design.from_trajectories(trajs, features=FEATURES if name in STATE_BASED else None)
-    batch = design.batch(trajs)
-    initial, transitions = build_mode_parts(name, K, len(design.feature_names), {})
-    emission = StudentTResidualEmission(K, design.n_targets, design.n_regressors, **emission_kw)
-    labels = np.concatenate([t.meta["mode"][:-1] for t in trajs]).astype(np.int64)
-    for p in (initial, transitions, emission):
-        p.initialize(batch, labels)
-    model = SwitchingModel.from_parts(name, design, initial, transitions, emission, warm_start=True, max_iter=15)
-    return model.fit(trajs)
+def _fit(name, trajs, emission="student-t"):
+    return SwitchingModel(name, K, features=FEATURES if name in STATE_BASED else None, emission=emission,
+                          max_iter=15, random_state=0).fit(trajs)
 
 
 @pytest.fixture(scope="module")
 def fitted(data):
-    return {name: _from_parts(name, data) for name in MODELS}
+    return {name: _fit(name, data) for name in MODELS}
 
 
 def test_registered_as_student_t():
@@ -96,8 +87,33 @@ def test_prediction_samples_trajectories_together_and_alone_alike(fitted, data, 
         np.testing.assert_array_equal(p.states, sample_trajectory(model, t, 4, rng=np.random.default_rng(s)).states)
 
 
-def test_fixed_dof_stays_fixed_through_em(data):
-    model = _from_parts("starhmm-ee", data, dof=4.0, fit_dof=False)
+def test_a_template_fixes_the_dof_and_is_not_changed(data):
+    template = StudentTResidualEmission(dof=4.0, fit_dof=False)
+    model = _fit("starhmm-ee", data, emission=template)
     np.testing.assert_array_equal(model.emission_.dof_, [4.0] * K)
     assert model.n_iter_ > 1
+    assert model.get_params()["emission"] is template and not hasattr(template, "A_")
 
+
+def test_warm_start_continues_from_the_fitted_part(data):
+    model = _fit("arhmm-massindep", data)
+    last = model.history_[-1]
+    model.set_params(warm_start=True, max_iter=3).fit(data)
+    # the continued EM starts where the first stopped (one M-step further) and never goes down
+    assert model.history_[0] >= last - 1e-9 * abs(last)
+    assert np.all(np.diff(model.history_) >= -1e-9 * abs(last))
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_model_file_round_trip(fitted, data, name, tmp_path):
+    model = fitted[name]
+    save_model(model, tmp_path / "m.json")
+    loaded = load_model(tmp_path / "m.json")
+    assert isinstance(loaded.emission_, StudentTResidualEmission)
+    assert loaded.emission_.to_dict() == model.emission_.to_dict()
+    np.testing.assert_array_equal(loaded.log_likelihood(data), model.log_likelihood(data))
+
+
+def test_describe_prints_the_student_t_formula(fitted):
+    text = fitted["starhmm-ee"].describe()
+    assert "Student-t_nu_k(A_k x_t, Sigma_k)" in text and "mode 0: Student-t, nu = " in text

@@ -55,10 +55,10 @@ from numba import njit
 from scipy.special import digamma, gammaincinv
 
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.errors import ModelError, ModelFileError
+from contacthmm.errors import ModelError
 from contacthmm.names import COVARIANCE_TYPES
-from contacthmm.parts.base import Batch, one_hot
-from contacthmm.parts.covariance import check_structure, covariance_model
+from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, part_repr
+from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
@@ -226,6 +226,7 @@ class StudentTResidualEmission:
     kind = "student-t"
     hyper_parameters = ("ridge", "covariance_floor_std", "covariance_type", "dof", "fit_dof", "tied_dof")
     needs_features = False
+    __repr__ = part_repr
 
     def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
@@ -409,27 +410,27 @@ class StudentTResidualEmission:
                 "A": self.A_.tolist(), "Sigma": self.Sigma_.tolist(), "nu": self.dof_.tolist()}
 
     @classmethod
-    def from_dict(cls, d: dict, source: str = "model file", path: str = "parts.emission"
-                  ) -> "StudentTResidualEmission":
-        """The part from :meth:`to_dict`'s fields, each checked by the shared field rules
-        (:class:`contacthmm.file_schema.Fields`); ``source`` names the file, ``path`` the part in it.
+    def from_dict(cls, d: dict, fields=None, path: str = "(top level)") -> "StudentTResidualEmission":
+        """The part of :meth:`to_dict`, every field checked by the shared field rules
+        (:class:`contacthmm.file_schema.Fields`; ``fields``: the model file's reader, ``path``:
+        the part's field path in it, :func:`contacthmm.parts.base.part_reader`): sizes K, Dy, R
+        positive integers, ``ridge`` >= 0, ``covariance_floor_std`` > 0, ``covariance_type`` one
+        of the types, ``dof`` and every ``nu`` in [DOF_MIN, DOF_MAX] (all equal to ``dof`` when
+        ``fit_dof`` is false, all equal when ``tied_dof`` is true), ``A`` (K, Dy, R), ``Sigma``
+        (K, Dy, Dy) symmetric positive definite of the type's structure.
 
         Raises
         ------
         ModelFileError
             Naming the file, the field and the rule it breaks."""
-        from contacthmm.file_schema import Fields
-
-        f = Fields(source)
-        d = f.object(d, path, cls.FIELDS)
+        f, path = part_reader(cls, fields, path)
+        f.object(d, path, cls.FIELDS)
 
         def at(name):
-            return f"{path}.{name}"
+            return field_path(path, name)
 
         f.equal(d["kind"], at("kind"), cls.kind)
-        K = f.integer(d["n_modes"], at("n_modes"), 1)
-        Dy = f.integer(d["n_targets"], at("n_targets"), 1)
-        R = f.integer(d["n_regressors"], at("n_regressors"), 1)
+        K, Dy, R = (f.integer(d[k], at(k), 1) for k in ("n_modes", "n_targets", "n_regressors"))
         ridge = f.number(d["ridge"], at("ridge"), 0.0)
         floor = f.number(d["covariance_floor_std"], at("covariance_floor_std"), positive=True)
         ctype = f.string(d["covariance_type"], at("covariance_type"), COVARIANCE_TYPES)
@@ -440,6 +441,8 @@ class StudentTResidualEmission:
             f.fail(at("dof"), f"degrees of freedom must be in [{DOF_MIN:g}, {DOF_MAX:g}], got {dof!r}")
         A = f.array(d["A"], at("A"), (K, Dy, R))
         Sigma = f.covariances(d["Sigma"], at("Sigma"), (K, Dy, Dy))
+        if not covariance_model(ctype).has_structure(Sigma, STRUCTURE_RTOL):
+            f.fail(at("Sigma"), f"must be of covariance_type {ctype!r}")
         nu = f.array(d["nu"], at("nu"), (K,), low=DOF_MIN)
         if np.any(nu > DOF_MAX):
             f.fail(at("nu"), f"degrees of freedom must be <= {DOF_MAX:g}")
@@ -447,7 +450,6 @@ class StudentTResidualEmission:
             f.fail(at("nu"), f"with fit_dof false every nu must equal dof = {dof!r}")
         if tied and np.any(nu != nu[0]):
             f.fail(at("nu"), "with tied_dof true every mode has the same nu")
-        check_structure(Sigma, ctype, f"{source}: field {at('Sigma')}", ModelFileError)
         part = cls(K, Dy, R, ridge=ridge, covariance_floor_std=floor, covariance_type=ctype, dof=dof, fit_dof=fit,
                    tied_dof=tied)
         part.A_, part.Sigma_, part.dof_ = A, Sigma, nu
