@@ -117,3 +117,12 @@ def test_model_file_round_trip(fitted, data, name, tmp_path):
 def test_describe_prints_the_student_t_formula(fitted):
     text = fitted["starhmm-ee"].describe()
     assert "Student-t_nu_k(A_k x_t, Sigma_k)" in text and "mode 0: Student-t, nu = " in text
+
+
+def test_a_fitted_model_pickles(fitted, data):
+    import pickle
+
+    model = fitted["starhmm-std"]
+    back = pickle.loads(pickle.dumps(model))
+    np.testing.assert_array_equal(back.log_likelihood(data), model.log_likelihood(data))
+    np.testing.assert_array_equal(back.emission_.dof_, model.emission_.dof_)
