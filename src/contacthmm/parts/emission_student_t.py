@@ -91,18 +91,9 @@ PARALLEL_MIN_ROWS = 20_000
 
 # -- the compiled kernels ------------------------------------------------------------------------
 @njit(cache=True, nogil=True)
-def _mahalanobis_range(c0, c1, y, X, A, Linv, out):
-    T, Dy = y.shape
-    K = A.shape[0]
-    zero = np.zeros(K)
-    r = np.empty(Dy)
-    for t in range(c0 * _CHUNK, min(T, c1 * _CHUNK)):
-        for k in range(K):
-            out[t, k] = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
-
-
-@njit(cache=True, nogil=True)
-def _log_likelihood_range(c0, c1, y, X, A, Linv, nu, log_const, out):
+def _rows_range(c0, c1, y, X, A, Linv, nu, log_const, log_density, out):
+    """Rows of chunks c0 .. c1-1 into ``out`` (T, K): log t_nu_k(y_t | A_k x_t, Sigma_k) with
+    ``log_density``, else delta_tk^2."""
     T, Dy = y.shape
     K = A.shape[0]
     zero = np.zeros(K)
@@ -110,7 +101,7 @@ def _log_likelihood_range(c0, c1, y, X, A, Linv, nu, log_const, out):
     for t in range(c0 * _CHUNK, min(T, c1 * _CHUNK)):
         for k in range(K):
             d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
-            out[t, k] = student_t_log_density(d2, nu[k], log_const[k], Dy)
+            out[t, k] = student_t_log_density(d2, nu[k], log_const[k], Dy) if log_density else d2
 
 
 @njit(cache=True)
@@ -123,9 +114,14 @@ def _scale_weights(d2, nu, Dy):
     return out
 
 
-def _run_chunks(kernel, n_rows: int, *args) -> None:
-    n_chunks = (int(n_rows) + _CHUNK - 1) // _CHUNK
-    split_over_threads(lambda c0, c1: kernel(c0, c1, *args), n_chunks, n_rows >= PARALLEL_MIN_ROWS)
+def _rows(y, X, factors, log_density: bool) -> np.ndarray:
+    """:func:`_rows_range` over all rows, the chunks split over the engine's threads from
+    ``PARALLEL_MIN_ROWS`` rows on (disjoint rows: the same numbers on any number of threads)."""
+    out = np.empty((len(y), factors[0].shape[0]))
+    n_chunks = (len(y) + _CHUNK - 1) // _CHUNK
+    split_over_threads(lambda c0, c1: _rows_range(c0, c1, y, X, *factors, log_density, out), n_chunks,
+                       len(y) >= PARALLEL_MIN_ROWS)
+    return out
 
 
 def check_dof(value, what: str = "dof", error=ModelError) -> float:
@@ -276,19 +272,11 @@ class StudentTResidualEmission:
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""
-        y, X = self._data(batch)
-        A, Linv, _, _ = self._factors()
-        out = np.empty((len(y), self.n_modes))
-        _run_chunks(_mahalanobis_range, len(y), y, X, A, Linv, out)
-        return out
+        return _rows(*self._data(batch), self._factors(), False)
 
     def log_likelihoods(self, batch: Batch) -> np.ndarray:
         """log t_nu_k(y_t | A_k x_t, Sigma_k) for every step and mode, (T_total, K)."""
-        y, X = self._data(batch)
-        A, Linv, nu, log_const = self._factors()
-        out = np.empty((len(y), self.n_modes))
-        _run_chunks(_log_likelihood_range, len(y), y, X, A, Linv, nu, log_const, out)
-        return out
+        return _rows(*self._data(batch), self._factors(), True)
 
     def expected_scales(self, batch: Batch) -> np.ndarray:
         """E[u_t | y_t, rho_t = k] = (nu_k + Dy) / (nu_k + delta_tk^2), (T_total, K)."""
