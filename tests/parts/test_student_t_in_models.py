@@ -126,3 +126,10 @@ def test_a_fitted_model_pickles(fitted, data):
     back = pickle.loads(pickle.dumps(model))
     np.testing.assert_array_equal(back.log_likelihood(data), model.log_likelihood(data))
     np.testing.assert_array_equal(back.emission_.dof_, model.emission_.dof_)
+
+
+def test_model_selection_takes_the_emission(data):
+    from contacthmm import select_modes
+
+    result = select_modes(data, "arhmm-massindep", modes=[2, 3], folds=2, emission="student-t", max_iter=5)
+    assert result.chosen in (2, 3)
