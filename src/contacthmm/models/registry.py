@@ -40,6 +40,7 @@ from __future__ import annotations
 from contacthmm.errors import ModelError
 from contacthmm.names import MODEL_NAMES, STATE_BASED  # noqa: F401  (STATE_BASED: the presets that need features)
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
+from contacthmm.parts.emission_student_t import StudentTResidualEmission
 from contacthmm.parts.initial import CategoricalInitial, MassDependentInitial
 from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
 from contacthmm.parts.transitions_softmax import SoftmaxInitial, SoftmaxTransitions
@@ -235,3 +236,4 @@ register_part("transitions", "mass-dependent", MassDependentTransitions)
 register_part("transitions", "softmax", SoftmaxTransitions)
 register_part("transitions", "entry-exit", EntryExitTransitions)
 register_part("emission", "residual-gaussian", ResidualGaussianEmission)
+register_part("emission", "student-t", StudentTResidualEmission)
