@@ -8,8 +8,9 @@ simulator), its five-fold cross-validation with 15 training pushes per fold
 mass``, emission inputs [m, a, 1], spectral initialisation, at most 100 EM iterations; the mass
 of every test push is the MAP among the five training masses (``estimate_mass``), and the RMSE
 is pooled over the 125 test pushes of the five folds (and over the spike draws).  Three
-emissions: the Gaussian residual, the Student-t residual with one nu per mode (the default) and
-with one nu shared by the modes (``tied_dof=True``).
+emissions: the Gaussian residual, the Student-t residual with one nu shared by the modes (the
+default, ``emission="student-t"``; keys ``student_t_tied``) and with one nu per mode
+(``tied_dof=False``; keys ``student_t``).
 
 Spike model: every state row s_t of every push, training and test, carries a spike with
 probability ``--rate`` (2 %); a spiked row gets, on each modelled state column (the hand and
@@ -30,15 +31,15 @@ import warnings
 
 import numpy as np
 
-def _tied_student_t():
+def _student_t_per_mode():
     from contacthmm.parts.emission_student_t import StudentTResidualEmission
 
-    return StudentTResidualEmission(tied_dof=True)
+    return StudentTResidualEmission(tied_dof=False)
 
 
 #: Emissions compared: (figure key, what ``SwitchingModel(emission=...)`` is given: a kind, or a
 #: function of no arguments making a template part).
-EMISSIONS = (("gaussian", "residual-gaussian"), ("student_t", "student-t"), ("student_t_tied", _tied_student_t))
+EMISSIONS = (("gaussian", "residual-gaussian"), ("student_t", _student_t_per_mode), ("student_t_tied", "student-t"))
 ENGINES = ("analytic", "mujoco")
 
 

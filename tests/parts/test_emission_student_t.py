@@ -16,6 +16,7 @@ from contacthmm.parts.emission_student_t import DOF_MAX, DOF_MIN, StudentTResidu
 
 
 def _random_part(K, Dy, R, rng, nus=(2.5, 7.0, 30.0), covariance_type="full", **kw):
+    kw.setdefault("tied_dof", False)   # a nu per mode: the nus below differ
     part = StudentTResidualEmission(K, Dy, R, covariance_type=covariance_type, **kw)
     part.A_ = rng.normal(size=(K, Dy, R))
     M = rng.normal(size=(K, Dy, Dy))
@@ -122,7 +123,7 @@ def test_em_recovers_two_known_modes():
     modes = rng.integers(2, size=30_000)
     y, X = _sampled(A, Sigma, nu, len(modes), rng, modes)
     batch = _batch(y, X)
-    part = StudentTResidualEmission(2, 1, 3)
+    part = StudentTResidualEmission(2, 1, 3, tied_dof=False)
     part.initialize(batch, modes)
     history = _em(part, batch, one_hot(modes, 2), 80)
     assert np.all(np.diff(history) >= -1e-9 * abs(history[-1]))
@@ -211,7 +212,7 @@ def test_fixed_dof_stays_fixed_and_counts_no_parameter():
                     rng.integers(2, size=2000))
     batch = _batch(y, X)
     fixed = StudentTResidualEmission(2, 2, 3, dof=6.5, fit_dof=False)
-    fitted = StudentTResidualEmission(2, 2, 3, dof=6.5)
+    fitted = StudentTResidualEmission(2, 2, 3, dof=6.5, tied_dof=False)
     labels = rng.integers(2, size=len(y))
     for p in (fixed, fitted):
         p.initialize(batch, labels)
@@ -221,7 +222,7 @@ def test_fixed_dof_stays_fixed_and_counts_no_parameter():
     gauss = ResidualGaussianEmission(2, 2, 3)
     assert fixed.n_parameters() == gauss.n_parameters()
     assert fitted.n_parameters() == gauss.n_parameters() + 2
-    assert StudentTResidualEmission(2, 2, 3, tied_dof=True).n_parameters() == gauss.n_parameters() + 1
+    assert StudentTResidualEmission(2, 2, 3).n_parameters() == gauss.n_parameters() + 1   # one shared nu
 
 
 def test_tied_dof_is_one_nu_fitted_to_every_mode():

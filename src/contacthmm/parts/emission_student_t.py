@@ -30,9 +30,9 @@ the modes' posteriors gamma_t(k) from the engine's forward-backward):
 
   is solved by ``scipy.optimize.brentq`` on [:data:`DOF_MIN`, :data:`DOF_MAX`]; the root, both
   ends and the current nu_k are compared by the objective itself and the best is kept, so the
-  step never lowers it.  With ``tied_dof=True`` one nu maximises the sum of that objective over
-  the modes (the same equation with the sums over t and k); with ``fit_dof=False`` nu_k stays
-  at ``dof``.
+  step never lowers it.  By default (``tied_dof=True``) one nu maximises the sum of that
+  objective over the modes (the same equation with the sums over t and k); ``tied_dof=False``
+  fits one per mode; with ``fit_dof=False`` nu_k stays at ``dof``.
 
 No step lowers sum_t sum_k gamma_t(k) log t_nu_k(y_t | A_k x_t, Sigma_k) plus :meth:`log_prior`
 (the E-step over u is exact and each block of the M-step a constrained maximiser: an EM step
@@ -204,10 +204,11 @@ class StudentTResidualEmission:
     fit_dof : bool
         Fit the degrees of freedom in the M-step (default) or keep them at ``dof``.
     tied_dof : bool
-        Fit one nu shared by all modes (maximising the objective summed over the modes) instead
-        of one per mode (default).  With spikes in the data, a mode with its own nu can turn
-        into a heavy-tailed mode that collects the outliers; a shared nu cannot
-        (``benchmarks/bench_robust.py`` measures both).
+        Fit one nu shared by all modes (default; it maximises the objective summed over the
+        modes), or one per mode (False).  With spikes in the data, a mode with its own nu can
+        turn into a heavy-tailed mode that collects the outliers, which a shared nu cannot
+        (``benchmarks/bench_robust.py`` measures both: on spiky MuJoCo pushes the shared nu keeps
+        the mass error near the Gaussian's on clean data, nu per mode does not).
 
     Attributes
     ----------
@@ -227,7 +228,7 @@ class StudentTResidualEmission:
     def __init__(self, n_modes: int | None = None, n_targets: int | None = None, n_regressors: int | None = None, *,
                  ridge: float = EMISSION_RIDGE, covariance_floor_std: float = COVARIANCE_FLOOR_STD,
                  covariance_type: str = "full", dof: float = DOF_START, fit_dof: bool = True,
-                 tied_dof: bool = False):
+                 tied_dof: bool = True):
         sizes = (n_modes, n_targets, n_regressors)
         self.n_modes, self.n_targets, self.n_regressors = (None if n is None else int(n) for n in sizes)
         self.ridge = float(ridge)
@@ -248,7 +249,7 @@ class StudentTResidualEmission:
     @classmethod
     def build(cls, n_modes: int, design, *, ridge: float = EMISSION_RIDGE,
               covariance_floor_std: float = COVARIANCE_FLOOR_STD, covariance_type: str = "full",
-              dof: float = DOF_START, fit_dof: bool = True, tied_dof: bool = False) -> "StudentTResidualEmission":
+              dof: float = DOF_START, fit_dof: bool = True, tied_dof: bool = True) -> "StudentTResidualEmission":
         """A sized part: K = ``n_modes``, Dy = ``design.n_targets``, R = ``design.n_regressors``."""
         return cls(n_modes, design.n_targets, design.n_regressors, ridge=ridge, covariance_floor_std=covariance_floor_std,
                    covariance_type=covariance_type, dof=dof, fit_dof=fit_dof, tied_dof=tied_dof)
