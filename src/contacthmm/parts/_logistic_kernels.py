@@ -68,6 +68,30 @@ VALUE, GRADIENT, HESSIAN = 0, 1, 2
 _OPTS = dict(cache=True, fastmath={"nnan", "ninf", "nsz", "contract"}, error_model="numpy")
 
 
+@njit(inline="always")
+def lane_log_softmax(u, K, B, umax, eu, s, log_s):
+    """The log normalisers of B softmaxes over K classes at once, one per SIMD lane: ``u`` (K B)
+    holds class k's logits in [k B, (k + 1) B).  Shifts u by each lane's largest logit (so no
+    exp overflows), then eu = exp(u), s = sum_k eu and log_s = log s (all (B,) but eu); after
+    the call u - log_s is the log softmax and eu / s the probabilities."""
+    for i in range(B):
+        umax[i] = u[i]
+        s[i] = 0.0
+    for k in range(1, K):
+        for i in range(B):
+            umax[i] = max(umax[i], u[k * B + i])
+    for k in range(K):
+        for i in range(B):
+            u[k * B + i] -= umax[i]
+    for x in range(K * B):
+        eu[x] = exp_fma(u[x])
+    for k in range(K):
+        for i in range(B):
+            s[i] += eu[k * B + i]
+    for i in range(B):
+        log_s[i] = log_fma(s[i])
+
+
 @njit(**_OPTS)
 def _load_block(PhiT, b0, m, ph):
     # ph[j, i] = PhiT[j, b0 + i] for the m samples of the block, zero in the padding lanes
@@ -295,24 +319,12 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
                     w = W[g, k * F1 + j]
                     for i in range(B):
                         z[k * B + i] += w * ph[j, i]
+            lane_log_softmax(z, K, B, zmax, e, s, log_s)
             for i in range(B):
-                zmax[i] = z[i]
                 ysum[i] = 0.0
-                s[i] = 0.0
-            for k in range(1, K):
-                for i in range(B):
-                    zmax[i] = max(zmax[i], z[k * B + i])
             for k in range(K):
                 for i in range(B):
-                    z[k * B + i] -= zmax[i]
-            for x in range(K * B):
-                e[x] = exp_fma(z[x])
-            for k in range(K):
-                for i in range(B):
-                    s[i] += e[k * B + i]
                     ysum[i] += y[k, i]
-            for i in range(B):
-                log_s[i] = log_fma(s[i])
             for k in range(K):
                 for i in range(B):
                     facc[i] += y[k, i] * (z[k * B + i] - log_s[i])

@@ -29,8 +29,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max, vlog1p_unit
-from contacthmm.parts._logistic_kernels import _OPTS, LANES, _load_block
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, row_max, vlog1p_unit
+from contacthmm.parts._logistic_kernels import _OPTS, LANES, _load_block, lane_log_softmax
 
 #: numba's inlining of the rows into their kernels.
 INLINE = "always"
@@ -119,22 +119,7 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
             for i in range(m):
                 log_e[b0 + i, k] = min(-z[i], 0.0) - soft[i]
                 log_stay[b0 + i, k] = min(z[i], 0.0) - soft[i]
-        for i in range(B):
-            zmax[i] = u[i]
-            s[i] = 0.0
-        for k in range(1, K):
-            for i in range(B):
-                zmax[i] = max(zmax[i], u[k * B + i])
-        for k in range(K):
-            for i in range(B):
-                u[k * B + i] -= zmax[i]
-        for i in range(K * B):
-            eu[i] = exp_fma(u[i])
-        for k in range(K):
-            for i in range(B):
-                s[i] += eu[k * B + i]
-        for i in range(B):
-            log_s[i] = log_fma(s[i])
+        lane_log_softmax(u, K, B, zmax, eu, s, log_s)
         for k in range(K):
             for i in range(m):
                 log_init[b0 + i, k] = u[k * B + i] - log_s[i]
