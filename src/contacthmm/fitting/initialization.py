@@ -31,6 +31,54 @@ KMEANS_MAX_SAMPLES = 250_000
 #: Rows per block when labelling all samples with the subset's centres (a few MB of scratch).
 LABEL_BLOCK_ROWS = 65_536
 
+#: Most model steps the initialisation reads.  A larger data set is initialised from a seeded
+#: subsample of whole sequences (:func:`init_sequences`), by the same rule in memory and in a
+#: streamed fit (``contacthmm.stream.fit``), so both start from the same parameters; at or
+#: below it every sequence is read and no number is drawn (the paper's data sets and the
+#: tests' are far below it).  Two million steps of a few columns are ~100 MB, a chunk's size.
+INIT_MAX_STEPS = 2_000_000
+
+
+def init_sequences(lengths, rng: np.random.Generator, max_steps: int = INIT_MAX_STEPS) -> np.ndarray | None:
+    """The sequences the initialisation reads: None (all of them) when their steps total at most
+    ``max_steps``; else the first sequences of a random permutation (drawn from ``rng``) whose
+    steps total at most ``max_steps`` (at least one), in their original order.
+
+    Parameters
+    ----------
+    lengths : int array (S,)
+        Model steps of every sequence, in the data set's order.
+    rng : numpy Generator
+        Drawn from only when a subsample is taken (one permutation of S).
+    max_steps : int
+
+    Returns
+    -------
+    int array (S',) sorted, or None
+    """
+    lengths = np.asarray(lengths, dtype=np.int64)
+    if int(lengths.sum()) <= max_steps:
+        return None
+    order = rng.permutation(len(lengths))
+    keep = order[np.cumsum(lengths[order]) <= max_steps]
+    return np.sort(keep if keep.size else order[:1])
+
+
+def batch_subset(batch: Batch, sequences: np.ndarray | None) -> Batch:
+    """The sequences ``sequences`` (sorted indices; None: all) of ``batch`` as a batch of their own."""
+    if sequences is None:
+        return batch
+    lengths = np.asarray(batch.lengths, dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    rows = np.concatenate([np.arange(starts[i], starts[i] + lengths[i]) for i in sequences])
+
+    def take(a):
+        return None if a is None else a[rows]
+
+    return Batch(lengths=lengths[sequences], targets=take(batch.targets), regressors=take(batch.regressors),
+                 features=take(batch.features), mass=None if batch.mass is None else batch.mass[sequences],
+                 obs=take(batch.obs), ids=[batch.ids[i] for i in sequences] if batch.ids else [])
+
 
 def _changes(batch: Batch) -> np.ndarray:
     return np.asarray(batch.targets if batch.targets is not None else batch.obs, float)

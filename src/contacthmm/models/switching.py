@@ -28,7 +28,7 @@ from contacthmm.models.design import DEFAULT_EMISSION_INPUTS, Design
 from contacthmm.models.model_file import READ_VERSIONS, VERSION
 from contacthmm.fitting.driver import FitReport, check_em_params  # noqa: F401 (FitReport: fit_reports_' type)
 from contacthmm.fitting.driver import fit_em, record_fit, resolve_fixed, starting_parts
-from contacthmm.fitting.initialization import initial_labels
+from contacthmm.fitting.initialization import batch_subset, init_sequences, initial_labels
 from contacthmm.models.registry import STATE_BASED, build_mode_parts, check_model_name
 from contacthmm.parts.covariance import covariance_model
 from contacthmm.parts.emission_residual import ResidualGaussianEmission
@@ -97,10 +97,11 @@ class _SwitchingEM:
             # its transition part) holds in the copy
             return copy.deepcopy(tuple(self.start[n] for n in PART_NAMES))
         parts = self.model._new_parts(self.design)
-        labels = initial_labels(self.batch, self.model.n_modes, self.model.init, rng)
+        batch = self.init_batch(rng)
+        labels = initial_labels(batch, self.model.n_modes, self.model.init, rng)
         # every part computes its initial parameters from the labels alone
         for p in parts:
-            p.initialize(self.batch, labels)
+            p.initialize(batch, labels)
         del labels  # one int64 per step: not to be held through EM
         for name, p in zip(PART_NAMES, parts):
             if name in self.start:   # its learnt values into the new part object, so ties stay
@@ -108,6 +109,11 @@ class _SwitchingEM:
                     if key.endswith("_"):
                         setattr(p, key, copy.deepcopy(value))
         return parts
+
+    def init_batch(self, rng: np.random.Generator):
+        """The batch the initialisation reads: above INIT_MAX_STEPS steps a seeded subsample of
+        whole sequences, by the rule a streamed fit uses too (``contacthmm.stream.fit``)."""
+        return batch_subset(self.batch, init_sequences(self.batch.lengths, rng))
 
     def prepare(self, starts) -> None:
         # the ARHMMs (dense transitions, one matrix per sequence) run on the fused kernel: the

@@ -1,0 +1,197 @@
+"""Streamed EM: a ``SwitchingModel`` fitted over a chunked source, on the package's one EM driver.
+
+The driver (:mod:`contacthmm.fitting.driver`) runs restarts, convergence and warnings exactly
+as in memory; this module supplies it a streamed configuration (an ``EMProblem``):
+
+* ``initialize``: the in-memory rule on the data set's sequence lengths
+  (:func:`~contacthmm.fitting.initialization.init_sequences`): every sequence when the data
+  set has at most :data:`~contacthmm.fitting.initialization.INIT_MAX_STEPS` steps, else a
+  seeded subsample of whole sequences; those sequences are read from the source into one
+  batch and initialised as in memory, so both fits start from the same parameters;
+* ``e_step``: one pass over the chunks, every chunk's statistics from the kernel an in-memory
+  fit runs (:func:`contacthmm.stream.statistics.switching_chunk_statistics`), per-sequence
+  values kept in the global order and sums added with compensation
+  (:class:`~contacthmm.stream.statistics.SummedStatistics`);
+* the M-steps: the parts' own, from the summed statistics; what they read of the batch besides
+  (the mass of every sequence) is kept from the pre-pass, one number per sequence.
+
+On data that fit in memory the streamed fit equals the in-memory fit (same data, same seed) to
+rounding in every parameter and the log-likelihood.  Memory: one chunk and its statistics, the
+initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per sequence.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.data.trajectory import TrajectorySet
+from contacthmm.errors import ModelError
+from contacthmm.models.switching import _SwitchingEM
+from contacthmm.parts.base import Batch
+from contacthmm.stream.prepass import LayoutCheck, prepass
+from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
+
+__all__ = ["StreamedSwitchingEM", "fit_stream"]
+
+#: Models whose E-step statistics are sums (the fused kernels' ``EMStatistics``): streamed.
+STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep")
+
+
+class _SequenceTable:
+    """Pre-pass accumulator: model steps and mass of every sequence, in the global order."""
+
+    def __init__(self):
+        self.steps, self.mass = [], []
+
+    def add(self, chunk: TrajectorySet, index: int) -> None:
+        self.steps.append(np.array([t.n_steps for t in chunk], dtype=np.int64))
+        self.mass.append(np.asarray(chunk.masses, dtype=float))
+
+    def result(self):
+        return np.concatenate(self.steps), np.concatenate(self.mass)
+
+
+def _chunk_bar(enabled: bool, n_chunks: int):
+    from contacthmm.io.progress import progress_bar
+
+    return progress_bar(enabled, n_chunks, "E-step", "chunk")
+
+
+class StreamedSwitchingEM(_SwitchingEM):
+    """A SwitchingModel's streamed configuration of the EM driver (see the module docstring):
+    the in-memory configuration's parts, M-steps, priors and words, with a streamed E-step and
+    initialisation.  Its ``batch`` holds what the M-steps read besides the statistics: the
+    steps and mass of every sequence.
+
+    Parameters
+    ----------
+    model : SwitchingModel
+    design : Design
+    source : ChunkedSource or re-iterable of TrajectorySet chunks
+    start : dict
+        Parts held from the model (warm start, fixed parts), as in memory.
+    steps, mass : arrays (S,)
+        Model steps and mass of every sequence (the pre-pass).
+    n_chunks : int
+    chunk_progress : bool
+        A progress bar over the chunks of every E-step.
+    """
+
+    def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
+                 chunk_progress: bool = False):
+        super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
+        self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
+        self.init_trajectories = None
+
+    def init_batch(self, rng: np.random.Generator):
+        from contacthmm.fitting.initialization import init_sequences
+
+        # the in-memory rule on the same lengths: the same sequences, read from the source
+        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng))
+        return self.design.batch(self.init_trajectories)
+
+    def prepare(self, starts) -> None:
+        """Nothing: every E-step reads the chunks and lays them out anew."""
+
+    def e_step(self, parts):
+        return streamed_statistics(parts, self.design, self.source, n_chunks=self.n_chunks,
+                                   progress=self.chunk_progress)
+
+    def data_numbers(self):
+        n_steps, dims = int(np.sum(self.batch.lengths)), self.design.n_targets
+        return n_steps * dims, f"{n_steps} steps x {dims} state dimensions"
+
+
+def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
+    """The sequences ``chosen`` (global indices, sorted; None: all) of ``source``, in one set."""
+    out, offset = [], 0
+    for chunk in source:
+        n = len(chunk)
+        if chosen is None:
+            out.extend(chunk)
+        else:
+            lo, hi = np.searchsorted(chosen, [offset, offset + n])
+            out.extend(chunk[int(i - offset)] for i in chosen[lo:hi])
+        offset += n
+    return TrajectorySet(out)
+
+
+def streamed_statistics(parts, design, source, *, n_chunks: int | None = None, progress: bool = False):
+    """The E-step statistics of ``parts`` over ``source``, chunk by chunk in the global order
+    (:class:`~contacthmm.stream.statistics.SummedStatistics`), with an optional bar over the chunks."""
+    acc = _Sums()
+    bar = _chunk_bar(progress, n_chunks or 0)
+    try:
+        for chunk in source:
+            acc.add(switching_chunk_statistics(parts, design.batch(chunk)))
+            bar.update(1)
+    finally:
+        bar.close()
+    return acc.result()
+
+
+def fit_stream(model, source, *, chunk_progress: bool = False):
+    """Fit ``model`` (a :class:`~contacthmm.models.switching.SwitchingModel`) by EM over a
+    chunked source, holding one chunk at a time.
+
+    Parameters
+    ----------
+    model : SwitchingModel
+        Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
+        ``warm_start``, ``fixed``, ...); models streamed: ARHMM-MassIndep, ARHMM-MassDep.
+    source : ChunkedSource or re-iterable of TrajectorySet chunks
+        Read once for the pre-pass (layout, sequence lengths and masses), once for the
+        initialisation's sequences, and once per E-step.
+    chunk_progress : bool
+        A progress bar (stderr) over the chunks of every E-step.
+
+    Returns
+    -------
+    model
+        Fitted, with the attributes ``fit`` sets; equal (to rounding) to ``model.fit`` on the
+        same data with the same seed.  ``sample_rate_`` is that of the initialisation's
+        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first chunk's when every
+        part is held).
+    """
+    from contacthmm.data.sample_rate import sample_rate
+    from contacthmm.fitting.driver import fit_em, record_fit, starting_parts
+    from contacthmm.models.design import Design
+    from contacthmm.models.switching import PART_NAMES
+
+    model._check_params()
+    if model.model not in STREAMED_MODELS:
+        raise ModelError(f"{model.model} is not streamed yet; stream one of {', '.join(STREAMED_MODELS)}, "
+                         "or fit it in memory")
+    layout, (steps, mass) = prepass(source, LayoutCheck(), _SequenceTable())
+    first = next(iter(source))
+    design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
+    fixed = model._fixed_set()
+    fitted = hasattr(model, "emission_")
+    kept = starting_parts(PART_NAMES, set(PART_NAMES) if fitted else set(), fixed, model.warm_start,
+                          set(PART_NAMES) if getattr(model, "_parts_given", False) else set(),
+                          "given to from_parts (or read from a model file)", label=lambda n: f"the {n} part")
+    start = {}
+    if kept:
+        if design.to_dict() != model.design_.to_dict() or model.n_modes != model.emission_.n_modes:
+            raise ModelError("starting from the fitted parts (warm_start=True, or fixed parts) needs the model, "
+                             "n_modes, emission_inputs and data layout the model was fitted with; set "
+                             "warm_start=False and fixed=() to fit afresh")
+        design = model.design_
+        start = {n: p for n, p in zip(PART_NAMES, model.parts_) if n in kept}
+    if model.n_modes > layout.n_steps:
+        raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+                         "more data")
+    problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress)
+    result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
+    parts = result.parts
+    model.design_ = design
+    model.initial_, model.transitions_, model.emission_ = parts
+    record_fit(model, result)
+    model.log_likelihood_ = problem.e_step(parts).total_log_likelihood
+    model._fitted_model = model.model
+    model._parts_given = False
+    model._set_input_names(design)
+    init = problem.init_trajectories
+    # every part held: no sequences were read for the initialisation; the first chunk's rate
+    model.sample_rate_ = sample_rate(init if init is not None else first)
+    return model

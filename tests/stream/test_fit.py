@@ -1,0 +1,124 @@
+"""Streamed EM equals the in-memory fit (same data, same seed) for 1, 3 and 7 chunks."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from contacthmm.fitting import initialization
+from contacthmm.models.switching import SwitchingModel
+from contacthmm.stream.fit import fit_stream
+from tests.stream._data import CHUNK_COUNTS, pushes, split
+
+RTOL = 1e-8
+
+
+@pytest.fixture(scope="module")
+def data():
+    return pushes()
+
+
+def params(m):
+    """Every learnt array of the three parts, by name."""
+    out = {}
+    for name, part in zip(("initial", "transitions", "emission"), m.parts_):
+        for key, value in vars(part).items():
+            if key.endswith("_"):
+                out[f"{name}.{key}"] = np.asarray(value, dtype=float)
+    return out
+
+
+def assert_same_fit(got, want):
+    """Every parameter array within RTOL of the in-memory one, relative to its size (a small
+    regression coefficient beside large ones carries the Gram solve's conditioning, not an error
+    of the sums), and the objective's history and the log-likelihood within RTOL."""
+    pg, pw = params(got), params(want)
+    assert pg.keys() == pw.keys()
+    for key in pw:
+        finite = np.isfinite(pw[key])
+        np.testing.assert_array_equal(np.isfinite(pg[key]), finite, err_msg=key)
+        a, b = pg[key][finite], pw[key][finite]
+        assert np.linalg.norm(a - b) <= RTOL * max(np.linalg.norm(b), 1e-300), key
+    assert got.log_likelihood_ == pytest.approx(want.log_likelihood_, rel=RTOL)
+    np.testing.assert_allclose(got.history_, want.history_, rtol=RTOL)
+    assert (got.n_iter_, got.converged_) == (want.n_iter_, want.converged_)
+    assert len(got.fit_reports_) == len(want.fit_reports_)
+
+
+def fit_both(data, n_chunks, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = SwitchingModel(**kw).fit(data)
+        got = fit_stream(SwitchingModel(**kw), split(data, n_chunks))
+    return got, want
+
+
+@pytest.mark.parametrize("n_chunks", CHUNK_COUNTS)
+@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep"])
+def test_streamed_fit_equals_in_memory(data, model, n_chunks):
+    got, want = fit_both(data, n_chunks, model=model, n_modes=3, max_iter=15, random_state=4)
+    assert_same_fit(got, want)
+    assert got.sample_rate_ == want.sample_rate_
+    np.testing.assert_array_equal(got.feature_names_in_, want.feature_names_in_)
+
+
+def test_every_restart_streams_as_in_memory(data):
+    # restarts that reach one optimum (up to a relabelling of the modes) tie to rounding, so
+    # which one is kept may differ: every restart's own run is what must agree
+    got, want = fit_both(data, 3, model="arhmm-massdep", n_modes=3, n_init=3, max_iter=10, random_state=5)
+    assert len(got.fit_reports_) == 3
+    for g, w in zip(got.fit_reports_, want.fit_reports_):
+        np.testing.assert_allclose(g.history, w.history, rtol=RTOL)
+        assert (g.n_iter, g.converged) == (w.n_iter, w.converged)
+
+
+def test_kmeans_initialisation_and_convergence_too(data):
+    got, want = fit_both(data, 3, model="arhmm-massindep", n_modes=2, init="kmeans", max_iter=200, tol=1e-4,
+                         random_state=1)
+    assert want.converged_
+    assert_same_fit(got, want)
+
+
+def test_above_the_bound_both_initialise_from_the_same_subsample(data, monkeypatch):
+    # a bound below the data set's steps: both fits draw the same seeded subsample of sequences
+    lengths = np.array([t.n_steps for t in data])
+    bound = int(lengths.sum()) // 2
+    monkeypatch.setattr(initialization.init_sequences, "__defaults__", (bound,))
+    assert len(initialization.init_sequences(lengths, np.random.default_rng(0))) < len(data)
+    got, want = fit_both(data, 7, model="arhmm-massindep", n_modes=3, max_iter=5, random_state=2)
+    assert_same_fit(got, want)
+    monkeypatch.setattr(initialization.init_sequences, "__defaults__", (int(lengths.sum()),))
+    _, whole = fit_both(data, 1, model="arhmm-massindep", n_modes=3, max_iter=5, random_state=2)
+    assert whole.log_likelihood_ != want.log_likelihood_   # the subsample did change the start
+
+
+def test_init_sequences_rule():
+    rng = np.random.default_rng(0)
+    lengths = np.array([5, 7, 3, 9, 4])
+    assert initialization.init_sequences(lengths, rng, max_steps=28) is None
+    state = rng.bit_generator.state
+    assert initialization.init_sequences(lengths, rng, max_steps=28) is None
+    assert rng.bit_generator.state == state          # at or below the bound nothing is drawn
+    chosen = initialization.init_sequences(lengths, np.random.default_rng(3), max_steps=12)
+    assert list(chosen) == sorted(chosen) and lengths[chosen].sum() <= 12
+    again = initialization.init_sequences(lengths, np.random.default_rng(3), max_steps=12)
+    np.testing.assert_array_equal(chosen, again)
+    only = initialization.init_sequences(np.array([20, 30]), np.random.default_rng(0), max_steps=10)
+    assert len(only) == 1                            # one sequence longer than the bound: that one alone
+
+
+def test_fixed_and_warm_start_stream_too(data):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = SwitchingModel(model="arhmm-massindep", n_modes=3, max_iter=4, random_state=0).fit(data)
+        want.set_params(fixed=("emission",), max_iter=4).fit(data)
+        got = SwitchingModel(model="arhmm-massindep", n_modes=3, max_iter=4, random_state=0).fit(data)
+        fit_stream(got.set_params(fixed=("emission",)), split(data, 3))
+    assert_same_fit(got, want)
+
+
+def test_not_yet_streamed_model_is_refused(data):
+    from contacthmm.errors import ModelError
+
+    with pytest.raises(ModelError, match="starhmm-std is not streamed"):
+        fit_stream(SwitchingModel(model="starhmm-std", n_modes=2), split(data, 2))
