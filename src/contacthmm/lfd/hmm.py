@@ -1195,7 +1195,14 @@ class _GaussianEM:
         return not ("means" in fixed and "covariances" not in fixed)
 
     def initialize(self, rng: np.random.Generator):
-        return self.model._initialized(self.batch, self.start_z, rng)
+        return self.model._initialized(self.init_batch(rng), self.start_z, rng)
+
+    def init_batch(self, rng: np.random.Generator) -> Batch:
+        """The batch the initialisation reads: above INIT_MAX_STEPS samples a seeded subsample of
+        whole sequences, by the rule a streamed fit uses too (``contacthmm.stream.fit_gaussian``)."""
+        from contacthmm.fitting.initialization import batch_subset, init_sequences
+
+        return batch_subset(self.batch, init_sequences(self.batch.lengths, rng))
 
     def prepare(self, starts) -> None:
         raw, self.raw = self.raw, None

@@ -1,0 +1,78 @@
+"""Streamed Baum-Welch of GaussianHMM equals the in-memory fit (same data, same seed)."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from contacthmm.errors import DataError, ModelError
+from contacthmm.fitting import initialization
+from contacthmm.lfd.hmm import GaussianHMM
+from contacthmm.stream.fit_gaussian import fit_stream_hmm
+from tests.stream._data import CHUNK_COUNTS
+
+RTOL = 1e-8
+
+
+@pytest.fixture(scope="module")
+def demos():
+    # three regimes of a 2-D walk, switching by a known HMM, in demonstrations of unequal lengths
+    hmm = GaussianHMM.from_params(np.array([0.6, 0.3, 0.1]),
+                                  np.array([[0.9, 0.08, 0.02], [0.05, 0.9, 0.05], [0.02, 0.08, 0.9]]),
+                                  np.array([[0.0, 0.0], [2.0, 1.0], [4.0, -1.0]]),
+                                  np.array([np.eye(2) * s for s in (0.2, 0.3, 0.1)]))
+    rng = np.random.default_rng(1)
+    return [hmm.sample(int(n), random_state=int(rng.integers(1 << 30)))[0] for n in rng.integers(30, 90, size=30)]
+
+
+def chunked(demos, n):
+    return [demos[int(c[0]):int(c[-1]) + 1] for c in np.array_split(np.arange(len(demos)), n)]
+
+
+def fit_both(demos, n_chunks, **kw):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = GaussianHMM(**kw).fit(demos)
+        got = fit_stream_hmm(GaussianHMM(**kw), chunked(demos, n_chunks))
+    return got, want
+
+
+def assert_same(got, want):
+    for name in ("startprob_", "transmat_", "means_", "covariances_"):
+        a, b = getattr(got, name), getattr(want, name)
+        assert np.linalg.norm(a - b) <= RTOL * np.linalg.norm(b), name
+    assert got.log_likelihood_ == pytest.approx(want.log_likelihood_, rel=RTOL)
+    np.testing.assert_allclose(got.history_, want.history_, rtol=RTOL)
+    np.testing.assert_allclose(got.state_weights_, want.state_weights_, rtol=RTOL)
+    np.testing.assert_array_equal(got.scaler_.data_min_, want.scaler_.data_min_)
+    np.testing.assert_array_equal(got.scaler_.scale_, want.scaler_.scale_)
+    assert (got.n_iter_, got.converged_) == (want.n_iter_, want.converged_)
+
+
+@pytest.mark.parametrize("n_chunks", CHUNK_COUNTS)
+def test_streamed_gaussian_hmm_equals_in_memory(demos, n_chunks):
+    got, want = fit_both(demos, n_chunks, n_states=3, max_iter=40, random_state=3)
+    assert_same(got, want)
+
+
+@pytest.mark.parametrize("kw", [{"normalize": False, "covariance_type": "diag"},
+                                {"covariance_type": "spherical"}])
+def test_covariance_types_and_units_stream_too(demos, kw):
+    got, want = fit_both(demos, 3, n_states=3, max_iter=10, random_state=0, **kw)
+    assert_same(got, want)
+
+
+def test_above_the_bound_the_same_subsample(demos, monkeypatch):
+    bound = sum(len(d) for d in demos) // 3
+    monkeypatch.setattr(initialization.init_sequences, "__defaults__", (bound,))
+    got, want = fit_both(demos, 7, n_states=3, max_iter=10, random_state=6)
+    assert_same(got, want)
+
+
+def test_refusals(demos):
+    with pytest.raises(ModelError, match="not streamed"):
+        fit_stream_hmm(GaussianHMM(n_states=2, fixed=("means",)), chunked(demos, 2))
+    bad = [demos[0].copy()]
+    bad[0][3, 1] = np.nan
+    with pytest.raises(DataError, match="chunk 1: a demonstration holds NaN"):
+        fit_stream_hmm(GaussianHMM(n_states=2), [demos[1:3], bad])
