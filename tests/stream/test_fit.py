@@ -54,9 +54,10 @@ def fit_both(data, n_chunks, **kw):
 
 
 @pytest.mark.parametrize("n_chunks", CHUNK_COUNTS)
-@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep"])
+@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep", "starhmm-ee"])
 def test_streamed_fit_equals_in_memory(data, model, n_chunks):
-    got, want = fit_both(data, n_chunks, model=model, n_modes=3, max_iter=15, random_state=4)
+    features = "box-hand, desired-hand, mass" if model.startswith("starhmm") else None
+    got, want = fit_both(data, n_chunks, model=model, n_modes=3, max_iter=15, random_state=4, features=features)
     assert_same_fit(got, want)
     assert got.sample_rate_ == want.sample_rate_
     np.testing.assert_array_equal(got.feature_names_in_, want.feature_names_in_)

@@ -22,6 +22,8 @@ initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 from contacthmm.data.trajectory import TrajectorySet
@@ -34,7 +36,7 @@ from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 __all__ = ["StreamedSwitchingEM", "fit_stream"]
 
 #: Models whose E-step statistics are sums (the fused kernels' ``EMStatistics``): streamed.
-STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep")
+STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-ee")
 
 
 class _SequenceTable:
@@ -82,6 +84,7 @@ class StreamedSwitchingEM(_SwitchingEM):
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
         self.init_trajectories = None
+        self._e_parts = self._absmax = None
 
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
@@ -94,8 +97,27 @@ class StreamedSwitchingEM(_SwitchingEM):
         """Nothing: every E-step reads the chunks and lays them out anew."""
 
     def e_step(self, parts):
+        if self.model.model == "starhmm-ee":
+            # the transition M-step's Newton passes recompute the weights from these parameters
+            self._e_parts = copy.deepcopy(tuple(parts))
         return streamed_statistics(parts, self.design, self.source, n_chunks=self.n_chunks,
                                    progress=self.chunk_progress)
+
+    def m_steps(self, free: frozenset):
+        steps = super().m_steps(free)
+        if self.model.model != "starhmm-ee":
+            return steps
+        return [(name, self._ee_transitions if name == "transitions" else step) for name, step in steps]
+
+    def _ee_transitions(self, parts, statistics) -> None:
+        from contacthmm.stream.newton import design_absmax, ee_transition_m_step
+
+        transitions = parts[1]
+        key = (transitions.feature_mean_.tobytes(), transitions.feature_scale_.tobytes())
+        if self._absmax is None or self._absmax[0] != key:   # once per standardisation (per restart)
+            self._absmax = (key, design_absmax(transitions, self.design, self.source))
+        ee_transition_m_step(transitions, self._e_parts, self.design, self.source, self._absmax[1],
+                             chunk_statistics=switching_chunk_statistics)
 
     def data_numbers(self):
         n_steps, dims = int(np.sum(self.batch.lengths)), self.design.n_targets

@@ -1,0 +1,152 @@
+"""STARHMM-EE's transition M-step streamed: Newton's method with every pass summed over chunks.
+
+In memory the M-step runs :func:`contacthmm.parts._logistic_kernels.newton_solve`: a loop of
+passes over the samples (value, gradient, Hessian), each reduced by
+:func:`~contacthmm.parts._logistic_kernels._newton_advance`, which moves every group on
+(accept, backtrack, stop) and says what the next pass computes.  Here the same loop runs with
+each pass made chunk by chunk: a chunk's pass is the same compiled kernel on the chunk's
+design and weights, and the chunks' sums are added in the global order before the same
+``_newton_advance`` reads them.  So the steps, the line search and the stopping rule are the
+in-memory ones, on sums equal to rounding.
+
+The weights a pass reads (the E-step's p(rho_t = i, eps_t | data) and the initiation targets)
+are per step: they are **recomputed per chunk** for every pass, from the parameters of the
+iteration's E-step (a copy kept by the E-step), not held for the whole data set.  A pass thus
+costs one chunk E-step per chunk; the termination logistics and the initiation softmax run
+their Newton loops side by side, so one pass over the chunks serves both.  With the package's
+one Newton step per EM iteration (``NEWTON_STEPS_PER_EM_ITERATION``) an M-step is a pass for
+the gradient and Hessian and one for the trial point (more only when the line search
+backtracks).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from contacthmm.parts import _logistic_kernels as kern
+from contacthmm.parts import logistic as lg
+
+__all__ = ["ee_transition_m_step"]
+
+
+class _Solve:
+    """One ``newton_solve`` whose passes are fed from outside (:meth:`add_chunk`, :meth:`advance`)."""
+
+    def __init__(self, kind: int, X0: np.ndarray, n: int, F1: int, K: int, l2: float, max_iter: int,
+                 absmax: np.ndarray):
+        G, D = X0.shape
+        self.kind, self.G, self.F1, self.K = kind, G, F1, K
+        NH = F1 * (F1 + 1) // 2
+        logistic = kind == kern.LOGISTIC
+        self.sums = (np.zeros((1 if logistic else 0, G)), np.zeros((1 if logistic else 0, G, F1)),
+                     np.zeros((1 if logistic else 0, G, NH)), np.zeros((0 if logistic else 1, G)),
+                     np.zeros((0 if logistic else 1, G, K, F1)),
+                     np.zeros((0 if logistic else 1, G, max(K * (K - 1) // 2, 1), NH)))
+        self.X = np.array(X0, dtype=np.float64, order="C")
+        self.Xe = self.X.copy()
+        self.f, self.f_start = np.zeros(G), np.zeros(G)
+        self.g, self.H, self.d = np.zeros((G, D)), np.zeros((G, D, D)), np.zeros((G, D))
+        self.lam2, self.t = np.zeros(G), np.ones(G)
+        self.shrinks, self.steps = np.zeros(G, np.int64), np.zeros(G, np.int64)
+        self.state = np.full(G, kern._REFRESH, np.int64)
+        self.flags = np.zeros((kern._N_FLAGS, G), np.bool_)
+        self.mask = np.zeros(G, np.bool_)
+        self.rules = (float(l2), int(max_iter), float(lg.NEWTON_TOL) * max(int(n), 1), float(lg.NEWTON_STEP_TOL),
+                      float(lg.ARMIJO_SLOPE), float(lg.BACKTRACK_FACTOR), int(lg.MAX_BACKTRACKS),
+                      float(lg.ROUNDING_DECREASE), float(lg.CHOLESKY_JITTER), np.ascontiguousarray(absmax), int(K))
+        self.passes = 0
+        self.level = self._advance(False)
+
+    def _state(self):
+        return (self.X, self.Xe, self.f, self.f_start, self.g, self.H, self.d, self.lam2, self.t, self.shrinks,
+                self.steps, self.state, self.flags, self.mask)
+
+    def _advance(self, update: bool) -> int:
+        return int(kern._newton_advance(self.kind, update, update and self.passes == 1, *self._state(), *self.sums,
+                                        *self.rules))
+
+    def start_pass(self) -> None:
+        for s in self.sums:
+            s[...] = 0.0
+
+    def add_chunk(self, PhiT, P, Q, Yt) -> None:
+        """The chunk's sums of this pass (the in-memory kernel on the chunk), added to the pass's."""
+        nc = max(1, -(-PhiT.shape[1] // kern.CHUNK))
+        chunk = tuple(np.zeros((nc if s.shape[0] else 0, *s.shape[1:])) for s in self.sums)
+        kern._chunk_sums(self.kind, self.Xe, self.mask, PhiT, P, Q, Yt, self.level, *chunk,
+                         kern.PARALLEL_MIN_SAMPLES)
+        for total, part in zip(self.sums, chunk):
+            if part.shape[0]:
+                total[0] += part.sum(axis=0)
+
+    def finish_pass(self) -> None:
+        self.passes += 1
+        self.level = self._advance(True)
+
+
+def design_absmax(transitions, design, source) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """max |phi_j| of every design column over the whole source, for the transitions' rows
+    ("next") and all rows ("all"), and the numbers of transitions and sequences (one pass, no
+    E-step: the design depends only on the data and the fixed standardisation)."""
+    nxt = alls = None
+    n_tr = n_seq = 0
+    for chunk in source:
+        batch = design.batch(chunk)
+        a, b = transitions.design_absmax(batch, "next"), transitions.design_absmax(batch, "all")
+        nxt = a if nxt is None else np.maximum(nxt, a)
+        alls = b if alls is None else np.maximum(alls, b)
+        n_tr += int(np.sum(batch.lengths)) - len(batch.lengths)
+        n_seq += len(batch.lengths)
+    return nxt, alls, n_tr, n_seq
+
+
+def ee_transition_m_step(transitions, e_parts, design, source, absmax, *, chunk_statistics,
+                         max_iter: int = lg.NEWTON_STEPS_PER_EM_ITERATION) -> int:
+    """STARHMM-EE's transition M-step (``EntryExitTransitions.fit_weights``) over a source, in place.
+
+    Parameters
+    ----------
+    transitions : EntryExitTransitions
+        Updated in place (``theta_term_``, ``theta_init_``).
+    e_parts : (initial, transitions, emission)
+        The parts of the iteration's E-step, from which every pass recomputes the weights.
+    design : Design
+    source : ChunkedSource or re-iterable of chunks
+    absmax : tuple
+        :func:`design_absmax` of the source.
+    chunk_statistics : callable (parts, batch) -> EEStatistics
+    max_iter : int
+        Newton steps of each regression (the in-memory M-step's).
+
+    Returns
+    -------
+    int
+        Passes made over the chunks.
+    """
+    ab_next, ab_all, n_tr, n_seq = absmax
+    K, F1 = transitions.theta_term_.shape
+    l2 = float(transitions.l2)
+    term = _Solve(kern.LOGISTIC, transitions.theta_term_.reshape(K, F1), n_tr, F1, 1, l2, max_iter, ab_next)
+    init = _Solve(kern.SOFTMAX, transitions.theta_init_.reshape(1, K * F1), n_tr + n_seq, F1, K, l2, max_iter,
+                  ab_all)
+    passes = 0
+    while term.level >= 0 or init.level >= 0:
+        active = [s for s in (term, init) if s.level >= 0]
+        for s in active:
+            s.start_pass()
+        for chunk in source:
+            batch = design.batch(chunk)
+            stats = chunk_statistics(e_parts, batch)
+            if term.level >= 0:
+                term.add_chunk(transitions.design_T(batch, "next"), stats.stay_T, stats.term_T,
+                               np.empty((K, 1, 0)))
+            if init.level >= 0:
+                unused = np.empty((1, 0))
+                init.add_chunk(transitions.design_T(batch, "all"), unused, unused,
+                               np.ascontiguousarray(stats.init_T[None]))
+        for s in active:
+            s.finish_pass()
+        passes += 1
+    transitions.theta_term_ = term.X.reshape(transitions.theta_term_.shape)
+    transitions.theta_init_ = init.X.reshape(transitions.theta_init_.shape)
+    return passes
