@@ -28,16 +28,25 @@ def params(m):
     return out
 
 
-def assert_same_fit(got, want):
-    """Every parameter array within RTOL of the in-memory one, relative to its size (a small
-    regression coefficient beside large ones carries the Gram solve's conditioning, not an error
-    of the sums), and the objective's history and the log-likelihood within RTOL."""
+def assert_same_fit(got, want, data):
+    """Every parameter array within RTOL of the in-memory one, relative to its size, and the
+    objective's history and the log-likelihood within RTOL.
+
+    The regression matrices A_k are judged by what they are, the predicted state changes A_k x_t
+    on the data's regressors: the mass column of x_t = [m, a_t, 1] is nearly collinear with the
+    constant within a mode, so a coefficient of A_k alone carries the Gram solve's condition
+    number (~1e8 here) times the rounding of the sums, while A_k x_t is determined to rounding.
+    """
     pg, pw = params(got), params(want)
     assert pg.keys() == pw.keys()
+    X = want.design_.batch(data).regressors
     for key in pw:
-        finite = np.isfinite(pw[key])
-        np.testing.assert_array_equal(np.isfinite(pg[key]), finite, err_msg=key)
-        a, b = pg[key][finite], pw[key][finite]
+        a, b = pg[key], pw[key]
+        if key == "emission.A_":
+            a, b = np.einsum("kyr,tr->kty", a, X), np.einsum("kyr,tr->kty", b, X)
+        finite = np.isfinite(b)
+        np.testing.assert_array_equal(np.isfinite(a), finite, err_msg=key)
+        a, b = a[finite], b[finite]
         assert np.linalg.norm(a - b) <= RTOL * max(np.linalg.norm(b), 1e-300), key
     assert got.log_likelihood_ == pytest.approx(want.log_likelihood_, rel=RTOL)
     np.testing.assert_allclose(got.history_, want.history_, rtol=RTOL)
@@ -54,11 +63,14 @@ def fit_both(data, n_chunks, **kw):
 
 
 @pytest.mark.parametrize("n_chunks", CHUNK_COUNTS)
-@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep", "starhmm-ee"])
+@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep", "starhmm-ee", "starhmm-std"])
 def test_streamed_fit_equals_in_memory(data, model, n_chunks):
     features = "box-hand, desired-hand, mass" if model.startswith("starhmm") else None
-    got, want = fit_both(data, n_chunks, model=model, n_modes=3, max_iter=15, random_state=4, features=features)
-    assert_same_fit(got, want)
+    # tol small: EM runs several iterations (the differences of rounding must not grow over them)
+    got, want = fit_both(data, n_chunks, model=model, n_modes=3, max_iter=15, tol=1e-10, random_state=4,
+                         features=features)
+    assert want.n_iter_ >= 3
+    assert_same_fit(got, want, data)
     assert got.sample_rate_ == want.sample_rate_
     np.testing.assert_array_equal(got.feature_names_in_, want.feature_names_in_)
 
@@ -77,7 +89,7 @@ def test_kmeans_initialisation_and_convergence_too(data):
     got, want = fit_both(data, 3, model="arhmm-massindep", n_modes=2, init="kmeans", max_iter=200, tol=1e-4,
                          random_state=1)
     assert want.converged_
-    assert_same_fit(got, want)
+    assert_same_fit(got, want, data)
 
 
 def test_above_the_bound_both_initialise_from_the_same_subsample(data, monkeypatch):
@@ -87,7 +99,7 @@ def test_above_the_bound_both_initialise_from_the_same_subsample(data, monkeypat
     monkeypatch.setattr(initialization.init_sequences, "__defaults__", (bound,))
     assert len(initialization.init_sequences(lengths, np.random.default_rng(0))) < len(data)
     got, want = fit_both(data, 7, model="arhmm-massindep", n_modes=3, max_iter=5, random_state=2)
-    assert_same_fit(got, want)
+    assert_same_fit(got, want, data)
     monkeypatch.setattr(initialization.init_sequences, "__defaults__", (int(lengths.sum()),))
     _, whole = fit_both(data, 1, model="arhmm-massindep", n_modes=3, max_iter=5, random_state=2)
     assert whole.log_likelihood_ != want.log_likelihood_   # the subsample did change the start
@@ -115,11 +127,6 @@ def test_fixed_and_warm_start_stream_too(data):
         want.set_params(fixed=("emission",), max_iter=4).fit(data)
         got = SwitchingModel(model="arhmm-massindep", n_modes=3, max_iter=4, random_state=0).fit(data)
         fit_stream(got.set_params(fixed=("emission",)), split(data, 3))
-    assert_same_fit(got, want)
+    assert_same_fit(got, want, data)
 
 
-def test_not_yet_streamed_model_is_refused(data):
-    from contacthmm.errors import ModelError
-
-    with pytest.raises(ModelError, match="starhmm-std is not streamed"):
-        fit_stream(SwitchingModel(model="starhmm-std", n_modes=2), split(data, 2))

@@ -28,6 +28,7 @@ import numpy as np
 
 from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import ModelError
+from contacthmm.models.registry import STATE_BASED
 from contacthmm.models.switching import _SwitchingEM
 from contacthmm.parts.base import Batch
 from contacthmm.stream.prepass import LayoutCheck, prepass
@@ -36,7 +37,7 @@ from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 __all__ = ["StreamedSwitchingEM", "fit_stream"]
 
 #: Models whose E-step statistics are sums (the fused kernels' ``EMStatistics``): streamed.
-STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-ee")
+STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-ee", "starhmm-std")
 
 
 class _SequenceTable:
@@ -84,7 +85,7 @@ class StreamedSwitchingEM(_SwitchingEM):
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
         self.init_trajectories = None
-        self._e_parts = self._absmax = None
+        self._e_parts = self._info = None
 
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
@@ -97,7 +98,7 @@ class StreamedSwitchingEM(_SwitchingEM):
         """Nothing: every E-step reads the chunks and lays them out anew."""
 
     def e_step(self, parts):
-        if self.model.model == "starhmm-ee":
+        if self.model.model in STATE_BASED:
             # the transition M-step's Newton passes recompute the weights from these parameters
             self._e_parts = copy.deepcopy(tuple(parts))
         return streamed_statistics(parts, self.design, self.source, n_chunks=self.n_chunks,
@@ -105,19 +106,40 @@ class StreamedSwitchingEM(_SwitchingEM):
 
     def m_steps(self, free: frozenset):
         steps = super().m_steps(free)
-        if self.model.model != "starhmm-ee":
-            return steps
-        return [(name, self._ee_transitions if name == "transitions" else step) for name, step in steps]
+        if self.model.model == "starhmm-ee":
+            return [(name, self._ee_transitions if name == "transitions" else step) for name, step in steps]
+        if self.model.model == "starhmm-std":
+            swap = {"initial": self._std_initial, "transitions": self._std_transitions}
+            return [(name, swap.get(name, step)) for name, step in steps]
+        return steps
+
+    def _design_info(self, transitions) -> dict:
+        key = (transitions.feature_mean_.tobytes(), transitions.feature_scale_.tobytes())
+        if self._info is None or self._info[0] != key:   # once per standardisation (per restart)
+            from contacthmm.stream.newton import design_pass
+
+            self._info = (key, design_pass(transitions, self.design, self.source))
+        return self._info[1]
 
     def _ee_transitions(self, parts, statistics) -> None:
-        from contacthmm.stream.newton import design_absmax, ee_transition_m_step
+        from contacthmm.stream.newton import ee_transition_m_step
 
-        transitions = parts[1]
-        key = (transitions.feature_mean_.tobytes(), transitions.feature_scale_.tobytes())
-        if self._absmax is None or self._absmax[0] != key:   # once per standardisation (per restart)
-            self._absmax = (key, design_absmax(transitions, self.design, self.source))
-        ee_transition_m_step(transitions, self._e_parts, self.design, self.source, self._absmax[1],
+        ee_transition_m_step(parts[1], self._e_parts, self.design, self.source, self._design_info(parts[1]),
                              chunk_statistics=switching_chunk_statistics)
+
+    def _std_transitions(self, parts, statistics) -> None:
+        from contacthmm.stream.newton import std_transition_m_step
+
+        std_transition_m_step(parts[1], self._e_parts, self.design, self.source, self._design_info(parts[1]),
+                              chunk_statistics=switching_chunk_statistics)
+
+    def _std_initial(self, parts, statistics) -> None:
+        from contacthmm.parts.logistic import NEWTON_STEPS_PER_EM_ITERATION
+
+        # one design row per sequence: the in-memory M-step on those rows, the same columns in order
+        first = self._design_info(parts[1])["first"]
+        batch = Batch(lengths=np.ones(len(first), dtype=np.int64), features=first)
+        parts[0]._fit(batch, statistics.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
 
     def data_numbers(self):
         n_steps, dims = int(np.sum(self.batch.lengths)), self.design.n_targets
@@ -138,6 +160,24 @@ def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
     return TrajectorySet(out)
 
 
+def _with_gram(stats, batch):
+    """A posterior (STARHMM-STD) as sums: its Gram statistics sum_t gamma_t(k) z_t z_t^T of
+    z_t = [x_t, y_t], the emission M-step's, computed on the chunk (the in-memory M-step computes
+    the same from the whole posterior); other statistics as they are."""
+    from types import SimpleNamespace
+
+    from contacthmm.engine.messages import Posterior
+    from contacthmm.parts import _residual_kernels as kern
+
+    if not isinstance(stats, Posterior):
+        return stats
+    gamma = np.ascontiguousarray(stats.gamma, dtype=float)
+    starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
+    gram = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets]))
+    return SimpleNamespace(log_likelihood=stats.log_likelihood, lengths=stats.lengths, first_gamma=gamma[starts],
+                           gram=gram, weight=gamma.sum(axis=0))
+
+
 def streamed_statistics(parts, design, source, *, n_chunks: int | None = None, progress: bool = False):
     """The E-step statistics of ``parts`` over ``source``, chunk by chunk in the global order
     (:class:`~contacthmm.stream.statistics.SummedStatistics`), with an optional bar over the chunks."""
@@ -145,7 +185,8 @@ def streamed_statistics(parts, design, source, *, n_chunks: int | None = None, p
     bar = _chunk_bar(progress, n_chunks or 0)
     try:
         for chunk in source:
-            acc.add(switching_chunk_statistics(parts, design.batch(chunk)))
+            batch = design.batch(chunk)
+            acc.add(_with_gram(switching_chunk_statistics(parts, batch), batch))
             bar.update(1)
     finally:
         bar.close()

@@ -1,4 +1,4 @@
-"""STARHMM-EE's transition M-step streamed: Newton's method with every pass summed over chunks.
+"""The STARHMMs' transition M-steps streamed: Newton's method with every pass summed over chunks.
 
 In memory the M-step runs :func:`contacthmm.parts._logistic_kernels.newton_solve`: a loop of
 passes over the samples (value, gradient, Hessian), each reduced by
@@ -16,7 +16,9 @@ costs one chunk E-step per chunk; the termination logistics and the initiation s
 their Newton loops side by side, so one pass over the chunks serves both.  With the package's
 one Newton step per EM iteration (``NEWTON_STEPS_PER_EM_ITERATION``) an M-step is a pass for
 the gradient and Hessian and one for the trial point (more only when the line search
-backtracks).
+backtracks).  STARHMM-STD's transition softmax is the same on the pairwise marginals of each
+chunk's posterior; its initial-mode softmax reads one design row per sequence, which the fit
+keeps (S rows) and solves in memory, exactly as the in-memory M-step.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 from contacthmm.parts import _logistic_kernels as kern
 from contacthmm.parts import logistic as lg
 
-__all__ = ["ee_transition_m_step"]
+__all__ = ["design_pass", "ee_transition_m_step", "std_transition_m_step"]
 
 
 class _Solve:
@@ -84,12 +86,14 @@ class _Solve:
         self.level = self._advance(True)
 
 
-def design_absmax(transitions, design, source) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """max |phi_j| of every design column over the whole source, for the transitions' rows
-    ("next") and all rows ("all"), and the numbers of transitions and sequences (one pass, no
-    E-step: the design depends only on the data and the fixed standardisation)."""
+def design_pass(transitions, design, source):
+    """One pass over the source's design (no E-step: the design depends only on the data and the
+    part's fixed standardisation): max |phi_j| of every column for the transitions' rows
+    ("next") and all rows ("all"), the numbers of transitions and sequences, and the raw
+    transition features of every sequence's first row (S, F) in the global order."""
     nxt = alls = None
     n_tr = n_seq = 0
+    first = []
     for chunk in source:
         batch = design.batch(chunk)
         a, b = transitions.design_absmax(batch, "next"), transitions.design_absmax(batch, "all")
@@ -97,10 +101,31 @@ def design_absmax(transitions, design, source) -> tuple[np.ndarray, np.ndarray, 
         alls = b if alls is None else np.maximum(alls, b)
         n_tr += int(np.sum(batch.lengths)) - len(batch.lengths)
         n_seq += len(batch.lengths)
-    return nxt, alls, n_tr, n_seq
+        first.append(batch.features[batch.first_rows])
+    return {"next": nxt, "all": alls, "n_transitions": n_tr, "n_sequences": n_seq, "first": np.concatenate(first)}
 
 
-def ee_transition_m_step(transitions, e_parts, design, source, absmax, *, chunk_statistics,
+def _newton_passes(solves, feeds, e_parts, design, source, chunk_statistics) -> int:
+    """Run the solves' Newton loops side by side, one pass over the chunks serving every solve
+    that waits for one; ``feeds[i](batch, stats)`` gives solve i's (PhiT, P, Q, Yt) of a chunk."""
+    passes = 0
+    while any(s.level >= 0 for s in solves):
+        active = [s for s in solves if s.level >= 0]
+        for s in active:
+            s.start_pass()
+        for chunk in source:
+            batch = design.batch(chunk)
+            stats = chunk_statistics(e_parts, batch)
+            for s, feed in zip(solves, feeds):
+                if s.level >= 0:
+                    s.add_chunk(*feed(batch, stats))
+        for s in active:
+            s.finish_pass()
+        passes += 1
+    return passes
+
+
+def ee_transition_m_step(transitions, e_parts, design, source, info: dict, *, chunk_statistics,
                          max_iter: int = lg.NEWTON_STEPS_PER_EM_ITERATION) -> int:
     """STARHMM-EE's transition M-step (``EntryExitTransitions.fit_weights``) over a source, in place.
 
@@ -112,8 +137,8 @@ def ee_transition_m_step(transitions, e_parts, design, source, absmax, *, chunk_
         The parts of the iteration's E-step, from which every pass recomputes the weights.
     design : Design
     source : ChunkedSource or re-iterable of chunks
-    absmax : tuple
-        :func:`design_absmax` of the source.
+    info : dict
+        :func:`design_pass` of the source.
     chunk_statistics : callable (parts, batch) -> EEStatistics
     max_iter : int
         Newton steps of each regression (the in-memory M-step's).
@@ -123,30 +148,32 @@ def ee_transition_m_step(transitions, e_parts, design, source, absmax, *, chunk_
     int
         Passes made over the chunks.
     """
-    ab_next, ab_all, n_tr, n_seq = absmax
     K, F1 = transitions.theta_term_.shape
-    l2 = float(transitions.l2)
-    term = _Solve(kern.LOGISTIC, transitions.theta_term_.reshape(K, F1), n_tr, F1, 1, l2, max_iter, ab_next)
-    init = _Solve(kern.SOFTMAX, transitions.theta_init_.reshape(1, K * F1), n_tr + n_seq, F1, K, l2, max_iter,
-                  ab_all)
-    passes = 0
-    while term.level >= 0 or init.level >= 0:
-        active = [s for s in (term, init) if s.level >= 0]
-        for s in active:
-            s.start_pass()
-        for chunk in source:
-            batch = design.batch(chunk)
-            stats = chunk_statistics(e_parts, batch)
-            if term.level >= 0:
-                term.add_chunk(transitions.design_T(batch, "next"), stats.stay_T, stats.term_T,
-                               np.empty((K, 1, 0)))
-            if init.level >= 0:
-                unused = np.empty((1, 0))
-                init.add_chunk(transitions.design_T(batch, "all"), unused, unused,
-                               np.ascontiguousarray(stats.init_T[None]))
-        for s in active:
-            s.finish_pass()
-        passes += 1
+    l2, n_tr = float(transitions.l2), info["n_transitions"]
+    term = _Solve(kern.LOGISTIC, transitions.theta_term_.reshape(K, F1), n_tr, F1, 1, l2, max_iter, info["next"])
+    init = _Solve(kern.SOFTMAX, transitions.theta_init_.reshape(1, K * F1), n_tr + info["n_sequences"], F1, K, l2,
+                  max_iter, info["all"])
+    no_targets, no_weights = np.empty((K, 1, 0)), np.empty((1, 0))
+    feeds = (lambda batch, st: (transitions.design_T(batch, "next"), st.stay_T, st.term_T, no_targets),
+             lambda batch, st: (transitions.design_T(batch, "all"), no_weights, no_weights,
+                                np.ascontiguousarray(st.init_T[None])))
+    passes = _newton_passes((term, init), feeds, e_parts, design, source, chunk_statistics)
     transitions.theta_term_ = term.X.reshape(transitions.theta_term_.shape)
     transitions.theta_init_ = init.X.reshape(transitions.theta_init_.shape)
+    return passes
+
+
+def std_transition_m_step(transitions, e_parts, design, source, info: dict, *, chunk_statistics,
+                          max_iter: int = lg.NEWTON_STEPS_PER_EM_ITERATION) -> int:
+    """STARHMM-STD's transition M-step (``SoftmaxTransitions``: one soft-target softmax per source
+    mode on the pairwise marginals xi_t(i, j)) over a source, in place; arguments as
+    :func:`ee_transition_m_step` (``chunk_statistics`` gives the chunk's posterior)."""
+    K, _, F1 = transitions.theta_.shape
+    solve = _Solve(kern.SOFTMAX, transitions.theta_.reshape(K, K * F1), info["n_transitions"], F1, K,
+                   float(transitions.l2), max_iter, info["next"])
+    no_weights = np.empty((K, 0))
+    feeds = (lambda batch, post: (transitions.design_T(batch, "next"), no_weights, no_weights,
+                                  np.ascontiguousarray(np.asarray(post.counts, dtype=float).transpose(1, 2, 0))),)
+    passes = _newton_passes((solve,), feeds, e_parts, design, source, chunk_statistics)
+    transitions.theta_ = solve.X.reshape(transitions.theta_.shape)
     return passes
