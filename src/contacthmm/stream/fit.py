@@ -78,12 +78,17 @@ class StreamedSwitchingEM(_SwitchingEM):
     n_chunks : int
     chunk_progress : bool
         A progress bar over the chunks of every E-step.
+    chunks : SerialMap or DaskMap, optional
+        Where the chunks are processed (:mod:`contacthmm.stream.executor`; default here).
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False):
+                 chunk_progress: bool = False, chunks=None):
+        from contacthmm.stream.executor import SerialMap
+
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
+        self.chunks = SerialMap(source) if chunks is None else chunks
         self.init_trajectories = None
         self._e_parts = self._info = None
 
@@ -101,7 +106,7 @@ class StreamedSwitchingEM(_SwitchingEM):
         if self.model.model in STATE_BASED:
             # the transition M-step's Newton passes recompute the weights from these parameters
             self._e_parts = copy.deepcopy(tuple(parts))
-        return streamed_statistics(parts, self.design, self.source, n_chunks=self.n_chunks,
+        return streamed_statistics(parts, self.design, self.chunks, n_chunks=self.n_chunks,
                                    progress=self.chunk_progress)
 
     def m_steps(self, free: frozenset):
@@ -118,20 +123,18 @@ class StreamedSwitchingEM(_SwitchingEM):
         if self._info is None or self._info[0] != key:   # once per standardisation (per restart)
             from contacthmm.stream.newton import design_pass
 
-            self._info = (key, design_pass(transitions, self.design, self.source))
+            self._info = (key, design_pass(transitions, self.design, self.chunks))
         return self._info[1]
 
     def _ee_transitions(self, parts, statistics) -> None:
         from contacthmm.stream.newton import ee_transition_m_step
 
-        ee_transition_m_step(parts[1], self._e_parts, self.design, self.source, self._design_info(parts[1]),
-                             chunk_statistics=switching_chunk_statistics)
+        ee_transition_m_step(parts[1], self._e_parts, self.design, self.chunks, self._design_info(parts[1]))
 
     def _std_transitions(self, parts, statistics) -> None:
         from contacthmm.stream.newton import std_transition_m_step
 
-        std_transition_m_step(parts[1], self._e_parts, self.design, self.source, self._design_info(parts[1]),
-                              chunk_statistics=switching_chunk_statistics)
+        std_transition_m_step(parts[1], self._e_parts, self.design, self.chunks, self._design_info(parts[1]))
 
     def _std_initial(self, parts, statistics) -> None:
         from contacthmm.parts.logistic import NEWTON_STEPS_PER_EM_ITERATION
@@ -160,40 +163,53 @@ def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
     return TrajectorySet(out)
 
 
-def _with_gram(stats, batch):
-    """A posterior (STARHMM-STD) as sums: its Gram statistics sum_t gamma_t(k) z_t z_t^T of
-    z_t = [x_t, y_t], the emission M-step's, computed on the chunk (the in-memory M-step computes
-    the same from the whole posterior); other statistics as they are."""
+def chunk_e_step(chunk, parts, design):
+    """One chunk's E-step statistics, reduced to what is summed or kept per sequence (no per-step
+    array, so that a worker sends back only these): log p(x_s), p(rho_1 | data) and the length of
+    every sequence; the expected transition counts per matrix (the ARHMMs); the posterior-weighted
+    Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and weights sum_t gamma_t(k).
+    A posterior (STARHMM-STD) gets its Gram matrices computed on the chunk, as the in-memory
+    emission M-step computes them from the whole posterior."""
     from types import SimpleNamespace
 
     from contacthmm.engine.messages import Posterior
     from contacthmm.parts import _residual_kernels as kern
 
-    if not isinstance(stats, Posterior):
-        return stats
-    gamma = np.ascontiguousarray(stats.gamma, dtype=float)
-    starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
-    gram = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets]))
-    return SimpleNamespace(log_likelihood=stats.log_likelihood, lengths=stats.lengths, first_gamma=gamma[starts],
-                           gram=gram, weight=gamma.sum(axis=0))
+    batch = design.batch(chunk)
+    stats = switching_chunk_statistics(parts, batch)
+    if isinstance(stats, Posterior):
+        gamma = np.ascontiguousarray(stats.gamma, dtype=float)
+        starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
+        first, counts = gamma[starts], None
+        gram, weight = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets])), gamma.sum(0)
+    else:
+        first, gram, weight = stats.first_gamma, stats.gram, stats.weight
+        counts = getattr(stats, "counts", None)
+    return SimpleNamespace(log_likelihood=np.asarray(stats.log_likelihood), lengths=np.asarray(stats.lengths),
+                           first_gamma=np.asarray(first), counts=None if counts is None else np.asarray(counts),
+                           gram=gram, weight=np.asarray(weight))
 
 
-def streamed_statistics(parts, design, source, *, n_chunks: int | None = None, progress: bool = False):
-    """The E-step statistics of ``parts`` over ``source``, chunk by chunk in the global order
-    (:class:`~contacthmm.stream.statistics.SummedStatistics`), with an optional bar over the chunks."""
+def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, progress: bool = False):
+    """The E-step statistics of ``parts`` over the chunks of ``chunks`` (a chunk map, or a
+    source), added in the global order (:class:`~contacthmm.stream.statistics.SummedStatistics`),
+    with an optional bar over the chunks."""
+    from contacthmm.stream.executor import SerialMap
+
+    if not callable(chunks):
+        chunks = SerialMap(chunks)
     acc = _Sums()
     bar = _chunk_bar(progress, n_chunks or 0)
     try:
-        for chunk in source:
-            batch = design.batch(chunk)
-            acc.add(_with_gram(switching_chunk_statistics(parts, batch), batch))
+        for stats in chunks(chunk_e_step, parts, design):
+            acc.add(stats)
             bar.update(1)
     finally:
         bar.close()
     return acc.result()
 
 
-def fit_stream(model, source, *, chunk_progress: bool = False):
+def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_threads: int = 1):
     """Fit ``model`` (a :class:`~contacthmm.models.switching.SwitchingModel`) by EM over a
     chunked source, holding one chunk at a time.
 
@@ -207,6 +223,13 @@ def fit_stream(model, source, *, chunk_progress: bool = False):
         initialisation's sequences, and once per E-step.
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
+    dask : str or distributed.Client, optional
+        Process the chunks on Dask workers (:func:`contacthmm.stream.executor.chunk_map`):
+        ``"local:N"`` a LocalCluster of N processes, ``"tcp://host:port"`` a running scheduler,
+        or a client.  The workers read their chunks from the source's paths; the pre-pass and
+        the initialisation's sequences are read here.  The result equals the serial fit's.
+    numba_threads : int
+        numba threads of each LocalCluster worker.
 
     Returns
     -------
@@ -244,13 +267,21 @@ def fit_stream(model, source, *, chunk_progress: bool = False):
     if model.n_modes > layout.n_steps:
         raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
                          "more data")
-    problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress)
-    result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
-    parts = result.parts
+    from contacthmm.stream.executor import chunk_map
+
+    chunks = chunk_map(source, dask, numba_threads=numba_threads)
+    try:
+        problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
+                                      chunks=chunks)
+        result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
+        parts = result.parts
+        log_likelihood = problem.e_step(parts).total_log_likelihood
+    finally:
+        chunks.close()
     model.design_ = design
     model.initial_, model.transitions_, model.emission_ = parts
     record_fit(model, result)
-    model.log_likelihood_ = problem.e_step(parts).total_log_likelihood
+    model.log_likelihood_ = log_likelihood
     model._fitted_model = model.model
     model._parts_given = False
     model._set_input_names(design)

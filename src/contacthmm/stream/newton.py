@@ -71,61 +71,97 @@ class _Solve:
         for s in self.sums:
             s[...] = 0.0
 
-    def add_chunk(self, PhiT, P, Q, Yt) -> None:
-        """The chunk's sums of this pass (the in-memory kernel on the chunk), added to the pass's."""
-        nc = max(1, -(-PhiT.shape[1] // kern.CHUNK))
-        chunk = tuple(np.zeros((nc if s.shape[0] else 0, *s.shape[1:])) for s in self.sums)
-        kern._chunk_sums(self.kind, self.Xe, self.mask, PhiT, P, Q, Yt, self.level, *chunk,
-                         kern.PARALLEL_MIN_SAMPLES)
-        for total, part in zip(self.sums, chunk):
-            if part.shape[0]:
-                total[0] += part.sum(axis=0)
+    def spec(self):
+        """What a chunk's pass needs of this solve (picklable: it travels to the workers)."""
+        return (self.kind, self.Xe.copy(), self.mask.copy(), self.level,
+                tuple((s.shape[0] > 0, s.shape[1:]) for s in self.sums))
+
+    def add(self, part: tuple) -> None:
+        """A chunk's sums of this pass (:func:`chunk_pass_sums`), added to the pass's in the chunk order."""
+        for total, p in zip(self.sums, part):
+            if p is not None:
+                total[0] += p
 
     def finish_pass(self) -> None:
         self.passes += 1
         self.level = self._advance(True)
 
 
-def design_pass(transitions, design, source):
-    """One pass over the source's design (no E-step: the design depends only on the data and the
+def chunk_pass_sums(spec, PhiT, P, Q, Yt) -> tuple:
+    """One chunk's sums of a Newton pass: the in-memory pass kernel on the chunk's design and
+    weights, its slots added (the slots are the kernel's own blocks of samples)."""
+    kind, Xe, mask, level, shapes = spec
+    nc = max(1, -(-PhiT.shape[1] // kern.CHUNK))
+    # the objective not minimised gets empty arrays of its dimensions, as in newton_solve
+    arrays = tuple(np.zeros((nc if used else 0, *shape)) for used, shape in shapes)
+    kern._chunk_sums(kind, Xe, mask, PhiT, P, Q, Yt, level, *arrays, kern.PARALLEL_MIN_SAMPLES)
+    return tuple(a.sum(axis=0) if used else None for a, (used, _) in zip(arrays, shapes))
+
+
+def _feed(name: str, transitions, batch, stats, K: int):
+    """(PhiT, P, Q, Yt) of a chunk for the regression ``name``."""
+    if name == "ee-term":
+        return transitions.design_T(batch, "next"), stats.stay_T, stats.term_T, np.empty((K, 1, 0))
+    unused = np.empty((1 if name == "ee-init" else K, 0))
+    if name == "ee-init":
+        return transitions.design_T(batch, "all"), unused, unused, np.ascontiguousarray(stats.init_T[None])
+    return (transitions.design_T(batch, "next"), unused, unused,
+            np.ascontiguousarray(np.asarray(stats.counts, dtype=float).transpose(1, 2, 0)))
+
+
+def chunk_newton_pass(chunk, e_parts, design, specs) -> list:
+    """A chunk's contribution to a Newton pass of every solve in ``specs`` ((feed name, spec)
+    pairs): the chunk's E-step weights recomputed from ``e_parts``, then each solve's sums."""
+    from contacthmm.stream.statistics import switching_chunk_statistics
+
+    batch = design.batch(chunk)
+    stats = switching_chunk_statistics(e_parts, batch)
+    K = e_parts[2].n_modes
+    return [chunk_pass_sums(spec, *_feed(name, e_parts[1], batch, stats, K)) for name, spec in specs]
+
+
+def chunk_design(chunk, transitions, design) -> tuple:
+    """A chunk's part of :func:`design_pass`."""
+    batch = design.batch(chunk)
+    return (transitions.design_absmax(batch, "next"), transitions.design_absmax(batch, "all"),
+            int(np.sum(batch.lengths)) - len(batch.lengths), len(batch.lengths), batch.features[batch.first_rows])
+
+
+def design_pass(transitions, design, chunks):
+    """One pass over the design of the chunks of ``chunks`` (a chunk map; no E-step: the design depends only on the data and the
     part's fixed standardisation): max |phi_j| of every column for the transitions' rows
     ("next") and all rows ("all"), the numbers of transitions and sequences, and the raw
     transition features of every sequence's first row (S, F) in the global order."""
     nxt = alls = None
     n_tr = n_seq = 0
     first = []
-    for chunk in source:
-        batch = design.batch(chunk)
-        a, b = transitions.design_absmax(batch, "next"), transitions.design_absmax(batch, "all")
+    for a, b, n_t, n_s, f in chunks(chunk_design, transitions, design):
         nxt = a if nxt is None else np.maximum(nxt, a)
         alls = b if alls is None else np.maximum(alls, b)
-        n_tr += int(np.sum(batch.lengths)) - len(batch.lengths)
-        n_seq += len(batch.lengths)
-        first.append(batch.features[batch.first_rows])
+        n_tr, n_seq = n_tr + n_t, n_seq + n_s
+        first.append(f)
     return {"next": nxt, "all": alls, "n_transitions": n_tr, "n_sequences": n_seq, "first": np.concatenate(first)}
 
 
-def _newton_passes(solves, feeds, e_parts, design, source, chunk_statistics) -> int:
+def _newton_passes(solves, names, e_parts, design, chunks) -> int:
     """Run the solves' Newton loops side by side, one pass over the chunks serving every solve
-    that waits for one; ``feeds[i](batch, stats)`` gives solve i's (PhiT, P, Q, Yt) of a chunk."""
+    that waits for one (``names``: each solve's feed, :func:`_feed`)."""
     passes = 0
     while any(s.level >= 0 for s in solves):
-        active = [s for s in solves if s.level >= 0]
-        for s in active:
+        active = [(s, name) for s, name in zip(solves, names) if s.level >= 0]
+        for s, _ in active:
             s.start_pass()
-        for chunk in source:
-            batch = design.batch(chunk)
-            stats = chunk_statistics(e_parts, batch)
-            for s, feed in zip(solves, feeds):
-                if s.level >= 0:
-                    s.add_chunk(*feed(batch, stats))
-        for s in active:
+        specs = [(name, s.spec()) for s, name in active]
+        for parts in chunks(chunk_newton_pass, e_parts, design, specs):
+            for (s, _), part in zip(active, parts):
+                s.add(part)
+        for s, _ in active:
             s.finish_pass()
         passes += 1
     return passes
 
 
-def ee_transition_m_step(transitions, e_parts, design, source, info: dict, *, chunk_statistics,
+def ee_transition_m_step(transitions, e_parts, design, chunks, info: dict, *,
                          max_iter: int = lg.NEWTON_STEPS_PER_EM_ITERATION) -> int:
     """STARHMM-EE's transition M-step (``EntryExitTransitions.fit_weights``) over a source, in place.
 
@@ -136,10 +172,10 @@ def ee_transition_m_step(transitions, e_parts, design, source, info: dict, *, ch
     e_parts : (initial, transitions, emission)
         The parts of the iteration's E-step, from which every pass recomputes the weights.
     design : Design
-    source : ChunkedSource or re-iterable of chunks
+    chunks : SerialMap or DaskMap
+        The chunk map of the fit (:mod:`contacthmm.stream.executor`).
     info : dict
         :func:`design_pass` of the source.
-    chunk_statistics : callable (parts, batch) -> EEStatistics
     max_iter : int
         Newton steps of each regression (the in-memory M-step's).
 
@@ -153,27 +189,20 @@ def ee_transition_m_step(transitions, e_parts, design, source, info: dict, *, ch
     term = _Solve(kern.LOGISTIC, transitions.theta_term_.reshape(K, F1), n_tr, F1, 1, l2, max_iter, info["next"])
     init = _Solve(kern.SOFTMAX, transitions.theta_init_.reshape(1, K * F1), n_tr + info["n_sequences"], F1, K, l2,
                   max_iter, info["all"])
-    no_targets, no_weights = np.empty((K, 1, 0)), np.empty((1, 0))
-    feeds = (lambda batch, st: (transitions.design_T(batch, "next"), st.stay_T, st.term_T, no_targets),
-             lambda batch, st: (transitions.design_T(batch, "all"), no_weights, no_weights,
-                                np.ascontiguousarray(st.init_T[None])))
-    passes = _newton_passes((term, init), feeds, e_parts, design, source, chunk_statistics)
+    passes = _newton_passes((term, init), ("ee-term", "ee-init"), e_parts, design, chunks)
     transitions.theta_term_ = term.X.reshape(transitions.theta_term_.shape)
     transitions.theta_init_ = init.X.reshape(transitions.theta_init_.shape)
     return passes
 
 
-def std_transition_m_step(transitions, e_parts, design, source, info: dict, *, chunk_statistics,
+def std_transition_m_step(transitions, e_parts, design, chunks, info: dict, *,
                           max_iter: int = lg.NEWTON_STEPS_PER_EM_ITERATION) -> int:
     """STARHMM-STD's transition M-step (``SoftmaxTransitions``: one soft-target softmax per source
     mode on the pairwise marginals xi_t(i, j)) over a source, in place; arguments as
-    :func:`ee_transition_m_step` (``chunk_statistics`` gives the chunk's posterior)."""
+    :func:`ee_transition_m_step`."""
     K, _, F1 = transitions.theta_.shape
     solve = _Solve(kern.SOFTMAX, transitions.theta_.reshape(K, K * F1), info["n_transitions"], F1, K,
                    float(transitions.l2), max_iter, info["next"])
-    no_weights = np.empty((K, 0))
-    feeds = (lambda batch, post: (transitions.design_T(batch, "next"), no_weights, no_weights,
-                                  np.ascontiguousarray(np.asarray(post.counts, dtype=float).transpose(1, 2, 0))),)
-    passes = _newton_passes((solve,), feeds, e_parts, design, source, chunk_statistics)
+    passes = _newton_passes((solve,), ("std",), e_parts, design, chunks)
     transitions.theta_ = solve.X.reshape(transitions.theta_.shape)
     return passes

@@ -1,0 +1,71 @@
+"""Streamed EM on a Dask LocalCluster of 2 workers that read their chunks themselves: the serial
+streamed fit's numbers, and a chunk that cannot be read is one error, never a partial sum."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+from contacthmm.data.npz_format import save_npz
+from contacthmm.errors import ContactHMMError, DataError
+from contacthmm.models.switching import SwitchingModel
+from contacthmm.stream import TrajectoryFiles
+from contacthmm.stream.executor import DaskMap, parse_dask
+from contacthmm.stream.fit import chunk_e_step, fit_stream
+from tests.stream._data import pushes
+
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def client():
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  env={"NUMBA_NUM_THREADS": "1"}) as cluster, \
+            distributed.Client(cluster, set_as_default=False) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("chunks")
+    data = pushes(n=12)
+    for k, a in enumerate(range(0, 12, 4)):
+        save_npz(data[a:a + 4], folder / f"part-{k}.npz")
+    return folder
+
+
+def test_dask_fit_equals_the_serial_streamed_fit(client, files):
+    kw = dict(model="starhmm-ee", n_modes=2, max_iter=2, random_state=0, features="box-hand, desired-hand")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files))
+        on_dask = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client)
+    assert on_dask.history_ == serial.history_          # the same sums in the same order: the same bits
+    for a, b in zip(on_dask.parts_, serial.parts_):
+        for key, value in vars(b).items():
+            if key.endswith("_"):
+                np.testing.assert_array_equal(getattr(a, key), value, err_msg=key)
+    assert on_dask.log_likelihood_ == serial.log_likelihood_
+
+
+def test_a_chunk_that_fails_on_a_worker_is_one_error(client, files, tmp_path):
+    for k in range(3):
+        (tmp_path / f"part-{k}.npz").write_bytes((files / f"part-{k}.npz").read_bytes())
+    source = TrajectoryFiles(tmp_path)
+    m = SwitchingModel(model="arhmm-massindep", n_modes=2, max_iter=1, random_state=0).fit(source.read(
+        source.descriptors()[0]))
+    chunks = DaskMap(source, client)
+    (tmp_path / "part-1.npz").unlink()            # gone after the plan: the worker cannot read it
+    got = []
+    with pytest.raises(DataError, match="part-1.npz"):
+        for stats in chunks(chunk_e_step, m.parts_, m.design_):
+            got.append(stats)
+    assert len(got) == 1                          # chunk 0 only: nothing is summed past the failure
+
+
+def test_dask_spec():
+    assert parse_dask("local:3") == ("local", 3)
+    assert parse_dask("tcp://10.0.0.1:8786") == ("address", "tcp://10.0.0.1:8786")
+    for bad in ("local:0", "local:x", "somewhere"):
+        with pytest.raises(ContactHMMError):
+            parse_dask(bad)
