@@ -10,7 +10,8 @@ from contacthmm.names import COVARIANCE_TYPES, INIT_METHODS, MODEL_NAMES as MODE
 def add_parser(sub, name):
     p = sub.add_parser(name, help="fit a model (EM) to trajectories and save it",
                        description="Fit one of the four switching models by EM and save it as JSON.")
-    p.add_argument("data", help="trajectories (CSV in the data format, or .npz)")
+    p.add_argument("data", help="trajectories (CSV in the data format, or .npz); with --format, a data set of "
+                                "that format (a folder of trajectory files, a LeRobot folder, a robomimic file, a bag)")
     p.add_argument("--model", required=True, choices=MODELS, help="which model")
     p.add_argument("--modes", required=True, type=count(MAX_MODES, "modes"), help="number of modes kappa")
     p.add_argument("--out", required=True, help="model file to write (JSON)")
@@ -31,7 +32,51 @@ def add_parser(sub, name):
     p.add_argument("--trajectories", default=None, help="comma-separated ids to train on (default: all)")
     p.add_argument("--verbose", action="store_true", help="print the objective of every EM iteration")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_stream_arguments(p)
     return p
+
+
+#: The formats of ``contacthmm.stream.chunks.FORMATS`` (a test checks they agree), and its largest
+#: chunk bound: named here so that building the parser imports no reader.
+STREAM_FORMATS = ("csv", "npz", "lerobot", "robomimic", "rosbag")
+MAX_CHUNK_FRAMES = 10**12
+
+
+def add_stream_arguments(p) -> None:
+    """--format, --map, --stream, --chunk-frames, --dask (docs/scaling.md)."""
+    p.add_argument("--format", default=None, choices=STREAM_FORMATS,
+                   help="read DATA as this format, with the import map of --map for lerobot, robomimic and rosbag "
+                        "(default: a CSV or .npz file, by its suffix)")
+    p.add_argument("--map", default=None, help="import map (TOML) of a lerobot, robomimic or rosbag data set")
+    p.add_argument("--stream", action="store_true",
+                   help="read the data chunk by chunk in every EM iteration instead of holding it in memory")
+    p.add_argument("--chunk-frames", type=count(MAX_CHUNK_FRAMES, "chunk frames"), default=None,
+                   help="with --stream: most frames of a chunk (lerobot, robomimic; default 1000000)")
+    p.add_argument("--dask", default=None, metavar="local:N|tcp://HOST:PORT",
+                   help="with --stream: process the chunks on Dask workers, a LocalCluster of N processes or a "
+                        "running scheduler (its workers must read DATA at the same path)")
+
+
+def open_stream_source(args):
+    """The chunked source of DATA (``--format``, ``--map``, ``--chunk-frames``), or None when
+    neither --format nor --stream is given (DATA is then a CSV or .npz file read whole)."""
+    from contacthmm.cli._common import CLIError
+    from contacthmm.stream import open_source
+
+    if not args.stream and (args.chunk_frames is not None or args.dask is not None):
+        raise CLIError("--chunk-frames and --dask need --stream")
+    if args.format is None and args.map is not None:
+        raise CLIError("--map needs --format lerobot, robomimic or rosbag")
+    if args.format is None and not args.stream:
+        return None
+    fmt = args.format
+    if fmt is None:
+        suffix = str(args.data).lower().rsplit(".", 1)[-1]
+        if suffix not in ("csv", "npz"):
+            raise CLIError(f"--stream: give --format for {args.data} (csv, npz, lerobot, robomimic or rosbag)")
+        fmt = suffix
+    options = {} if args.chunk_frames is None else {"chunk_frames": args.chunk_frames}
+    return open_source(fmt, args.data, args.map, **options)
 
 
 def check_features(data, inputs, features) -> None:
@@ -57,14 +102,37 @@ def check_features(data, inputs, features) -> None:
 def run(args) -> int:
     import time
 
-    from contacthmm.cli._common import CLIError
     from contacthmm.model_files import save_model
-    from contacthmm.models.switching import SwitchingModel
 
     prepare_output(args.out, inputs=[args.data])
-    data = load_data(args.data)
+    source = open_stream_source(args)
+    if args.stream:
+        return _run_streamed(args, source)
+    if source is None:
+        data = load_data(args.data)
+    else:
+        from contacthmm.data.csv_format import check_model_range
+        from contacthmm.data.trajectory import TrajectorySet
+
+        data = TrajectorySet([t for chunk in source for t in chunk])
+        check_model_range(data, str(args.data))
     if args.trajectories:
         data = data.select([i.strip() for i in args.trajectories.split(",") if i.strip()])
+    model, inputs = _model(args)
+    check_features(data, inputs, args.features)
+    t0 = time.perf_counter()
+    model.fit(data)
+    save_model(model, args.out)
+    print(f"fitted {args.model} with {args.modes} modes on {len(data)} trajectories in "
+          f"{time.perf_counter() - t0:.2f} s: log-likelihood {model.log_likelihood_:.3f}, "
+          f"{model.n_iter_} EM iterations, converged: {model.converged_}; wrote {args.out}")
+    return 0
+
+
+def _model(args):
+    from contacthmm.cli._common import CLIError
+    from contacthmm.models.switching import SwitchingModel
+
     inputs = tuple(i.strip() for i in args.emission_inputs.split(",") if i.strip())
     if args.model.startswith("starhmm") and not args.features:
         raise CLIError(f"{args.model} needs --features, e.g. --features 'box-hand,desired-hand,mass'")
@@ -72,11 +140,25 @@ def run(args) -> int:
                            covariance_type=args.covariance_type, n_init=args.n_init, max_iter=args.max_iter,
                            tol=args.tol, random_state=args.seed,
                            verbose=args.verbose, progress=not (args.quiet or args.verbose))
-    check_features(data, inputs, args.features)
+    return model, inputs
+
+
+def _run_streamed(args, source) -> int:
+    """``fit --stream``: EM over the chunks of ``source`` (serial or on Dask), the model saved."""
+    import time
+
+    from contacthmm.cli._common import CLIError
+    from contacthmm.model_files import save_model
+    from contacthmm.stream.fit import fit_stream
+
+    if args.trajectories:
+        raise CLIError("--trajectories is not streamed: import the trajectories you want, or fit without --stream")
+    model, _ = _model(args)
     t0 = time.perf_counter()
-    model.fit(data)
+    fit_stream(model, source, chunk_progress=not (args.quiet or args.verbose), dask=args.dask)
     save_model(model, args.out)
-    print(f"fitted {args.model} with {args.modes} modes on {len(data)} trajectories in "
+    where = f" on Dask ({args.dask})" if args.dask else ""
+    print(f"fitted {args.model} with {args.modes} modes streamed over {len(source.descriptors())} chunks{where} in "
           f"{time.perf_counter() - t0:.2f} s: log-likelihood {model.log_likelihood_:.3f}, "
           f"{model.n_iter_} EM iterations, converged: {model.converged_}; wrote {args.out}")
     return 0

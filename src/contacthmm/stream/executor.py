@@ -82,6 +82,10 @@ class DaskMap:
                 except distributed.scheduler.KilledWorker as exc:
                     raise ContactHMMError(f"Dask workers died while processing a chunk ({exc}); no partial sum "
                                           "is used: check the workers' memory and logs, then run again") from None
+                except (ContactHMMError, MemoryError, OSError):
+                    raise                 # the worker's own error (a bad chunk, a missing file), as it is
+                except Exception as exc:  # anything else a worker raised: one line naming it
+                    raise ContactHMMError(f"a chunk failed on a Dask worker: {type(exc).__name__}: {exc}") from None
                 finally:
                     fut.release()
         finally:
