@@ -5,7 +5,11 @@
   descriptors that a worker opens itself;
 * :mod:`contacthmm.stream.prepass`: the whole-data passes (layout check, the transition
   features' standardisation, the min-max scaler, the mass settings) in one pass over chunks;
-* :mod:`contacthmm.stream.statistics`: EM's E-step statistics summed chunk by chunk.
+* :mod:`contacthmm.stream.statistics`: EM's E-step statistics summed chunk by chunk;
+* :mod:`contacthmm.stream.fit` (``fit_stream``) and :mod:`contacthmm.stream.fit_gaussian`
+  (``fit_stream_hmm``): streamed EM on the package's EM driver, with
+  :mod:`contacthmm.stream.newton` (the STARHMMs' Newton passes over chunks) and
+  :mod:`contacthmm.stream.executor` (serial, or on Dask workers).
 """
 
 from contacthmm.stream.chunks import (

@@ -128,8 +128,8 @@ def chunk_design(chunk, transitions, design) -> tuple:
 
 
 def design_pass(transitions, design, chunks):
-    """One pass over the design of the chunks of ``chunks`` (a chunk map; no E-step: the design depends only on the data and the
-    part's fixed standardisation): max |phi_j| of every column for the transitions' rows
+    """One pass over the design of the chunks of ``chunks`` (a chunk map; no E-step: the design
+    depends only on the data and the part's fixed standardisation): max |phi_j| of every column for the transitions' rows
     ("next") and all rows ("all"), the numbers of transitions and sequences, and the raw
     transition features of every sequence's first row (S, F) in the global order."""
     nxt = alls = None
