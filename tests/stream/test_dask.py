@@ -1,6 +1,7 @@
 """Streamed EM on a Dask LocalCluster of 2 workers that read their chunks themselves: the serial
 streamed fit's numbers, and a chunk that cannot be read is one error, never a partial sum."""
 
+import os
 import warnings
 
 import numpy as np
@@ -61,6 +62,28 @@ def test_a_chunk_that_fails_on_a_worker_is_one_error(client, files, tmp_path):
         for stats in chunks(chunk_e_step, m.parts_, m.design_):
             got.append(stats)
     assert len(got) == 1                          # chunk 0 only: nothing is summed past the failure
+
+
+def _dies_once(chunk, marker, parts, design):
+    # the first task to run kills its worker process (as a machine lost mid-iteration)
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(1)
+    return chunk_e_step(chunk, parts, design)
+
+
+def test_a_worker_lost_mid_iteration_is_retried(client, files, tmp_path):
+    source = TrajectoryFiles(files)
+    m = SwitchingModel(model="arhmm-massindep", n_modes=2, max_iter=1, random_state=0).fit(
+        source.read(source.descriptors()[0]))
+    want = [chunk_e_step(c, m.parts_, m.design_) for c in source]
+    marker = str(tmp_path / "died")
+    got = list(DaskMap(source, client)(_dies_once, marker, m.parts_, m.design_))
+    assert os.path.exists(marker)                 # a worker did die
+    assert len(got) == len(want)
+    for g, w in zip(got, want):                   # the lost chunk was run again: every chunk, in order
+        np.testing.assert_array_equal(g.log_likelihood, w.log_likelihood)
+        np.testing.assert_array_equal(g.gram, w.gram)
 
 
 def test_dask_spec():
