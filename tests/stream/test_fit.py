@@ -5,9 +5,10 @@ import warnings
 import numpy as np
 import pytest
 
+from contacthmm.errors import NotFittedError
 from contacthmm.fitting import initialization
 from contacthmm.models.switching import SwitchingModel
-from contacthmm.stream.fit import fit_stream
+from contacthmm.stream.fit import fit_stream, log_likelihood_stream, score_stream
 from tests.stream._data import CHUNK_COUNTS, pushes, split
 
 RTOL = 1e-8
@@ -130,3 +131,16 @@ def test_fixed_and_warm_start_stream_too(data):
     assert_same_fit(got, want, data)
 
 
+
+
+def test_log_likelihood_and_score_over_chunks(data):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        m = SwitchingModel(model="starhmm-ee", n_modes=2, max_iter=3, random_state=0,
+                           features="box-hand, desired-hand").fit(data)
+    want = m.log_likelihood(data)
+    for n in CHUNK_COUNTS:
+        np.testing.assert_allclose(log_likelihood_stream(m, split(data, n)), want, rtol=1e-12)
+    assert score_stream(m, split(data, 3)) == pytest.approx(m.score(data), rel=1e-12)
+    with pytest.raises(NotFittedError, match="not fitted"):
+        score_stream(SwitchingModel(), split(data, 2))

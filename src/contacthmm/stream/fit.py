@@ -34,7 +34,7 @@ from contacthmm.parts.base import Batch
 from contacthmm.stream.prepass import LayoutCheck, prepass
 from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 
-__all__ = ["StreamedSwitchingEM", "fit_stream"]
+__all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
 #: Models whose E-step statistics are sums (the fused kernels' ``EMStatistics``): streamed.
 STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-ee", "starhmm-std")
@@ -289,3 +289,27 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     # every part held: no sequences were read for the initialisation; the first chunk's rate
     model.sample_rate_ = sample_rate(init if init is not None else first)
     return model
+
+
+def chunk_log_likelihood(chunk, model) -> np.ndarray:
+    """log p of every trajectory of one chunk under a fitted model, (S_chunk,)."""
+    return model._log_likelihood(chunk)
+
+
+def log_likelihood_stream(model, source, *, dask=None) -> np.ndarray:
+    """``model.log_likelihood`` of every trajectory of a chunked source, in its order, (S,):
+    chunk by chunk, here or on Dask workers (``dask`` as for :func:`fit_stream`).  Every
+    trajectory's mass is its own (no ``mass=`` override); no sample-rate check is made."""
+    from contacthmm.stream.executor import chunk_map
+
+    model._check_fitted()
+    chunks = chunk_map(source, dask)
+    try:
+        return np.concatenate([np.asarray(v, dtype=float) for v in chunks(chunk_log_likelihood, model)])
+    finally:
+        chunks.close()
+
+
+def score_stream(model, source, *, dask=None) -> float:
+    """``model.score`` over a chunked source: the total log-likelihood (:func:`log_likelihood_stream`)."""
+    return float(np.sum(log_likelihood_stream(model, source, dask=dask)))
