@@ -72,3 +72,31 @@ def test_a_bad_chunk_is_one_line(folder, capsys):
 
 def test_the_cli_names_the_stream_formats():
     assert STREAM_FORMATS == chunks.FORMATS and MAX_CHUNK_FRAMES == chunks.MAX_CHUNK_FRAMES
+
+
+@pytest.mark.parametrize("how", [["--masses", "0.1,0.6,1.1"], ["--continuous", "0.05,1.5"]])
+def test_streamed_estimate_mass_writes_the_in_memory_rows(folder, capsys, how):
+    rc, out, err = _run(["fit", folder / "all.npz", "--out", folder / "m.json", *FIT], capsys)
+    assert rc == 0, err
+    rc, out, err = _run(["estimate-mass", folder / "m.json", folder / "all.npz", *how, "--out", folder / "a.csv"],
+                        capsys)
+    assert rc == 0, err
+    rmse_memory = [line for line in out.splitlines() if "RMSE" in line]
+    rc, out, err = _run(["estimate-mass", folder / "m.json", folder / "runs", "--format", "npz", "--stream", *how,
+                         "--out", folder / "s.csv"], capsys)
+    assert rc == 0, err
+    assert [line for line in out.splitlines() if "RMSE" in line] == rmse_memory
+    want = [line.split(",") for line in (folder / "a.csv").read_text().splitlines()]
+    got = [line.split(",") for line in (folder / "s.csv").read_text().splitlines()]
+    assert got[0] == want[0] and len(got) == len(want) == 10
+    for g, w in zip(got[1:], want[1:]):
+        assert g[:2] == w[:2]
+        assert [float(x) for x in g[2:]] == pytest.approx([float(x) for x in w[2:]], rel=1e-9)
+
+
+def test_streamed_estimate_mass_bad_flags(folder, capsys):
+    rc, out, err = _run(["fit", folder / "all.npz", "--out", folder / "m.json", *FIT], capsys)
+    rc, out, err = _run(["estimate-mass", folder / "m.json", folder / "runs", "--format", "npz", "--stream",
+                         "--masses", "0.1,0.6", "--trajectories", "p00", "--out", folder / "s.csv"], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "--trajectories is not streamed" in err
+    assert not (folder / "s.csv").exists()
