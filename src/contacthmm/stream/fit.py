@@ -13,7 +13,11 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
   values kept in the global order and sums added with compensation
   (:class:`~contacthmm.stream.statistics.SummedStatistics`);
 * the M-steps: the parts' own, from the summed statistics; what they read of the batch besides
-  (the mass of every sequence) is kept from the pre-pass, one number per sequence.
+  (the mass of every sequence) is kept from the pre-pass, one number per sequence.  The
+  STARHMMs' transition M-steps run their Newton passes over the chunks
+  (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass);
+* where: :mod:`contacthmm.stream.executor` processes the chunks here or on Dask workers that
+  read them themselves, the results added in the chunk order either way.
 
 On data that fit in memory the streamed fit equals the in-memory fit (same data, same seed) to
 rounding in every parameter and the log-likelihood.  Memory: one chunk and its statistics, the
@@ -35,10 +39,6 @@ from contacthmm.stream.prepass import LayoutCheck, prepass
 from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
-
-#: Models whose E-step statistics are sums (the fused kernels' ``EMStatistics``): streamed.
-STREAMED_MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-ee", "starhmm-std")
-
 
 class _SequenceTable:
     """Pre-pass accumulator: model steps and mass of every sequence, in the global order."""
@@ -217,7 +217,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     ----------
     model : SwitchingModel
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
-        ``warm_start``, ``fixed``, ...); models streamed: ARHMM-MassIndep, ARHMM-MassDep.
+        ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
         Read once for the pre-pass (layout, sequence lengths and masses), once for the
         initialisation's sequences, and once per E-step.
@@ -245,9 +245,6 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     from contacthmm.models.switching import PART_NAMES
 
     model._check_params()
-    if model.model not in STREAMED_MODELS:
-        raise ModelError(f"{model.model} is not streamed yet; stream one of {', '.join(STREAMED_MODELS)}, "
-                         "or fit it in memory")
     layout, (steps, mass) = prepass(source, LayoutCheck(), _SequenceTable())
     first = next(iter(source))
     design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
