@@ -144,3 +144,21 @@ def test_log_likelihood_and_score_over_chunks(data):
     assert score_stream(m, split(data, 3)) == pytest.approx(m.score(data), rel=1e-12)
     with pytest.raises(NotFittedError, match="not fitted"):
         score_stream(SwitchingModel(), split(data, 2))
+
+
+def test_a_part_the_stream_does_not_know_is_refused(data):
+    from contacthmm.errors import ModelError
+    from contacthmm.parts.emission_residual import ResidualGaussianEmission
+    from contacthmm.stream.fit import streamed_kinds
+
+    class OwnEmission(ResidualGaussianEmission):   # a subclass may read other statistics
+        pass
+
+    from contacthmm.models.design import Design
+
+    m = SwitchingModel(model="starhmm-std", n_modes=2)
+    initial, transitions, _ = m._new_parts(Design.from_trajectories(data, features="box-hand"))
+    assert streamed_kinds((initial, transitions, ResidualGaussianEmission(2, 2, 3))) == {
+        "initial": "softmax", "transitions": "softmax", "emission": "sums"}
+    with pytest.raises(ModelError, match="does not support the emission part OwnEmission"):
+        streamed_kinds((initial, transitions, OwnEmission(2, 2, 3)))

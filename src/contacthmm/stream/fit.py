@@ -32,7 +32,6 @@ import numpy as np
 
 from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import ModelError
-from contacthmm.models.registry import STATE_BASED
 from contacthmm.models.switching import _SwitchingEM
 from contacthmm.parts.base import Batch
 from contacthmm.stream.prepass import LayoutCheck, prepass
@@ -58,6 +57,37 @@ def _chunk_bar(enabled: bool, n_chunks: int):
     from contacthmm.io.progress import progress_bar
 
     return progress_bar(enabled, n_chunks, "E-step", "chunk")
+
+
+def streamed_kinds(parts) -> dict:
+    """How each part of a switching model streams (its M-step from summed statistics, or the
+    streamed Newton passes); a part of another class is refused.
+
+    Raises
+    ------
+    ModelError
+        A part whose M-step reads per-step statistics this module does not stream (e.g. a
+        Student-t emission, a part of one's own).
+    """
+    from contacthmm.parts.emission_residual import ResidualGaussianEmission
+    from contacthmm.parts.initial import CategoricalInitial, MassDependentInitial
+    from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
+    from contacthmm.parts.transitions_softmax import SoftmaxInitial, SoftmaxTransitions
+    from contacthmm.parts.transitions_stationary import MassDependentTransitions, StationaryTransitions
+
+    known = {"initial": {CategoricalInitial: "sums", MassDependentInitial: "sums", EntryExitInitial: "tied",
+                         SoftmaxInitial: "softmax"},
+             "transitions": {StationaryTransitions: "sums", MassDependentTransitions: "sums",
+                             EntryExitTransitions: "entry-exit", SoftmaxTransitions: "softmax"},
+             "emission": {ResidualGaussianEmission: "sums"}}
+    out = {}
+    for role, part in zip(("initial", "transitions", "emission"), parts):
+        kind = known[role].get(type(part))   # the class itself: a subclass may read other statistics
+        if kind is None:
+            raise ModelError(f"a streamed fit does not support the {role} part {type(part).__name__}: it streams the "
+                             "four models' parts with the Gaussian residual emission; fit this model in memory")
+        out[role] = kind
+    return out
 
 
 class StreamedSwitchingEM(_SwitchingEM):
@@ -89,6 +119,8 @@ class StreamedSwitchingEM(_SwitchingEM):
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
         self.chunks = SerialMap(source) if chunks is None else chunks
+        # the parts' classes decide the M-steps (built empty: nothing is read)
+        self.kinds = streamed_kinds(model._new_parts(design))
         self.init_trajectories = None
         self._e_parts = self._info = None
 
@@ -103,20 +135,21 @@ class StreamedSwitchingEM(_SwitchingEM):
         """Nothing: every E-step reads the chunks and lays them out anew."""
 
     def e_step(self, parts):
-        if self.model.model in STATE_BASED:
+        if self.kinds["transitions"] in ("entry-exit", "softmax"):
             # the transition M-step's Newton passes recompute the weights from these parameters
             self._e_parts = copy.deepcopy(tuple(parts))
         return streamed_statistics(parts, self.design, self.chunks, n_chunks=self.n_chunks,
                                    progress=self.chunk_progress)
 
     def m_steps(self, free: frozenset):
-        steps = super().m_steps(free)
-        if self.model.model == "starhmm-ee":
-            return [(name, self._ee_transitions if name == "transitions" else step) for name, step in steps]
-        if self.model.model == "starhmm-std":
-            swap = {"initial": self._std_initial, "transitions": self._std_transitions}
-            return [(name, swap.get(name, step)) for name, step in steps]
-        return steps
+        swap = {}
+        if self.kinds["transitions"] == "entry-exit":
+            swap["transitions"] = self._ee_transitions
+        elif self.kinds["transitions"] == "softmax":
+            swap["transitions"] = self._std_transitions
+        if self.kinds["initial"] == "softmax":
+            swap["initial"] = self._std_initial
+        return [(name, swap.get(name, step)) for name, step in super().m_steps(free)]
 
     def _design_info(self, transitions) -> dict:
         key = (transitions.feature_mean_.tobytes(), transitions.feature_scale_.tobytes())
