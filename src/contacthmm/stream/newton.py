@@ -23,12 +23,18 @@ keeps (S rows) and solves in memory, exactly as the in-memory M-step.
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 
 from contacthmm.parts import _logistic_kernels as kern
 from contacthmm.parts import logistic as lg
 
 __all__ = ["design_pass", "ee_transition_m_step", "std_transition_m_step"]
+
+#: Whether the kernels' ``_newton_advance`` takes a pass's reduced values (fe, ge, He) rather than
+#: its chunk sums: the package's kernels have had both forms, and this module runs on either.
+_ADVANCE_TAKES_REDUCED = "fe" in inspect.signature(kern._newton_advance.py_func).parameters
 
 
 class _Solve:
@@ -64,8 +70,16 @@ class _Solve:
                 self.steps, self.state, self.flags, self.mask)
 
     def _advance(self, update: bool) -> int:
-        return int(kern._newton_advance(self.kind, update, update and self.passes == 1, *self._state(), *self.sums,
-                                        *self.rules))
+        first = update and self.passes == 1
+        if not _ADVANCE_TAKES_REDUCED:
+            return int(kern._newton_advance(self.kind, update, first, *self._state(), *self.sums, *self.rules))
+        if update:   # the pass's sums reduced by the objective's own compiled function, as newton_solve does
+            logistic = self.kind == kern.LOGISTIC
+            reduce = kern._logistic_reduce if logistic else kern._softmax_reduce
+            reduced = reduce(self.Xe, self.rules[0], *(self.sums[:3] if logistic else self.sums[3:]))
+        else:
+            reduced = (np.zeros(0), np.zeros((0, 0)), np.zeros((0, 0, 0)))
+        return int(kern._newton_advance(self.kind, update, first, *self._state(), *reduced, *self.rules))
 
     def start_pass(self) -> None:
         for s in self.sums:
