@@ -9,16 +9,19 @@ import importlib
 import inspect
 import pickle
 import pkgutil
+import warnings
 
 import numpy as np
 import pytest
 from joblib import Parallel, delayed
+from sklearn.exceptions import ConvergenceWarning
 
 import contacthmm.parts
 from contacthmm.data.feature_expressions import FeatureExpression, FeatureSet
 from contacthmm.inference.mass import OnlineMassEstimator
 from contacthmm.inference.mode_filter import OnlineModeFilter
-from contacthmm.models.registry import MODEL_NAMES
+from contacthmm.models.registry import MODEL_NAMES, part_kinds
+from contacthmm.models.switching import SwitchingModel
 
 ROUND_TRIPS = {"pickle": lambda x: pickle.loads(pickle.dumps(x)), "deepcopy": copy.deepcopy}
 
@@ -80,7 +83,12 @@ def _part_classes():
 @pytest.mark.parametrize("trip", ROUND_TRIPS)
 def test_every_part_class_round_trips(switching_models, fitted_hmm, push_data, trip):
     seen = set()
-    for m in switching_models.values():
+    with warnings.catch_warnings():   # a short run: EM may stop at max_iter
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        # the emissions that are no preset's own
+        others = [SwitchingModel("arhmm-massindep", 3, emission=kind, max_iter=4, random_state=0).fit(push_data)
+                  for kind in part_kinds("emission") if kind != "residual-gaussian"]
+    for m in [*switching_models.values(), *others]:
         batch = m.batch(push_data)
         for part in m.parts_:
             back = ROUND_TRIPS[trip](part)
