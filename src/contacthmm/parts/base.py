@@ -2,9 +2,12 @@
 
 A model is an initial-mode part, a transition part and an emission part (see
 ``contacthmm.models.switching`` and ``contacthmm.lfd.hmm``).  The contract each part meets is
-written in code below as three :class:`typing.Protocol` classes, :class:`InitialPart`,
-:class:`TransitionPart` and :class:`EmissionPart`; ``tests/parts/test_part_contract.py`` checks
-every part against them (signatures, round trips, the M-step's monotonicity, sampling).
+written in code below as :class:`typing.Protocol` classes: one per role, :class:`InitialPart`,
+:class:`TransitionPart` and :class:`EmissionPart` (over :class:`Part`, what every part has); what
+a model needs to build and read a part, :class:`BuildablePart`; and, optionally, the compiled
+row the engine's kernels take, :class:`CompiledRowPart`.  ``tests/parts/test_part_contract.py``
+checks every registered part against them (signatures, round trips, the M-step's
+monotonicity, sampling).
 
 Protocols rather than abstract base classes: a part conforms by having the methods, not by
 inheriting a base (no part inherits another's M-step, and the logistic parts already share a
@@ -239,6 +242,29 @@ class Part(Protocol):
         """Lines of text for people; ``feature_names`` name the part's inputs (the raw transition
         features (F,) for the mode parts, the regressors x or the observation dimensions for an
         emission)."""
+
+    def n_parameters(self) -> int:
+        """The free parameters EM chooses for this part (for AIC, BIC and the too-few-samples
+        check); constants such as regularisers and the feature standardisation do not count."""
+
+
+@runtime_checkable
+class CompiledRowPart(Protocol):
+    """What a part gives so that the engine compiles its maths in (optional: a part without it
+    runs on the general log-space path, :mod:`contacthmm.engine.dispatch`).
+
+    ``row_parameters(...)`` returns a dict whose ``"row"`` names the row and whose other entries
+    are its parameters: ``"residual-gaussian"`` (``A``, ``Linv``, ``const``) and ``"log-constant"``
+    / ``"softmax"`` / ``"entry-exit"`` rows (transition and initial parts, given the masses) are
+    compiled into the fused EM kernels and the online filter step; an emission's
+    ``"log_density"`` row function (with ``"parameters"`` and ``"n_modes"``) into a kernel
+    generated from its source (:mod:`contacthmm.engine.generated`).  A class must always return
+    the same row name (the engine asks each class once).
+    """
+
+    def row_parameters(self, *masses) -> dict:
+        """The compiled row's name and parameters (transition and initial parts take the masses
+        of the sequences or filter chains, (n,))."""
 
 
 @runtime_checkable
