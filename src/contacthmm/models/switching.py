@@ -393,6 +393,24 @@ class SwitchingModel(BaseEstimator):
         return float(sum(p.log_prior() for p in parts))
 
     # -- fitting ------------------------------------------------------------------------
+    def _starting_parts(self, design: Design, fixed: frozenset):
+        """(design, parts EM starts from): the driver's one ``fixed`` / ``warm_start`` rule
+        (:func:`~contacthmm.fitting.driver.starting_parts`) on this model, for a fit on data of
+        ``design``; the parts kept are the model's own (copied by the EM problem), and then the
+        data must have the layout they were fitted on."""
+        fitted = hasattr(self, "emission_")
+        kept = starting_parts(PART_NAMES, set(PART_NAMES) if fitted else set(), fixed, self.warm_start,
+                              set(PART_NAMES) if getattr(self, "_parts_given", False) else set(),
+                              "given to from_parts (or read from a model file)", label=lambda n: f"the {n} part")
+        if not kept:
+            return design, {}
+        if design.to_dict() != self.design_.to_dict() or self.n_modes != self.emission_.n_modes \
+                or self.model != getattr(self, "_fitted_model", self.model):
+            raise ModelError("starting from the fitted parts (warm_start=True, or fixed parts) needs the model, "
+                             "n_modes, features, emission_inputs and data layout the model was fitted with; set "
+                             "warm_start=False and fixed=() to fit afresh")
+        return self.design_, {n: p for n, p in zip(PART_NAMES, self.parts_) if n in kept}
+
     def fit(self, trajectories, y=None) -> "SwitchingModel":
         """Fit by EM over a list (or TrajectorySet) of trajectories of any lengths.
 
@@ -418,19 +436,7 @@ class SwitchingModel(BaseEstimator):
         trajs = trajectory_list(trajectories)
         design = Design.from_trajectories(trajs, self.emission_inputs, self.features)
         fixed = self._fixed_set()
-        fitted = hasattr(self, "emission_")
-        kept = starting_parts(PART_NAMES, set(PART_NAMES) if fitted else set(), fixed, self.warm_start,
-                              set(PART_NAMES) if getattr(self, "_parts_given", False) else set(),
-                              "given to from_parts (or read from a model file)", label=lambda n: f"the {n} part")
-        start = {}
-        if kept:
-            if design.to_dict() != self.design_.to_dict() or self.n_modes != self.emission_.n_modes \
-                    or self.model != getattr(self, "_fitted_model", self.model):
-                raise ModelError("starting from the fitted parts (warm_start=True, or fixed parts) needs the model, "
-                                 "n_modes, features, emission_inputs and data layout the model was fitted with; set "
-                                 "warm_start=False and fixed=() to fit afresh")
-            design = self.design_
-            start = {n: p for n, p in zip(PART_NAMES, self.parts_) if n in kept}   # copied by initialize
+        design, start = self._starting_parts(design, fixed)
         check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs),
                        self._part_classes()["transitions"].kind)
         batch = design.batch(trajs)

@@ -273,7 +273,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         part is held).
     """
     from contacthmm.data.sample_rate import sample_rate
-    from contacthmm.fitting.driver import fit_em, record_fit, starting_parts
+    from contacthmm.fitting.driver import fit_em, record_fit
     from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
 
@@ -282,18 +282,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     first = next(iter(source))
     design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
     fixed = model._fixed_set()
-    fitted = hasattr(model, "emission_")
-    kept = starting_parts(PART_NAMES, set(PART_NAMES) if fitted else set(), fixed, model.warm_start,
-                          set(PART_NAMES) if getattr(model, "_parts_given", False) else set(),
-                          "given to from_parts (or read from a model file)", label=lambda n: f"the {n} part")
-    start = {}
-    if kept:
-        if design.to_dict() != model.design_.to_dict() or model.n_modes != model.emission_.n_modes:
-            raise ModelError("starting from the fitted parts (warm_start=True, or fixed parts) needs the model, "
-                             "n_modes, emission_inputs and data layout the model was fitted with; set "
-                             "warm_start=False and fixed=() to fit afresh")
-        design = model.design_
-        start = {n: p for n, p in zip(PART_NAMES, model.parts_) if n in kept}
+    design, start = model._starting_parts(design, fixed)
     if model.n_modes > layout.n_steps:
         raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
                          "more data")
