@@ -704,6 +704,12 @@ class GaussianHMM(BaseEstimator):
         del raw, batch   # the problem holds them, and drops the batch's copy if the lane layout holds the data
         # restarts differ only in their initialisation: with every parameter given there is one
         result = fit_em(problem, self, fixed, n_runs=1 if len(start_z) == len(PARAMETERS) else None)
+        return self._record_fit(problem, result, scaler, D, int(np.sum(problem.batch.lengths)))
+
+    def _record_fit(self, problem, result, scaler: MinMaxScaler, D: int, n_samples: int) -> "GaussianHMM":
+        """The fitted attributes from the driver's result (in memory or streamed): the parts,
+        the scaler, the reports, and the training log-likelihood and state weights from one more
+        E-step at the fitted parameters."""
         parts = result.parts
         self.restart_objectives_ = [r.history[-1] for r in result.reports]
         self._parts = parts
@@ -714,7 +720,7 @@ class GaussianHMM(BaseEstimator):
         stats = problem.e_step(parts)  # no (T, K) arrays on the fused path
         self.log_likelihood_ = objective(problem, parts, stats)
         weight = stats.weight if hasattr(stats, "weight") else stats.gamma.sum(axis=0)
-        self.state_weights_ = weight / float(np.sum(problem.batch.lengths))
+        self.state_weights_ = weight / float(n_samples)
         self._pending = {}
         self._user_set = frozenset()
         return self

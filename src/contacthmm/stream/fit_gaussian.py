@@ -100,7 +100,7 @@ def fit_stream_hmm(model: GaussianHMM, chunks) -> GaussianHMM:
         Fitted, with the attributes ``fit`` sets; equal (to rounding) to ``model.fit`` on the
         concatenated demonstrations with the same seed.
     """
-    from contacthmm.fitting.driver import fit_em, objective, record_fit
+    from contacthmm.fitting.driver import fit_em
     from contacthmm.lfd.normalization import MinMaxScaler
     from contacthmm.stream.prepass import MinMaxRange
 
@@ -130,17 +130,5 @@ def fit_stream_hmm(model: GaussianHMM, chunks) -> GaussianHMM:
         scaler = MinMaxScaler(scaler.data_min_, np.full(D, scaler.scale_.max()))
     problem = StreamedGaussianEM(model, chunks, lengths, scaler, D)
     result = fit_em(problem, model, frozenset())
-    parts = result.parts
-    model.restart_objectives_ = [r.history[-1] for r in result.reports]
-    model._parts = parts
-    model.scaler_ = scaler
-    model.n_dims_ = D
-    record_fit(model, result)
-    model.fit_seconds_ = result.report.seconds
-    stats = problem.e_step(parts)
-    model.log_likelihood_ = objective(problem, parts, stats)
-    model.state_weights_ = stats.weight / float(np.sum(lengths))
-    model._pending = {}
-    model._user_set = frozenset()
-    return model
+    return model._record_fit(problem, result, scaler, D, int(np.sum(lengths)))
 
