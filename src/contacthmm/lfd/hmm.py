@@ -1237,18 +1237,18 @@ class _GaussianEM:
                 parts[2].m_step(batch, post)
                 parts[2].covariances_ = kept
             steps.append(("emission", means_only))
+        def keeping_zeros(i, attr):
+            # the part's M-step, then its zero probabilities kept zero (as hmmlearn does)
+            def step(parts, post):
+                old = getattr(parts[i], attr)
+                parts[i].m_step(batch, post)
+                setattr(parts[i], attr, _keep_zeros(getattr(parts[i], attr), old))
+            return step
+
         if "startprob" in free:
-            def startprob(parts, post):                                                      # eq. 11
-                old = parts[0].log_pi_
-                parts[0].m_step(batch, post)
-                parts[0].log_pi_ = _keep_zeros(parts[0].log_pi_, old)
-            steps.append(("initial", startprob))
+            steps.append(("initial", keeping_zeros(0, "log_pi_")))                          # eq. 11
         if "transmat" in free:
-            def transmat(parts, post):                                                       # eq. 14
-                old = parts[1].log_T_
-                parts[1].m_step(batch, post)
-                parts[1].log_T_ = _keep_zeros(parts[1].log_T_, old)
-            steps.append(("transitions", transmat))
+            steps.append(("transitions", keeping_zeros(1, "log_T_")))                       # eq. 14
         return steps
 
     def log_prior(self, parts) -> float:
