@@ -187,6 +187,20 @@ def test_npz_errors(tmp_path):
         load_demos_npz(p)
 
 
+def test_npz_extra_array_refused(tmp_path):
+    """An array the format does not read is named instead of being dropped without a word;
+    meta_ arrays and the simulated tasks' own arrays are read."""
+    p = tmp_path / "x.npz"
+    base = dict(input_names=np.array(["a"]), output_names=np.array(["b"]), S=np.zeros((3, 1)), A=np.ones((3, 1)),
+                lengths=np.array([3]))
+    np.savez(p, **base, force=np.zeros(3))
+    with pytest.raises(DataError, match=r"x.npz: demonstration file holds arrays .*\['force'\].*meta_<name>"):
+        load_demos_npz(p)
+    np.savez(p, **base, meta_force=np.array(["1", "2", "3"]), centroid=np.zeros((3, 3)), success=np.array([True]))
+    demos = load_demos_npz(p)
+    assert list(demos[0].meta["force"]) == ["1", "2", "3"] and list(demos[0].meta["success"]) == ["True"] * 3
+
+
 def test_columns_by_name_error():
     d = read_demos_csv_text(GOOD)[0]
     with pytest.raises(DataError, match="no input or output named 'zz'"):

@@ -147,6 +147,22 @@ def test_ambiguous_paths_are_errors(tmp_path):
         read_rosbag(one, {**MAP, "frames": {"box": {"parent": "world"}}})
 
 
+def test_transforms_with_an_empty_frame_name_are_dropped_and_reported(tmp_path):
+    """tf2 refuses a transform whose frame name is empty; the reader drops it, says so, and the
+    poses come from the named transforms alone."""
+    rec = lab_recording(publishers=1)
+    tf = rec["/tf"][1]
+    tf.append((505 * MS, {"transforms": [transform("base", "", 504 * MS, (9.0, 9.0, 9.0))]}))
+    tf.append((515 * MS, {"transforms": [transform("/", "box", 514 * MS, (9.0, 9.0, 9.0))]}))
+    tf.sort(key=lambda m: m[0])
+    lines = []
+    t = read_rosbag(write_ros2(tmp_path / "lab", rec), MAP, log=lines.append)[0]
+    assert lines[-1].endswith("; dropped 1 before 0.010 s (the first message of /tf base->box), "
+                              "2 /tf transforms with an empty frame name (as tf2 does)")
+    np.testing.assert_allclose(t.value("box_y"), 0.5, atol=1e-12)
+    np.testing.assert_allclose(t.value("box_x"), 1.0 - np.arange(20, 1000, 20) / 1e3, atol=1e-12)
+
+
 def test_clock_from_a_topic_with_two_publishers(tmp_path):
     bag = write("sqlite3", tmp_path, lab_recording())
     with pytest.raises(DataError, match=r"\[source\] clock: topic /tf has 2 publishers, whose messages would all be "

@@ -47,6 +47,12 @@ _COLUMN_HELP = "columns are sequence, step, input:<name>, output:<name> and meta
 
 #: Arrays of the simulated tasks' npz files read as meta columns: per episode (M,) or per step.
 TASK_META_ARRAYS = ("kind", "role", "success", "phase")
+#: The other arrays of the simulated tasks' npz files (the robot's and the sensor's records, read by
+#: :func:`contacthmm.lfd.recordings.featurize_task_file`, not by :func:`load_demos_npz`).
+TASK_RECORD_ARRAYS = ("position", "yaw", "centroid", "variances", "e1", "in_contact", "indentation", "object_pose",
+                      "episode", "weights")
+#: The arrays of the format itself (``ids`` optional).
+_FORMAT_ARRAYS = ("input_names", "output_names", "S", "A", "lengths", "ids")
 
 
 class DemoFormatError(DataError):
@@ -476,6 +482,11 @@ def _demos_from_arrays(a: dict, name: str) -> DemonstrationSet:
         if key not in a:
             raise DataError(f"{name}: array {key!r} is missing (a demonstration .npz holds input_names, "
                             "output_names, S, A, lengths)")
+    known = set(_FORMAT_ARRAYS) | set(TASK_META_ARRAYS) | set(TASK_RECORD_ARRAYS)
+    extra = sorted(k for k in a if k not in known and not k.startswith("meta_"))
+    if extra:  # an array added by hand would be dropped without a word: say so instead
+        raise DataError(f"{name}: demonstration file holds arrays the format does not read, {extra[:5]}; "
+                        "store per-step extra columns as meta_<name> arrays (save_demos_npz writes them)")
     ins, outs = [str(v) for v in a["input_names"].ravel()], [str(v) for v in a["output_names"].ravel()]
     for key in ("S", "A"):
         if a[key].dtype.kind not in "biuf":

@@ -51,11 +51,16 @@ class TFTree:
         self.use_header = use_header
         self.edges: dict[str, tuple[str, bool]] = {}  # child -> (parent, static)
         self.samples: dict[str, tuple[list, list]] = {}  # child -> (times ns, [x y z qx qy qz qw])
+        #: transforms dropped for an empty frame name (tf2 drops them too: no frame is named "")
+        self.unnamed = 0
 
     def handler(self, static: bool):
         def add(msg, receive_ns):
             for tr in msg.transforms:
                 child, parent = _name(tr.child_frame_id), _name(tr.header.frame_id)
+                if not child or not parent:
+                    self.unnamed += 1
+                    continue
                 known = self.edges.get(child)
                 if known is not None and known[0] != parent:
                     raise DataError(f"{self.source}: /tf: frame {child!r} has two parents, {known[0]!r} and "

@@ -314,6 +314,8 @@ class _Plan:
         keep, notes = overlap(str(path), clock_label, t_clock, spans, t0)
         if n_messages > t_clock.size:
             notes.append(f"{n_messages - t_clock.size} clock messages at a time another one already has")
+        if got["tree"] is not None and got["tree"].unnamed:
+            notes.append(f"{got['tree'].unnamed} /tf transforms with an empty frame name (as tf2 does)")
         n_split = int(np.sum(keep & ~pre))
         if n_split:
             notes.append(f"{n_split} before the first {self.split.text} message ({(t_split[0] - t0) * _NS:.3f} s)")

@@ -54,6 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from contacthmm.errors import DataError
+from contacthmm.data.demo_format import TASK_RECORD_ARRAYS
 from contacthmm.lfd import GaussianHMM
 from contacthmm.lfd_tasks import scenes
 from contacthmm.tactile.cloud_features import EDGE_FOLLOWING_SPEC, MANIPULATION_SPEC, SIGN_CONVENTIONS, feature_names
@@ -708,7 +709,7 @@ def _stack(episodes) -> dict:
     """Concatenated episode arrays plus ``episode`` (index per step) and ``lengths``."""
     if not episodes:
         return {}
-    keys = ("S", "A", "position", "yaw", "centroid", "variances", "e1", "in_contact", "indentation", "object_pose")
+    keys = ("S", "A") + tuple(k for k in TASK_RECORD_ARRAYS if k not in ("episode", "weights"))
     out = {k: np.concatenate([getattr(e, k) for e in episodes]) for k in keys}
     out["lengths"] = np.array([len(e) for e in episodes])
     out["episode"] = np.repeat(np.arange(len(episodes)), out["lengths"])
