@@ -5,19 +5,9 @@ import json
 
 import pytest
 
-from tests.models._arhmm_truth import massindep_model, sample_set
-
 from contacthmm.cli.main import main
-from contacthmm.data.csv_format import write_csv
 from contacthmm.models.registry import registered_parts
 from contacthmm.names import EMISSION_KINDS
-
-
-@pytest.fixture()
-def data_csv(tmp_path):
-    path = tmp_path / "data.csv"
-    write_csv(sample_set(massindep_model(), 3, 25, seed=0), path)
-    return path
 
 
 def _run(args, capsys):

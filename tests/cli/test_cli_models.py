@@ -6,18 +6,9 @@ import sys
 import numpy as np
 import pytest
 
-from tests.models._arhmm_truth import massindep_model, sample_set
-
 from contacthmm.cli.main import main
-from contacthmm.data.csv_format import read_csv, write_csv
+from contacthmm.data.csv_format import read_csv
 from contacthmm.model_files import load_model
-
-
-@pytest.fixture()
-def data_csv(tmp_path):
-    path = tmp_path / "data.csv"
-    write_csv(sample_set(massindep_model(), 3, 25, seed=0), path)
-    return path
 
 
 def _run(args, capsys):
