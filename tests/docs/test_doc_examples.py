@@ -12,7 +12,12 @@ fresh, empty temporary folder per page:
   joined with the next; blank and ``#`` lines are skipped).  A command starting with
   ``contacthmm`` or ``python`` runs with the interpreter running the tests
   (``sys.executable -m contacthmm`` / ``sys.executable``) and the same ``contacthmm`` package
-  on ``PYTHONPATH``, so the examples test the code under test, installed or not;
+  on ``PYTHONPATH``, so the examples test the code under test, installed or not.  A plain
+  ``contacthmm ...`` line (no pipe, redirection or other shell syntax) is run in this process
+  by ``contacthmm.cli.main.main`` -- the function ``python -m contacthmm`` calls -- with its
+  own output captured and the environment restored after it: the same command without
+  starting an interpreter and loading the compiled kernels again for every line (about two
+  seconds each, most of the docs' test time);
 * every other fence (```text, ```console, ```toml, ...) is shown, not run.
 
 A page opts out of execution only with the marker ``<!-- docs-test: not-executed -->`` on a
@@ -110,6 +115,32 @@ def _environment() -> dict[str, str]:
     return env
 
 
+#: A command the harness runs in its own process: ``contacthmm`` and arguments, no shell syntax.
+_PLAIN_CLI = re.compile(r"contacthmm(\s+[^|&;<>$`*?(){}\[\]!~\\]+)?")
+
+
+def _run_cli_in_process(argv: list[str], env: dict[str, str]) -> tuple[int, str, str]:
+    """``contacthmm ARGV`` by the command line's own entry point, in this process, with the
+    page's environment; returns (exit status, stdout, stderr) and leaves ``os.environ`` as it was."""
+    import io
+
+    from contacthmm.cli.main import main
+
+    saved = dict(os.environ)
+    out, err = io.StringIO(), io.StringIO()
+    os.environ.update(env)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main(argv)
+            except SystemExit as exc:  # --help, --version and usage errors
+                code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+    return int(code or 0), out.getvalue(), err.getvalue()
+
+
 def page_module_name(page: Path) -> str:
     """The module name a page's Python blocks run under (``docs_page_<stem>``)."""
     return "docs_page_" + re.sub(r"\W", "_", page.stem.lower())
@@ -167,6 +198,12 @@ def _run_blocks(page: Path, text: str, folder: Path, namespace: dict) -> None:
             exec(code, namespace)  # noqa: S102 - the page's own example code
         elif block.language == "bash":
             for command in shell_commands(block.text):
+                if _PLAIN_CLI.fullmatch(command):
+                    code, out, err = _run_cli_in_process(shlex.split(command, comments=True)[1:], env)
+                    if code != 0:
+                        pytest.fail(f"{where}: `{command}` exited with {code}\n"
+                                    f"stdout:\n{out[-3000:]}\nstderr:\n{err[-3000:]}")
+                    continue
                 done = subprocess.run(["bash", "-c", "set -eo pipefail; " + _with_this_python(command)],
                                       cwd=folder, env=env, capture_output=True, text=True,
                                       timeout=COMMAND_TIMEOUT_S)
@@ -213,6 +250,20 @@ def test_shell_lines_comments_and_interpreter_rewrite():
     assert _with_this_python("python -c 'print(1)'") == f"{exe} -c 'print(1)'"
     assert _with_this_python("contacthmmx") == "contacthmmx"
     assert _with_this_python("ls python") == "ls python"
+
+
+def test_plain_commands_run_in_process_and_shell_syntax_in_a_shell():
+    assert _PLAIN_CLI.fullmatch('contacthmm fit a.csv --features "box-hand,mass" --out m.json')
+    assert _PLAIN_CLI.fullmatch("contacthmm")
+    for shell in ("contacthmm info m.json | head -3", "contacthmm info m.json > x", "contacthmm info $M",
+                  "contacthmm fit runs/*.csv", "contacthmm info a; ls", "contacthmmx info"):
+        assert not _PLAIN_CLI.fullmatch(shell), shell
+    before = dict(os.environ)
+    code, out, err = _run_cli_in_process(["info", "no-such-model.json"], {"CONTACTHMM_DOCS_PROBE": "1"})
+    assert code == 2 and out == "" and err.startswith("contacthmm info: error: ") and "no-such-model.json" in err
+    assert dict(os.environ) == before
+    code, out, _ = _run_cli_in_process(["--version"], {})
+    assert code == 0 and out.strip().endswith(contacthmm.__version__)
 
 
 def test_a_failing_block_fails_the_page(tmp_path):
