@@ -17,7 +17,8 @@ def add_parser(sub, name):
                     "matching (Hungarian) is printed last. A trajectory without a mass (for a model that uses the "
                     "mass) is segmented at its MAP mass among --masses, which is printed.")
     p.add_argument("model", help="model file (JSON, from 'contacthmm fit')")
-    p.add_argument("data", help="trajectories (CSV in the data format, or .npz)")
+    p.add_argument("data", help="trajectories (CSV in the data format, or .npz); with --format, a data set of that "
+                                "format (a folder of trajectory files, a LeRobot folder, a robomimic file, a bag)")
     p.add_argument("--out", required=True, help="per-step CSV to write (MODES.csv)")
     p.add_argument("--phases", default=None, help="also write the phases as CSV: trajectory,phase,mode,start,end,"
                                                   "steps (+ matched_label with true modes)")
@@ -29,7 +30,11 @@ def add_parser(sub, name):
     p.add_argument("--trajectories", default=None,
                    help="comma-separated ids to segment and plot (default: all are segmented and the plot shows "
                         "one per mass, at most 6)")
-    p.add_argument("--quiet", action="store_true", help="do not print the phases (the agreement still is)")
+    p.add_argument("--quiet", action="store_true", help="do not print the phases (the agreement still is); no "
+                                                        "progress bar")
+    from contacthmm.cli.fit import add_stream_arguments
+
+    add_stream_arguments(p)   # with --stream the tables are written chunk by chunk; --plot as without
     return p
 
 
@@ -52,10 +57,16 @@ def segment_masses(model, data, candidates):
     from contacthmm.inference.mass import plug_in_masses
 
     masses, estimated = plug_in_masses(model, data, candidates)
-    shown = [f"{t.id} {m:.3g} kg" for t, m, e in zip(data, masses, estimated) if e]
-    print(f"no mass in {len(shown)} trajectories: segmented at the MAP mass among --masses: "
-          + ", ".join(shown[:10]) + (f", ... {len(shown) - 10} more" if len(shown) > 10 else ""))
+    print_estimated([(t.id, m) for t, m, e in zip(data, masses, estimated) if e][:10], int(estimated.sum()))
     return masses
+
+
+def print_estimated(shown, n: int) -> None:
+    """The line naming the trajectories segmented at their MAP mass: ``shown`` the first ten
+    (id, mass) of the ``n``."""
+    names = [f"{sid} {m:.3g} kg" for sid, m in shown[:10]]
+    print(f"no mass in {n} trajectories: segmented at the MAP mass among --masses: "
+          + ", ".join(names) + (f", ... {n - 10} more" if n > 10 else ""))
 
 
 def write_segmentation(seg, outputs: dict, fig, id_column: str = "trajectory") -> None:
@@ -78,7 +89,20 @@ def run(args) -> int:
                               inputs=[args.model, args.data])
     cands = None if args.masses is None else float_list(args.masses, "--masses", non_negative=True, distinct=True)
     model = load_switching_model(args.model)
-    data = select_ids(load_data(args.data), args.trajectories)
+    from contacthmm.cli.fit import open_stream_source
+
+    source = open_stream_source(args)
+    if args.stream:
+        return _run_streamed(args, model, source, cands)
+    if source is None:
+        data = load_data(args.data)
+    else:
+        from contacthmm.data.csv_format import check_model_range
+        from contacthmm.data.trajectory import TrajectorySet
+
+        data = TrajectorySet([t for chunk in source for t in chunk])
+        check_model_range(data, str(args.data))
+    data = select_ids(data, args.trajectories)
     masses = segment_masses(model, data, cands)
     seg = model.segment(data, mass=masses)
     fig = None
@@ -88,15 +112,39 @@ def run(args) -> int:
         # the trajectories asked for, else one per mass
         fig = plot_segmentation(seg, data, indices=range(len(data)) if args.trajectories else None)
     write_segmentation(seg, outputs, fig)
-    lines = seg.summary_lines()
-    body, tail = (lines[:-1], lines[-1:]) if seg.agreement is not None else (lines, [])
+    print_summary(args, seg, seg.summary_lines())
+    return 0
+
+
+def print_summary(args, seg, lines) -> None:
+    """What ``segment`` prints after writing: the phases (unless --quiet), the counts, the agreement."""
     if not args.quiet:
         print("contact phases, mode[first step-last step]:")
-        for line in body:
-            print("  " + line)
+    last = None
+    for line in lines:   # one behind: with true modes the last line is the agreement, printed after the counts
+        if last is not None and not args.quiet:
+            print("  " + last)
+        last = line
+    tail = [last] if last is not None and seg.agreement is not None else []
+    if last is not None and not tail and not args.quiet:
+        print("  " + last)
     shares = ", ".join(f"mode {k} {s:.1%}" for k, s in enumerate(seg.mode_shares()))
     print(f"segmented {len(seg)} trajectories, {seg.n_steps} steps ({shares}); wrote {args.out}"
           + "".join(f", {f}" for f in (args.phases, args.plot) if f))
     for line in tail:
         print(line)
+
+
+def _run_streamed(args, model, source, cands) -> int:
+    """``segment --stream``: the tables written chunk by chunk (all of them or none), here or on Dask."""
+    from contacthmm.stream.segment import segment_stream
+
+    if args.trajectories:
+        raise CLIError("--trajectories is not streamed: import the trajectories you want, or segment without "
+                       "--stream")
+    with segment_stream(model, source, args.out, phases=args.phases, plot=args.plot, candidates=cands,
+                        lines=not args.quiet, dask=args.dask, chunk_progress=not args.quiet) as seg:
+        if seg.n_estimated:
+            print_estimated(seg.estimated, seg.n_estimated)
+        print_summary(args, seg, seg.summary_lines())
     return 0

@@ -74,16 +74,68 @@ def match_modes(predicted: np.ndarray, true: np.ndarray, n_modes: int):
     agreement : float
         Fraction of the n steps whose mode's matched label is the true label.
     """
-    from scipy.optimize import linear_sum_assignment
-
     predicted = np.asarray(predicted, dtype=np.int64)
     labels, true_idx = np.unique(np.asarray(true, dtype=str), return_inverse=True)
     confusion = np.zeros((n_modes, len(labels)))
     np.add.at(confusion, (predicted, true_idx), 1.0)
+    return match_confusion(confusion, labels, len(predicted))
+
+
+def match_confusion(confusion: np.ndarray, labels, n_steps: int):
+    """:func:`match_modes` from the confusion counts, which a streamed segmentation sums chunk by
+    chunk.
+
+    Parameters
+    ----------
+    confusion : array (K, L)
+        Steps in mode k whose true label is ``labels[l]``.
+    labels : str array (L,)
+        The true labels, sorted (as :func:`numpy.unique` sorts them).
+    n_steps : int
+        All steps counted (the sum of ``confusion``).
+
+    Returns
+    -------
+    mapping, agreement
+        As :func:`match_modes`: the Hungarian matching maximising sum_k confusion[k, match(k)],
+        and that sum over ``n_steps``.
+    """
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment(confusion, maximize=True)
     mapping = {int(r): str(labels[c]) for r, c in zip(rows, cols)}
-    agreement = float(confusion[rows, cols].sum() / max(len(predicted), 1))
+    agreement = float(confusion[rows, cols].sum() / max(n_steps, 1))
     return mapping, agreement
+
+
+def agreement_line(mapping: dict, agreement: float, n_steps: int) -> str:
+    """The last line of :meth:`Segmentation.summary_lines`: the agreement and the matching."""
+    pairs = ", ".join(f"mode {k} = {v}" for k, v in sorted(mapping.items()))
+    return f"agreement with the true modes: {agreement:.4f} over {n_steps} steps ({pairs})"
+
+
+def sequence_line(sid: str, phases: list, agreement: float | None) -> str:
+    """A sequence's line of :meth:`Segmentation.summary_lines`: its phases as ``mode[start-end]``,
+    then its agreement (when not None)."""
+    runs = " ".join(f"{p.mode}[{p.start}-{p.end}]" for p in phases)
+    extra = "" if agreement is None else f"  (agreement {agreement:.3f})"
+    return f"{sid}: {runs}{extra}"
+
+
+def step_columns(n_modes: int, *, times: bool, true_modes: bool) -> list[str]:
+    """The per-step table's columns: ``trajectory,step[,time],mode,posterior:<k>...,filtered:<k>...``
+    and ``true_mode`` with true modes."""
+    K = int(n_modes)
+    cols = (["trajectory", "step"] + ["time"] * bool(times) + ["mode"]
+            + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)])
+    return cols + (["true_mode"] if true_modes else [])
+
+
+def phase_columns(*, id_column: str = "trajectory", times: bool, labels: bool) -> list[str]:
+    """The phase table's columns: ``<id_column>,phase,mode,start,end,steps``, then
+    ``start_time,end_time`` (``times``) and ``matched_label`` (``labels``)."""
+    return ([id_column, "phase", "mode", "start", "end", "steps"] + ["start_time", "end_time"] * bool(times)
+            + ["matched_label"] * bool(labels))
 
 
 class Segmentation:
@@ -162,22 +214,45 @@ class Segmentation:
     # -- text -----------------------------------------------------------------------------
     def summary_lines(self) -> list[str]:
         """One line per sequence: its phases as ``mode[start-end]``; then the agreement."""
-        out = []
-        for i, sid in enumerate(self.ids):
-            runs = " ".join(f"{p.mode}[{p.start}-{p.end}]" for p in self.phases(i))
-            extra = "" if self.true_modes is None else f"  (agreement {self.sequence_agreement(i):.3f})"
-            out.append(f"{sid}: {runs}{extra}")
+        out = [sequence_line(sid, self.phases(i), None if self.true_modes is None else self.sequence_agreement(i))
+               for i, sid in enumerate(self.ids)]
         if self.agreement is not None:
-            pairs = ", ".join(f"mode {k} = {v}" for k, v in sorted(self.mapping.items()))
-            out.append(f"agreement with the true modes: {self.agreement:.4f} over {self.n_steps} steps ({pairs})")
+            out.append(agreement_line(self.mapping, self.agreement, self.n_steps))
         return out
 
     # -- files ----------------------------------------------------------------------------
     def columns(self) -> list[str]:
+        """The per-step table's columns (:func:`step_columns` of this segmentation)."""
+        return step_columns(self.n_modes, times=self.times is not None, true_modes=self.true_modes is not None)
+
+    def csv_rows(self, *, times: bool | None = None, true_modes: bool | None = None) -> str:
+        """The rows of the per-step table (:meth:`to_csv`), every row ending in a newline.
+
+        ``times`` / ``true_modes`` force the ``time`` / ``true_mode`` column in or out (default:
+        whether this segmentation has them; :func:`step_columns`): a streamed segmentation writes every
+        chunk with the columns of the whole data set (a ``time`` column blank for a chunk
+        without times)."""
+        times = self.times is not None if times is None else times
+        true_modes = self.true_modes is not None if true_modes is None else true_modes
+        if true_modes and self.true_modes is None:
+            raise DataError("a true_mode column needs the true modes of every sequence")
         K = self.n_modes
-        cols = (["trajectory", "step"] + ["time"] * (self.times is not None) + ["mode"]
-                + [f"posterior:{k}" for k in range(K)] + [f"filtered:{k}" for k in range(K)])
-        return cols + (["true_mode"] if self.true_modes is not None else [])
+        # column-wise formatting (map over whole columns) is several times faster than row by row
+        ids = [q for i, sid in enumerate(self.ids) for q in [csv_field(sid)] * len(self.viterbi[i])]
+        steps = [str(t) for v in self.viterbi for t in range(len(v))]
+        fields = [ids, steps]
+        if times:
+            seq_times = self.times if self.times is not None else [None] * len(self.viterbi)
+            fields.append([x for v, t in zip(self.viterbi, seq_times)
+                           for x in ([""] * len(v) if t is None else map(float.__repr__, t[:len(v)].tolist()))])
+        fields.append(list(map(str, np.concatenate(self.viterbi).tolist())) if self.viterbi else [])
+        for arrs in (self.posterior, self.filtered):
+            stacked = np.concatenate(arrs) if arrs else np.zeros((0, K))
+            fields += [list(map(float.__repr__, stacked[:, k].tolist())) for k in range(K)]
+        if true_modes:
+            fields.append(list(map(csv_field, np.concatenate(self.true_modes).tolist())))
+        body = "\n".join(map(",".join, zip(*fields)))
+        return body + "\n" if body else ""
 
     def to_csv(self, path, *, id_column: str = "trajectory") -> None:
         """Write one row per sequence and step (columns :meth:`columns`), all-or-nothing.
@@ -186,44 +261,33 @@ class Segmentation:
         time of row t; blank for a sequence without times."""
         cols = self.columns()
         cols[0] = id_column
-        K = self.n_modes
-        # column-wise formatting (map over whole columns) is several times faster than row by row
-        ids = [q for i, sid in enumerate(self.ids) for q in [_quote(sid)] * len(self.viterbi[i])]
-        steps = [str(t) for v in self.viterbi for t in range(len(v))]
-        fields = [ids, steps]
-        if self.times is not None:
-            fields.append([x for v, t in zip(self.viterbi, self.times)
-                           for x in ([""] * len(v) if t is None else map(float.__repr__, t[:len(v)].tolist()))])
-        fields.append(list(map(str, np.concatenate(self.viterbi).tolist())))
-        for arrs in (self.posterior, self.filtered):
-            stacked = np.concatenate(arrs) if arrs else np.zeros((0, K))
-            fields += [list(map(float.__repr__, stacked[:, k].tolist())) for k in range(K)]
-        if self.true_modes is not None:
-            fields.append(list(map(_quote, np.concatenate(self.true_modes).tolist())))
-        body = "\n".join(map(",".join, zip(*fields)))
         with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
-            fh.write(",".join(cols) + "\n" + (body + "\n" if body else ""))
+            fh.write(",".join(cols) + "\n" + self.csv_rows())
+
+    def phase_rows(self, i: int, *, times: bool | None = None) -> list[tuple[int, str]]:
+        """The phase rows of sequence ``i`` without ``matched_label``: (mode, row text) pairs
+        (``times`` forces the time columns in or out, as in :func:`phase_columns`; blank times
+        for a sequence without)."""
+        times = self.times is not None if times is None else times
+        sid, t = csv_field(self.ids[i]), None if self.times is None else self.times[i]
+        out = []
+        for j, p in enumerate(self.phases(i)):
+            row = [sid, str(j), str(p.mode), str(p.start), str(p.end), str(p.n_steps)]
+            if times:
+                row += ["", ""] if t is None else [repr(float(t[p.start])), repr(float(t[p.end + 1]))]
+            out.append((p.mode, ",".join(row)))
+        return out
 
     def phases_to_csv(self, path, *, id_column: str = "trajectory") -> None:
         """Write the phases: ``<id_column>,phase,mode,start,end,steps`` (+ ``start_time,end_time``
         with times: the phase begins at the time of row ``start`` and ends at that of row
         ``end + 1``, when its last step is complete; + ``matched_label``, the true label matched
         to the mode, with true modes), all-or-nothing."""
-        cols = [id_column, "phase", "mode", "start", "end", "steps"]
-        if self.times is not None:
-            cols += ["start_time", "end_time"]
-        if self.mapping is not None:
-            cols.append("matched_label")
-        lines = [",".join(cols)]
-        for i, sid in enumerate(self.ids):
-            for j, p in enumerate(self.phases(i)):
-                row = [_quote(sid), str(j), str(p.mode), str(p.start), str(p.end), str(p.n_steps)]
-                if self.times is not None:
-                    t = self.times[i]
-                    row += ["", ""] if t is None else [repr(float(t[p.start])), repr(float(t[p.end + 1]))]
-                if self.mapping is not None:
-                    row.append(_quote(self.mapping.get(p.mode, "")))
-                lines.append(",".join(row))
+        lines = [",".join(phase_columns(id_column=id_column, times=self.times is not None,
+                                        labels=self.mapping is not None))]
+        for i in range(len(self.ids)):
+            for mode, row in self.phase_rows(i):
+                lines.append(row if self.mapping is None else row + "," + csv_field(self.mapping.get(mode, "")))
         lines.append("")
         with atomic_open(path, "w", encoding="utf-8", newline="") as fh:
             fh.write("\n".join(lines))
@@ -233,7 +297,8 @@ class Segmentation:
         return f"Segmentation({len(self)} sequences, {self.n_steps} steps, {self.n_modes} modes{extra})"
 
 
-def _quote(field: str) -> str:
+def csv_field(field: str) -> str:
+    """``field`` as one CSV field: quoted (quotes doubled) when it holds a comma, a quote or a newline."""
     if any(c in field for c in ',"\r\n'):
         return '"' + field.replace('"', '""') + '"'
     return field

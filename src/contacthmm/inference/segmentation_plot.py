@@ -56,11 +56,17 @@ def default_indices(trajectories, limit: int = DEFAULT_MAX_TRAJECTORIES) -> list
         m = getattr(t, "mass", None)
         if m is not None:
             first.setdefault(float(m), i)
+    return pick_indices(first, len(trajs), limit)
+
+
+def pick_indices(first: dict, n: int, limit: int = DEFAULT_MAX_TRAJECTORIES) -> list[int]:
+    """:func:`default_indices` from ``first`` (mass -> index of the first trajectory of that
+    mass) and the number ``n`` of trajectories: what a streamed segmentation keeps of its chunks."""
     if len(first) >= 2:
         masses = sorted(first)
         pick = np.unique(np.round(np.linspace(0, len(masses) - 1, min(limit, len(masses)))).astype(int))
         return [first[masses[j]] for j in pick]
-    return sorted(set(np.round(np.linspace(0, len(trajs) - 1, min(limit, len(trajs)))).astype(int).tolist()))
+    return sorted(set(np.round(np.linspace(0, n - 1, min(limit, n))).astype(int).tolist()))
 
 
 def time_axis(traj) -> tuple[np.ndarray, str]:
