@@ -9,7 +9,9 @@
 * :mod:`contacthmm.stream.fit` (``fit_stream``) and :mod:`contacthmm.stream.fit_gaussian`
   (``fit_stream_hmm``): streamed EM on the package's EM driver, with
   :mod:`contacthmm.stream.newton` (the STARHMMs' Newton passes over chunks) and
-  :mod:`contacthmm.stream.executor` (serial, or on Dask workers).
+  :mod:`contacthmm.stream.executor` (serial, or on Dask workers);
+* :mod:`contacthmm.stream.segment` (``segment_stream``): a fitted model's segmentation written
+  chunk by chunk.
 """
 
 from contacthmm.stream.chunks import (

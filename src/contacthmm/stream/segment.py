@@ -178,18 +178,20 @@ def chunk_segment(chunk, model, candidates, columns: Columns, true_mode_column: 
     out.phases = [row for i in range(len(seg)) for row in seg.phase_rows(i, times=columns.times)]
     path = np.concatenate(seg.viterbi) if len(seg) else np.zeros(0, dtype=np.int64)
     out.mode_counts = np.bincount(path, minlength=K)
+    labels, cells = np.zeros(0, dtype=str), np.zeros(0, dtype=np.int64)
     if columns.true_modes and len(seg):
         labels, index = np.unique(np.concatenate(seg.true_modes), return_inverse=True)
-        counts = np.zeros((K, len(labels)), dtype=np.int64)
-        np.add.at(counts, (path, index), 1)
+        cells = path * len(labels) + index.ravel()       # (mode, label) of every step, as one number
+        counts = np.bincount(cells, minlength=K * len(labels)).reshape(K, len(labels))
         out.confusion = {str(lab): counts[:, j] for j, lab in enumerate(labels)}
     if lines:
+        ends = np.cumsum([len(v) for v in seg.viterbi])
         for i, sid in enumerate(seg.ids):
             pairs = None
             if columns.true_modes:
-                keys, n = np.unique(np.stack([seg.viterbi[i].astype(str), seg.true_modes[i]]), axis=1,
-                                    return_counts=True)
-                pairs = [[int(k), str(lab), int(c)] for (k, lab), c in zip(keys.T, n)]
+                # this trajectory's confusion counts, for its agreement once the matching is known
+                hit, n = np.unique(cells[ends[i] - len(seg.viterbi[i]):ends[i]], return_counts=True)
+                pairs = [[int(c // len(labels)), str(labels[c % len(labels)]), int(k)] for c, k in zip(hit, n)]
             out.lines.append((sequence_line(sid, seg.phases(i), None), pairs, len(seg.viterbi[i])))
     for i, t in enumerate(trajs):
         if t.mass is not None:
