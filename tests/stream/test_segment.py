@@ -119,3 +119,10 @@ def test_an_interrupt_mid_stream_leaves_no_output(fitted, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         segment_stream(model, source, tmp_path / "s" / "modes.csv", phases=tmp_path / "s" / "phases.csv")
     assert source.reads == 2 and os.listdir(tmp_path / "s") == []
+
+
+def test_an_empty_source_is_one_error(fitted, tmp_path):
+    model, _ = fitted
+    with pytest.raises(DataError, match="no chunks"):
+        segment_stream(model, [], tmp_path / "modes.csv")
+    assert os.listdir(tmp_path) == []

@@ -15,7 +15,8 @@ def add_parser(sub, name):
                     "phases (runs of one mode, first and last step) are printed, one line per trajectory, and "
                     "written with --phases. With meta:mode the agreement with the true modes after the best "
                     "matching (Hungarian) is printed last. A trajectory without a mass (for a model that uses the "
-                    "mass) is segmented at its MAP mass among --masses, which is printed.")
+                    "mass) is segmented at its MAP mass among --masses, which is printed. With --format and --stream a data set "
+                    "larger than memory is segmented chunk by chunk into the same files.")
     p.add_argument("model", help="model file (JSON, from 'contacthmm fit')")
     p.add_argument("data", help="trajectories (CSV in the data format, or .npz); with --format, a data set of that "
                                 "format (a folder of trajectory files, a LeRobot folder, a robomimic file, a bag)")
