@@ -7,6 +7,7 @@ import pytest
 
 from contacthmm.cli.main import main
 from contacthmm.data.npz_format import save_npz
+from contacthmm.data.trajectory import TrajectorySet
 from tests.stream._data import pushes
 
 
@@ -24,6 +25,11 @@ def folder(tmp_path_factory):
     for k in range(3):
         save_npz(data[3 * k:3 * k + 3], d / "runs" / f"part-{k}.npz")
     save_npz(data, d / "all.npz")
+    blank = TrajectorySet([t.replace(mass=None) if i % 2 else t for i, t in enumerate(data)])
+    (d / "blank").mkdir()
+    for k in range(3):
+        save_npz(blank[3 * k:3 * k + 3], d / "blank" / f"part-{k}.npz")
+    save_npz(blank, d / "blank.npz")
     assert main(["fit", str(d / "all.npz"), "--model", "arhmm-massindep", "--modes", "2", "--max-iter", "5",
                  "--out", str(d / "m.json"), "--quiet"]) == 0
     return d
@@ -48,6 +54,15 @@ def test_streamed_segment_prints_and_writes_what_segment_does(folder, tmp_path, 
     # --format without --stream reads the folder whole: the same again
     assert _segment(folder, tmp_path / "w", folder / "runs", "--format", "npz", *quiet, capsys=capsys) == want
     assert (tmp_path / "w" / "modes.csv").read_bytes() == (tmp_path / "m" / "modes.csv").read_bytes()
+
+
+def test_streamed_segment_at_the_map_masses_prints_what_segment_does(folder, tmp_path, capsys):
+    masses = ["--masses", "0.1,0.6,1.1"]
+    want = _segment(folder, tmp_path / "m", folder / "blank.npz", *masses, "--quiet", capsys=capsys)
+    got = _segment(folder, tmp_path / "s", folder / "blank", "--format", "npz", "--stream", *masses, "--quiet",
+                   capsys=capsys)
+    assert got == want and want.startswith("no mass in 4 trajectories: segmented at the MAP mass among --masses: p01 ")
+    assert (tmp_path / "s" / "modes.csv").read_bytes() == (tmp_path / "m" / "modes.csv").read_bytes()
 
 
 @pytest.mark.parametrize("flags, message", [

@@ -456,14 +456,14 @@ def segment_stream(model, source, out=None, *, phases=None, plot=None, candidate
     model._check_fitted()
     outputs = {name: p for name, p in (("out", out), ("phases", phases), ("plot", plot)) if p is not None}
     folder = Path(next(iter(outputs.values()))).parent if outputs else Path(tempfile.gettempdir())
-    first = next(iter(source), None)
-    if first is None:
-        raise DataError("the source has no chunks: nothing to segment")
-    columns = Columns.of(first, true_mode_column)
-    del first   # one chunk in memory at a time
-    n_chunks = len(source.descriptors()) if hasattr(source, "descriptors") else 0
-    chunks = chunk_map(source, dask, numba_threads=numba_threads)
+    chunks = chunk_map(source, dask, numba_threads=numba_threads)   # a bad --dask is refused before any read
     try:
+        first = next(iter(source), None)
+        if first is None:
+            raise DataError("the source has no chunks: nothing to segment")
+        columns = Columns.of(first, true_mode_column)
+        del first   # one chunk in memory at a time
+        n_chunks = len(source.descriptors()) if hasattr(source, "descriptors") else 0
         with staged_files(*outputs.values()) as tmps, contextlib.ExitStack() as kept:
             tmp = dict(zip(outputs, tmps))
             while True:   # at most three passes: the columns widen at most twice, never back
