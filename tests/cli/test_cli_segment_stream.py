@@ -74,7 +74,7 @@ def test_streamed_segment_at_the_map_masses_prints_what_segment_does(folder, tmp
 def test_bad_flags_and_maps_are_one_line(folder, tmp_path, capsys, flags, message):
     (tmp_path / "bad.toml").write_text("[state\nhand = 1\n")
     flags = [f.format(bad_map=tmp_path / "bad.toml") for f in flags]
-    rc, out, err = _run(["segment", folder / "m.json", folder / "runs", "--out", tmp_path / "modes.csv", *flags],
+    rc, _, err = _run(["segment", folder / "m.json", folder / "runs", "--out", tmp_path / "modes.csv", *flags],
                         capsys)
     assert rc == 2 and err.count("\n") == 1 and err.startswith("contacthmm segment: error:") and message in err, err
     assert not (tmp_path / "modes.csv").exists()
