@@ -49,6 +49,23 @@ def test_dask_fit_equals_the_serial_streamed_fit(client, files):
     assert on_dask.log_likelihood_ == serial.log_likelihood_
 
 
+def test_dask_segment_equals_the_serial_streamed_segment(client, files, tmp_path):
+    from contacthmm.stream.segment import segment_stream
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = SwitchingModel(model="arhmm-massindep", n_modes=2, max_iter=3, random_state=0).fit(pushes(n=12))
+    outputs = {}
+    for name, dask in (("serial", None), ("dask", client)):
+        (tmp_path / name).mkdir()
+        with segment_stream(model, TrajectoryFiles(files), tmp_path / name / "modes.csv",
+                            phases=tmp_path / name / "phases.csv", dask=dask) as got:
+            outputs[name] = ((tmp_path / name / "modes.csv").read_bytes(),
+                             (tmp_path / name / "phases.csv").read_bytes(), list(got.summary_lines()))
+    assert outputs["dask"] == outputs["serial"]           # the workers' rows, written in the chunk order
+    assert outputs["serial"][0].count(b"\n") == 1 + sum(t.n_steps for t in pushes(n=12))
+
+
 def test_a_chunk_that_fails_on_a_worker_is_one_error(client, files, tmp_path):
     for k in range(3):
         (tmp_path / f"part-{k}.npz").write_bytes((files / f"part-{k}.npz").read_bytes())
