@@ -153,34 +153,46 @@ def _weighted_score_terms(g, d2, nu, D):
     return acc
 
 
-def _dof_objective(nu: float, g: np.ndarray, d2: np.ndarray, D: int, n: float) -> float:
-    """sum_t g_t [g(nu) - (nu + D)/2 log(1 + d2_t / nu)]: the nu-dependent part of
-    sum_t g_t log t_nu(y_t), n = sum_t g_t."""
-    return float(n * dof_log_term(nu, D) - 0.5 * (nu + D) * _weighted_log1p(g, d2, nu))
-
-
-def _dof_score(nu: float, g: np.ndarray, d2: np.ndarray, D: int, n: float) -> float:
-    """2 / n times the derivative of :func:`_dof_objective` in nu (the ECME equation)."""
-    return float(digamma(0.5 * (nu + D)) - digamma(0.5 * nu) + _weighted_score_terms(g, d2, nu, float(D)) / n)
-
-
 def fit_dof(g: np.ndarray, d2: np.ndarray, D: int, current: float) -> float:
     """The degrees of freedom in [DOF_MIN, DOF_MAX] that maximise sum_t g_t log t_nu(y_t) given
     the weights g (T,) and the squared Mahalanobis distances d2 (T,) of one mode: the root of
     the ECME equation (module docstring) if it changes sign on the interval, compared with both
     ends and ``current`` by the objective (the best is returned, so the objective never drops)."""
-    from scipy.optimize import brentq   # here: scipy.optimize costs the registry's import a tenth of a second
-
     keep = g > 0   # steps of another mode add nothing
     g, d2 = np.ascontiguousarray(g[keep], dtype=float), np.ascontiguousarray(d2[keep], dtype=float)
-    n = float(g.sum())
+
+    def sums(nus):
+        return (np.array([_weighted_log1p(g, d2, nu) for nu in nus]),
+                np.array([_weighted_score_terms(g, d2, nu, float(D)) for nu in nus]))
+
+    return choose_dof(sums, float(g.sum()), D, current)
+
+
+def choose_dof(sums, n: float, D: int, current: float) -> float:
+    """:func:`fit_dof`'s rule on the data's sums alone: ``sums(nus)`` gives, for the degrees of
+    freedom ``nus`` (a list), the arrays sum_t g_t log(1 + d2_t / nu) and
+    sum_t g_t [(d2_t - D) / (nu + d2_t) - log(1 + d2_t / nu)] (those of every nu asked at once,
+    so that a streamed fit reads its data once per call); ``n`` = sum_t g_t.  The objective at
+    the current nu and both ends and the equation at the ends come from one call, every step of
+    ``brentq`` from one call, the objective at its root from one more."""
+    from scipy.optimize import brentq   # here: scipy.optimize costs the registry's import a tenth of a second
+
     if not n > 0:
         return float(current)
     candidates = [float(current), DOF_MIN, DOF_MAX]
-    lo, hi = _dof_score(DOF_MIN, g, d2, D, n), _dof_score(DOF_MAX, g, d2, D, n)
-    if lo > 0 > hi:
-        candidates.append(brentq(_dof_score, DOF_MIN, DOF_MAX, args=(g, d2, D, n), xtol=DOF_XTOL, rtol=DOF_RTOL))
-    values = [_dof_objective(c, g, d2, D, n) for c in candidates]
+    log1p_sums, score_sums = sums(candidates)
+
+    def objective(nu, log1p_sum):   # the nu-dependent part of sum_t g_t log t_nu(y_t)
+        return float(n * dof_log_term(nu, D) - 0.5 * (nu + D) * log1p_sum)
+
+    def score(nu, score_sum):       # 2 / n times its derivative in nu (the ECME equation)
+        return float(digamma(0.5 * (nu + D)) - digamma(0.5 * nu) + score_sum / n)
+
+    values = [objective(c, v) for c, v in zip(candidates, log1p_sums)]
+    if score(DOF_MIN, score_sums[1]) > 0 > score(DOF_MAX, score_sums[2]):
+        root = brentq(lambda nu: score(nu, sums([nu])[1][0]), DOF_MIN, DOF_MAX, xtol=DOF_XTOL, rtol=DOF_RTOL)
+        candidates.append(root)
+        values.append(objective(root, sums([root])[0][0]))
     return candidates[int(np.argmax(values))]   # the first of equal values: the current nu
 
 

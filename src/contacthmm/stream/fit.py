@@ -34,8 +34,8 @@ from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import ModelError
 from contacthmm.models.switching import _SwitchingEM
 from contacthmm.parts.base import Batch
-from contacthmm.stream.prepass import LayoutCheck, prepass
-from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
+from contacthmm.stream.prepass import CompensatedSum, LayoutCheck, prepass
+from contacthmm.stream.statistics import _Sums, student_t_dof_sums, student_t_gram, switching_chunk_statistics
 
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
@@ -66,10 +66,11 @@ def streamed_kinds(parts) -> dict:
     Raises
     ------
     ModelError
-        A part whose M-step reads per-step statistics this module does not stream (e.g. a
-        Student-t emission, a part of one's own).
+        A part whose M-step reads per-step statistics this module does not stream (a part of
+        one's own, or a subclass of the package's).
     """
     from contacthmm.parts.emission_residual import ResidualGaussianEmission
+    from contacthmm.parts.emission_student_t import StudentTResidualEmission
     from contacthmm.parts.initial import CategoricalInitial, MassDependentInitial
     from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
     from contacthmm.parts.transitions_softmax import SoftmaxInitial, SoftmaxTransitions
@@ -79,13 +80,14 @@ def streamed_kinds(parts) -> dict:
                          SoftmaxInitial: "softmax"},
              "transitions": {StationaryTransitions: "sums", MassDependentTransitions: "sums",
                              EntryExitTransitions: "entry-exit", SoftmaxTransitions: "softmax"},
-             "emission": {ResidualGaussianEmission: "sums"}}
+             "emission": {ResidualGaussianEmission: "sums", StudentTResidualEmission: "student-t"}}
     out = {}
     for role, part in zip(("initial", "transitions", "emission"), parts):
         kind = known[role].get(type(part))   # the class itself: a subclass may read other statistics
         if kind is None:
             raise ModelError(f"a streamed fit does not support the {role} part {type(part).__name__}: it streams the "
-                             "four models' parts with the Gaussian residual emission; fit this model in memory")
+                             "four models' parts with the Gaussian or Student-t residual emission; fit this model in "
+                             "memory")
         out[role] = kind
     return out
 
@@ -135,8 +137,9 @@ class StreamedSwitchingEM(_SwitchingEM):
         """Nothing: every E-step reads the chunks and lays them out anew."""
 
     def e_step(self, parts):
-        if self.kinds["transitions"] in ("entry-exit", "softmax"):
-            # the transition M-step's Newton passes recompute the weights from these parameters
+        if self.kinds["transitions"] in ("entry-exit", "softmax") or self.kinds["emission"] == "student-t":
+            # the transition M-step's Newton passes and the Student-t's nu passes recompute the
+            # posteriors from these parameters
             self._e_parts = copy.deepcopy(tuple(parts))
         return streamed_statistics(parts, self.design, self.chunks, n_chunks=self.n_chunks,
                                    progress=self.chunk_progress)
@@ -149,6 +152,8 @@ class StreamedSwitchingEM(_SwitchingEM):
             swap["transitions"] = self._std_transitions
         if self.kinds["initial"] == "softmax":
             swap["initial"] = self._std_initial
+        if self.kinds["emission"] == "student-t":
+            swap["emission"] = self._student_t_emission
         return [(name, swap.get(name, step)) for name, step in super().m_steps(free)]
 
     def _design_info(self, transitions) -> dict:
@@ -177,6 +182,13 @@ class StreamedSwitchingEM(_SwitchingEM):
         batch = Batch(lengths=np.ones(len(first), dtype=np.int64), features=first)
         parts[0]._fit(batch, statistics.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
 
+    def _student_t_emission(self, parts, statistics) -> None:
+        # A_k, Sigma_k from the scale-weighted Gram sums of the E-step; then nu by ECME at them
+        emission = parts[2]
+        emission._fit_gram(statistics.gram, statistics.weight)
+        if emission.fit_dof:
+            student_t_dof_step(emission, self._e_parts, self.design, self.chunks, statistics.weight)
+
     def data_numbers(self):
         n_steps, dims = int(np.sum(self.batch.lengths)), self.design.n_targets
         return n_steps * dims, f"{n_steps} steps x {dims} state dimensions"
@@ -201,8 +213,11 @@ def chunk_e_step(chunk, parts, design):
     array, so that a worker sends back only these): log p(x_s), p(rho_1 | data) and the length of
     every sequence; the expected transition counts per matrix (the ARHMMs); the posterior-weighted
     Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and weights sum_t gamma_t(k).
-    A posterior (STARHMM-STD) gets its Gram matrices computed on the chunk, as the in-memory
-    emission M-step computes them from the whole posterior."""
+    A posterior (STARHMM-STD, or the Student-t emission in any model) gets its Gram matrices
+    computed on the chunk, as the in-memory emission M-step computes them from the whole
+    posterior: for the Student-t, sum_t gamma_t(k) E[u_t | y_t, k] z_t z_t^T (the scales' E-step
+    at the chunk's parameters, :func:`~contacthmm.stream.statistics.student_t_gram`); its
+    expected transition counts per matrix (the ARHMMs' dense transitions) are summed too."""
     from types import SimpleNamespace
 
     from contacthmm.engine.messages import Posterior
@@ -213,14 +228,60 @@ def chunk_e_step(chunk, parts, design):
     if isinstance(stats, Posterior):
         gamma = np.ascontiguousarray(stats.gamma, dtype=float)
         starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
-        first, counts = gamma[starts], None
-        gram, weight = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets])), gamma.sum(0)
+        kinds = streamed_kinds(parts)
+        # per-slot counts of dense transitions are summed; a softmax's per-transition ones are
+        # read by its Newton passes instead
+        first, counts = gamma[starts], (stats.counts if kinds["transitions"] == "sums" else None)
+        if kinds["emission"] == "student-t":
+            gram, weight = student_t_gram(parts[2], batch, gamma)
+        else:
+            gram, weight = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets])), gamma.sum(0)
     else:
         first, gram, weight = stats.first_gamma, stats.gram, stats.weight
         counts = getattr(stats, "counts", None)
     return SimpleNamespace(log_likelihood=np.asarray(stats.log_likelihood), lengths=np.asarray(stats.lengths),
                            first_gamma=np.asarray(first), counts=None if counts is None else np.asarray(counts),
                            gram=gram, weight=np.asarray(weight))
+
+
+def chunk_dof_sums(chunk, e_parts, design, emission, nus, tied: bool):
+    """One chunk's sums of the Student-t's nu equation at ``nus``: the posteriors recomputed from
+    the E-step's parts ``e_parts``, the distances at ``emission``'s new A_k and Sigma_k
+    (:func:`~contacthmm.stream.statistics.student_t_dof_sums`)."""
+    batch = design.batch(chunk)
+    gamma = switching_chunk_statistics(e_parts, batch).gamma   # no fused kernel serves the Student-t
+    return student_t_dof_sums(emission, batch, gamma, nus, tied)
+
+
+def student_t_dof_step(emission, e_parts, design, chunks, weight: np.ndarray) -> int:
+    """The Student-t emission's ECME step for nu over the chunks, in place (``dof_``): the
+    in-memory rule (:func:`~contacthmm.parts.emission_student_t.choose_dof`, one nu for all
+    modes with ``tied_dof``, else one per mode) on sums added over the chunks in order.  Its
+    equation is not linear in the data's sums, so every evaluation is a pass over the chunks
+    (the posteriors recomputed per chunk from the E-step's parts ``e_parts``); ``weight`` is
+    sum_t gamma_t(k) of the E-step.  Returns the passes made."""
+    from contacthmm.parts.emission_student_t import choose_dof
+
+    passes = [0]
+    tied = emission.tied_dof
+
+    def sums_of(column):
+        def sums(nus):
+            log1p, score = CompensatedSum(), CompensatedSum()
+            for a, b in chunks(chunk_dof_sums, e_parts, design, emission, list(nus), tied):
+                log1p.add(a[:, column])
+                score.add(b[:, column])
+            passes[0] += 1
+            return log1p.result(), score.result()
+        return sums
+
+    D = emission.n_targets
+    if tied:
+        emission.dof_ = np.full(emission.n_modes, choose_dof(sums_of(0), float(np.sum(weight)), D, emission.dof_[0]))
+    else:
+        emission.dof_ = np.array([choose_dof(sums_of(k), float(weight[k]), D, emission.dof_[k])
+                                  for k in range(emission.n_modes)])
+    return passes[0]
 
 
 def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, progress: bool = False):

@@ -106,6 +106,8 @@ def chunk_pass_sums(spec, PhiT, P, Q, Yt) -> tuple:
 
 def _feed(name: str, transitions, batch, stats, K: int):
     """(PhiT, P, Q, Yt) of a chunk for the regression ``name``."""
+    if name.startswith("ee-") and getattr(stats, "stay_T", None) is None:
+        stats = _ee_weights(stats, batch)
     if name == "ee-term":
         return transitions.design_T(batch, "next"), stats.stay_T, stats.term_T, np.empty((K, 1, 0))
     unused = np.empty((1 if name == "ee-init" else K, 0))
@@ -113,6 +115,17 @@ def _feed(name: str, transitions, batch, stats, K: int):
         return transitions.design_T(batch, "all"), unused, unused, np.ascontiguousarray(stats.init_T[None])
     return (transitions.design_T(batch, "next"), unused, unused,
             np.ascontiguousarray(np.asarray(stats.counts, dtype=float).transpose(1, 2, 0)))
+
+
+def _ee_weights(post, batch):
+    """The fused kernel's entry-exit weights from a posterior (an emission without a fused row,
+    the Student-t), as ``EntryExitTransitions.m_step`` forms them in memory."""
+    from types import SimpleNamespace
+
+    # gamma_t(i) - q_term[t, i] = p(rho_t = i, eps_t = 0): the last rounding error clipped, as in memory
+    stay = np.maximum(post.gamma[batch.prev_rows] - post.q_term, 0.0)
+    return SimpleNamespace(stay_T=np.ascontiguousarray(stay.T), term_T=np.ascontiguousarray(post.q_term.T),
+                           init_T=np.ascontiguousarray(np.vstack([post.q_init, post.first_gamma]).T))
 
 
 def chunk_newton_pass(chunk, e_parts, design, specs) -> list:

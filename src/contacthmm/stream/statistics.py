@@ -198,3 +198,40 @@ def gaussian_hmm_statistics(parts, scaler, chunks, *, on_chunk=None, lanes: bool
             on_chunk(index, batch, stats)
         acc.add(stats)
     return acc.result()
+
+
+# -- the Student-t residual emission ----------------------------------------------------------
+def student_t_gram(emission, batch, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One chunk's statistics of the Student-t emission's M-step for A_k and Sigma_k
+    (:meth:`~contacthmm.parts.emission_student_t.StudentTResidualEmission.m_step`): the Gram
+    matrices sum_t gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t] (K, P, P), the
+    scales' E-step at the emission's current parameters, and the weights sum_t gamma_t(k) (K,)."""
+    from contacthmm.parts import _residual_kernels as kern
+
+    gamma = np.ascontiguousarray(gamma, dtype=float)
+    w = np.ascontiguousarray(gamma * emission.expected_scales(batch))
+    z = np.hstack([np.asarray(batch.regressors, dtype=float), np.asarray(batch.targets, dtype=float)])
+    return kern.weighted_gram_serial(w, z), gamma.sum(axis=0)
+
+
+def student_t_dof_sums(emission, batch, gamma: np.ndarray, nus, tied: bool) -> tuple[np.ndarray, np.ndarray]:
+    """One chunk's sums of the degrees-of-freedom equation
+    (:func:`~contacthmm.parts.emission_student_t.choose_dof`) at every nu of ``nus`` (M,):
+    sum_t g_t log(1 + d2_t / nu) and sum_t g_t [(d2_t - Dy) / (nu + d2_t) - log(1 + d2_t / nu)],
+    with g = gamma (T, K) and d2 the squared Mahalanobis distances at ``emission``'s A_k and
+    Sigma_k; over the steps and the modes together (``tied``: arrays (M, 1)) or per mode (M, K),
+    the in-memory M-step's compiled sums on the same rows (only g > 0 counts)."""
+    from contacthmm.parts.emission_student_t import _weighted_log1p, _weighted_score_terms
+
+    gamma = np.asarray(gamma, dtype=float)
+    d2 = emission.mahalanobis(batch)
+    columns = [(gamma.ravel(), d2.ravel())] if tied else [(gamma[:, k], d2[:, k]) for k in range(gamma.shape[1])]
+    D = float(emission.n_targets)
+    log1p, score = np.zeros((len(nus), len(columns))), np.zeros((len(nus), len(columns)))
+    for j, (g, d) in enumerate(columns):
+        keep = g > 0
+        g, d = np.ascontiguousarray(g[keep]), np.ascontiguousarray(d[keep])
+        for i, nu in enumerate(nus):
+            log1p[i, j] = _weighted_log1p(g, d, float(nu))
+            score[i, j] = _weighted_score_terms(g, d, float(nu), D)
+    return log1p, score
