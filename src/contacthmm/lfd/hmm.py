@@ -667,33 +667,12 @@ class GaussianHMM(BaseEstimator):
                      f"a Gaussian HMM with {K} states on {Xc.shape[0]} samples", "use fewer states or less data",
                      error=ModelError)
         fixed = self._fixed_set()
-        held = self._current_values()
-        kept = starting_parts(PARAMETERS, set(held), fixed, self.warm_start, set(getattr(self, "_user_set", ())),
-                              "you set", label=lambda n: n + "_")
-        start = {}
-        for name in PARAMETERS:
-            if name not in kept:
-                continue
-            v = held[name]
-            want = {"startprob": (K,), "transmat": (K, K), "means": (K, D), "covariances": (K, D, D)}[name]
-            if v.shape != want:
-                raise ModelError(f"{name}_ has shape {v.shape}, but n_states={K} and the data have {D} dimensions "
-                                 f"need {want}: set {name}_ again, or drop it from fixed / set warm_start=False")
-            start[name] = v
+        start = self._starting_values(fixed, D)
         scaler = MinMaxScaler().fit(Xc) if self.normalize else MinMaxScaler.identity(D)
         if self.normalize and self.covariance_type == "spherical":
             # one range for every dimension: sigma^2 I in normalised units is sigma'^2 I in the data's
             scaler = MinMaxScaler(scaler.data_min_, np.full(D, scaler.scale_.max()))
-        start_z = {}
-        with np.errstate(divide="ignore"):
-            if "startprob" in start:
-                start_z["startprob"] = np.log(start["startprob"])
-            if "transmat" in start:
-                start_z["transmat"] = np.log(start["transmat"])
-        if "means" in start:
-            start_z["means"] = scaler.transform(start["means"])
-        if "covariances" in start:
-            start_z["covariances"] = start["covariances"] / np.outer(scaler.scale_, scaler.scale_)
+        start_z = self._normalised_start(start, scaler)
         # the caller's own memory (one array, or its sequence arrays), from which the lane layout
         # can be copied instead of from the batch's copy when the batch holds one
         raw = pieces if pieces is not None else (None if owned else Xc)
@@ -705,6 +684,42 @@ class GaussianHMM(BaseEstimator):
         # restarts differ only in their initialisation: with every parameter given there is one
         result = fit_em(problem, self, fixed, n_runs=1 if len(start_z) == len(PARAMETERS) else None)
         return self._record_fit(problem, result, scaler, D, int(np.sum(problem.batch.lengths)))
+
+    def _starting_values(self, fixed: frozenset, D: int, stacklevel: int = 4) -> dict:
+        """The parameters EM starts from the values the model holds (the driver's
+        :func:`~contacthmm.fitting.driver.starting_parts`: all with ``warm_start``, the ``fixed``
+        ones otherwise), in the data's units, checked against K and the data's ``D`` dimensions;
+        the in-memory and the streamed fit's one rule."""
+        K = int(self.n_states)
+        held = self._current_values()
+        kept = starting_parts(PARAMETERS, set(held), fixed, self.warm_start, set(getattr(self, "_user_set", ())),
+                              "you set", label=lambda n: n + "_", stacklevel=stacklevel)
+        start = {}
+        for name in PARAMETERS:
+            if name not in kept:
+                continue
+            v = held[name]
+            want = {"startprob": (K,), "transmat": (K, K), "means": (K, D), "covariances": (K, D, D)}[name]
+            if v.shape != want:
+                raise ModelError(f"{name}_ has shape {v.shape}, but n_states={K} and the data have {D} dimensions "
+                                 f"need {want}: set {name}_ again, or drop it from fixed / set warm_start=False")
+            start[name] = v
+        return start
+
+    @staticmethod
+    def _normalised_start(start: dict, scaler: MinMaxScaler) -> dict:
+        """:meth:`_starting_values` in EM's units: log probabilities, normalised means and covariances."""
+        start_z = {}
+        with np.errstate(divide="ignore"):
+            if "startprob" in start:
+                start_z["startprob"] = np.log(start["startprob"])
+            if "transmat" in start:
+                start_z["transmat"] = np.log(start["transmat"])
+        if "means" in start:
+            start_z["means"] = scaler.transform(start["means"])
+        if "covariances" in start:
+            start_z["covariances"] = start["covariances"] / np.outer(scaler.scale_, scaler.scale_)
+        return start_z
 
     def _record_fit(self, problem, result, scaler: MinMaxScaler, D: int, n_samples: int) -> "GaussianHMM":
         """The fitted attributes from the driver's result (in memory or streamed): the parts,

@@ -9,9 +9,13 @@ over the chunk's sequences and one row per sequence, never per-step arrays), and
 them in the chunk order, whichever worker finished first: so a Dask fit gives the serial fit's
 numbers.
 
-A task that fails raises its error here (a worker lost mid-task is retried by Dask on another
-worker, up to its ``allowed-failures``; past that the fit stops with one error); no sum is ever
-made of part of the chunks.
+A task that fails raises its error here, the worker's own (a file it cannot read names the file)
+or one line naming the chunk.  A worker lost mid-task (killed, out of memory, its machine gone) is
+replaced and the chunk run again on another worker by Dask's scheduler, up to its
+``distributed.scheduler.allowed-failures``: a chunk that kills every worker it runs on stops the
+fit with one error naming it (:class:`~contacthmm.errors.ContactHMMError`).  No sum is ever made
+of part of the chunks: the results are used in the chunk order, and the first that fails ends the
+map (the tasks not done are cancelled).
 """
 
 from __future__ import annotations
@@ -24,23 +28,39 @@ __all__ = ["DaskMap", "SerialMap", "chunk_map", "parse_dask"]
 CONNECT_TIMEOUT = 30
 
 
+def _call(fn, chunk, index: int, args, with_index: bool):
+    return fn(chunk, index, *args) if with_index else fn(chunk, *args)
+
+
 class SerialMap:
-    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process."""
+    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process.
+
+    ``with_index``: ``fn(chunk, index, *args)``, index the chunk's place in the source's order;
+    ``only``: the indices (ascending) of the chunks to process, the others not read when the
+    source reads a chunk by its descriptor (else passed over).
+    """
 
     def __init__(self, source):
         self.source = source
 
-    def __call__(self, fn, *args):
-        for chunk in self.source:
-            yield fn(chunk, *args)
+    def __call__(self, fn, *args, with_index: bool = False, only=None):
+        if only is not None and hasattr(self.source, "descriptors"):
+            descriptors = self.source.descriptors()
+            for index in only:
+                yield _call(fn, self.source.read(descriptors[index]), int(index), args, with_index)
+            return
+        wanted = None if only is None else set(int(i) for i in only)
+        for index, chunk in enumerate(self.source):
+            if wanted is None or index in wanted:
+                yield _call(fn, chunk, index, args, with_index)
 
     def close(self) -> None:
         pass
 
 
-def _on_chunk(source, descriptor, fn, args):
+def _on_chunk(source, descriptor, index, fn, args, with_index):
     # on a worker: the worker opens its chunk from the shared path
-    return fn(source.read(descriptor), *args)
+    return _call(fn, source.read(descriptor), index, args, with_index)
 
 
 class DaskMap:
@@ -64,32 +84,48 @@ class DaskMap:
         self._source = client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
 
-    def __call__(self, fn, *args):
+    def __call__(self, fn, *args, with_index: bool = False, only=None):
+        """As :meth:`SerialMap.__call__`: the results in the chunk order."""
         import distributed
 
         self._round += 1
         params = self.client.scatter([args], broadcast=True, hash=False)[0]
-        futures = [self.client.submit(_on_chunk, self._source, d, fn, params, pure=False,
-                                      key=f"contacthmm-chunk-{self._round}-{i}")
-                   for i, d in enumerate(self.descriptors)]
+        indices = range(len(self.descriptors)) if only is None else [int(i) for i in only]
+        futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], i, fn, params, with_index,
+                                      pure=False, key=f"contacthmm-chunk-{self._round}-{i}")
+                   for i in indices]
         try:
-            for fut in futures:   # in the global order, whichever finished first
+            for i, fut in zip(indices, futures):   # in the global order, whichever finished first
                 try:
                     yield fut.result()
                 except distributed.client.FutureCancelledError:
-                    raise ContactHMMError("a chunk's task was cancelled on the Dask cluster; no partial sum is "
-                                          "used: run the fit again") from None
-                except distributed.scheduler.KilledWorker as exc:
-                    raise ContactHMMError(f"Dask workers died while processing a chunk ({exc}); no partial sum "
-                                          "is used: check the workers' memory and logs, then run again") from None
+                    raise ContactHMMError(f"{self._name(i)}: its task was cancelled on the Dask cluster; no partial "
+                                          "sum is used: run the fit again") from None
+                except distributed.scheduler.KilledWorker:
+                    # Dask ran the chunk again on other workers until allowed-failures: it is the chunk
+                    raise ContactHMMError(
+                        f"{self._name(i)} killed every Dask worker that processed it ({self._allowed_failures()} "
+                        "retries); no partial sum is used: check that chunk's size against the workers' memory "
+                        "and their logs, then run again") from None
                 except (ContactHMMError, MemoryError, OSError):
                     raise                 # the worker's own error (a bad chunk, a missing file), as it is
                 except Exception as exc:  # anything else a worker raised: one line naming it
-                    raise ContactHMMError(f"a chunk failed on a Dask worker: {type(exc).__name__}: {exc}") from None
+                    raise ContactHMMError(f"{self._name(i)} failed on a Dask worker: {type(exc).__name__}: "
+                                          f"{exc}") from None
                 finally:
                     fut.release()
         finally:
             self.client.cancel([f for f in futures if not f.done()], force=True)
+
+    def _name(self, index: int) -> str:
+        paths = getattr(self.descriptors[index], "paths", ())
+        return f"chunk {index}" + (f" ({', '.join(str(p) for p in paths)})" if paths else "")
+
+    @staticmethod
+    def _allowed_failures():
+        import dask
+
+        return dask.config.get("distributed.scheduler.allowed-failures", "allowed-failures")
 
     def close(self) -> None:
         if self.own:

@@ -40,17 +40,31 @@ from contacthmm.stream.statistics import _Sums, student_t_dof_sums, student_t_gr
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
 class _SequenceTable:
-    """Pre-pass accumulator: model steps and mass of every sequence, in the global order."""
+    """Pre-pass accumulator: model steps and mass of every sequence, in the global order, and
+    the first chunk's first trajectory (the design's layout, a sample rate)."""
 
     def __init__(self):
-        self.steps, self.mass = [], []
+        self.steps, self.mass, self.first = [], [], None
+
+    @staticmethod
+    def summary(chunk: TrajectorySet, index: int):
+        return (np.array([t.n_steps for t in chunk], dtype=np.int64), np.asarray(chunk.masses, dtype=float),
+                chunk[:1] if index == 0 else None)
+
+    def merge(self, summary, index: int) -> None:
+        steps, mass, first = summary
+        self.steps.append(steps)
+        self.mass.append(mass)
+        if index == 0:
+            self.first = first
 
     def add(self, chunk: TrajectorySet, index: int) -> None:
-        self.steps.append(np.array([t.n_steps for t in chunk], dtype=np.int64))
-        self.mass.append(np.asarray(chunk.masses, dtype=float))
+        self.merge(self.summary(chunk, index), index)
 
     def result(self):
-        return np.concatenate(self.steps), np.concatenate(self.mass)
+        """(steps (S,), masses (S,), sequences per chunk, the first trajectory as a set)."""
+        return (np.concatenate(self.steps), np.concatenate(self.mass),
+                np.array([len(s) for s in self.steps], dtype=np.int64), self.first)
 
 
 def _chunk_bar(enabled: bool, n_chunks: int):
@@ -115,12 +129,13 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes: np.ndarray | None = None):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
         self.chunks = SerialMap(source) if chunks is None else chunks
+        self.chunk_sizes = chunk_sizes
         # the parts' classes decide the M-steps (built empty: nothing is read)
         self.kinds = streamed_kinds(model._new_parts(design))
         self.init_trajectories = None
@@ -129,8 +144,12 @@ class StreamedSwitchingEM(_SwitchingEM):
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
 
-        # the in-memory rule on the same lengths: the same sequences, read from the source
-        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng))
+        # the in-memory rule on the same lengths: the same sequences, read where the chunks are read
+        chosen = init_sequences(self.batch.lengths, rng)
+        if self.chunk_sizes is None:
+            self.init_trajectories = read_sequences(self.source, chosen)
+        else:
+            self.init_trajectories = gather_sequences(self.chunks, self.chunk_sizes, chosen)
         return self.design.batch(self.init_trajectories)
 
     def prepare(self, starts) -> None:
@@ -205,6 +224,28 @@ def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
             lo, hi = np.searchsorted(chosen, [offset, offset + n])
             out.extend(chunk[int(i - offset)] for i in chosen[lo:hi])
         offset += n
+    return TrajectorySet(out)
+
+
+def chunk_sequences(chunk, index: int, positions: dict) -> list:
+    """The trajectories of chunk ``index`` at ``positions[index]`` (indices inside the chunk)."""
+    return [chunk[int(i)] for i in positions[index]]
+
+
+def gather_sequences(chunks, sizes: np.ndarray, chosen: np.ndarray | None) -> TrajectorySet:
+    """The sequences ``chosen`` (global indices, sorted; None: all), read where the chunks are
+    read (``chunks``, a chunk map; ``sizes``: sequences per chunk): only the chunks that hold
+    some are read, and each sends back only those."""
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    if chosen is None:
+        per_chunk = [np.arange(n) for n in sizes]
+    else:
+        cut = np.searchsorted(chosen, offsets)
+        per_chunk = [chosen[cut[c]:cut[c + 1]] - offsets[c] for c in range(len(sizes))]
+    positions = {c: p for c, p in enumerate(per_chunk) if len(p)}
+    out = []
+    for part in chunks(chunk_sequences, positions, with_index=True, only=sorted(positions)):
+        out.extend(part)
     return TrajectorySet(out)
 
 
@@ -313,15 +354,18 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
-        Read once for the pre-pass (layout, sequence lengths and masses), once for the
-        initialisation's sequences, and once per E-step.
+        Read once for the pre-pass (layout, sequence lengths and masses), the chunks holding
+        the initialisation's sequences once, and every chunk once per E-step (more for the
+        STARHMMs' Newton passes and the Student-t's nu step).
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
     dask : str or distributed.Client, optional
         Process the chunks on Dask workers (:func:`contacthmm.stream.executor.chunk_map`):
         ``"local:N"`` a LocalCluster of N processes, ``"tcp://host:port"`` a running scheduler,
-        or a client.  The workers read their chunks from the source's paths; the pre-pass and
-        the initialisation's sequences are read here.  The result equals the serial fit's.
+        or a client.  The workers read their chunks from the source's paths, for the pre-pass
+        too (they send back its per-chunk summaries) and the initialisation (they send back the
+        chosen sequences, at most ``INIT_MAX_STEPS`` steps in all).  The result equals the
+        serial fit's.
     numba_threads : int
         numba threads of each LocalCluster worker.
 
@@ -330,29 +374,29 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model
         Fitted, with the attributes ``fit`` sets; equal (to rounding) to ``model.fit`` on the
         same data with the same seed.  ``sample_rate_`` is that of the initialisation's
-        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first chunk's when every
-        part is held).
+        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first trajectory's when
+        every part is held).
     """
     from contacthmm.data.sample_rate import sample_rate
     from contacthmm.fitting.driver import fit_em, record_fit
     from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
 
-    model._check_params()
-    layout, (steps, mass) = prepass(source, LayoutCheck(), _SequenceTable())
-    first = next(iter(source))
-    design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
-    fixed = model._fixed_set()
-    design, start = model._starting_parts(design, fixed)
-    if model.n_modes > layout.n_steps:
-        raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
-                         "more data")
     from contacthmm.stream.executor import chunk_map
 
+    model._check_params()
     chunks = chunk_map(source, dask, numba_threads=numba_threads)
     try:
+        # the pre-pass where the chunks are read: on Dask each worker sends back its chunks' summaries
+        layout, (steps, mass, sizes, first) = prepass(source, LayoutCheck(), _SequenceTable(), chunks=chunks)
+        design = Design.from_trajectories(first, model.emission_inputs, model.features)
+        fixed = model._fixed_set()
+        design, start = model._starting_parts(design, fixed)
+        if model.n_modes > layout.n_steps:
+            raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+                             "more data")
         problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
-                                      chunks=chunks)
+                                      chunks=chunks, chunk_sizes=sizes)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
@@ -366,7 +410,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model._parts_given = False
     model._set_input_names(design)
     init = problem.init_trajectories
-    # every part held: no sequences were read for the initialisation; the first chunk's rate
+    # every part held: no sequences were read for the initialisation; the first trajectory's rate
     model.sample_rate_ = sample_rate(init if init is not None else first)
     return model
 

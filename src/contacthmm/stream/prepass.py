@@ -1,7 +1,9 @@
 """The whole-data passes of a fit, streamed: one pass over the chunks, equal to the in-memory results.
 
-Each pass is an accumulator with ``add(chunk, index)`` and ``result()``; :func:`prepass` feeds
-every chunk of a source to several of them in one read of the data.
+Each pass is an accumulator with ``add(chunk, index)`` and ``result()``, and ``add`` is
+``merge(summary(chunk, index), index)``: a chunk's small summary, computed where the chunk is
+read (here or on a Dask worker), merged in the chunk order.  :func:`prepass` feeds every chunk
+of a source to several of them in one read of the data, serial or over a chunk map.
 
 * :class:`LayoutCheck`: every chunk has the first chunk's state, command and action names, and
   no trajectory id is repeated across chunks (the rule of one ``TrajectorySet``);
@@ -62,11 +64,6 @@ class CompensatedSum:
         return self.total + self.error
 
 
-def _describe(chunk: TrajectorySet, index: int) -> str:
-    first = chunk[0].id if len(chunk) else "no trajectories"
-    return f"chunk {index} (from trajectory {first!r})"
-
-
 @dataclass(frozen=True)
 class Layout:
     """What :class:`LayoutCheck` found: the common layout and the size of the data set."""
@@ -90,25 +87,34 @@ class LayoutCheck:
         self._counts = [0, 0, 0, 0]
 
     def add(self, chunk: TrajectorySet, index: int) -> None:
+        self.merge(self.summary(chunk, index), index)
+
+    @staticmethod
+    def summary(chunk: TrajectorySet, index: int):
+        """What :meth:`merge` reads of a chunk (on a worker): its names, its trajectories' ids and
+        the sizes of its first trajectory and of the chunk."""
         if not len(chunk):
             raise DataError(f"chunk {index} holds no trajectories; a chunk is at least one episode")
-        names = (chunk.state_names, chunk.command_names, chunk.action_names)
+        return ((chunk.state_names, chunk.command_names, chunk.action_names), [t.id for t in chunk],
+                (1, len(chunk), sum(len(t) for t in chunk), sum(t.n_steps for t in chunk)))
+
+    def merge(self, summary, index: int) -> None:
+        """Add a chunk's :meth:`summary`, in the chunk order."""
+        names, ids, counts = summary
+        where = f"chunk {index} (from trajectory {ids[0]!r})"
         if self._names is None:
             self._names = names
         else:
             for what, have, want in zip(("states", "commands", "actions"), names, self._names):
                 if have != want:
-                    raise DataError(f"{_describe(chunk, index)} has {what} {list(have)}, but the chunks before have "
+                    raise DataError(f"{where} has {what} {list(have)}, but the chunks before have "
                                     f"{list(want)}: a data set needs one layout; import every part with the same map")
-        for t in chunk:
-            if t.id in self._ids:
-                raise DataError(f"{_describe(chunk, index)}: trajectory id {t.id!r} is already in chunk "
-                                f"{self._ids[t.id]}; every trajectory needs its own id")
-            self._ids[t.id] = index
-        self._counts[0] += 1
-        self._counts[1] += len(chunk)
-        self._counts[2] += sum(len(t) for t in chunk)
-        self._counts[3] += sum(t.n_steps for t in chunk)
+        for i in ids:
+            if i in self._ids:
+                raise DataError(f"{where}: trajectory id {i!r} is already in chunk "
+                                f"{self._ids[i]}; every trajectory needs its own id")
+            self._ids[i] = index
+        self._counts = [a + b for a, b in zip(self._counts, counts)]
 
     def result(self) -> Layout:
         if self._names is None:
@@ -139,24 +145,38 @@ class FeatureMoments:
         self._sum = CompensatedSum()
 
     def add(self, chunk: TrajectorySet, index: int = 0) -> None:
+        self.merge(self.summary(chunk, index), index)
+
+    def summary(self, chunk: TrajectorySet, index: int = 0):
+        """A chunk's count, mean, centred sum of squares, largest |x| and sum per column (on a
+        worker), or None for no rows."""
         if self.design is None:
             raise ModelError("FeatureMoments.add needs the design that makes features of trajectories")
-        self.add_array(self.design.batch(chunk).features)
+        return self.array_summary(self.design.batch(chunk).features)
 
-    def add_array(self, features) -> None:
-        """Add the rows of a (n, F) array of raw features."""
+    @staticmethod
+    def array_summary(features):
+        """:meth:`summary` of a (n, F) array of raw features."""
         if features is None:
             raise ModelError("the design has no transition features; standardisation needs them")
         x = np.asarray(features, dtype=float)
         if x.ndim != 2:
             raise ModelError(f"transition features must be a (samples, F) array, got {x.shape}")
         if x.shape[0] == 0:
-            return
-        n_b = x.shape[0]
+            return None
         m_b = x.mean(axis=0)
-        m2_b = np.sum(np.square(x - m_b), axis=0)
-        absmax_b = np.abs(x).max(axis=0)
-        self._sum.add(x.sum(axis=0))
+        return x.shape[0], m_b, np.sum(np.square(x - m_b), axis=0), np.abs(x).max(axis=0), x.sum(axis=0)
+
+    def add_array(self, features) -> None:
+        """Add the rows of a (n, F) array of raw features."""
+        self.merge(self.array_summary(features))
+
+    def merge(self, summary, index: int = 0) -> None:
+        """Add a chunk's :meth:`summary` (Chan's combination), in the chunk order."""
+        if summary is None:
+            return
+        n_b, m_b, m2_b, absmax_b, sum_b = summary
+        self._sum.add(sum_b)
         if self.mean is None:
             self.n, self.mean, self.m2, self.absmax = n_b, m_b, m2_b, absmax_b
             return
@@ -192,12 +212,23 @@ class MinMaxRange:
         self.hi = None
 
     def add(self, chunk, index: int = 0) -> None:
+        self.merge(self.summary(chunk, index), index)
+
+    @staticmethod
+    def summary(chunk, index: int = 0):
+        """Every array's (lo, hi) per column, in order (on a worker)."""
         arrays = [chunk] if isinstance(chunk, np.ndarray) else list(chunk)
+        out = []
         for a in arrays:
             a = np.asarray(a, dtype=float)
             if a.ndim != 2 or a.shape[0] < 1:
                 raise DataError(f"the scaler needs (n, D) arrays of samples, got shape {a.shape} in chunk {index}")
-            lo, hi = a.min(axis=0), a.max(axis=0)
+            out.append((a.min(axis=0), a.max(axis=0)))
+        return out
+
+    def merge(self, summary, index: int = 0) -> None:
+        """Add a chunk's :meth:`summary`, in the chunk order."""
+        for lo, hi in summary:
             if self.lo is None:
                 self.lo, self.hi = lo, hi
                 continue
@@ -229,11 +260,22 @@ class MassSettings:
         self._unknown = None
 
     def add(self, chunk: TrajectorySet, index: int = 0) -> None:
+        self.merge(self.summary(chunk, index), index)
+
+    @staticmethod
+    def summary(chunk: TrajectorySet, index: int = 0):
+        """The chunk's rounded masses and the id of its first trajectory without one (on a worker)."""
         m = np.asarray(chunk.masses, dtype=float)
         bad = np.flatnonzero(~np.isfinite(m))
-        if bad.size and self._unknown is None:
-            self._unknown = f"{chunk[int(bad[0])].id!r} in chunk {index}"
-        self._settings.update(np.round(m[np.isfinite(m)], MASS_DECIMALS).tolist())
+        return (set(np.round(m[np.isfinite(m)], MASS_DECIMALS).tolist()),
+                chunk[int(bad[0])].id if bad.size else None)
+
+    def merge(self, summary, index: int = 0) -> None:
+        """Add a chunk's :meth:`summary`, in the chunk order."""
+        settings, unknown = summary
+        if unknown is not None and self._unknown is None:
+            self._unknown = f"{unknown!r} in chunk {index}"
+        self._settings.update(settings)
 
     def result(self) -> np.ndarray:
         if self._unknown is not None:
@@ -242,20 +284,36 @@ class MassSettings:
         return np.array(sorted(self._settings), dtype=float)
 
 
-def prepass(source, *accumulators):
+def chunk_summaries(chunk, index: int, accumulators) -> list:
+    """Every accumulator's ``summary`` of one chunk (what a worker sends back)."""
+    return [acc.summary(chunk, index) for acc in accumulators]
+
+
+def prepass(source, *accumulators, chunks=None):
     """Feed every chunk of ``source`` (in order) to every accumulator, in one read of the data.
 
     Parameters
     ----------
     source : ChunkedSource or iterable of chunks
-    *accumulators : objects with ``add(chunk, index)``
+    *accumulators : objects with ``add(chunk, index)``; for ``chunks``, also ``summary(chunk,
+        index)`` (small and picklable, computed where the chunk is read) and ``merge(summary,
+        index)`` (``add`` is ``merge(summary(...))``)
+    chunks : SerialMap or DaskMap, optional
+        Where the chunks are read (:mod:`contacthmm.stream.executor`): on Dask the workers read
+        their chunks and send back only the summaries, which are merged here in the chunk order,
+        so the results are the serial ones.
 
     Returns
     -------
     list
         ``result()`` of every accumulator, in the order given.
     """
-    for index, chunk in enumerate(source):
-        for acc in accumulators:
-            acc.add(chunk, index)
+    if chunks is None:
+        for index, chunk in enumerate(source):
+            for acc in accumulators:
+                acc.add(chunk, index)
+    else:
+        for index, summaries in enumerate(chunks(chunk_summaries, accumulators, with_index=True)):
+            for acc, summary in zip(accumulators, summaries):
+                acc.merge(summary, index)
     return [acc.result() for acc in accumulators]
