@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 import pytest
 
-from contacthmm.errors import DataError, ModelError
+from contacthmm.errors import DataError
 from contacthmm.fitting import initialization
 from contacthmm.lfd.hmm import GaussianHMM
 from contacthmm.stream.fit_gaussian import fit_stream_hmm
@@ -70,9 +70,56 @@ def test_above_the_bound_the_same_subsample(demos, monkeypatch):
 
 
 def test_refusals(demos):
-    with pytest.raises(ModelError, match="not streamed"):
-        fit_stream_hmm(GaussianHMM(n_states=2, fixed=("means",)), chunked(demos, 2))
     bad = [demos[0].copy()]
     bad[0][3, 1] = np.nan
     with pytest.raises(DataError, match="chunk 1: a demonstration holds NaN"):
         fit_stream_hmm(GaussianHMM(n_states=2), [demos[1:3], bad])
+
+
+def _given(model, demos):
+    """``model`` with values set for every parameter (an in-memory fit on a few demonstrations)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = GaussianHMM(n_states=3, max_iter=3, random_state=9).fit(demos[:6])
+    for name in ("startprob_", "transmat_", "means_", "covariances_"):
+        setattr(model, name, getattr(ref, name))
+    return model
+
+
+@pytest.mark.parametrize("fixed", [("means",), ("covariances",), ("transmat", "startprob"), ("emission",)])
+def test_fixed_parameters_stream_as_in_memory(demos, fixed):
+    kw = dict(n_states=3, max_iter=8, tol=1e-12, random_state=2, fixed=fixed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = _given(GaussianHMM(**kw), demos).fit(demos)
+        got = fit_stream_hmm(_given(GaussianHMM(**kw), demos), chunked(demos, 3))
+    assert_same(got, want)
+    held = {"emission": ("means", "covariances")}.get(fixed[0], fixed)
+    for name in held:   # what was fixed is the value given, in both
+        np.testing.assert_allclose(getattr(got, name + "_"), getattr(_given(GaussianHMM(n_states=3), demos),
+                                                                     name + "_"), rtol=1e-12)
+
+
+def test_warm_start_streams_as_in_memory(demos):
+    kw = dict(n_states=3, max_iter=6, tol=1e-12, random_state=5, warm_start=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        want = _given(GaussianHMM(**kw), demos).fit(demos)
+        got = fit_stream_hmm(_given(GaussianHMM(**kw), demos), chunked(demos, 7))
+        cold = GaussianHMM(**{**kw, "warm_start": False}).fit(demos)
+    assert_same(got, want)
+    assert len(got.fit_reports_) == 1                      # every parameter started from its value: one run
+    assert not np.allclose(got.history_[0], cold.history_[0])   # it did start from them, not from k-means
+    # a warm start continues from the fitted model: a second streamed fit starts where the first ended
+    ended = got.log_likelihood_
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit_stream_hmm(got, chunked(demos, 3))
+    assert got.history_[0] == pytest.approx(ended, rel=1e-10)
+
+
+def test_set_values_are_overwritten_with_the_in_memory_warning(demos):
+    from contacthmm.errors import ParameterResetWarning
+
+    with pytest.warns(ParameterResetWarning, match="means_"):
+        fit_stream_hmm(_given(GaussianHMM(n_states=3, max_iter=1, random_state=0), demos), chunked(demos, 2))

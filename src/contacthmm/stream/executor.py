@@ -78,7 +78,8 @@ class DaskMap:
     def __init__(self, source, client, own: bool = False, cluster=None):
         if not hasattr(source, "descriptors"):
             raise ContactHMMError("a Dask fit needs a chunked source whose workers read their chunks themselves "
-                                  "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks)")
+                                  "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks; "
+                                  "for a GaussianHMM DemonstrationFiles or DemonstrationChunks)")
         self.source, self.client, self.own, self.cluster = source, client, own, cluster
         self.descriptors = source.descriptors()
         self._source = client.scatter([source], broadcast=True, hash=False)[0]

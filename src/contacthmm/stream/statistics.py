@@ -29,7 +29,8 @@ import numpy as np
 from contacthmm.errors import ModelError
 from contacthmm.stream.prepass import CompensatedSum
 
-__all__ = ["SummedStatistics", "gaussian_hmm_statistics", "switching_statistics"]
+__all__ = ["SummedStatistics", "gaussian_chunk_statistics", "gaussian_hmm_statistics", "student_t_dof_sums",
+           "student_t_gram", "switching_statistics"]
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,44 @@ def switching_statistics(parts, design, source, *, on_chunk=None, lanes: bool = 
     return acc.result()
 
 
+def gaussian_chunk_statistics(chunk, parts, scaler, lanes: bool = True):
+    """One chunk's E-step statistics of ``GaussianHMM`` parts (``EMStatistics`` of the fused
+    kernel: per sequence the log-likelihood and first-step posteriors, summed the transition
+    counts and the Gram matrices sum_t gamma_t(k) [1, o_t][1, o_t]^T), with the batch it ran on.
+    ``chunk``: a sequence of (T_i, D) arrays in the data's units, normalised by ``scaler``."""
+    from contacthmm.engine import em_stats
+    from contacthmm.parts.base import Batch
+
+    initial, transitions, emission = parts
+    K = emission.n_modes
+    arrays = [np.asarray(a, dtype=float) for a in ([chunk] if isinstance(chunk, np.ndarray) else chunk)]
+    lengths = np.array([len(a) for a in arrays], dtype=np.int64)
+    batch = Batch(lengths=lengths, obs=scaler.transform(np.concatenate(arrays)))
+    log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
+    layout = None
+    if lanes and em_stats.LaneLayout.would_serve(lengths, K):
+        layout = em_stats.LaneLayout.build_gaussian(batch.obs, lengths)
+    if layout is not None and layout.serves(K):
+        data = (None, None, *emission.density_parameters())
+    else:
+        data = emission.density_arrays(batch)
+    stats = em_stats.em_statistics(log_pi, trans, *data, lengths, layout=layout)
+    if stats is None:
+        raise ModelError("GaussianHMM's transitions have one matrix per sequence: the fused statistics apply")
+    return stats, batch
+
+
+def gaussian_chunk_sums(chunk, parts, scaler):
+    """:func:`gaussian_chunk_statistics` reduced to what is summed or kept per sequence (what a
+    worker sends back: no per-step array)."""
+    from types import SimpleNamespace
+
+    stats, _ = gaussian_chunk_statistics(chunk, parts, scaler)
+    return SimpleNamespace(log_likelihood=np.asarray(stats.log_likelihood), lengths=np.asarray(stats.lengths),
+                           first_gamma=np.asarray(stats.first_gamma), counts=np.asarray(stats.counts),
+                           gram=np.asarray(stats.gram), weight=np.asarray(stats.weight))
+
+
 def gaussian_hmm_statistics(parts, scaler, chunks, *, on_chunk=None, lanes: bool = True) -> SummedStatistics:
     """The E-step statistics of ``GaussianHMM`` parts over chunks of demonstrations.
 
@@ -167,33 +206,24 @@ def gaussian_hmm_statistics(parts, scaler, chunks, *, on_chunk=None, lanes: bool
     scaler : MinMaxScaler
         The model's normalisation (``scaler_``; identity without ``normalize``), applied to
         every chunk on the way in, as the fit does.
-    chunks : iterable of chunks
-        Each a sequence of (T_i, D) arrays (the demonstrations' samples, in the global order).
+    chunks : iterable of chunks, or a chunk map
+        Each chunk a sequence of (T_i, D) arrays (the demonstrations' samples, in the global
+        order); a chunk map (:mod:`contacthmm.stream.executor`: here or on Dask workers) runs
+        :func:`gaussian_chunk_sums` where the chunks are read.
     on_chunk : callable (index, batch, statistics), optional
+        Not with a chunk map.
     lanes : bool, default True
         Run on the lane kernel where a chunk's lane layout pays (as in memory).
     """
-    from contacthmm.engine import em_stats
-    from contacthmm.parts.base import Batch
-
-    initial, transitions, emission = parts
-    K = emission.n_modes
     acc = _Sums()
+    if callable(chunks) and not hasattr(chunks, "__iter__"):
+        if on_chunk is not None:
+            raise ModelError("on_chunk reads every chunk's batch: give the chunks, not a chunk map")
+        for stats in chunks(gaussian_chunk_sums, parts, scaler):
+            acc.add(stats)
+        return acc.result()
     for index, chunk in enumerate(chunks):
-        arrays = [np.asarray(a, dtype=float) for a in ([chunk] if isinstance(chunk, np.ndarray) else chunk)]
-        lengths = np.array([len(a) for a in arrays], dtype=np.int64)
-        batch = Batch(lengths=lengths, obs=scaler.transform(np.concatenate(arrays)))
-        log_pi, trans = initial.log_initial(batch), transitions.log_transitions(batch)
-        layout = None
-        if lanes and em_stats.LaneLayout.would_serve(lengths, K):
-            layout = em_stats.LaneLayout.build_gaussian(batch.obs, lengths)
-        if layout is not None and layout.serves(K):
-            data = (None, None, *emission.density_parameters())
-        else:
-            data = emission.density_arrays(batch)
-        stats = em_stats.em_statistics(log_pi, trans, *data, lengths, layout=layout)
-        if stats is None:
-            raise ModelError("GaussianHMM's transitions have one matrix per sequence: the fused statistics apply")
+        stats, batch = gaussian_chunk_statistics(chunk, parts, scaler, lanes)
         if on_chunk is not None:
             on_chunk(index, batch, stats)
         acc.add(stats)
