@@ -27,6 +27,11 @@ __all__ = ["DaskMap", "SerialMap", "chunk_map", "parse_dask"]
 #: Seconds to wait for a Dask scheduler (or a LocalCluster's workers) before one error.
 CONNECT_TIMEOUT = 30
 
+#: A source that pickles to more bytes than this (chunks held in Python) is scattered to the
+#: workers once; a smaller one (paths, a map, bounds) travels with every task, so that a task
+#: Dask runs again on another worker never needs data that died with a worker.
+SCATTER_MIN_BYTES = 1 << 20
+
 
 def _call(fn, chunk, index: int, args, with_index: bool):
     return fn(chunk, index, *args) if with_index else fn(chunk, *args)
@@ -82,7 +87,10 @@ class DaskMap:
                                   "for a GaussianHMM DemonstrationFiles or DemonstrationChunks)")
         self.source, self.client, self.own, self.cluster = source, client, own, cluster
         self.descriptors = source.descriptors()
-        self._source = client.scatter([source], broadcast=True, hash=False)[0]
+        import pickle
+
+        small = len(pickle.dumps(source, protocol=pickle.HIGHEST_PROTOCOL)) <= SCATTER_MIN_BYTES
+        self._source = source if small else client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
 
     def __call__(self, fn, *args, with_index: bool = False, only=None):
@@ -90,7 +98,9 @@ class DaskMap:
         import distributed
 
         self._round += 1
-        params = self.client.scatter([args], broadcast=True, hash=False)[0]
+        # the parameters travel with every task (they are small): a task run again after its
+        # worker died finds everything it needs in itself
+        params = args
         indices = range(len(self.descriptors)) if only is None else [int(i) for i in only]
         futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], i, fn, params, with_index,
                                       pure=False, key=f"contacthmm-chunk-{self._round}-{i}")
@@ -100,14 +110,15 @@ class DaskMap:
                 try:
                     yield fut.result()
                 except distributed.client.FutureCancelledError:
-                    raise ContactHMMError(f"{self._name(i)}: its task was cancelled on the Dask cluster; no partial "
+                    raise ContactHMMError(f"{self._name(i)}: its task was cancelled on the Dask cluster (a source "
+                                          "held in Python is lost with the workers that held it); no partial "
                                           "sum is used: run the fit again") from None
                 except distributed.scheduler.KilledWorker:
                     # Dask ran the chunk again on other workers until allowed-failures: it is the chunk
                     raise ContactHMMError(
-                        f"{self._name(i)} killed every Dask worker that processed it ({self._allowed_failures()} "
-                        "retries); no partial sum is used: check that chunk's size against the workers' memory "
-                        "and their logs, then run again") from None
+                        f"{self._name(i)} killed every Dask worker that processed it (Dask ran it again up to its "
+                        "distributed.scheduler.allowed-failures); no partial sum is used: check that chunk's size "
+                        "against the workers' memory and their logs, then run again") from None
                 except (ContactHMMError, MemoryError, OSError):
                     raise                 # the worker's own error (a bad chunk, a missing file), as it is
                 except Exception as exc:  # anything else a worker raised: one line naming it
@@ -121,12 +132,6 @@ class DaskMap:
     def _name(self, index: int) -> str:
         paths = getattr(self.descriptors[index], "paths", ())
         return f"chunk {index}" + (f" ({', '.join(str(p) for p in paths)})" if paths else "")
-
-    @staticmethod
-    def _allowed_failures():
-        import dask
-
-        return dask.config.get("distributed.scheduler.allowed-failures", "allowed-failures")
 
     def close(self) -> None:
         if self.own:
