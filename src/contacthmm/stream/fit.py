@@ -6,8 +6,9 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
 * ``initialize``: the in-memory rule on the data set's sequence lengths
   (:func:`~contacthmm.fitting.initialization.init_sequences`): every sequence when the data
   set has at most :data:`~contacthmm.fitting.initialization.INIT_MAX_STEPS` steps, else a
-  seeded subsample of whole sequences; those sequences are read from the source into one
-  batch and initialised as in memory, so both fits start from the same parameters;
+  seeded subsample of whole sequences; those sequences are read where the chunks are read (on
+  Dask the chunks holding them send back only those) into one batch and initialised as in
+  memory, so both fits start from the same parameters;
 * ``e_step``: one pass over the chunks, every chunk's statistics from the kernel an in-memory
   fit runs (:func:`contacthmm.stream.statistics.switching_chunk_statistics`), per-sequence
   values kept in the global order and sums added with compensation
@@ -15,7 +16,12 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
 * the M-steps: the parts' own, from the summed statistics; what they read of the batch besides
   (the mass of every sequence) is kept from the pre-pass, one number per sequence.  The
   STARHMMs' transition M-steps run their Newton passes over the chunks
-  (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass);
+  (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass).  The
+  Student-t emission solves A_k, Sigma_k from its scale-weighted Gram sums and runs its ECME
+  step for nu with every evaluation of the equation a pass over the chunks
+  (:func:`student_t_dof_step`);
+* the pre-pass (layout, lengths, masses) runs where the chunks are read too
+  (:func:`contacthmm.stream.prepass.prepass` over the chunk map);
 * where: :mod:`contacthmm.stream.executor` processes the chunks here or on Dask workers that
   read them themselves, the results added in the chunk order either way.
 
