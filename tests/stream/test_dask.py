@@ -166,7 +166,8 @@ def test_a_bad_chunk_found_by_the_workers_pre_pass_is_named(client, files, tmp_p
     for k in range(3):
         (tmp_path / f"part-{k}.npz").write_bytes((files / f"part-{k}.npz").read_bytes())
     save_npz(pushes(n=12)[4:8], tmp_path / "part-3.npz")     # ids already in part-1
-    with pytest.raises(DataError, match=r"chunk 3 \(from trajectory 'p04'\): trajectory id 'p04' is already in chunk 1"):
+    with pytest.raises(DataError, match=r"chunk 3 \(from trajectory 'p04'\): trajectory id 'p04' is already in "
+                                         r"chunk 1"):
         fit_stream(SwitchingModel(model="arhmm-massindep", n_modes=2, max_iter=1), TrajectoryFiles(tmp_path),
                    dask=client)
 

@@ -77,3 +77,34 @@ def test_the_nu_rule_on_sums_is_the_rule_on_the_data():
         assert abs(np.log(got) - np.log(best)) <= 2 * np.log(grid[1] / grid[0]) or (nu_true is None and got > 100)
     # no weight: the current nu stays, and the sums are never asked for
     assert choose_dof(lambda nus: pytest.fail("asked"), 0.0, D, 7.0) == 7.0
+
+
+def test_the_modes_searches_share_their_passes():
+    from contacthmm.stream.fit import side_by_side
+
+    def search(n_asks, offset):
+        def run(sums):
+            return [float(sums([offset + j])[0]) for j in range(n_asks)]
+        return run
+
+    rounds = []
+
+    def evaluate(requests):
+        rounds.append(dict(requests))
+        return {i: np.array(nus) * 10 for i, nus in requests.items()}
+
+    got = side_by_side([search(3, 0), search(5, 100), search(1, 200)], evaluate)
+    assert got == [[0, 10, 20], [1000, 1010, 1020, 1030, 1040], [2000]]
+    assert len(rounds) == 5                       # the longest search's asks, not their sum (9)
+    assert rounds[0] == {0: [0], 1: [100], 2: [200]} and rounds[4] == {1: [104]}
+
+    def failing(requests):
+        if len(rounds) == 7:
+            raise RuntimeError("a chunk failed")
+        rounds.append(requests)
+        return {i: np.array(nus) for i, nus in requests.items()}
+
+    with pytest.raises(RuntimeError, match="a chunk failed"):
+        side_by_side([search(3, 0), search(5, 0)], failing)
+    import threading
+    assert not [t for t in threading.enumerate() if t.name.startswith("contacthmm-search-")]   # none left waiting

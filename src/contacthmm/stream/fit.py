@@ -305,30 +305,108 @@ def student_t_dof_step(emission, e_parts, design, chunks, weight: np.ndarray) ->
     in-memory rule (:func:`~contacthmm.parts.emission_student_t.choose_dof`, one nu for all
     modes with ``tied_dof``, else one per mode) on sums added over the chunks in order.  Its
     equation is not linear in the data's sums, so every evaluation is a pass over the chunks
-    (the posteriors recomputed per chunk from the E-step's parts ``e_parts``); ``weight`` is
-    sum_t gamma_t(k) of the E-step.  Returns the passes made."""
+    (the posteriors recomputed per chunk from the E-step's parts ``e_parts``); the modes' own
+    searches (``tied_dof=False``) run side by side, one pass serving every mode's next
+    evaluation.  ``weight`` is sum_t gamma_t(k) of the E-step.  Returns the passes made."""
     from contacthmm.parts.emission_student_t import choose_dof
 
+    tied, D = emission.tied_dof, emission.n_targets
     passes = [0]
-    tied = emission.tied_dof
 
-    def sums_of(column):
-        def sums(nus):
-            log1p, score = CompensatedSum(), CompensatedSum()
-            for a, b in chunks(chunk_dof_sums, e_parts, design, emission, list(nus), tied):
-                log1p.add(a[:, column])
-                score.add(b[:, column])
-            passes[0] += 1
-            return log1p.result(), score.result()
-        return sums
+    def evaluate(requests: dict) -> dict:
+        # one pass for every search's degrees of freedom; the sums of (nu, mode) do not depend
+        # on what else the pass computes, so each search sees what it would alone
+        order = sorted(requests)
+        nus = [nu for i in order for nu in requests[i]]
+        log1p, score = CompensatedSum(), CompensatedSum()
+        for a, b in chunks(chunk_dof_sums, e_parts, design, emission, nus, tied):
+            log1p.add(a)
+            score.add(b)
+        passes[0] += 1
+        log1p, score = log1p.result(), score.result()
+        out, row = {}, 0
+        for i in order:
+            rows = slice(row, row + len(requests[i]))
+            out[i] = (log1p[rows, 0 if tied else i], score[rows, 0 if tied else i])
+            row = rows.stop
+        return out
 
-    D = emission.n_targets
     if tied:
-        emission.dof_ = np.full(emission.n_modes, choose_dof(sums_of(0), float(np.sum(weight)), D, emission.dof_[0]))
+        nu = choose_dof(lambda nus: evaluate({0: list(nus)})[0], float(np.sum(weight)), D, emission.dof_[0])
+        emission.dof_ = np.full(emission.n_modes, nu)
     else:
-        emission.dof_ = np.array([choose_dof(sums_of(k), float(weight[k]), D, emission.dof_[k])
-                                  for k in range(emission.n_modes)])
+        searches = [lambda sums, k=k: choose_dof(sums, float(weight[k]), D, emission.dof_[k])
+                    for k in range(emission.n_modes)]
+        emission.dof_ = np.array(side_by_side(searches, evaluate))
     return passes[0]
+
+
+class _Stopped(Exception):
+    """Ends a search's thread when the pass it waits for failed."""
+
+
+def side_by_side(searches, evaluate) -> list:
+    """Run searches side by side, each ``search(sums)`` in its own thread, its every
+    ``sums(nus)`` a request: a round waits for every live search to ask (or end) and serves all
+    of their requests with one ``evaluate({search index: nus})`` call (here: one pass over the
+    chunks), so the rounds are those of the longest search, not their sum.  The searches are
+    deterministic functions of their answers, so the results do not depend on the threads'
+    timing.  An error of ``evaluate`` (a failed chunk, an interrupt) or of a search is raised
+    here, once every thread has ended."""
+    import threading
+
+    n = len(searches)
+    cond = threading.Condition()
+    asked, answers, done, results, errors = {}, {}, set(), [None] * n, []
+    stop = []
+
+    def run(i):
+        def sums(nus):
+            with cond:
+                asked[i] = list(nus)
+                cond.notify_all()
+                while i not in answers and not stop:
+                    cond.wait()
+                if stop:
+                    raise _Stopped
+                return answers.pop(i)
+
+        try:
+            results[i] = searches[i](sums)
+        except _Stopped:
+            pass
+        except BaseException as exc:   # noqa: BLE001 -- raised again by the caller's thread
+            errors.append(exc)
+        finally:
+            with cond:
+                done.add(i)
+                cond.notify_all()
+
+    threads = [threading.Thread(target=run, args=(i,), name=f"contacthmm-search-{i}", daemon=True) for i in range(n)]
+    for t in threads:
+        t.start()
+    try:
+        while True:
+            with cond:
+                while len(asked) + len(done) < n:
+                    cond.wait()
+                if errors or not asked:
+                    break
+                requests = dict(asked)
+                asked.clear()
+            values = evaluate(requests)
+            with cond:
+                answers.update(values)
+                cond.notify_all()
+    finally:
+        with cond:
+            stop.append(True)
+            cond.notify_all()
+        for t in threads:
+            t.join()
+    if errors:
+        raise errors[0]
+    return results
 
 
 def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, progress: bool = False):
