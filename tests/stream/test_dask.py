@@ -162,6 +162,35 @@ def test_the_pre_pass_runs_on_the_workers(client, files):
     np.testing.assert_array_equal(on_dask[2], serial[2])
 
 
+def _n_trajectories(chunk):
+    return len(chunk)
+
+
+def _first_id(chunk):
+    return chunk[0].id
+
+
+def test_two_maps_on_one_client_get_their_own_results(client, files):
+    # the same round and chunk numbers, another fit: never the other map's results
+    source = TrajectoryFiles(files)
+    first, second = DaskMap(source, client), DaskMap(source, client)
+    pending = first(_n_trajectories)
+    assert next(pending) == 4                  # the first map's round is still open, its tasks held
+    assert list(second(_first_id)) == ["p00", "p04", "p08"]
+    assert list(pending) == [4, 4]
+
+
+def test_the_client_reads_no_chunk(client, files, monkeypatch):
+    # reading a chunk in this process fails; the workers (their own TrajectoryFiles class) read them all
+    kw = dict(model="starhmm-ee", n_modes=2, max_iter=1, random_state=0, features="box-hand, desired-hand")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files))
+        monkeypatch.setattr(TrajectoryFiles, "read", lambda self, d: pytest.fail("the client read a chunk"))
+        on_dask = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client)
+    assert on_dask.history_ == serial.history_
+
+
 def test_a_bad_chunk_found_by_the_workers_pre_pass_is_named(client, files, tmp_path):
     for k in range(3):
         (tmp_path / f"part-{k}.npz").write_bytes((files / f"part-{k}.npz").read_bytes())

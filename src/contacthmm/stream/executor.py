@@ -20,6 +20,8 @@ map (the tasks not done are cancelled).
 
 from __future__ import annotations
 
+import uuid
+
 from contacthmm.errors import ContactHMMError
 
 __all__ = ["DaskMap", "SerialMap", "chunk_map", "parse_dask"]
@@ -92,6 +94,9 @@ class DaskMap:
         small = len(pickle.dumps(source, protocol=pickle.HIGHEST_PROTOCOL)) <= SCATTER_MIN_BYTES
         self._source = source if small else client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
+        # task keys unique to this map: a key the cluster still holds from another fit's map
+        # would be answered with that fit's result
+        self._token = uuid.uuid4().hex
 
     def __call__(self, fn, *args, with_index: bool = False, only=None):
         """As :meth:`SerialMap.__call__`: the results in the chunk order."""
@@ -103,7 +108,7 @@ class DaskMap:
         params = args
         indices = range(len(self.descriptors)) if only is None else [int(i) for i in only]
         futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], i, fn, params, with_index,
-                                      pure=False, key=f"contacthmm-chunk-{self._round}-{i}")
+                                      pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
                    for i in indices]
         try:
             for i, fut in zip(indices, futures):   # in the global order, whichever finished first
