@@ -123,3 +123,23 @@ def test_set_values_are_overwritten_with_the_in_memory_warning(demos):
 
     with pytest.warns(ParameterResetWarning, match="means_"):
         fit_stream_hmm(_given(GaussianHMM(n_states=3, max_iter=1, random_state=0), demos), chunked(demos, 2))
+
+
+def test_demonstration_files_and_chunks_stream_as_in_memory(demos, tmp_path):
+    from contacthmm.data.demo_format import Demonstration, write_demos
+    from contacthmm.stream.fit_gaussian import DemonstrationChunks, DemonstrationFiles
+
+    paths = []
+    for k, chunk in enumerate(chunked(demos, 3)):   # CSV and npz files, each demonstration [input, output]
+        files = [Demonstration(f"c{k}d{i}", d[:, :1], d[:, 1:], ("x",), ("v",)) for i, d in enumerate(chunk)]
+        paths.append(write_demos(files, tmp_path / f"part-{k}.{'csv' if k % 2 else 'npz'}"))
+    kw = dict(n_states=3, max_iter=10, random_state=3)
+    got, want = fit_both(demos, 3, **kw)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from_files = fit_stream_hmm(GaussianHMM(**kw), DemonstrationFiles(paths))
+        from_chunks = fit_stream_hmm(GaussianHMM(**kw), DemonstrationChunks(chunked(demos, 3)))
+    assert_same(from_files, want)
+    assert from_chunks.history_ == got.history_
+    with pytest.raises(DataError, match="no demonstrations"):
+        DemonstrationChunks([])

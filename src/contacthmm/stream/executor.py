@@ -35,39 +35,40 @@ CONNECT_TIMEOUT = 30
 SCATTER_MIN_BYTES = 1 << 20
 
 
-def _call(fn, chunk, index: int, args, with_index: bool):
-    return fn(chunk, index, *args) if with_index else fn(chunk, *args)
+def _lead(index: int, with_index: bool, each) -> tuple:
+    """The arguments of a chunk's call before ``*args``: its index, its own value of ``each``."""
+    return ((index,) if with_index else ()) + (() if each is None else (each[index],))
 
 
 class SerialMap:
     """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process.
 
-    ``with_index``: ``fn(chunk, index, *args)``, index the chunk's place in the source's order;
-    ``only``: the indices (ascending) of the chunks to process, the others not read when the
-    source reads a chunk by its descriptor (else passed over).
+    ``with_index``: ``fn(chunk, index, *args)``, index the chunk's place in the source's order.
+    ``each``: a dict {chunk index: value}: only those chunks, each called with its own value
+    (``fn(chunk, value, *args)``; after the index with ``with_index``), in the chunk order; the
+    others are not read when the source reads a chunk by its descriptor (else passed over).
     """
 
     def __init__(self, source):
         self.source = source
 
-    def __call__(self, fn, *args, with_index: bool = False, only=None):
-        if only is not None and hasattr(self.source, "descriptors"):
+    def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
+        if each is not None and hasattr(self.source, "descriptors"):
             descriptors = self.source.descriptors()
-            for index in only:
-                yield _call(fn, self.source.read(descriptors[index]), int(index), args, with_index)
+            for index in sorted(each):
+                yield fn(self.source.read(descriptors[index]), *_lead(index, with_index, each), *args)
             return
-        wanted = None if only is None else set(int(i) for i in only)
         for index, chunk in enumerate(self.source):
-            if wanted is None or index in wanted:
-                yield _call(fn, chunk, index, args, with_index)
+            if each is None or index in each:
+                yield fn(chunk, *_lead(index, with_index, each), *args)
 
     def close(self) -> None:
         pass
 
 
-def _on_chunk(source, descriptor, index, fn, args, with_index):
+def _on_chunk(source, descriptor, fn, lead, args):
     # on a worker: the worker opens its chunk from the shared path
-    return _call(fn, source.read(descriptor), index, args, with_index)
+    return fn(source.read(descriptor), *lead, *args)
 
 
 class DaskMap:
@@ -98,7 +99,7 @@ class DaskMap:
         # would be answered with that fit's result
         self._token = uuid.uuid4().hex
 
-    def __call__(self, fn, *args, with_index: bool = False, only=None):
+    def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
         """As :meth:`SerialMap.__call__`: the results in the chunk order."""
         import distributed
 
@@ -106,9 +107,9 @@ class DaskMap:
         # the parameters travel with every task (they are small): a task run again after its
         # worker died finds everything it needs in itself
         params = args
-        indices = range(len(self.descriptors)) if only is None else [int(i) for i in only]
-        futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], i, fn, params, with_index,
-                                      pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
+        indices = range(len(self.descriptors)) if each is None else sorted(each)
+        futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
+                                      params, pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
                    for i in indices]
         try:
             for i, fut in zip(indices, futures):   # in the global order, whichever finished first

@@ -233,9 +233,9 @@ def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
     return TrajectorySet(out)
 
 
-def chunk_sequences(chunk, index: int, positions: dict) -> list:
-    """The trajectories of chunk ``index`` at ``positions[index]`` (indices inside the chunk)."""
-    return [chunk[int(i)] for i in positions[index]]
+def chunk_sequences(chunk, positions) -> list:
+    """The trajectories of a chunk at ``positions`` (indices inside the chunk)."""
+    return [chunk[int(i)] for i in positions]
 
 
 def gather_sequences(chunks, sizes: np.ndarray, chosen: np.ndarray | None) -> TrajectorySet:
@@ -250,7 +250,7 @@ def gather_sequences(chunks, sizes: np.ndarray, chosen: np.ndarray | None) -> Tr
         per_chunk = [chosen[cut[c]:cut[c + 1]] - offsets[c] for c in range(len(sizes))]
     positions = {c: p for c, p in enumerate(per_chunk) if len(p)}
     out = []
-    for part in chunks(chunk_sequences, positions, with_index=True, only=sorted(positions)):
+    for part in chunks(chunk_sequences, each=positions):   # each chunk is sent its own positions only
         out.extend(part)
     return TrajectorySet(out)
 

@@ -143,10 +143,10 @@ class _DemoTable:
         return (np.concatenate(self.lengths), np.array([len(n) for n in self.lengths], dtype=np.int64), self.range)
 
 
-def chunk_arrays(chunk, index: int, positions: dict) -> list:
-    """The demonstrations of chunk ``index`` at ``positions[index]``, as float arrays."""
+def chunk_arrays(chunk, positions) -> list:
+    """The demonstrations of a chunk at ``positions`` (indices inside the chunk), as float arrays."""
     arrays = [chunk] if isinstance(chunk, np.ndarray) else list(chunk)
-    return [np.asarray(arrays[int(i)], dtype=float) for i in positions[index]]
+    return [np.asarray(arrays[int(i)], dtype=float) for i in positions]
 
 
 class StreamedGaussianEM(_GaussianEM):
@@ -187,8 +187,7 @@ class StreamedGaussianEM(_GaussianEM):
             p = np.arange(n) if chosen is None else chosen[cut[c]:cut[c + 1]] - offsets[c]
             if len(p):
                 positions[c] = p
-        arrays = [a for part in self.chunks(chunk_arrays, positions, with_index=True, only=sorted(positions))
-                  for a in part]
+        arrays = [a for part in self.chunks(chunk_arrays, each=positions) for a in part]
         lengths = np.array([len(a) for a in arrays], dtype=np.int64)
         return Batch(lengths=lengths, obs=self.scaler.transform(np.concatenate(arrays)))
 
