@@ -20,6 +20,7 @@ map (the tasks not done are cancelled).
 
 from __future__ import annotations
 
+import pickle
 import uuid
 
 from contacthmm.errors import ContactHMMError
@@ -90,8 +91,6 @@ class DaskMap:
                                   "for a GaussianHMM DemonstrationFiles or DemonstrationChunks)")
         self.source, self.client, self.own, self.cluster = source, client, own, cluster
         self.descriptors = source.descriptors()
-        import pickle
-
         small = len(pickle.dumps(source, protocol=pickle.HIGHEST_PROTOCOL)) <= SCATTER_MIN_BYTES
         self._source = source if small else client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
@@ -106,10 +105,9 @@ class DaskMap:
         self._round += 1
         # the parameters travel with every task (they are small): a task run again after its
         # worker died finds everything it needs in itself
-        params = args
         indices = range(len(self.descriptors)) if each is None else sorted(each)
         futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
-                                      params, pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
+                                      args, pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
                    for i in indices]
         try:
             for i, fut in zip(indices, futures):   # in the global order, whichever finished first
