@@ -9,12 +9,19 @@ over the chunk's sequences and one row per sequence, never per-step arrays), and
 them in the chunk order, whichever worker finished first: so a Dask fit gives the serial fit's
 numbers.
 
-A task that fails raises its error here (a worker lost mid-task is retried by Dask on another
-worker, up to its ``allowed-failures``; past that the fit stops with one error); no sum is ever
-made of part of the chunks.
+A task that fails raises its error here, the worker's own (a file it cannot read names the file)
+or one line naming the chunk.  A worker lost mid-task (killed, out of memory, its machine gone) is
+replaced and the chunk run again on another worker by Dask's scheduler, up to its
+``distributed.scheduler.allowed-failures``: a chunk that kills every worker it runs on stops the
+fit with one error naming it (:class:`~contacthmm.errors.ContactHMMError`).  No sum is ever made
+of part of the chunks: the results are used in the chunk order, and the first that fails ends the
+map (the tasks not done are cancelled).
 """
 
 from __future__ import annotations
+
+import pickle
+import uuid
 
 from contacthmm.errors import ContactHMMError
 
@@ -23,24 +30,46 @@ __all__ = ["DaskMap", "SerialMap", "chunk_map", "parse_dask"]
 #: Seconds to wait for a Dask scheduler (or a LocalCluster's workers) before one error.
 CONNECT_TIMEOUT = 30
 
+#: A source that pickles to more bytes than this (chunks held in Python) is scattered to the
+#: workers once; a smaller one (paths, a map, bounds) travels with every task, so that a task
+#: Dask runs again on another worker never needs data that died with a worker.
+SCATTER_MIN_BYTES = 1 << 20
+
+
+def _lead(index: int, with_index: bool, each) -> tuple:
+    """The arguments of a chunk's call before ``*args``: its index, its own value of ``each``."""
+    return ((index,) if with_index else ()) + (() if each is None else (each[index],))
+
 
 class SerialMap:
-    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process."""
+    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process.
+
+    ``with_index``: ``fn(chunk, index, *args)``, index the chunk's place in the source's order.
+    ``each``: a dict {chunk index: value}: only those chunks, each called with its own value
+    (``fn(chunk, value, *args)``; after the index with ``with_index``), in the chunk order; the
+    others are not read when the source reads a chunk by its descriptor (else passed over).
+    """
 
     def __init__(self, source):
         self.source = source
 
-    def __call__(self, fn, *args):
-        for chunk in self.source:
-            yield fn(chunk, *args)
+    def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
+        if each is not None and hasattr(self.source, "descriptors"):
+            descriptors = self.source.descriptors()
+            for index in sorted(each):
+                yield fn(self.source.read(descriptors[index]), *_lead(index, with_index, each), *args)
+            return
+        for index, chunk in enumerate(self.source):
+            if each is None or index in each:
+                yield fn(chunk, *_lead(index, with_index, each), *args)
 
     def close(self) -> None:
         pass
 
 
-def _on_chunk(source, descriptor, fn, args):
+def _on_chunk(source, descriptor, fn, lead, args):
     # on a worker: the worker opens its chunk from the shared path
-    return fn(source.read(descriptor), *args)
+    return fn(source.read(descriptor), *lead, *args)
 
 
 class DaskMap:
@@ -58,38 +87,55 @@ class DaskMap:
     def __init__(self, source, client, own: bool = False, cluster=None):
         if not hasattr(source, "descriptors"):
             raise ContactHMMError("a Dask fit needs a chunked source whose workers read their chunks themselves "
-                                  "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks)")
+                                  "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks; "
+                                  "for a GaussianHMM DemonstrationFiles or DemonstrationChunks)")
         self.source, self.client, self.own, self.cluster = source, client, own, cluster
         self.descriptors = source.descriptors()
-        self._source = client.scatter([source], broadcast=True, hash=False)[0]
+        small = len(pickle.dumps(source, protocol=pickle.HIGHEST_PROTOCOL)) <= SCATTER_MIN_BYTES
+        self._source = source if small else client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
+        # task keys unique to this map: a key the cluster still holds from another fit's map
+        # would be answered with that fit's result
+        self._token = uuid.uuid4().hex
 
-    def __call__(self, fn, *args):
+    def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
+        """As :meth:`SerialMap.__call__`: the results in the chunk order."""
         import distributed
 
         self._round += 1
-        params = self.client.scatter([args], broadcast=True, hash=False)[0]
-        futures = [self.client.submit(_on_chunk, self._source, d, fn, params, pure=False,
-                                      key=f"contacthmm-chunk-{self._round}-{i}")
-                   for i, d in enumerate(self.descriptors)]
+        # the parameters travel with every task (they are small): a task run again after its
+        # worker died finds everything it needs in itself
+        indices = range(len(self.descriptors)) if each is None else sorted(each)
+        futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
+                                      args, pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
+                   for i in indices]
         try:
-            for fut in futures:   # in the global order, whichever finished first
+            for i, fut in zip(indices, futures):   # in the global order, whichever finished first
                 try:
                     yield fut.result()
                 except distributed.client.FutureCancelledError:
-                    raise ContactHMMError("a chunk's task was cancelled on the Dask cluster; no partial sum is "
-                                          "used: run the fit again") from None
-                except distributed.scheduler.KilledWorker as exc:
-                    raise ContactHMMError(f"Dask workers died while processing a chunk ({exc}); no partial sum "
-                                          "is used: check the workers' memory and logs, then run again") from None
+                    raise ContactHMMError(f"{self._name(i)}: its task was cancelled on the Dask cluster (a source "
+                                          "held in Python is lost with the workers that held it); no partial "
+                                          "sum is used: run the fit again") from None
+                except distributed.scheduler.KilledWorker:
+                    # Dask ran the chunk again on other workers until allowed-failures: it is the chunk
+                    raise ContactHMMError(
+                        f"{self._name(i)} killed every Dask worker that processed it (Dask ran it again up to its "
+                        "distributed.scheduler.allowed-failures); no partial sum is used: check that chunk's size "
+                        "against the workers' memory and their logs, then run again") from None
                 except (ContactHMMError, MemoryError, OSError):
                     raise                 # the worker's own error (a bad chunk, a missing file), as it is
                 except Exception as exc:  # anything else a worker raised: one line naming it
-                    raise ContactHMMError(f"a chunk failed on a Dask worker: {type(exc).__name__}: {exc}") from None
+                    raise ContactHMMError(f"{self._name(i)} failed on a Dask worker: {type(exc).__name__}: "
+                                          f"{exc}") from None
                 finally:
                     fut.release()
         finally:
             self.client.cancel([f for f in futures if not f.done()], force=True)
+
+    def _name(self, index: int) -> str:
+        paths = getattr(self.descriptors[index], "paths", ())
+        return f"chunk {index}" + (f" ({', '.join(str(p) for p in paths)})" if paths else "")
 
     def close(self) -> None:
         if self.own:

@@ -6,8 +6,9 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
 * ``initialize``: the in-memory rule on the data set's sequence lengths
   (:func:`~contacthmm.fitting.initialization.init_sequences`): every sequence when the data
   set has at most :data:`~contacthmm.fitting.initialization.INIT_MAX_STEPS` steps, else a
-  seeded subsample of whole sequences; those sequences are read from the source into one
-  batch and initialised as in memory, so both fits start from the same parameters;
+  seeded subsample of whole sequences; those sequences are read where the chunks are read (on
+  Dask the chunks holding them send back only those) into one batch and initialised as in
+  memory, so both fits start from the same parameters;
 * ``e_step``: one pass over the chunks, every chunk's statistics from the kernel an in-memory
   fit runs (:func:`contacthmm.stream.statistics.switching_chunk_statistics`), per-sequence
   values kept in the global order and sums added with compensation
@@ -15,7 +16,12 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
 * the M-steps: the parts' own, from the summed statistics; what they read of the batch besides
   (the mass of every sequence) is kept from the pre-pass, one number per sequence.  The
   STARHMMs' transition M-steps run their Newton passes over the chunks
-  (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass);
+  (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass).  The
+  Student-t emission solves A_k, Sigma_k from its scale-weighted Gram sums and runs its ECME
+  step for nu with every evaluation of the equation a pass over the chunks
+  (:func:`student_t_dof_step`);
+* the pre-pass (layout, lengths, masses) runs where the chunks are read too
+  (:func:`contacthmm.stream.prepass.prepass` over the chunk map);
 * where: :mod:`contacthmm.stream.executor` processes the chunks here or on Dask workers that
   read them themselves, the results added in the chunk order either way.
 
@@ -34,23 +40,37 @@ from contacthmm.data.trajectory import TrajectorySet
 from contacthmm.errors import ModelError
 from contacthmm.models.switching import _SwitchingEM
 from contacthmm.parts.base import Batch
-from contacthmm.stream.prepass import LayoutCheck, prepass
-from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
+from contacthmm.stream.prepass import CompensatedSum, LayoutCheck, prepass
+from contacthmm.stream.statistics import _Sums, student_t_dof_sums, student_t_gram, switching_chunk_statistics
 
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
 class _SequenceTable:
-    """Pre-pass accumulator: model steps and mass of every sequence, in the global order."""
+    """Pre-pass accumulator: model steps and mass of every sequence, in the global order, and
+    the first chunk's first trajectory (the design's layout, a sample rate)."""
 
     def __init__(self):
-        self.steps, self.mass = [], []
+        self.steps, self.mass, self.first = [], [], None
+
+    @staticmethod
+    def summary(chunk: TrajectorySet, index: int):
+        return (np.array([t.n_steps for t in chunk], dtype=np.int64), np.asarray(chunk.masses, dtype=float),
+                chunk[:1] if index == 0 else None)
+
+    def merge(self, summary, index: int) -> None:
+        steps, mass, first = summary
+        self.steps.append(steps)
+        self.mass.append(mass)
+        if index == 0:
+            self.first = first
 
     def add(self, chunk: TrajectorySet, index: int) -> None:
-        self.steps.append(np.array([t.n_steps for t in chunk], dtype=np.int64))
-        self.mass.append(np.asarray(chunk.masses, dtype=float))
+        self.merge(self.summary(chunk, index), index)
 
     def result(self):
-        return np.concatenate(self.steps), np.concatenate(self.mass)
+        """(steps (S,), masses (S,), sequences per chunk, the first trajectory as a set)."""
+        return (np.concatenate(self.steps), np.concatenate(self.mass),
+                np.array([len(s) for s in self.steps], dtype=np.int64), self.first)
 
 
 def _chunk_bar(enabled: bool, n_chunks: int):
@@ -66,10 +86,11 @@ def streamed_kinds(parts) -> dict:
     Raises
     ------
     ModelError
-        A part whose M-step reads per-step statistics this module does not stream (e.g. a
-        Student-t emission, a part of one's own).
+        A part whose M-step reads per-step statistics this module does not stream (a part of
+        one's own, or a subclass of the package's).
     """
     from contacthmm.parts.emission_residual import ResidualGaussianEmission
+    from contacthmm.parts.emission_student_t import StudentTResidualEmission
     from contacthmm.parts.initial import CategoricalInitial, MassDependentInitial
     from contacthmm.parts.transitions_entry_exit import EntryExitInitial, EntryExitTransitions
     from contacthmm.parts.transitions_softmax import SoftmaxInitial, SoftmaxTransitions
@@ -79,13 +100,14 @@ def streamed_kinds(parts) -> dict:
                          SoftmaxInitial: "softmax"},
              "transitions": {StationaryTransitions: "sums", MassDependentTransitions: "sums",
                              EntryExitTransitions: "entry-exit", SoftmaxTransitions: "softmax"},
-             "emission": {ResidualGaussianEmission: "sums"}}
+             "emission": {ResidualGaussianEmission: "sums", StudentTResidualEmission: "student-t"}}
     out = {}
     for role, part in zip(("initial", "transitions", "emission"), parts):
         kind = known[role].get(type(part))   # the class itself: a subclass may read other statistics
         if kind is None:
             raise ModelError(f"a streamed fit does not support the {role} part {type(part).__name__}: it streams the "
-                             "four models' parts with the Gaussian residual emission; fit this model in memory")
+                             "four models' parts with the Gaussian or Student-t residual emission; fit this model in "
+                             "memory")
         out[role] = kind
     return out
 
@@ -113,12 +135,13 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes: np.ndarray | None = None):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
         self.chunks = SerialMap(source) if chunks is None else chunks
+        self.chunk_sizes = chunk_sizes
         # the parts' classes decide the M-steps (built empty: nothing is read)
         self.kinds = streamed_kinds(model._new_parts(design))
         self.init_trajectories = None
@@ -127,16 +150,21 @@ class StreamedSwitchingEM(_SwitchingEM):
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
 
-        # the in-memory rule on the same lengths: the same sequences, read from the source
-        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng))
+        # the in-memory rule on the same lengths: the same sequences, read where the chunks are read
+        chosen = init_sequences(self.batch.lengths, rng)
+        if self.chunk_sizes is None:
+            self.init_trajectories = read_sequences(self.source, chosen)
+        else:
+            self.init_trajectories = gather_sequences(self.chunks, self.chunk_sizes, chosen)
         return self.design.batch(self.init_trajectories)
 
     def prepare(self, starts) -> None:
         """Nothing: every E-step reads the chunks and lays them out anew."""
 
     def e_step(self, parts):
-        if self.kinds["transitions"] in ("entry-exit", "softmax"):
-            # the transition M-step's Newton passes recompute the weights from these parameters
+        if self.kinds["transitions"] in ("entry-exit", "softmax") or self.kinds["emission"] == "student-t":
+            # the transition M-step's Newton passes and the Student-t's nu passes recompute the
+            # posteriors from these parameters
             self._e_parts = copy.deepcopy(tuple(parts))
         return streamed_statistics(parts, self.design, self.chunks, n_chunks=self.n_chunks,
                                    progress=self.chunk_progress)
@@ -149,6 +177,8 @@ class StreamedSwitchingEM(_SwitchingEM):
             swap["transitions"] = self._std_transitions
         if self.kinds["initial"] == "softmax":
             swap["initial"] = self._std_initial
+        if self.kinds["emission"] == "student-t":
+            swap["emission"] = self._student_t_emission
         return [(name, swap.get(name, step)) for name, step in super().m_steps(free)]
 
     def _design_info(self, transitions) -> dict:
@@ -177,6 +207,13 @@ class StreamedSwitchingEM(_SwitchingEM):
         batch = Batch(lengths=np.ones(len(first), dtype=np.int64), features=first)
         parts[0]._fit(batch, statistics.first_gamma, NEWTON_STEPS_PER_EM_ITERATION)
 
+    def _student_t_emission(self, parts, statistics) -> None:
+        # A_k, Sigma_k from the scale-weighted Gram sums of the E-step; then nu by ECME at them
+        emission = parts[2]
+        emission._fit_gram(statistics.gram, statistics.weight)
+        if emission.fit_dof:
+            student_t_dof_step(emission, self._e_parts, self.design, self.chunks, statistics.weight)
+
     def data_numbers(self):
         n_steps, dims = int(np.sum(self.batch.lengths)), self.design.n_targets
         return n_steps * dims, f"{n_steps} steps x {dims} state dimensions"
@@ -196,13 +233,38 @@ def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
     return TrajectorySet(out)
 
 
+def chunk_sequences(chunk, positions) -> list:
+    """The trajectories of a chunk at ``positions`` (indices inside the chunk)."""
+    return [chunk[int(i)] for i in positions]
+
+
+def gather_sequences(chunks, sizes: np.ndarray, chosen: np.ndarray | None) -> TrajectorySet:
+    """The sequences ``chosen`` (global indices, sorted; None: all), read where the chunks are
+    read (``chunks``, a chunk map; ``sizes``: sequences per chunk): only the chunks that hold
+    some are read, and each sends back only those."""
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    if chosen is None:
+        per_chunk = [np.arange(n) for n in sizes]
+    else:
+        cut = np.searchsorted(chosen, offsets)
+        per_chunk = [chosen[cut[c]:cut[c + 1]] - offsets[c] for c in range(len(sizes))]
+    positions = {c: p for c, p in enumerate(per_chunk) if len(p)}
+    out = []
+    for part in chunks(chunk_sequences, each=positions):   # each chunk is sent its own positions only
+        out.extend(part)
+    return TrajectorySet(out)
+
+
 def chunk_e_step(chunk, parts, design):
     """One chunk's E-step statistics, reduced to what is summed or kept per sequence (no per-step
     array, so that a worker sends back only these): log p(x_s), p(rho_1 | data) and the length of
     every sequence; the expected transition counts per matrix (the ARHMMs); the posterior-weighted
     Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and weights sum_t gamma_t(k).
-    A posterior (STARHMM-STD) gets its Gram matrices computed on the chunk, as the in-memory
-    emission M-step computes them from the whole posterior."""
+    A posterior (STARHMM-STD, or the Student-t emission in any model) gets its Gram matrices
+    computed on the chunk, as the in-memory emission M-step computes them from the whole
+    posterior: for the Student-t, sum_t gamma_t(k) E[u_t | y_t, k] z_t z_t^T (the scales' E-step
+    at the chunk's parameters, :func:`~contacthmm.stream.statistics.student_t_gram`); its
+    expected transition counts per matrix (the ARHMMs' dense transitions) are summed too."""
     from types import SimpleNamespace
 
     from contacthmm.engine.messages import Posterior
@@ -213,14 +275,138 @@ def chunk_e_step(chunk, parts, design):
     if isinstance(stats, Posterior):
         gamma = np.ascontiguousarray(stats.gamma, dtype=float)
         starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
-        first, counts = gamma[starts], None
-        gram, weight = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets])), gamma.sum(0)
+        kinds = streamed_kinds(parts)
+        # per-slot counts of dense transitions are summed; a softmax's per-transition ones are
+        # read by its Newton passes instead
+        first, counts = gamma[starts], (stats.counts if kinds["transitions"] == "sums" else None)
+        if kinds["emission"] == "student-t":
+            gram, weight = student_t_gram(parts[2], batch, gamma)
+        else:
+            gram, weight = kern.weighted_gram_serial(gamma, np.hstack([batch.regressors, batch.targets])), gamma.sum(0)
     else:
         first, gram, weight = stats.first_gamma, stats.gram, stats.weight
         counts = getattr(stats, "counts", None)
     return SimpleNamespace(log_likelihood=np.asarray(stats.log_likelihood), lengths=np.asarray(stats.lengths),
                            first_gamma=np.asarray(first), counts=None if counts is None else np.asarray(counts),
                            gram=gram, weight=np.asarray(weight))
+
+
+def chunk_dof_sums(chunk, e_parts, design, emission, nus, tied: bool):
+    """One chunk's sums of the Student-t's nu equation at ``nus``: the posteriors recomputed from
+    the E-step's parts ``e_parts``, the distances at ``emission``'s new A_k and Sigma_k
+    (:func:`~contacthmm.stream.statistics.student_t_dof_sums`)."""
+    batch = design.batch(chunk)
+    gamma = switching_chunk_statistics(e_parts, batch).gamma   # no fused kernel serves the Student-t
+    return student_t_dof_sums(emission, batch, gamma, nus, tied)
+
+
+def student_t_dof_step(emission, e_parts, design, chunks, weight: np.ndarray) -> int:
+    """The Student-t emission's ECME step for nu over the chunks, in place (``dof_``): the
+    in-memory rule (:func:`~contacthmm.parts.emission_student_t.choose_dof`, one nu for all
+    modes with ``tied_dof``, else one per mode) on sums added over the chunks in order.  Its
+    equation is not linear in the data's sums, so every evaluation is a pass over the chunks
+    (the posteriors recomputed per chunk from the E-step's parts ``e_parts``); the modes' own
+    searches (``tied_dof=False``) run side by side, one pass serving every mode's next
+    evaluation.  ``weight`` is sum_t gamma_t(k) of the E-step.  Returns the passes made."""
+    from contacthmm.parts.emission_student_t import choose_dof
+
+    tied, D = emission.tied_dof, emission.n_targets
+    passes = [0]
+
+    def evaluate(requests: dict) -> dict:
+        # one pass for every search's degrees of freedom; the sums of (nu, mode) do not depend
+        # on what else the pass computes, so each search sees what it would alone
+        order = sorted(requests)
+        nus = [nu for i in order for nu in requests[i]]
+        log1p, score = CompensatedSum(), CompensatedSum()
+        for a, b in chunks(chunk_dof_sums, e_parts, design, emission, nus, tied):
+            log1p.add(a)
+            score.add(b)
+        passes[0] += 1
+        log1p, score = log1p.result(), score.result()
+        out, row = {}, 0
+        for i in order:
+            rows = slice(row, row + len(requests[i]))
+            out[i] = (log1p[rows, 0 if tied else i], score[rows, 0 if tied else i])
+            row = rows.stop
+        return out
+
+    if tied:
+        nu = choose_dof(lambda nus: evaluate({0: list(nus)})[0], float(np.sum(weight)), D, emission.dof_[0])
+        emission.dof_ = np.full(emission.n_modes, nu)
+    else:
+        searches = [lambda sums, k=k: choose_dof(sums, float(weight[k]), D, emission.dof_[k])
+                    for k in range(emission.n_modes)]
+        emission.dof_ = np.array(side_by_side(searches, evaluate))
+    return passes[0]
+
+
+class _Stopped(Exception):
+    """Ends a search's thread when the pass it waits for failed."""
+
+
+def side_by_side(searches, evaluate) -> list:
+    """Run searches side by side, each ``search(sums)`` in its own thread, its every
+    ``sums(nus)`` a request: a round waits for every live search to ask (or end) and serves all
+    of their requests with one ``evaluate({search index: nus})`` call (here: one pass over the
+    chunks), so the rounds are those of the longest search, not their sum.  The searches are
+    deterministic functions of their answers, so the results do not depend on the threads'
+    timing.  An error of ``evaluate`` (a failed chunk, an interrupt) or of a search is raised
+    here, once every thread has ended."""
+    import threading
+
+    n = len(searches)
+    cond = threading.Condition()
+    asked, answers, done, results, errors = {}, {}, set(), [None] * n, []
+    stop = []
+
+    def run(i):
+        def sums(nus):
+            with cond:
+                asked[i] = list(nus)
+                cond.notify_all()
+                while i not in answers and not stop:
+                    cond.wait()
+                if stop:
+                    raise _Stopped
+                return answers.pop(i)
+
+        try:
+            results[i] = searches[i](sums)
+        except _Stopped:
+            pass
+        except BaseException as exc:   # noqa: BLE001 -- raised again by the caller's thread
+            errors.append(exc)
+        finally:
+            with cond:
+                done.add(i)
+                cond.notify_all()
+
+    threads = [threading.Thread(target=run, args=(i,), name=f"contacthmm-search-{i}", daemon=True) for i in range(n)]
+    for t in threads:
+        t.start()
+    try:
+        while True:
+            with cond:
+                while len(asked) + len(done) < n:
+                    cond.wait()
+                if errors or not asked:
+                    break
+                requests = dict(asked)
+                asked.clear()
+            values = evaluate(requests)
+            with cond:
+                answers.update(values)
+                cond.notify_all()
+    finally:
+        with cond:
+            stop.append(True)
+            cond.notify_all()
+        for t in threads:
+            t.join()
+    if errors:
+        raise errors[0]
+    return results
 
 
 def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, progress: bool = False):
@@ -252,15 +438,18 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
-        Read once for the pre-pass (layout, sequence lengths and masses), once for the
-        initialisation's sequences, and once per E-step.
+        Read once for the pre-pass (layout, sequence lengths and masses), the chunks holding
+        the initialisation's sequences once, and every chunk once per E-step (more for the
+        STARHMMs' Newton passes and the Student-t's nu step).
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
     dask : str or distributed.Client, optional
         Process the chunks on Dask workers (:func:`contacthmm.stream.executor.chunk_map`):
         ``"local:N"`` a LocalCluster of N processes, ``"tcp://host:port"`` a running scheduler,
-        or a client.  The workers read their chunks from the source's paths; the pre-pass and
-        the initialisation's sequences are read here.  The result equals the serial fit's.
+        or a client.  The workers read their chunks from the source's paths, for the pre-pass
+        too (they send back its per-chunk summaries) and the initialisation (they send back the
+        chosen sequences, at most ``INIT_MAX_STEPS`` steps in all).  The result equals the
+        serial fit's.
     numba_threads : int
         numba threads of each LocalCluster worker.
 
@@ -269,29 +458,29 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model
         Fitted, with the attributes ``fit`` sets; equal (to rounding) to ``model.fit`` on the
         same data with the same seed.  ``sample_rate_`` is that of the initialisation's
-        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first chunk's when every
-        part is held).
+        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first trajectory's when
+        every part is held).
     """
     from contacthmm.data.sample_rate import sample_rate
     from contacthmm.fitting.driver import fit_em, record_fit
     from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
 
-    model._check_params()
-    layout, (steps, mass) = prepass(source, LayoutCheck(), _SequenceTable())
-    first = next(iter(source))
-    design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
-    fixed = model._fixed_set()
-    design, start = model._starting_parts(design, fixed)
-    if model.n_modes > layout.n_steps:
-        raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
-                         "more data")
     from contacthmm.stream.executor import chunk_map
 
+    model._check_params()
     chunks = chunk_map(source, dask, numba_threads=numba_threads)
     try:
+        # the pre-pass where the chunks are read: on Dask each worker sends back its chunks' summaries
+        layout, (steps, mass, sizes, first) = prepass(source, LayoutCheck(), _SequenceTable(), chunks=chunks)
+        design = Design.from_trajectories(first, model.emission_inputs, model.features)
+        fixed = model._fixed_set()
+        design, start = model._starting_parts(design, fixed)
+        if model.n_modes > layout.n_steps:
+            raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+                             "more data")
         problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
-                                      chunks=chunks)
+                                      chunks=chunks, chunk_sizes=sizes)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
@@ -305,7 +494,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model._parts_given = False
     model._set_input_names(design)
     init = problem.init_trajectories
-    # every part held: no sequences were read for the initialisation; the first chunk's rate
+    # every part held: no sequences were read for the initialisation; the first trajectory's rate
     model.sample_rate_ = sample_rate(init if init is not None else first)
     return model
 
