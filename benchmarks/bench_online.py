@@ -5,8 +5,10 @@ Every model of the ARHMM paper, fitted on the simulated pushing set
 step does not depend on how well the model fits), stepped through held-out pushes.  The mass
 estimator tracks the five masses of the paper (0.1 ... 2.1 kg); the mode filter the known mass.
 "compiled" is the default path (one numba call per step for all candidates), "general" the
-path through the parts' contract that any part supports.  Target for STARHMM-EE with 5
-candidates: < 20 us per step.
+path through the parts' contract that any part supports.  Every model also with the Student-t
+emission (``emission="student-t"``), whose compiled step is generated from its row function
+(keys ``student-t_<model>_...``).  Target for STARHMM-EE with 5 candidates: < 20 us per step,
+with either emission.
 
     python benchmarks/bench_online.py [--steps 50000] [--seed 0] [--json]
 """
@@ -26,6 +28,7 @@ from contacthmm.sim import push_dataset
 
 CANDIDATES = (0.1, 0.6, 1.1, 1.6, 2.1)
 MODELS = ("arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee")
+EMISSIONS = ("residual-gaussian", "student-t")
 TARGET_US = 20.0
 
 
@@ -58,26 +61,31 @@ def main(argv=None) -> int:
     data = list(push_dataset(seed=args.seed))
     train, stream = data[::6], data[3::12]
     figures = {}
-    print(f"{'model':<16} {'filter':<22} {'path':<9} {'us/step':>8}")
-    for name in MODELS:
-        feats = "box-hand, desired-hand, mass" if name.startswith("starhmm") else None
-        with warnings.catch_warnings():  # a few iterations on purpose: a step costs the same
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            model = SwitchingModel(name, 3, features=feats, max_iter=3, random_state=args.seed).fit(train)
-        for compiled in (True, False):
-            path = "compiled" if compiled else "general"
-            n = args.steps if compiled else max(args.steps // 10, 1)
-            rows = [("OnlineMassEstimator", f"mass_{len(CANDIDATES)}_candidates",
-                     OnlineMassEstimator(model, CANDIDATES, compiled=compiled)),
-                    ("OnlineModeFilter", "mode", OnlineModeFilter(model, mass=1.1, compiled=compiled))]
-            for label, key, filt in rows:
-                us = per_step_us(filt, stream, n)
-                figures[f"{name}_{key}_{path}_us_per_step"] = round(us, 3)
-                print(f"{name:<16} {label:<22} {path:<9} {us:8.2f}")
-    ee = figures["starhmm-ee_mass_5_candidates_compiled_us_per_step"]
-    ok = ee < TARGET_US
-    print(f"STARHMM-EE mass step, 5 candidates: {ee:.2f} us (target < {TARGET_US:.0f} us) -> "
-          f"{'OK' if ok else 'TOO SLOW'}")
+    print(f"{'emission':<18} {'model':<16} {'filter':<22} {'path':<9} {'us/step':>8}")
+    for emission in EMISSIONS:
+        prefix = "" if emission == "residual-gaussian" else f"{emission}_"
+        for name in MODELS:
+            feats = "box-hand, desired-hand, mass" if name.startswith("starhmm") else None
+            with warnings.catch_warnings():  # a few iterations on purpose: a step costs the same
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                model = SwitchingModel(name, 3, features=feats, emission=emission, max_iter=3,
+                                       random_state=args.seed).fit(train)
+            for compiled in (True, False):
+                path = "compiled" if compiled else "general"
+                n = args.steps if compiled else max(args.steps // 10, 1)
+                rows = [("OnlineMassEstimator", f"mass_{len(CANDIDATES)}_candidates",
+                         OnlineMassEstimator(model, CANDIDATES, compiled=compiled)),
+                        ("OnlineModeFilter", "mode", OnlineModeFilter(model, mass=1.1, compiled=compiled))]
+                for label, key, filt in rows:
+                    us = per_step_us(filt, stream, n)
+                    figures[f"{prefix}{name}_{key}_{path}_us_per_step"] = round(us, 3)
+                    print(f"{emission:<18} {name:<16} {label:<22} {path:<9} {us:8.2f}")
+    ok = True
+    for prefix in ("", "student-t_"):
+        ee = figures[f"{prefix}starhmm-ee_mass_5_candidates_compiled_us_per_step"]
+        ok = ok and ee < TARGET_US
+        print(f"STARHMM-EE {prefix or 'residual-gaussian_'}mass step, 5 candidates: {ee:.2f} us "
+              f"(target < {TARGET_US:.0f} us) -> {'OK' if ee < TARGET_US else 'TOO SLOW'}")
     if args.json:
         from _results import write_results  # benchmarks/_results.py
 

@@ -94,7 +94,8 @@ def test_the_engine_runs_a_part_with_a_row_function_through_the_generated_kernel
                                 part.log_likelihoods(batch), batch.lengths)
     calls = []
     kernel = generated.emission_kernel(laplace_log_density, 3)
-    monkeypatch.setitem(generated._BUILT, (laplace_log_density, 3), lambda *a: calls.append(1) or kernel(*a))
+    monkeypatch.setitem(generated._BUILT, (laplace_log_density, 3, generated.EMISSION_TEMPLATE),
+                        lambda *a: calls.append(1) or kernel(*a))
     post = dispatch.e_step(parts, batch, "posterior")
     assert calls == [1]
     np.testing.assert_allclose(dispatch.emission_log_likelihoods(part, batch), part.log_likelihoods(batch),

@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from contacthmm.engine import generated
 from contacthmm.engine.dispatch import part_row
 from contacthmm.engine.filter_step import (
     check_step_result, filter_step, predict_dense_row, predict_entry_exit_row, update_row,
@@ -132,15 +133,43 @@ def _piece(P, I, i):
 
 
 @njit(cache=True)
-def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, out, log_c, new_like):
-    """One filter step of n chains (module docstring); writes ``out`` (n, K), ``log_c`` (n,) and,
-    on success (status 0, see :func:`_commit`), ``new_like`` (n,).
+def _step_targets(s, s_next, I):
+    """y (1, Dy): the state change s_t+1 - s_t, as one row of the 2-D array an emission row reads."""
+    Dy = I[_DY]
+    y = np.empty((1, Dy))
+    for i in range(Dy):
+        y[0, i] = s_next[i] - s[i]
+    return y
+
+
+@njit(cache=True)
+def _regressors_row(s, a, m, I, x):
+    """x[0] = the design's regressors [m, a, s, 1] of a chain of mass m (those the design uses)."""
+    j = 0
+    if I[_USE_MASS] != 0:
+        x[0, j] = m
+        j += 1
+    if I[_USE_ACTIONS] != 0:
+        for i in range(a.shape[0]):
+            x[0, j] = a[i]
+            j += 1
+    if I[_USE_STATE] != 0:
+        for i in range(I[_D]):
+            x[0, j] = s[i]
+            j += 1
+    x[0, j] = 1.0
+
+
+@njit(cache=True)
+def _filter_chains(first, s, c, masses, P, I, log_alpha, log_b, log_like, out, log_c, new_like):
+    """The transition rows, the prediction and the update of every chain (module docstring) given
+    the step's emission log-likelihoods ``log_b`` (n, K); writes ``out`` (n, K), ``log_c`` (n,)
+    and, on success (status 0, see :func:`_commit`), ``new_like`` (n,).
 
     ``P`` holds the parameters flat and ``I`` their sizes and offsets (:func:`_compiled_arrays`).
     """
-    n, K, F, D, Cc, Dy, R = I[_N], I[_K], I[_F], I[_D], I[_CC], I[_DY], I[_R]
+    n, K, F, D, Cc = I[_N], I[_K], I[_F], I[_D], I[_CC]
     init_kind, trans_kind = I[_INIT], I[_TRANS]
-    use_mass, use_actions, use_state = I[_USE_MASS] != 0, I[_USE_ACTIONS] != 0, I[_USE_STATE] != 0
     W_sc = _piece(P, I, 0).reshape((D + Cc, F))
     w_m = _piece(P, I, 1)
     f_mean = _piece(P, I, 2)
@@ -151,9 +180,6 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
     theta = _piece(P, I, 7).reshape((K, K, F + 1))
     theta_term = _piece(P, I, 8).reshape((K, F + 1))
     theta_init = _piece(P, I, 9).reshape((K, F + 1))
-    A = _piece(P, I, 10).reshape((K, Dy, R))
-    Linv = _piece(P, I, 11).reshape((K, Dy, Dy))
-    const = _piece(P, I, 12)
     sc_phi = np.zeros(F)
     for f in range(F):
         acc = 0.0
@@ -162,12 +188,7 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
         for i in range(Cc):
             acc += c[i] * W_sc[D + i, f]
         sc_phi[f] = acc
-    # the emission row reads one row of 2-D arrays (y[0], x[0])
-    y = np.empty((1, Dy))
-    for i in range(Dy):
-        y[0, i] = s_next[i] - s[i]
     phi = np.empty(F + 1)
-    x = np.empty((1, R))
     z = np.empty(K)
     zz = np.empty((K, K))
     log_A = np.empty((K, K))
@@ -175,30 +196,11 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
     log_stay = np.empty(K)
     log_init = np.empty(K)
     pred = np.empty(K)
-    log_b = np.empty(K)
-    r = np.empty(Dy)
     for ch in range(n):
         m = masses[ch]
         for f in range(F):
             phi[f] = (sc_phi[f] + m * w_m[f] - f_mean[f]) / f_scale[f]
         phi[F] = 1.0
-        # emission log N(y | A_k x, Sigma_k), x = [m, a, s, 1] as the design lays it out: the
-        # residual-Gaussian row (parts.rows_gaussian)
-        j = 0
-        if use_mass:
-            x[0, j] = m
-            j += 1
-        if use_actions:
-            for i in range(a.shape[0]):
-                x[0, j] = a[i]
-                j += 1
-        if use_state:
-            for i in range(D):
-                x[0, j] = s[i]
-                j += 1
-        x[0, j] = 1.0
-        for k in range(K):
-            log_b[k] = residual_log_density(y, 0, x, 0, A, Linv, const, k, r)
         # prediction
         if first:
             if init_kind == _CONST:
@@ -225,8 +227,49 @@ def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, ou
         else:
             entry_exit_log_row(theta_term, theta_init, phi, z, log_e, log_stay, log_init)
             predict_entry_exit_row(log_alpha[ch], log_e, log_stay, log_init, pred)
-        log_c[ch] = update_row(pred, log_b, out[ch])
+        log_c[ch] = update_row(pred, log_b[ch], out[ch])
     return _commit(out, log_c, log_like, new_like)
+
+
+@njit(cache=True)
+def _compiled_step(first, s, c, a, s_next, masses, P, I, log_alpha, log_like, out, log_c, new_like):
+    """One filter step of n chains with the residual-Gaussian emission row
+    (:func:`contacthmm.parts.rows_gaussian.residual_log_density`, its parameters the pieces
+    ``A``, ``Linv``, ``const`` of ``P``), then :func:`_filter_chains`."""
+    n, K, Dy, R = I[_N], I[_K], I[_DY], I[_R]
+    A = _piece(P, I, 10).reshape((K, Dy, R))
+    Linv = _piece(P, I, 11).reshape((K, Dy, Dy))
+    const = _piece(P, I, 12)
+    y = _step_targets(s, s_next, I)
+    x = np.empty((1, R))
+    r = np.empty(Dy)
+    log_b = np.empty((n, K))
+    for ch in range(n):
+        _regressors_row(s, a, masses[ch], I, x)
+        for k in range(K):
+            log_b[ch, k] = residual_log_density(y, 0, x, 0, A, Linv, const, k, r)
+    return _filter_chains(first, s, c, masses, P, I, log_alpha, log_b, log_like, out, log_c, new_like)
+
+
+#: The online step of an emission that declares a row function (``"log_density"``,
+#: :mod:`contacthmm.engine.generated`): the row evaluated for every chain and mode, spliced
+#: into this template and compiled with it, then the same transition and update rows as
+#: :func:`_compiled_step`.  The row's parameters come first, as separate arguments.
+ONLINE_STEP_TEMPLATE = generated.Template("online_step", '''
+@njit(cache={cache}, nogil=True)
+def online_step({params}first, s, c, a, s_next, masses, P, I, log_alpha, log_like, out, log_c, new_like):
+    """One filter step of n chains with the emission row {row} (contacthmm.inference.online)."""
+    n, K = out.shape
+    y = _step_targets(s, s_next, I)
+    x = np.empty((1, I[_R]))
+    scratch = np.empty(y.shape[1])
+    log_b = np.empty((n, K))
+    for ch in range(n):
+        _regressors_row(s, a, masses[ch], I, x)
+        for k in range(K):
+            log_b[ch, k] = {row}(y, 0, x, {params}k, scratch)
+    return _filter_chains(first, s, c, masses, P, I, log_alpha, log_b, log_like, out, log_c, new_like)
+''', imports="from contacthmm.inference.online import _R, _filter_chains, _regressors_row, _step_targets\n")
 
 
 #: The compiled rows the step knows, by the name a part's ``row_parameters`` gives.
@@ -243,20 +286,25 @@ def _row_parameters(part, maths: str, *args):
 
 
 def _compiled_arrays(model, masses: np.ndarray):
-    """(P, I) of :func:`_compiled_step` for a model whose parts all have compiled rows the step
-    knows (their ``row_parameters``), or None (then the general path runs)."""
+    """(step, P, I, row arguments) of the compiled step for a model whose parts all have compiled
+    rows the step knows (their ``row_parameters``), or None (then the general path runs).
+
+    ``step`` is :func:`_compiled_step` for the residual-Gaussian row (row arguments ``()``), and
+    for an emission row that declares a row function the kernel generated from
+    :data:`ONLINE_STEP_TEMPLATE` (row arguments: a copy of the row's parameters)."""
     initial, transitions, emission = model.parts_
     d = model.design_
     em = _row_parameters(emission, "log_likelihoods")
     init = _row_parameters(initial, "log_initial_at", masses)
     trans = _row_parameters(transitions, "log_transitions_at", masses)
-    if (em is None or init is None or trans is None or em["row"] not in _EMISSION_ROWS
+    if (em is None or init is None or trans is None
+            or (em.get("row") not in _EMISSION_ROWS and "log_density" not in em)
             or init["row"] not in _INITIAL_ROWS or trans["row"] not in _TRANSITION_ROWS):
         return None
     n, K = len(masses), emission.n_modes
     F = len(d.feature_names)
     D, Cc, Na = len(d.state_names), len(d.command_names), len(d.action_names)
-    Dy, R = em["A"].shape[1], em["A"].shape[2]
+    Dy, R = d.n_targets, d.n_regressors
     pieces = {"log_pi_const": np.zeros((n, K)), "theta0": np.zeros((K, F + 1)), "log_A_const": np.zeros((n, K, K)),
               "theta": np.zeros((K, K, F + 1)), "theta_term": np.zeros((K, F + 1)), "theta_init": np.zeros((K, F + 1)),
               "f_mean": np.zeros(F), "f_scale": np.ones(F)}
@@ -281,13 +329,21 @@ def _compiled_arrays(model, masses: np.ndarray):
         else:
             pieces["theta_term"], pieces["theta_init"] = trans["theta_term"], trans["theta_init"]
         pieces["f_mean"], pieces["f_scale"] = trans["feature_mean"], trans["feature_scale"]
-    pieces["A"], pieces["Linv"], pieces["const"] = em["A"], em["Linv"], em["const"]
+    if em.get("row") in _EMISSION_ROWS:
+        step, row_args = _compiled_step, ()
+        pieces["A"], pieces["Linv"], pieces["const"] = em["A"], em["Linv"], em["const"]
+    else:
+        # a snapshot of the row's parameters, as of the flat ones (the model may change later)
+        row_args = tuple(np.array(p) if isinstance(p, np.ndarray) else p for p in generated.row_arguments(em))
+        step = generated.kernel(em["log_density"], len(row_args), ONLINE_STEP_TEMPLATE)
+        pieces["A"], pieces["Linv"], pieces["const"] = np.zeros(0), np.zeros(0), np.zeros(0)
     flat = [np.asarray(pieces[name], dtype=np.float64).ravel() for name in _PIECES]
     offsets = np.concatenate([[0], np.cumsum([len(f) for f in flat])])
     inputs = d.emission_inputs
     header = [n, K, F, D, Cc, Na, Dy, R, init_kind, trans_kind, "mass" in inputs, "actions" in inputs,
               "state" in inputs]
-    return np.ascontiguousarray(np.concatenate(flat)), np.array(header + offsets.tolist(), dtype=np.int64)
+    return (step, np.ascontiguousarray(np.concatenate(flat)), np.array(header + offsets.tolist(), dtype=np.int64),
+            row_args)
 
 
 class SwitchingFilter:
@@ -322,16 +378,18 @@ class SwitchingFilter:
         self.n_modes = model.parts_[2].n_modes
         self._command_index = np.asarray(d.command_action_index, dtype=np.int64)
         self._n_state, self._n_command, self._n_action = len(d.state_names), len(d.command_names), len(d.action_names)
-        self._arrays = _compiled_arrays(model, self.masses) if compiled else None
-        self.compiled = self._arrays is not None
+        built = _compiled_arrays(model, self.masses) if compiled else None
+        self.compiled = built is not None
         self.reset_called = False
         if self.compiled:
+            self._step, P, I, self._row_args = built
+            self._arrays = (P, I)
             # compile (or load from numba's cache) now, so that a control loop's first step is fast
             n = len(self.masses)
             probe = np.zeros(self.n_modes)
-            _compiled_step(True, np.zeros(self._n_state), np.zeros(self._n_command), np.zeros(self._n_action),
-                           np.zeros(self._n_state), self.masses, *self._arrays, np.zeros((n, self.n_modes)),
-                           np.zeros(n), np.empty((n, self.n_modes)), np.empty(n), np.empty(n))
+            self._step(*self._row_args, True, np.zeros(self._n_state), np.zeros(self._n_command),
+                       np.zeros(self._n_action), np.zeros(self._n_state), self.masses, P, I,
+                       np.zeros((n, self.n_modes)), np.zeros(n), np.empty((n, self.n_modes)), np.empty(n), np.empty(n))
             _commit(np.zeros((n, self.n_modes)), np.zeros(n), np.zeros(n), np.empty(n))
             log_normalize(probe, np.empty_like(probe))
             _finite_within(probe, 1.0)
@@ -362,8 +420,8 @@ class SwitchingFilter:
         out, log_c, new_like = np.empty((n, K)), np.empty(n), np.empty(n)
         if self.compiled:
             log_alpha = out if first else self.log_alpha_  # not read on the first step
-            status = _compiled_step(first, self._state, self._command, a, s_next, self.masses, *self._arrays,
-                                    log_alpha, self.log_likelihood_, out, log_c, new_like)
+            status = self._step(*self._row_args, first, self._state, self._command, a, s_next, self.masses,
+                                *self._arrays, log_alpha, self.log_likelihood_, out, log_c, new_like)
         else:
             out, log_c = self._general_step(first, s_next, a)
             status = _commit(out, log_c, self.log_likelihood_, new_like)

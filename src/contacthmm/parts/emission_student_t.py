@@ -38,13 +38,14 @@ No step lowers sum_t sum_k gamma_t(k) log t_nu_k(y_t | A_k x_t, Sigma_k) plus :m
 (the E-step over u is exact and each block of the M-step a constrained maximiser: an EM step
 for the scales inside the EM step for the modes), so the switching model's EM stays monotone.
 
-The part has no compiled row the engine's fused kernels or the online filter's compiled step
-know (no ``row_parameters``): models with it run the engine's general log-space path -- the
-log-likelihoods (T_total, K) of this module's kernels, the posteriors from
-``engine.messages.smooth``, then this part's own M-step -- and the online filters their general
-step through the part contract.  Its kernels (the log-likelihoods, the Mahalanobis distances)
-are compiled and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's
-threads; the u-weighted Gram matrices are the residual emission's kernel
+The part declares its log-density as a row function (:meth:`StudentTResidualEmission.row_parameters`,
+:func:`contacthmm.parts.rows_student_t.student_t_row`): the engine generates from it the
+kernels of the (T_total, K) log-likelihoods and of the online filters' compiled step
+(:mod:`contacthmm.engine.generated`).  EM runs the engine's general log-space path -- those
+log-likelihoods, the posteriors from ``engine.messages.smooth``, then this part's own M-step.
+Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled and, on batches
+of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; the u-weighted Gram
+matrices are the residual emission's kernel
 (:func:`contacthmm.parts._residual_kernels.weighted_gram`).
 """
 
@@ -62,7 +63,7 @@ from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_log_density, student_t_log_normalizer,
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_log_density, student_t_log_normalizer, student_t_row,
 )
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
@@ -270,6 +271,15 @@ class StudentTResidualEmission:
             cached = (key, (np.ascontiguousarray(self.A_, dtype=float), Linv, nu, student_t_log_normalizer(Linv, nu)))
             self._factor_cache = cached
         return cached[1]
+
+    def row_parameters(self) -> dict:
+        """The part's compiled row (:mod:`contacthmm.engine.generated`):
+        ``{"row": "student-t", "log_density": student_t_row, "n_modes": K, "parameters": (A (K, Dy, R),
+        Linv (K, Dy, Dy), nu (K,), log_const (K,), zeros (K,))}`` with
+        :func:`contacthmm.parts.rows_student_t.student_t_row`."""
+        A, Linv, nu, log_const = self._factors()
+        return {"row": "student-t", "log_density": student_t_row, "n_modes": self.n_modes,
+                "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes))}
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""

@@ -22,7 +22,10 @@ The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows
 
 * :func:`residual_mahalanobis` -- delta^2 of one step (the residual left in a scratch);
 * :func:`student_t_log_density` -- the log-density from delta^2;
-* :func:`scale_weight` -- E[u | y] from delta^2.
+* :func:`scale_weight` -- E[u | y] from delta^2;
+* :func:`student_t_row` -- the part's row function (plain Python: the engine splices its source
+  into the kernels it generates, :mod:`contacthmm.engine.generated`), the log-density of one
+  step from the three above.
 
 This module imports only numpy, scipy, numba and the Gaussian rows.
 """
@@ -54,6 +57,13 @@ def student_t_log_density(delta2, nu, log_const, D):
 def scale_weight(delta2, nu, D):
     """E[u | y] = (nu + D) / (nu + delta^2): the posterior mean of the latent scale."""
     return (nu + D) / (nu + delta2)
+
+
+def student_t_row(y, t, X, A, Linv, nu, log_const, zero, k, r):
+    """log t_nu_k(y_t | A_k x_t, Sigma_k) of step t: y (T, Dy), X (T, R), A (K, Dy, R), Linv
+    (K, Dy, Dy), nu (K,), log_const (K,) = c_k + g(nu_k), zero (K,) zeros, r a (Dy,) scratch."""
+    d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+    return student_t_log_density(d2, nu[k], log_const[k], y.shape[1])
 
 
 def dof_log_term(nu, D):
