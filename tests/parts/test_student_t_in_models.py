@@ -1,5 +1,5 @@
 """The Student-t residual emission inside the four switching models: EM, prediction sampling,
-mass estimation and the online filters (which take their general path for it)."""
+mass estimation and the online filters (their step generated from the row)."""
 
 import numpy as np
 import pytest
@@ -58,9 +58,9 @@ def test_em_is_monotone_and_fits_the_dof(fitted, name):
 
 
 @pytest.mark.parametrize("name", MODELS)
-def test_online_filters_take_the_general_path_and_equal_the_offline_engine(fitted, data, name):
+def test_online_filters_run_the_step_generated_from_the_row_and_equal_the_offline_engine(fitted, data, name):
     model = fitted[name]
-    assert SwitchingFilter(model, [1.0]).compiled is False
+    assert SwitchingFilter(model, [1.0]).compiled is True
     traj = data[4]
     mf = OnlineModeFilter(model, mass=traj.mass)
     mf.reset(traj.states[0], traj.commands[0])

@@ -19,7 +19,12 @@ transitions ``"entry-exit"``       ``design_T(batch, "next")``, the design colum
 
 An emission whose row declares a row function (``"log_density"``: the per-step log-density as
 plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel generated from it
-(:mod:`contacthmm.engine.generated`) on the general path below.
+(:mod:`contacthmm.engine.generated`) on the general path below.  One that also declares its
+statistics row (``"statistics"``, with ``"statistics_size"``; :data:`FUSED_ROW_ENTRIES`) runs
+EM with ``"log-constant"`` transitions on the fused kernel generated from both rows
+(:func:`contacthmm.engine.em_stats.row_em_statistics`), its ``m_step`` taking the
+:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics.  The
+lane kernel and the STARHMM-EE kernel remain the ``"residual-gaussian"`` row's own.
 
 Every other combination -- a part without ``row_parameters``, a row the kernels do not know
 (``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
@@ -74,20 +79,35 @@ def part_row(part, maths, *args) -> dict | None:
 _ROWS = weakref.WeakKeyDictionary()
 
 
-def row_kind(part, maths, *args) -> tuple[str | None, bool]:
-    """(the row's name, whether it declares a row function ``"log_density"``) of a part, or
-    (None, False) without a row (:func:`part_row`).
+def row_kind(part, maths, *args) -> tuple[str | None, frozenset]:
+    """(the row's name, the names of the entries it declares) of a part, or (None, frozenset())
+    without a row (:func:`part_row`): e.g. ``"log_density"`` in the entries when the row
+    declares a row function, ``"statistics"`` when it also declares its statistics row.
 
-    A row's name is a property of the part's class: it is asked once per class and maths and
-    remembered, so that an E-step does not compute the row's parameters (a Cholesky
-    factorisation per mode for a Gaussian) only to learn its name.
+    A row's name and entries are a property of the part's class: they are asked once per class
+    and maths and remembered, so that an E-step does not compute the row's parameters (a
+    Cholesky factorisation per mode for a Gaussian) only to learn its name.
     """
     known = _ROWS.setdefault(type(part), {})
     key = maths if isinstance(maths, str) else tuple(maths)
     if key not in known:
         row = part_row(part, maths, *args)
-        known[key] = (None, False) if row is None else (row.get("row"), "log_density" in row)
+        known[key] = (None, frozenset()) if row is None else (row.get("row"), frozenset(row))
     return known[key]
+
+
+#: The entries of an emission row that the generated fused EM kernel compiles in.
+FUSED_ROW_ENTRIES = frozenset({"log_density", "statistics", "statistics_size", "parameters", "n_modes"})
+
+
+def _emission_fused(emission) -> str | None:
+    """``"gaussian"`` for the residual-Gaussian row (its hand-written lane, entry-exit and block
+    kernels and the fused template's Gaussian instance), ``"rows"`` for an emission whose row
+    declares what the generated fused kernel needs (:data:`FUSED_ROW_ENTRIES`), else None."""
+    name, entries = row_kind(emission, EMISSION_MATHS)
+    if name == RESIDUAL_GAUSSIAN:
+        return "gaussian"
+    return "rows" if FUSED_ROW_ENTRIES <= entries else None
 
 
 def _masses(batch) -> np.ndarray:
@@ -100,16 +120,19 @@ def fused_kind(parts, batch) -> str | None:
     """``"dense"`` or ``"entry-exit"`` when a fused EM kernel serves the parts (module docstring),
     else None (the general path)."""
     _, transitions, emission = parts
-    if row_kind(emission, EMISSION_MATHS)[0] != RESIDUAL_GAUSSIAN:
+    emission_kind = _emission_fused(emission)
+    if emission_kind is None:
         return None
     row = row_kind(transitions, TRANSITION_MATHS, _masses(batch))[0]
-    return {LOG_CONSTANT: "dense", ENTRY_EXIT: "entry-exit"}.get(row)
+    if row == ENTRY_EXIT and emission_kind == "gaussian":
+        return "entry-exit"
+    return "dense" if row == LOG_CONSTANT else None
 
 
 def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
     """The lane layout of the batch's data, made once per fit, for parts the dense fused kernel
     serves (:func:`fused_kind` ``"dense"``); None for the others (they do not use it)."""
-    if fused_kind(parts, batch) != "dense":
+    if fused_kind(parts, batch) != "dense" or _emission_fused(parts[2]) != "gaussian":
         return None
     return em_stats.LaneLayout.build(*parts[2].density_arrays(batch)[:2], batch.lengths)
 
@@ -127,7 +150,8 @@ def emission_log_likelihoods(emission, batch) -> np.ndarray:
     """The (T, K) emission log-likelihoods of the general path: by the kernel generated from the
     part's row function where it declares one (``"log_density"``, :mod:`contacthmm.engine.generated`;
     the row reads the batch's targets and regressors), else by the part's ``log_likelihoods``."""
-    if row_kind(emission, EMISSION_MATHS)[1]:
+    name, entries = row_kind(emission, EMISSION_MATHS)
+    if "log_density" in entries and name != RESIDUAL_GAUSSIAN:
         from contacthmm.engine import generated
 
         return generated.emission_log_likelihoods(emission.row_parameters(), batch.targets, batch.regressors)
@@ -176,8 +200,12 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     if kind == "dense" and want == "statistics":
         # (scoring stays on the scaled forward pass: the statistics kernel on a layout made for
         # the batch would compile nothing more, but scored about 1.25x slower)
-        stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
-                                       layout=layout)
+        if _emission_fused(emission) == "gaussian":
+            stats = em_stats.em_statistics(log_pi, trans, *_emission_data(emission, batch, layout), batch.lengths,
+                                           layout=layout)
+        else:
+            stats = em_stats.row_em_statistics(log_pi, trans, emission.row_parameters(), batch.targets,
+                                               batch.regressors, batch.lengths)
         if stats is not None:
             return stats
     log_lik = emission_log_likelihoods(emission, batch)

@@ -53,6 +53,13 @@ class EMStatistics:
     weight : array (K,)
         sum_t gamma_t(k).
     lengths : array (S,)
+    gamma : array (T_total, K) or None
+        The per-step posteriors, kept only for an emission whose M-step needs them besides its
+        statistics (its row declares ``"needs_gamma"``, :func:`row_em_statistics`).
+
+    For the linear-Gaussian emission ``gram`` is the Gram sums of [x_t, y_t]; for another
+    emission on the fused kernel (:func:`row_em_statistics`) it holds that emission's own
+    statistics, summed by its statistics row.
     """
 
     log_likelihood: np.ndarray
@@ -61,6 +68,7 @@ class EMStatistics:
     gram: np.ndarray
     weight: np.ndarray
     lengths: np.ndarray
+    gamma: np.ndarray | None = None
 
     @property
     def total_log_likelihood(self) -> float:
@@ -284,6 +292,30 @@ def _broadcast_stationary(transitions: DenseTransitions, n_tr: int, K: int) -> b
             and transitions.xi_idx is None and transitions.n_slots is None)
 
 
+def _dense_plan(transitions, offsets, K):
+    """(log_A (M, K, K), seq_matrix (S,), count plan) of dense transitions with one matrix per
+    sequence, or None (other transitions: the fused kernels do not apply)."""
+    if getattr(transitions, "structure", None) != DenseTransitions.structure:
+        return None
+    n_tr = int(offsets[-1]) - (len(offsets) - 1)
+    if _broadcast_stationary(transitions, n_tr, K):
+        log_A, a_idx = np.ascontiguousarray(transitions.log_A, dtype=float), transitions.a_idx
+    else:
+        log_A, a_idx = _dense_arrays(transitions, n_tr, K)
+    if log_A.shape[0] == 1 and transitions.xi_idx is None and transitions.n_slots is None:
+        # one matrix (stationary; a_idx is all 0, as _dense_arrays checked): every sequence
+        # uses it and sums its counts into slot 0, without the per-sequence scans of the
+        # general case (two reductions over the transitions each, every EM iteration)
+        seq_matrix = np.zeros(len(offsets) - 1, dtype=np.int64)
+        plan = _CountPlan(a_idx, 1, True, seq_matrix, np.diff(offsets) > 1)
+    else:
+        seq_matrix = _sequence_matrices(transitions, offsets, log_A.shape[0])
+        plan = _count_plan(transitions, offsets, log_A.shape[0])
+        if seq_matrix is None or not plan.per_sequence:
+            return None
+    return log_A, seq_matrix, plan
+
+
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
                   layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
@@ -334,24 +366,10 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     log_pi = np.ascontiguousarray(log_pi, dtype=float)
     if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
         raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
-    if getattr(transitions, "structure", None) != DenseTransitions.structure:
+    dense = _dense_plan(transitions, offsets, K)
+    if dense is None:
         return None
-    n_tr = int(offsets[-1]) - (len(offsets) - 1)
-    if _broadcast_stationary(transitions, n_tr, K):
-        log_A, a_idx = np.ascontiguousarray(transitions.log_A, dtype=float), transitions.a_idx
-    else:
-        log_A, a_idx = _dense_arrays(transitions, n_tr, K)
-    if log_A.shape[0] == 1 and transitions.xi_idx is None and transitions.n_slots is None:
-        # one matrix (stationary; a_idx is all 0, as _dense_arrays checked): every sequence
-        # uses it and sums its counts into slot 0, without the per-sequence scans of the
-        # general case (two reductions over the transitions each, every EM iteration)
-        seq_matrix = np.zeros(len(offsets) - 1, dtype=np.int64)
-        plan = _CountPlan(a_idx, 1, True, seq_matrix, np.diff(offsets) > 1)
-    else:
-        seq_matrix = _sequence_matrices(transitions, offsets, log_A.shape[0])
-        plan = _count_plan(transitions, offsets, log_A.shape[0])
-        if seq_matrix is None or not plan.per_sequence:
-            return None
+    log_A, seq_matrix, plan = dense
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
@@ -378,25 +396,93 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
 def _recompute_failed_statistics(failed, args, transitions, offsets, log_lik, first, counts_seq, gram, weight,
                                  layout=None):
     """Add, in place, the log-space statistics of the sequences the fused kernel flagged (their
-    data read back from ``layout`` when ``args`` hold no y and X)."""
+    data read back from ``layout`` when ``args`` hold no y and X), for the linear-Gaussian
+    emission (its Gram sums of [x, y])."""
     from contacthmm.engine import kernels_fused
 
     log_pi, _, _, y, X, A_em, Linv, const, _ = args
+
+    def gram_of(y_bad, X_bad, g):
+        Z = np.hstack([X_bad, y_bad])
+        return np.einsum("tk,ti,tj->kij", g, Z, Z)
+
+    _recompute_failed(failed, log_pi, transitions, offsets, y, X, log_lik, first, counts_seq, gram, weight,
+                      lambda y_bad, X_bad: kernels_fused.emission_log_likelihoods(y_bad, X_bad, A_em, Linv, const),
+                      gram_of, layout=layout)
+
+
+def _recompute_failed(failed, log_pi, transitions, offsets, y, X, log_lik, first, counts_seq, gram, weight,
+                      log_likelihoods, statistics, gamma=None, layout=None):
+    """Add, in place, the log-space statistics of the flagged sequences: ``log_likelihoods(y, X)``
+    gives their (T, K) emission log-likelihoods, ``statistics(y, X, gamma)`` the emission's
+    statistics given their posteriors; ``gamma`` (T, K), when kept, gets their posteriors."""
     lengths = np.diff(offsets)
     bad = np.flatnonzero(failed)
     rows, trows = _rows_of(offsets, bad)
     sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
     y_bad, X_bad = layout.sequence_data(bad) if y is None else (y[rows], X[rows])
-    sub_lik = kernels_fused.emission_log_likelihoods(y_bad, X_bad, A_em, Linv, const)
+    sub_lik = log_likelihoods(y_bad, X_bad)
     if np.any(np.isnan(sub_lik)):
         raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
     _, lc, g, (xi,) = _smooth_log_space(log_pi[bad], _subset_transitions(transitions, trows), sub_lik, sub_off)
     log_lik[bad] = _per_sequence_sum(lc, sub_off)
     first[bad] = g[sub_off[:-1]]
     counts_seq[bad] = [xi[sub_off[i] - i: sub_off[i + 1] - i - 1].sum(0) for i in range(len(bad))]
-    Z = np.hstack([X_bad, y_bad])
-    gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
+    gram += statistics(y_bad, X_bad, g)
     weight += g.sum(0)
+    if gamma is not None:
+        gamma[rows] = g
+
+
+def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths) -> EMStatistics | None:
+    """E-step and sufficient statistics of EM in one fused pass per sequence for an emission
+    whose row declares its log-density and statistics rows (``row["log_density"]``,
+    ``row["statistics"]``, ``row["statistics_size"]`` Q, ``row["parameters"]``; optionally
+    ``row["needs_gamma"]``): the fused kernel generated from them
+    (:func:`contacthmm.engine.kernels_fused.row_em_statistics`), with dense transitions of one
+    matrix per sequence.
+
+    Returns the :class:`EMStatistics` whose ``gram`` (K, Q, Q) holds the emission's statistics
+    (symmetric) and, with ``needs_gamma``, ``gamma`` the per-step posteriors; None for other
+    transitions (use :func:`smooth`).  Sequences whose scaled recursion under- or overflows are
+    recomputed in log space, the statistics from the posteriors by the same statistics row.
+
+    Parameters
+    ----------
+    log_pi : array (S, K)
+    transitions : DenseTransitions
+    row : dict
+        The emission's ``row_parameters()``.
+    y : array (T_total, Dy), X : array (T_total, R)
+        The batch's targets and regressors (the arrays the rows read).
+    lengths : array (S,)
+    """
+    from contacthmm.engine import generated, kernels_fused, kernels_scaled
+
+    offsets = _offsets(lengths)
+    K = int(row["n_modes"])
+    y = np.ascontiguousarray(y, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
+    dense = _dense_plan(transitions, offsets, K)
+    if dense is None:
+        return None
+    log_A, seq_matrix, plan = dense
+    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
+    keep = bool(row.get("needs_gamma", False))
+    log_lik, first, counts_seq, gram, weight, failed, gamma = kernels_fused.row_em_statistics(
+        row, parallel, log_pi, np.exp(log_A), seq_matrix, y, X, offsets, keep_gamma=keep)
+    if np.any(failed):
+        _recompute_failed(failed, log_pi, transitions, offsets, y, X, log_lik, first, counts_seq, gram, weight,
+                          lambda y_bad, X_bad: generated.emission_log_likelihoods(row, y_bad, X_bad),
+                          lambda y_bad, X_bad, g: kernels_fused.posterior_statistics(row, y_bad, X_bad, g), gamma)
+    run = _ScaledRun(None, None, None, failed, counts_raw=counts_seq, plan=plan)
+    return EMStatistics(log_likelihood=log_lik, first_gamma=first, counts=_slot_counts(run, K), gram=gram,
+                        weight=weight, lengths=np.diff(offsets), gamma=gamma)
 
 
 @dataclass(frozen=True)

@@ -1,21 +1,30 @@
 """One fused EM kernel per chunk of sequences: emission densities, scaled forward-backward and
 the sufficient statistics of every M-step, without (T, K) arrays (private; used by
-``contacthmm.engine.em_stats.em_statistics``).
+``contacthmm.engine.em_stats``).
 
-For dense transitions (one matrix per sequence: stationary or per mass setting) and the
-linear-Gaussian emission y_t | rho_t = k ~ N(A_k x_t, Sigma_k) (the ARHMMs' residual; with
-x_t = [1] it is the full-covariance Gaussian of ``GaussianHMM``), each sequence is processed
-once:
+The kernel is a template (:data:`FUSED_TEMPLATE`) into which an emission's two rows are
+spliced (:mod:`contacthmm.engine.generated`): its log-density row
+``log_density(y, t, X, p_1, ..., p_n, k, r)`` and its statistics row
+``statistics(y, t, X, p_1, ..., p_n, gamma, G, scratch)``, which adds step t's sufficient
+statistics given the posterior gamma_t (K,) into the lower triangles of the part's
+accumulator G (K, Q, Q).  For dense transitions (one matrix per sequence: stationary or per
+mass setting) each sequence is processed once:
 
-1. log b_t(k) = const_k - 1/2 ||L_k^-1 (y_t - A_k x_t)||^2, shifted by its per-step maximum
-   and exponentiated (K exponentials per step), as in ``kernels_scaled``;
+1. log b_t(k) from the log-density row, shifted by its per-step maximum and exponentiated
+   (K exponentials per step), as in ``kernels_scaled``;
 2. the scaled forward recursion alpha_t = (alpha_t-1 A) * b~_t / c_t and the scaled backward
    recursion beta_t = A (b~_t+1 * beta_t+1) / c_t+1, in scratch buffers of the chunk;
-3. gamma_t = alpha_t * beta_t (normalised) is used at once and not stored: it is added into
-   the posterior-weighted Gram matrices G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t]
-   and the weights n_k += gamma_t(k) (the whole sufficient statistics of the Gaussian
-   M-steps), the first-step posteriors and the expected transition counts
-   sum_t alpha_t(i) A_ij b~_t+1(j) beta_t+1(j) / c_t+1 of the sequence.
+3. gamma_t = alpha_t * beta_t (normalised) is used at once and not stored (unless asked for):
+   the weights n_k += gamma_t(k), the first-step posteriors, the statistics row, and the
+   expected transition counts sum_t alpha_t(i) A_ij b~_t+1(j) beta_t+1(j) / c_t+1 of the
+   sequence.
+
+The linear-Gaussian emission y_t | rho_t = k ~ N(A_k x_t, Sigma_k) (the ARHMMs' residual; with
+x_t = [1] the full-covariance Gaussian of ``GaussianHMM``) is one instance:
+:func:`fused_em_statistics` runs the template with the rows of
+:mod:`contacthmm.parts.rows_gaussian` (the Gram sums G_k += gamma_t(k) z_t z_t^T of
+z_t = [x_t, y_t]); any other emission whose row declares both functions runs
+:func:`row_em_statistics`.
 
 A sequence whose scaled recursion under- or overflows is flagged in ``failed`` and adds
 nothing: the caller recomputes it in log space.  Statistics are summed per chunk of
@@ -23,11 +32,11 @@ nothing: the caller recomputes it in log space.  Statistics are summed per chunk
 result is the same for any number of threads.
 
 The kernel is one compiled function over a range of chunks that releases the GIL (``nogil``):
-``fused_em_statistics`` runs contiguous ranges of chunks on ``numba.get_num_threads()`` Python
-threads (:func:`contacthmm.engine.threads.split_over_threads`), ``fused_em_statistics_serial``
-the whole range on the calling thread.  No OpenMP (``prange``) thread is started (libgomp's
-workers keep spinning after a parallel loop and take a core from the engine's next threaded
-kernel), and one compiled copy serves both.
+the threaded entry points run contiguous ranges of chunks on ``numba.get_num_threads()`` Python
+threads (:func:`contacthmm.engine.threads.split_over_threads`), the serial ones the whole range
+on the calling thread.  No OpenMP (``prange``) thread is started (libgomp's workers keep
+spinning after a parallel loop and take a core from the engine's next threaded kernel), and one
+compiled copy serves both.
 """
 
 from __future__ import annotations
@@ -35,36 +44,22 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from contacthmm.engine import generated
 from contacthmm.engine.threads import split_over_threads
-from contacthmm.parts.rows_gaussian import residual_log_density
+from contacthmm.parts.rows_gaussian import residual_gaussian_row, residual_gram_statistics, residual_log_density
 
 #: Consecutive sequences per chunk (one task of a thread, one set of scratch buffers and one
 #: partial sum of the statistics).
 SEQUENCES_PER_CHUNK = 32
 
-
-@njit(cache=True)
-def _emission_row(y, X, t, Aem, Linv, const, r, lb):
-    """lb[k] = log N(y_t | A_k x_t, L_k L_k^T) for every k (the residual-Gaussian row,
-    ``parts.rows_gaussian``); returns max_k lb[k]."""
-    K = Aem.shape[0]
-    mx = -np.inf
-    for k in range(K):
-        v = residual_log_density(y, t, X, t, Aem, Linv, const, k, r)
-        lb[k] = v
-        if v > mx:
-            mx = v
-    return mx
-
-
-@njit(cache=True)
-def _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                    alpha, beta, B, cs, r, lb, zrow, g,
-                    log_lik, first, counts, weight, failed):
+#: The fused kernel: ``{row}`` the emission's log-density row, ``{stats}`` its statistics row.
+#: ``gamma_out`` is (T, K) to keep the per-step posteriors (a part whose M-step needs them
+#: besides its statistics), else (0, K).
+FUSED_TEMPLATE = generated.Template("fused_em_statistics_range", '''
+@njit(cache={cache}, nogil=True)
+def _fused_sequence(s, log_pi, A, seq_matrix, y, X, {params}offsets, alpha, beta, B, cs, r, lb, scratch, g,
+                    log_lik, first, counts, weight, failed, gamma_out):
     K = log_pi.shape[1]
-    Dy = y.shape[1]
-    R = X.shape[1]
-    P = R + Dy
     t0 = offsets[s]
     n = offsets[s + 1] - t0
     Am = A[seq_matrix[s]]
@@ -72,7 +67,12 @@ def _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
     # forward (scaled)
     for u in range(n):
         t = t0 + u
-        mx = _emission_row(y, X, t, Aem, Linv, const, r, lb)
+        mx = -np.inf
+        for k in range(K):
+            v = {row}(y, t, X, {params}k, r)
+            lb[k] = v
+            if v > mx:
+                mx = v
         if not np.isfinite(mx):
             failed[s] = True
             return
@@ -116,6 +116,7 @@ def _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
             beta[u, i] = v
     # statistics: the sequence succeeded, nothing below can fail
     log_lik[s] = ll
+    keep = gamma_out.shape[0] > 0
     for u in range(n):
         t = t0 + u
         tot = 0.0
@@ -129,16 +130,10 @@ def _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
         if u == 0:
             for k in range(K):
                 first[s, k] = lb[k]
-        for i in range(R):
-            zrow[i] = X[t, i]
-        for i in range(Dy):
-            zrow[R + i] = y[t, i]
-        for i in range(P):
-            zi = zrow[i]
-            for j in range(i + 1):
-                zz = zi * zrow[j]
-                for k in range(K):
-                    g[k, i, j] += lb[k] * zz
+        if keep:
+            for k in range(K):
+                gamma_out[t, k] = lb[k]
+        {stats}(y, t, X, {params}lb, g, scratch)
     for u in range(n - 1):
         inv = 1.0 / cs[u + 1]
         for i in range(K):
@@ -147,39 +142,52 @@ def _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
                 counts[s, i, j] += ai * Am[i, j] * B[u + 1, j] * beta[u + 1, j]
 
 
-@njit(cache=True)
-def _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                 log_lik, first, counts, gram, weight, failed):
+@njit(cache={cache}, nogil=True)
+def fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, {params}offsets,
+                              log_lik, first, counts, gram, weight, failed, gamma_out):
+    """The chunks c0 .. c1-1 of the fused kernel, into its per-sequence outputs and the
+    per-chunk sums ``gram`` (n_chunks, K, Q, Q) and ``weight`` (n_chunks, K)."""
     n_seq, K = log_pi.shape
-    s0 = c * SEQUENCES_PER_CHUNK
-    s1 = min(n_seq, s0 + SEQUENCES_PER_CHUNK)
-    longest = 1
-    for s in range(s0, s1):
-        longest = max(longest, offsets[s + 1] - offsets[s])
     Dy = y.shape[1]
-    P = X.shape[1] + Dy
-    # scratch of the chunk, reused by its sequences
-    alpha = np.empty((longest, K))
-    beta = np.empty((longest, K))
-    B = np.empty((longest, K))
-    cs = np.empty(longest)
-    r = np.empty(Dy)
-    lb = np.empty(K)
-    zrow = np.empty(P)
-    g = gram[c]
-    for s in range(s0, s1):
-        _fused_sequence(s, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                        alpha, beta, B, cs, r, lb, zrow, g,
-                        log_lik, first, counts, weight[c], failed)
+    for c in range(c0, c1):
+        s0 = c * SEQUENCES_PER_CHUNK
+        s1 = min(n_seq, s0 + SEQUENCES_PER_CHUNK)
+        longest = 1
+        for s in range(s0, s1):
+            longest = max(longest, offsets[s + 1] - offsets[s])
+        # scratch of the chunk, reused by its sequences
+        alpha = np.empty((longest, K))
+        beta = np.empty((longest, K))
+        B = np.empty((longest, K))
+        cs = np.empty(longest)
+        r = np.empty(Dy)
+        lb = np.empty(K)
+        scratch = np.empty(X.shape[1] + Dy + K)
+        g = gram[c]
+        for s in range(s0, s1):
+            _fused_sequence(s, log_pi, A, seq_matrix, y, X, {params}offsets, alpha, beta, B, cs, r, lb, scratch, g,
+                            log_lik, first, counts, weight[c], failed, gamma_out)
+''', imports="from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK\n")
+
+#: The statistics row over given posteriors (the sequences the fused kernel flagged, whose
+#: posteriors come from the log-space recursion).
+STATISTICS_TEMPLATE = generated.Template("posterior_statistics", '''
+@njit(cache={cache}, nogil=True)
+def posterior_statistics(y, X, {params}gamma, G):
+    """G += the statistics row {stats} of every step t given gamma[t] (lower triangles)."""
+    scratch = np.empty(X.shape[1] + y.shape[1] + gamma.shape[1])
+    for t in range(y.shape[0]):
+        {stats}(y, t, X, {params}gamma[t], G, scratch)
+''')
 
 
 @njit(cache=True)
-def _chunk_outputs(n_seq, K, P):
+def _chunk_outputs(n_seq, K, Q):
     n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
     log_lik = np.zeros(n_seq)
     first = np.zeros((n_seq, K))
     counts = np.zeros((n_seq, K, K))
-    gram = np.zeros((n_chunks, K, P, P))
+    gram = np.zeros((n_chunks, K, Q, Q))
     weight = np.zeros((n_chunks, K))
     failed = np.zeros(n_seq, dtype=np.bool_)
     return n_chunks, log_lik, first, counts, gram, weight, failed
@@ -206,32 +214,85 @@ def reduce_chunks(gram, weight):
     return G, w
 
 
-@njit(cache=True, nogil=True)
-def fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                              log_lik, first, counts, gram, weight, failed):
-    """The chunks c0 .. c1-1 of ``fused_em_statistics``, into its per-sequence outputs and the
-    per-chunk sums ``gram`` (n_chunks, K, P, P) and ``weight`` (n_chunks, K)."""
-    for c in range(c0, c1):
-        _fused_chunk(c, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                     log_lik, first, counts, gram, weight, failed)
+def symmetric_from_lower(G: np.ndarray) -> np.ndarray:
+    """The stack of symmetric matrices (K, Q, Q) whose lower triangles are those of ``G``."""
+    lower = np.tril(G)
+    return lower + np.tril(G, -1).transpose(0, 2, 1)
 
 
-def _fused(threads, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
-    n_chunks, log_lik, first, counts, gram, weight, failed = _chunk_outputs(
-        log_pi.shape[0], log_pi.shape[1], X.shape[1] + y.shape[1])
+def _rows_of(row: dict) -> tuple:
+    return row["log_density"], row["statistics"]
+
+
+def _run(rows, params, Q, threads, log_pi, A, seq_matrix, y, X, offsets, keep_gamma=False):
+    n_chunks, log_lik, first, counts, gram, weight, failed = _chunk_outputs(log_pi.shape[0], log_pi.shape[1], Q)
+    gamma = np.zeros((len(y) if keep_gamma else 0, log_pi.shape[1]))
+    kernel = generated.kernel(rows, len(params), FUSED_TEMPLATE)
 
     def task(c0, c1):
-        fused_em_statistics_range(c0, c1, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets,
-                                  log_lik, first, counts, gram, weight, failed)
+        kernel(c0, c1, log_pi, A, seq_matrix, y, X, *params, offsets, log_lik, first, counts, gram, weight, failed,
+               gamma)
 
     split_over_threads(task, n_chunks, threads)
     G, w = reduce_chunks(gram, weight)
-    return log_lik, first, counts, G, w, failed
+    return log_lik, first, counts, G, w, failed, (gamma if keep_gamma else None)
+
+
+def row_em_statistics(row: dict, threads: bool, log_pi, A, seq_matrix, y, X, offsets, keep_gamma: bool = False):
+    """EM statistics of every sequence by the fused kernel generated from an emission's row
+    (``"log_density"``, ``"statistics"``, ``"statistics_size"`` Q and ``"parameters"``).
+
+    Parameters
+    ----------
+    row : dict
+        The emission's ``row_parameters()``.
+    threads : bool
+        Split the chunks of sequences over ``numba.get_num_threads()`` threads (large batches).
+    log_pi : (S, K), A : (M, K, K) probabilities, seq_matrix : (S,) ints, y : (T, Dy), X : (T, R),
+    offsets : (S + 1,)
+    keep_gamma : bool
+        Also return the per-step posteriors gamma (T, K).
+
+    Returns
+    -------
+    log_lik (S,), first (S, K), counts (S, K, K), G (K, Q, Q) the statistics (symmetric), weight
+    (K,) sum_t gamma_t(k), failed (S,), gamma (T, K) or None -- the failed sequences
+    contribute nothing to any of them.
+    """
+    return _run(_rows_of(row), generated.row_arguments(row), int(row["statistics_size"]), threads, log_pi, A,
+                seq_matrix, y, X, offsets, keep_gamma)
+
+
+def posterior_statistics(row: dict, y, X, gamma) -> np.ndarray:
+    """The row's statistics (K, Q, Q), symmetric, of steps y (T, Dy), X (T, R) given their
+    posteriors gamma (T, K) (the log-space recomputation of flagged sequences)."""
+    params = generated.row_arguments(row)
+    G = np.zeros((gamma.shape[1], int(row["statistics_size"]), int(row["statistics_size"])))
+    generated.kernel(_rows_of(row), len(params), STATISTICS_TEMPLATE)(
+        np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(X, dtype=float), *params,
+        np.ascontiguousarray(gamma, dtype=float), G)
+    return symmetric_from_lower(G)
+
+
+def gaussian_row(Aem, Linv, const) -> dict:
+    """The rows of the linear-Gaussian emission (:mod:`contacthmm.parts.rows_gaussian`) as the
+    template takes them: the Gram statistics of z = [x, y], Q = R + Dy."""
+    return {"row": "residual-gaussian", "log_density": residual_gaussian_row, "statistics": residual_gram_statistics,
+            "statistics_size": Aem.shape[1] + Aem.shape[2], "n_modes": Aem.shape[0], "parameters": (Aem, Linv, const)}
+
+
+_GAUSSIAN_ROWS = (residual_gaussian_row, residual_gram_statistics)
+
+
+def _gaussian(threads, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
+    return _run(_GAUSSIAN_ROWS, (Aem, Linv, const), X.shape[1] + y.shape[1], threads, log_pi, A, seq_matrix, y, X,
+                offsets)[:6]
 
 
 def fused_em_statistics(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
-    """EM statistics of every sequence, the chunks of sequences split over
-    ``numba.get_num_threads()`` threads.
+    """EM statistics of every sequence with the linear-Gaussian emission (the template's
+    instance with the rows of :mod:`contacthmm.parts.rows_gaussian`), the chunks of sequences
+    split over ``numba.get_num_threads()`` threads.
 
     Parameters
     ----------
@@ -247,24 +308,23 @@ def fused_em_statistics(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
     sequence, gram (K, P, P) sum_t gamma_t(k) z_t z_t^T with z = [x, y], weight (K,)
     sum_t gamma_t(k), failed (S,) -- the failed sequences contribute nothing to any of them.
     """
-    return _fused(True, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
+    return _gaussian(True, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
 
 
 def fused_em_statistics_serial(log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets):
     """``fused_em_statistics`` on the calling thread (small batches); the same numbers."""
-    return _fused(False, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
+    return _gaussian(False, log_pi, A, seq_matrix, y, X, Aem, Linv, const, offsets)
 
 
 @njit(cache=True)
 def emission_log_likelihoods(y, X, Aem, Linv, const):
-    """log b_t(k) of every row, (T, K): the exact-fallback rows of failed sequences."""
+    """log b_t(k) of every row, (T, K), by the residual-Gaussian row: the exact-fallback rows of
+    failed sequences."""
     T = y.shape[0]
     K = Aem.shape[0]
     out = np.empty((T, K))
     r = np.empty(y.shape[1])
-    lb = np.empty(K)
     for t in range(T):
-        _emission_row(y, X, t, Aem, Linv, const, r, lb)
         for k in range(K):
-            out[t, k] = lb[k]
+            out[t, k] = residual_log_density(y, t, X, t, Aem, Linv, const, k, r)
     return out

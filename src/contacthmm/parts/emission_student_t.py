@@ -63,7 +63,8 @@ from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_log_density, student_t_log_normalizer, student_t_row,
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_gram_statistics, student_t_log_density,
+    student_t_log_normalizer, student_t_row,
 )
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
@@ -273,13 +274,16 @@ class StudentTResidualEmission:
         return cached[1]
 
     def row_parameters(self) -> dict:
-        """The part's compiled row (:mod:`contacthmm.engine.generated`):
-        ``{"row": "student-t", "log_density": student_t_row, "n_modes": K, "parameters": (A (K, Dy, R),
-        Linv (K, Dy, Dy), nu (K,), log_const (K,), zeros (K,))}`` with
-        :func:`contacthmm.parts.rows_student_t.student_t_row`."""
+        """The part's compiled rows (:mod:`contacthmm.engine.generated`): ``{"row": "student-t",
+        "log_density": student_t_row, "statistics": student_t_gram_statistics, "statistics_size":
+        R + Dy, "needs_gamma": fit_dof, "n_modes": K, "parameters": (A (K, Dy, R), Linv (K, Dy, Dy),
+        nu (K,), log_const (K,), zeros (K,))}`` (:mod:`contacthmm.parts.rows_student_t`).  The
+        statistics are the scale-weighted Gram sums :meth:`m_step` solves from; the degrees of
+        freedom are fitted from the per-step posteriors (``needs_gamma``)."""
         A, Linv, nu, log_const = self._factors()
-        return {"row": "student-t", "log_density": student_t_row, "n_modes": self.n_modes,
-                "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes))}
+        return {"row": "student-t", "log_density": student_t_row, "statistics": student_t_gram_statistics,
+                "statistics_size": self.n_regressors + self.n_targets, "needs_gamma": self.fit_dof,
+                "n_modes": self.n_modes, "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes))}
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""
@@ -342,9 +346,16 @@ class StudentTResidualEmission:
     def m_step(self, batch: Batch, post) -> None:
         """The E-step over the scales at the current parameters, A_k and Sigma_k by weighted
         least squares, then (``fit_dof``) nu_k by ECME at the new A_k, Sigma_k (module
-        docstring), from the posterior's marginals ``post.gamma`` (T_total, K)."""
-        gamma = np.asarray(post.gamma, dtype=float)
-        self._fit_weighted(batch, gamma, gamma * self.expected_scales(batch))
+        docstring), from the posterior's marginals ``post.gamma`` (T_total, K), or from the
+        fused kernel's statistics when it carries them (``engine.em_stats.EMStatistics``: the
+        scale-weighted Gram sums of this part's statistics row and sum_t gamma_t(k), the E-step
+        over the scales done in the kernel; ``gamma`` too when ``fit_dof``)."""
+        if getattr(post, "gram", None) is not None:
+            self._fit_gram(post.gram, post.weight)
+            gamma = post.gamma
+        else:
+            gamma = np.asarray(post.gamma, dtype=float)
+            self._fit_weighted(batch, gamma, gamma * self.expected_scales(batch))
         if self.fit_dof:
             d2 = self.mahalanobis(batch)
             if self.tied_dof:   # one nu: the objective summed over the modes

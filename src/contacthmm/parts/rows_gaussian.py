@@ -22,6 +22,13 @@ engine's docs, "How kernels use the parts' rows"):
 * :func:`residual_log_density_lane` -- the same for m consecutive steps of a column-major
   block (a "lane" of steps), loops over the steps innermost so that they vectorise.
 
+and, as plain Python that the engine splices into the kernels it generates from a template
+(:mod:`contacthmm.engine.generated`; the fused EM kernel of :mod:`contacthmm.engine.kernels_fused`):
+
+* :func:`residual_gaussian_row` -- the log-density row of step t;
+* :func:`residual_gram_statistics` -- the M-step's sufficient statistics of step t given its
+  posterior: the Gram sums G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t].
+
 This module imports only numpy, scipy and numba, so that the engine's kernels can stand on it.
 """
 
@@ -148,3 +155,28 @@ def residual_log_density_lane(z, R, c0, m, A, Linv, const, k, r, wv, out):
     ck = const[k]
     for x in range(m):
         out[x] = ck - 0.5 * out[x]
+
+
+def residual_gaussian_row(y, t, X, A, Linv, const, k, r):
+    """log N(y_t | A_k x_t, Sigma_k) of step t (the row of :func:`residual_log_density`)."""
+    return residual_log_density(y, t, X, t, A, Linv, const, k, r)
+
+
+def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
+    """G[k] += gamma[k] z_t z_t^T, lower triangle, for every mode k: z_t = [x_t, y_t] (written
+    to the scratch z, at least R + Dy long), gamma (K,) the posterior of step t, G (K, R + Dy,
+    R + Dy); the weighted least squares of the M-step solve from these sums."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    P = R + Dy
+    K = gamma.shape[0]
+    for i in range(R):
+        z[i] = X[t, i]
+    for i in range(Dy):
+        z[R + i] = y[t, i]
+    for i in range(P):
+        zi = z[i]
+        for j in range(i + 1):
+            zz = zi * z[j]
+            for k in range(K):
+                G[k, i, j] += gamma[k] * zz

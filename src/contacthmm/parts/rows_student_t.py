@@ -25,7 +25,10 @@ The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows
 * :func:`scale_weight` -- E[u | y] from delta^2;
 * :func:`student_t_row` -- the part's row function (plain Python: the engine splices its source
   into the kernels it generates, :mod:`contacthmm.engine.generated`), the log-density of one
-  step from the three above.
+  step from the three above;
+* :func:`student_t_gram_statistics` -- the part's statistics row: the scale-weighted Gram sums
+  G_k += gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t] (the M-step's weighted least
+  squares solve from them).
 
 This module imports only numpy, scipy, numba and the Gaussian rows.
 """
@@ -64,6 +67,30 @@ def student_t_row(y, t, X, A, Linv, nu, log_const, zero, k, r):
     (K, Dy, Dy), nu (K,), log_const (K,) = c_k + g(nu_k), zero (K,) zeros, r a (Dy,) scratch."""
     d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
     return student_t_log_density(d2, nu[k], log_const[k], y.shape[1])
+
+
+def student_t_gram_statistics(y, t, X, A, Linv, nu, log_const, zero, gamma, G, scratch):
+    """G[k] += gamma[k] E[u_t | y_t, k] z_t z_t^T, lower triangle, for every mode k: z_t =
+    [x_t, y_t], gamma (K,) the posterior of step t, G (K, R + Dy, R + Dy), ``scratch`` at least
+    R + Dy + K long (the residual, then z_t, and the K weights after them)."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    P = R + Dy
+    K = gamma.shape[0]
+    r = scratch[:Dy]
+    for k in range(K):
+        d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+        scratch[P + k] = gamma[k] * scale_weight(d2, nu[k], Dy)
+    for i in range(R):
+        scratch[i] = X[t, i]
+    for i in range(Dy):
+        scratch[R + i] = y[t, i]
+    for i in range(P):
+        zi = scratch[i]
+        for j in range(i + 1):
+            zz = zi * scratch[j]
+            for k in range(K):
+                G[k, i, j] += scratch[P + k] * zz
 
 
 def dof_log_term(nu, D):
