@@ -184,3 +184,19 @@ def test_the_cache_folder_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv("NUMBA_CACHE_DIR")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "x"))
     assert generated.cache_folder() == tmp_path / "x" / "contacthmm" / "kernels"
+
+
+def test_a_kernel_of_two_rows_holds_both_sources_or_none():
+    """A template of two rows (the fused kernel's log-density and statistics rows): the module
+    holds both rows' sources and reads both modules' names; a row without a source file makes
+    the whole kernel an exec'ed one."""
+    from contacthmm.engine import kernels_fused
+    from contacthmm.parts.rows_gaussian import residual_gram_statistics
+
+    source = generated.module_source((laplace_log_density, residual_gram_statistics), 3, kernels_fused.FUSED_TEMPLATE)
+    assert "def laplace_log_density" in source and "def residual_gram_statistics" in source
+    assert "'contacthmm.parts.rows_gaussian'" in source and repr(__name__) in source
+    assert "residual_gram_statistics(y, t, X, p0, p1, p2, lb, g, scratch)" in source
+    namespace = {}
+    exec("def stats(y, t, X, A, log_norm, inv_scale, gamma, G, scratch):\n    pass\n", namespace)
+    assert generated.module_source((laplace_log_density, namespace["stats"]), 3, kernels_fused.FUSED_TEMPLATE) is None

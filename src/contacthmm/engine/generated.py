@@ -17,9 +17,13 @@ log-likelihood kernel from a template,
 
 as the source of a module: the row's own source (compiled with numba's ``inline="always"``,
 so the kernel is one function, optimised as a whole) and the template's loop.  Other kernels
-are built the same way from their own :class:`Template` (the online filter step of
-:mod:`contacthmm.inference.online`, which defines its template next to the rows of the step it
-shares with the hand-written path): :func:`kernel` builds any of them.  The module is
+are built the same way from their own :class:`Template`: the online filter step of
+:mod:`contacthmm.inference.online` (defined next to the rows of the step it shares with the
+hand-written path) and the fused EM statistics kernel of :mod:`contacthmm.engine.kernels_fused`,
+which splices in two rows, the log-density and the statistics row (``"statistics"``:
+``g(y, t, X, p_1, ..., p_n, gamma, G, scratch)`` adds step t's sufficient statistics given its
+posterior gamma_t (K,) into the lower triangles of G (K, Q, Q), ``"statistics_size"`` Q).
+:func:`kernel` builds any of them, from one row or a tuple of rows.  The module is
 written to a cache folder under a name that is the hash of its source (atomically: a
 temporary file moved into place) and imported from there, so numba's on-disk cache
 (``cache=True``) serves it in every later process, Dask workers included, and an edit of the

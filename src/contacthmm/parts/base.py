@@ -257,9 +257,12 @@ class CompiledRowPart(Protocol):
     are its parameters: ``"residual-gaussian"`` (``A``, ``Linv``, ``const``) and ``"log-constant"``
     / ``"softmax"`` / ``"entry-exit"`` rows (transition and initial parts, given the masses) are
     compiled into the fused EM kernels and the online filter step; an emission's
-    ``"log_density"`` row function (with ``"parameters"`` and ``"n_modes"``) into a kernel
-    generated from its source (:mod:`contacthmm.engine.generated`).  A class must always return
-    the same row name (the engine asks each class once).
+    ``"log_density"`` row function (with ``"parameters"`` and ``"n_modes"``) into kernels
+    generated from its source (:mod:`contacthmm.engine.generated`: the (T, K) log-likelihoods
+    and the online filter step), and with a ``"statistics"`` row function too (and
+    ``"statistics_size"``; ``"needs_gamma"`` optional) into the fused EM kernel, the part's
+    ``m_step`` then taking :class:`~contacthmm.engine.em_stats.EMStatistics`.  A class must
+    always return the same row name and entries (the engine asks each class once).
     """
 
     def row_parameters(self, *masses) -> dict:

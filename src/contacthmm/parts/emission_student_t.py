@@ -38,14 +38,17 @@ No step lowers sum_t sum_k gamma_t(k) log t_nu_k(y_t | A_k x_t, Sigma_k) plus :m
 (the E-step over u is exact and each block of the M-step a constrained maximiser: an EM step
 for the scales inside the EM step for the modes), so the switching model's EM stays monotone.
 
-The part declares its log-density as a row function (:meth:`StudentTResidualEmission.row_parameters`,
-:func:`contacthmm.parts.rows_student_t.student_t_row`): the engine generates from it the
-kernels of the (T_total, K) log-likelihoods and of the online filters' compiled step
-(:mod:`contacthmm.engine.generated`).  EM runs the engine's general log-space path -- those
-log-likelihoods, the posteriors from ``engine.messages.smooth``, then this part's own M-step.
-Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled and, on batches
-of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; the u-weighted Gram
-matrices are the residual emission's kernel
+The part declares its maths as row functions (:meth:`StudentTResidualEmission.row_parameters`,
+:mod:`contacthmm.parts.rows_student_t`): its log-density row and its statistics row (the
+scale-weighted Gram sums gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t]).  The engine
+generates its kernels from them (:mod:`contacthmm.engine.generated`): EM with dense transitions
+(the ARHMMs) on the fused kernel, whose statistics give A_k and Sigma_k (and, with ``fit_dof``,
+whose per-step posteriors gamma give nu_k); EM with the STARHMMs' transitions on the general
+log-space path (the log-likelihoods of the generated kernel, the posteriors from
+``engine.messages.smooth``, then this part's M-step from ``gamma``); and the online filters'
+compiled step.  Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled
+and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; on the
+general path the u-weighted Gram matrices are the residual emission's kernel
 (:func:`contacthmm.parts._residual_kernels.weighted_gram`).
 """
 
