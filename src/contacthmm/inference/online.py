@@ -5,7 +5,7 @@ chain per candidate mass) and :class:`~contacthmm.inference.mode_filter.OnlineMo
 (one chain, the known mass) stand on.  A step takes s_t+1 observed after action a_t and applies
 the engine's filter step (:mod:`contacthmm.engine.filter_step`) with
 
-    log b_t(k) = log N(s_t+1 - s_t | A_k x_t, Sigma_k),          x_t = [m, a_t, 1] (the design's)
+    log b_t(k) = log p_emission(s_t+1 - s_t | rho_t = k, x_t),     x_t = [m, a_t, 1] (the design's)
     transition rho_t-1 -> rho_t at phi_t = features(s_t, commands_t, m)   (p_init(. | phi_1) first)
 
 exactly as the offline engine does for a whole trajectory, so after the last sample the chains'
@@ -19,7 +19,11 @@ the features, the transitions, the emission and the filter update of all chains 
 call from arrays precomputed at construction, by the parts' rows
 (:mod:`contacthmm.parts.rows_gaussian`, :mod:`contacthmm.parts.rows_entry_exit`; the feature
 expressions are linear, so phi is an affine map of the raw values): a control-loop step costs
-microseconds instead of a hundred numpy calls.  The compiled path takes a snapshot of the model's parameters when the filter is built
+microseconds instead of a hundred numpy calls.  The residual-Gaussian emission has its own step
+(:func:`_compiled_step`); an emission whose row declares a row function (``"log_density"``,
+such as the Student-t's or a user's part) gets a step generated from it by
+:data:`ONLINE_STEP_TEMPLATE` (:mod:`contacthmm.engine.generated`); both share the transition
+rows and the update (:func:`_filter_chains`).  The compiled path takes a snapshot of the model's parameters when the filter is built
 (build a new filter after changing the model); tests check that both paths agree with each other
 and with the offline engine.
 
