@@ -260,11 +260,13 @@ def chunk_e_step(chunk, parts, design):
     array, so that a worker sends back only these): log p(x_s), p(rho_1 | data) and the length of
     every sequence; the expected transition counts per matrix (the ARHMMs); the posterior-weighted
     Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and weights sum_t gamma_t(k).
-    A posterior (STARHMM-STD, or the Student-t emission in any model) gets its Gram matrices
-    computed on the chunk, as the in-memory emission M-step computes them from the whole
-    posterior: for the Student-t, sum_t gamma_t(k) E[u_t | y_t, k] z_t z_t^T (the scales' E-step
-    at the chunk's parameters, :func:`~contacthmm.stream.statistics.student_t_gram`); its
-    expected transition counts per matrix (the ARHMMs' dense transitions) are summed too."""
+    Fused statistics come with their Gram matrices (for a Student-t emission over dense
+    transitions, the generated kernel's scale-weighted ones, sum_t gamma_t(k) E[u_t | y_t, k]
+    z_t z_t^T).  A posterior (STARHMM-STD, or the Student-t in the STARHMMs) gets its Gram
+    matrices computed on the chunk, as the in-memory emission M-step computes them from the
+    whole posterior (for the Student-t the scales' E-step at the chunk's parameters,
+    :func:`~contacthmm.stream.statistics.student_t_gram`); its expected transition counts per
+    matrix (the ARHMMs' dense transitions) are summed too."""
     from types import SimpleNamespace
 
     from contacthmm.engine.messages import Posterior
@@ -296,7 +298,8 @@ def chunk_dof_sums(chunk, e_parts, design, emission, nus, tied: bool):
     the E-step's parts ``e_parts``, the distances at ``emission``'s new A_k and Sigma_k
     (:func:`~contacthmm.stream.statistics.student_t_dof_sums`)."""
     batch = design.batch(chunk)
-    gamma = switching_chunk_statistics(e_parts, batch).gamma   # no fused kernel serves the Student-t
+    # the posterior's gamma, or the fused kernel's (kept for an emission that fits nu)
+    gamma = switching_chunk_statistics(e_parts, batch).gamma
     return student_t_dof_sums(emission, batch, gamma, nus, tied)
 
 
