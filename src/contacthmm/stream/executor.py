@@ -25,22 +25,28 @@ CONNECT_TIMEOUT = 30
 
 
 class SerialMap:
-    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process."""
+    """``fn(chunk, *args)`` for every chunk of ``source``, in order, in this process; with a
+    chunk ``cache`` (:class:`contacthmm.stream.cache.ChunkCache`) ``chunk`` is the
+    :class:`~contacthmm.stream.cache.CachedChunk` of each descriptor, read only on a miss."""
 
-    def __init__(self, source):
-        self.source = source
+    def __init__(self, source, cache=None):
+        self.source, self.cache = source, cache
 
     def __call__(self, fn, *args):
-        for chunk in self.source:
-            yield fn(chunk, *args)
+        if self.cache is None:
+            for chunk in self.source:
+                yield fn(chunk, *args)
+        else:
+            for d in self.source.descriptors():
+                yield fn(self.cache.chunk(self.source, d), *args)
 
     def close(self) -> None:
         pass
 
 
-def _on_chunk(source, descriptor, fn, args):
-    # on a worker: the worker opens its chunk from the shared path
-    return fn(source.read(descriptor), *args)
+def _on_chunk(source, descriptor, fn, args, cache=None):
+    # on a worker: the worker opens its chunk from the shared path (or maps it from its cache)
+    return fn(source.read(descriptor) if cache is None else cache.chunk(source, descriptor), *args)
 
 
 class DaskMap:
@@ -53,9 +59,12 @@ class DaskMap:
     client : distributed.Client
     own : bool
         Close the client (and its LocalCluster) on :meth:`close`.
+    cache : ChunkCache, optional
+        The fit's chunk cache; then chunk i goes to the same worker in every pass (so that its
+        cache is hit) while that worker is there, and may run elsewhere when it is busy or gone.
     """
 
-    def __init__(self, source, client, own: bool = False, cluster=None):
+    def __init__(self, source, client, own: bool = False, cluster=None, cache=None):
         if not hasattr(source, "descriptors"):
             raise ContactHMMError("a Dask fit needs a chunked source whose workers read their chunks themselves "
                                   "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks)")
@@ -63,15 +72,32 @@ class DaskMap:
         self.descriptors = source.descriptors()
         self._source = client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
+        self.cache, self._placement = cache, {}
+
+    def _workers(self) -> list:
+        """Chunk i's worker, kept from pass to pass; a chunk whose worker left gets one of the others."""
+        present = sorted(self.client.scheduler_info()["workers"])
+        if not present:
+            return [None] * len(self.descriptors)
+        for i in range(len(self.descriptors)):
+            if self._placement.get(i) not in present:
+                self._placement[i] = present[i % len(present)]
+        return [self._placement[i] for i in range(len(self.descriptors))]
 
     def __call__(self, fn, *args):
         import distributed
 
         self._round += 1
         params = self.client.scatter([args], broadcast=True, hash=False)[0]
-        futures = [self.client.submit(_on_chunk, self._source, d, fn, params, pure=False,
-                                      key=f"contacthmm-chunk-{self._round}-{i}")
-                   for i, d in enumerate(self.descriptors)]
+        if self.cache is None:
+            futures = [self.client.submit(_on_chunk, self._source, d, fn, params, pure=False,
+                                          key=f"contacthmm-chunk-{self._round}-{i}")
+                       for i, d in enumerate(self.descriptors)]
+        else:
+            futures = [self.client.submit(_on_chunk, self._source, d, fn, params, self.cache, pure=False,
+                                          key=f"contacthmm-chunk-{self._round}-{i}",
+                                          workers=None if w is None else [w], allow_other_workers=True)
+                       for i, (d, w) in enumerate(zip(self.descriptors, self._workers()))]
         try:
             for fut in futures:   # in the global order, whichever finished first
                 try:
@@ -118,11 +144,11 @@ def parse_dask(spec: str) -> tuple[str, int | str]:
     return "address", spec
 
 
-def chunk_map(source, dask=None, *, numba_threads: int = 1):
+def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None):
     """The map of a streamed fit: serial (``dask`` None), or on Dask: ``"local:N"`` starts a
     LocalCluster of N worker processes (one thread each, ``numba_threads`` numba threads each),
     an address (``tcp://host:port``) connects to a running scheduler, a ``distributed.Client``
-    is used as it is.
+    is used as it is.  ``cache``: the fit's chunk cache (:mod:`contacthmm.stream.cache`), or None.
 
     Raises
     ------
@@ -130,7 +156,7 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         The ``distributed`` package is missing, or the scheduler cannot be reached.
     """
     if dask is None:
-        return SerialMap(source)
+        return SerialMap(source, cache)
     try:
         import distributed
     except ImportError:
@@ -139,7 +165,7 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         raise ContactHMMError("--dask needs the 'distributed' package: install the 'distributed' extra: "
                               + install_hint("distributed")) from None
     if isinstance(dask, distributed.Client):
-        return DaskMap(source, dask)
+        return DaskMap(source, dask, cache=cache)
     kind, value = parse_dask(dask)
     cluster = None
     try:
@@ -155,4 +181,4 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         if cluster is not None:
             cluster.close()
         raise ContactHMMError(f"cannot reach the Dask scheduler at {dask}: {exc}") from None
-    return DaskMap(source, client, own=True, cluster=cluster)
+    return DaskMap(source, client, own=True, cluster=cluster, cache=cache)

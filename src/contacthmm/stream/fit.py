@@ -40,7 +40,8 @@ from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
 class _SequenceTable:
-    """Pre-pass accumulator: model steps and mass of every sequence, in the global order."""
+    """Pre-pass accumulator: model steps and mass of every sequence, in the global order, and
+    the number of sequences of every chunk."""
 
     def __init__(self):
         self.steps, self.mass = [], []
@@ -50,7 +51,7 @@ class _SequenceTable:
         self.mass.append(np.asarray(chunk.masses, dtype=float))
 
     def result(self):
-        return np.concatenate(self.steps), np.concatenate(self.mass)
+        return np.concatenate(self.steps), np.concatenate(self.mass), np.array([len(a) for a in self.steps])
 
 
 def _chunk_bar(enabled: bool, n_chunks: int):
@@ -113,11 +114,12 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes=None):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
+        self.chunk_sizes = chunk_sizes
         self.chunks = SerialMap(source) if chunks is None else chunks
         # the parts' classes decide the M-steps (built empty: nothing is read)
         self.kinds = streamed_kinds(model._new_parts(design))
@@ -128,7 +130,8 @@ class StreamedSwitchingEM(_SwitchingEM):
         from contacthmm.fitting.initialization import init_sequences
 
         # the in-memory rule on the same lengths: the same sequences, read from the source
-        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng))
+        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng),
+                                                self.chunk_sizes)
         return self.design.batch(self.init_trajectories)
 
     def prepare(self, starts) -> None:
@@ -182,8 +185,23 @@ class StreamedSwitchingEM(_SwitchingEM):
         return n_steps * dims, f"{n_steps} steps x {dims} state dimensions"
 
 
-def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
-    """The sequences ``chosen`` (global indices, sorted; None: all) of ``source``, in one set."""
+def read_sequences(source, chosen: np.ndarray | None, chunk_sizes=None) -> TrajectorySet:
+    """The sequences ``chosen`` (global indices, sorted; None: all) of ``source``, in one set;
+    with the sequences per chunk (``chunk_sizes``) of a source with descriptors, only the chunks
+    that hold chosen sequences are read."""
+    if chosen is not None and chunk_sizes is not None and hasattr(source, "descriptors"):
+        ends = np.cumsum(chunk_sizes)
+        wanted = np.unique(np.searchsorted(ends, chosen, side="right"))
+        descriptors = source.descriptors()
+        chunks = ((int(ends[i] - chunk_sizes[i]), source.read(descriptors[i])) for i in wanted)
+    else:
+        chunks = None
+    if chunks is not None:
+        out = []
+        for offset, chunk in chunks:
+            lo, hi = np.searchsorted(chosen, [offset, offset + len(chunk)])
+            out.extend(chunk[int(i - offset)] for i in chosen[lo:hi])
+        return TrajectorySet(out)
     out, offset = [], 0
     for chunk in source:
         n = len(chunk)
@@ -207,9 +225,10 @@ def chunk_e_step(chunk, parts, design):
 
     from contacthmm.engine.messages import Posterior
     from contacthmm.parts import _residual_kernels as kern
+    from contacthmm.stream.cache import chunk_batch, chunk_layout
 
-    batch = design.batch(chunk)
-    stats = switching_chunk_statistics(parts, batch)
+    batch = chunk_batch(chunk, design)
+    stats = switching_chunk_statistics(parts, batch, layout=chunk_layout(chunk, parts, batch, design))
     if isinstance(stats, Posterior):
         gamma = np.ascontiguousarray(stats.gamma, dtype=float)
         starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
@@ -242,7 +261,7 @@ def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, p
     return acc.result()
 
 
-def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_threads: int = 1):
+def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_threads: int = 1, cache=None):
     """Fit ``model`` (a :class:`~contacthmm.models.switching.SwitchingModel`) by EM over a
     chunked source, holding one chunk at a time.
 
@@ -253,7 +272,8 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
         Read once for the pre-pass (layout, sequence lengths and masses), once for the
-        initialisation's sequences, and once per E-step.
+        initialisation's sequences (only the chunks holding them), and, without a cache, once
+        per E-step and Newton pass.
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
     dask : str or distributed.Client, optional
@@ -263,6 +283,16 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         the initialisation's sequences are read here.  The result equals the serial fit's.
     numba_threads : int
         numba threads of each LocalCluster worker.
+    cache : None, "auto", path or False
+        The chunk cache (:mod:`contacthmm.stream.cache`): every chunk's prepared arrays
+        written to disk by the pre-pass and memory-mapped by every later pass instead of
+        reading the source.  None or ``"auto"``: a temporary folder under
+        ``tempfile.gettempdir()`` (on Dask: every worker its own), removed when the fit ends,
+        also on an error or an interrupt; a path: a folder kept after the fit, whose entries a
+        later fit of the same source and design reuses (a Dask cluster's workers share it when
+        it is on a file system they all see, else each fills its own copy at that path);
+        False: no cache, every pass reads the source.  The result is the same either way, to
+        the bit.  A plain iterable of chunks (no ``descriptors``) is read every pass.
 
     Returns
     -------
@@ -271,32 +301,66 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         same data with the same seed.  ``sample_rate_`` is that of the initialisation's
         sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first chunk's when every
         part is held).
+
+    Raises
+    ------
+    OutputError
+        The cache folder cannot be written, or its disk has less room than the cache may take
+        (:func:`contacthmm.stream.cache.bytes_per_step` per step, checked up front when the
+        source knows its frames).
     """
+    from collections.abc import Sequence
+
     from contacthmm.data.sample_rate import sample_rate
     from contacthmm.fitting.driver import fit_em, record_fit
     from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
+    from contacthmm.stream.cache import CacheFill, bytes_per_step, open_cache, remove_cache
+    from contacthmm.stream.executor import chunk_map
 
     model._check_params()
-    layout, (steps, mass) = prepass(source, LayoutCheck(), _SequenceTable())
+    if (cache is not False and not hasattr(source, "descriptors") and isinstance(source, Sequence) and source
+            and all(isinstance(c, TrajectorySet) for c in source)):
+        from contacthmm.stream.chunks import TrajectoryChunks
+
+        source = TrajectoryChunks(source)     # a list of chunks: by index, so that it can be cached
     first = next(iter(source))
     design = Design.from_trajectories(first[:1], model.emission_inputs, model.features)
     fixed = model._fixed_set()
     design, start = model._starting_parts(design, fixed)
-    if model.n_modes > layout.n_steps:
-        raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
-                         "more data")
-    from contacthmm.stream.executor import chunk_map
-
-    chunks = chunk_map(source, dask, numba_threads=numba_threads)
+    # the ARHMMs' E-step is the dense fused kernel: their chunks' lane layouts are cached too
+    lanes = streamed_kinds(model._new_parts(design))["transitions"] == "sums"
+    estimate = None
+    if cache is not False and hasattr(source, "descriptors"):
+        frames = [d.frames for d in source.descriptors()]
+        if all(f is not None for f in frames):
+            estimate = sum(frames) * bytes_per_step(design, lanes)
+    store = open_cache(cache, source, estimate_bytes=estimate)
+    chunks = None
     try:
+        # the cache is filled from the pre-pass's own read; on Dask with temporary folders the
+        # workers fill theirs (their first pass, below)
+        fill = [] if store is None or (dask is not None and store.path is None) else [
+            CacheFill(store, source, design, lanes)]
+        layout, (steps, mass, sizes), *_ = prepass(source, LayoutCheck(), _SequenceTable(), *fill)
+        if model.n_modes > layout.n_steps:
+            raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+                             "more data")
+        chunks = chunk_map(source, dask, numba_threads=numba_threads, cache=store)
+        if store is not None and not fill:
+            for _ in chunks(fill_chunk, design, lanes):
+                pass
         problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
-                                      chunks=chunks)
+                                      chunks=chunks, chunk_sizes=sizes)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
     finally:
-        chunks.close()
+        try:
+            remove_cache(store, chunks)
+        finally:
+            if chunks is not None:
+                chunks.close()
     model.design_ = design
     model.initial_, model.transitions_, model.emission_ = parts
     record_fit(model, result)
@@ -308,6 +372,16 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     # every part held: no sequences were read for the initialisation; the first chunk's rate
     model.sample_rate_ = sample_rate(init if init is not None else first)
     return model
+
+
+def fill_chunk(chunk, design, lanes: bool) -> None:
+    """A chunk's cache entries (:class:`~contacthmm.stream.cache.CachedChunk`), made where the
+    chunk is processed: a Dask worker's own folder."""
+    from contacthmm.stream.cache import CachedChunk, chunk_batch
+
+    batch = chunk_batch(chunk, design)
+    if lanes and isinstance(chunk, CachedChunk):
+        chunk.lanes(batch, design)
 
 
 def chunk_log_likelihood(chunk, model) -> np.ndarray:

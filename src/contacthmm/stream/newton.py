@@ -7,7 +7,8 @@ passes over the samples (value, gradient, Hessian), each reduced by
 each pass made chunk by chunk: a chunk's pass is the same compiled kernel on the chunk's
 design and weights, and the chunks' sums are added in the global order before the same
 ``_newton_advance`` reads them.  So the steps, the line search and the stopping rule are the
-in-memory ones, on sums equal to rounding.
+in-memory ones, on sums equal to rounding.  A chunk's design and data come from the fit's
+chunk cache when it has one (:mod:`contacthmm.stream.cache`), else from the source.
 
 The weights a pass reads (the E-step's p(rho_t = i, eps_t | data) and the initiation targets)
 are per step: they are **recomputed per chunk** for every pass, from the parameters of the
@@ -118,9 +119,10 @@ def _feed(name: str, transitions, batch, stats, K: int):
 def chunk_newton_pass(chunk, e_parts, design, specs) -> list:
     """A chunk's contribution to a Newton pass of every solve in ``specs`` ((feed name, spec)
     pairs): the chunk's E-step weights recomputed from ``e_parts``, then each solve's sums."""
+    from contacthmm.stream.cache import chunk_batch
     from contacthmm.stream.statistics import switching_chunk_statistics
 
-    batch = design.batch(chunk)
+    batch = chunk_batch(chunk, design)
     stats = switching_chunk_statistics(e_parts, batch)
     K = e_parts[2].n_modes
     return [chunk_pass_sums(spec, *_feed(name, e_parts[1], batch, stats, K)) for name, spec in specs]
@@ -128,7 +130,9 @@ def chunk_newton_pass(chunk, e_parts, design, specs) -> list:
 
 def chunk_design(chunk, transitions, design) -> tuple:
     """A chunk's part of :func:`design_pass`."""
-    batch = design.batch(chunk)
+    from contacthmm.stream.cache import chunk_batch
+
+    batch = chunk_batch(chunk, design)
     return (transitions.design_absmax(batch, "next"), transitions.design_absmax(batch, "all"),
             int(np.sum(batch.lengths)) - len(batch.lengths), len(batch.lengths), batch.features[batch.first_rows])
 

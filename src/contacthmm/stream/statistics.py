@@ -117,14 +117,16 @@ class _Sums:
                                 lengths=per["lengths"].astype(np.int64), n_chunks=self.n_chunks)
 
 
-def switching_chunk_statistics(parts, batch, *, lanes: bool = True):
+def switching_chunk_statistics(parts, batch, *, lanes: bool = True, layout=None):
     """One chunk's E-step statistics for a switching model's parts, as an in-memory fit's EM
     computes them: ``EEStatistics`` (STARHMM-EE), ``EMStatistics`` (the ARHMMs; with ``lanes``
-    on the lane kernel where its layout pays), else the posterior."""
+    on the lane kernel where its layout pays), else the posterior.  ``layout``: the batch's
+    lane layout when made already (the chunk cache's), else it is made here."""
     from contacthmm.engine import dispatch
 
     # the engine's own choice of kernel, by the parts' rows, as in memory
-    layout = dispatch.lane_layout(parts, batch) if lanes else None
+    if layout is None:
+        layout = dispatch.lane_layout(parts, batch) if lanes else None
     return dispatch.e_step(parts, batch, "statistics", layout=layout)
 
 

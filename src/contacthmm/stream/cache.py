@@ -1,0 +1,387 @@
+"""The chunk cache of a streamed fit: every chunk's prepared arrays on disk, memory-mapped by every later pass.
+
+Reading and decoding a chunk (parquet columns into ``Trajectory`` objects, then
+``Design.batch``) costs far more than the EM kernels on it.  A streamed fit therefore builds a
+chunk's prepared arrays once -- in the pre-pass, which reads every chunk anyway -- writes them
+as ``.npy`` files into a cache folder, and every later pass memory-maps them
+(``np.load(mmap_mode="c")``: copy-on-write, so the arrays are the writeable float64 arrays the
+compiled kernels take, and nothing can change the files) instead of reading the source.
+
+What is cached, per chunk (one entry, a folder of ``.npy`` files):
+
+* ``batch``: the ``Batch`` fields every pass reads -- ``targets`` (T, Dy), ``regressors``
+  (T, R), ``features`` (T, F) when the model has transition features (mapped), and
+  ``lengths``, ``mass``, ``ids`` (one value per sequence, loaded);
+* ``lanes``, for the ARHMMs (whose E-step is the dense fused kernel): the chunk's lane layout
+  (:class:`~contacthmm.engine.em_stats.LaneLayout`: the lane-major copy ``z`` (R + Dy, rows x
+  LANES) mapped, its small index arrays loaded), which an in-memory fit also builds once.
+
+Not cached, recomputed per pass from the cached arrays: what depends on the current
+parameters (every E-step statistic, and the Newton passes' per-step weights), and the STARHMMs'
+standardised design matrices (one subtraction and division per number).  An entry is named by
+the chunk's index and a SHA-256 digest of what its arrays depend on: the source (its class,
+paths, map and bounds, and the size and modification time of every file under its paths), the
+chunk's descriptor, the design (``Design.to_dict``) and, for a layout, the lane width and
+padding rule.  So a changed data set or design is a different name, never a stale entry, and
+a kept folder (``cache=PATH``) is reused by a later fit with the same source and design.  Data
+given in Python (``TrajectoryChunks``) have no files to identify them: their entries live in a
+per-fit subfolder that is removed when the fit ends, whatever ``cache`` says.
+
+An entry is written into a temporary folder beside it and renamed into place when complete,
+so a reader never sees half an entry (two Dask workers writing one entry of a shared folder:
+the first rename wins, the other copy is dropped).  Arrays are stored and mapped exactly, so
+a fit gives the same numbers with and without the cache, to the bit.
+
+Disk: 8 bytes per number, per model step ``8 * (Dy + R + F)`` for the batch and, for the ARHMMs,
+``8 * (Dy + R) * (1 + padding)`` for the layout (padding at most ``LANE_MAX_PADDING``, typically
+a few tenths).  :func:`bytes_per_step` gives the bound used by the free-space check.
+"""
+
+from __future__ import annotations
+
+import atexit
+import errno
+import hashlib
+import json
+import os
+import pickle
+import secrets
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from contacthmm.errors import OutputError
+from contacthmm.parts.base import Batch
+
+__all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "chunk_batch", "chunk_layout",
+           "open_cache", "remove_cache"]
+
+#: Version of the entries' layout, part of every digest: entries of another version are never read.
+CACHE_FORMAT = 1
+#: Prefix of the temporary folders the cache makes (``tempfile.gettempdir()``) and of an entry's staging folder.
+TEMP_PREFIX = "contacthmm-cache-"
+_STAGING = ".staging-"
+
+#: Per process: the local temporary folder of every fit's cache token (a Dask worker's own).
+_LOCAL: dict = {}
+
+
+def _remove_local(token: str) -> None:
+    folder = _LOCAL.pop(token, None)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+def _remove_all_local() -> None:
+    for token in list(_LOCAL):
+        _remove_local(token)
+
+
+atexit.register(_remove_all_local)   # a worker process that ends leaves no temporary folder
+
+
+def _file_stamps(paths) -> list:
+    """(path, size, mtime_ns) of every file at or under ``paths``: a data set changed on disk
+    gives other digests."""
+    out = []
+    for p in sorted(set(paths)):
+        path = Path(p)
+        if path.is_file():
+            st = path.stat()
+            out.append((os.path.abspath(p), st.st_size, st.st_mtime_ns))
+        elif path.is_dir():
+            for dirpath, dirnames, filenames in os.walk(path):
+                dirnames.sort()
+                for name in sorted(filenames):
+                    st = os.stat(os.path.join(dirpath, name))
+                    out.append((os.path.relpath(os.path.join(dirpath, name), path), st.st_size, st.st_mtime_ns))
+    return out
+
+
+def _source_key(source, descriptors) -> str | None:
+    """A digest of what identifies a file source's data; None for data given in Python."""
+    paths = [p for d in descriptors for p in d.paths]
+    if not paths:
+        return None
+    state = {k: v for k, v in vars(source).items() if not k.startswith("_")}
+    material = (type(source).__module__, type(source).__qualname__, pickle.dumps(state, protocol=4),
+                _file_stamps(paths))
+    return hashlib.sha256(pickle.dumps(material, protocol=4)).hexdigest()
+
+
+def bytes_per_step(design, lanes: bool) -> int:
+    """The most disk a chunk's entries take per model step: the batch's numbers and, with
+    ``lanes``, the layout's at the largest padding the layout accepts."""
+    from contacthmm.engine.em_stats import LANE_MAX_PADDING
+
+    numbers = design.n_targets + design.n_regressors + design.n_features
+    if lanes:
+        numbers += (design.n_targets + design.n_regressors) * (1.0 + LANE_MAX_PADDING)
+    return int(np.ceil(8 * numbers))
+
+
+class ChunkCache:
+    """Where a fit's chunk entries live (picklable: it travels to Dask workers).
+
+    Parameters
+    ----------
+    path : path or None
+        A folder the entries are kept in (shared by every process); None: each process its own
+        temporary folder under ``tempfile.gettempdir()``, removed by :meth:`release`.
+    source_key : str
+        The digest of the source (:func:`open_cache`).
+    token : str
+        This fit's name for its temporary folders.
+    """
+
+    def __init__(self, path, source_key: str, token: str):
+        self.path = None if path is None else str(path)
+        self.source_key, self.token = source_key, token
+        self.reads = self.hits = 0      # source reads and entries mapped, in this process
+
+    def folder(self) -> Path:
+        if self.path is not None:
+            return Path(self.path)
+        if self.token not in _LOCAL:
+            _LOCAL[self.token] = tempfile.mkdtemp(prefix=TEMP_PREFIX)
+        return Path(_LOCAL[self.token])
+
+    def release(self) -> None:
+        """Remove this process's temporary folder of the fit (a kept ``path`` stays)."""
+        _remove_local(self.token)
+
+    def name(self, descriptor, what: str, depends) -> str:
+        material = json.dumps([CACHE_FORMAT, self.source_key, repr(descriptor), what, depends], sort_keys=True,
+                              default=repr)
+        return f"chunk-{descriptor.index:06d}-{what}-{hashlib.sha256(material.encode()).hexdigest()[:24]}"
+
+    def load(self, name: str, mapped: tuple) -> dict | None:
+        """The arrays of entry ``name`` (those in ``mapped`` memory-mapped), or None when absent
+        or unreadable (then it is built again)."""
+        entry = self.folder() / name
+        if not entry.is_dir():
+            return None
+        out = {}
+        try:
+            for f in entry.iterdir():
+                if f.suffix == ".npy":
+                    key = f.stem
+                    a = np.load(f, mmap_mode="c" if key in mapped else None, allow_pickle=False)
+                    out[key] = np.asarray(a)      # a plain array over the map (unmapped with its last view)
+        except (OSError, ValueError):
+            return None
+        self.hits += 1
+        return out
+
+    def store(self, name: str, arrays: dict) -> None:
+        """Write an entry all at once: staged beside it, renamed into place when complete."""
+        folder = self.folder()
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(prefix=_STAGING, dir=folder))
+        except OSError as exc:
+            raise OutputError(f"cannot write the chunk cache in {folder}: {exc.strerror or exc}; give another "
+                              "folder (cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)") from None
+        try:
+            for key, a in arrays.items():
+                if a is not None:
+                    np.save(staging / f"{key}.npy", np.asarray(a), allow_pickle=False)
+            try:
+                os.rename(staging, folder / name)
+            except OSError as exc:
+                if not (folder / name).is_dir():   # else another process wrote the entry first
+                    raise exc
+        except OSError as exc:
+            full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            why = "the disk is full" if full else (exc.strerror or str(exc))
+            raise OutputError(f"cannot write the chunk cache in {folder}: {why}; give a folder with more room "
+                              "(cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)") from None
+        finally:
+            shutil.rmtree(staging, ignore_errors=True)
+
+    def chunk(self, source, descriptor) -> "CachedChunk":
+        return CachedChunk(source, descriptor, self)
+
+
+class CachedChunk:
+    """One chunk of a source seen through the cache: its batch and lane layout mapped from the
+    cache when there, else built from the source (read once, here) and stored.
+
+    The per-chunk functions of a streamed fit take it where they took a ``TrajectorySet``
+    (:func:`chunk_batch`, :func:`chunk_layout`).  It holds no array itself: every array it
+    hands out is dropped with the batch that holds it, so a pass maps one chunk at a time.
+    """
+
+    def __init__(self, source, descriptor, cache: ChunkCache, trajectories=None):
+        self.source, self.descriptor, self.cache = source, descriptor, cache
+        self._trajectories = trajectories
+
+    def trajectories(self):
+        if self._trajectories is not None:
+            return self._trajectories
+        self.cache.reads += 1
+        return self.source.read(self.descriptor)
+
+    def batch(self, design) -> Batch:
+        name = self.cache.name(self.descriptor, "batch", design.to_dict())
+        got = self.cache.load(name, ("targets", "regressors", "features"))
+        if got is None:
+            batch = design.batch(self.trajectories())
+            self.cache.store(name, {"lengths": batch.lengths, "mass": batch.mass, "ids": np.array(batch.ids, dtype=str),
+                                    "targets": batch.targets, "regressors": batch.regressors,
+                                    "features": batch.features})
+            return batch
+        return Batch(lengths=got["lengths"], targets=got["targets"], regressors=got["regressors"],
+                     features=got.get("features"), mass=got["mass"], ids=got["ids"].tolist())
+
+    def layout(self, parts, batch, design):
+        """The lane layout of the chunk for ``parts`` (as :func:`contacthmm.engine.dispatch.lane_layout`:
+        None where the dense fused kernel does not serve them)."""
+        from contacthmm.engine import dispatch
+
+        if dispatch.fused_kind(parts, batch) != "dense":
+            return None
+        return self.lanes(batch, design)
+
+    def lanes(self, batch, design):
+        """The lane layout of the chunk's targets and regressors, mapped or built and stored."""
+        from contacthmm.engine import em_stats, kernels_lanes
+
+        name = self.cache.name(self.descriptor, "lanes",
+                               [design.to_dict(), kernels_lanes.LANES, em_stats.LANE_MAX_PADDING])
+        got = self.cache.load(name, ("z",))
+        if got is None:
+            # what dispatch.lane_layout builds from the residual emission's (y, X)
+            layout = em_stats.LaneLayout.build(np.ascontiguousarray(batch.targets, dtype=float),
+                                               np.ascontiguousarray(batch.regressors, dtype=float), batch.lengths)
+            fields = {"lengths": layout.lengths}
+            if layout.uses_lanes:
+                fields.update(lane_sequence=layout.lane_sequence, block_offsets=layout.block_offsets, z=layout.z,
+                              lane_length=layout.lane_length, n_regressors=np.array(layout.n_regressors))
+            self.cache.store(name, fields)
+            return layout
+        if "z" not in got:
+            return em_stats.LaneLayout(got["lengths"])
+        return em_stats.LaneLayout(got["lengths"], got["lane_sequence"], got["block_offsets"], got["z"],
+                                   got["lane_length"], int(got["n_regressors"]))
+
+
+class CacheFill:
+    """Pre-pass accumulator (:func:`contacthmm.stream.prepass.prepass`): every chunk's entries
+    built from the chunk the pre-pass read (no second read), or found in a kept folder.
+
+    Parameters
+    ----------
+    cache : ChunkCache
+    source : ChunkedSource
+    design : Design
+    lanes : bool
+        Also the lane layout (the ARHMMs: their E-step is the dense fused kernel).
+    """
+
+    def __init__(self, cache: ChunkCache, source, design, lanes: bool):
+        self.cache, self.source, self.design, self.lanes = cache, source, design, lanes
+        self.descriptors = source.descriptors()
+
+    def add(self, chunk, index: int) -> None:
+        cached = CachedChunk(self.source, self.descriptors[index], self.cache, trajectories=chunk)
+        batch = cached.batch(self.design)
+        if self.lanes:
+            cached.lanes(batch, self.design)
+
+    def result(self):
+        return None
+
+
+def chunk_batch(chunk, design) -> Batch:
+    """The batch of a chunk: a ``TrajectorySet`` prepared by the design, a :class:`CachedChunk`
+    mapped from (or written to) the cache."""
+    if isinstance(chunk, CachedChunk):
+        return chunk.batch(design)
+    return design.batch(chunk)
+
+
+def chunk_layout(chunk, parts, batch, design):
+    """The lane layout of a chunk's batch for ``parts`` (None where the dense fused kernel does
+    not serve them), from the cache for a :class:`CachedChunk`."""
+    if isinstance(chunk, CachedChunk):
+        return chunk.layout(parts, batch, design)
+    from contacthmm.engine import dispatch
+
+    return dispatch.lane_layout(parts, batch)
+
+
+def open_cache(cache, source, *, estimate_bytes: int | None = None):
+    """The cache of a fit over ``source``, or None.
+
+    Parameters
+    ----------
+    cache : None, "auto", False, or a path
+        None / ``"auto"``: per-process temporary folders, removed when the fit ends; a path: a
+        folder kept after the fit, reused by a later fit of the same source and design; False:
+        no cache (every pass reads the source).
+    source : ChunkedSource or re-iterable of chunks
+        Only a source with ``descriptors()`` is cached (a plain iterable is read every pass).
+    estimate_bytes : int, optional
+        The disk the entries may take: refused up front when the folder's disk has less free.
+
+    Returns
+    -------
+    ChunkCache or None
+        Removed (its temporary folders, or the per-fit subfolder of data given in Python) by
+        :func:`remove_cache` when the fit ends.
+
+    Raises
+    ------
+    OutputError
+        The folder cannot be created or written, or its disk has less free space than
+        ``estimate_bytes``.
+    """
+    if cache is False or not hasattr(source, "descriptors"):
+        return None
+    if cache is not None and not isinstance(cache, (str, os.PathLike)):
+        raise OutputError(f"cache must be None, 'auto', False or a folder, got {cache!r}")
+    token = secrets.token_hex(8)
+    key = _source_key(source, source.descriptors())
+    path = None if cache is None or (isinstance(cache, str) and cache == "auto") else Path(cache)
+    if path is not None:
+        if key is None:    # data in Python: nothing identifies them to a later fit
+            path = path / f".fit-{token}"
+        _check_folder(path, estimate_bytes)
+    else:
+        _check_folder(Path(tempfile.gettempdir()), estimate_bytes, make=False)
+    return ChunkCache(path, key or token, token)
+
+
+def _check_folder(path: Path, estimate_bytes: int | None, make: bool = True) -> None:
+    how = "give another folder (cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)"
+    try:
+        if make:
+            path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=_STAGING)
+        probe.close()
+    except OSError as exc:
+        raise OutputError(f"cannot write the chunk cache in {path}: {exc.strerror or exc}; {how}") from None
+    if estimate_bytes:
+        free = shutil.disk_usage(path).free
+        if estimate_bytes > free:
+            raise OutputError(f"the chunk cache in {path} may take {estimate_bytes / 2**30:.1f} GiB, more than the "
+                              f"{free / 2**30:.1f} GiB free there; {how}")
+
+
+def remove_cache(cache: ChunkCache | None, chunks=None) -> None:
+    """At the end of a fit: remove this process's temporary folder and, on Dask, every
+    worker's; a per-fit subfolder of a kept path too."""
+    if cache is None:
+        return
+    cache.release()
+    client = getattr(chunks, "client", None)
+    if client is not None and cache.path is None:
+        try:
+            client.run(_remove_local, cache.token)
+        except Exception:   # a cluster already gone: its workers' atexit removes their folders
+            pass
+    if cache.path is not None and Path(cache.path).name.startswith(".fit-"):
+        shutil.rmtree(cache.path, ignore_errors=True)
