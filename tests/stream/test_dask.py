@@ -92,3 +92,34 @@ def test_dask_spec():
     for bad in ("local:0", "local:x", "somewhere"):
         with pytest.raises(ContactHMMError):
             parse_dask(bad)
+
+
+def _local_caches():
+    from contacthmm.stream import cache
+
+    return sorted(cache._LOCAL)
+
+
+def test_dask_with_the_chunk_cache_equals_the_serial_fit(client, files, tmp_path):
+    from contacthmm.stream.cache import open_cache
+
+    kw = dict(model="arhmm-massindep", n_modes=2, max_iter=2, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), cache=False)
+        own = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client)   # each worker its own folder
+        shared = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client, cache=tmp_path / "shared")
+    for got in (own, shared):
+        assert got.history_ == serial.history_ and got.log_likelihood_ == serial.log_likelihood_
+        for a, b in zip(got.parts_, serial.parts_):
+            for key, value in vars(b).items():
+                if key.endswith("_"):
+                    np.testing.assert_array_equal(getattr(a, key), value, err_msg=key)
+    assert all(v == [] for v in client.run(_local_caches).values())   # the workers' folders are removed
+    assert len(list((tmp_path / "shared").iterdir())) == 6            # batch and lanes of 3 chunks, kept
+    # every chunk goes to the same worker pass after pass, the chunks spread over the workers
+    # (one of them may be a replacement still starting, after the test of a lost worker)
+    chunks = DaskMap(TrajectoryFiles(files), client, cache=open_cache(tmp_path / "shared", TrajectoryFiles(files)))
+    placement = chunks._workers()
+    workers = sorted(client.scheduler_info()["workers"])
+    assert chunks._workers() == placement == [workers[i % len(workers)] for i in range(3)]

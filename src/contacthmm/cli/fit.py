@@ -36,6 +36,11 @@ def add_parser(sub, name):
     p.add_argument("--verbose", action="store_true", help="print the objective of every EM iteration")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_stream_arguments(p)
+    p.add_argument("--cache-dir", default=None, metavar="DIR",
+                   help="with --stream: keep the chunk cache (every chunk's prepared arrays) in DIR, reused by a later "
+                        "fit of the same data and design (default: a temporary folder removed at the end)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="with --stream: no chunk cache, read the data in every pass (needs no disk)")
     return p
 
 
@@ -108,6 +113,7 @@ def run(args) -> int:
     from contacthmm.model_files import save_model
 
     prepare_output(args.out, inputs=[args.data])
+    _check_cache_dir(args)
     source = open_stream_source(args)
     if args.stream:
         return _run_streamed(args, source)
@@ -149,6 +155,27 @@ def _model(args):
     return model, inputs
 
 
+def _check_cache_dir(args) -> None:
+    """--cache-dir / --no-cache: with --stream only, outside the data, a folder that can be written."""
+    from pathlib import Path
+
+    from contacthmm.cli._common import CLIError
+
+    if (args.cache_dir is not None or args.no_cache) and not args.stream:
+        raise CLIError("--cache-dir and --no-cache need --stream")
+    if args.cache_dir is None:
+        return
+    if args.no_cache:
+        raise CLIError("--cache-dir and --no-cache exclude each other: give one")
+    target, data = Path(args.cache_dir).resolve(), Path(args.data).resolve()
+    if target == data or data in target.parents or target in data.parents:
+        raise CLIError(f"--cache-dir {args.cache_dir} is inside (or holds) the data {args.data}: refusing to write "
+                       "beside an input; give a folder elsewhere")
+    from contacthmm.stream.cache import check_folder
+
+    check_folder(args.cache_dir)
+
+
 def _run_streamed(args, source) -> int:
     """``fit --stream``: EM over the chunks of ``source`` (serial or on Dask), the model saved."""
     import time
@@ -161,7 +188,8 @@ def _run_streamed(args, source) -> int:
         raise CLIError("--trajectories is not streamed: import the trajectories you want, or fit without --stream")
     model, _ = _model(args)
     t0 = time.perf_counter()
-    fit_stream(model, source, chunk_progress=not (args.quiet or args.verbose), dask=args.dask)
+    cache = False if args.no_cache else args.cache_dir
+    fit_stream(model, source, chunk_progress=not (args.quiet or args.verbose), dask=args.dask, cache=cache)
     save_model(model, args.out)
     where = f" on Dask ({args.dask})" if args.dask else ""
     print(f"fitted {args.model} with {args.modes} modes streamed over {len(source.descriptors())} chunks{where} in "

@@ -56,7 +56,7 @@ from contacthmm.errors import OutputError
 from contacthmm.parts.base import Batch
 
 __all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "chunk_batch", "chunk_layout",
-           "open_cache", "remove_cache"]
+           "check_folder", "open_cache", "remove_cache"]
 
 #: Version of the entries' layout, part of every digest: entries of another version are never read.
 CACHE_FORMAT = 1
@@ -182,8 +182,8 @@ class ChunkCache:
             folder.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(prefix=_STAGING, dir=folder))
         except OSError as exc:
-            raise OutputError(f"cannot write the chunk cache in {folder}: {exc.strerror or exc}; give another "
-                              "folder (cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)") from None
+            raise OutputError(folder, f"{exc.strerror or exc} (the chunk cache's folder); give another folder "
+                              "(cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)") from None
         try:
             for key, a in arrays.items():
                 if a is not None:
@@ -196,7 +196,7 @@ class ChunkCache:
         except OSError as exc:
             full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
             why = "the disk is full" if full else (exc.strerror or str(exc))
-            raise OutputError(f"cannot write the chunk cache in {folder}: {why}; give a folder with more room "
+            raise OutputError(folder, f"{why} (the chunk cache's folder); give a folder with more room "
                               "(cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)") from None
         finally:
             shutil.rmtree(staging, ignore_errors=True)
@@ -342,20 +342,23 @@ def open_cache(cache, source, *, estimate_bytes: int | None = None):
     if cache is False or not hasattr(source, "descriptors"):
         return None
     if cache is not None and not isinstance(cache, (str, os.PathLike)):
-        raise OutputError(f"cache must be None, 'auto', False or a folder, got {cache!r}")
+        raise OutputError(repr(cache), "cache must be None, 'auto', False or a folder")
     token = secrets.token_hex(8)
     key = _source_key(source, source.descriptors())
     path = None if cache is None or (isinstance(cache, str) and cache == "auto") else Path(cache)
     if path is not None:
         if key is None:    # data in Python: nothing identifies them to a later fit
             path = path / f".fit-{token}"
-        _check_folder(path, estimate_bytes)
+        check_folder(path, estimate_bytes)
     else:
-        _check_folder(Path(tempfile.gettempdir()), estimate_bytes, make=False)
+        check_folder(Path(tempfile.gettempdir()), estimate_bytes, make=False)
     return ChunkCache(path, key or token, token)
 
 
-def _check_folder(path: Path, estimate_bytes: int | None, make: bool = True) -> None:
+def check_folder(path, estimate_bytes: int | None = None, make: bool = True) -> None:
+    """Refuse a cache folder that cannot be created or written, or whose disk has less free
+    space than ``estimate_bytes`` (one :class:`~contacthmm.errors.OutputError`)."""
+    path = Path(path)
     how = "give another folder (cache=PATH, --cache-dir) or no cache (cache=False, --no-cache)"
     try:
         if make:
@@ -363,11 +366,11 @@ def _check_folder(path: Path, estimate_bytes: int | None, make: bool = True) -> 
         probe = tempfile.NamedTemporaryFile(dir=path, prefix=_STAGING)
         probe.close()
     except OSError as exc:
-        raise OutputError(f"cannot write the chunk cache in {path}: {exc.strerror or exc}; {how}") from None
+        raise OutputError(path, f"{exc.strerror or exc} (the chunk cache's folder); {how}") from None
     if estimate_bytes:
         free = shutil.disk_usage(path).free
         if estimate_bytes > free:
-            raise OutputError(f"the chunk cache in {path} may take {estimate_bytes / 2**30:.1f} GiB, more than the "
+            raise OutputError(path, f"the chunk cache may take {estimate_bytes / 2**30:.1f} GiB, more than the "
                               f"{free / 2**30:.1f} GiB free there; {how}")
 
 
