@@ -347,6 +347,10 @@ def open_cache(cache, source, *, estimate_bytes: int | None = None):
     key = _source_key(source, source.descriptors())
     path = None if cache is None or (isinstance(cache, str) and cache == "auto") else Path(cache)
     if path is not None:
+        inside = [p for p in sorted({p for d in source.descriptors() for p in d.paths})
+                  if Path(p).is_dir() and Path(p).resolve() in [path.resolve(), *path.resolve().parents]]
+        if inside:   # its entries would change the data's own stamps (and write into an input)
+            raise OutputError(path, f"the folder is inside the data {inside[0]}; give a cache folder elsewhere")
         if key is None:    # data in Python: nothing identifies them to a later fit
             path = path / f".fit-{token}"
         check_folder(path, estimate_bytes)
