@@ -18,10 +18,15 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
   (:mod:`contacthmm.stream.newton`: the per-step weights recomputed per chunk and pass);
 * where: :mod:`contacthmm.stream.executor` processes the chunks here or on Dask workers that
   read them themselves, the results added in the chunk order either way.
+* the chunk cache (:mod:`contacthmm.stream.cache`): the pre-pass writes every chunk's prepared
+  arrays (the batch, the ARHMMs' lane layout) to disk and every later pass memory-maps them
+  instead of reading the source (on Dask, each worker its own, filled by one pass of the
+  workers); ``cache=False`` reads the source in every pass.  The numbers are the same.
 
 On data that fit in memory the streamed fit equals the in-memory fit (same data, same seed) to
 rounding in every parameter and the log-likelihood.  Memory: one chunk and its statistics, the
-initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per sequence.
+initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per sequence;
+disk: the chunk cache, :func:`contacthmm.stream.cache.bytes_per_step` per model step at most.
 """
 
 from __future__ import annotations
