@@ -85,8 +85,9 @@ def test_later_passes_map_the_cache_instead_of_reading(files, own_tmp):
     off = fit(CountingFiles(files), False, **EE)
     reads_off, CountingFiles.reads = CountingFiles.reads, 0
     on = fit(CountingFiles(files), "auto", **EE)
-    # the pre-pass (3 chunks), the first chunk's design (1), the initialisation's sequences (3)
-    assert CountingFiles.reads == 7 < reads_off
+    # the first chunk for the design, then the pre-pass; the initialisation's sequences, every
+    # E-step and Newton pass come from the cache
+    assert CountingFiles.reads == 1 + 3 < reads_off
     assert_identical(on, off)
 
 
@@ -186,3 +187,25 @@ def test_cli_cache_flags(files, tmp_path, capsys):
     assert out.exists() and len(list((tmp_path / "c").iterdir())) == 6
     assert main(base + ["--no-cache"]) == 0
     assert not (files / "cache").exists()
+
+
+def test_the_initialisations_sequences_from_the_cache_are_design_batch_of_them(data, tmp_path):
+    from contacthmm.data.sample_rate import sample_rate
+    from contacthmm.data.trajectory import TrajectorySet
+    from contacthmm.models.design import Design
+
+    # one trajectory without times: its steps count for no sample rate
+    trajs = TrajectorySet([t.replace(times=None) if k == 4 else t for k, t in enumerate(data)])
+    source = split(trajs, 3)
+    design = Design.from_trajectories(trajs, features="box-hand, desired-hand, mass")
+    store = chunk_cache.open_cache(tmp_path / "c", source)
+    sizes = np.array([len(c) for c in source])
+    for chosen in (None, np.array([1, 4, 5, 6, 13, 20])):
+        got, rate = chunk_cache.cached_sequences(store, source, design, chosen, sizes)
+        picked = trajs if chosen is None else TrajectorySet([trajs[int(i)] for i in chosen])
+        want = design.batch(picked)
+        for key in ("lengths", "targets", "regressors", "features", "mass"):
+            np.testing.assert_array_equal(getattr(got, key), getattr(want, key), err_msg=key)
+        assert got.ids == want.ids and rate == sample_rate(picked)
+    _, rate = chunk_cache.cached_sequences(store, source, design, np.array([4]), sizes)
+    assert rate is None

@@ -10,8 +10,10 @@ compiled kernels take, and nothing can change the files) instead of reading the 
 What is cached, per chunk (one entry, a folder of ``.npy`` files):
 
 * ``batch``: the ``Batch`` fields every pass reads -- ``targets`` (T, Dy), ``regressors``
-  (T, R), ``features`` (T, F) when the model has transition features (mapped), and
-  ``lengths``, ``mass``, ``ids`` (one value per sequence, loaded);
+  (T, R), ``features`` (T, F) when the model has transition features, the time step ``dt``
+  (T,) of every model step (mapped), and ``lengths``, ``mass``, ``ids``, ``has_times`` (one
+  value per sequence, loaded); the initialisation's sequences are assembled from these rows
+  (:func:`cached_sequences`), so the source is read once;
 * ``lanes``, for the ARHMMs (whose E-step is the dense fused kernel): the chunk's lane layout
   (:class:`~contacthmm.engine.em_stats.LaneLayout`: the lane-major copy ``z`` (R + Dy, rows x
   LANES) mapped, its small index arrays loaded), which an in-memory fit also builds once.
@@ -32,7 +34,7 @@ so a reader never sees half an entry (two Dask workers writing one entry of a sh
 the first rename wins, the other copy is dropped).  Arrays are stored and mapped exactly, so
 a fit gives the same numbers with and without the cache, to the bit.
 
-Disk: 8 bytes per number, per model step ``8 * (Dy + R + F)`` for the batch and, for the ARHMMs,
+Disk: 8 bytes per number, per model step ``8 * (Dy + R + F + 1)`` for the batch and, for the ARHMMs,
 ``8 * (Dy + R) * (1 + padding)`` for the layout (padding at most ``LANE_MAX_PADDING``, typically
 a few tenths).  :func:`bytes_per_step` gives the bound used by the free-space check.
 """
@@ -56,7 +58,7 @@ from contacthmm.errors import OutputError
 from contacthmm.parts.base import Batch
 
 __all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "chunk_batch", "chunk_layout",
-           "check_folder", "open_cache", "remove_cache"]
+           "cached_sequences", "check_folder", "open_cache", "remove_cache"]
 
 #: Version of the entries' layout, part of every digest: entries of another version are never read.
 CACHE_FORMAT = 1
@@ -116,7 +118,7 @@ def bytes_per_step(design, lanes: bool) -> int:
     ``lanes``, the layout's at the largest padding the layout accepts."""
     from contacthmm.engine.em_stats import LANE_MAX_PADDING
 
-    numbers = design.n_targets + design.n_regressors + design.n_features
+    numbers = design.n_targets + design.n_regressors + design.n_features + 1     # + dt
     if lanes:
         numbers += (design.n_targets + design.n_regressors) * (1.0 + LANE_MAX_PADDING)
     return int(np.ceil(8 * numbers))
@@ -224,15 +226,28 @@ class CachedChunk:
         self.cache.reads += 1
         return self.source.read(self.descriptor)
 
-    def batch(self, design) -> Batch:
+    def entry(self, design) -> dict:
+        """The chunk's batch entry: the batch's fields, and the time steps t_i+1 - t_i of every
+        model step (``dt``, NaN for a trajectory without times; ``has_times`` per sequence)."""
         name = self.cache.name(self.descriptor, "batch", design.to_dict())
-        got = self.cache.load(name, ("targets", "regressors", "features"))
-        if got is None:
-            batch = design.batch(self.trajectories())
-            self.cache.store(name, {"lengths": batch.lengths, "mass": batch.mass, "ids": np.array(batch.ids, dtype=str),
-                                    "targets": batch.targets, "regressors": batch.regressors,
-                                    "features": batch.features})
-            return batch
+        got = self.cache.load(name, ("targets", "regressors", "features", "dt"))
+        if got is not None:
+            return got
+        trajectories = self.trajectories()
+        batch = design.batch(trajectories)
+        has_times = np.array([t.times is not None for t in trajectories], dtype=bool)
+        dt = np.full(int(np.sum(batch.lengths)), np.nan)
+        if has_times.any():
+            rows = np.repeat(has_times, batch.lengths)
+            dt[rows] = np.concatenate([np.diff(t.times) for t in trajectories if t.times is not None])
+        fields = {"lengths": batch.lengths, "mass": batch.mass, "ids": np.array(batch.ids, dtype=str),
+                  "targets": batch.targets, "regressors": batch.regressors, "features": batch.features,
+                  "dt": dt, "has_times": has_times}
+        self.cache.store(name, fields)
+        return fields
+
+    def batch(self, design) -> Batch:
+        got = self.entry(design)
         return Batch(lengths=got["lengths"], targets=got["targets"], regressors=got["regressors"],
                      features=got.get("features"), mass=got["mass"], ids=got["ids"].tolist())
 
@@ -293,6 +308,53 @@ class CacheFill:
 
     def result(self):
         return None
+
+
+def cached_sequences(cache: ChunkCache, source, design, chosen, chunk_sizes) -> tuple:
+    """The batch of the sequences ``chosen`` (global indices, sorted; None: all) assembled from
+    their chunks' cached rows, and their sample rate (as
+    :func:`contacthmm.data.sample_rate.sample_rate` of those trajectories), without reading the
+    source.  Every array of a batch is computed row by row from its own trajectory, so this is
+    ``design.batch`` of the chosen trajectories.
+
+    Parameters
+    ----------
+    cache : ChunkCache
+    source : ChunkedSource
+    design : Design
+    chosen : int array or None
+    chunk_sizes : int array (n_chunks,)
+        The sequences of every chunk (the pre-pass).
+    """
+    descriptors = source.descriptors()
+    sizes = np.asarray(chunk_sizes, dtype=np.int64)
+    ends = np.cumsum(sizes)
+    wanted = range(len(descriptors)) if chosen is None else np.unique(np.searchsorted(ends, chosen, side="right"))
+    rows_of = {"targets": [], "regressors": [], "features": [], "dt": []}
+    per_sequence = {"lengths": [], "mass": [], "ids": [], "has_times": []}
+    for i in wanted:
+        got = CachedChunk(source, descriptors[int(i)], cache).entry(design)
+        lengths = np.asarray(got["lengths"], dtype=np.int64)
+        if chosen is None:
+            pick = np.arange(len(lengths))
+        else:
+            lo, hi = np.searchsorted(chosen, [ends[i] - sizes[i], ends[i]])
+            pick = np.asarray(chosen[lo:hi], dtype=np.int64) - (ends[i] - sizes[i])
+        starts = np.concatenate([[0], np.cumsum(lengths)])[pick]
+        n = lengths[pick]
+        rows = np.repeat(starts - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(int(n.sum()))
+        for key, out in rows_of.items():
+            if got.get(key) is not None:
+                out.append(got[key][rows])          # a copy: the chunk's map is dropped with ``got``
+        for key, out in per_sequence.items():
+            out.append(got[key][pick])
+        del got
+    cat = {k: np.concatenate(v) if v else None for k, v in {**rows_of, **per_sequence}.items()}
+    batch = Batch(lengths=cat["lengths"], targets=cat["targets"], regressors=cat["regressors"],
+                  features=cat["features"], mass=cat["mass"], ids=cat["ids"].tolist())
+    has = cat["has_times"]
+    rate = float(1.0 / np.median(cat["dt"][np.repeat(has, cat["lengths"])])) if has.any() else None
+    return batch, rate
 
 
 def chunk_batch(chunk, design) -> Batch:

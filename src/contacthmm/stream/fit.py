@@ -44,6 +44,10 @@ from contacthmm.stream.statistics import _Sums, switching_chunk_statistics
 
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
+#: ``init_rate`` before the initialisation read any sequence (every part held).
+_NOT_READ = object()
+
+
 class _SequenceTable:
     """Pre-pass accumulator: model steps and mass of every sequence, in the global order, and
     the number of sequences of every chunk."""
@@ -119,12 +123,13 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None, chunk_sizes=None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes=None, cache=None):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
-        self.chunk_sizes = chunk_sizes
+        self.chunk_sizes, self.cache = chunk_sizes, cache
+        self.init_rate = _NOT_READ
         self.chunks = SerialMap(source) if chunks is None else chunks
         # the parts' classes decide the M-steps (built empty: nothing is read)
         self.kinds = streamed_kinds(model._new_parts(design))
@@ -134,9 +139,18 @@ class StreamedSwitchingEM(_SwitchingEM):
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
 
-        # the in-memory rule on the same lengths: the same sequences, read from the source
-        self.init_trajectories = read_sequences(self.source, init_sequences(self.batch.lengths, rng),
-                                                self.chunk_sizes)
+        # the in-memory rule on the same lengths: the same sequences, from the chunk cache's
+        # rows when this process has them, else read from the source
+        chosen = init_sequences(self.batch.lengths, rng)
+        if self.cache is not None:
+            from contacthmm.stream.cache import cached_sequences
+
+            batch, self.init_rate = cached_sequences(self.cache, self.source, self.design, chosen, self.chunk_sizes)
+            return batch
+        from contacthmm.data.sample_rate import sample_rate
+
+        self.init_trajectories = read_sequences(self.source, chosen, self.chunk_sizes)
+        self.init_rate = sample_rate(self.init_trajectories)
         return self.design.batch(self.init_trajectories)
 
     def prepare(self, starts) -> None:
@@ -276,9 +290,9 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
-        Read once for the pre-pass (layout, sequence lengths and masses), once for the
-        initialisation's sequences (only the chunks holding them), and, without a cache, once
-        per E-step and Newton pass.
+        Read once for the pre-pass (layout, sequence lengths and masses); without a cache also
+        once for the initialisation's sequences (only the chunks holding them) and once per
+        E-step and Newton pass.
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
     dask : str or distributed.Client, optional
@@ -355,8 +369,9 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         if store is not None and not fill:
             for _ in chunks(fill_chunk, design, lanes):
                 pass
+        # the initialisation's sequences come from the cache where this process filled it
         problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
-                                      chunks=chunks, chunk_sizes=sizes)
+                                      chunks=chunks, chunk_sizes=sizes, cache=store if fill else None)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
@@ -373,9 +388,8 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model._fitted_model = model.model
     model._parts_given = False
     model._set_input_names(design)
-    init = problem.init_trajectories
     # every part held: no sequences were read for the initialisation; the first chunk's rate
-    model.sample_rate_ = sample_rate(init if init is not None else first)
+    model.sample_rate_ = sample_rate(first) if problem.init_rate is _NOT_READ else problem.init_rate
     return model
 
 
