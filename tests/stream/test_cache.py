@@ -98,8 +98,10 @@ def test_a_kept_cache_is_reused_by_a_later_fit(files, tmp_path, monkeypatch):
     assert len(entries) == 6 and all(e.startswith("chunk-") for e in entries)   # batch + lanes per chunk
     stored = []
     monkeypatch.setattr(chunk_cache.ChunkCache, "store", lambda self, name, arrays: stored.append(name))
+    CountingFiles.reads = 0
     again = fit(CountingFiles(files), keep, **AR)
     assert stored == []                                       # every entry found, none built again
+    assert CountingFiles.reads == 1                           # the first chunk, for the design: no pre-pass
     assert sorted(p.name for p in keep.iterdir()) == entries
     assert_identical(again, first)
 

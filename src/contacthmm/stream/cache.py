@@ -25,7 +25,9 @@ the chunk's index and a SHA-256 digest of what its arrays depend on: the source 
 paths, map and bounds, and the size and modification time of every file under its paths), the
 chunk's descriptor, the design (``Design.to_dict``) and, for a layout, the lane width and
 padding rule.  So a changed data set or design is a different name, never a stale entry, and
-a kept folder (``cache=PATH``) is reused by a later fit with the same source and design.  Data
+a kept folder (``cache=PATH``) is reused by a later fit with the same source and design: when
+it holds every chunk's entries, that fit reads only its first chunk (for the design) and takes
+the pre-pass's findings from the entries (:func:`kept_summary`).  Data
 given in Python (``TrajectoryChunks``) have no files to identify them: their entries live in a
 per-fit subfolder that is removed when the fit ends, whatever ``cache`` says.
 
@@ -58,7 +60,7 @@ from contacthmm.errors import OutputError
 from contacthmm.parts.base import Batch
 
 __all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "chunk_batch", "chunk_layout",
-           "cached_sequences", "check_folder", "open_cache", "remove_cache"]
+           "cached_sequences", "check_folder", "kept_summary", "open_cache", "remove_cache"]
 
 #: Version of the entries' layout, part of every digest: entries of another version are never read.
 CACHE_FORMAT = 1
@@ -281,6 +283,38 @@ class CachedChunk:
             return em_stats.LaneLayout(got["lengths"])
         return em_stats.LaneLayout(got["lengths"], got["lane_sequence"], got["block_offsets"], got["z"],
                                    got["lane_length"], int(got["n_regressors"]))
+
+
+def kept_summary(cache: ChunkCache, source, design, lanes: bool):
+    """What the pre-pass finds -- the model steps and mass of every sequence and the sequences
+    of every chunk -- from a kept folder that holds every chunk's entries, or None.
+
+    The entries of a chunk are written only after the pre-pass checked it (its layout, its ids
+    against the chunks before), and their names carry the source's file stamps and the design:
+    a folder holding all of them was filled by a pre-pass of this very data that passed, so
+    the later fit need not read the source again.
+    """
+    from contacthmm.engine import em_stats, kernels_lanes
+
+    if cache.path is None:
+        return None
+    folder = cache.folder()
+    steps, mass, sizes = [], [], []
+    for d in source.descriptors():
+        batch = folder / cache.name(d, "batch", design.to_dict())
+        if lanes and not (folder / cache.name(d, "lanes", [design.to_dict(), kernels_lanes.LANES,
+                                                          em_stats.LANE_MAX_PADDING])).is_dir():
+            return None
+        try:
+            lengths = np.load(batch / "lengths.npy", allow_pickle=False)
+            masses = np.load(batch / "mass.npy", allow_pickle=False)
+        except (OSError, ValueError):
+            return None
+        steps.append(lengths)
+        mass.append(masses)
+        sizes.append(len(lengths))
+    cache.hits += len(sizes)
+    return np.concatenate(steps).astype(np.int64), np.concatenate(mass).astype(float), np.array(sizes)
 
 
 class CacheFill:

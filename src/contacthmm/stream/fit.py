@@ -290,7 +290,8 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
-        Read once for the pre-pass (layout, sequence lengths and masses); without a cache also
+        Read once for the pre-pass (layout, sequence lengths and masses; not even that with a
+        kept ``cache`` folder filled by an earlier fit of the same data); without a cache also
         once for the initialisation's sequences (only the chunks holding them) and once per
         E-step and Newton pass.
     chunk_progress : bool
@@ -334,7 +335,7 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     from contacthmm.fitting.driver import fit_em, record_fit
     from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
-    from contacthmm.stream.cache import CacheFill, bytes_per_step, open_cache, remove_cache
+    from contacthmm.stream.cache import CacheFill, bytes_per_step, kept_summary, open_cache, remove_cache
     from contacthmm.stream.executor import chunk_map
 
     model._check_params()
@@ -361,16 +362,23 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         # workers fill theirs (their first pass, below)
         fill = [] if store is None or (dask is not None and store.path is None) else [
             CacheFill(store, source, design, lanes)]
-        layout, (steps, mass, sizes), *_ = prepass(source, LayoutCheck(), _SequenceTable(), *fill)
-        if model.n_modes > layout.n_steps:
-            raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+        kept = kept_summary(store, source, design, lanes) if fill else None
+        if kept is not None:   # a kept folder filled by a pre-pass of this data: not read again
+            steps, mass, sizes = kept
+            n_chunks = len(sizes)
+        else:
+            layout, (steps, mass, sizes), *_ = prepass(source, LayoutCheck(), _SequenceTable(), *fill)
+            n_chunks = layout.n_chunks
+        n_steps = int(np.sum(steps))
+        if model.n_modes > n_steps:
+            raise ModelError(f"{n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
                              "more data")
         chunks = chunk_map(source, dask, numba_threads=numba_threads, cache=store)
         if store is not None and not fill:
             for _ in chunks(fill_chunk, design, lanes):
                 pass
         # the initialisation's sequences come from the cache where this process filled it
-        problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
+        problem = StreamedSwitchingEM(model, design, source, start, steps, mass, n_chunks, chunk_progress,
                                       chunks=chunks, chunk_sizes=sizes, cache=store if fill else None)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
