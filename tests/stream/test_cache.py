@@ -85,9 +85,9 @@ def test_later_passes_map_the_cache_instead_of_reading(files, own_tmp):
     off = fit(CountingFiles(files), False, **EE)
     reads_off, CountingFiles.reads = CountingFiles.reads, 0
     on = fit(CountingFiles(files), "auto", **EE)
-    # the first chunk for the design, then the pre-pass; the initialisation's sequences, every
-    # E-step and Newton pass come from the cache
-    assert CountingFiles.reads == 1 + 3 < reads_off
+    # the pre-pass, the first chunk read once for the design and the pre-pass; the
+    # initialisation's sequences, every E-step and Newton pass come from the cache
+    assert CountingFiles.reads == 3 < reads_off
     assert_identical(on, off)
 
 

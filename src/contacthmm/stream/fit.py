@@ -367,7 +367,8 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
             steps, mass, sizes = kept
             n_chunks = len(sizes)
         else:
-            layout, (steps, mass, sizes), *_ = prepass(source, LayoutCheck(), _SequenceTable(), *fill)
+            layout, (steps, mass, sizes), *_ = prepass(_reading_first_once(source, first), LayoutCheck(),
+                                                       _SequenceTable(), *fill)
             n_chunks = layout.n_chunks
         n_steps = int(np.sum(steps))
         if model.n_modes > n_steps:
@@ -399,6 +400,17 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     # every part held: no sequences were read for the initialisation; the first chunk's rate
     model.sample_rate_ = sample_rate(first) if problem.init_rate is _NOT_READ else problem.init_rate
     return model
+
+
+def _reading_first_once(source, first):
+    """The chunks of ``source`` in order, its first chunk (read already, for the design) not read again."""
+    if not (hasattr(source, "descriptors") and hasattr(source, "read")):
+        yield from source
+        return
+    descriptors = source.descriptors()
+    yield first
+    for d in descriptors[1:]:
+        yield source.read(d)
 
 
 def fill_chunk(chunk, design, lanes: bool) -> None:
