@@ -2,7 +2,6 @@
 fit of the same source and design and by no other, its temporary folder removed whatever happens."""
 
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -59,8 +59,8 @@ import numpy as np
 from contacthmm.errors import OutputError
 from contacthmm.parts.base import Batch
 
-__all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "chunk_batch", "chunk_layout",
-           "cached_sequences", "check_folder", "kept_summary", "open_cache", "remove_cache"]
+__all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "cached_sequences",
+           "check_folder", "chunk_batch", "chunk_layout", "kept_summary", "open_cache", "remove_cache"]
 
 #: Version of the entries' layout, part of every digest: entries of another version are never read.
 CACHE_FORMAT = 1
@@ -194,9 +194,9 @@ class ChunkCache:
                     np.save(staging / f"{key}.npy", np.asarray(a), allow_pickle=False)
             try:
                 os.rename(staging, folder / name)
-            except OSError as exc:
+            except OSError:
                 if not (folder / name).is_dir():   # else another process wrote the entry first
-                    raise exc
+                    raise
         except OSError as exc:
             full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
             why = "the disk is full" if full else (exc.strerror or str(exc))
@@ -463,8 +463,8 @@ def check_folder(path, estimate_bytes: int | None = None, make: bool = True) -> 
     try:
         if make:
             path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, prefix=_STAGING)
-        probe.close()
+        with tempfile.NamedTemporaryFile(dir=path, prefix=_STAGING):
+            pass
     except OSError as exc:
         raise OutputError(path, f"{exc.strerror or exc} (the chunk cache's folder); {how}") from None
     if estimate_bytes:
