@@ -110,7 +110,7 @@ def test_dask_with_the_chunk_cache_equals_the_serial_fit(client, files, tmp_path
         own = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client)   # each worker its own folder
         shared = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client, cache=tmp_path / "shared")
     for got in (own, shared):
-        assert got.history_ == serial.history_ and got.log_likelihood_ == serial.log_likelihood_
+        assert got.history_ == serial.history_ and got.log_likelihood_ == serial.log_likelihood_, ("own" if got is own else "shared", got.history_[:2], serial.history_[:2], own.history_[:2], shared.history_[:2])
         for a, b in zip(got.parts_, serial.parts_):
             for key, value in vars(b).items():
                 if key.endswith("_"):
@@ -123,3 +123,15 @@ def test_dask_with_the_chunk_cache_equals_the_serial_fit(client, files, tmp_path
     placement = chunks._workers()
     workers = sorted(client.scheduler_info()["workers"])
     assert chunks._workers() == placement == [workers[i % len(workers)] for i in range(3)]
+
+
+def _tag(chunk, tag):
+    return tag
+
+
+def test_two_maps_on_one_client_keep_their_own_tasks(client, files):
+    # two fits on one client: the second's tasks are never answered by the first's results
+    first = DaskMap(TrajectoryFiles(files), client)(_tag, "first")
+    assert next(first) == "first"                 # the first map's other tasks are still held
+    assert list(DaskMap(TrajectoryFiles(files), client)(_tag, "second")) == ["second"] * 3
+    assert list(first) == ["first"] * 2

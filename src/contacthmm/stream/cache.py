@@ -59,8 +59,8 @@ import numpy as np
 from contacthmm.errors import OutputError
 from contacthmm.parts.base import Batch
 
-__all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "bytes_per_step", "cached_sequences",
-           "check_folder", "chunk_batch", "chunk_layout", "kept_summary", "open_cache", "remove_cache"]
+__all__ = ["CACHE_FORMAT", "CacheFill", "CachedChunk", "ChunkCache", "assemble_rows", "bytes_per_step",
+           "cached_sequences", "check_folder", "chunk_batch", "chunk_layout", "chunk_rows", "kept_summary", "open_cache", "remove_cache"]
 
 #: Version of the entries' layout, part of every digest: entries of another version are never read.
 CACHE_FORMAT = 1
@@ -344,6 +344,48 @@ class CacheFill:
         return None
 
 
+_ROW_FIELDS = ("targets", "regressors", "features", "dt")
+_SEQUENCE_FIELDS = ("lengths", "mass", "ids", "has_times")
+
+
+def _picked(index: int, chosen, chunk_sizes):
+    """The chosen sequences of chunk ``index``, as positions in the chunk (None: none chosen there)."""
+    sizes = np.asarray(chunk_sizes, dtype=np.int64)
+    start, stop = int(np.sum(sizes[:index])), int(np.sum(sizes[:index + 1]))
+    if chosen is None:
+        return np.arange(stop - start)
+    lo, hi = np.searchsorted(chosen, [start, stop])
+    return None if lo == hi else np.asarray(chosen[lo:hi], dtype=np.int64) - start
+
+
+def _rows(got: dict, pick: np.ndarray) -> dict:
+    """The rows of the sequences ``pick`` of a chunk's entry, copied (the entry's map is dropped)."""
+    lengths = np.asarray(got["lengths"], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(lengths)])[pick]
+    n = lengths[pick]
+    rows = np.repeat(starts - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(int(n.sum()))
+    out = {key: got[key][rows] for key in _ROW_FIELDS if got.get(key) is not None}
+    out.update({key: np.asarray(got[key])[pick] for key in _SEQUENCE_FIELDS})
+    return out
+
+
+def chunk_rows(chunk, design, chosen, chunk_sizes):
+    """A chunk's part of the initialisation's sequences (:func:`assemble_rows`), where the chunk
+    is processed (a Dask worker's cache): its chosen sequences' rows, or None."""
+    pick = _picked(chunk.descriptor.index, chosen, chunk_sizes)
+    return None if pick is None else _rows(chunk.entry(design), pick)
+
+
+def assemble_rows(parts) -> tuple:
+    """The batch and the sample rate of the sequences whose rows are ``parts`` (in order)."""
+    cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    batch = Batch(lengths=cat["lengths"], targets=cat["targets"], regressors=cat["regressors"],
+                  features=cat.get("features"), mass=cat["mass"], ids=cat["ids"].tolist())
+    has = cat["has_times"]
+    rate = float(1.0 / np.median(cat["dt"][np.repeat(has, cat["lengths"])])) if has.any() else None
+    return batch, rate
+
+
 def cached_sequences(cache: ChunkCache, source, design, chosen, chunk_sizes) -> tuple:
     """The batch of the sequences ``chosen`` (global indices, sorted; None: all) assembled from
     their chunks' cached rows, and their sample rate (as
@@ -360,35 +402,12 @@ def cached_sequences(cache: ChunkCache, source, design, chosen, chunk_sizes) -> 
     chunk_sizes : int array (n_chunks,)
         The sequences of every chunk (the pre-pass).
     """
-    descriptors = source.descriptors()
-    sizes = np.asarray(chunk_sizes, dtype=np.int64)
-    ends = np.cumsum(sizes)
-    wanted = range(len(descriptors)) if chosen is None else np.unique(np.searchsorted(ends, chosen, side="right"))
-    rows_of = {"targets": [], "regressors": [], "features": [], "dt": []}
-    per_sequence = {"lengths": [], "mass": [], "ids": [], "has_times": []}
-    for i in wanted:
-        got = CachedChunk(source, descriptors[int(i)], cache).entry(design)
-        lengths = np.asarray(got["lengths"], dtype=np.int64)
-        if chosen is None:
-            pick = np.arange(len(lengths))
-        else:
-            lo, hi = np.searchsorted(chosen, [ends[i] - sizes[i], ends[i]])
-            pick = np.asarray(chosen[lo:hi], dtype=np.int64) - (ends[i] - sizes[i])
-        starts = np.concatenate([[0], np.cumsum(lengths)])[pick]
-        n = lengths[pick]
-        rows = np.repeat(starts - np.concatenate([[0], np.cumsum(n)[:-1]]), n) + np.arange(int(n.sum()))
-        for key, out in rows_of.items():
-            if got.get(key) is not None:
-                out.append(got[key][rows])          # a copy: the chunk's map is dropped with ``got``
-        for key, out in per_sequence.items():
-            out.append(got[key][pick])
-        del got
-    cat = {k: np.concatenate(v) if v else None for k, v in {**rows_of, **per_sequence}.items()}
-    batch = Batch(lengths=cat["lengths"], targets=cat["targets"], regressors=cat["regressors"],
-                  features=cat["features"], mass=cat["mass"], ids=cat["ids"].tolist())
-    has = cat["has_times"]
-    rate = float(1.0 / np.median(cat["dt"][np.repeat(has, cat["lengths"])])) if has.any() else None
-    return batch, rate
+    parts = []
+    for d in source.descriptors():
+        pick = _picked(d.index, chosen, chunk_sizes)
+        if pick is not None:
+            parts.append(_rows(CachedChunk(source, d, cache).entry(design), pick))
+    return assemble_rows(parts)
 
 
 def chunk_batch(chunk, design) -> Batch:

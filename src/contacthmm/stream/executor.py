@@ -16,6 +16,8 @@ made of part of the chunks.
 
 from __future__ import annotations
 
+import uuid
+
 from contacthmm.errors import ContactHMMError
 
 __all__ = ["DaskMap", "SerialMap", "chunk_map", "parse_dask"]
@@ -72,6 +74,9 @@ class DaskMap:
         self.descriptors = source.descriptors()
         self._source = client.scatter([source], broadcast=True, hash=False)[0]
         self._round = 0
+        # the tasks' keys name this map: a later fit on the same client never gets the result of
+        # an earlier fit's task of the same round and chunk that the scheduler still holds
+        self._name = uuid.uuid4().hex[:12]
         self.cache, self._placement = cache, {}
 
     def _workers(self) -> list:
@@ -91,11 +96,11 @@ class DaskMap:
         params = self.client.scatter([args], broadcast=True, hash=False)[0]
         if self.cache is None:
             futures = [self.client.submit(_on_chunk, self._source, d, fn, params, pure=False,
-                                          key=f"contacthmm-chunk-{self._round}-{i}")
+                                          key=f"contacthmm-chunk-{self._name}-{self._round}-{i}")
                        for i, d in enumerate(self.descriptors)]
         else:
             futures = [self.client.submit(_on_chunk, self._source, d, fn, params, self.cache, pure=False,
-                                          key=f"contacthmm-chunk-{self._round}-{i}",
+                                          key=f"contacthmm-chunk-{self._name}-{self._round}-{i}",
                                           workers=None if w is None else [w], allow_other_workers=True)
                        for i, (d, w) in enumerate(zip(self.descriptors, self._workers()))]
         try:

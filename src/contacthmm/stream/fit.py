@@ -123,12 +123,13 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None, chunk_sizes=None, cache=None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes=None, cache=None,
+                 workers_cache: bool = False):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
-        self.chunk_sizes, self.cache = chunk_sizes, cache
+        self.chunk_sizes, self.cache, self.workers_cache = chunk_sizes, cache, workers_cache
         self.init_rate = _NOT_READ
         self.chunks = SerialMap(source) if chunks is None else chunks
         # the parts' classes decide the M-steps (built empty: nothing is read)
@@ -146,6 +147,12 @@ class StreamedSwitchingEM(_SwitchingEM):
             from contacthmm.stream.cache import cached_sequences
 
             batch, self.init_rate = cached_sequences(self.cache, self.source, self.design, chosen, self.chunk_sizes)
+            return batch
+        if self.workers_cache:   # the Dask workers' own caches: each sends back its chunks' chosen rows
+            from contacthmm.stream.cache import assemble_rows, chunk_rows
+
+            parts = [p for p in self.chunks(chunk_rows, self.design, chosen, self.chunk_sizes) if p is not None]
+            batch, self.init_rate = assemble_rows(parts)
             return batch
         from contacthmm.data.sample_rate import sample_rate
 
@@ -378,9 +385,11 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         if store is not None and not fill:
             for _ in chunks(fill_chunk, design, lanes):
                 pass
-        # the initialisation's sequences come from the cache where this process filled it
+        # the initialisation's sequences come from the cache: this process's where it filled it,
+        # else the Dask workers' own
         problem = StreamedSwitchingEM(model, design, source, start, steps, mass, n_chunks, chunk_progress,
-                                      chunks=chunks, chunk_sizes=sizes, cache=store if fill else None)
+                                      chunks=chunks, chunk_sizes=sizes, cache=store if fill else None,
+                                      workers_cache=store is not None and not fill)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
