@@ -306,8 +306,9 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     dask : str or distributed.Client, optional
         Process the chunks on Dask workers (:func:`contacthmm.stream.executor.chunk_map`):
         ``"local:N"`` a LocalCluster of N processes, ``"tcp://host:port"`` a running scheduler,
-        or a client.  The workers read their chunks from the source's paths; the pre-pass and
-        the initialisation's sequences are read here.  The result equals the serial fit's.
+        or a client.  The workers read their chunks from the source's paths; the pre-pass is
+        read here, and the initialisation's sequences too without a cache (with one they come
+        back from the workers' caches).  The result equals the serial fit's.
     numba_threads : int
         numba threads of each LocalCluster worker.
     cache : None, "auto", path or False
