@@ -143,7 +143,6 @@ class ChunkCache:
     def __init__(self, path, source_key: str, token: str):
         self.path = None if path is None else str(path)
         self.source_key, self.token = source_key, token
-        self.reads = self.hits = 0      # source reads and entries mapped, in this process
 
     def folder(self) -> Path:
         if self.path is not None:
@@ -176,7 +175,6 @@ class ChunkCache:
                     out[key] = np.asarray(a)      # a plain array over the map (unmapped with its last view)
         except (OSError, ValueError):
             return None
-        self.hits += 1
         return out
 
     def store(self, name: str, arrays: dict) -> None:
@@ -225,7 +223,6 @@ class CachedChunk:
     def trajectories(self):
         if self._trajectories is not None:
             return self._trajectories
-        self.cache.reads += 1
         return self.source.read(self.descriptor)
 
     def entry(self, design) -> dict:
@@ -313,7 +310,6 @@ def kept_summary(cache: ChunkCache, source, design, lanes: bool):
         steps.append(lengths)
         mass.append(masses)
         sizes.append(len(lengths))
-    cache.hits += len(sizes)
     return np.concatenate(steps).astype(np.int64), np.concatenate(mass).astype(float), np.array(sizes)
 
 
