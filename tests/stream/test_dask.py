@@ -233,6 +233,37 @@ def test_the_initialisation_subsample_is_gathered_from_the_workers(client, files
     np.testing.assert_allclose(on_dask.history_, whole.history_, rtol=1e-8)
 
 
+def _local_caches():
+    from contacthmm.stream import cache
+
+    return sorted(cache._LOCAL)
+
+
+def test_dask_with_the_chunk_cache_equals_the_serial_fit(client, files, tmp_path):
+    from contacthmm.stream.cache import open_cache
+
+    kw = dict(model="arhmm-massindep", n_modes=2, max_iter=2, random_state=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        serial = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), cache=False)
+        own = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client)   # each worker its own folder
+        shared = fit_stream(SwitchingModel(**kw), TrajectoryFiles(files), dask=client, cache=tmp_path / "shared")
+    for got in (own, shared):
+        assert got.history_ == serial.history_ and got.log_likelihood_ == serial.log_likelihood_
+        for a, b in zip(got.parts_, serial.parts_):
+            for key, value in vars(b).items():
+                if key.endswith("_"):
+                    np.testing.assert_array_equal(getattr(a, key), value, err_msg=key)
+    assert all(v == [] for v in client.run(_local_caches).values())   # the workers' folders are removed
+    assert len(list((tmp_path / "shared").iterdir())) == 6            # batch and lanes of 3 chunks, kept
+    # every chunk goes to the same worker pass after pass, the chunks spread over the workers
+    # (one of them may be a replacement still starting, after the test of a lost worker)
+    chunks = DaskMap(TrajectoryFiles(files), client, cache=open_cache(tmp_path / "shared", TrajectoryFiles(files)))
+    placement = chunks._workers()
+    workers = sorted(client.scheduler_info()["workers"])
+    assert chunks._workers() == placement == [workers[i % len(workers)] for i in range(3)]
+
+
 # -- worker failures ---------------------------------------------------------------------------
 def _e_step_dies_once(marker, chunk, parts, design):
     # the first E-step task to run kills its worker process (a machine lost mid-iteration)

@@ -48,16 +48,20 @@ class SerialMap:
     ``each``: a dict {chunk index: value}: only those chunks, each called with its own value
     (``fn(chunk, value, *args)``; after the index with ``with_index``), in the chunk order; the
     others are not read when the source reads a chunk by its descriptor (else passed over).
+    With a chunk ``cache`` (:class:`contacthmm.stream.cache.ChunkCache`) ``chunk`` is the
+    :class:`~contacthmm.stream.cache.CachedChunk` of each descriptor, read only on a miss.
     """
 
-    def __init__(self, source):
-        self.source = source
+    def __init__(self, source, cache=None):
+        self.source, self.cache = source, cache
 
     def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
-        if each is not None and hasattr(self.source, "descriptors"):
+        if self.cache is not None or (each is not None and hasattr(self.source, "descriptors")):
             descriptors = self.source.descriptors()
-            for index in sorted(each):
-                yield fn(self.source.read(descriptors[index]), *_lead(index, with_index, each), *args)
+            for index in (range(len(descriptors)) if each is None else sorted(each)):
+                d = descriptors[index]
+                chunk = self.source.read(d) if self.cache is None else self.cache.chunk(self.source, d)
+                yield fn(chunk, *_lead(index, with_index, each), *args)
             return
         for index, chunk in enumerate(self.source):
             if each is None or index in each:
@@ -67,9 +71,9 @@ class SerialMap:
         pass
 
 
-def _on_chunk(source, descriptor, fn, lead, args):
-    # on a worker: the worker opens its chunk from the shared path
-    return fn(source.read(descriptor), *lead, *args)
+def _on_chunk(source, descriptor, fn, lead, args, cache=None):
+    # on a worker: the worker opens its chunk from the shared path (or maps it from its cache)
+    return fn(source.read(descriptor) if cache is None else cache.chunk(source, descriptor), *lead, *args)
 
 
 class DaskMap:
@@ -82,9 +86,12 @@ class DaskMap:
     client : distributed.Client
     own : bool
         Close the client (and its LocalCluster) on :meth:`close`.
+    cache : ChunkCache, optional
+        The fit's chunk cache; then chunk i goes to the same worker in every pass (so that its
+        cache is hit) while that worker is there, and may run elsewhere when it is busy or gone.
     """
 
-    def __init__(self, source, client, own: bool = False, cluster=None):
+    def __init__(self, source, client, own: bool = False, cluster=None, cache=None):
         if not hasattr(source, "descriptors"):
             raise ContactHMMError("a Dask fit needs a chunked source whose workers read their chunks themselves "
                                   "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks; "
@@ -97,6 +104,17 @@ class DaskMap:
         # task keys unique to this map: a key the cluster still holds from another fit's map
         # would be answered with that fit's result
         self._token = uuid.uuid4().hex
+        self.cache, self._placement = cache, {}
+
+    def _workers(self) -> list:
+        """Chunk i's worker, kept from pass to pass; a chunk whose worker left gets one of the others."""
+        present = sorted(self.client.scheduler_info()["workers"])
+        if not present:
+            return [None] * len(self.descriptors)
+        for i in range(len(self.descriptors)):
+            if self._placement.get(i) not in present:
+                self._placement[i] = present[i % len(present)]
+        return [self._placement[i] for i in range(len(self.descriptors))]
 
     def __call__(self, fn, *args, with_index: bool = False, each: dict | None = None):
         """As :meth:`SerialMap.__call__`: the results in the chunk order."""
@@ -106,8 +124,12 @@ class DaskMap:
         # the parameters travel with every task (they are small): a task run again after its
         # worker died finds everything it needs in itself
         indices = range(len(self.descriptors)) if each is None else sorted(each)
+        where = self._workers() if self.cache is not None else [None] * len(self.descriptors)
         futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
-                                      args, pure=False, key=f"contacthmm-chunk-{self._token}-{self._round}-{i}")
+                                      args, self.cache, pure=False,
+                                      key=f"contacthmm-chunk-{self._token}-{self._round}-{i}",
+                                      workers=None if where[i] is None else [where[i]],
+                                      allow_other_workers=where[i] is not None)
                    for i in indices]
         try:
             for i, fut in zip(indices, futures):   # in the global order, whichever finished first
@@ -164,11 +186,11 @@ def parse_dask(spec: str) -> tuple[str, int | str]:
     return "address", spec
 
 
-def chunk_map(source, dask=None, *, numba_threads: int = 1):
+def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None):
     """The map of a streamed fit: serial (``dask`` None), or on Dask: ``"local:N"`` starts a
     LocalCluster of N worker processes (one thread each, ``numba_threads`` numba threads each),
     an address (``tcp://host:port``) connects to a running scheduler, a ``distributed.Client``
-    is used as it is.
+    is used as it is.  ``cache``: the fit's chunk cache (:mod:`contacthmm.stream.cache`), or None.
 
     Raises
     ------
@@ -176,7 +198,7 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         The ``distributed`` package is missing, or the scheduler cannot be reached.
     """
     if dask is None:
-        return SerialMap(source)
+        return SerialMap(source, cache)
     try:
         import distributed
     except ImportError:
@@ -185,7 +207,7 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         raise ContactHMMError("--dask needs the 'distributed' package: install the 'distributed' extra: "
                               + install_hint("distributed")) from None
     if isinstance(dask, distributed.Client):
-        return DaskMap(source, dask)
+        return DaskMap(source, dask, cache=cache)
     kind, value = parse_dask(dask)
     cluster = None
     try:
@@ -201,4 +223,4 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1):
         if cluster is not None:
             cluster.close()
         raise ContactHMMError(f"cannot reach the Dask scheduler at {dask}: {exc}") from None
-    return DaskMap(source, client, own=True, cluster=cluster)
+    return DaskMap(source, client, own=True, cluster=cluster, cache=cache)

@@ -24,10 +24,15 @@ as in memory; this module supplies it a streamed configuration (an ``EMProblem``
   (:func:`contacthmm.stream.prepass.prepass` over the chunk map);
 * where: :mod:`contacthmm.stream.executor` processes the chunks here or on Dask workers that
   read them themselves, the results added in the chunk order either way.
+* the chunk cache (:mod:`contacthmm.stream.cache`): the pre-pass writes every chunk's prepared
+  arrays (the batch, the ARHMMs' lane layout) to disk and every later pass memory-maps them
+  instead of reading the source (on Dask, each worker its own, filled by one pass of the
+  workers); ``cache=False`` reads the source in every pass.  The numbers are the same.
 
 On data that fit in memory the streamed fit equals the in-memory fit (same data, same seed) to
 rounding in every parameter and the log-likelihood.  Memory: one chunk and its statistics, the
-initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per sequence.
+initialisation's batch (at most ``INIT_MAX_STEPS`` steps), and a few numbers per sequence;
+disk: the chunk cache, :func:`contacthmm.stream.cache.bytes_per_step` per model step at most.
 """
 
 from __future__ import annotations
@@ -45,9 +50,14 @@ from contacthmm.stream.statistics import _Sums, student_t_dof_sums, student_t_gr
 
 __all__ = ["StreamedSwitchingEM", "fit_stream", "log_likelihood_stream", "score_stream"]
 
+#: ``init_rate`` before the initialisation read any sequence (every part held).
+_NOT_READ = object()
+
+
 class _SequenceTable:
     """Pre-pass accumulator: model steps and mass of every sequence, in the global order, and
-    the first chunk's first trajectory (the design's layout, a sample rate)."""
+    the first chunk's first trajectory (the design's layout, a sample rate); ``result()`` also
+    gives the number of sequences of every chunk."""
 
     def __init__(self):
         self.steps, self.mass, self.first = [], [], None
@@ -135,11 +145,14 @@ class StreamedSwitchingEM(_SwitchingEM):
     """
 
     def __init__(self, model, design, source, start: dict, steps: np.ndarray, mass: np.ndarray, n_chunks: int,
-                 chunk_progress: bool = False, chunks=None, chunk_sizes: np.ndarray | None = None):
+                 chunk_progress: bool = False, chunks=None, chunk_sizes=None, cache=None,
+                 workers_cache: bool = False):
         from contacthmm.stream.executor import SerialMap
 
         super().__init__(model, design, Batch(lengths=steps, mass=mass), start)
         self.source, self.n_chunks, self.chunk_progress = source, n_chunks, chunk_progress
+        self.chunk_sizes, self.cache, self.workers_cache = chunk_sizes, cache, workers_cache
+        self.init_rate = _NOT_READ
         self.chunks = SerialMap(source) if chunks is None else chunks
         self.chunk_sizes = chunk_sizes
         # the parts' classes decide the M-steps (built empty: nothing is read)
@@ -150,12 +163,28 @@ class StreamedSwitchingEM(_SwitchingEM):
     def init_batch(self, rng: np.random.Generator):
         from contacthmm.fitting.initialization import init_sequences
 
-        # the in-memory rule on the same lengths: the same sequences, read where the chunks are read
+        # the in-memory rule on the same lengths: the same sequences, from the chunk cache's
+        # rows when this process has them (or the Dask workers' caches), else read where the
+        # chunks are read
         chosen = init_sequences(self.batch.lengths, rng)
+        if self.cache is not None:
+            from contacthmm.stream.cache import cached_sequences
+
+            batch, self.init_rate = cached_sequences(self.cache, self.source, self.design, chosen, self.chunk_sizes)
+            return batch
+        if self.workers_cache:   # the Dask workers' own caches: each sends back its chunks' chosen rows
+            from contacthmm.stream.cache import assemble_rows, chunk_rows
+
+            parts = [p for p in self.chunks(chunk_rows, self.design, chosen, self.chunk_sizes) if p is not None]
+            batch, self.init_rate = assemble_rows(parts)
+            return batch
+        from contacthmm.data.sample_rate import sample_rate
+
         if self.chunk_sizes is None:
             self.init_trajectories = read_sequences(self.source, chosen)
         else:
             self.init_trajectories = gather_sequences(self.chunks, self.chunk_sizes, chosen)
+        self.init_rate = sample_rate(self.init_trajectories)
         return self.design.batch(self.init_trajectories)
 
     def prepare(self, starts) -> None:
@@ -219,8 +248,23 @@ class StreamedSwitchingEM(_SwitchingEM):
         return n_steps * dims, f"{n_steps} steps x {dims} state dimensions"
 
 
-def read_sequences(source, chosen: np.ndarray | None) -> TrajectorySet:
-    """The sequences ``chosen`` (global indices, sorted; None: all) of ``source``, in one set."""
+def read_sequences(source, chosen: np.ndarray | None, chunk_sizes=None) -> TrajectorySet:
+    """The sequences ``chosen`` (global indices, sorted; None: all) of ``source``, in one set;
+    with the sequences per chunk (``chunk_sizes``) of a source with descriptors, only the chunks
+    that hold chosen sequences are read."""
+    if chosen is not None and chunk_sizes is not None and hasattr(source, "descriptors"):
+        ends = np.cumsum(chunk_sizes)
+        wanted = np.unique(np.searchsorted(ends, chosen, side="right"))
+        descriptors = source.descriptors()
+        chunks = ((int(ends[i] - chunk_sizes[i]), source.read(descriptors[i])) for i in wanted)
+    else:
+        chunks = None
+    if chunks is not None:
+        out = []
+        for offset, chunk in chunks:
+            lo, hi = np.searchsorted(chosen, [offset, offset + len(chunk)])
+            out.extend(chunk[int(i - offset)] for i in chosen[lo:hi])
+        return TrajectorySet(out)
     out, offset = [], 0
     for chunk in source:
         n = len(chunk)
@@ -271,9 +315,10 @@ def chunk_e_step(chunk, parts, design):
 
     from contacthmm.engine.messages import Posterior
     from contacthmm.parts import _residual_kernels as kern
+    from contacthmm.stream.cache import chunk_batch, chunk_layout
 
-    batch = design.batch(chunk)
-    stats = switching_chunk_statistics(parts, batch)
+    batch = chunk_batch(chunk, design)
+    stats = switching_chunk_statistics(parts, batch, layout=chunk_layout(chunk, parts, batch, design))
     if isinstance(stats, Posterior):
         gamma = np.ascontiguousarray(stats.gamma, dtype=float)
         starts = np.concatenate([[0], np.cumsum(stats.lengths)[:-1]]).astype(np.int64)
@@ -431,7 +476,7 @@ def streamed_statistics(parts, design, chunks, *, n_chunks: int | None = None, p
     return acc.result()
 
 
-def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_threads: int = 1):
+def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_threads: int = 1, cache=None):
     """Fit ``model`` (a :class:`~contacthmm.models.switching.SwitchingModel`) by EM over a
     chunked source, holding one chunk at a time.
 
@@ -441,54 +486,112 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
         Its hyper-parameters as for ``fit`` (restarts, ``max_iter``, ``tol``, ``random_state``,
         ``warm_start``, ``fixed``, ...); all four models.
     source : ChunkedSource or re-iterable of TrajectorySet chunks
-        Read once for the pre-pass (layout, sequence lengths and masses), the chunks holding
-        the initialisation's sequences once, and every chunk once per E-step (more for the
-        STARHMMs' Newton passes and the Student-t's nu step).
+        Read once for the pre-pass (layout, sequence lengths and masses; in one process not even
+        that with a kept ``cache`` folder filled by an earlier fit of the same data); without a cache also
+        the chunks holding the initialisation's sequences once, and every chunk once per E-step
+        (more for the STARHMMs' Newton passes and the Student-t's nu step).
     chunk_progress : bool
         A progress bar (stderr) over the chunks of every E-step.
     dask : str or distributed.Client, optional
         Process the chunks on Dask workers (:func:`contacthmm.stream.executor.chunk_map`):
         ``"local:N"`` a LocalCluster of N processes, ``"tcp://host:port"`` a running scheduler,
         or a client.  The workers read their chunks from the source's paths, for the pre-pass
-        too (they send back its per-chunk summaries) and the initialisation (they send back the
-        chosen sequences, at most ``INIT_MAX_STEPS`` steps in all).  The result equals the
+        too (they send back its per-chunk summaries), and fill their chunk caches; the
+        initialisation's sequences come back from their caches (without a cache: from the
+        chunks that hold them, at most ``INIT_MAX_STEPS`` steps in all).  The result equals the
         serial fit's.
     numba_threads : int
         numba threads of each LocalCluster worker.
+    cache : None, "auto", path or False
+        The chunk cache (:mod:`contacthmm.stream.cache`): every chunk's prepared arrays
+        written to disk by the pre-pass and memory-mapped by every later pass instead of
+        reading the source.  None or ``"auto"``: a temporary folder under
+        ``tempfile.gettempdir()`` (on Dask: every worker its own), removed when the fit ends,
+        also on an error or an interrupt; a path: a folder kept after the fit, whose entries a
+        later fit of the same source and design reuses (a Dask cluster's workers share it when
+        it is on a file system they all see, else each fills its own copy at that path);
+        False: no cache, every pass reads the source.  The result is the same either way, to
+        the bit.  A plain iterable of chunks (no ``descriptors``) is read every pass.
 
     Returns
     -------
     model
         Fitted, with the attributes ``fit`` sets; equal (to rounding) to ``model.fit`` on the
         same data with the same seed.  ``sample_rate_`` is that of the initialisation's
-        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first trajectory's when
-        every part is held).
+        sequences (all of them up to ``INIT_MAX_STEPS`` steps; the first chunk's when every
+        part is held).
+
+    Raises
+    ------
+    OutputError
+        The cache folder cannot be written, or its disk has less room than the cache may take
+        (:func:`contacthmm.stream.cache.bytes_per_step` per step, checked up front when the
+        source knows its frames).
     """
+    from collections.abc import Sequence
+
     from contacthmm.data.sample_rate import sample_rate
     from contacthmm.fitting.driver import fit_em, record_fit
-    from contacthmm.models.design import Design
     from contacthmm.models.switching import PART_NAMES
-
+    from contacthmm.stream.cache import CacheFill, kept_summary, open_cache, remove_cache
     from contacthmm.stream.executor import chunk_map
 
     model._check_params()
-    chunks = chunk_map(source, dask, numba_threads=numba_threads)
+    if (cache is not False and not hasattr(source, "descriptors") and isinstance(source, Sequence) and source
+            and all(isinstance(c, TrajectorySet) for c in source)):
+        from contacthmm.stream.chunks import TrajectoryChunks
+
+        source = TrajectoryChunks(source)     # a list of chunks: by index, so that it can be cached
+    chunks = store = None
     try:
-        # the pre-pass where the chunks are read: on Dask each worker sends back its chunks' summaries
-        layout, (steps, mass, sizes, first) = prepass(source, LayoutCheck(), _SequenceTable(), chunks=chunks)
-        design = Design.from_trajectories(first, model.emission_inputs, model.features)
-        fixed = model._fixed_set()
-        design, start = model._starting_parts(design, fixed)
-        if model.n_modes > layout.n_steps:
-            raise ModelError(f"{layout.n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
+        if dask is None:
+            # the design from the first chunk, then the pre-pass fills the cache from its own read
+            first_chunk = next(iter(source))
+            first = first_chunk[:1]
+            design, start, lanes = _design_start(model, first)
+            store = open_cache(cache, source, estimate_bytes=_cache_estimate(cache, source, design, lanes))
+            fill = [] if store is None else [CacheFill(store, source, design, lanes)]
+            kept = kept_summary(store, source, design, lanes) if fill else None
+            if kept is not None:   # a kept folder filled by a pre-pass of this data: not read again
+                steps, mass, sizes = kept
+                n_chunks = len(sizes)
+            else:
+                layout, (steps, mass, sizes, _), *_ = prepass(_reading_first_once(source, first_chunk), LayoutCheck(),
+                                                              _SequenceTable(), *fill)
+                n_chunks = layout.n_chunks
+            chunks = chunk_map(source, None, cache=store)
+        else:
+            # on Dask the pre-pass is read by the workers (each sends back its chunks' summaries),
+            # then the workers fill their chunk caches in a pass of their own
+            chunks = chunk_map(source, dask, numba_threads=numba_threads)
+            layout, (steps, mass, sizes, first) = prepass(source, LayoutCheck(), _SequenceTable(), chunks=chunks)
+            n_chunks = layout.n_chunks
+            design, start, lanes = _design_start(model, first)
+            store = open_cache(cache, source, estimate_bytes=_cache_estimate(cache, source, design, lanes))
+            fill = []
+            if store is not None:
+                chunks.cache = store
+                for _ in chunks(fill_chunk, design, lanes):
+                    pass
+        n_steps = int(np.sum(steps))
+        if model.n_modes > n_steps:
+            raise ModelError(f"{n_steps} samples cannot initialise {model.n_modes} modes: use fewer modes or "
                              "more data")
-        problem = StreamedSwitchingEM(model, design, source, start, steps, mass, layout.n_chunks, chunk_progress,
-                                      chunks=chunks, chunk_sizes=sizes)
+        fixed = model._fixed_set()
+        # the initialisation's sequences come from the cache: this process's where it filled it,
+        # else the Dask workers' own
+        problem = StreamedSwitchingEM(model, design, source, start, steps, mass, n_chunks, chunk_progress,
+                                      chunks=chunks, chunk_sizes=sizes, cache=store if fill else None,
+                                      workers_cache=store is not None and not fill)
         result = fit_em(problem, model, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         log_likelihood = problem.e_step(parts).total_log_likelihood
     finally:
-        chunks.close()
+        try:
+            remove_cache(store, chunks)
+        finally:
+            if chunks is not None:
+                chunks.close()
     model.design_ = design
     model.initial_, model.transitions_, model.emission_ = parts
     record_fit(model, result)
@@ -496,10 +599,50 @@ def fit_stream(model, source, *, chunk_progress: bool = False, dask=None, numba_
     model._fitted_model = model.model
     model._parts_given = False
     model._set_input_names(design)
-    init = problem.init_trajectories
-    # every part held: no sequences were read for the initialisation; the first trajectory's rate
-    model.sample_rate_ = sample_rate(init if init is not None else first)
+    # every part held: no sequences were read for the initialisation; the first chunk's rate
+    model.sample_rate_ = sample_rate(first) if problem.init_rate is _NOT_READ else problem.init_rate
     return model
+
+
+def _design_start(model, first: TrajectorySet):
+    """The design from the first trajectory, the fit's starting parts and whether the chunks'
+    lane layouts are cached too (the ARHMMs' E-step is the dense fused kernel)."""
+    from contacthmm.models.design import Design
+
+    design = Design.from_trajectories(first, model.emission_inputs, model.features)
+    design, start = model._starting_parts(design, model._fixed_set())
+    return design, start, streamed_kinds(model._new_parts(design))["transitions"] == "sums"
+
+
+def _cache_estimate(cache, source, design, lanes: bool) -> int | None:
+    """The bytes a chunk cache may take, when the source knows its frames (None: unknown)."""
+    from contacthmm.stream.cache import bytes_per_step
+
+    if cache is False or not hasattr(source, "descriptors"):
+        return None
+    frames = [d.frames for d in source.descriptors()]
+    return sum(frames) * bytes_per_step(design, lanes) if all(f is not None for f in frames) else None
+
+
+def _reading_first_once(source, first):
+    """The chunks of ``source`` in order, its first chunk (read already, for the design) not read again."""
+    if not (hasattr(source, "descriptors") and hasattr(source, "read")):
+        yield from source
+        return
+    descriptors = source.descriptors()
+    yield first
+    for d in descriptors[1:]:
+        yield source.read(d)
+
+
+def fill_chunk(chunk, design, lanes: bool) -> None:
+    """A chunk's cache entries (:class:`~contacthmm.stream.cache.CachedChunk`), made where the
+    chunk is processed: a Dask worker's own folder."""
+    from contacthmm.stream.cache import CachedChunk, chunk_batch
+
+    batch = chunk_batch(chunk, design)
+    if lanes and isinstance(chunk, CachedChunk):
+        chunk.lanes(batch, design)
 
 
 def chunk_log_likelihood(chunk, model) -> np.ndarray:
