@@ -342,7 +342,9 @@ def chunk_dof_sums(chunk, e_parts, design, emission, nus, tied: bool):
     """One chunk's sums of the Student-t's nu equation at ``nus``: the posteriors recomputed from
     the E-step's parts ``e_parts``, the distances at ``emission``'s new A_k and Sigma_k
     (:func:`~contacthmm.stream.statistics.student_t_dof_sums`)."""
-    batch = design.batch(chunk)
+    from contacthmm.stream.cache import chunk_batch
+
+    batch = chunk_batch(chunk, design)
     # the posterior's gamma, or the fused kernel's (kept for an emission that fits nu)
     gamma = switching_chunk_statistics(e_parts, batch).gamma
     return student_t_dof_sums(emission, batch, gamma, nus, tied)
