@@ -269,7 +269,8 @@ def test_arhmm_fit_on_the_lanes_equals_the_scalar_fit(model, scalar_only, lane_c
     data = push_dataset(0)
     assert len(data) >= W
     lanes = SwitchingModel(model, 3, init="kmeans", random_state=0, max_iter=8, tol=0.0).fit(data)
-    assert len(lane_calls) == len(lanes.history_)
+    # every E-step of the fit, and the statistics of the fitted model (log_likelihood_)
+    assert len(lane_calls) == len(lanes.history_) + 1
     hist = np.asarray(lanes.history_)
     assert np.all(np.diff(hist) >= -1e-9 * np.abs(hist[:-1]))
     scalar_only()

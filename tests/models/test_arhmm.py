@@ -1,6 +1,7 @@
 """The two ARHMMs: brute force, EM monotonicity, parameters and masses fitted back."""
 
 import itertools
+import warnings
 
 import numpy as np
 import pytest
@@ -10,6 +11,7 @@ from contacthmm.model_files import load_model, save_model
 from scipy.special import logsumexp
 
 from tests.models._arhmm_truth import MASSES, massdep_model, massindep_model, sample_set
+from contacthmm.engine import messages
 from contacthmm.errors import ModelError
 from contacthmm.inference.mass import estimate_mass
 from contacthmm.models.switching import SwitchingModel
@@ -152,3 +154,20 @@ def test_max_iter_0_initialises_only_and_em_continues_from_there(tmp_path):
     assert cold.history_[0] == pytest.approx(init.history_[0], rel=1e-12)  # EM starts where max_iter=0 stops
     np.testing.assert_allclose(warm.history_, cold.history_, rtol=1e-12)
     np.testing.assert_allclose(warm.parts_[2].A_, cold.parts_[2].A_, rtol=1e-10, atol=1e-14)
+
+
+@pytest.mark.parametrize("model", ["arhmm-massindep", "arhmm-massdep"])
+def test_fitted_log_likelihood_comes_from_the_em_kernel_and_is_the_score(model, monkeypatch):
+    """The fit's log_likelihood_ is one more pass of the kernel EM ran (a first fit compiles no
+    scoring kernel), and it is the model's score of the training data."""
+    truth = massindep_model() if model == "arhmm-massindep" else massdep_model()
+    data = sample_set(truth, 3, 30, seed=11)
+
+    def scoring(*args, **kwargs):
+        raise AssertionError("the fit ran the scoring path")
+
+    with monkeypatch.context() as m, warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)        # 5 iterations on purpose
+        m.setattr(messages, "log_likelihood", scoring)
+        fitted = SwitchingModel(model, 3, random_state=0, max_iter=5, tol=0.0).fit(data)
+    assert fitted.log_likelihood_ == pytest.approx(float(np.sum(fitted.log_likelihood(data))), rel=1e-12)

@@ -388,6 +388,19 @@ class SwitchingModel(BaseEstimator):
         want = "statistics" if statistics_only else "posterior" if want_posterior else "log_likelihood"
         return dispatch.e_step(parts, batch, want, layout=layout)
 
+    @classmethod
+    def _fitted_log_likelihood(cls, parts, batch, layout) -> float:
+        """log p(data) at the fitted parts: where EM ran the dense fused statistics kernel, one
+        more pass of it (its log-likelihoods), so that a first fit compiles no scoring kernel;
+        else the scoring path (STARHMM-EE's is its fused kernel's forward pass)."""
+        if dispatch.fused_kind(parts, batch) == "dense":
+            stats = cls._e_step(parts, batch, statistics_only=True, layout=layout)
+        else:
+            stats = None
+        if isinstance(stats, em_stats.EMStatistics):
+            return stats.total_log_likelihood
+        return float(np.sum(cls._e_step(parts, batch, want_posterior=False)))
+
     @staticmethod
     def _log_prior(parts) -> float:
         return float(sum(p.log_prior() for p in parts))
@@ -440,13 +453,13 @@ class SwitchingModel(BaseEstimator):
         check_fit_size(self.model, self.n_modes, sum(t.n_steps for t in trajs),
                        self._part_classes()["transitions"].kind)
         batch = design.batch(trajs)
-        result = fit_em(_SwitchingEM(self, design, batch, start), self, fixed,
-                        n_runs=1 if len(start) == len(PART_NAMES) else None)
+        problem = _SwitchingEM(self, design, batch, start)
+        result = fit_em(problem, self, fixed, n_runs=1 if len(start) == len(PART_NAMES) else None)
         parts = result.parts
         self.design_ = design
         self.initial_, self.transitions_, self.emission_ = parts
         record_fit(self, result)
-        self.log_likelihood_ = float(np.sum(self._e_step(parts, batch, want_posterior=False)))
+        self.log_likelihood_ = self._fitted_log_likelihood(parts, batch, problem.layout)
         self._fitted_model = self.model
         self._parts_given = False
         self._set_input_names(design)

@@ -31,15 +31,21 @@ its K(K-1)/2 off-diagonal (F+1) x (F+1) blocks (k, l), k < l, each symmetric and
 way; the diagonal blocks are minus the sums of the off-diagonal ones in their block row (because
 sum_k P_k = 1), which halves the work of the softmax Hessian.
 
-Compile time (a cold numba cache compiles this on the first STARHMM fit): each chunk body is
-compiled once (the level of a pass is never a literal), in its own chunk loop
-(:func:`_logistic_range`, :func:`_softmax_range`) and with its own reduction, so that a model
-compiles only the objectives it fits (STARHMM-STD no logistic), no parallel loop of numba's (each one
-is compiled into a second copy of everything it calls), and no reshape or slice assignment is
-compiled (each pulls in numba's error-message formatting).
+Compile time (a cold numba cache compiles this on the first STARHMM fit): each objective's
+pass is one function, the loop over its chunks and the chunk body together
+(:func:`_logistic_range`, :func:`_softmax_range`: numba optimises and emits a compiled callee
+again inside each caller, so a separate chunk function cost its compile time twice), compiled
+once (the level of a pass is never a literal), with its own reduction, so that a model compiles
+only the objectives it fits (STARHMM-STD no logistic); the pair index of the packed Hessians
+is made in Python (:func:`_pairs`); the Newton state machine calls its Cholesky direction and
+step bound as compiled functions (numba's ``inline="always"`` typed them again inside it);
+no parallel loop of numba's (each one is compiled into a second copy of everything it calls),
+and no reshape or slice assignment is compiled (each pulls in numba's error-message formatting).
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 from numba import njit
@@ -111,18 +117,13 @@ def _load_weights(src, b0, m, dst):
         dst[i] = 0.0
 
 
-@njit(**_OPTS)
+@functools.lru_cache(maxsize=None)
 def _pairs(F1):
-    # the upper triangle a <= b of an (F1, F1) matrix, row by row
-    NH = F1 * (F1 + 1) // 2
-    ia = np.empty(NH, np.int64)
-    ib = np.empty(NH, np.int64)
-    ab = 0
-    for a in range(F1):
-        for b in range(a, F1):
-            ia[ab] = a
-            ib[ab] = b
-            ab += 1
+    """(ia, ib): the upper triangle a <= b of an (F1, F1) matrix, row by row, int64 (NH,) each
+    (made here in Python and passed to the kernels: one compiled function fewer)."""
+    ia, ib = np.triu_indices(int(F1))
+    ia, ib = ia.astype(np.int64), ib.astype(np.int64)
+    ia.flags.writeable = ib.flags.writeable = False    # shared by every call (cached)
     return ia, ib
 
 
@@ -145,12 +146,18 @@ def n_chunks(n):
 # --------------------------------------------------------------------------------------
 # binary logistic
 # --------------------------------------------------------------------------------------
-@njit(**_OPTS)
-def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
-    """One chunk's lane sums of the logistic objective (see :func:`logistic_pass`) into slot c."""
+@njit(nogil=True, **_OPTS)
+def _logistic_range(W, active, PhiT, P, Q, level, f_out, g_out, h_out, lo, hi, ia, ib):
+    """The lane sums of the logistic objective (see :func:`logistic_pass`) of chunks ``lo`` to
+    ``hi - 1``, chunk c into slot c; ``ia``, ``ib`` the pair index of the packed Hessian
+    (:func:`_pairs`).  ``nogil``, so that the engine's threads run ranges of chunks at the same
+    time (:func:`_chunk_sums`).
+
+    The loop over the chunks and the chunk body are one function: a compiled callee is
+    optimised and turned into machine code again inside its caller, which doubled the compile
+    time of the body."""
     G, n = P.shape
     F1 = PhiT.shape[0]
-    ia, ib = _pairs(F1)
     NH = ia.shape[0]
     B = LANES
     ph = np.empty((F1, B))
@@ -160,70 +167,79 @@ def _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out):
     z = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
-    facc = np.zeros((G, B))
-    gacc = np.zeros((G, F1, B))
-    hacc = np.zeros((G, NH, B))
+    facc = np.empty((G, B))
+    gacc = np.empty((G, F1, B))
+    hacc = np.empty((G, NH, B))
     r = np.empty(B)
     h = np.empty(B)
-    for b0 in range(c * CHUNK, min(n, (c + 1) * CHUNK), B):
-        m = min(B, n - b0)
-        _load_block(PhiT, b0, m, ph)
-        if level >= HESSIAN:
-            _products(ph, ia, ib, pp)
-        for g in range(G):
-            if not active[g]:
-                continue
-            _load_weights(P[g], b0, m, p)
-            _load_weights(Q[g], b0, m, q)
-            for i in range(B):
-                z[i] = 0.0
-            for j in range(F1):
-                w = W[g, j]
-                for i in range(B):
-                    z[i] += w * ph[j, i]
-            for i in range(B):
-                e[i] = exp_fma(-abs(z[i]))  # (one loop; vexp took three passes and a scratch array)
-            vlog1p_unit(e, soft)          # log(1 + exp(-|z|))
-            for i in range(B):
-                zi = z[i]
-                # log sigmoid(+-z) = min(+-z, 0) - log(1 + exp(-|z|))
-                facc[g, i] += p[i] * (min(zi, 0.0) - soft[i]) + q[i] * (min(-zi, 0.0) - soft[i])
-            if level >= GRADIENT:
-                for i in range(B):
-                    # sigmoid(z) and sigmoid(z)(1 - sigmoid(z)) = e / (1 + e)^2 without overflow
-                    inv = 1.0 / (1.0 + e[i])
-                    sig = (1.0 if z[i] >= 0.0 else e[i]) * inv
-                    r[i] = q[i] * sig - p[i] * (1.0 - sig)
-                    h[i] = (p[i] + q[i]) * e[i] * inv * inv
-                for j in range(F1):
-                    for i in range(B):
-                        gacc[g, j, i] += r[i] * ph[j, i]
+    for c in range(lo, hi):
+        facc[:] = 0.0
+        gacc[:] = 0.0
+        hacc[:] = 0.0
+        for b0 in range(c * CHUNK, min(n, (c + 1) * CHUNK), B):
+            m = min(B, n - b0)
+            _load_block(PhiT, b0, m, ph)
             if level >= HESSIAN:
-                for ab in range(NH):
+                _products(ph, ia, ib, pp)
+            for g in range(G):
+                if not active[g]:
+                    continue
+                _load_weights(P[g], b0, m, p)
+                _load_weights(Q[g], b0, m, q)
+                for i in range(B):
+                    z[i] = 0.0
+                for j in range(F1):
+                    w = W[g, j]
                     for i in range(B):
-                        hacc[g, ab, i] += h[i] * pp[ab, i]
-    for g in range(G):
-        v = 0.0
-        for i in range(B):
-            v -= facc[g, i]
-        f_out[c, g] = v
-        for j in range(F1):
+                        z[i] += w * ph[j, i]
+                for i in range(B):
+                    e[i] = exp_fma(-abs(z[i]))  # (one loop; vexp took three passes and a scratch array)
+                vlog1p_unit(e, soft)          # log(1 + exp(-|z|))
+                for i in range(B):
+                    zi = z[i]
+                    # log sigmoid(+-z) = min(+-z, 0) - log(1 + exp(-|z|))
+                    facc[g, i] += p[i] * (min(zi, 0.0) - soft[i]) + q[i] * (min(-zi, 0.0) - soft[i])
+                if level >= GRADIENT:
+                    for i in range(B):
+                        # sigmoid(z) and sigmoid(z)(1 - sigmoid(z)) = e / (1 + e)^2 without overflow
+                        inv = 1.0 / (1.0 + e[i])
+                        sig = (1.0 if z[i] >= 0.0 else e[i]) * inv
+                        r[i] = q[i] * sig - p[i] * (1.0 - sig)
+                        h[i] = (p[i] + q[i]) * e[i] * inv * inv
+                    for j in range(F1):
+                        for i in range(B):
+                            gacc[g, j, i] += r[i] * ph[j, i]
+                if level >= HESSIAN:
+                    for ab in range(NH):
+                        for i in range(B):
+                            hacc[g, ab, i] += h[i] * pp[ab, i]
+        for g in range(G):
             v = 0.0
             for i in range(B):
-                v += gacc[g, j, i]
-            g_out[c, g, j] = v
-        for ab in range(NH):
-            v = 0.0
-            for i in range(B):
-                v += hacc[g, ab, i]
-            h_out[c, g, ab] = v
+                v -= facc[g, i]
+            f_out[c, g] = v
+            for j in range(F1):
+                v = 0.0
+                for i in range(B):
+                    v += gacc[g, j, i]
+                g_out[c, g, j] = v
+            for ab in range(NH):
+                v = 0.0
+                for i in range(B):
+                    v += hacc[g, ab, i]
+                h_out[c, g, ab] = v
+
+
+def _logistic_reduce(W, l2, f_out, g_out, h_out):
+    """(f (G,), grad (G, F1), H (G, F1, F1)) of the logistic objective at ``W`` from the chunk
+    sums of a pass (:func:`_logistic_reduce_kernel`)."""
+    return _logistic_reduce_kernel(W, l2, f_out, g_out, h_out, *_pairs(g_out.shape[2]))
 
 
 @njit(cache=True)
-def _logistic_reduce(W, l2, f_out, g_out, h_out):
+def _logistic_reduce_kernel(W, l2, f_out, g_out, h_out, ia, ib):
     # chunk sums in chunk order, the penalty, and the packed Hessian unpacked
     nc, G, F1 = g_out.shape
-    ia, ib = _pairs(F1)
     f = np.zeros(G)
     grad = np.zeros((G, F1))
     H = np.zeros((G, F1, F1))
@@ -273,12 +289,12 @@ def logistic_pass(W, active, PhiT, P, Q, l2, level):
 # --------------------------------------------------------------------------------------
 # softmax
 # --------------------------------------------------------------------------------------
-@njit(**_OPTS)
-def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
-    """One chunk's lane sums of the softmax objective (see :func:`softmax_pass`) into slot c."""
+@njit(nogil=True, **_OPTS)
+def _softmax_range(W, active, PhiT, Yt, level, f_out, g_out, h_out, lo, hi, ia, ib):
+    """The lane sums of the softmax objective (see :func:`softmax_pass`; W (G, K F1)) of chunks
+    ``lo`` to ``hi - 1``, chunk c into slot c, as :func:`_logistic_range`."""
     G, K, n = Yt.shape
     F1 = PhiT.shape[0]
-    ia, ib = _pairs(F1)
     NH = ia.shape[0]
     NB = K * (K - 1) // 2
     B = LANES
@@ -298,84 +314,90 @@ def _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out):
     facc = np.empty(B)
     gacc = np.empty((K, F1, B))
     hacc = np.empty((max(NB, 1), NH, B))
-    lo = c * CHUNK
-    hi = min(n, (c + 1) * CHUNK)
-    for g in range(G):
-        if not active[g]:
-            continue
-        facc[:] = 0.0
-        gacc[:] = 0.0
-        hacc[:] = 0.0
-        for b0 in range(lo, hi, B):
-            m = min(B, n - b0)
-            _load_block(PhiT, b0, m, ph)
-            if level >= HESSIAN:
-                _products(ph, ia, ib, pp)
-            for k in range(K):
-                _load_weights(Yt[g, k], b0, m, y[k])
-                for i in range(B):
-                    z[k * B + i] = 0.0
-                for j in range(F1):
-                    w = W[g, k * F1 + j]
-                    for i in range(B):
-                        z[k * B + i] += w * ph[j, i]
-            lane_log_softmax(z, K, B, zmax, e, s, log_s)
-            for i in range(B):
-                ysum[i] = 0.0
-            for k in range(K):
-                for i in range(B):
-                    ysum[i] += y[k, i]
-            for k in range(K):
-                for i in range(B):
-                    facc[i] += y[k, i] * (z[k * B + i] - log_s[i])
-            if level < GRADIENT:
+    for c in range(lo, hi):
+        c0 = c * CHUNK
+        c1 = min(n, (c + 1) * CHUNK)
+        for g in range(G):
+            if not active[g]:
                 continue
-            for i in range(B):
-                inv_s[i] = 1.0 / s[i]
-            for k in range(K):
-                for i in range(B):
-                    e[k * B + i] *= inv_s[i]          # now the probabilities P_k
-            for k in range(K):
-                for i in range(B):
-                    cw[i] = e[k * B + i] * ysum[i] - y[k, i]
-                for j in range(F1):
+            facc[:] = 0.0
+            gacc[:] = 0.0
+            hacc[:] = 0.0
+            for b0 in range(c0, c1, B):
+                m = min(B, n - b0)
+                _load_block(PhiT, b0, m, ph)
+                if level >= HESSIAN:
+                    _products(ph, ia, ib, pp)
+                for k in range(K):
+                    _load_weights(Yt[g, k], b0, m, y[k])
                     for i in range(B):
-                        gacc[k, j, i] += cw[i] * ph[j, i]
-            if level < HESSIAN:
-                continue
-            # off-diagonal blocks only: -ysum P_k P_l phi phi^T, k < l (the diagonal blocks follow
-            # from sum_k P_k = 1, see _softmax_reduce)
-            kl = 0
-            for k in range(K):
-                for l in range(k + 1, K):
-                    for i in range(B):
-                        cw[i] = -ysum[i] * e[k * B + i] * e[l * B + i]
-                    for ab in range(NH):
+                        z[k * B + i] = 0.0
+                    for j in range(F1):
+                        w = W[g, k * F1 + j]
                         for i in range(B):
-                            hacc[kl, ab, i] += cw[i] * pp[ab, i]
-                    kl += 1
-        v = 0.0
-        for i in range(B):
-            v -= facc[i]
-        f_out[c, g] = v
-        for k in range(K):
-            for j in range(F1):
-                v = 0.0
+                            z[k * B + i] += w * ph[j, i]
+                lane_log_softmax(z, K, B, zmax, e, s, log_s)
                 for i in range(B):
-                    v += gacc[k, j, i]
-                g_out[c, g, k, j] = v
-        for kl in range(NB):
-            for ab in range(NH):
-                v = 0.0
+                    ysum[i] = 0.0
+                for k in range(K):
+                    for i in range(B):
+                        ysum[i] += y[k, i]
+                for k in range(K):
+                    for i in range(B):
+                        facc[i] += y[k, i] * (z[k * B + i] - log_s[i])
+                if level < GRADIENT:
+                    continue
                 for i in range(B):
-                    v += hacc[kl, ab, i]
-                h_out[c, g, kl, ab] = v
+                    inv_s[i] = 1.0 / s[i]
+                for k in range(K):
+                    for i in range(B):
+                        e[k * B + i] *= inv_s[i]          # now the probabilities P_k
+                for k in range(K):
+                    for i in range(B):
+                        cw[i] = e[k * B + i] * ysum[i] - y[k, i]
+                    for j in range(F1):
+                        for i in range(B):
+                            gacc[k, j, i] += cw[i] * ph[j, i]
+                if level < HESSIAN:
+                    continue
+                # off-diagonal blocks only: -ysum P_k P_l phi phi^T, k < l (the diagonal blocks follow
+                # from sum_k P_k = 1, see _softmax_reduce)
+                kl = 0
+                for k in range(K):
+                    for l in range(k + 1, K):
+                        for i in range(B):
+                            cw[i] = -ysum[i] * e[k * B + i] * e[l * B + i]
+                        for ab in range(NH):
+                            for i in range(B):
+                                hacc[kl, ab, i] += cw[i] * pp[ab, i]
+                        kl += 1
+            v = 0.0
+            for i in range(B):
+                v -= facc[i]
+            f_out[c, g] = v
+            for k in range(K):
+                for j in range(F1):
+                    v = 0.0
+                    for i in range(B):
+                        v += gacc[k, j, i]
+                    g_out[c, g, k, j] = v
+            for kl in range(NB):
+                for ab in range(NH):
+                    v = 0.0
+                    for i in range(B):
+                        v += hacc[kl, ab, i]
+                    h_out[c, g, kl, ab] = v
+
+
+def _softmax_reduce(W, l2, f_out, g_out, h_out):
+    """(f (G,), grad (G, K F1), H (G, K F1, K F1)) of the softmax objective at ``W`` (G, K F1)
+    from the chunk sums of a pass (:func:`_softmax_reduce_kernel`)."""
+    return _softmax_reduce_kernel(W, l2, f_out, g_out, h_out, *_pairs(g_out.shape[3]))
 
 
 @njit(cache=True)
-def _softmax_reduce(W, l2, f_out, g_out, h_out):
+def _softmax_reduce_kernel(W, l2, f_out, g_out, h_out, ia, ib):
     nc, G, K, F1 = g_out.shape
-    ia, ib = _pairs(F1)
     D = K * F1
     f = np.zeros(G)
     grad = np.zeros((G, K * F1))
@@ -443,23 +465,6 @@ def softmax_pass(W, active, PhiT, Yt, l2, level):
 # --------------------------------------------------------------------------------------
 # the chunk loops, one per objective
 # --------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
-def _logistic_range(W, active, PhiT, P, Q, level, f_out, g_out, h_out, lo, hi):
-    """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic objective
-    (:func:`_logistic_chunk`); ``nogil``, so that the engine's threads run ranges of chunks at
-    the same time (:func:`_chunk_sums`)."""
-    for c in range(lo, hi):
-        _logistic_chunk(c, W, active, PhiT, P, Q, level, f_out, g_out, h_out)
-
-
-@njit(cache=True, nogil=True)
-def _softmax_range(W, active, PhiT, Yt, level, f_out, g_out, h_out, lo, hi):
-    """The lane sums of chunks ``lo`` to ``hi - 1`` of the softmax objective
-    (:func:`_softmax_chunk`; W (G, K F1)), as :func:`_logistic_range`."""
-    for c in range(lo, hi):
-        _softmax_chunk(c, W, active, PhiT, Yt, level, f_out, g_out, h_out)
-
-
 def _chunk_range(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out, lo, hi):
     """The lane sums of chunks ``lo`` to ``hi - 1`` of the logistic (``kind`` ``LOGISTIC``, into
     ``lf_out``, ``lg_out``, ``lh_out``) or the softmax objective (into ``sf_out``, ``sg_out``,
@@ -470,9 +475,9 @@ def _chunk_range(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out,
     together inside one caller.
     """
     if kind == LOGISTIC:
-        _logistic_range(W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out, lo, hi)
+        _logistic_range(W, active, PhiT, P, Q, level, lf_out, lg_out, lh_out, lo, hi, *_pairs(PhiT.shape[0]))
     else:
-        _softmax_range(W, active, PhiT, Yt, level, sf_out, sg_out, sh_out, lo, hi)
+        _softmax_range(W, active, PhiT, Yt, level, sf_out, sg_out, sh_out, lo, hi, *_pairs(PhiT.shape[0]))
 
 
 def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, sf_out, sg_out, sh_out,
@@ -491,7 +496,7 @@ def _chunk_sums(kind, W, active, PhiT, P, Q, Yt, level, lf_out, lg_out, lh_out, 
 # --------------------------------------------------------------------------------------
 # the Newton direction and the step bound
 # --------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _direction(grad, H, jitter, d, L, u):
     """d = -H^-1 grad and the squared Newton decrement lambda^2 = grad . H^-1 grad of one group
     (``grad`` (D,), ``H`` (D, D); ``d`` (D,) is written, ``L`` (D, D) and ``u`` (D,) are scratch),
@@ -549,7 +554,7 @@ def _direction(grad, H, jitter, d, L, u):
     return s2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def step_bound(kind, d, lam2, l2, absmax, K):
     """An upper bound on f(x + d) - f(x) for the Newton step d of one group, from the pass at x
     alone (no pass at x + d): the self-concordance bound of :mod:`contacthmm.parts.logistic`,
@@ -600,7 +605,7 @@ PSI_SERIES_BELOW = 1e-3
 _REFRESH, _TRIAL, _IDLE = 0, 1, 2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _copy_row(k, src, dst):
     # dst[k] = src[k], written out: a slice assignment compiles numba's shape-mismatch error
     # message machinery (seconds of compile time for nothing)
@@ -608,7 +613,7 @@ def _copy_row(k, src, dst):
         dst[k, j] = src[k, j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def _take_derivatives(k, ge, He, g, H):
     # g[k] = ge[k], H[k] = He[k] (see _copy_row)
     D = g.shape[1]
@@ -684,11 +689,12 @@ def newton_solve(kind, X0, PhiT, P, Q, Yt, l2, max_iter, threshold, step_tol, ar
 
 
 #: Rows of the per-group flags of :func:`_newton_advance`: the trial point's gradient and Hessian
-#: are wanted; the trial is the one of the last step after the stopping test; converged.
-_DERIVS, _LAST, _CONVERGED, _N_FLAGS = 0, 1, 2, 3
+#: are wanted; the trial is the one of the last step after the stopping test; converged; a new
+#: direction is due (scratch of one call).
+_DERIVS, _LAST, _CONVERGED, _NEED, _N_FLAGS = 0, 1, 2, 3, 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, shrinks, steps, state, flags, mask,
                     fe, ge, He, l2, max_iter, threshold, step_tol, armijo, shrink, max_backtracks, rounding, jitter,
                     absmax, K):
@@ -709,7 +715,9 @@ def _newton_advance(kind, update, first, X, Xe, f, f_start, g, H, d, lam2, t, sh
     last = flags[_LAST]
     converged = flags[_CONVERGED]
     if update:
-        need = np.zeros(G, np.bool_)     # a new direction is due
+        need = flags[_NEED]              # a new direction is due (scratch: a row of the flags, so
+        for k in range(G):               # that no bool array is allocated here)
+            need[k] = False
         for k in range(G):
             if not mask[k]:
                 continue

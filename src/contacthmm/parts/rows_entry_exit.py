@@ -18,7 +18,8 @@ A = diag(1 - e) + e init^T.  Three forms of the same terms:
   inside the loops, the functions the fused kernels and the Newton passes compile anyway) (the posterior, Viterbi, the
   log-space fallback of EM);
 * :func:`entry_exit_probabilities` -- e, 1 - e and init themselves at a range of columns (the
-  fused EM kernel, whose scaled recursion needs no logarithm).
+  fused EM kernel, whose scaled recursion needs no logarithm, and sampling, which then compiles
+  nothing the fit did not).
 
 The scalar rows are compiled with ``inline="always"`` (numba copies them into each caller);
 the two block forms are ordinary compiled functions, called once per block or sequence.

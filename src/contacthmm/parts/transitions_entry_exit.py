@@ -47,7 +47,7 @@ import numpy as np
 from contacthmm.engine.messages import EntryExitTransitions as EngineEntryExit
 from contacthmm.errors import ModelError, ModelFileError
 from contacthmm.logspace import log_softmax
-from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
+from contacthmm.parts.rows_entry_exit import entry_exit_log_terms, entry_exit_probabilities
 from contacthmm.parts.base import (
     Batch, field_path, one_hot, part_reader, part_repr, sample_categorical, sample_next_modes,
 )
@@ -153,8 +153,25 @@ class EntryExitTransitions(StandardizedFeatures):
 
     def sample(self, modes, features: np.ndarray, mass: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         """Draw rho_t+1 given rho_t = modes (n,) at n samples of raw features, (n,) (from the row
-        of diag(1 - e) + e init^T: the same marginal as drawing eps, then the initiation)."""
-        return sample_next_modes(self.log_matrix(features), modes, rng)
+        of diag(1 - e) + e init^T: the same marginal as drawing eps, then the initiation).
+
+        The row is formed from the probabilities e, 1 - e and init of the fused EM kernel's row
+        (:func:`~contacthmm.parts.rows_entry_exit.entry_exit_probabilities`, compiled by the fit
+        already), so that sampling compiles nothing more; features with a NaN or an infinity
+        take the log-space row of :meth:`log_matrix`."""
+        PhiT = np.ascontiguousarray(self._phi(features).T)
+        K, n = self.n_modes, PhiT.shape[1]
+        modes = np.asarray(modes, dtype=np.int64)
+        zt, zi, ex, e, st, ini = (np.empty(K * n) for _ in range(6))
+        if entry_exit_probabilities(PhiT, np.ascontiguousarray(self.theta_term_), np.ascontiguousarray(self.theta_init_),
+                                    0, n, zt, zi, ex, np.empty(n), e, st, ini) > 0:
+            return sample_next_modes(self.log_matrix(features), modes, rng)
+        rows = np.arange(n)
+        e, st, ini = e.reshape(K, n), st.reshape(K, n), ini.reshape(K, n)
+        row = e[modes, rows][:, None] * ini.T                 # A[rho_t, j] = e init_j + (1 - e) 1{j = rho_t}
+        row[rows, modes] += st[modes, rows]
+        with np.errstate(divide="ignore"):                    # a probability that underflowed to 0: log 0 = -inf
+            return sample_categorical(np.log(row), rng)
 
     # -- learning -----------------------------------------------------------------------
     def fit_weights(self, batch: Batch, stay_T: np.ndarray, term_T: np.ndarray, init_T: np.ndarray,
