@@ -76,3 +76,26 @@ def test_the_environment_turns_the_notice_off(monkeypatch):
     monkeypatch.setenv("CONTACTHMM_COMPILE_NOTICE", "0")
     with compile_notice("fit") as listener:
         assert listener is None
+
+
+def test_the_notice_quotes_the_measured_first_run():
+    """The waits the notice names hold the figures of benchmarks/bench_compile.py (cold cache,
+    wall seconds): the demo's, and every model's first fit."""
+    import json
+    import re
+
+    from contacthmm.cli import _compile_notice as notice
+
+    figures = json.loads((Path(__file__).resolve().parents[2] / "benchmarks" / "results" /
+                          "bench_compile.json").read_text())["figures"]
+
+    def span(text):
+        lo, hi = re.search(r"about (\d+)-(\d+) s", text).groups()
+        return int(lo), int(hi)
+
+    lo, hi = span(notice_text("demo"))
+    assert lo <= figures["cold_cache_demo_s"] <= hi
+    lo, hi = span(notice_text("fit"))
+    assert (lo, hi) == span(f"about {notice.MODEL_COMPILE_SECONDS} s")
+    fits = [v for k, v in figures.items() if k.startswith("cold_cache_first_fit_s_")]
+    assert len(fits) == 4 and all(lo <= v <= hi for v in fits), fits

@@ -19,16 +19,21 @@ import sys
 #: Commands that run numba kernels (the others never import numba, and stay fast).
 COMPUTING_COMMANDS = frozenset({"demo", "fit", "estimate-mass", "predict", "replicate", "lfd", "segment", "select"})
 
-#: What a user waits for the first time, in seconds: ``contacthmm demo`` with an empty numba cache
-#: (``benchmarks/bench_compile.py``, ``cold_cache_demo_s``: 21 s on 2 idle cores, 25-30 s on busy
-#: ones); a first fit of one model compiles part of that.
-FIRST_COMPILE_SECONDS = "20-30"
+#: What a user waits for the first time, in seconds (``benchmarks/bench_compile.py`` on 2 cores,
+#: an empty numba cache, wall time): ``contacthmm demo`` about 20 s on idle cores, 25-35 s on busy
+#: ones; the first fit of one model 10-25 s (GaussianHMM and the ARHMMs about 13 s, STARHMM-STD
+#: 16 s, STARHMM-EE 24 s).  A command compiles the kernels of the models it fits or uses, so its
+#: wait is that range per kind of model (``replicate`` fits all four).
+DEMO_COMPILE_SECONDS = "20-30"
+MODEL_COMPILE_SECONDS = "10-25"
 
 
 def notice_text(command: str) -> str:
     """The one line printed when ``command`` starts compiling."""
-    return (f"contacthmm {command}: compiling the numba kernels for their first use (once, about "
-            f"{FIRST_COMPILE_SECONDS} s; later runs load them from the cache on disk)")
+    wait = f"about {DEMO_COMPILE_SECONDS} s" if command == "demo" else \
+        f"about {MODEL_COMPILE_SECONDS} s per kind of model"
+    return (f"contacthmm {command}: compiling the numba kernels for their first use (once, {wait}; later "
+            f"runs load them from the cache on disk)")
 
 
 @contextlib.contextmanager

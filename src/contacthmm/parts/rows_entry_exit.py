@@ -96,7 +96,7 @@ def entry_exit_log_terms(PhiT, theta_term, theta_init):
     z = np.empty(B)
     e = np.empty(B)
     soft = np.empty(B)
-    u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_chunk
+    u = np.empty(K * B)             # class k's logits in [k B, (k + 1) B), as in _softmax_range
     eu = np.empty(K * B)
     zmax = np.empty(B)
     s = np.empty(B)
