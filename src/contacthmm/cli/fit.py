@@ -57,7 +57,7 @@ def add_stream_arguments(p) -> None:
                         "(default: a CSV or .npz file, by its suffix)")
     p.add_argument("--map", default=None, help="import map (TOML) of a lerobot, robomimic or rosbag data set")
     p.add_argument("--stream", action="store_true",
-                   help="read the data chunk by chunk in every EM iteration instead of holding it in memory")
+                   help="read the data chunk by chunk, holding one chunk in memory at a time (docs/scaling.md)")
     p.add_argument("--chunk-frames", type=count(MAX_CHUNK_FRAMES, "chunk frames"), default=None,
                    help="with --stream: most frames of a chunk (lerobot, robomimic; default 1000000)")
     p.add_argument("--dask", default=None, metavar="local:N|tcp://HOST:PORT",
