@@ -61,3 +61,15 @@ def test_command_line_bar_only_on_a_terminal_and_not_with_quiet(tmp_path, capsys
     assert "reading data files" in capsys.readouterr().err
     assert main(argv + ["--quiet"]) == 0
     assert "reading" not in capsys.readouterr().err
+
+
+def test_a_bar_closed_by_its_user_is_forgotten(capsys, no_delay):
+    """A job that opens and closes a bar per pass (a streamed fit's E-steps) holds none of them."""
+    before = list(progress_module._open_bars)
+    for _ in range(3):
+        bar = progress_module.progress_bar(True, 2, "E-step", "chunk")
+        bar.update(2)
+        assert progress_module._open_bars[-1] is bar
+        bar.close()
+    assert progress_module._open_bars == before
+    assert "E-step" in capsys.readouterr().err

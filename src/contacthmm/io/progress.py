@@ -26,14 +26,29 @@ class _NoBar:
         pass
 
 
+class _Bar:
+    """A tqdm bar that leaves the list of open bars when it is closed (by its user or by
+    :func:`closes_bars`), so a long job that opens a bar per pass holds none of the old ones."""
+
+    def __init__(self, bar):
+        self._bar = bar
+
+    def update(self, n: int = 1) -> None:
+        self._bar.update(n)
+
+    def close(self) -> None:
+        _open_bars[:] = [b for b in _open_bars if b is not self]
+        self._bar.close()
+
+
 def progress_bar(enabled: bool, total: int, desc: str, unit: str):
     """A tqdm bar on stderr (``enabled``), else an object with the same ``update`` / ``close``."""
     if not enabled:
         return _NoBar()
     from tqdm import tqdm
 
-    bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, delay=PROGRESS_DELAY,
-               dynamic_ncols=True)
+    bar = _Bar(tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, delay=PROGRESS_DELAY,
+                    dynamic_ncols=True))
     _open_bars.append(bar)
     return bar
 
