@@ -15,16 +15,8 @@ from contacthmm.engine import generated
 from contacthmm.fitting.em import ConvergenceWarning
 from contacthmm.inference import online
 from tests.engine.test_generated import LaplaceResidual
+from tests.inference.test_online_filters import FEATURES, MODELS, data  # noqa: F401 (the data fixture)
 from tests.models._arhmm_truth import massindep_model, sample_set
-from tests.models._synthetic import dataset
-
-MODELS = ["arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee"]
-FEATURES = "box-hand, desired-hand, mass"
-
-
-@pytest.fixture(scope="module")
-def data():
-    return dataset([0.5, 1.0, 1.5], 3, seed=11, n_steps=25)
 
 
 @pytest.fixture(scope="module")

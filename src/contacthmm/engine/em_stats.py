@@ -175,11 +175,7 @@ class LaneLayout:
         from contacthmm.engine import kernels_lanes, kernels_scaled
 
         offsets, lengths, lane_sequence, block_offsets, padding = cls._blocks(lengths)
-        y = np.ascontiguousarray(y, dtype=float)
-        X = np.ascontiguousarray(X, dtype=float)
-        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
-                             f"{np.shape(X)}")
+        y, X = _step_arrays(y, X, offsets)
         if not (padding <= LANE_MAX_PADDING if force is None else force):
             return cls(lengths)
         W = lane_sequence.shape[1]
@@ -316,6 +312,23 @@ def _dense_plan(transitions, offsets, K):
     return log_A, seq_matrix, plan
 
 
+def _step_arrays(y, X, offsets) -> tuple[np.ndarray, np.ndarray]:
+    """The targets and regressors as contiguous float arrays of sum(lengths) rows each."""
+    y = np.ascontiguousarray(y, dtype=float)
+    X = np.ascontiguousarray(X, dtype=float)
+    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
+        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
+    return y, X
+
+
+def _initial_logs(log_pi, offsets, K: int) -> np.ndarray:
+    """log p(rho_1) of every sequence, (n_sequences, K) without NaN."""
+    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
+        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
+    return log_pi
+
+
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
                   layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
@@ -358,14 +371,8 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
         raise ModelError("em_statistics needs y and X unless given a lane layout that serves the model "
                          "(layout.serves(K))")
     if not in_layout:
-        y = np.ascontiguousarray(y, dtype=float)
-        X = np.ascontiguousarray(X, dtype=float)
-        if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-            raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and "
-                             f"{np.shape(X)}")
-    log_pi = np.ascontiguousarray(log_pi, dtype=float)
-    if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
-        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
+        y, X = _step_arrays(y, X, offsets)
+    log_pi = _initial_logs(log_pi, offsets, K)
     dense = _dense_plan(transitions, offsets, K)
     if dense is None:
         return None
@@ -461,13 +468,8 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths) -> EMStatis
 
     offsets = _offsets(lengths)
     K = int(row["n_modes"])
-    y = np.ascontiguousarray(y, dtype=float)
-    X = np.ascontiguousarray(X, dtype=float)
-    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
-    log_pi = np.ascontiguousarray(log_pi, dtype=float)
-    if log_pi.shape != (len(offsets) - 1, K) or np.any(np.isnan(log_pi)):
-        raise ModelError(f"log_pi must be (n_sequences, K)={(len(offsets) - 1, K)} without NaN, got {log_pi.shape}")
+    y, X = _step_arrays(y, X, offsets)
+    log_pi = _initial_logs(log_pi, offsets, K)
     dense = _dense_plan(transitions, offsets, K)
     if dense is None:
         return None
@@ -643,17 +645,12 @@ def _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, 
     offsets = _offsets(lengths)
     n_seq = len(offsets) - 1
     n_tr = int(offsets[-1]) - n_seq
-    y = np.ascontiguousarray(y, dtype=float)
-    X = np.ascontiguousarray(X, dtype=float)
+    y, X = _step_arrays(y, X, offsets)
     K = len(const)
-    log_pi = np.ascontiguousarray(log_pi, dtype=float)
+    log_pi = _initial_logs(log_pi, offsets, K)
     PhiT = np.ascontiguousarray(PhiT, dtype=float)
     theta_term = np.ascontiguousarray(theta_term, dtype=float)
     theta_init = np.ascontiguousarray(theta_init, dtype=float)
-    if y.ndim != 2 or X.ndim != 2 or len(y) != offsets[-1] or len(X) != offsets[-1]:
-        raise ModelError(f"y and X must have sum(lengths)={offsets[-1]} rows, got {np.shape(y)} and {np.shape(X)}")
-    if log_pi.shape != (n_seq, K) or np.any(np.isnan(log_pi)):
-        raise ModelError(f"log_pi must be (n_sequences, K)={(n_seq, K)} without NaN, got {log_pi.shape}")
     if PhiT.ndim != 2 or PhiT.shape[1] != n_tr or theta_term.shape != (K, PhiT.shape[0]) \
             or theta_init.shape != theta_term.shape:
         raise ModelError(f"PhiT must be (F+1, n_transitions={n_tr}) and theta_term, theta_init (K={K}, F+1), got "

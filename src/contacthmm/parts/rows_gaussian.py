@@ -162,14 +162,15 @@ def residual_gaussian_row(y, t, X, A, Linv, const, k, r):
     return residual_log_density(y, t, X, t, A, Linv, const, k, r)
 
 
-def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
-    """G[k] += gamma[k] z_t z_t^T, lower triangle, for every mode k: z_t = [x_t, y_t] (written
-    to the scratch z, at least R + Dy long), gamma (K,) the posterior of step t, G (K, R + Dy,
-    R + Dy); the weighted least squares of the M-step solve from these sums."""
+@njit(cache=True, inline=INLINE)
+def weighted_gram_step(y, t, X, w, G, z):
+    """G[k] += w[k] z_t z_t^T, lower triangle, for every mode k: z_t = [x_t, y_t] (written to
+    the scratch z, at least R + Dy long; ``w`` (K,) must not overlap its first R + Dy entries),
+    G (K, R + Dy, R + Dy).  The step's term of every emission's weighted least squares."""
     R = X.shape[1]
     Dy = y.shape[1]
     P = R + Dy
-    K = gamma.shape[0]
+    K = w.shape[0]
     for i in range(R):
         z[i] = X[t, i]
     for i in range(Dy):
@@ -179,4 +180,11 @@ def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
         for j in range(i + 1):
             zz = zi * z[j]
             for k in range(K):
-                G[k, i, j] += gamma[k] * zz
+                G[k, i, j] += w[k] * zz
+
+
+def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
+    """G[k] += gamma[k] z_t z_t^T, lower triangle, for every mode k: z_t = [x_t, y_t] (written
+    to the scratch z, at least R + Dy long), gamma (K,) the posterior of step t, G (K, R + Dy,
+    R + Dy); the weighted least squares of the M-step solve from these sums."""
+    weighted_gram_step(y, t, X, gamma, G, z)

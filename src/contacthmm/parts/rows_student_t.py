@@ -39,7 +39,7 @@ import numpy as np
 from numba import njit
 from scipy.special import betaln, gammaln
 
-from contacthmm.parts.rows_gaussian import INLINE, log_normalizer, residual_log_density
+from contacthmm.parts.rows_gaussian import INLINE, log_normalizer, residual_log_density, weighted_gram_step
 
 
 @njit(cache=True, inline=INLINE)
@@ -81,16 +81,7 @@ def student_t_gram_statistics(y, t, X, A, Linv, nu, log_const, zero, gamma, G, s
     for k in range(K):
         d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
         scratch[P + k] = gamma[k] * scale_weight(d2, nu[k], Dy)
-    for i in range(R):
-        scratch[i] = X[t, i]
-    for i in range(Dy):
-        scratch[R + i] = y[t, i]
-    for i in range(P):
-        zi = scratch[i]
-        for j in range(i + 1):
-            zz = zi * scratch[j]
-            for k in range(K):
-                G[k, i, j] += scratch[P + k] * zz
+    weighted_gram_step(y, t, X, scratch[P:P + K], G, scratch)
 
 
 def dof_log_term(nu, D):
