@@ -45,6 +45,21 @@ def test_streamed_fit_equals_the_in_memory_fit(folder, capsys):
     assert s.emission_.Sigma_ == pytest.approx(m.emission_.Sigma_, rel=1e-8)
 
 
+def test_dask_local_2_gives_the_serial_streamed_model(folder, capsys):
+    """``--dask local:2`` starts its own LocalCluster of two workers, which read the chunks
+    themselves; the model equals the serial streamed fit's to the bit."""
+    rc, out, err = _run(["fit", folder / "runs", "--format", "npz", "--stream", "--out", folder / "s.json", *FIT],
+                        capsys)
+    assert rc == 0, err
+    rc, out, err = _run(["fit", folder / "runs", "--format", "npz", "--stream", "--dask", "local:2",
+                         "--out", folder / "d.json", *FIT], capsys)
+    assert rc == 0, err
+    s, d = load_model(folder / "s.json"), load_model(folder / "d.json")
+    assert d.log_likelihood_ == s.log_likelihood_ and d.n_iter_ == s.n_iter_
+    assert (d.emission_.A_ == s.emission_.A_).all() and (d.emission_.Sigma_ == s.emission_.Sigma_).all()
+    assert (d.transitions_.log_T_ == s.transitions_.log_T_).all()
+
+
 @pytest.mark.parametrize("extra, message", [
     (["--format", "lerobot", "--stream"], "needs an import map"),
     (["--format", "npz", "--stream", "--chunk-frames", "10"], "chunk_frames does not apply"),
