@@ -32,21 +32,9 @@ import numpy as np
 from contacthmm.errors import DataError
 from contacthmm.lfd.hmm import GaussianHMM, _GaussianEM
 from contacthmm.parts.base import Batch
+from contacthmm.stream.prepass import demonstration_arrays
 
 __all__ = ["DemonstrationChunks", "DemonstrationFiles", "StreamedGaussianEM", "fit_stream_hmm"]
-
-
-def _arrays(chunk, index: int) -> list:
-    arrays = [chunk] if isinstance(chunk, np.ndarray) else list(chunk)
-    out = []
-    for a in arrays:
-        a = np.asarray(a, dtype=float)
-        if a.ndim != 2 or a.shape[0] < 1:
-            raise DataError(f"chunk {index}: a demonstration must be a (T, D) array of samples, got shape {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise DataError(f"chunk {index}: a demonstration holds NaN or inf values; clean or drop them")
-        out.append(a)
-    return out
 
 
 class DemonstrationChunks:
@@ -125,7 +113,7 @@ class _DemoTable:
     def summary(chunk, index: int):
         from contacthmm.stream.prepass import MinMaxRange
 
-        arrays = _arrays(chunk, index)
+        arrays = demonstration_arrays(chunk, index)
         return np.array([len(a) for a in arrays], dtype=np.int64), MinMaxRange.summary(arrays, index)
 
     def merge(self, summary, index: int) -> None:

@@ -36,6 +36,21 @@ from contacthmm.errors import DataError, ModelError
 __all__ = ["CompensatedSum", "FeatureMoments", "Layout", "LayoutCheck", "MassSettings", "MinMaxRange", "prepass"]
 
 
+
+def demonstration_arrays(chunk, index: int) -> list:
+    """A chunk of demonstrations (one (T, D) array, or a sequence of them) as float arrays, each
+    checked: two-dimensional, at least one sample, finite."""
+    arrays = [chunk] if isinstance(chunk, np.ndarray) else list(chunk)
+    out = []
+    for a in arrays:
+        a = np.asarray(a, dtype=float)
+        if a.ndim != 2 or a.shape[0] < 1:
+            raise DataError(f"chunk {index}: a demonstration must be a (T, D) array of samples, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise DataError(f"chunk {index}: a demonstration holds NaN or inf values; clean or drop them")
+        out.append(a)
+    return out
+
 class CompensatedSum:
     """A running sum of arrays of one shape with Neumaier's compensation: the result carries the
     rounding error of the additions, so it does not depend (beyond the last bit) on how the
@@ -217,14 +232,7 @@ class MinMaxRange:
     @staticmethod
     def summary(chunk, index: int = 0):
         """Every array's (lo, hi) per column, in order (on a worker)."""
-        arrays = [chunk] if isinstance(chunk, np.ndarray) else list(chunk)
-        out = []
-        for a in arrays:
-            a = np.asarray(a, dtype=float)
-            if a.ndim != 2 or a.shape[0] < 1:
-                raise DataError(f"the scaler needs (n, D) arrays of samples, got shape {a.shape} in chunk {index}")
-            out.append((a.min(axis=0), a.max(axis=0)))
-        return out
+        return [(a.min(axis=0), a.max(axis=0)) for a in demonstration_arrays(chunk, index)]
 
     def merge(self, summary, index: int = 0) -> None:
         """Add a chunk's :meth:`summary`, in the chunk order."""
