@@ -11,7 +11,7 @@ from contacthmm.data.npz_format import save_npz
 from contacthmm.errors import ContactHMMError, DataError
 from contacthmm.models.switching import SwitchingModel
 from contacthmm.stream import TrajectoryFiles
-from contacthmm.stream.executor import DaskMap, parse_dask
+from contacthmm.stream.executor import DaskMap, chunk_map, parse_dask
 from contacthmm.stream.fit import chunk_e_step, fit_stream
 from tests.stream._data import pushes
 
@@ -101,6 +101,14 @@ def test_a_worker_lost_mid_iteration_is_retried(client, files, tmp_path):
     for g, w in zip(got, want):                   # the lost chunk was run again: every chunk, in order
         np.testing.assert_array_equal(g.log_likelihood, w.log_likelihood)
         np.testing.assert_array_equal(g.gram, w.gram)
+
+
+def test_chunk_map_bounds_the_tasks_out_per_worker(client, files):
+    # (a worker killed by an earlier test may still be on its way back)
+    n_workers = len(client.scheduler_info()["workers"])
+    assert n_workers >= 1
+    assert chunk_map(TrajectoryFiles(files), client, in_flight_per_worker=2).max_in_flight == 2 * n_workers
+    assert chunk_map(TrajectoryFiles(files), client).max_in_flight is None
 
 
 def test_dask_spec():

@@ -9,6 +9,11 @@ over the chunk's sequences and one row per sequence, never per-step arrays), and
 them in the chunk order, whichever worker finished first: so a Dask fit gives the serial fit's
 numbers.
 
+A map may bound the tasks it has out at once (``max_in_flight``): then the next chunk is submitted
+as each result is used, so at most that many finished results wait on the workers for the client
+to take them in order.  The streamed segmentation bounds them (its results hold a chunk's per-step
+rows); a fit does not (its results are sums and one row per sequence).
+
 A task that fails raises its error here, the worker's own (a file it cannot read names the file)
 or one line naming the chunk.  A worker lost mid-task (killed, out of memory, its machine gone) is
 replaced and the chunk run again on another worker by Dask's scheduler, up to its
@@ -89,9 +94,13 @@ class DaskMap:
     cache : ChunkCache, optional
         The fit's chunk cache; then chunk i goes to the same worker in every pass (so that its
         cache is hit) while that worker is there, and may run elsewhere when it is busy or gone.
+    max_in_flight : int, optional
+        At most this many chunks submitted and not yet used by the client (the next one is
+        submitted as each result is used, in the chunk order); None submits every chunk of a
+        pass at once.
     """
 
-    def __init__(self, source, client, own: bool = False, cluster=None, cache=None):
+    def __init__(self, source, client, own: bool = False, cluster=None, cache=None, max_in_flight: int | None = None):
         if not hasattr(source, "descriptors"):
             raise ContactHMMError("a Dask fit needs a chunked source whose workers read their chunks themselves "
                                   "(LeRobotSource, RobomimicSource, RosbagSource, TrajectoryFiles, TrajectoryChunks; "
@@ -105,6 +114,10 @@ class DaskMap:
         # would be answered with that fit's result
         self._token = uuid.uuid4().hex
         self.cache, self._placement = cache, {}
+        if max_in_flight is not None and (isinstance(max_in_flight, bool) or int(max_in_flight) != max_in_flight
+                                          or max_in_flight < 1):
+            raise ValueError(f"max_in_flight must be a positive integer or None, got {max_in_flight!r}")
+        self.max_in_flight = None if max_in_flight is None else int(max_in_flight)
 
     def _workers(self) -> list:
         """Chunk i's worker, kept from pass to pass; a chunk whose worker left gets one of the others."""
@@ -123,16 +136,21 @@ class DaskMap:
         self._round += 1
         # the parameters travel with every task (they are small): a task run again after its
         # worker died finds everything it needs in itself
-        indices = range(len(self.descriptors)) if each is None else sorted(each)
+        indices = list(range(len(self.descriptors)) if each is None else sorted(each))
         where = self._workers() if self.cache is not None else [None] * len(self.descriptors)
-        futures = [self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
+
+        def submit(i):
+            return self.client.submit(_on_chunk, self._source, self.descriptors[i], fn, _lead(i, with_index, each),
                                       args, self.cache, pure=False,
                                       key=f"contacthmm-chunk-{self._token}-{self._round}-{i}",
                                       workers=None if where[i] is None else [where[i]],
                                       allow_other_workers=where[i] is not None)
-                   for i in indices]
+
+        window = len(indices) if self.max_in_flight is None else self.max_in_flight
+        pending = {i: submit(i) for i in indices[:window]}
         try:
-            for i, fut in zip(indices, futures):   # in the global order, whichever finished first
+            for n, i in enumerate(indices):   # in the global order, whichever finished first
+                fut = pending.pop(i)
                 try:
                     yield fut.result()
                 except distributed.client.FutureCancelledError:
@@ -152,8 +170,10 @@ class DaskMap:
                                           f"{exc}") from None
                 finally:
                     fut.release()
+                if n + window < len(indices):   # (after the result is used: the bound holds)
+                    pending[indices[n + window]] = submit(indices[n + window])
         finally:
-            self.client.cancel([f for f in futures if not f.done()], force=True)
+            self.client.cancel([f for f in pending.values() if not f.done()], force=True)
 
     def _name(self, index: int) -> str:
         paths = getattr(self.descriptors[index], "paths", ())
@@ -186,11 +206,13 @@ def parse_dask(spec: str) -> tuple[str, int | str]:
     return "address", spec
 
 
-def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None):
+def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None, in_flight_per_worker: int | None = None):
     """The map of a streamed fit: serial (``dask`` None), or on Dask: ``"local:N"`` starts a
     LocalCluster of N worker processes (one thread each, ``numba_threads`` numba threads each),
     an address (``tcp://host:port``) connects to a running scheduler, a ``distributed.Client``
     is used as it is.  ``cache``: the fit's chunk cache (:mod:`contacthmm.stream.cache`), or None.
+    ``in_flight_per_worker``: on Dask, at most this many chunks out per worker present when the
+    map is made (:class:`DaskMap`'s ``max_in_flight``; at least one chunk); None: no bound.
 
     Raises
     ------
@@ -206,8 +228,13 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None):
 
         raise ContactHMMError("--dask needs the 'distributed' package: install the 'distributed' extra: "
                               + install_hint("distributed")) from None
+    def bound(client):
+        if in_flight_per_worker is None:
+            return None
+        return max(1, int(in_flight_per_worker) * len(client.scheduler_info()["workers"]))
+
     if isinstance(dask, distributed.Client):
-        return DaskMap(source, dask, cache=cache)
+        return DaskMap(source, dask, cache=cache, max_in_flight=bound(dask))
     kind, value = parse_dask(dask)
     cluster = None
     try:
@@ -223,4 +250,11 @@ def chunk_map(source, dask=None, *, numba_threads: int = 1, cache=None):
         if cluster is not None:
             cluster.close()
         raise ContactHMMError(f"cannot reach the Dask scheduler at {dask}: {exc}") from None
-    return DaskMap(source, client, own=True, cluster=cluster, cache=cache)
+    try:
+        max_in_flight = bound(client)
+    except BaseException:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        raise
+    return DaskMap(source, client, own=True, cluster=cluster, cache=cache, max_in_flight=max_in_flight)

@@ -7,7 +7,9 @@ phases, the plot) and counts what it prints, holding one chunk at a time:
 * every chunk is segmented on its own (``SwitchingModel.segment``: a trajectory's Viterbi path
   and posteriors depend on that trajectory only), here or on a Dask worker that reads the chunk
   itself (:mod:`contacthmm.stream.executor`), and sends back its formatted rows; the client
-  writes them in the source's order, whichever worker finished first;
+  writes them in the source's order, whichever worker finished first, with at most
+  ``IN_FLIGHT_PER_WORKER`` chunks per worker out at once (so the rows waiting to be written
+  stay a few chunks' worth, however large the data set);
 * the whole-data summaries come from running counts: the steps in each Viterbi mode (the mode
   shares), the confusion counts of modes against the true labels, from which the best matching
   (Hungarian) and the agreement are computed once all chunks are in, as in memory;
@@ -45,6 +47,9 @@ __all__ = ["Columns", "StreamedSegmentation", "chunk_segment", "segment_stream"]
 
 #: Trajectories whose estimated mass is named in :attr:`StreamedSegmentation.estimated`.
 SHOWN_ESTIMATES = 10
+#: On Dask, chunks submitted and not yet written, per worker: two keep a worker busy while the
+#: client writes the chunk before.
+IN_FLIGHT_PER_WORKER = 2
 
 
 @dataclass(frozen=True)
@@ -456,7 +461,9 @@ def segment_stream(model, source, out=None, *, phases=None, plot=None, candidate
     model._check_fitted()
     outputs = {name: p for name, p in (("out", out), ("phases", phases), ("plot", plot)) if p is not None}
     folder = Path(next(iter(outputs.values()))).parent if outputs else Path(tempfile.gettempdir())
-    chunks = chunk_map(source, dask, numba_threads=numba_threads)   # a bad --dask is refused before any read
+    # a bad --dask is refused before any read; the chunks' rows wait on the workers until written
+    # in order, so a few per worker are out at once
+    chunks = chunk_map(source, dask, numba_threads=numba_threads, in_flight_per_worker=IN_FLIGHT_PER_WORKER)
     try:
         first = next(iter(source), None)
         if first is None:
