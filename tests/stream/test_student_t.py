@@ -79,6 +79,32 @@ def test_the_nu_rule_on_sums_is_the_rule_on_the_data():
     assert choose_dof(lambda nus: pytest.fail("asked"), 0.0, D, 7.0) == 7.0
 
 
+def test_the_nu_search_asks_for_few_passes_and_finds_the_root():
+    # every call of sums is a pass over the chunks of a streamed fit: the grid's first call
+    # brackets the root, so brentq starts on an interval 1.5x wide, not on six decades
+    from scipy.special import digamma
+
+    from contacthmm.parts.emission_student_t import _weighted_log1p, _weighted_score_terms
+
+    rng = np.random.default_rng(1)
+    for nu_true, D in ((1.5, 1), (4.0, 2), (20.0, 3)):
+        n = 3000
+        y = rng.standard_t(nu_true, size=(n, D))
+        d2, g = np.sum(y * y, axis=1), rng.uniform(0.2, 1.0, n)
+        calls = []
+
+        def sums(nus):
+            calls.append(len(nus))
+            return (np.array([_weighted_log1p(g, d2, nu) for nu in nus]),
+                    np.array([_weighted_score_terms(g, d2, nu, float(D)) for nu in nus]))
+
+        nu = choose_dof(sums, float(g.sum()), D, 10.0)
+        assert len(calls) <= 12 and calls[0] == 35 and all(c == 1 for c in calls[1:])
+        # an interior root of the ECME equation, to brentq's tolerance
+        score = digamma((nu + D) / 2) - digamma(nu / 2) + _weighted_score_terms(g, d2, nu, float(D)) / g.sum()
+        assert 1.0 < nu < 1e6 and abs(score) < 1e-8
+
+
 def test_the_modes_searches_share_their_passes():
     from contacthmm.stream.fit import side_by_side
 

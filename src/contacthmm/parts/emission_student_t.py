@@ -28,7 +28,8 @@ the modes' posteriors gamma_t(k) from the engine's forward-backward):
       psi((nu + Dy)/2) - psi(nu/2) + (1/n_k) sum_t gamma_t(k) [ (delta_tk^2 - Dy) / (nu + delta_tk^2)
                                                                 - log(1 + delta_tk^2 / nu) ] = 0
 
-  is solved by ``scipy.optimize.brentq`` on [:data:`DOF_MIN`, :data:`DOF_MAX`]; the root, both
+  is solved by ``scipy.optimize.brentq`` in an interval of a geometric grid on [:data:`DOF_MIN`,
+  :data:`DOF_MAX`] where its left side falls from positive to negative; the root, the grid, both
   ends and the current nu_k are compared by the objective itself and the best is kept, so the
   step never lowers it.  By default (``tied_dof=True``) one nu maximises the sum of that
   objective over the modes (the same equation with the sums over t and k); ``tied_dof=False``
@@ -82,6 +83,11 @@ DOF_MIN = 1.0
 #: (delta^4 - 2 D delta^2) / (4 nu) nats, nothing a fit can tell apart; the bound also keeps
 #: the log-gamma terms accurate.
 DOF_MAX = 1e6
+
+#: Interior points of the geometric grid on [DOF_MIN, DOF_MAX] whose values bracket the root
+#: for ``brentq`` (:func:`choose_dof`): neighbours 1.5x apart, so the search starts on an
+#: interval of a half instead of six decades.
+DOF_GRID = 32
 
 #: brentq's tolerances for nu (absolute and relative): far below what the data can resolve.
 DOF_XTOL = 1e-10
@@ -177,27 +183,44 @@ def choose_dof(sums, n: float, D: int, current: float) -> float:
     """:func:`fit_dof`'s rule on the data's sums alone: ``sums(nus)`` gives, for the degrees of
     freedom ``nus`` (a list), the arrays sum_t g_t log(1 + d2_t / nu) and
     sum_t g_t [(d2_t - D) / (nu + d2_t) - log(1 + d2_t / nu)] (those of every nu asked at once,
-    so that a streamed fit reads its data once per call); ``n`` = sum_t g_t.  The objective at
-    the current nu and both ends and the equation at the ends come from one call, every step of
-    ``brentq`` from one call, the objective at its root from one more."""
+    so that a streamed fit reads its data once per call); ``n`` = sum_t g_t.
+
+    One call evaluates the objective and the ECME equation at the current nu, both ends and
+    the :data:`DOF_GRID` points of a geometric grid between them; every interval of the grid
+    where the equation falls from positive to negative holds a maximum, and ``brentq`` finds
+    the root in the interval whose ends have the largest objective (one call per step: 4 to 10
+    on a grid interval, where the whole range took about 30).
+    The best of the current nu, the ends, the grid and the root by the objective is returned:
+    the step never lowers it."""
     from scipy.optimize import brentq   # here: scipy.optimize costs the registry's import a tenth of a second
 
     if not n > 0:
         return float(current)
-    candidates = [float(current), DOF_MIN, DOF_MAX]
+    grid = list(np.geomspace(DOF_MIN, DOF_MAX, DOF_GRID + 2))   # (the ends included)
+    candidates = [float(current)] + [float(v) for v in grid]
     log1p_sums, score_sums = sums(candidates)
+    known = {nu: (a, b) for nu, a, b in zip(candidates, log1p_sums, score_sums)}
 
-    def objective(nu, log1p_sum):   # the nu-dependent part of sum_t g_t log t_nu(y_t)
-        return float(n * dof_log_term(nu, D) - 0.5 * (nu + D) * log1p_sum)
+    def at(nu):   # (log1p sum, score sum) at nu: one call unless already asked
+        if nu not in known:
+            a, b = sums([nu])
+            known[nu] = (a[0], b[0])
+        return known[nu]
 
-    def score(nu, score_sum):       # 2 / n times its derivative in nu (the ECME equation)
-        return float(digamma(0.5 * (nu + D)) - digamma(0.5 * nu) + score_sum / n)
+    def objective(nu):   # the nu-dependent part of sum_t g_t log t_nu(y_t)
+        return float(n * dof_log_term(nu, D) - 0.5 * (nu + D) * at(nu)[0])
 
-    values = [objective(c, v) for c, v in zip(candidates, log1p_sums)]
-    if score(DOF_MIN, score_sums[1]) > 0 > score(DOF_MAX, score_sums[2]):
-        root = brentq(lambda nu: score(nu, sums([nu])[1][0]), DOF_MIN, DOF_MAX, xtol=DOF_XTOL, rtol=DOF_RTOL)
+    def score(nu):       # 2 / n times its derivative in nu (the ECME equation)
+        return float(digamma(0.5 * (nu + D)) - digamma(0.5 * nu) + at(nu)[1] / n)
+
+    values = [objective(c) for c in candidates]
+    on_grid = values[1:]
+    falls = [i for i in range(len(grid) - 1) if score(grid[i]) > 0 > score(grid[i + 1])]
+    if falls:
+        i = max(falls, key=lambda i: max(on_grid[i], on_grid[i + 1]))
+        root = brentq(score, grid[i], grid[i + 1], xtol=DOF_XTOL, rtol=DOF_RTOL)
         candidates.append(root)
-        values.append(objective(root, sums([root])[0][0]))
+        values.append(objective(root))
     return candidates[int(np.argmax(values))]   # the first of equal values: the current nu
 
 
