@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_t
 
-from contacthmm.engine import dispatch, generated, kernels_fused, messages
+from contacthmm.engine import dispatch, em_stats, generated, kernels_fused, kernels_lanes, messages
 from contacthmm.engine.em_stats import EMStatistics, row_em_statistics
 from contacthmm.engine.messages import DenseTransitions
 from contacthmm.parts.emission_student_t import StudentTResidualEmission
@@ -220,18 +220,33 @@ def _fit(name, data, emission, general: bool, monkeypatch=None):
     ("arhmm-massdep", StudentTResidualEmission(tied_dof=False)),
     ("arhmm-massindep", StudentTResidualEmission(fit_dof=False, dof=5.0)),
 ])
-def test_the_student_t_fits_on_the_fused_path_as_on_the_general_one(data, name, emission, monkeypatch):
+@pytest.mark.parametrize("kernel", ["fused", "lanes"])
+def test_the_student_t_fits_on_the_fused_path_as_on_the_general_one(data, name, emission, kernel, monkeypatch):
+    """On the one-sequence fused kernel (the lane rows hidden from the engine) and on the lane
+    kernel (the batch's layout pays: the lane kernel is chosen by itself)."""
     calls = []
-    real = kernels_fused.row_em_statistics
-    monkeypatch.setattr(kernels_fused, "row_em_statistics", lambda *a, **k: calls.append(1) or real(*a, **k))
+    module, entry = (kernels_fused, "row_em_statistics") if kernel == "fused" else (kernels_lanes,
+                                                                                   "row_lanes_em_statistics")
+    real = getattr(module, entry)
+    monkeypatch.setattr(module, entry, lambda *a, **k: calls.append(1) or real(*a, **k))
+    if kernel == "fused":
+        monkeypatch.setattr(em_stats, "LANE_ROW_ENTRIES", em_stats.LANE_ROW_ENTRIES | {"no-such-entry"})
     fused = _fit(name, data, emission, False)
-    assert len(calls) >= fused.n_iter_          # every E-step of EM ran the fused kernel
-    monkeypatch.setattr(kernels_fused, "row_em_statistics", real)
+    assert len(calls) >= fused.n_iter_          # every E-step of EM ran that kernel
+    monkeypatch.undo()
     general = _fit(name, data, emission, True, monkeypatch)
     np.testing.assert_allclose(fused.history_, general.history_, rtol=1e-10)
-    for attr in ("A_", "Sigma_", "dof_"):
+    for attr in ("A_", "Sigma_", "dof_") if kernel == "fused" else ("Sigma_", "dof_"):
         a, b = getattr(fused.emission_, attr), getattr(general.emission_, attr)
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * np.abs(b).max(), err_msg=attr)
+    if kernel == "lanes":
+        # the lane kernel's Gram sums are reassociated (vectorised) and these regressors nearly
+        # collinear ([m, a, 1] with one mass per push): A_k is fixed along one direction only to
+        # ~1e-7 under a change of rounding (as the Gaussian's, test_kernels_lanes); the regression
+        # on the data, A_k x_t, is what the two fits share
+        X = fused.design_.batch(data).regressors
+        mean = [np.einsum("kij,tj->kti", m.emission_.A_, X) for m in (fused, general)]
+        np.testing.assert_allclose(mean[0], mean[1], rtol=1e-10, atol=1e-10 * np.abs(mean[1]).max())
     for part in ("initial_", "transitions_"):
         for attr, value in vars(getattr(general, part)).items():
             if attr.endswith("_") and isinstance(value, np.ndarray) and value.dtype.kind == "f":
@@ -240,8 +255,8 @@ def test_the_student_t_fits_on_the_fused_path_as_on_the_general_one(data, name, 
 
 
 def test_the_kernels_a_student_t_gets(data):
-    """Dense transitions: the generated fused kernel (no lane layout: the lanes are the Gaussian's);
-    entry-exit and softmax transitions: the general path."""
+    """Dense transitions: the generated fused kernel, and a lane layout for its lane form;
+    entry-exit and softmax transitions: the general path (no layout)."""
     from contacthmm import SwitchingModel
 
     for name, kind in [("arhmm-massindep", "dense"), ("starhmm-ee", None), ("starhmm-std", None)]:
@@ -252,6 +267,6 @@ def test_the_kernels_a_student_t_gets(data):
             m.fit(data)
         batch = m.batch(data)
         assert dispatch.fused_kind(m.parts_, batch) == kind
-        assert dispatch.lane_layout(m.parts_, batch) is None
+        assert (dispatch.lane_layout(m.parts_, batch) is not None) == (kind == "dense")
         got = dispatch.e_step(m.parts_, batch, "statistics")
         assert isinstance(got, EMStatistics if kind else messages.Posterior)

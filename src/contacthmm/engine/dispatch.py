@@ -9,7 +9,8 @@ part and row                       what the part then provides besides its ``row
 =================================  ==========================================================
 emission ``"residual-gaussian"``   ``density_arrays(batch)`` -> (y, X, A, Linv, const), and an
                                    ``m_step`` that takes the Gram statistics
-                                   (:class:`~contacthmm.engine.em_stats.EMStatistics`)
+                                   (:class:`~contacthmm.engine.em_stats.EMStatistics`); its
+                                   row also declares its lane rows (below)
 transitions ``"log-constant"``     ``log_transitions(batch)``: dense, one matrix per sequence
                                    (stationary, or one per mass setting)
 transitions ``"entry-exit"``       ``design_T(batch, "next")``, the design columns (F+1,
@@ -23,8 +24,19 @@ plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel gen
 statistics row (``"statistics"``, with ``"statistics_size"``; :data:`FUSED_ROW_ENTRIES`) runs
 EM with ``"log-constant"`` transitions on the fused kernel generated from both rows
 (:func:`contacthmm.engine.em_stats.row_em_statistics`), its ``m_step`` taking the
-:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics.  The
-lane kernel and the STARHMM-EE kernel remain the ``"residual-gaussian"`` row's own.
+:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics.
+
+The lane kernel (:mod:`contacthmm.engine.kernels_lanes`, ``LANES`` sequences side by side in the
+SIMD lanes) serves an emission whose row declares its *lane rows*, ``"lane_log_density"`` and
+``"lane_statistics"`` (:data:`~contacthmm.engine.em_stats.LANE_ROW_ENTRIES`, with
+``"parameters"`` and ``"n_modes"``), with ``"log-constant"`` transitions: :func:`lane_layout`
+then lays the batch's targets and regressors out once per fit, and the E-step runs the lane
+kernel generated from the lane rows where the layout pays (else the one-sequence fused kernel).
+The residual Gaussian (its lane rows in :mod:`contacthmm.parts.rows_gaussian`) and the Student-t
+residual (:mod:`contacthmm.parts.rows_student_t`) declare them; a row that does also declares
+the fused kernel's rows (:data:`FUSED_ROW_ENTRIES`) unless it is the residual Gaussian's, since
+a failed lane is recomputed from the posteriors by its one-step statistics row.  The STARHMM-EE
+kernel remains the ``"residual-gaussian"`` row's own.
 
 Every other combination -- a part without ``row_parameters``, a row the kernels do not know
 (``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
@@ -101,8 +113,8 @@ FUSED_ROW_ENTRIES = frozenset({"log_density", "statistics", "statistics_size", "
 
 
 def _emission_fused(emission) -> str | None:
-    """``"gaussian"`` for the residual-Gaussian row (its hand-written lane, entry-exit and block
-    kernels and the fused template's Gaussian instance), ``"rows"`` for an emission whose row
+    """``"gaussian"`` for the residual-Gaussian row (its hand-written entry-exit and block kernels
+    and the fused and lane templates' Gaussian instances), ``"rows"`` for an emission whose row
     declares what the generated fused kernel needs (:data:`FUSED_ROW_ENTRIES`), else None."""
     name, entries = row_kind(emission, EMISSION_MATHS)
     if name == RESIDUAL_GAUSSIAN:
@@ -129,12 +141,18 @@ def fused_kind(parts, batch) -> str | None:
     return "dense" if row == LOG_CONSTANT else None
 
 
+def _emission_lanes(emission) -> bool:
+    """Whether the emission's row declares its lane rows (module docstring)."""
+    return em_stats.LANE_ROW_ENTRIES | {"parameters", "n_modes"} <= row_kind(emission, EMISSION_MATHS)[1]
+
+
 def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
-    """The lane layout of the batch's data, made once per fit, for parts the dense fused kernel
-    serves (:func:`fused_kind` ``"dense"``); None for the others (they do not use it)."""
-    if fused_kind(parts, batch) != "dense" or _emission_fused(parts[2]) != "gaussian":
+    """The lane layout of the batch's targets and regressors, made once per fit, for parts the
+    dense fused kernel serves (:func:`fused_kind` ``"dense"``) whose emission declares its lane
+    rows (module docstring); None for the others (they do not use it)."""
+    if fused_kind(parts, batch) != "dense" or not _emission_lanes(parts[2]):
         return None
-    return em_stats.LaneLayout.build(*parts[2].density_arrays(batch)[:2], batch.lengths)
+    return em_stats.LaneLayout.build(batch.targets, batch.regressors, batch.lengths)
 
 
 def _emission_data(emission, batch, layout):
@@ -174,7 +192,8 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
         entry-exit ones -- whose arrays are reused by the batch's next such E-step, so valid
         until then) where the parts' rows allow it (module docstring), else the posterior.
     layout : LaneLayout, optional
-        The batch's lane layout (:func:`lane_layout`) for the dense fused kernel.
+        The batch's lane layout (:func:`lane_layout`) for the dense fused kernel: with it the
+        lane kernel runs where the layout serves the model.
     """
     if want not in ("posterior", "log_likelihood", "statistics"):
         raise ValueError(f"want must be 'posterior', 'log_likelihood' or 'statistics', got {want!r}")
@@ -205,7 +224,7 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
                                            layout=layout)
         else:
             stats = em_stats.row_em_statistics(log_pi, trans, emission.row_parameters(), batch.targets,
-                                               batch.regressors, batch.lengths)
+                                               batch.regressors, batch.lengths, layout=layout)
         if stats is not None:
             return stats
     log_lik = emission_log_likelihoods(emission, batch)

@@ -441,13 +441,22 @@ def _recompute_failed(failed, log_pi, transitions, offsets, y, X, log_lik, first
         gamma[rows] = g
 
 
-def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths) -> EMStatistics | None:
+#: The entries of an emission row that the lane kernel compiles in (besides those of the fused
+#: kernel, whose statistics row also serves the log-space recomputation of a failed lane).
+LANE_ROW_ENTRIES = frozenset({"lane_log_density", "lane_statistics"})
+
+
+def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths,
+                      layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence for an emission
     whose row declares its log-density and statistics rows (``row["log_density"]``,
     ``row["statistics"]``, ``row["statistics_size"]`` Q, ``row["parameters"]``; optionally
     ``row["needs_gamma"]``): the fused kernel generated from them
     (:func:`contacthmm.engine.kernels_fused.row_em_statistics`), with dense transitions of one
-    matrix per sequence.
+    matrix per sequence.  With a ``layout`` that serves the model (:meth:`LaneLayout.serves`) and
+    a row that also declares its lane rows (:data:`LANE_ROW_ENTRIES`), the lane kernel generated
+    from those (:func:`contacthmm.engine.kernels_lanes.row_lanes_em_statistics`), ``LANES``
+    sequences at once, instead.
 
     Returns the :class:`EMStatistics` whose ``gram`` (K, Q, Q) holds the emission's statistics
     (symmetric) and, with ``needs_gamma``, ``gamma`` the per-step posteriors; None for other
@@ -463,8 +472,10 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths) -> EMStatis
     y : array (T_total, Dy), X : array (T_total, R)
         The batch's targets and regressors (the arrays the rows read).
     lengths : array (S,)
+    layout : LaneLayout, optional
+        The lane layout of (y, X, lengths), made once per fit.
     """
-    from contacthmm.engine import generated, kernels_fused, kernels_scaled
+    from contacthmm.engine import generated, kernels_fused, kernels_lanes, kernels_scaled
 
     offsets = _offsets(lengths)
     K = int(row["n_modes"])
@@ -476,8 +487,16 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths) -> EMStatis
     log_A, seq_matrix, plan = dense
     parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
     keep = bool(row.get("needs_gamma", False))
-    log_lik, first, counts_seq, gram, weight, failed, gamma = kernels_fused.row_em_statistics(
-        row, parallel, log_pi, np.exp(log_A), seq_matrix, y, X, offsets, keep_gamma=keep)
+    if layout is not None and layout.serves(K) and LANE_ROW_ENTRIES <= set(row):
+        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.n_regressors != X.shape[1] \
+                or layout.z.shape[0] != X.shape[1] + y.shape[1]:
+            raise ModelError("the lane layout was made for other sequences than those given to row_em_statistics")
+        log_lik, first, counts_seq, gram, weight, failed, gamma = kernels_lanes.row_lanes_em_statistics(
+            row, parallel, log_pi, np.exp(log_A), seq_matrix, layout.n_regressors, layout.lane_sequence,
+            layout.block_offsets, layout.z, layout.lane_length, offsets if keep else None)
+    else:
+        log_lik, first, counts_seq, gram, weight, failed, gamma = kernels_fused.row_em_statistics(
+            row, parallel, log_pi, np.exp(log_A), seq_matrix, y, X, offsets, keep_gamma=keep)
     if np.any(failed):
         _recompute_failed(failed, log_pi, transitions, offsets, y, X, log_lik, first, counts_seq, gram, weight,
                           lambda y_bad, X_bad: generated.emission_log_likelihoods(row, y_bad, X_bad),

@@ -1,19 +1,36 @@
 """The fused EM kernel with ``LANES`` sequences side by side in the SIMD lanes (private; used by
-``contacthmm.engine.em_stats.em_statistics`` through a ``em_stats.LaneLayout``).
+``contacthmm.engine.em_stats`` through a ``em_stats.LaneLayout``).
 
-The same statistics as ``kernels_fused.fused_em_statistics`` -- log-likelihood, first-step
-posteriors and expected transition counts per sequence, the posterior-weighted Gram matrices
-G_k = sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and the weights n_k = sum_t gamma_t(k) --
-computed for a *block* of ``LANES`` sequences at once, so that one packed AVX-512 / AVX2
-instruction advances several recursions:
+The same statistics as the fused kernel of ``kernels_fused`` -- log-likelihood, first-step
+posteriors and expected transition counts per sequence, the weights n_k = sum_t gamma_t(k) and
+the emission's sufficient statistics -- computed for a *block* of ``LANES`` sequences at once,
+so that one packed AVX-512 / AVX2 instruction advances several recursions:
 
-* the emission densities (whitened residuals) and the Gram sums run as long loops over all the
-  (step, lane) pairs of a block (Dy, R, P runtime values);
+* the emission densities and the statistics run as long loops over all the (step, lane) pairs
+  of a block (Dy, R, P runtime values);
 * the scaled forward and backward recursions run a few loops over the lanes per step, the loops
   over the K modes unrolled inside them: K is the length of the tuple ``modes``, a compile-time
-  constant (the kernel, ``_share``, is compiled once per K <= ``MAX_STATES``).
+  constant (the kernel is compiled once per K <= ``MAX_STATES``).
 
-Threads: ``_share`` releases the GIL and computes chunks until none is left, each taken from a
+The kernel is a template (:data:`LANES_TEMPLATE`, built by :mod:`contacthmm.engine.generated`)
+into which an emission's two *lane rows* are spliced, the entries ``"lane_log_density"`` and
+``"lane_statistics"`` of its ``row_parameters()``:
+
+* ``lane_log_density(z, R, c0, m, p_1, ..., p_n, k, r, wv, out)``: out[x] = log b_k at the m
+  flat steps x < m from column c0 of the lane-major block z (R + Dy, .) of [x, y] (``r`` (Dy,
+  TILE) and ``wv`` (TILE,) scratch; m <= ``TILE``);
+* ``lane_statistics(modes, z, R, base, nw, p_1, ..., p_n, gamma, work, r, wv, sums, G)``: adds
+  the statistics of the nw flat steps of a block from column ``base``, given their posteriors
+  gamma (K, >= nw) (0 on padding and on a failed lane), into the lower triangles of G (K, Q, Q)
+  (``work`` (K, >= nw), ``r``, ``wv`` and ``sums`` (K,) scratch).
+
+The linear-Gaussian emission (the ARHMMs' residual; with x = [1] the Gaussian of ``GaussianHMM``)
+is one instance, :func:`lanes_em_statistics`, with the lane rows of
+:mod:`contacthmm.parts.rows_gaussian` (the Gram sums G_k += gamma_t(k) z_t z_t^T); any other
+emission whose row declares its lane rows runs :func:`row_lanes_em_statistics` (the Student-t
+residual, with the scale-weighted Gram sums of :mod:`contacthmm.parts.rows_student_t`).
+
+Threads: the kernel releases the GIL and computes chunks until none is left, each taken from a
 shared counter (``engine.claim``); the calling thread and ``numba.get_num_threads() - 1``
 worker threads (a pool made on first use) run it at once.  So a thread that starts late (the
 hand-off to a sleeping worker takes ~0.1 ms) or is slowed by another process on its core takes
@@ -35,25 +52,26 @@ Failure: a lane whose step normaliser falls below ``SCALE_FLOOR`` (or is not fin
 best emission log-density is not finite, or whose backward message exceeds
 ``BACKWARD_CEILING`` sets ``failed[s]`` and adds nothing; the caller recomputes it in log space.
 
-Determinism: the per-sequence results of a lane depend on that lane alone; a block's Gram
-sums are taken in an order fixed by the compiled code and added into the partial sums of its
-chunk (``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added
-in order after all the shares are done: the same bits on any number of threads.
+Determinism: the per-sequence results of a lane depend on that lane alone; a block's sums are
+taken in an order fixed by the compiled code and added into the partial sums of its chunk
+(``BLOCKS_PER_CHUNK`` blocks, a fixed set for a given layout), and the chunks are added in
+order after all the shares are done: the same bits on any number of threads.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
-from numba import carray, njit, types
-from numba.extending import intrinsic
+from numba import njit
 
-from contacthmm.engine.claim import claim, new_counter
+from contacthmm.engine import generated
+from contacthmm.engine.claim import new_counter
 from contacthmm.engine.kernels_fused import reduce_chunks
 from contacthmm.engine.threads import run_shares
 from contacthmm.engine.vector_math import exp_fma, log_fma
 from contacthmm.errors import ModelError
-from contacthmm.parts.rows_gaussian import residual_log_density_lane
+from contacthmm.parts.rows_gaussian import residual_gaussian_lane_row, residual_gram_lane_statistics
+from contacthmm.parts.rows_lanes import FASTMATH_SUM
 
 #: Sequences per block. 8 float64 fill one AVX-512 register (two AVX2 ones). Measured on the
 #: development machine (AVX-512, where LLVM chooses 256-bit vectors) on both benchmark models,
@@ -92,7 +110,7 @@ _FLOAT_MAX = np.finfo(np.float64).max
 _FASTMATH = {"contract"}
 #: The block sums (Gram matrices, weights) also reassociate, so that they vectorise; the order
 #: is fixed by the compiled code, the same on every thread.
-_FASTMATH_SUM = {"contract", "reassoc", "nsz"}
+_FASTMATH_SUM = FASTMATH_SUM
 
 
 @njit(cache=True, nogil=True)
@@ -124,20 +142,6 @@ def fill_layout(y, X, offsets, lane_sequence, block_offsets, z, lane_length, lo,
                     z[R + i, x0 + lane] = y[t, i] if real else 0.0
 
 
-@intrinsic
-def _stack_doubles(typingctx, n):
-    """A pointer to ``n`` float64 on the stack of the calling function (an LLVM alloca).
-
-    LLVM knows that such a buffer aliases no array argument or heap array, so the lane loops
-    that use it need no run-time overlap checks before their vector code."""
-    sig = types.CPointer(types.float64)(types.intp)
-
-    def codegen(context, builder, signature, args):
-        return builder.alloca(context.get_value_type(types.float64), size=args[0])
-
-    return sig, codegen
-
-
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
 def _total(a, n):
     """sum_x a[x] over x < n, vectorised (a fixed summation order for a given CPU)."""
@@ -145,33 +149,6 @@ def _total(a, n):
     for x in range(n):
         acc += a[x]
     return acc
-
-
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, wv):
-    """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
-    ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
-
-    Long loops over the block's steps and lanes, ``TILE`` of them at a time (the residual-Gaussian
-    row of ``parts.rows_gaussian`` over a tile), so that the data of a tile and its scratch
-    (``Lt`` (K, TILE), ``r`` (Dy, TILE), ``wv``) stay in the L1 cache through all the passes
-    over it (each element's arithmetic is the same as over the whole block at once)."""
-    K, Dy, R = Aem.shape
-    for x0 in range(0, nw, TILE):
-        m = min(TILE, nw - x0)
-        b0 = base + x0
-        mxb = mx[x0:x0 + m]
-        for x in range(m):
-            mxb[x] = -np.inf
-        for k in range(K):
-            Lk = Lt[k]
-            residual_log_density_lane(z, R, b0, m, Aem, Linv, const, k, r, wv, Lk)
-            for x in range(m):
-                v = Lk[x]
-                mm = mxb[x]
-                mxb[x] = v if v > mm else mm
-        for k in range(K):
-            _shifted_exp(Lt[k], mxb, E[k, x0:x0 + m], m)
 
 
 @njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
@@ -191,40 +168,34 @@ def _shifted_exp(L, mx, E, m):
         E[x] = e if v >= FLUSH_BELOW else 0.0
 
 
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH_SUM)
-def _pair_sums(modes, gamma, zi, zj, nw, out):
-    """out[k] = sum_x gamma[k, x] zi[x] zj[x] for every mode k (K = len(modes), a compile-time
-    constant) in one pass over the flat steps x < nw, the K sums in registers."""
-    K = len(modes)
-    acc = carray(_stack_doubles(K), (K,))
-    for k in range(K):
-        acc[k] = 0.0
-    for x in range(nw):
-        zz = zi[x] * zj[x]
+#: The lane kernel around an emission's lane rows (module docstring): ``{row}`` its lane log-density
+#: row, ``{stats}`` its lane statistics row.
+LANES_TEMPLATE = generated.Template("lanes_share", '''
+@njit(cache={cache}, error_model="numpy", fastmath=_FASTMATH)
+def _densities(base, nw, z, R, {params}E, mx, Lt, r, wv):
+    """E[k, x] = exp(log b(k) - mx[x]) with mx[x] = max_k log b(k), 0 where that is below
+    ``FLUSH_BELOW``, for the flat steps x < nw of a block (x = u * LANES + lane).
+
+    Long loops over the block's steps and lanes, ``TILE`` of them at a time (the emission's lane
+    log-density row over a tile), so that the data of a tile and its scratch
+    (``Lt`` (K, TILE), ``r`` (Dy, TILE), ``wv``) stay in the L1 cache through all the passes
+    over it (each element's arithmetic is the same as over the whole block at once)."""
+    K = E.shape[0]
+    for x0 in range(0, nw, TILE):
+        m = min(TILE, nw - x0)
+        b0 = base + x0
+        mxb = mx[x0:x0 + m]
+        for x in range(m):
+            mxb[x] = -np.inf
         for k in range(K):
-            acc[k] += gamma[k, x] * zz
-    for k in range(K):
-        out[k] = acc[k]
-
-
-@njit(cache=True, error_model="numpy", fastmath=_FASTMATH)
-def _gram_sums(modes, gamma, z, base, nw, sums, gram_c, weight_c):
-    """gram_c[k, i, j] += sum_x gamma[k, x] z[i, base + x] z[j, base + x] (j <= i) and
-    weight_c[k] += sum_x gamma[k, x] over the flat steps x < nw of a block; the summation order
-    is fixed by the compiled code, the same on every thread (``sums`` holds K numbers).
-
-    One pass per pair (i, j) for all K modes at once: 5 loads per step for K = 3 where a pass
-    per mode and pair took 2 per mode (1.6x faster in the ARHMM benchmark)."""
-    K = len(modes)
-    P = z.shape[0]
-    for k in range(K):
-        weight_c[k] += _total(gamma[k], nw)
-    for i in range(P):
-        zi = z[i, base:base + nw]
-        for j in range(i + 1):
-            _pair_sums(modes, gamma, zi, z[j, base:base + nw], nw, sums)
-            for k in range(K):
-                gram_c[k, i, j] += sums[k]
+            Lk = Lt[k]
+            {row}(z, R, b0, m, {params}k, r, wv, Lk)
+            for x in range(m):
+                v = Lk[x]
+                mm = mxb[x]
+                mxb[x] = v if v > mm else mm
+        for k in range(K):
+            _shifted_exp(Lt[k], mxb, E[k, x0:x0 + m], m)
 
 
 # The recursions run one loop over the lanes per step, the loops over the K modes inside it
@@ -235,14 +206,17 @@ def _gram_sums(modes, gamma, z, base, nw, sums, gram_c, weight_c):
 # The whole K-specific code is this one function (not a function per block called from it): LLVM
 # optimises a called function's code again in each caller, and numba's own inlining copies its IR
 # in Python, both a large part of the compile time per K.
-@njit(cache=True, nogil=True, error_model="numpy", fastmath=_FASTMATH)
-def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z,
-           lane_length, log_lik, first, counts, gram, weight, failed):
+@njit(cache={cache}, nogil=True, error_model="numpy", fastmath=_FASTMATH)
+def lanes_share(next_chunk, modes, log_pi, A, seq_matrix, R, {params}lane_sequence, block_offsets, z, lane_length,
+                offsets, log_lik, first, counts, gram, weight, failed, gamma_out):
     """Chunks taken from the counter ``next_chunk`` until none is left (one thread's part; the GIL
     is released). Chunk c holds the blocks c, c + n_chunks, ...; it has its own scratch and
-    partial sums gram[c], weight[c], so which thread computes it does not matter."""
+    partial sums gram[c], weight[c], so which thread computes it does not matter.  ``gamma_out``
+    (T, K) gets the per-step posteriors of the sequences (rows from ``offsets``) unless it has
+    no rows."""
     K = len(modes)                         # a compile-time constant: see above
-    Dy = Aem.shape[1]
+    Dy = z.shape[0] - R
+    keep = gamma_out.shape[0] > 0
     W = lane_sequence.shape[1]             # LANES, as a run-time value: see above
     n_blocks = lane_sequence.shape[0]
     n_chunks = gram.shape[0]
@@ -250,12 +224,12 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
     # compile-time length LANES (= W): LLVM then knows that the rows lie LANES numbers apart and
     # vectorises the lane loops without run-time overlap checks between them (with a run-time row
     # length it gave the backward loop up: scalar code)
-    Ab = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
-    prev = carray(_stack_doubles(K * LANES), (K, LANES))
-    beta = carray(_stack_doubles(K * LANES), (K, LANES))
-    cb = carray(_stack_doubles(K * K * LANES), (K * K, LANES))
-    one = carray(_stack_doubles(2 * LANES), (2, LANES))
-    step = carray(_stack_doubles(2 * LANES), (2, LANES))
+    Ab = carray(stack_doubles(K * K * LANES), (K * K, LANES))
+    prev = carray(stack_doubles(K * LANES), (K, LANES))
+    beta = carray(stack_doubles(K * LANES), (K, LANES))
+    cb = carray(stack_doubles(K * K * LANES), (K * K, LANES))
+    one = carray(stack_doubles(2 * LANES), (2, LANES))
+    step = carray(stack_doubles(2 * LANES), (2, LANES))
     while True:
         c = claim(next_chunk)
         if c >= n_chunks:
@@ -294,7 +268,7 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
                 fail[lane] = 0.0
                 ll[lane] = 0.0
             # 1. emission densities of every step of the block, shifted and exponentiated
-            _densities(base, nw, z, Aem, Linv, const, E, mx, Lt, r, wv)
+            _densities(base, nw, z, R, {params}E, mx, Lt, r, wv)
             # (step, lane) views of the flat buffers: the lane loops index them with loop counters only,
             # which LLVM knows to be non-negative (a computed index would need numba's wrap-around
             # select per element and turn the loads into gathers)
@@ -420,15 +394,45 @@ def _share(next_chunk, modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequ
                         for lane in range(W):
                             if fail[lane] > 0.0:
                                 gamma[k, u * W + lane] = 0.0
-            # 5. the block's Gram matrices and weights, added into the chunk's sums
-            _gram_sums(modes, gamma, z, base, nw, step[0], gram[c], weight[c])     # step: free here
+            if keep:
+                for lane in range(W):
+                    s = lane_sequence[b, lane]
+                    if s >= 0 and fail[lane] == 0.0:
+                        t0s = offsets[s]
+                        for u in range(offsets[s + 1] - t0s):
+                            for k in range(K):
+                                gamma_out[t0s + u, k] = gamma[k, u * W + lane]
+            # 5. the block's weights and the emission's statistics (its lane statistics row, which
+            #    may use E as scratch: the densities are not needed any more), added into the chunk's sums
+            wc = weight[c]
+            for k in range(K):
+                wc[k] += _total(gamma[k], nw)
+            {stats}(modes, z, R, base, nw, {params}gamma, E, r, wv, step[0], gram[c])     # step: free here
+''', imports=(
+    "from numba import carray\n"
+    "from contacthmm.engine.claim import claim\n"
+    "from contacthmm.engine.kernels_lanes import (BACKWARD_CEILING, LANES, NEGLIGIBLE, SCALE_FLOOR, TILE, _FASTMATH,\n"
+    "                                             _FLOAT_MAX, _logs, _shifted_exp, _total)\n"
+    "from contacthmm.parts.rows_lanes import stack_doubles\n"))
+
+
+#: The lane rows of the linear-Gaussian emission (:mod:`contacthmm.parts.rows_gaussian`).
+GAUSSIAN_LANE_ROWS = (residual_gaussian_lane_row, residual_gram_lane_statistics)
+
+
+def lane_kernel(rows, n_parameters: int):
+    """The compiled lane kernel of the lane rows ``rows`` (log-density, statistics) with
+    ``n_parameters`` parameters (:data:`LANES_TEMPLATE`), built once per process."""
+    return generated.kernel(tuple(rows), n_parameters, LANES_TEMPLATE)
 
 
 def lanes_em_statistics(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length):
-    """EM statistics of every sequence, ``LANES`` sequences per block, on ``n_threads`` threads.
+    """EM statistics of every sequence with the linear-Gaussian emission, ``LANES`` sequences per
+    block, on ``numba.get_num_threads()`` threads: the template's instance with the lane rows of
+    :mod:`contacthmm.parts.rows_gaussian`.
 
-    The compiled part (``_share``, with the GIL released) is compiled once for each number of
-    modes K (``K <= MAX_STATES``): the loops over modes are unrolled inside the vectorised lane
+    The compiled kernel (with the GIL released) is compiled once for each number of modes K
+    (``K <= MAX_STATES``): the loops over modes are unrolled inside the vectorised lane
     loops.  The threads are Python threads, each taking chunks until none is left: one compiled
     kernel per K serves any number of threads (a numba ``prange`` kernel would be a second,
     separately compiled one per K), and idle workers sleep instead of spinning.
@@ -461,22 +465,65 @@ def lanes_em_statistics_serial(modes, log_pi, A, seq_matrix, Aem, Linv, const, l
 
 
 def _run(modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length, n_threads):
+    return _run_rows(GAUSSIAN_LANE_ROWS, (Aem, Linv, const), z.shape[0], modes, log_pi, A, seq_matrix, Aem.shape[2],
+                     lane_sequence, block_offsets, z, lane_length, None, n_threads)[:6]
+
+
+def row_lanes_em_statistics(row: dict, threads: bool, log_pi, A, seq_matrix, R: int, lane_sequence, block_offsets, z,
+                            lane_length, offsets=None):
+    """EM statistics of every sequence by the lane kernel generated from an emission's lane rows
+    (``row["lane_log_density"]``, ``row["lane_statistics"]``, ``row["statistics_size"]`` Q,
+    ``row["parameters"]``, ``row["n_modes"]`` K <= ``MAX_STATES``).
+
+    Parameters
+    ----------
+    row : dict
+        The emission's ``row_parameters()``.
+    threads : bool
+        Run on ``numba.get_num_threads()`` threads (large batches), else on the calling one.
+    log_pi : (S, K), A : (M, K, K) probabilities, seq_matrix : (S,) ints
+    R : int
+        The leading rows of ``z`` that hold the regressors x.
+    lane_sequence, block_offsets, z, lane_length
+        The lane layout (``em_stats.LaneLayout``).
+    offsets : (S + 1,) ints, optional
+        With them the per-step posteriors gamma (T, K) are kept (in the sequences' order).
+
+    Returns
+    -------
+    log_lik (S,), first (S, K), counts (S, K, K), G (K, Q, Q) the statistics (symmetric), weight
+    (K,), failed (S,), gamma (T, K) or None -- the failed sequences contribute nothing.
+    """
+    params = generated.row_arguments(row)
+    rows = (row["lane_log_density"], row["lane_statistics"])
+    return _run_rows(rows, params, int(row["statistics_size"]), (0,) * int(row["n_modes"]), log_pi, A, seq_matrix,
+                     int(R), lane_sequence, block_offsets, z, lane_length, offsets,
+                     numba.get_num_threads() if threads else 1)
+
+
+def _run_rows(rows, params, Q, modes, log_pi, A, seq_matrix, R, lane_sequence, block_offsets, z, lane_length, offsets,
+              n_threads):
     if lane_sequence.ndim != 2 or lane_sequence.shape[1] != LANES:
         raise ModelError(f"a lane layout has {LANES} lanes per block, got lane_sequence of shape {lane_sequence.shape}")
-    K, P, n_seq = len(modes), z.shape[0], log_pi.shape[0]
+    K, n_seq = len(modes), log_pi.shape[0]
+    if K > MAX_STATES:
+        raise ModelError(f"the lane kernel is compiled for at most {MAX_STATES} modes, got {K}: use the fused kernel")
     n_chunks = max(1, -(-lane_sequence.shape[0] // BLOCKS_PER_CHUNK))
     log_lik = np.zeros(n_seq)
     first = np.zeros((n_seq, K))
     counts = np.zeros((n_seq, K, K))
-    gram = np.zeros((n_chunks, K, P, P))
+    gram = np.zeros((n_chunks, K, Q, Q))
     weight = np.zeros((n_chunks, K))
     failed = np.zeros(n_seq, dtype=np.bool_)
-    args = (modes, log_pi, A, seq_matrix, Aem, Linv, const, lane_sequence, block_offsets, z, lane_length,
-            log_lik, first, counts, gram, weight, failed)
+    keep = offsets is not None
+    offsets = np.ascontiguousarray(offsets if keep else np.zeros(1), dtype=np.int64)
+    gamma = np.zeros((int(offsets[-1]) if keep else 0, K))
+    kernel = lane_kernel(rows, len(params))
+    args = (modes, log_pi, A, seq_matrix, int(R), *params, lane_sequence, block_offsets, z, lane_length, offsets,
+            log_lik, first, counts, gram, weight, failed, gamma)
     n_shares = max(1, min(n_chunks, int(n_threads)))
     # each chunk's sums and each sequence's rows have one writer: the thread that claims the chunk
     next_chunk = new_counter()
-    run_shares(lambda share: _share(next_chunk, *args), n_shares)
+    run_shares(lambda share: kernel(next_chunk, *args), n_shares)
     G, w = reduce_chunks(gram, weight)
-    return log_lik, first, counts, G, w, failed
-
+    return log_lik, first, counts, G, w, failed, (gamma if keep else None)

@@ -23,7 +23,7 @@ import numpy as np
 
 from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, part_repr
 from contacthmm.parts.covariance import COVARIANCE_TYPES, STRUCTURE_RTOL, covariance_model
-from contacthmm.parts.rows_gaussian import density_factors
+from contacthmm.parts.rows_gaussian import density_factors, gaussian_row_parameters
 
 #: Ridge lambda added to the weighted normal equations of every mode's regression: keeps A_k
 #: defined when a mode sees too few samples or collinear regressors (units of x^2).
@@ -98,9 +98,12 @@ class ResidualGaussianEmission:
 
     def row_parameters(self) -> dict:
         """The parameters of this part's compiled row (:mod:`contacthmm.parts.rows_gaussian`):
-        ``{"row": "residual-gaussian", "A": (K, Dy, R), "Linv": (K, Dy, Dy), "const": (K,)}``."""
+        ``{"row": "residual-gaussian", "A": (K, Dy, R), "Linv": (K, Dy, Dy), "const": (K,)}``, and
+        its lane rows (the lane kernel's, ``engine.kernels_lanes``): ``"lane_log_density"``,
+        ``"lane_statistics"`` (the Gram sums of z = [x, y]), ``"statistics_size"`` R + Dy,
+        ``"n_modes"`` and ``"parameters"`` (A, Linv, const)."""
         Linv, const = density_factors(self.Sigma_, "mode")
-        return {"row": "residual-gaussian", "A": np.ascontiguousarray(self.A_), "Linv": Linv, "const": const}
+        return gaussian_row_parameters(np.ascontiguousarray(self.A_), Linv, const)
 
     def mean(self, modes: np.ndarray, regressors: np.ndarray) -> np.ndarray:
         """E[y | rho, x] for n samples: (n,) modes, (n, R) regressors -> (n, Dy)."""

@@ -43,7 +43,9 @@ The part declares its maths as row functions (:meth:`StudentTResidualEmission.ro
 scale-weighted Gram sums gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t]).  The engine
 generates its kernels from them (:mod:`contacthmm.engine.generated`): EM with dense transitions
 (the ARHMMs) on the fused kernel, whose statistics give A_k and Sigma_k (and, with ``fit_dof``,
-whose per-step posteriors gamma give nu_k); EM with the STARHMMs' transitions on the general
+whose per-step posteriors gamma give nu_k) -- on its lane form, 8 sequences at once, where the
+batch's lane layout pays, from the same two rows written for lanes of steps (fitted or fixed nu
+alike: the lane kernel keeps the posteriors too); EM with the STARHMMs' transitions on the general
 log-space path (the log-likelihoods of the generated kernel, the posteriors from
 ``engine.messages.smooth``, then this part's M-step from ``gamma``); and the online filters'
 compiled step.  Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled
@@ -66,8 +68,8 @@ from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_gram_statistics, student_t_log_density,
-    student_t_log_normalizer, student_t_row,
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_gram_lane_statistics, student_t_gram_statistics,
+    student_t_lane_row, student_t_log_density, student_t_log_normalizer, student_t_row,
 )
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
@@ -294,11 +296,14 @@ class StudentTResidualEmission:
         R + Dy, "needs_gamma": fit_dof, "n_modes": K, "parameters": (A (K, Dy, R), Linv (K, Dy, Dy),
         nu (K,), log_const (K,), zeros (K,))}`` (:mod:`contacthmm.parts.rows_student_t`).  The
         statistics are the scale-weighted Gram sums :meth:`m_step` solves from; the degrees of
-        freedom are fitted from the per-step posteriors (``needs_gamma``)."""
+        freedom are fitted from the per-step posteriors (``needs_gamma``).  The same two as lane
+        rows, ``"lane_log_density": student_t_lane_row`` and ``"lane_statistics":
+        student_t_gram_lane_statistics``, for the lane kernel (``engine.kernels_lanes``)."""
         A, Linv, nu, log_const = self._factors()
         return {"row": "student-t", "log_density": student_t_row, "statistics": student_t_gram_statistics,
                 "statistics_size": self.n_regressors + self.n_targets, "needs_gamma": self.fit_dof,
-                "n_modes": self.n_modes, "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes))}
+                "n_modes": self.n_modes, "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes)),
+                "lane_log_density": student_t_lane_row, "lane_statistics": student_t_gram_lane_statistics}
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""

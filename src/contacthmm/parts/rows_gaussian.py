@@ -27,9 +27,18 @@ and, as plain Python that the engine splices into the kernels it generates from 
 
 * :func:`residual_gaussian_row` -- the log-density row of step t;
 * :func:`residual_gram_statistics` -- the M-step's sufficient statistics of step t given its
-  posterior: the Gram sums G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t].
+  posterior: the Gram sums G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t];
 
-This module imports only numpy, scipy and numba, so that the engine's kernels can stand on it.
+and the same two as *lane rows*, spliced into the lane kernel's template
+(:mod:`contacthmm.engine.kernels_lanes`: ``LANES`` sequences side by side, the flat steps
+x = u * LANES + l of a block in the columns of a lane-major copy z of [x, y]):
+
+* :func:`residual_gaussian_lane_row` -- the log-densities of m consecutive flat steps of a mode;
+* :func:`residual_gram_lane_statistics` -- the Gram sums of a whole block given its posteriors
+  (:func:`contacthmm.parts.rows_lanes.weighted_gram_lanes` with the weights gamma).
+
+This module imports only numpy, scipy, numba and :mod:`~contacthmm.parts.rows_lanes`, so that
+the engine's kernels can stand on it.
 """
 
 from __future__ import annotations
@@ -39,6 +48,7 @@ from numba import njit
 from scipy.linalg.lapack import dtrtri
 
 from contacthmm.errors import ModelError
+from contacthmm.parts.rows_lanes import weighted_gram_lanes
 
 LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -188,3 +198,29 @@ def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
     to the scratch z, at least R + Dy long), gamma (K,) the posterior of step t, G (K, R + Dy,
     R + Dy); the weighted least squares of the M-step solve from these sums."""
     weighted_gram_step(y, t, X, gamma, G, z)
+
+
+def residual_gaussian_lane_row(z, R, c0, m, A, Linv, const, k, r, wv, out):
+    """out[x] = log N(y_x | A_k x_x, Sigma_k) for the m flat steps x < m from column c0 of the
+    lane-major block z (R + Dy, .) (the lane row of :func:`residual_log_density_lane`); ``r``
+    (Dy, >= m) and ``wv`` (>= m) are scratch."""
+    residual_log_density_lane(z, R, c0, m, A, Linv, const, k, r, wv, out)
+
+
+def residual_gram_lane_statistics(modes, z, R, base, nw, A, Linv, const, gamma, work, r, wv, sums, gram_c):
+    """gram_c[k] += sum_x gamma[k, x] z_x z_x^T (lower triangle) over the flat steps x < nw of a
+    block from column ``base`` of z, for every mode k (K = len(modes)): the lane statistics row
+    of the Gram sums of z = [x, y] (``work`` (K, >= nw), ``r``, ``wv`` scratch the Gaussian does
+    not need; ``sums`` K scratch numbers)."""
+    weighted_gram_lanes(modes, gamma, z, base, nw, sums, gram_c)
+
+
+def gaussian_row_parameters(A, Linv, const) -> dict:
+    """The residual-Gaussian row of a part (its ``row_parameters()``): ``"A"`` (K, Dy, R),
+    ``"Linv"`` (K, Dy, Dy), ``"const"`` (K,) for the engine's hand-written Gaussian kernels, and
+    the lane rows :func:`residual_gaussian_lane_row` and :func:`residual_gram_lane_statistics`
+    with their ``"parameters"`` (A, Linv, const), ``"n_modes"`` K and ``"statistics_size"``
+    R + Dy (the Gram sums of z = [x, y])."""
+    return {"row": "residual-gaussian", "A": A, "Linv": Linv, "const": const,
+            "lane_log_density": residual_gaussian_lane_row, "lane_statistics": residual_gram_lane_statistics,
+            "statistics_size": A.shape[1] + A.shape[2], "n_modes": A.shape[0], "parameters": (A, Linv, const)}

@@ -28,9 +28,13 @@ The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows
   step from the three above;
 * :func:`student_t_gram_statistics` -- the part's statistics row: the scale-weighted Gram sums
   G_k += gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t] (the M-step's weighted least
-  squares solve from them).
+  squares solve from them);
+* :func:`student_t_lane_row` and :func:`student_t_gram_lane_statistics` -- the same two as lane
+  rows (the lane kernel's template, :mod:`contacthmm.engine.kernels_lanes`: m consecutive flat
+  steps of a lane-major block z of [x, y]; the scale-weighted Gram sums of a whole block, over
+  :func:`contacthmm.parts.rows_lanes.weighted_gram_lanes`).
 
-This module imports only numpy, scipy, numba and the Gaussian rows.
+This module imports only numpy, scipy, numba and the Gaussian and lane rows.
 """
 
 from __future__ import annotations
@@ -39,7 +43,10 @@ import numpy as np
 from numba import njit
 from scipy.special import betaln, gammaln
 
-from contacthmm.parts.rows_gaussian import INLINE, log_normalizer, residual_log_density, weighted_gram_step
+from contacthmm.parts.rows_gaussian import (
+    INLINE, log_normalizer, residual_log_density, residual_log_density_lane, weighted_gram_step,
+)
+from contacthmm.parts.rows_lanes import weighted_gram_lanes
 
 
 @njit(cache=True, inline=INLINE)
@@ -82,6 +89,39 @@ def student_t_gram_statistics(y, t, X, A, Linv, nu, log_const, zero, gamma, G, s
         d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
         scratch[P + k] = gamma[k] * scale_weight(d2, nu[k], Dy)
     weighted_gram_step(y, t, X, scratch[P:P + K], G, scratch)
+
+
+def student_t_lane_row(z, R, c0, m, A, Linv, nu, log_const, zero, k, r, wv, out):
+    """out[x] = log t_nu_k(y_x | A_k x_x, Sigma_k) for the m flat steps x < m from column c0 of
+    the lane-major block z (R + Dy, .): the Gaussian lane row with a zero normaliser gives
+    -delta^2 / 2, then the log-density of :func:`student_t_log_density`; ``r`` (Dy, >= m) and
+    ``wv`` (>= m) are scratch."""
+    residual_log_density_lane(z, R, c0, m, A, Linv, zero, k, r, wv, out)
+    D = A.shape[1]
+    for x in range(m):
+        out[x] = student_t_log_density(-2.0 * out[x], nu[k], log_const[k], D)
+
+
+def student_t_gram_lane_statistics(modes, z, R, base, nw, A, Linv, nu, log_const, zero, gamma, work, r, wv, sums,
+                                   gram_c):
+    """gram_c[k] += sum_x gamma[k, x] E[u_x | y_x, k] z_x z_x^T (lower triangle) over the flat
+    steps x < nw of a block from column ``base`` of z, for every mode k (K = len(modes)).
+
+    The weights go to ``work`` (K, >= nw), a tile of r.shape[1] steps at a time (the scratch
+    ``r`` (Dy, tile), ``wv`` (tile,) of the lane row), then one weighted Gram pass; on padding
+    gamma is 0 (and z = 0, so delta^2 = 0 and the weight finite): nothing is added."""
+    K = len(modes)
+    D = A.shape[1]
+    tile = r.shape[1]
+    for x0 in range(0, nw, tile):
+        m = min(tile, nw - x0)
+        for k in range(K):
+            wk = work[k, x0:x0 + m]
+            gk = gamma[k, x0:x0 + m]
+            residual_log_density_lane(z, R, base + x0, m, A, Linv, zero, k, r, wv, wk)   # -delta^2 / 2
+            for x in range(m):
+                wk[x] = gk[x] * scale_weight(-2.0 * wk[x], nu[k], D)
+    weighted_gram_lanes(modes, work, z, base, nw, sums, gram_c)
 
 
 def dof_log_term(nu, D):
