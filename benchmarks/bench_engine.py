@@ -193,9 +193,12 @@ em_statistics(np.log(np.full((3, K), 1 / K)), DenseTransitions.stationary(np.log
               y, X, np.zeros((K, Dy, R)), np.tile(np.eye(Dy), (K, 1, 1)), np.zeros(K), lengths,
               layout=LaneLayout.build(y, X, lengths, force=True))
 compile_s = time.perf_counter() - t0
-asm = "\n".join(kernels_lanes._share.inspect_asm().values())
-# the hot loops: the kernel of K modes (forward, backward), the emission densities, the Gram sums
-hot = [m.group(0) for m in re.finditer(r"(?ms)^_ZN\S*kernels_lanes\d*_(?:share|densities|gram_sums)\S*:$.*?(?=^\.Lfunc_end)", asm)]
+asm = "\n".join(kernels_lanes.lane_kernel(kernels_lanes.GAUSSIAN_LANE_ROWS, 3).inspect_asm().values())
+# the hot loops: the kernel of K modes (forward, backward), the emission densities (both in the
+# module generated from the lane template), the Gram sums
+hot = [m.group(0) for m in re.finditer(
+    r"(?ms)^_ZN\S*(?:contacthmm_kernel_[0-9a-f]+\d*(?:lanes_share|_densities)|rows_lanes\d*weighted_gram_lanes)\S*:$"
+    r".*?(?=^\.Lfunc_end)", asm)]
 ops = re.findall(r"(?m)^\s*v(?:fn?m(?:add|sub)\d+|mul|add|sub|div|max|min)pd\s+.*?%([xyz]mm)\d+\s*$",
                  "\n".join(hot))
 print(compile_s, len(ops), ops.count("ymm"), ops.count("zmm"))

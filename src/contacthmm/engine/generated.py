@@ -22,7 +22,13 @@ are built the same way from their own :class:`Template`: the online filter step 
 hand-written path) and the fused EM statistics kernel of :mod:`contacthmm.engine.kernels_fused`,
 which splices in two rows, the log-density and the statistics row (``"statistics"``:
 ``g(y, t, X, p_1, ..., p_n, gamma, G, scratch)`` adds step t's sufficient statistics given its
-posterior gamma_t (K,) into the lower triangles of G (K, Q, Q), ``"statistics_size"`` Q).
+posterior gamma_t (K,) into the lower triangles of G (K, Q, Q), ``"statistics_size"`` Q), and
+the lane EM kernel of :mod:`contacthmm.engine.kernels_lanes` (``LANES`` sequences side by side),
+which splices in the same two rows written for lanes of steps: ``"lane_log_density"``
+(``f(z, R, c0, m, p_1, ..., p_n, k, r, wv, out)``: log b_k of the m steps in the columns c0 ..
+c0+m-1 of a lane-major copy z (R + Dy, .) of [x, y] into out) and ``"lane_statistics"``
+(``g(modes, z, R, base, nw, p_1, ..., p_n, gamma, work, r, wv, sums, G)``: a block's statistics
+given its posteriors gamma (K, nw) into G); that module documents their scratch arguments.
 :func:`kernel` builds any of them, from one row or a tuple of rows.  The module is
 written to a cache folder under a name that is the hash of its source (atomically: a
 temporary file moved into place) and imported from there, so numba's on-disk cache
