@@ -146,11 +146,16 @@ def _emission_lanes(emission) -> bool:
     return em_stats.LANE_ROW_ENTRIES | {"parameters", "n_modes"} <= row_kind(emission, EMISSION_MATHS)[1]
 
 
+def uses_lanes(parts, batch) -> bool:
+    """Whether the parts' EM can run on the lane kernel: the dense fused kernel serves them
+    (:func:`fused_kind` ``"dense"``) and their emission declares its lane rows (module docstring)."""
+    return fused_kind(parts, batch) == "dense" and _emission_lanes(parts[2])
+
+
 def lane_layout(parts, batch) -> em_stats.LaneLayout | None:
-    """The lane layout of the batch's targets and regressors, made once per fit, for parts the
-    dense fused kernel serves (:func:`fused_kind` ``"dense"``) whose emission declares its lane
-    rows (module docstring); None for the others (they do not use it)."""
-    if fused_kind(parts, batch) != "dense" or not _emission_lanes(parts[2]):
+    """The lane layout of the batch's targets and regressors, made once per fit, for parts that
+    can use it (:func:`uses_lanes`); None for the others (they do not use it)."""
+    if not uses_lanes(parts, batch):
         return None
     return em_stats.LaneLayout.build(batch.targets, batch.regressors, batch.lengths)
 

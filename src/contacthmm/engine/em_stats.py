@@ -3,7 +3,10 @@
 :func:`em_statistics` serves the models with dense transitions (one matrix per sequence) and the
 linear-Gaussian emission -- the ARHMMs and ``GaussianHMM`` -- on the lane kernel
 (``kernels_lanes``, several sequences in the SIMD lanes, over a :class:`LaneLayout` made once
-per fit) or the scalar fused kernel (``kernels_fused``); :func:`ee_em_statistics` serves
+per fit) or the scalar fused kernel (``kernels_fused``); :func:`row_em_statistics` serves any
+other emission whose row declares its log-density and statistics rows on the same two kernels,
+generated from those rows (the lane kernel from their lane forms, where the row declares them:
+the Student-t residual's does); :func:`ee_em_statistics` serves
 STARHMM-EE (entry-exit transitions, ``kernels_fused_ee``) and hands its transition M-step the
 weights in the layout it fits on.  A sequence whose scaled recursion under- or overflows is
 recomputed in pure log space (:mod:`contacthmm.engine.messages`), so the statistics are those of

@@ -44,7 +44,11 @@ from numba import njit
 from scipy.special import betaln, gammaln
 
 from contacthmm.parts.rows_gaussian import (
-    INLINE, log_normalizer, residual_log_density, residual_log_density_lane, weighted_gram_step,
+    INLINE,
+    log_normalizer,
+    residual_log_density,
+    residual_log_density_lane,
+    weighted_gram_step,
 )
 from contacthmm.parts.rows_lanes import weighted_gram_lanes
 

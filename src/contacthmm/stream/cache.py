@@ -252,10 +252,10 @@ class CachedChunk:
 
     def layout(self, parts, batch, design):
         """The lane layout of the chunk for ``parts`` (as :func:`contacthmm.engine.dispatch.lane_layout`:
-        None where the dense fused kernel does not serve them)."""
+        None where the parts cannot use the lane kernel)."""
         from contacthmm.engine import dispatch
 
-        if dispatch.fused_kind(parts, batch) != "dense":
+        if not dispatch.uses_lanes(parts, batch):
             return None
         return self.lanes(batch, design)
 
