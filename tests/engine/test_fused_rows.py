@@ -241,10 +241,11 @@ def test_the_student_t_fits_on_the_fused_path_as_on_the_general_one(data, name, 
 
 def test_the_kernels_a_student_t_gets(data):
     """Dense transitions: the generated fused kernel (no lane layout: the lanes are the Gaussian's);
-    entry-exit and softmax transitions: the general path."""
+    entry-exit transitions: the generated STARHMM-EE kernel; softmax transitions: the general path."""
     from contacthmm import SwitchingModel
+    from contacthmm.engine.em_stats import EEStatistics
 
-    for name, kind in [("arhmm-massindep", "dense"), ("starhmm-ee", None), ("starhmm-std", None)]:
+    for name, kind in [("arhmm-massindep", "dense"), ("starhmm-ee", "entry-exit"), ("starhmm-std", None)]:
         m = SwitchingModel(name, 2, features="box-hand, desired-hand, mass" if name.startswith("starhmm") else None,
                            emission="student-t", max_iter=1)
         with warnings.catch_warnings():
@@ -254,4 +255,4 @@ def test_the_kernels_a_student_t_gets(data):
         assert dispatch.fused_kind(m.parts_, batch) == kind
         assert dispatch.lane_layout(m.parts_, batch) is None
         got = dispatch.e_step(m.parts_, batch, "statistics")
-        assert isinstance(got, EMStatistics if kind else messages.Posterior)
+        assert isinstance(got, {"dense": EMStatistics, "entry-exit": EEStatistics, None: messages.Posterior}[kind])

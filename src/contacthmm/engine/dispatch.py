@@ -124,7 +124,7 @@ def fused_kind(parts, batch) -> str | None:
     if emission_kind is None:
         return None
     row = row_kind(transitions, TRANSITION_MATHS, _masses(batch))[0]
-    if row == ENTRY_EXIT and emission_kind == "gaussian":
+    if row == ENTRY_EXIT:
         return "entry-exit"
     return "dense" if row == LOG_CONSTANT else None
 
@@ -144,6 +144,16 @@ def _emission_data(emission, batch, layout):
         p = emission.row_parameters()
         return None, None, p["A"], p["Linv"], p["const"]
     return emission.density_arrays(batch)       # (one factorisation of the covariances per E-step)
+
+
+def _entry_exit_emission(emission, batch):
+    """(row, y, X) of the fused STARHMM-EE kernel: the residual-Gaussian row's rows over its
+    ``density_arrays``, or the emission's own rows (:data:`FUSED_ROW_ENTRIES`) over the batch's
+    targets and regressors."""
+    if _emission_fused(emission) == "gaussian":
+        y, X, A, Linv, const = emission.density_arrays(batch)
+        return em_stats.gaussian_ee_row(A, Linv, const), y, X
+    return emission.row_parameters(), batch.targets, batch.regressors
 
 
 def emission_log_likelihoods(emission, batch) -> np.ndarray:
@@ -184,16 +194,17 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     if kind == "entry-exit" and want == "log_likelihood":
         # the forward pass of the kernel EM runs: scoring compiles nothing more
         tr = transitions.row_parameters(_masses(batch))
-        return em_stats.ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
-                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths)
+        return em_stats.row_ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                              tr["theta_init"], *_entry_exit_emission(emission, batch),
+                                              batch.lengths)
     if kind == "entry-exit":
         tr = transitions.row_parameters(_masses(batch))
         # the entry-exit terms are evaluated inside the fused kernel, whose output arrays are
         # reused from the batch's previous EM iteration
         last = batch.cached("ee_em_statistics", list)
-        stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
-                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths,
-                                          out=last.pop() if last else None)
+        stats = em_stats.row_ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                              tr["theta_init"], *_entry_exit_emission(emission, batch),
+                                              batch.lengths, out=last.pop() if last else None)
         last.append(stats)
         return stats
     trans = transitions.log_transitions(batch)

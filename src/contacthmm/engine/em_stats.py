@@ -512,6 +512,12 @@ class EEStatistics:
     failed : bool array (S,)
         The sequences the scaled recursion could not handle (recomputed in log space).
     lengths : array (S,)
+    gamma : array (T_total, K) or None
+        The per-step posteriors, kept only for an emission whose M-step needs them besides its
+        statistics (its row declares ``"needs_gamma"``, :func:`row_ee_em_statistics`).
+
+    For the linear-Gaussian emission ``gram`` is the Gram sums of [x_t, y_t]; for another
+    emission with rows (:func:`row_ee_em_statistics`) its statistics row's sums (K, Q, Q).
     """
 
     log_likelihood: np.ndarray
@@ -523,6 +529,7 @@ class EEStatistics:
     weight: np.ndarray
     failed: np.ndarray
     lengths: np.ndarray
+    gamma: np.ndarray | None = None
 
     @property
     def total_log_likelihood(self) -> float:
@@ -560,9 +567,11 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
 
     and the linear-Gaussian emission log b_t(k) = log N(y_t | A_k x_t, Sigma_k), returns the
     weights of the transition M-step, the first-step posteriors and the Gram statistics of the
-    emission M-step (see :class:`EEStatistics`), computed by ``kernels_fused_ee`` (parallel over
-    chunks of sequences for large batches, the same numbers on any number of threads).
-    Sequences whose scaled recursion under- or overflows are recomputed in pure log space.
+    emission M-step (see :class:`EEStatistics`), computed by ``kernels_fused_ee``'s template with
+    the Gaussian rows (parallel over chunks of sequences for large batches, the same numbers on
+    any number of threads): :func:`row_ee_em_statistics` with the rows of
+    :func:`contacthmm.engine.kernels_fused_ee.gaussian_row`.  Sequences whose scaled recursion
+    under- or overflows are recomputed in pure log space.
 
     Parameters
     ----------
@@ -583,48 +592,92 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
         passes the last iteration's: its ~10 bytes x K x 3 per step are then not allocated and
         page-faulted again every iteration).  ``out`` is invalid afterwards.
     """
+    return row_ee_em_statistics(log_pi, PhiT, theta_term, theta_init, gaussian_ee_row(A_emission, Linv, const), y,
+                                X, lengths, out=out)
+
+
+def gaussian_ee_row(A_emission, Linv, const) -> dict:
     from contacthmm.engine import kernels_fused_ee
 
-    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths)
+    return kernels_fused_ee.gaussian_row(np.ascontiguousarray(A_emission, dtype=float),
+                                         np.ascontiguousarray(Linv, dtype=float),
+                                         np.ascontiguousarray(const, dtype=float))
+
+
+def row_ee_em_statistics(log_pi, PhiT, theta_term, theta_init, row: dict, y, X, lengths,
+                         out: EEStatistics | None = None) -> EEStatistics:
+    """:func:`ee_em_statistics` for an emission whose row declares its log-density and
+    statistics rows (``row["log_density"]``, ``row["statistics"]``, ``row["statistics_size"]``
+    Q, ``row["n_modes"]``, ``row["parameters"]``; optionally ``row["needs_gamma"]``, and the
+    rows' block forms, ``kernels_fused_ee.BLOCK_ROW_ENTRIES``): STARHMM-EE's fused kernel
+    generated from them (:func:`contacthmm.engine.kernels_fused_ee.row_kernel`).
+
+    Returns the :class:`EEStatistics` whose ``gram`` (K, Q, Q) holds the emission's statistics
+    (symmetric) and, with ``needs_gamma``, ``gamma`` the per-step posteriors.  Sequences whose
+    scaled recursion under- or overflows are recomputed in log space, their statistics from
+    the posteriors by the same statistics row.
+
+    Parameters
+    ----------
+    log_pi, PhiT, theta_term, theta_init, lengths, out
+        As :func:`ee_em_statistics`.
+    row : dict
+        The emission's ``row_parameters()``.
+    y : array (T_total, Dy), X : array (T_total, R)
+        The batch's targets and regressors (the arrays the rows read).
+    """
+    from contacthmm.engine import kernels_fused_ee
+
+    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, row, lengths)
     n_seq = len(offsets) - 1
     n_tr = int(offsets[-1]) - n_seq
-    K = len(args[8])
+    K = args[0].shape[1]
     outputs = kernels_fused_ee.new_outputs(n_seq, n_tr, K)
     if out is not None and all(o.shape == a.shape for o, a in zip(_ee_output_arrays(out), outputs)):
         outputs = _ee_output_arrays(out)
-    gram, weight = _ee_kernel(offsets)(*args, *outputs)
+    gamma = None
+    if row.get("needs_gamma", False):
+        reuse = None if out is None else out.gamma
+        gamma = reuse if reuse is not None and reuse.shape == (int(offsets[-1]), K) else np.empty((int(offsets[-1]), K))
+    gram, weight = kernels_fused_ee.row_ee_em_statistics(row, _ee_parallel(offsets), *args, *outputs, gamma=gamma)
     log_lik, stay_T, term_T, init_T, first, failed = outputs
     if np.any(failed):
-        _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight)
+        _recompute_failed_ee(failed, args, row, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight, gamma)
     return EEStatistics(log_likelihood=log_lik, stay_T=stay_T, term_T=term_T, init_T=init_T, first_gamma=first,
-                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets))
+                        gram=gram, weight=weight, failed=failed, lengths=np.diff(offsets), gamma=gamma)
 
 
 def ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths) -> np.ndarray:
     """log p(x_1:T_s) of every sequence, (S,), under STARHMM-EE's entry-exit transitions and the
-    linear-Gaussian emission (arguments as :func:`ee_em_statistics`): the forward pass of the
+    linear-Gaussian emission (arguments as :func:`ee_em_statistics`): :func:`row_ee_log_likelihood`
+    with the Gaussian rows."""
+    return row_ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, gaussian_ee_row(A_emission, Linv, const), y,
+                                 X, lengths)
+
+
+def row_ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, row: dict, y, X, lengths) -> np.ndarray:
+    """log p(x_1:T_s) of every sequence, (S,), under STARHMM-EE's entry-exit transitions and the
+    emission of ``row`` (arguments as :func:`row_ee_em_statistics`): the forward pass of the
     fused kernel alone, so that scoring a STARHMM-EE runs the kernel its EM compiled (a cold
     start then compiles no posterior kernel and no (T, K) emission kernel for it).  A sequence
     whose scaled recursion under- or overflows is recomputed in pure log space."""
-    from contacthmm.engine import kernels, kernels_fused
+    from contacthmm.engine import kernels, kernels_fused_ee
 
-    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths)
+    args, offsets = _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, row, lengths)
     n_seq = len(offsets) - 1
-    K = len(args[8])
+    K = args[0].shape[1]
     log_lik, failed = np.empty(n_seq), np.empty(n_seq, dtype=np.bool_)
     no_columns = np.empty((K, 0))
-    _ee_kernel(offsets)(*args, log_lik, no_columns, no_columns, no_columns, np.empty((n_seq, K)), failed,
-                        statistics=False)
+    kernels_fused_ee.row_ee_em_statistics(row, _ee_parallel(offsets), *args, log_lik, no_columns, no_columns,
+                                          no_columns, np.empty((n_seq, K)), failed, statistics=False)
     if np.any(failed):
-        log_pi, PhiT, theta_term, theta_init, y, X, A_em, Linv, const, _ = args
+        log_pi, PhiT, theta_term, theta_init, y, X, _ = args
         bad = np.flatnonzero(failed)
         rows, trows = _rows_of(offsets, bad)
         if not np.all(np.isfinite(PhiT[:, trows])):
             raise ModelError(_NON_FINITE_TRANSITION_INPUT)
         sub_off = np.concatenate([[0], np.cumsum(np.diff(offsets)[bad])]).astype(np.int64)
-        sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
-        if np.any(np.isnan(sub_lik)):
-            raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+        sub_lik = _fallback_log_likelihoods(row, y[rows], X[rows])
         log_e, log_stay, log_init = (np.ascontiguousarray(a) for a in
                                      _entry_exit_log_arrays(PhiT[:, trows], theta_term, theta_init))
         _, lc = kernels.ee_forward(np.ascontiguousarray(log_pi[bad]), log_e, log_stay, log_init, sub_lik, sub_off)
@@ -632,21 +685,21 @@ def ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Li
     return log_lik
 
 
-def _ee_kernel(offsets):
-    """The fused STARHMM-EE kernel for a batch: on the engine's threads for large batches."""
-    from contacthmm.engine import kernels_fused_ee, kernels_scaled
+def _ee_parallel(offsets) -> bool:
+    """Whether the fused STARHMM-EE kernel runs on the engine's threads (large batches)."""
+    from contacthmm.engine import kernels_scaled
 
-    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
-    return kernels_fused_ee.ee_em_statistics if parallel else kernels_fused_ee.ee_em_statistics_serial
+    return int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
 
 
-def _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, const, lengths):
-    """The fused STARHMM-EE kernel's inputs, checked and C-contiguous, and the batch's offsets."""
+def _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, row, lengths):
+    """The fused STARHMM-EE kernel's inputs but the row, checked and C-contiguous: (log_pi, PhiT,
+    theta_term, theta_init, y, X, offsets), and the batch's offsets."""
     offsets = _offsets(lengths)
     n_seq = len(offsets) - 1
     n_tr = int(offsets[-1]) - n_seq
     y, X = _step_arrays(y, X, offsets)
-    K = len(const)
+    K = int(row["n_modes"])
     log_pi = _initial_logs(log_pi, offsets, K)
     PhiT = np.ascontiguousarray(PhiT, dtype=float)
     theta_term = np.ascontiguousarray(theta_term, dtype=float)
@@ -657,21 +710,48 @@ def _ee_arguments(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Linv, 
                          f"{PhiT.shape}, {theta_term.shape}, {theta_init.shape}")
     if not (np.all(np.isfinite(theta_term)) and np.all(np.isfinite(theta_init))):
         raise ModelError(_NON_FINITE_TRANSITION_INPUT)
-    args = (log_pi, PhiT, theta_term, theta_init, y, X, np.ascontiguousarray(A_emission, dtype=float),
-            np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
-    return args, offsets
+    return (log_pi, PhiT, theta_term, theta_init, y, X, offsets), offsets
 
 
 _NON_FINITE_TRANSITION_INPUT = "NaN or infinity in the transition features or parameters given to the engine"
 
 
-def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight):
-    """Overwrite / add, in place, the log-space statistics of the sequences the fused EE kernel
-    flagged (the weights of ``EntryExitTransitions.m_step`` from a posterior, the Gram as
-    ``ResidualGaussianEmission`` would sum it)."""
+def _fallback_log_likelihoods(row, y, X) -> np.ndarray:
+    """The (T, K) emission log-likelihoods of the steps of failed sequences: the Gaussian's
+    hand-written kernel, another row's generated one.
+
+    Raises
+    ------
+    ModelError
+        If they hold NaN (the data or the emission parameters do)."""
+    from contacthmm.engine import generated, kernels_fused
+
+    if row.get("row") == "residual-gaussian":
+        sub_lik = kernels_fused.emission_log_likelihoods(y, X, *row["parameters"])
+    else:
+        sub_lik = generated.emission_log_likelihoods(row, y, X)
+    if np.any(np.isnan(sub_lik)):
+        raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+    return sub_lik
+
+
+def _fallback_statistics(row, y, X, gamma) -> np.ndarray:
+    """The row's statistics (K, Q, Q) of steps given their posteriors (the failed sequences): the
+    Gram sums of [x, y] in numpy for the Gaussian, another row's statistics row."""
     from contacthmm.engine import kernels_fused
 
-    log_pi, PhiT, theta_term, theta_init, y, X, A_em, Linv, const, _ = args
+    if row.get("row") == "residual-gaussian":
+        Z = np.hstack([X, y])
+        return np.einsum("tk,ti,tj->kij", gamma, Z, Z)
+    return kernels_fused.posterior_statistics(row, y, X, gamma)
+
+
+def _recompute_failed_ee(failed, args, row, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight,
+                         gamma=None):
+    """Overwrite / add, in place, the log-space statistics of the sequences the fused EE kernel
+    flagged (the weights of ``EntryExitTransitions.m_step`` from a posterior, the emission's
+    statistics by its row; ``gamma``, when kept, gets their posteriors)."""
+    log_pi, PhiT, theta_term, theta_init, y, X, _ = args
     lengths = np.diff(offsets)
     n_tr = stay_T.shape[1]
     bad = np.flatnonzero(failed)
@@ -681,9 +761,7 @@ def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T,
     if not np.all(np.isfinite(PhiT[:, trows])):
         raise ModelError(_NON_FINITE_TRANSITION_INPUT)
     sub_off = np.concatenate([[0], np.cumsum(lengths[bad])]).astype(np.int64)
-    sub_lik = kernels_fused.emission_log_likelihoods(y[rows], X[rows], A_em, Linv, const)
-    if np.any(np.isnan(sub_lik)):
-        raise ModelError("NaN in the emission log-likelihoods: the data or the emission parameters contain NaN")
+    sub_lik = _fallback_log_likelihoods(row, y[rows], X[rows])
     trans = _entry_exit_log_terms(PhiT[:, trows], theta_term, theta_init)
     _, lc, g, (q_term, q_init) = _smooth_log_space(log_pi[bad], trans, sub_lik, sub_off)
     log_lik[bad] = _per_sequence_sum(lc, sub_off)
@@ -695,6 +773,7 @@ def _recompute_failed_ee(failed, args, offsets, log_lik, stay_T, term_T, init_T,
     term_T[:, trows] = q_term.T
     init_T[:, trows] = q_init.T
     init_T[:, n_tr + bad] = first[bad].T
-    Z = np.hstack([X[rows], y[rows]])
-    gram += np.einsum("tk,ti,tj->kij", g, Z, Z)
+    gram += _fallback_statistics(row, y[rows], X[rows], g)
     weight += g.sum(0)
+    if gamma is not None:
+        gamma[rows] = g

@@ -49,12 +49,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from contacthmm.engine.claim import claim, new_counter
+from contacthmm.engine import generated
+from contacthmm.engine.claim import claim, new_counter  # noqa: F401 (claim: used by the generated kernel)
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import n_threads, run_shares
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max
-from contacthmm.parts.rows_entry_exit import entry_exit_probabilities
-from contacthmm.parts.rows_gaussian import residual_log_density_lane
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max  # noqa: F401 (the kernel's)
+from contacthmm.parts.rows_entry_exit import entry_exit_probabilities  # noqa: F401 (the kernel's)
+from contacthmm.parts.rows_gaussian import (
+    GRAM_FASTMATH, residual_gaussian_block_row, residual_gaussian_row, residual_gram_block_statistics,
+    residual_gram_statistics,
+)
 
 #: Smallest normal double: a step normaliser c_t below it is treated as an underflow (the
 #: sequence goes to the log-space path), which keeps log_fma's argument normal.
@@ -62,8 +66,9 @@ TINY = float(np.finfo(np.float64).tiny)
 #: Largest double: a normaliser or backward message above it has overflowed.
 HUGE = float(np.finfo(np.float64).max)
 
-#: The Gram sums may be reassociated (so that LLVM vectorises them); nothing else here is.
-_GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
+#: The weight sums may be reassociated (so that LLVM vectorises them), as the Gaussian rows'
+#: Gram sums are; nothing else here is.
+_GRAM_FASTMATH = GRAM_FASTMATH
 
 
 @njit(cache=True)
@@ -83,33 +88,15 @@ def _load_sequence(y, X, t0, n, Zb):
             Zi[u] = yi[u]
 
 
-@njit(cache=True)
-def _densities(Zb, n, Aem, Linv, const, res, wv, lb):
-    """lb[k*n + u] = log N(y_u | A_k x_u, Sigma_k) for the n steps of the loaded sequence: the
-    residual-Gaussian row of ``parts.rows_gaussian`` over the steps (loops over steps
-    innermost, so that they vectorise); ``res`` (Dy, >= n) and ``wv`` are scratch."""
-    K, Dy, R = Aem.shape
-    for k in range(K):
-        residual_log_density_lane(Zb, R, 0, n, Aem, Linv, const, k, res, wv, lb[k * n:(k + 1) * n])
-
-
 @njit(cache=True, fastmath=_GRAM_FASTMATH)
-def _add_gram(gam, Zb, n, K, P, g, w):
-    """g[k, i, j] += sum_u gam[k*n + u] z_u[i] z_u[j] (j <= i), w[k] += sum_u gam[k*n + u]."""
+def _add_weights(gam, n, K, w):
+    """w[k] += sum_u gam[k*n + u] (the sum reassociated, so that it vectorises)."""
     for k in range(K):
         gk = gam[k * n:(k + 1) * n]
         acc = 0.0
         for u in range(n):
             acc += gk[u]
         w[k] += acc
-        for i in range(P):
-            zi = Zb[i, :n]
-            for j in range(i + 1):
-                zj = Zb[j, :n]
-                acc = 0.0
-                for u in range(n):
-                    acc += gk[u] * zi[u] * zj[u]
-                g[k, i, j] += acc
 
 
 @njit(cache=True)
@@ -211,26 +198,31 @@ def _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, icw, ent, lv, sta
             irow[u] = lv[u] * ik[u] * bb
 
 
-@njit(cache=True, nogil=True)
-def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight, statistics):
-    """The sequences of the chunks taken from the counter ``next_chunk`` (``engine.claim``) until
+
+#: The kernel's source (:data:`EE_TEMPLATE`, :data:`EE_BLOCK_TEMPLATE`), its three row-dependent
+#: stages left as markers: the scratch of the rows, the densities, the statistics.
+_EE_SOURCE = """
+@njit(cache={cache}, nogil=True)
+def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, {params}offsets,
+                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight, gamma_out, statistics):
+    \"\"\"The sequences of the chunks taken from the counter ``next_chunk`` (``engine.claim``) until
     none is left (``SEQUENCES_PER_CHUNK`` consecutive sequences each): their per-sequence
-    outputs, and the Gram sums of the sequences of chunk c added to gram[c] (K, P, P, lower
-    triangle) and weight[c] (K,).  Releases the GIL, so that threads can share the chunks.
+    outputs, the statistics rows' sums of the sequences of chunk c added to gram[c] (K, Q, Q,
+    lower triangles) and weight[c] (K,), and gamma_out[t] (T, K) the per-step posteriors unless
+    it has no rows.  Releases the GIL, so that threads can share the chunks.
 
     ``statistics`` False: the forward pass alone, which writes ``log_lik`` and ``failed`` only
-    (scoring shares the kernel EM compiled instead of compiling the posterior kernels; the
-    weight arrays may then have no columns).
+    (scoring shares the kernel EM compiled; the weight arrays may then have no columns).
 
     The loop over the sequences and the per-sequence pass are one function: every separately
     compiled function is optimised and turned into machine code again inside each caller, so
-    each level of a call chain adds compile time to the first run (not run time)."""
+    each level of a call chain adds compile time to the first run (not run time).\"\"\"
     n_seq, K = log_pi.shape
     Dy = y.shape[1]
-    P = X.shape[1] + Dy
+    R = X.shape[1]
     n_tr = stay_T.shape[1]
     n_chunks = gram.shape[0]
+    keep = gamma_out.shape[0] > 0
     longest = 1
     for s in range(n_seq):
         longest = max(longest, offsets[s + 1] - offsets[s])
@@ -249,8 +241,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
     mxs = np.empty(longest)
     cs = np.empty(longest)
     lcs = np.empty(longest)
-    Zb = np.empty((P, longest))
-    res = np.empty((Dy, longest))
+@SCRATCH@
     while True:
         c = claim(next_chunk)
         if c >= n_chunks:
@@ -261,10 +252,9 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
             m = n - 1
             tr0 = t0 - s
             failed[s] = False
-            # densities, shifted by their per-step maximum (layout [k*n + u]), and the entry-exit
-            # terms (layout [k*m + u])
-            _load_sequence(y, X, t0, n, Zb)
-            _densities(Zb, n, Aem, Linv, const, res, mxs, B)
+            # densities (layout [k*n + u]) by the emission's row, then shifted by their per-step
+            # maximum; the entry-exit terms (layout [k*m + u])
+@DENSITIES@
             row_max(B, K, n, mxs)
             total = 0.0
             for u in range(n):
@@ -298,7 +288,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
                 continue
             _transition_weights(K, n, tr0, B, e, st, ini, alpha, beta, lcs, ex, zt, stay_T, term_T, init_T)
             # the sequence succeeded: log-likelihood, gamma (into alpha), first-step posteriors,
-            # Gram statistics
+            # the emission's statistics
             for u in range(n):
                 lcs[u] = log_fma(cs[u])                # (1 / c_u is no longer needed)
             ll = 0.0
@@ -320,7 +310,83 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
             for k in range(K):
                 first[s, k] = alpha[k * n]
                 init_T[k, n_tr + s] = alpha[k * n]
-            _add_gram(alpha, Zb, n, K, P, gram[c], weight[c])
+            if keep:
+                for k in range(K):
+                    ak = alpha[k * n:(k + 1) * n]
+                    for u in range(n):
+                        gamma_out[t0 + u, k] = ak[u]
+            _add_weights(alpha, n, K, weight[c])
+@STATISTICS@
+"""
+
+_IMPORTS = ("from contacthmm.engine.kernels_fused_ee import (\n"
+            "    EXP_MIN, SEQUENCES_PER_CHUNK, _add_weights, _backward, _forward, _load_sequence, _transition_weights,\n"
+            "    claim, entry_exit_probabilities, exp_fma, log_fma, row_max,\n"
+            ")\n")
+
+#: The per-step rows (the dense fused template's two rows, :mod:`contacthmm.engine.kernels_fused`):
+#: the row called once per step and mode, the statistics row once per step.
+_STEP_STAGES = {
+    "@SCRATCH@": """    r = np.empty(Dy)
+    lb = np.empty(K)
+    scratch = np.empty(R + Dy + K)""",
+    "@DENSITIES@": """            for k in range(K):
+                Bk = B[k * n:(k + 1) * n]
+                for u in range(n):
+                    Bk[u] = {row}(y, t0 + u, X, {params}k, r)""",
+    "@STATISTICS@": """            g = gram[c]
+            for u in range(n):
+                for k in range(K):
+                    lb[k] = alpha[k * n + u]
+                {stats}(y, t0 + u, X, {params}lb, g, scratch)""",
+}
+
+#: The block rows (:mod:`contacthmm.parts.rows_gaussian`, "block form"): the sequence copied
+#: into a block of [x; y] columns once, each row called once per sequence (and mode).
+_BLOCK_STAGES = {
+    "@SCRATCH@": """    Zb = np.empty((R + Dy, longest))
+    res = np.empty((Dy, longest))""",
+    "@DENSITIES@": """            _load_sequence(y, X, t0, n, Zb)
+            for k in range(K):
+                {row}(Zb, R, n, {params}k, res, mxs, B[k * n:(k + 1) * n])""",
+    "@STATISTICS@": """            {stats}(Zb, n, {params}alpha, gram[c])""",
+}
+
+
+def _template(stages: dict) -> generated.Template:
+    source = _EE_SOURCE
+    for marker, code in stages.items():
+        source = source.replace(marker, code)
+    return generated.Template("ee_em_statistics_chunks", source, imports=_IMPORTS)
+
+
+#: STARHMM-EE's fused kernel around an emission's per-step rows ``log_density(y, t, X, p..., k,
+#: r)`` and ``statistics(y, t, X, p..., gamma, G, scratch)``.
+EE_TEMPLATE = _template(_STEP_STAGES)
+#: The same kernel around the rows' block forms ``block_log_density`` and ``block_statistics``.
+EE_BLOCK_TEMPLATE = _template(_BLOCK_STAGES)
+
+#: The entries of a row that select :data:`EE_BLOCK_TEMPLATE`.
+BLOCK_ROW_ENTRIES = ("block_log_density", "block_statistics")
+
+
+def row_kernel(row: dict):
+    """The compiled kernel of an emission's row: of its block rows where it declares both
+    (:data:`BLOCK_ROW_ENTRIES`), else of its per-step rows.  Built (or loaded from the disk
+    cache) when first asked for (:func:`contacthmm.engine.generated.kernel`)."""
+    if all(name in row for name in BLOCK_ROW_ENTRIES):
+        rows, template = (row["block_log_density"], row["block_statistics"]), EE_BLOCK_TEMPLATE
+    else:
+        rows, template = (row["log_density"], row["statistics"]), EE_TEMPLATE
+    return generated.kernel(rows, len(row["parameters"]), template)
+
+
+def gaussian_row(Aem, Linv, const) -> dict:
+    """The rows of the linear-Gaussian emission (:mod:`contacthmm.parts.rows_gaussian`), per step
+    and in block form: the Gram statistics of z = [x, y], Q = R + Dy."""
+    return {"row": "residual-gaussian", "log_density": residual_gaussian_row, "statistics": residual_gram_statistics,
+            "block_log_density": residual_gaussian_block_row, "block_statistics": residual_gram_block_statistics,
+            "statistics_size": Aem.shape[1] + Aem.shape[2], "n_modes": Aem.shape[0], "parameters": (Aem, Linv, const)}
 
 
 def new_outputs(n_seq: int, n_tr: int, K: int):
@@ -331,50 +397,77 @@ def new_outputs(n_seq: int, n_tr: int, K: int):
             np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
 
 
-def _chunk_sums(log_pi, X, y):
-    """Zeroed per-chunk Gram sums (n_chunks, K, P, P) and weights (n_chunks, K)."""
-    n_seq, K = log_pi.shape
-    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
-    P = X.shape[1] + y.shape[1]
-    return np.zeros((n_chunks, K, P, P)), np.zeros((n_chunks, K))
-
-
-def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                     log_lik, stay_T, term_T, init_T, first, failed, statistics=True):
-    """EM statistics of STARHMM-EE for every sequence, the chunks of sequences split over
-    ``numba.get_num_threads()`` threads.
+def row_ee_em_statistics(row: dict, threads: bool, log_pi, PhiT, theta_term, theta_init, y, X, offsets,
+                         log_lik, stay_T, term_T, init_T, first, failed, gamma=None, statistics=True):
+    """EM statistics of STARHMM-EE for every sequence by the kernel generated from an emission's
+    row (:func:`row_kernel`), the chunks of sequences split over ``numba.get_num_threads()``
+    threads when ``threads``.
 
     Parameters
     ----------
+    row : dict
+        The emission's rows and parameters (``row_parameters()``: ``"log_density"``,
+        ``"statistics"``, ``"statistics_size"`` Q, ``"n_modes"`` K, ``"parameters"``; optionally
+        the block forms, :data:`BLOCK_ROW_ENTRIES`).
     log_pi : (S, K)          log first-mode probabilities
     PhiT : (F+1, n_tr)       design columns phi_t+1 of every transition, in order
     theta_term, theta_init : (K, F+1)
     y : (T, Dy), X : (T, R)  targets and regressors of every step
-    Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
     offsets : (S + 1,)
     log_lik (S,), stay_T (K, n_tr), term_T (K, n_tr), init_T (K, n_tr + S), first (S, K), failed (S,)
         Outputs, overwritten (:func:`new_outputs`; reused across EM iterations by the caller,
         so that no page of them is allocated anew): see the module docstring.
+    gamma : (T, K) or None
+        Also the per-step posteriors of the sequences that succeed, written here.
     statistics : bool
         False: the log-likelihoods alone (the forward pass; nothing else is written).
 
     Returns
     -------
+    G (K, Q, Q) the row's statistics (symmetric), weight (K,) sum_t gamma_t(k) -- sums over the
+    sequences that did not fail.
+    """
+    n_seq, K = log_pi.shape
+    Q = int(row["statistics_size"])
+    n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
+    gram, weight = np.zeros((n_chunks, K, Q, Q)), np.zeros((n_chunks, K))
+    gamma_out = np.empty((0, K)) if gamma is None else gamma
+    params = generated.row_arguments(row)
+    kernel = row_kernel(row)
+    next_chunk = new_counter()
+
+    def share(_):
+        kernel(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, *params, offsets, log_lik, stay_T, term_T,
+               init_T, first, failed, gram, weight, gamma_out, bool(statistics))
+
+    if threads:
+        run_shares(share, n_threads(n_chunks))
+    else:
+        share(0)
+    return reduce_chunks(gram, weight)
+
+
+def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
+                     log_lik, stay_T, term_T, init_T, first, failed, statistics=True):
+    """EM statistics of STARHMM-EE for every sequence with the linear-Gaussian emission (the
+    template's instance with the block rows of :mod:`contacthmm.parts.rows_gaussian`), the chunks
+    of sequences split over ``numba.get_num_threads()`` threads.
+
+    Parameters
+    ----------
+    Aem : (K, Dy, R), Linv : (K, Dy, Dy) (inverse lower Cholesky factors), const : (K,)
+        The emission's parameters; the others as :func:`row_ee_em_statistics`.
+
+    Returns
+    -------
     gram (K, P, P), weight (K,) -- sums over the sequences that did not fail.
     """
-    gram, weight = _chunk_sums(log_pi, X, y)
-    next_chunk = new_counter()
-    run_shares(lambda share: ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv,
-                                                     const, offsets, log_lik, stay_T, term_T, init_T, first, failed,
-                                                     gram, weight, bool(statistics)),
-               n_threads(gram.shape[0]))
-    return reduce_chunks(gram, weight)
+    return row_ee_em_statistics(gaussian_row(Aem, Linv, const), True, log_pi, PhiT, theta_term, theta_init, y, X,
+                                offsets, log_lik, stay_T, term_T, init_T, first, failed, statistics=statistics)
 
 
 def ee_em_statistics_serial(log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
                             log_lik, stay_T, term_T, init_T, first, failed, statistics=True):
     """``ee_em_statistics`` on the calling thread (small batches); the same numbers."""
-    gram, weight = _chunk_sums(log_pi, X, y)
-    ee_em_statistics_chunks(new_counter(), log_pi, PhiT, theta_term, theta_init, y, X, Aem, Linv, const, offsets,
-                            log_lik, stay_T, term_T, init_T, first, failed, gram, weight, bool(statistics))
-    return reduce_chunks(gram, weight)
+    return row_ee_em_statistics(gaussian_row(Aem, Linv, const), False, log_pi, PhiT, theta_term, theta_init, y, X,
+                                offsets, log_lik, stay_T, term_T, init_T, first, failed, statistics=statistics)

@@ -27,7 +27,20 @@ and, as plain Python that the engine splices into the kernels it generates from 
 
 * :func:`residual_gaussian_row` -- the log-density row of step t;
 * :func:`residual_gram_statistics` -- the M-step's sufficient statistics of step t given its
-  posterior: the Gram sums G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t].
+  posterior: the Gram sums G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t];
+* :func:`residual_gaussian_block_row` and :func:`residual_gram_block_statistics` -- the same two
+  rows in the *block* form that STARHMM-EE's fused kernel takes (:mod:`contacthmm.engine.kernels_fused_ee`):
+  over the n steps of one sequence copied into a block Z (R + Dy, >= n), rows [x; y], one column
+  per step, with the loops over the steps innermost so that they vectorise:
+
+      block_log_density(Z, R, n, p_1, ..., p_n, k, res, wv, out)
+          out[u] = log b_k(z_u) for u < n; ``res`` (Dy, >= n) and ``wv`` (>= n) are scratch;
+      block_statistics(Z, n, p_1, ..., p_n, gamma, G)
+          G[k] += sum_u gamma[k * n + u] S(z_u), lower triangles, gamma packed mode-major.
+
+  A row may declare them besides its per-step rows (``"block_log_density"``,
+  ``"block_statistics"``); the kernel then runs them instead of calling the per-step rows
+  once per step and mode.
 
 This module imports only numpy, scipy and numba, so that the engine's kernels can stand on it.
 """
@@ -188,3 +201,37 @@ def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
     to the scratch z, at least R + Dy long), gamma (K,) the posterior of step t, G (K, R + Dy,
     R + Dy); the weighted least squares of the M-step solve from these sums."""
     weighted_gram_step(y, t, X, gamma, G, z)
+
+
+#: The Gram sums of :func:`weighted_gram_block` may be reassociated (so that LLVM vectorises them).
+GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
+
+
+@njit(cache=True, fastmath=GRAM_FASTMATH)
+def weighted_gram_block(gam, Z, n, G):
+    """G[k, i, j] += sum_u gam[k * n + u] Z[i, u] Z[j, u] (j <= i) for the n columns of a block
+    Z (P, >= n) and every mode k of G (K, P, P).  A compiled function of its own, not inlined: it
+    keeps its fast-math flags inside any kernel that calls it."""
+    K, P = G.shape[0], G.shape[1]
+    for k in range(K):
+        gk = gam[k * n:(k + 1) * n]
+        for i in range(P):
+            zi = Z[i, :n]
+            for j in range(i + 1):
+                zj = Z[j, :n]
+                acc = 0.0
+                for u in range(n):
+                    acc += gk[u] * zi[u] * zj[u]
+                G[k, i, j] += acc
+
+
+def residual_gaussian_block_row(Z, R, n, A, Linv, const, k, res, wv, out):
+    """out[u] = log N(y_u | A_k x_u, Sigma_k) for the n columns z_u = [x_u; y_u] of the block Z
+    (the block form of :func:`residual_gaussian_row`, module docstring)."""
+    residual_log_density_lane(Z, R, 0, n, A, Linv, const, k, res, wv, out)
+
+
+def residual_gram_block_statistics(Z, n, A, Linv, const, gamma, G):
+    """G[k] += sum_u gamma[k * n + u] z_u z_u^T, lower triangles, over the n columns of the block
+    Z (the block form of :func:`residual_gram_statistics`, module docstring)."""
+    weighted_gram_block(gamma, Z, n, G)
