@@ -23,8 +23,12 @@ plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel gen
 statistics row (``"statistics"``, with ``"statistics_size"``; :data:`FUSED_ROW_ENTRIES`) runs
 EM with ``"log-constant"`` transitions on the fused kernel generated from both rows
 (:func:`contacthmm.engine.em_stats.row_em_statistics`), its ``m_step`` taking the
-:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics.  The
-lane kernel and the STARHMM-EE kernel remain the ``"residual-gaussian"`` row's own.
+:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics, and
+EM and scoring with ``"entry-exit"`` transitions on the STARHMM-EE kernel generated from them
+(:func:`contacthmm.engine.em_stats.row_ee_em_statistics`), its ``m_step`` taking the
+:class:`~contacthmm.engine.em_stats.EEStatistics`.  The ``"residual-gaussian"`` row runs both
+fused kernels' Gaussian instances (the STARHMM-EE one with the rows' block form); the lane
+kernel remains its own.
 
 Every other combination -- a part without ``row_parameters``, a row the kernels do not know
 (``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
@@ -101,8 +105,8 @@ FUSED_ROW_ENTRIES = frozenset({"log_density", "statistics", "statistics_size", "
 
 
 def _emission_fused(emission) -> str | None:
-    """``"gaussian"`` for the residual-Gaussian row (its hand-written lane, entry-exit and block
-    kernels and the fused template's Gaussian instance), ``"rows"`` for an emission whose row
+    """``"gaussian"`` for the residual-Gaussian row (its hand-written lane and block kernels and
+    the fused templates' Gaussian instances), ``"rows"`` for an emission whose row
     declares what the generated fused kernel needs (:data:`FUSED_ROW_ENTRIES`), else None."""
     name, entries = row_kind(emission, EMISSION_MATHS)
     if name == RESIDUAL_GAUSSIAN:

@@ -3,9 +3,11 @@
 :func:`em_statistics` serves the models with dense transitions (one matrix per sequence) and the
 linear-Gaussian emission -- the ARHMMs and ``GaussianHMM`` -- on the lane kernel
 (``kernels_lanes``, several sequences in the SIMD lanes, over a :class:`LaneLayout` made once
-per fit) or the scalar fused kernel (``kernels_fused``); :func:`ee_em_statistics` serves
-STARHMM-EE (entry-exit transitions, ``kernels_fused_ee``) and hands its transition M-step the
-weights in the layout it fits on.  A sequence whose scaled recursion under- or overflows is
+per fit) or the scalar fused kernel (``kernels_fused``), :func:`row_em_statistics` the same
+transitions with any emission that declares a log-density and a statistics row;
+:func:`ee_em_statistics` serves STARHMM-EE (entry-exit transitions, ``kernels_fused_ee``) with
+the linear-Gaussian emission, :func:`row_ee_em_statistics` with an emission's rows, and both
+hand its transition M-step the weights in the layout it fits on.  A sequence whose scaled recursion under- or overflows is
 recomputed in pure log space (:mod:`contacthmm.engine.messages`), so the statistics are those of
 the exact recursion on every input the kernels accept.
 """
@@ -599,9 +601,7 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
 def gaussian_ee_row(A_emission, Linv, const) -> dict:
     from contacthmm.engine import kernels_fused_ee
 
-    return kernels_fused_ee.gaussian_row(np.ascontiguousarray(A_emission, dtype=float),
-                                         np.ascontiguousarray(Linv, dtype=float),
-                                         np.ascontiguousarray(const, dtype=float))
+    return kernels_fused_ee.gaussian_row(A_emission, Linv, const)   # (made contiguous where the kernel runs)
 
 
 def row_ee_em_statistics(log_pi, PhiT, theta_term, theta_init, row: dict, y, X, lengths,

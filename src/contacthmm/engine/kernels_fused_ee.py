@@ -1,6 +1,19 @@
 """The fused EM kernel of STARHMM-EE: entry-exit terms, emission densities, scaled
 forward-backward and every M-step's weights in one pass per sequence (private; used by
-``contacthmm.engine.em_stats.ee_em_statistics``).
+``contacthmm.engine.em_stats.row_ee_em_statistics`` and ``ee_em_statistics``).
+
+The kernel is a template (:data:`EE_TEMPLATE`, built by :mod:`contacthmm.engine.generated`)
+into which an emission's two rows are spliced, the same two as the dense fused kernel's
+(:mod:`contacthmm.engine.kernels_fused`): ``log_density(y, t, X, p_1, ..., p_n, k, r)`` and
+``statistics(y, t, X, p_1, ..., p_n, gamma, G, scratch)``, called once per step and mode and
+once per step.  A row that also declares their *block form* (``"block_log_density"``,
+``"block_statistics"``, :data:`BLOCK_ROW_ENTRIES`; defined in :mod:`contacthmm.parts.rows_gaussian`)
+gets :data:`EE_BLOCK_TEMPLATE`: the sequence is copied once into a block of [x; y] columns and
+each row runs over all its steps, loops over the steps innermost so that they vectorise.  The
+linear-Gaussian residual (log b_t(k) = const_k - 1/2 ||L_k^-1 (y_t - A_k x_t)||^2, its Gram
+statistics G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t]) is the block template's instance
+(:func:`gaussian_row`, :func:`ee_em_statistics`); the Student-t residual and any emission with
+both per-step rows run :data:`EE_TEMPLATE` (:func:`row_ee_em_statistics`).
 
 Transitions are entry-exit, A_t = diag(1 - e_t) + e_t init_t^T, with the terms evaluated here
 at the design column phi_t+1 of each transition (``PhiT`` (F+1, n_transitions)):
@@ -10,13 +23,13 @@ at the design column phi_t+1 of each transition (``PhiT`` (F+1, n_transitions)):
 
 (with a = exp(-|z|): e = a / (1 + a) for z >= 0, 1 / (1 + a) otherwise, and 1 - e the other
 one, so both keep full relative precision; the probabilities are all the scaled recursion needs,
-no logarithm is taken).  The emission is the linear-Gaussian residual of
-``kernels_fused`` (log b_t(k) = const_k - 1/2 ||L_k^-1 (y_t - A_k x_t)||^2).  Per sequence:
+no logarithm is taken).  Per sequence:
 
-1. the K densities of every step, shifted by their per-step maximum, and the entry-exit terms
-   of every transition, exponentials computed in vectorised loops over the steps by
-   :func:`contacthmm.engine.vector_math.exp_fma` (an argument below ``EXP_MIN`` gives 0, as the
-   exact exponential nearly does: a step left with no usable mode then fails, see below);
+1. the K densities of every step by the emission's row, shifted by their per-step maximum, and
+   the entry-exit terms of every transition, exponentials computed in vectorised loops over
+   the steps by :func:`contacthmm.engine.vector_math.exp_fma` (an argument below ``EXP_MIN``
+   gives 0, as the exact exponential nearly does: a step left with no usable mode then fails,
+   see below);
 2. the scaled forward recursion, O(K) per step:
    alpha_t+1(j) = [alpha_t(j) (1 - e_t(j)) + init_t(j) sum_i alpha_t(i) e_t(i)] b~_t+1(j) / c_t+1;
 3. the scaled backward recursion, then, in a pass over the steps, the transition weights in
@@ -28,15 +41,16 @@ no logarithm is taken).  The emission is the linear-Gaussian residual of
 
    with E_t = sum_j init_t(j) b~_t+1(j) beta_t+1(j) and L_t = sum_i alpha_t(i) e_t(i);
 4. gamma_t, used at once: the first-step posteriors (also written to the last S columns of
-   ``init_T``, the initiation targets of the first mode), and the Gram statistics
-   G_k += gamma_t(k) z_t z_t^T of z_t = [x_t, y_t], n_k += gamma_t(k).
+   ``init_T``, the initiation targets of the first mode), n_k += gamma_t(k), the emission's
+   statistics by its statistics row, and (when asked: a row that declares ``"needs_gamma"``)
+   the per-step posteriors themselves.
 
 Scratch is allocated once per call of the kernel (a range of chunks, one per thread), each
 sequence packed mode-major ([k * n + u] for its n steps), so that the loops over steps are
 innermost and vectorise; only the forward and backward chains are step-by-step.
 
 A sequence whose scaled recursion under- or overflows is flagged in ``failed`` and adds nothing
-to the Gram statistics (its columns of the weights may hold partial values): the caller
+to the statistics (its columns of the weights may hold partial values): the caller
 recomputes it in log space and overwrites them.  As in ``kernels_fused``, sums are kept per
 chunk of ``SEQUENCES_PER_CHUNK`` sequences and added in chunk order, so the result is the same
 for any number of threads.  The threads take the chunks one at a time (``engine.claim``) and
@@ -319,7 +333,27 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
 @STATISTICS@
 """
 
-_IMPORTS = ("from contacthmm.engine.kernels_fused_ee import (\n"
+def _helper_sources_digest() -> str:
+    """A digest of the source files of the compiled functions the generated kernel calls (this
+    module, the entry-exit rows, the vector maths, the chunk counter): written into the generated
+    module's source, so that a change of any of them (a new release) names a new module.
+    numba's disk cache sees a change of a cached function's own file only, not of the
+    functions it calls."""
+    import hashlib
+    import sys
+
+    digest = hashlib.sha256()
+    for name in (__name__, entry_exit_probabilities.__module__, exp_fma.__module__, claim.__module__):
+        try:
+            with open(sys.modules[name].__file__, "rb") as f:
+                digest.update(f.read())
+        except (OSError, TypeError):   # no source file (a frozen or zipped install): its name
+            digest.update(name.encode())
+    return digest.hexdigest()[:24]
+
+
+_IMPORTS = (f"# the called functions' source files: {_helper_sources_digest()}\n"
+            "from contacthmm.engine.kernels_fused_ee import (\n"
             "    EXP_MIN, SEQUENCES_PER_CHUNK, _add_weights, _backward, _forward, _load_sequence, _transition_weights,\n"
             "    claim, entry_exit_probabilities, exp_fma, log_fma, row_max,\n"
             ")\n")
@@ -370,15 +404,23 @@ EE_BLOCK_TEMPLATE = _template(_BLOCK_STAGES)
 BLOCK_ROW_ENTRIES = ("block_log_density", "block_statistics")
 
 
+_KERNELS: dict = {}
+
+
 def row_kernel(row: dict):
     """The compiled kernel of an emission's row: of its block rows where it declares both
     (:data:`BLOCK_ROW_ENTRIES`), else of its per-step rows.  Built (or loaded from the disk
-    cache) when first asked for (:func:`contacthmm.engine.generated.kernel`)."""
+    cache) when first asked for (:func:`contacthmm.engine.generated.kernel`), then looked up
+    here (an E-step of 15 short pushes takes ~150 us: the generator's locked lookup would be 1 %
+    of it)."""
     if all(name in row for name in BLOCK_ROW_ENTRIES):
-        rows, template = (row["block_log_density"], row["block_statistics"]), EE_BLOCK_TEMPLATE
+        key = (row["block_log_density"], row["block_statistics"], len(row["parameters"]), True)
     else:
-        rows, template = (row["log_density"], row["statistics"]), EE_TEMPLATE
-    return generated.kernel(rows, len(row["parameters"]), template)
+        key = (row["log_density"], row["statistics"], len(row["parameters"]), False)
+    kernel = _KERNELS.get(key)
+    if kernel is None:
+        kernel = _KERNELS[key] = generated.kernel(key[:2], key[2], EE_BLOCK_TEMPLATE if key[3] else EE_TEMPLATE)
+    return kernel
 
 
 def gaussian_row(Aem, Linv, const) -> dict:
@@ -395,6 +437,10 @@ def new_outputs(n_seq: int, n_tr: int, K: int):
     kernel or, for a failed sequence, by the caller's log-space fallback."""
     return (np.empty(n_seq), np.empty((K, n_tr)), np.empty((K, n_tr)), np.empty((K, n_tr + n_seq)),
             np.empty((n_seq, K)), np.empty(n_seq, dtype=np.bool_))
+
+
+#: ``gamma_out`` when the posteriors are not kept: no rows (the kernel writes none).
+_NO_GAMMA = np.empty((0, 1))
 
 
 def row_ee_em_statistics(row: dict, threads: bool, log_pi, PhiT, theta_term, theta_init, y, X, offsets,
@@ -431,19 +477,15 @@ def row_ee_em_statistics(row: dict, threads: bool, log_pi, PhiT, theta_term, the
     Q = int(row["statistics_size"])
     n_chunks = (n_seq + SEQUENCES_PER_CHUNK - 1) // SEQUENCES_PER_CHUNK
     gram, weight = np.zeros((n_chunks, K, Q, Q)), np.zeros((n_chunks, K))
-    gamma_out = np.empty((0, K)) if gamma is None else gamma
+    gamma_out = _NO_GAMMA if gamma is None else gamma
     params = generated.row_arguments(row)
     kernel = row_kernel(row)
-    next_chunk = new_counter()
-
-    def share(_):
-        kernel(next_chunk, log_pi, PhiT, theta_term, theta_init, y, X, *params, offsets, log_lik, stay_T, term_T,
-               init_T, first, failed, gram, weight, gamma_out, bool(statistics))
-
+    args = (new_counter(), log_pi, PhiT, theta_term, theta_init, y, X, *params, offsets, log_lik, stay_T, term_T,
+            init_T, first, failed, gram, weight, gamma_out, bool(statistics))
     if threads:
-        run_shares(share, n_threads(n_chunks))
+        run_shares(lambda _: kernel(*args), n_threads(n_chunks))
     else:
-        share(0)
+        kernel(*args)
     return reduce_chunks(gram, weight)
 
 

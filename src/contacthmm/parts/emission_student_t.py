@@ -43,8 +43,10 @@ The part declares its maths as row functions (:meth:`StudentTResidualEmission.ro
 scale-weighted Gram sums gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t]).  The engine
 generates its kernels from them (:mod:`contacthmm.engine.generated`): EM with dense transitions
 (the ARHMMs) on the fused kernel, whose statistics give A_k and Sigma_k (and, with ``fit_dof``,
-whose per-step posteriors gamma give nu_k); EM with the STARHMMs' transitions on the general
-log-space path (the log-likelihoods of the generated kernel, the posteriors from
+whose per-step posteriors gamma give nu_k); EM and scoring with STARHMM-EE's entry-exit
+transitions on its fused kernel generated from the same rows (the same statistics, in an
+``engine.em_stats.EEStatistics``); EM with STARHMM-STD's transitions on the general log-space
+path (the log-likelihoods of the generated kernel, the posteriors from
 ``engine.messages.smooth``, then this part's M-step from ``gamma``); and the online filters'
 compiled step.  Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled
 and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; on the
@@ -362,8 +364,8 @@ class StudentTResidualEmission:
         """The E-step over the scales at the current parameters, A_k and Sigma_k by weighted
         least squares, then (``fit_dof``) nu_k by ECME at the new A_k, Sigma_k (module
         docstring), from the posterior's marginals ``post.gamma`` (T_total, K), or from the
-        fused kernel's statistics when it carries them (``engine.em_stats.EMStatistics``: the
-        scale-weighted Gram sums of this part's statistics row and sum_t gamma_t(k), the E-step
+        fused kernels' statistics when they carry them (``engine.em_stats.EMStatistics`` or
+        ``EEStatistics``: the scale-weighted Gram sums of this part's statistics row and sum_t gamma_t(k), the E-step
         over the scales done in the kernel; ``gamma`` too when ``fit_dof``)."""
         if getattr(post, "gram", None) is not None:
             self._fit_gram(post.gram, post.weight)

@@ -304,9 +304,9 @@ def chunk_e_step(chunk, parts, design):
     array, so that a worker sends back only these): log p(x_s), p(rho_1 | data) and the length of
     every sequence; the expected transition counts per matrix (the ARHMMs); the posterior-weighted
     Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and weights sum_t gamma_t(k).
-    Fused statistics come with their Gram matrices (for a Student-t emission over dense
-    transitions, the generated kernel's scale-weighted ones, sum_t gamma_t(k) E[u_t | y_t, k]
-    z_t z_t^T).  A posterior (STARHMM-STD, or the Student-t in the STARHMMs) gets its Gram
+    Fused statistics come with their Gram matrices (for a Student-t emission over dense or
+    entry-exit transitions, the generated kernel's scale-weighted ones, sum_t gamma_t(k)
+    E[u_t | y_t, k] z_t z_t^T).  A posterior (STARHMM-STD) gets its Gram
     matrices computed on the chunk, as the in-memory emission M-step computes them from the
     whole posterior (for the Student-t the scales' E-step at the chunk's parameters,
     :func:`~contacthmm.stream.statistics.student_t_gram`); its expected transition counts per

@@ -13,9 +13,10 @@ compensated summation (:class:`~contacthmm.stream.prepass.CompensatedSum`):
 * summed: the expected transition counts per slot (K x K per matrix), the posterior-weighted
   Gram matrices sum_t gamma_t(k) z_t z_t^T of z_t = [x_t, y_t] and the weights sum_t gamma_t(k).
 
-The Student-t residual emission (no fused kernel: the posterior) sums its Gram matrices with
-the weights gamma_t(k) E[u_t | y_t, k] (:func:`student_t_gram`), and its nu step the sums of
-:func:`student_t_dof_sums` at the degrees of freedom it asks for.
+The Student-t residual emission's Gram matrices have the weights gamma_t(k) E[u_t | y_t, k]:
+from the fused kernels generated from its rows (dense and entry-exit transitions), or from a
+posterior (STARHMM-STD) by :func:`student_t_gram`; its nu step sums :func:`student_t_dof_sums`
+at the degrees of freedom it asks for.
 
 A sequence's own statistics are computed by the same kernel whichever chunk holds it, so the
 per-sequence values do not depend on the chunk size, and the sums equal the whole batch's to
