@@ -1,11 +1,12 @@
 """STARHMM-EE's fused kernel generated from an emission's rows (``kernels_fused_ee``'s template).
 
-The Student-t residual (fixed and fitted nu) in STARHMM-EE fits on the generated entry-exit
-kernel as on the general log-space path (``messages.smooth`` over the entry-exit form, the
-part's M-step on the posterior); a user's row (a Laplace residual with its own statistics
-row, defined in the tests) runs on it with the statistics of the unfused path and of brute-force
-enumeration; a sequence whose scaled recursion underflows is recomputed in log space by the
-same rows; the threads do not change a bit.
+The Student-t's rows (their block form) against the unfused path; the Student-t residual
+(fixed and fitted nu) in STARHMM-EE fits on the generated entry-exit kernel as on the general
+log-space path (``messages.smooth`` over the entry-exit form, the part's M-step on the
+posterior); a user's row (a Laplace residual with its own statistics row, defined in the tests:
+the template's per-step instance) runs on it with the statistics of the unfused path and of
+brute-force enumeration; a sequence whose scaled recursion underflows is recomputed in log
+space by the same rows; the threads do not change a bit.
 """
 
 from __future__ import annotations
@@ -55,6 +56,8 @@ def _run(p, row):
 
 @pytest.mark.parametrize("fit_dof", [True, False])
 def test_the_student_t_rows_on_the_ee_kernel_equal_the_unfused_path(fit_dof):
+    """The Student-t's block rows (its per-step rows run the template's other instance, as the
+    Laplace's below; each instance compiles for seconds)."""
     rng = np.random.default_rng(3)
     p = _problem(rng, [7, 1, 30, 2], K=2, Dy=2, R=3)
     em = _student_t(rng, 2, 2, 3)
@@ -62,15 +65,17 @@ def test_the_student_t_rows_on_the_ee_kernel_equal_the_unfused_path(fit_dof):
     log_lik, scale = _student_t_reference(em, p["y"], p["X"])
     Z = np.hstack([p["X"], p["y"]])
     ref, gamma = _unfused(p, log_lik, lambda g: np.einsum("tk,ti,tj->kij", g * scale, Z, Z))
-    stats = _run(p, em.row_parameters())
+    row = em.row_parameters()
+    assert all(name in row for name in kernels_fused_ee.BLOCK_ROW_ENTRIES)
+    stats = _run(p, row)
     assert not stats.failed.any()
     _assert_close(stats, ref)
     if fit_dof:   # the nu step reads the per-step posteriors
         np.testing.assert_allclose(stats.gamma, gamma, rtol=1e-10, atol=1e-14)
     else:
         assert stats.gamma is None
-    scored = row_ee_log_likelihood(p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], em.row_parameters(),
-                                   p["y"], p["X"], p["lengths"])
+    scored = row_ee_log_likelihood(p["log_pi"], p["PhiT"], p["theta_term"], p["theta_init"], row, p["y"], p["X"],
+                                   p["lengths"])
     np.testing.assert_allclose(scored, ref["log_likelihood"], rtol=1e-12)
 
 

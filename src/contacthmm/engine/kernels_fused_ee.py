@@ -379,11 +379,14 @@ _STEP_STAGES = {
 #: into a block of [x; y] columns once, each row called once per sequence (and mode).
 _BLOCK_STAGES = {
     "@SCRATCH@": """    Zb = np.empty((R + Dy, longest))
-    res = np.empty((Dy, longest))""",
+    res = np.empty((Dy, longest))
+    wv = np.empty(longest)
+    tmp = np.empty(longest)""",
     "@DENSITIES@": """            _load_sequence(y, X, t0, n, Zb)
             for k in range(K):
-                {row}(Zb, R, n, {params}k, res, mxs, B[k * n:(k + 1) * n])""",
-    "@STATISTICS@": """            {stats}(Zb, n, {params}alpha, gram[c])""",
+                {row}(Zb, R, n, {params}k, res, wv, B[k * n:(k + 1) * n])""",
+    # (gamma, in alpha, is not read again: the row may overwrite it)
+    "@STATISTICS@": """            {stats}(Zb, R, n, {params}alpha, gram[c], res, wv, tmp)""",
 }
 
 

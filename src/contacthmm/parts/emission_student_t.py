@@ -68,8 +68,8 @@ from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_gram_statistics, student_t_log_density,
-    student_t_log_normalizer, student_t_row,
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_block_row, student_t_block_statistics,
+    student_t_gram_statistics, student_t_log_density, student_t_log_normalizer, student_t_row,
 )
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
@@ -292,13 +292,16 @@ class StudentTResidualEmission:
 
     def row_parameters(self) -> dict:
         """The part's compiled rows (:mod:`contacthmm.engine.generated`): ``{"row": "student-t",
-        "log_density": student_t_row, "statistics": student_t_gram_statistics, "statistics_size":
+        "log_density": student_t_row, "statistics": student_t_gram_statistics, "block_log_density":
+        student_t_block_row, "block_statistics": student_t_block_statistics, "statistics_size":
         R + Dy, "needs_gamma": fit_dof, "n_modes": K, "parameters": (A (K, Dy, R), Linv (K, Dy, Dy),
-        nu (K,), log_const (K,), zeros (K,))}`` (:mod:`contacthmm.parts.rows_student_t`).  The
-        statistics are the scale-weighted Gram sums :meth:`m_step` solves from; the degrees of
-        freedom are fitted from the per-step posteriors (``needs_gamma``)."""
+        nu (K,), log_const (K,), zeros (K,))}`` (:mod:`contacthmm.parts.rows_student_t`; the block
+        rows for STARHMM-EE's fused kernel).  The statistics are the scale-weighted Gram sums
+        :meth:`m_step` solves from; the degrees of freedom are fitted from the per-step
+        posteriors (``needs_gamma``)."""
         A, Linv, nu, log_const = self._factors()
         return {"row": "student-t", "log_density": student_t_row, "statistics": student_t_gram_statistics,
+                "block_log_density": student_t_block_row, "block_statistics": student_t_block_statistics,
                 "statistics_size": self.n_regressors + self.n_targets, "needs_gamma": self.fit_dof,
                 "n_modes": self.n_modes, "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes))}
 

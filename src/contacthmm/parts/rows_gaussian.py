@@ -35,8 +35,10 @@ and, as plain Python that the engine splices into the kernels it generates from 
 
       block_log_density(Z, R, n, p_1, ..., p_n, k, res, wv, out)
           out[u] = log b_k(z_u) for u < n; ``res`` (Dy, >= n) and ``wv`` (>= n) are scratch;
-      block_statistics(Z, n, p_1, ..., p_n, gamma, G)
-          G[k] += sum_u gamma[k * n + u] S(z_u), lower triangles, gamma packed mode-major.
+      block_statistics(Z, R, n, p_1, ..., p_n, gamma, G, res, wv, tmp)
+          G[k] += sum_u gamma[k * n + u] S(z_u), lower triangles, gamma (K n,) packed
+          mode-major, which the row may overwrite; ``res`` (Dy, >= n), ``wv`` and ``tmp``
+          (>= n) are scratch.
 
   A row may declare them besides its per-step rows (``"block_log_density"``,
   ``"block_statistics"``); the kernel then runs them instead of calling the per-step rows
@@ -231,7 +233,7 @@ def residual_gaussian_block_row(Z, R, n, A, Linv, const, k, res, wv, out):
     residual_log_density_lane(Z, R, 0, n, A, Linv, const, k, res, wv, out)
 
 
-def residual_gram_block_statistics(Z, n, A, Linv, const, gamma, G):
+def residual_gram_block_statistics(Z, R, n, A, Linv, const, gamma, G, res, wv, tmp):
     """G[k] += sum_u gamma[k * n + u] z_u z_u^T, lower triangles, over the n columns of the block
     Z (the block form of :func:`residual_gram_statistics`, module docstring)."""
     weighted_gram_block(gamma, Z, n, G)

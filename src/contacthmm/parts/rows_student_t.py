@@ -28,7 +28,10 @@ The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows
   step from the three above;
 * :func:`student_t_gram_statistics` -- the part's statistics row: the scale-weighted Gram sums
   G_k += gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t] (the M-step's weighted least
-  squares solve from them).
+  squares solve from them);
+* :func:`student_t_block_row` and :func:`student_t_block_statistics` -- the same two rows in the
+  block form of STARHMM-EE's fused kernel (:mod:`contacthmm.parts.rows_gaussian` defines it):
+  delta^2 of a sequence's steps by the Gaussian rows' vectorised block quadratic form.
 
 This module imports only numpy, scipy, numba and the Gaussian rows.
 """
@@ -39,7 +42,9 @@ import numpy as np
 from numba import njit
 from scipy.special import betaln, gammaln
 
-from contacthmm.parts.rows_gaussian import INLINE, log_normalizer, residual_log_density, weighted_gram_step
+from contacthmm.parts.rows_gaussian import (
+    INLINE, log_normalizer, residual_log_density, residual_log_density_lane, weighted_gram_block, weighted_gram_step,
+)
 
 
 @njit(cache=True, inline=INLINE)
@@ -82,6 +87,32 @@ def student_t_gram_statistics(y, t, X, A, Linv, nu, log_const, zero, gamma, G, s
         d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
         scratch[P + k] = gamma[k] * scale_weight(d2, nu[k], Dy)
     weighted_gram_step(y, t, X, scratch[P:P + K], G, scratch)
+
+
+def student_t_block_row(Z, R, n, A, Linv, nu, log_const, zero, k, res, wv, out):
+    """out[u] = log t_nu_k(y_u | A_k x_u, Sigma_k) for the n columns z_u = [x_u; y_u] of the block
+    Z (the block form of :func:`student_t_row`): the Gaussian block row with a zero normaliser
+    gives -delta^2 / 2, exactly."""
+    residual_log_density_lane(Z, R, 0, n, A, Linv, zero, k, res, wv, out)
+    c = log_const[k]
+    nuk = nu[k]
+    h = 0.5 * (nuk + A.shape[1])
+    for u in range(n):
+        out[u] = c - h * np.log1p(-2.0 * out[u] / nuk)
+
+
+def student_t_block_statistics(Z, R, n, A, Linv, nu, log_const, zero, gamma, G, res, wv, tmp):
+    """G[k] += sum_u gamma[k * n + u] E[u_u | y_u, k] z_u z_u^T, lower triangles, over the n columns
+    of the block Z (the block form of :func:`student_t_gram_statistics`); gamma is overwritten
+    by the scale-weighted posteriors."""
+    D = A.shape[1]
+    for k in range(A.shape[0]):
+        residual_log_density_lane(Z, R, 0, n, A, Linv, zero, k, res, wv, tmp)   # -delta^2 / 2
+        gk = gamma[k * n:(k + 1) * n]
+        a = nu[k] + D
+        for u in range(n):
+            gk[u] *= a / (nu[k] - 2.0 * tmp[u])                                  # E[u | y] (scale_weight)
+    weighted_gram_block(gamma, Z, n, G)
 
 
 def dof_log_term(nu, D):
