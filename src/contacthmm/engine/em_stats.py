@@ -7,9 +7,9 @@ per fit) or the scalar fused kernel (``kernels_fused``), :func:`row_em_statistic
 transitions with any emission that declares a log-density and a statistics row;
 :func:`ee_em_statistics` serves STARHMM-EE (entry-exit transitions, ``kernels_fused_ee``) with
 the linear-Gaussian emission, :func:`row_ee_em_statistics` with an emission's rows, and both
-hand its transition M-step the weights in the layout it fits on.  A sequence whose scaled recursion under- or overflows is
-recomputed in pure log space (:mod:`contacthmm.engine.messages`), so the statistics are those of
-the exact recursion on every input the kernels accept.
+hand its transition M-step the weights in the layout it fits on.  A sequence whose scaled
+recursion under- or overflows is recomputed in pure log space (:mod:`contacthmm.engine.messages`),
+so the statistics are those of the exact recursion on every input the kernels accept.
 """
 
 from __future__ import annotations

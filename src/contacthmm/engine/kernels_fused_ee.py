@@ -64,11 +64,12 @@ import numpy as np
 from numba import njit
 
 from contacthmm.engine import generated
-from contacthmm.engine.claim import claim, new_counter  # noqa: F401 (claim: used by the generated kernel)
+from contacthmm.engine.claim import claim, new_counter
 from contacthmm.engine.kernels_fused import SEQUENCES_PER_CHUNK, reduce_chunks
 from contacthmm.engine.threads import n_threads, run_shares
-from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max  # noqa: F401 (the kernel's)
-from contacthmm.parts.rows_entry_exit import entry_exit_probabilities  # noqa: F401 (the kernel's)
+# (the generated kernel imports these from here, with this module's helpers)
+from contacthmm.engine.vector_math import EXP_MIN, exp_fma, log_fma, row_max  # noqa: F401
+from contacthmm.parts.rows_entry_exit import entry_exit_probabilities
 from contacthmm.parts.rows_gaussian import (
     GRAM_FASTMATH, residual_gaussian_block_row, residual_gaussian_row, residual_gram_block_statistics,
     residual_gram_statistics,
@@ -354,8 +355,8 @@ def _helper_sources_digest() -> str:
 
 _IMPORTS = (f"# the called functions' source files: {_helper_sources_digest()}\n"
             "from contacthmm.engine.kernels_fused_ee import (\n"
-            "    EXP_MIN, SEQUENCES_PER_CHUNK, _add_weights, _backward, _forward, _load_sequence, _transition_weights,\n"
-            "    claim, entry_exit_probabilities, exp_fma, log_fma, row_max,\n"
+            "    EXP_MIN, SEQUENCES_PER_CHUNK, _add_weights, _backward, _forward, _load_sequence,\n"
+            "    _transition_weights, claim, entry_exit_probabilities, exp_fma, log_fma, row_max,\n"
             ")\n")
 
 #: The per-step rows (the dense fused template's two rows, :mod:`contacthmm.engine.kernels_fused`):
