@@ -90,7 +90,10 @@ def _child(job: str, events_path: str) -> int:
             t0, inner = stack.pop()
             seconds = time.process_time() - t0
             func = ev.data["dispatcher"].py_func
-            name = f"{func.__module__}.{func.__qualname__}"
+            module = func.__module__
+            if module.startswith("contacthmm_kernel_"):   # generated from a part's rows: named by a hash
+                module = "contacthmm.engine.generated"
+            name = f"{module}.{func.__qualname__}"
             exclusive[name] = exclusive.get(name, 0.0) + seconds - inner
             count[name] = count.get(name, 0) + 1
             if stack:
@@ -118,7 +121,8 @@ def _measure(job: str, cache: str, events_path: str) -> tuple[float, float]:
 
 def _by_module(exclusive: dict) -> dict:
     """Compile seconds summed per module of contacthmm (``engine.kernels_fused_ee``, ...; numba's
-    own helpers as ``numba``), largest first."""
+    own helpers as ``numba``; the kernels generated from the parts' rows as ``engine.generated``),
+    largest first."""
     sums: dict[str, float] = {}
     for name, seconds in exclusive.items():
         module = name.rsplit(".", 1)[0].split(".<locals>")[0]
