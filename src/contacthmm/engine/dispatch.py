@@ -24,7 +24,10 @@ plain numba-compatible Python) gets its (T, K) log-likelihoods from a kernel gen
 statistics row (``"statistics"``, with ``"statistics_size"``; :data:`FUSED_ROW_ENTRIES`) runs
 EM with ``"log-constant"`` transitions on the fused kernel generated from both rows
 (:func:`contacthmm.engine.em_stats.row_em_statistics`), its ``m_step`` taking the
-:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics.
+:class:`~contacthmm.engine.em_stats.EMStatistics` whose ``gram`` holds its own statistics, and
+EM and scoring with ``"entry-exit"`` transitions on the STARHMM-EE kernel generated from them
+(:func:`contacthmm.engine.em_stats.row_ee_em_statistics`), its ``m_step`` taking the
+:class:`~contacthmm.engine.em_stats.EEStatistics`.
 
 The lane kernel (:mod:`contacthmm.engine.kernels_lanes`, ``LANES`` sequences side by side in the
 SIMD lanes) serves an emission whose row declares its *lane rows*, ``"lane_log_density"`` and
@@ -36,7 +39,9 @@ The residual Gaussian (its lane rows in :mod:`contacthmm.parts.rows_gaussian`) a
 residual (:mod:`contacthmm.parts.rows_student_t`) declare them; a row that does also declares
 the fused kernel's rows (:data:`FUSED_ROW_ENTRIES`) unless it is the residual Gaussian's, since
 a failed lane is recomputed from the posteriors by its one-step statistics row.  The STARHMM-EE
-kernel remains the ``"residual-gaussian"`` row's own.
+kernel runs a row's lane log-density row and the block form of its statistics row where it
+declares both (``"block_statistics"``, :data:`contacthmm.engine.kernels_fused_ee.BLOCK_ROW_ENTRIES`),
+else its per-step rows.
 
 Every other combination -- a part without ``row_parameters``, a row the kernels do not know
 (``"softmax"`` transitions, a matrix per step), or a subclass that overrides a part's maths but
@@ -113,8 +118,8 @@ FUSED_ROW_ENTRIES = frozenset({"log_density", "statistics", "statistics_size", "
 
 
 def _emission_fused(emission) -> str | None:
-    """``"gaussian"`` for the residual-Gaussian row (its hand-written entry-exit and block kernels
-    and the fused and lane templates' Gaussian instances), ``"rows"`` for an emission whose row
+    """``"gaussian"`` for the residual-Gaussian row (its hand-written block kernels and the fused,
+    entry-exit and lane templates' Gaussian instances), ``"rows"`` for an emission whose row
     declares what the generated fused kernel needs (:data:`FUSED_ROW_ENTRIES`), else None."""
     name, entries = row_kind(emission, EMISSION_MATHS)
     if name == RESIDUAL_GAUSSIAN:
@@ -136,7 +141,7 @@ def fused_kind(parts, batch) -> str | None:
     if emission_kind is None:
         return None
     row = row_kind(transitions, TRANSITION_MATHS, _masses(batch))[0]
-    if row == ENTRY_EXIT and emission_kind == "gaussian":
+    if row == ENTRY_EXIT:
         return "entry-exit"
     return "dense" if row == LOG_CONSTANT else None
 
@@ -167,6 +172,16 @@ def _emission_data(emission, batch, layout):
         p = emission.row_parameters()
         return None, None, p["A"], p["Linv"], p["const"]
     return emission.density_arrays(batch)       # (one factorisation of the covariances per E-step)
+
+
+def _entry_exit_emission(emission, batch):
+    """(row, y, X) of the fused STARHMM-EE kernel: the residual-Gaussian row's rows over its
+    ``density_arrays``, or the emission's own rows (:data:`FUSED_ROW_ENTRIES`) over the batch's
+    targets and regressors."""
+    if _emission_fused(emission) == "gaussian":
+        y, X, A, Linv, const = emission.density_arrays(batch)
+        return em_stats.gaussian_ee_row(A, Linv, const), y, X
+    return emission.row_parameters(), batch.targets, batch.regressors
 
 
 def emission_log_likelihoods(emission, batch) -> np.ndarray:
@@ -208,16 +223,17 @@ def e_step(parts, batch, want: str = "posterior", layout: em_stats.LaneLayout | 
     if kind == "entry-exit" and want == "log_likelihood":
         # the forward pass of the kernel EM runs: scoring compiles nothing more
         tr = transitions.row_parameters(_masses(batch))
-        return em_stats.ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
-                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths)
+        return em_stats.row_ee_log_likelihood(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                              tr["theta_init"], *_entry_exit_emission(emission, batch),
+                                              batch.lengths)
     if kind == "entry-exit":
         tr = transitions.row_parameters(_masses(batch))
         # the entry-exit terms are evaluated inside the fused kernel, whose output arrays are
         # reused from the batch's previous EM iteration
         last = batch.cached("ee_em_statistics", list)
-        stats = em_stats.ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
-                                          tr["theta_init"], *emission.density_arrays(batch), batch.lengths,
-                                          out=last.pop() if last else None)
+        stats = em_stats.row_ee_em_statistics(log_pi, transitions.design_T(batch, "next"), tr["theta_term"],
+                                              tr["theta_init"], *_entry_exit_emission(emission, batch),
+                                              batch.lengths, out=last.pop() if last else None)
         last.append(stats)
         return stats
     trans = transitions.log_transitions(batch)

@@ -46,8 +46,11 @@ generates its kernels from them (:mod:`contacthmm.engine.generated`): EM with de
 (the ARHMMs) on the fused kernel, whose statistics give A_k and Sigma_k (and, with ``fit_dof``,
 whose per-step posteriors gamma give nu_k) -- on its lane form, 8 sequences at once, where the
 batch's lane layout pays, from the same two rows written for lanes of steps (fitted or fixed nu
-alike: the lane kernel keeps the posteriors too); EM with the STARHMMs' transitions on the general
-log-space path (the log-likelihoods of the generated kernel, the posteriors from
+alike: the lane kernel keeps the posteriors too); EM and scoring with STARHMM-EE's entry-exit
+transitions on its fused kernel generated from the lane log-density row and the block form of
+the statistics row (the same statistics, in an ``engine.em_stats.EEStatistics``); EM with
+STARHMM-STD's transitions on the general log-space path (the log-likelihoods of the generated
+kernel, the posteriors from
 ``engine.messages.smooth``, then this part's M-step from ``gamma``); and the online filters'
 compiled step.  Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled
 and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; on the
@@ -69,8 +72,8 @@ from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
 from contacthmm.parts.rows_gaussian import density_factors
 from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_gram_lane_statistics, student_t_gram_statistics,
-    student_t_lane_row, student_t_log_density, student_t_log_normalizer, student_t_row,
+    dof_log_term, residual_mahalanobis, scale_weight, student_t_block_statistics, student_t_gram_lane_statistics,
+    student_t_gram_statistics, student_t_lane_row, student_t_log_density, student_t_log_normalizer, student_t_row,
 )
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
@@ -321,12 +324,15 @@ class StudentTResidualEmission:
         statistics are the scale-weighted Gram sums :meth:`m_step` solves from; the degrees of
         freedom are fitted from the per-step posteriors (``needs_gamma``).  The same two as lane
         rows, ``"lane_log_density": student_t_lane_row`` and ``"lane_statistics":
-        student_t_gram_lane_statistics``, for the lane kernel (``engine.kernels_lanes``)."""
+        student_t_gram_lane_statistics``, for the lane kernel (``engine.kernels_lanes``), and the
+        statistics in block form, ``"block_statistics": student_t_block_statistics``, for
+        STARHMM-EE's fused kernel (with the lane log-density row over a sequence's block)."""
         A, Linv, nu, log_const = self._factors()
         return {"row": "student-t", "log_density": student_t_row, "statistics": student_t_gram_statistics,
                 "statistics_size": self.n_regressors + self.n_targets, "needs_gamma": self.fit_dof,
                 "n_modes": self.n_modes, "parameters": (A, Linv, nu, log_const, np.zeros(self.n_modes)),
-                "lane_log_density": student_t_lane_row, "lane_statistics": student_t_gram_lane_statistics}
+                "lane_log_density": student_t_lane_row, "lane_statistics": student_t_gram_lane_statistics,
+                "block_statistics": student_t_block_statistics}
 
     def mahalanobis(self, batch: Batch) -> np.ndarray:
         """delta_tk^2 = ||L_k^-1 (y_t - A_k x_t)||^2 of every step and mode, (T_total, K)."""
@@ -390,8 +396,8 @@ class StudentTResidualEmission:
         """The E-step over the scales at the current parameters, A_k and Sigma_k by weighted
         least squares, then (``fit_dof``) nu_k by ECME at the new A_k, Sigma_k (module
         docstring), from the posterior's marginals ``post.gamma`` (T_total, K), or from the
-        fused kernel's statistics when it carries them (``engine.em_stats.EMStatistics``: the
-        scale-weighted Gram sums of this part's statistics row and sum_t gamma_t(k), the E-step
+        fused kernels' statistics when they carry them (``engine.em_stats.EMStatistics`` or
+        ``EEStatistics``: the scale-weighted Gram sums of this part's statistics row and sum_t gamma_t(k), the E-step
         over the scales done in the kernel; ``gamma`` too when ``fit_dof``)."""
         if getattr(post, "gram", None) is not None:
             self._fit_gram(post.gram, post.weight)

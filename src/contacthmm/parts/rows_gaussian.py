@@ -35,7 +35,25 @@ x = u * LANES + l of a block in the columns of a lane-major copy z of [x, y]):
 
 * :func:`residual_gaussian_lane_row` -- the log-densities of m consecutive flat steps of a mode;
 * :func:`residual_gram_lane_statistics` -- the Gram sums of a whole block given its posteriors
-  (:func:`contacthmm.parts.rows_lanes.weighted_gram_lanes` with the weights gamma).
+  (:func:`contacthmm.parts.rows_lanes.weighted_gram_lanes` with the weights gamma);
+
+and the statistics row in the *block* form that STARHMM-EE's fused kernel takes
+(:mod:`contacthmm.engine.kernels_fused_ee`): the n steps of one sequence are copied into a block
+Z (R + Dy, >= n), rows [x; y], one column per step; the kernel runs the lane log-density row
+over its columns (column 0 on, m = n steps: the same function as for the lanes) and
+
+    block_statistics(Z, R, n, p_1, ..., p_n, gamma, G, res, wv, tmp)
+        G[k] += sum_u gamma[k * n + u] S(z_u), lower triangles, gamma (K n,) packed mode-major,
+        which the row may overwrite; ``res`` (Dy, >= n), ``wv`` and ``tmp`` (>= n) scratch,
+
+with K a run-time number (the lane statistics row has K a compile-time constant, for which
+the lane kernel is compiled once per K; the STARHMM-EE kernel is compiled once for all K):
+
+* :func:`residual_gram_block_statistics` -- the Gram sums of a sequence, over
+  :func:`weighted_gram_block`.
+
+A row that declares ``"lane_log_density"`` and ``"block_statistics"`` runs STARHMM-EE on them
+instead of calling its per-step rows once per step and mode.
 
 This module imports only numpy, scipy, numba and :mod:`~contacthmm.parts.rows_lanes`, so that
 the engine's kernels can stand on it.
@@ -200,6 +218,28 @@ def residual_gram_statistics(y, t, X, A, Linv, const, gamma, G, z):
     weighted_gram_step(y, t, X, gamma, G, z)
 
 
+#: The Gram sums of :func:`weighted_gram_block` may be reassociated (so that LLVM vectorises them).
+GRAM_FASTMATH = {"reassoc", "contract", "nnan", "ninf", "nsz"}
+
+
+@njit(cache=True, fastmath=GRAM_FASTMATH)
+def weighted_gram_block(gam, Z, n, G):
+    """G[k, i, j] += sum_u gam[k * n + u] Z[i, u] Z[j, u] (j <= i) for the n columns of a block
+    Z (P, >= n) and every mode k of G (K, P, P).  A compiled function of its own, not inlined: it
+    keeps its fast-math flags inside any kernel that calls it."""
+    K, P = G.shape[0], G.shape[1]
+    for k in range(K):
+        gk = gam[k * n:(k + 1) * n]
+        for i in range(P):
+            zi = Z[i, :n]
+            for j in range(i + 1):
+                zj = Z[j, :n]
+                acc = 0.0
+                for u in range(n):
+                    acc += gk[u] * zi[u] * zj[u]
+                G[k, i, j] += acc
+
+
 def residual_gaussian_lane_row(z, R, c0, m, A, Linv, const, k, r, wv, out):
     """out[x] = log N(y_x | A_k x_x, Sigma_k) for the m flat steps x < m from column c0 of the
     lane-major block z (R + Dy, .) (the lane row of :func:`residual_log_density_lane`); ``r``
@@ -213,6 +253,12 @@ def residual_gram_lane_statistics(modes, z, R, base, nw, A, Linv, const, gamma, 
     of the Gram sums of z = [x, y] (``work`` (K, >= nw), ``r``, ``wv`` scratch the Gaussian does
     not need; ``sums`` K scratch numbers)."""
     weighted_gram_lanes(modes, gamma, z, base, nw, sums, gram_c)
+
+
+def residual_gram_block_statistics(Z, R, n, A, Linv, const, gamma, G, res, wv, tmp):
+    """G[k] += sum_u gamma[k * n + u] z_u z_u^T, lower triangles, over the n columns of the block
+    Z (the block form of :func:`residual_gram_statistics`, module docstring)."""
+    weighted_gram_block(gamma, Z, n, G)
 
 
 def gaussian_row_parameters(A, Linv, const) -> dict:

@@ -32,7 +32,10 @@ The compiled rows (numba, ``inline="always"`` as in :mod:`~contacthmm.parts.rows
 * :func:`student_t_lane_row` and :func:`student_t_gram_lane_statistics` -- the same two as lane
   rows (the lane kernel's template, :mod:`contacthmm.engine.kernels_lanes`: m consecutive flat
   steps of a lane-major block z of [x, y]; the scale-weighted Gram sums of a whole block, over
-  :func:`contacthmm.parts.rows_lanes.weighted_gram_lanes`).
+  :func:`contacthmm.parts.rows_lanes.weighted_gram_lanes`); STARHMM-EE's fused kernel runs the
+  lane row over the columns of one sequence's block;
+* :func:`student_t_block_statistics` -- the statistics row in the block form of STARHMM-EE's
+  fused kernel (:mod:`contacthmm.parts.rows_gaussian` defines it).
 
 This module imports only numpy, scipy, numba and the Gaussian and lane rows.
 """
@@ -48,6 +51,7 @@ from contacthmm.parts.rows_gaussian import (
     log_normalizer,
     residual_log_density,
     residual_log_density_lane,
+    weighted_gram_block,
     weighted_gram_step,
 )
 from contacthmm.parts.rows_lanes import weighted_gram_lanes
@@ -126,6 +130,19 @@ def student_t_gram_lane_statistics(modes, z, R, base, nw, A, Linv, nu, log_const
             for x in range(m):
                 wk[x] = gk[x] * scale_weight(-2.0 * wk[x], nu[k], D)
     weighted_gram_lanes(modes, work, z, base, nw, sums, gram_c)
+
+
+def student_t_block_statistics(Z, R, n, A, Linv, nu, log_const, zero, gamma, G, res, wv, tmp):
+    """G[k] += sum_u gamma[k * n + u] E[u_u | y_u, k] z_u z_u^T, lower triangles, over the n columns
+    of the block Z (the block form of :func:`student_t_gram_statistics`); gamma is overwritten
+    by the scale-weighted posteriors."""
+    D = A.shape[1]
+    for k in range(A.shape[0]):
+        residual_log_density_lane(Z, R, 0, n, A, Linv, zero, k, res, wv, tmp)   # -delta^2 / 2
+        gk = gamma[k * n:(k + 1) * n]
+        for u in range(n):
+            gk[u] *= scale_weight(-2.0 * tmp[u], nu[k], D)
+    weighted_gram_block(gamma, Z, n, G)
 
 
 def dof_log_term(nu, D):
