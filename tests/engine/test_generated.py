@@ -200,3 +200,32 @@ def test_a_kernel_of_two_rows_holds_both_sources_or_none():
     namespace = {}
     exec("def stats(y, t, X, A, log_norm, inv_scale, gamma, G, scratch):\n    pass\n", namespace)
     assert generated.module_source((laplace_log_density, namespace["stats"]), 3, kernels_fused.FUSED_TEMPLATE) is None
+
+
+def test_a_changed_helper_of_a_row_in_its_module_names_a_new_module(tmp_path, monkeypatch):
+    """The row's own source is unchanged, but a function it calls from its module changed (or a
+    new release changed the package): the generated module gets a new name, so numba's cache,
+    which sees only the generated file, cannot serve code compiled from the old helper."""
+    import importlib
+
+    folder = tmp_path / "rows"
+    folder.mkdir()
+    monkeypatch.syspath_prepend(str(folder))
+    path = folder / "my_rows.py"
+
+    def source_with(helper_body):
+        path.write_text(f"from numba import njit\n\n\n@njit\ndef helper(v):\n    return {helper_body}\n\n\n"
+                        "def my_row(y, t, X, s, k, r):\n    return helper(y[t, 0]) * s[k]\n")
+        module = importlib.reload(sys.modules["my_rows"]) if "my_rows" in sys.modules else importlib.import_module("my_rows")
+        monkeypatch.setattr(generated, "_DIGESTS", {})
+        return generated.module_source(module.my_row, 1).splitlines()
+
+    try:
+        first = source_with("v")
+        changed = source_with("2.0 * v")
+        back = source_with("v")
+    finally:
+        sys.modules.pop("my_rows", None)
+    assert back == first
+    differ = [i for i, (a, b) in enumerate(zip(first, changed)) if a != b]
+    assert len(first) == len(changed) and len(differ) == 1 and "source files" in first[differ[0]]

@@ -33,7 +33,9 @@ given its posteriors gamma (K, nw) into G); that module documents their scratch 
 written to a cache folder under a name that is the hash of its source (atomically: a
 temporary file moved into place) and imported from there, so numba's on-disk cache
 (``cache=True``) serves it in every later process, Dask workers included, and an edit of the
-row makes a new module.  The folder is ``$CONTACTHMM_CACHE_DIR/kernels``, else
+row makes a new module, and so does a change of any source file of the package or of the rows'
+modules (their digest is written into the module: numba's cache would not see a changed
+helper in another file).  The folder is ``$CONTACTHMM_CACHE_DIR/kernels``, else
 ``$NUMBA_CACHE_DIR/contacthmm_kernels``, else ``~/.cache/contacthmm/kernels``
 (``$XDG_CACHE_HOME`` replacing ``~/.cache``).
 
@@ -109,6 +111,38 @@ from numba import njit  # noqa: E402
 
 _LOCK = threading.Lock()
 _BUILT: dict = {}
+_DIGESTS: dict = {}
+
+
+def _files_digest(paths) -> str:
+    digest = hashlib.sha256()
+    for path in paths:
+        digest.update(str(path.name).encode())
+        try:
+            digest.update(path.read_bytes())
+        except OSError:   # (a file that went away: its name alone)
+            pass
+    return digest.hexdigest()[:24]
+
+
+def sources_digest(rows) -> str:
+    """A digest of the source files a generated kernel's compiled code comes from: every module
+    of the contacthmm package and the files of the rows' own modules.  It is written into the
+    generated module, whose name is the hash of its source: numba's disk cache notices a change
+    of a cached function's own file only, not of the functions it calls (a helper of a row in
+    another file, a template's helpers), so a new release or an edited row module must name a
+    new module."""
+    files = set()
+    if "package" not in _DIGESTS:
+        _DIGESTS["package"] = _files_digest(sorted(Path(__file__).resolve().parents[1].rglob("*.py")))
+    for g in rows:
+        path = getattr(sys.modules.get(g.__module__), "__file__", None)
+        if path:
+            files.add(Path(path).resolve())
+    key = tuple(sorted(files))
+    if key not in _DIGESTS:
+        _DIGESTS[key] = _files_digest(key)
+    return f"{_DIGESTS['package']}-{_DIGESTS[key]}"
 
 
 def cache_folder() -> Path:
@@ -151,6 +185,7 @@ def module_source(f, n_parameters: int, template: Template = EMISSION_TEMPLATE) 
         return None
     modules = tuple(dict.fromkeys(g.__module__ for g in rows))
     header = _HEADER.format(qualnames=", ".join(g.__qualname__ for g in rows), modules=modules)
+    header += f"# the source files the compiled code comes from: {sources_digest(rows)}\n"
     spliced = "".join('\n@njit(inline="always")\n' + src for src in sources)
     return header + template.imports + spliced + _fill(template, rows, n_parameters, True)
 

@@ -335,27 +335,7 @@ def ee_em_statistics_chunks(next_chunk, log_pi, PhiT, theta_term, theta_init, y,
 @STATISTICS@
 """
 
-def _helper_sources_digest() -> str:
-    """A digest of the source files of the compiled functions the generated kernel calls (this
-    module, the entry-exit rows, the vector maths, the chunk counter): written into the generated
-    module's source, so that a change of any of them (a new release) names a new module.
-    numba's disk cache sees a change of a cached function's own file only, not of the
-    functions it calls."""
-    import hashlib
-    import sys
-
-    digest = hashlib.sha256()
-    for name in (__name__, entry_exit_probabilities.__module__, exp_fma.__module__, claim.__module__):
-        try:
-            with open(sys.modules[name].__file__, "rb") as f:
-                digest.update(f.read())
-        except (OSError, TypeError):   # no source file (a frozen or zipped install): its name
-            digest.update(name.encode())
-    return digest.hexdigest()[:24]
-
-
-_IMPORTS = (f"# the called functions' source files: {_helper_sources_digest()}\n"
-            "from contacthmm.engine.kernels_fused_ee import (\n"
+_IMPORTS = ("from contacthmm.engine.kernels_fused_ee import (\n"
             "    EXP_MIN, SEQUENCES_PER_CHUNK, _add_weights, _backward, _forward, _load_sequence,\n"
             "    _transition_weights, claim, entry_exit_probabilities, exp_fma, log_fma, row_max,\n"
             ")\n")
