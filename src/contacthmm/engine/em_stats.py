@@ -620,6 +620,8 @@ def ee_em_statistics(log_pi, PhiT, theta_term, theta_init, y, X, A_emission, Lin
 
 
 def gaussian_ee_row(A_emission, Linv, const) -> dict:
+    """The linear-Gaussian emission's row for STARHMM-EE's fused kernel (its lane log-density and
+    block statistics rows, :func:`contacthmm.engine.kernels_fused_ee.gaussian_row`)."""
     from contacthmm.engine import kernels_fused_ee
 
     return kernels_fused_ee.gaussian_row(A_emission, Linv, const)   # (made contiguous where the kernel runs)
