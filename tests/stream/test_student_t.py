@@ -84,7 +84,7 @@ def test_the_nu_search_asks_for_few_passes_and_finds_the_root():
     # brackets the root, so brentq starts on an interval 1.5x wide, not on six decades
     from scipy.special import digamma
 
-    from contacthmm.parts.emission_student_t import _weighted_log1p, _weighted_score_terms
+    from contacthmm.parts.emission_student_t import dof_sums
 
     rng = np.random.default_rng(1)
     for nu_true, D in ((1.5, 1), (4.0, 2), (20.0, 3)):
@@ -95,13 +95,14 @@ def test_the_nu_search_asks_for_few_passes_and_finds_the_root():
 
         def sums(nus):
             calls.append(len(nus))
-            return (np.array([_weighted_log1p(g, d2, nu) for nu in nus]),
-                    np.array([_weighted_score_terms(g, d2, nu, float(D)) for nu in nus]))
+            return dof_sums(g, d2, np.asarray(nus, dtype=float), float(D))
 
         nu = choose_dof(sums, float(g.sum()), D, 10.0)
         assert len(calls) <= 12 and calls[0] == 35 and all(c == 1 for c in calls[1:])
         # an interior root of the ECME equation, to brentq's tolerance
-        score = digamma((nu + D) / 2) - digamma(nu / 2) + _weighted_score_terms(g, d2, nu, float(D)) / g.sum()
+        # the equation's sum written out in numpy
+        score_sum = np.sum(g * ((d2 - D) / (nu + d2) - np.log1p(d2 / nu)))
+        score = digamma((nu + D) / 2) - digamma(nu / 2) + score_sum / g.sum()
         assert 1.0 < nu < 1e6 and abs(score) < 1e-8
 
 

@@ -152,21 +152,24 @@ def check_dof(value, what: str = "dof", error=ModelError) -> float:
 
 
 @njit(cache=True)
-def _weighted_log1p(g, d2, nu):
-    """sum_t g_t log(1 + d2_t / nu)."""
-    acc = 0.0
-    for t in range(g.shape[0]):
-        acc += g[t] * np.log1p(d2[t] / nu)
-    return acc
-
-
-@njit(cache=True)
-def _weighted_score_terms(g, d2, nu, D):
-    """sum_t g_t [(d2_t - D) / (nu + d2_t) - log(1 + d2_t / nu)]."""
-    acc = 0.0
-    for t in range(g.shape[0]):
-        acc += g[t] * ((d2[t] - D) / (nu + d2[t]) - np.log1p(d2[t] / nu))
-    return acc
+def dof_sums(g, d2, nus, D):
+    """The sums of the degrees-of-freedom equation at every nu of ``nus`` (M,), each one pass
+    over the steps: (sum_t g_t log(1 + d2_t / nu), sum_t g_t [(d2_t - D) / (nu + d2_t)
+    - log(1 + d2_t / nu)]), two arrays (M,).  Both sums share each step's logarithm (the one
+    expensive operation of a step)."""
+    log1p_sums = np.zeros(nus.shape[0])
+    score_sums = np.zeros(nus.shape[0])
+    for i in range(nus.shape[0]):
+        nu = nus[i]
+        a = 0.0
+        b = 0.0
+        for t in range(g.shape[0]):
+            lg = np.log1p(d2[t] / nu)
+            a += g[t] * lg
+            b += g[t] * ((d2[t] - D) / (nu + d2[t]) - lg)
+        log1p_sums[i] = a
+        score_sums[i] = b
+    return log1p_sums, score_sums
 
 
 def fit_dof(g: np.ndarray, d2: np.ndarray, D: int, current: float) -> float:
@@ -178,8 +181,7 @@ def fit_dof(g: np.ndarray, d2: np.ndarray, D: int, current: float) -> float:
     g, d2 = np.ascontiguousarray(g[keep], dtype=float), np.ascontiguousarray(d2[keep], dtype=float)
 
     def sums(nus):
-        return (np.array([_weighted_log1p(g, d2, nu) for nu in nus]),
-                np.array([_weighted_score_terms(g, d2, nu, float(D)) for nu in nus]))
+        return dof_sums(g, d2, np.asarray(nus, dtype=float), float(D))
 
     return choose_dof(sums, float(g.sum()), D, current)
 

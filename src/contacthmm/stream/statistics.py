@@ -258,17 +258,15 @@ def student_t_dof_sums(emission, batch, gamma: np.ndarray, nus, tied: bool) -> t
     with g = gamma (T, K) and d2 the squared Mahalanobis distances at ``emission``'s A_k and
     Sigma_k; over the steps and the modes together (``tied``: arrays (M, 1)) or per mode (M, K),
     the in-memory M-step's compiled sums on the same rows (only g > 0 counts)."""
-    from contacthmm.parts.emission_student_t import _weighted_log1p, _weighted_score_terms
+    from contacthmm.parts.emission_student_t import dof_sums
 
     gamma = np.asarray(gamma, dtype=float)
     d2 = emission.mahalanobis(batch)
     columns = [(gamma.ravel(), d2.ravel())] if tied else [(gamma[:, k], d2[:, k]) for k in range(gamma.shape[1])]
     D = float(emission.n_targets)
+    nus = np.asarray(nus, dtype=float)
     log1p, score = np.zeros((len(nus), len(columns))), np.zeros((len(nus), len(columns)))
     for j, (g, d) in enumerate(columns):
         keep = g > 0
-        g, d = np.ascontiguousarray(g[keep]), np.ascontiguousarray(d[keep])
-        for i, nu in enumerate(nus):
-            log1p[i, j] = _weighted_log1p(g, d, float(nu))
-            score[i, j] = _weighted_score_terms(g, d, float(nu), D)
+        log1p[:, j], score[:, j] = dof_sums(np.ascontiguousarray(g[keep]), np.ascontiguousarray(d[keep]), nus, D)
     return log1p, score
