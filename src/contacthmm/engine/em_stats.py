@@ -366,7 +366,7 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
         ``kernels_lanes.LANES`` sequences at once in the SIMD lanes when that pays
         (``layout.uses_lanes``); without it, one sequence at a time.
     """
-    from contacthmm.engine import kernels_fused, kernels_lanes, kernels_scaled
+    from contacthmm.engine import kernels_fused, kernels_lanes
 
     offsets = _offsets(lengths)
     K = len(const)
@@ -383,7 +383,7 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     log_A, seq_matrix, plan = dense
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
-    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
+    parallel = _threaded(offsets)
     if layout is not None and layout.serves(K):
         P = layout.z.shape[0] if in_layout else X.shape[1] + y.shape[1]
         if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != P \
@@ -479,7 +479,7 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths,
     layout : LaneLayout, optional
         The lane layout of (y, X, lengths), made once per fit.
     """
-    from contacthmm.engine import generated, kernels_fused, kernels_lanes, kernels_scaled
+    from contacthmm.engine import generated, kernels_fused, kernels_lanes
 
     offsets = _offsets(lengths)
     K = int(row["n_modes"])
@@ -489,7 +489,7 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths,
     if dense is None:
         return None
     log_A, seq_matrix, plan = dense
-    parallel = int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
+    parallel = _threaded(offsets)
     keep = bool(row.get("needs_gamma", False))
     if layout is not None and layout.serves(K) and LANE_ROW_ENTRIES <= set(row):
         if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.n_regressors != X.shape[1] \
@@ -662,7 +662,7 @@ def row_ee_em_statistics(log_pi, PhiT, theta_term, theta_init, row: dict, y, X, 
     if row.get("needs_gamma", False):
         reuse = None if out is None else out.gamma
         gamma = reuse if reuse is not None and reuse.shape == (int(offsets[-1]), K) else np.empty((int(offsets[-1]), K))
-    gram, weight = kernels_fused_ee.row_ee_em_statistics(row, _ee_parallel(offsets), *args, *outputs, gamma=gamma)
+    gram, weight = kernels_fused_ee.row_ee_em_statistics(row, _threaded(offsets), *args, *outputs, gamma=gamma)
     log_lik, stay_T, term_T, init_T, first, failed = outputs
     if np.any(failed):
         _recompute_failed_ee(failed, args, row, offsets, log_lik, stay_T, term_T, init_T, first, gram, weight, gamma)
@@ -691,7 +691,7 @@ def row_ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, row: dict, y, X,
     K = args[0].shape[1]
     log_lik, failed = np.empty(n_seq), np.empty(n_seq, dtype=np.bool_)
     no_columns = np.empty((K, 0))
-    kernels_fused_ee.row_ee_em_statistics(row, _ee_parallel(offsets), *args, log_lik, no_columns, no_columns,
+    kernels_fused_ee.row_ee_em_statistics(row, _threaded(offsets), *args, log_lik, no_columns, no_columns,
                                           no_columns, np.empty((n_seq, K)), failed, statistics=False)
     if np.any(failed):
         log_pi, PhiT, theta_term, theta_init, y, X, _ = args
@@ -708,8 +708,9 @@ def row_ee_log_likelihood(log_pi, PhiT, theta_term, theta_init, row: dict, y, X,
     return log_lik
 
 
-def _ee_parallel(offsets) -> bool:
-    """Whether the fused STARHMM-EE kernel runs on the engine's threads (large batches)."""
+def _threaded(offsets) -> bool:
+    """Whether a fused kernel runs on the engine's threads: batches of at least
+    ``kernels_scaled.PARALLEL_MIN_STEPS`` steps in two sequences or more."""
     from contacthmm.engine import kernels_scaled
 
     return int(offsets[-1]) >= kernels_scaled.PARALLEL_MIN_STEPS and len(offsets) > 2
