@@ -129,6 +129,10 @@ def test_em_statistics_without_data_needs_a_layout_that_holds_them():
     wide = LaneLayout.build_gaussian(np.hstack([y, y]), lengths, force=True)
     with pytest.raises(ModelError, match="other sequences"):
         em_statistics(log_pi, trans, None, None, A, Linv, const, lengths, layout=wide)
+    # data given beside a layout: they must have the layout's (and the parameters') columns
+    own = LaneLayout.build_gaussian(y, lengths, force=True)
+    with pytest.raises(ModelError, match="other sequences"):
+        em_statistics(log_pi, trans, np.hstack([y, y]), X, A, Linv, const, lengths, layout=own)
 
 
 @pytest.mark.parametrize("affine", [False, True])

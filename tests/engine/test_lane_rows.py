@@ -198,3 +198,20 @@ def test_the_engine_chooses_the_lanes_by_the_rows_entries():
     assert layout is not None and layout.serves(2)
     assert dispatch.lane_layout((*m.parts_[:2], scalar), batch) is None
     assert em_stats.LANE_ROW_ENTRIES <= set(lanes.row_parameters()) and lanes.row_parameters()["row"] != "student-t"
+
+
+def test_a_lane_layout_of_other_sequences_is_refused():
+    """A layout must hold the batch's own sequences and its regressors / targets split."""
+    from contacthmm.errors import ModelError
+
+    rng, batch, log_pi, trans = _batch(21)
+    em = _student_t(rng, 3, 2, 3, nu=(3.0, 7.5, 40.0))
+    args = (log_pi, trans, em.row_parameters(), batch.targets, batch.regressors, batch.lengths)
+    shorter = LaneLayout.build(batch.targets[:-1], batch.regressors[:-1],
+                               np.r_[batch.lengths[:-1], batch.lengths[-1] - 1], force=True)
+    # the same columns split as 2 regressors and 3 targets instead of 3 and 2
+    resplit = LaneLayout.build(np.hstack([batch.regressors[:, 2:], batch.targets]), batch.regressors[:, :2],
+                               batch.lengths, force=True)
+    for layout in (shorter, resplit):
+        with pytest.raises(ModelError, match="other sequences than those given to row_em_statistics"):
+            row_em_statistics(*args, layout=layout)

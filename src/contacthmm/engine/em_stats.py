@@ -333,6 +333,29 @@ def _initial_logs(log_pi, offsets, K: int) -> np.ndarray:
     return log_pi
 
 
+
+def _dense_inputs(log_pi, transitions, y, X, offsets, K: int):
+    """The dense fused kernels' inputs: (y, X, log_pi, log_A, seq_matrix, plan), y and X as the
+    kernels read them (left None when None: the data are in a lane layout), or None for
+    transitions that are not one matrix per sequence."""
+    if y is not None or X is not None:
+        y, X = _step_arrays(y, X, offsets)
+    log_pi = _initial_logs(log_pi, offsets, K)
+    dense = _dense_plan(transitions, offsets, K)
+    if dense is None:
+        return None
+    return (y, X, log_pi) + tuple(dense)
+
+
+def _check_layout(layout, offsets, rows: int, caller: str, *, regressors: int | None = None,
+                  data_rows: int | None = None) -> None:
+    """A lane layout made for these sequences: their lengths, ``rows`` = R + Dy rows of [x, y]
+    (as many as the given data's ``data_rows``, and R = ``regressors``, when given)."""
+    if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != rows \
+            or (data_rows is not None and data_rows != rows) \
+            or (regressors is not None and layout.n_regressors != regressors):
+        raise ModelError(f"the lane layout was made for other sequences than those given to {caller}")
+
 def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
                   layout: LaneLayout | None = None) -> EMStatistics | None:
     """E-step and sufficient statistics of EM in one fused pass per sequence (no (T, K) arrays).
@@ -374,21 +397,17 @@ def em_statistics(log_pi, transitions, y, X, A_emission, Linv, const, lengths,
     if in_layout and not (layout is not None and layout.serves(K)):
         raise ModelError("em_statistics needs y and X unless given a lane layout that serves the model "
                          "(layout.serves(K))")
-    if not in_layout:
-        y, X = _step_arrays(y, X, offsets)
-    log_pi = _initial_logs(log_pi, offsets, K)
-    dense = _dense_plan(transitions, offsets, K)
+    dense = _dense_inputs(log_pi, transitions, y, X, offsets, K)
     if dense is None:
         return None
-    log_A, seq_matrix, plan = dense
+    y, X, log_pi, log_A, seq_matrix, plan = dense
     args = (log_pi, np.exp(log_A), seq_matrix, y, X, np.ascontiguousarray(A_emission, dtype=float),
             np.ascontiguousarray(Linv, dtype=float), np.ascontiguousarray(const, dtype=float), offsets)
     parallel = _threaded(offsets)
     if layout is not None and layout.serves(K):
-        P = layout.z.shape[0] if in_layout else X.shape[1] + y.shape[1]
-        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.z.shape[0] != P \
-                or P != args[5].shape[1] + args[5].shape[2]:
-            raise ModelError("the lane layout was made for other sequences than those given to em_statistics")
+        # (R + Dy of the emission's parameters)
+        _check_layout(layout, offsets, args[5].shape[1] + args[5].shape[2], "em_statistics",
+                      data_rows=None if in_layout else X.shape[1] + y.shape[1])
         kernel = kernels_lanes.lanes_em_statistics if parallel else kernels_lanes.lanes_em_statistics_serial
         log_lik, first, counts_seq, gram, weight, failed = kernel(
             (0,) * K, log_pi, args[1], seq_matrix, *args[5:8], layout.lane_sequence, layout.block_offsets, layout.z,
@@ -483,18 +502,14 @@ def row_em_statistics(log_pi, transitions, row: dict, y, X, lengths,
 
     offsets = _offsets(lengths)
     K = int(row["n_modes"])
-    y, X = _step_arrays(y, X, offsets)
-    log_pi = _initial_logs(log_pi, offsets, K)
-    dense = _dense_plan(transitions, offsets, K)
+    dense = _dense_inputs(log_pi, transitions, y, X, offsets, K)
     if dense is None:
         return None
-    log_A, seq_matrix, plan = dense
+    y, X, log_pi, log_A, seq_matrix, plan = dense
     parallel = _threaded(offsets)
     keep = bool(row.get("needs_gamma", False))
     if layout is not None and layout.serves(K) and LANE_ROW_ENTRIES <= set(row):
-        if not np.array_equal(layout.lengths, np.diff(offsets)) or layout.n_regressors != X.shape[1] \
-                or layout.z.shape[0] != X.shape[1] + y.shape[1]:
-            raise ModelError("the lane layout was made for other sequences than those given to row_em_statistics")
+        _check_layout(layout, offsets, X.shape[1] + y.shape[1], "row_em_statistics", regressors=X.shape[1])
         log_lik, first, counts_seq, gram, weight, failed, gamma = kernels_lanes.row_lanes_em_statistics(
             row, parallel, log_pi, np.exp(log_A), seq_matrix, layout.n_regressors, layout.lane_sequence,
             layout.block_offsets, layout.z, layout.lane_length, offsets if keep else None)
