@@ -35,6 +35,7 @@ import shlex
 import subprocess
 import sys
 import types
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -169,7 +170,9 @@ def run_page(page: Path, folder: Path) -> None:
     text = page.read_text(encoding="utf-8")
     if PAGE_OPT_OUT in text:
         return
-    with page_module(page) as module, registries_restored():
+    # the warning filters a page sets end with it too (as with a user's script), also when
+    # pytest's own warnings plugin is off
+    with page_module(page) as module, registries_restored(), warnings.catch_warnings():
         _run_blocks(page, text, folder, module.__dict__)
 
 

@@ -36,7 +36,7 @@ SIMD lanes) serves an emission whose row declares its *lane rows*, ``"lane_log_d
 then lays the batch's targets and regressors out once per fit, and the E-step runs the lane
 kernel generated from the lane rows where the layout pays (else the one-sequence fused kernel).
 The residual Gaussian (its lane rows in :mod:`contacthmm.parts.rows_gaussian`) and the Student-t
-residual (:mod:`contacthmm.parts.rows_student_t`) declare them; a row that does also declares
+residual (:mod:`contacthmm.parts.emission_student_t`) declare them; a row that does also declares
 the fused kernel's rows (:data:`FUSED_ROW_ENTRIES`) unless it is the residual Gaussian's, since
 a failed lane is recomputed from the posteriors by its one-step statistics row.  The STARHMM-EE
 kernel runs a row's lane log-density row and the block form of its statistics row where it

@@ -28,7 +28,7 @@ The linear-Gaussian emission (the ARHMMs' residual; with x = [1] the Gaussian of
 is one instance, :func:`lanes_em_statistics`, with the lane rows of
 :mod:`contacthmm.parts.rows_gaussian` (the Gram sums G_k += gamma_t(k) z_t z_t^T); any other
 emission whose row declares its lane rows runs :func:`row_lanes_em_statistics` (the Student-t
-residual, with the scale-weighted Gram sums of :mod:`contacthmm.parts.rows_student_t`).
+residual, with the scale-weighted Gram sums of :mod:`contacthmm.parts.emission_student_t`).
 
 Threads: the kernel releases the GIL and computes chunks until none is left, each taken from a
 shared counter (``engine.claim``); the calling thread and ``numba.get_num_threads() - 1``

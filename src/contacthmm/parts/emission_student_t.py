@@ -39,18 +39,40 @@ No step lowers sum_t sum_k gamma_t(k) log t_nu_k(y_t | A_k x_t, Sigma_k) plus :m
 (the E-step over u is exact and each block of the M-step a constrained maximiser: an EM step
 for the scales inside the EM step for the modes), so the switching model's EM stays monotone.
 
-The part declares its maths as row functions (:meth:`StudentTResidualEmission.row_parameters`,
-:mod:`contacthmm.parts.rows_student_t`): its log-density row and its statistics row (the
-scale-weighted Gram sums gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t]).  The engine
-generates its kernels from them (:mod:`contacthmm.engine.generated`): EM with dense transitions
-(the ARHMMs) on the fused kernel, whose statistics give A_k and Sigma_k (and, with ``fit_dof``,
-whose per-step posteriors gamma give nu_k) -- on its lane form, 8 sequences at once, where the
-batch's lane layout pays, from the same two rows written for lanes of steps (fitted or fixed nu
-alike: the lane kernel keeps the posteriors too); EM and scoring with STARHMM-EE's entry-exit
-transitions on its fused kernel generated from the lane log-density row and the block form of
-the statistics row (the same statistics, in an ``engine.em_stats.EEStatistics``); EM with
-STARHMM-STD's transitions on the general log-space path (the log-likelihoods of the generated
-kernel, the posteriors from
+The log-density, written once in this module's rows: for mode k with scale matrix
+Sigma_k = L_k L_k^T, W_k = L_k^-1 and D the dimension of y,
+
+    log t_nu_k(y | A_k x, Sigma_k) = c_k + g(nu_k) - (nu_k + D)/2 log(1 + delta^2 / nu_k),
+    delta^2 = ||W_k (y - A_k x)||^2,
+    g(nu)   = lgamma((nu + D)/2) - lgamma(nu/2) - D/2 log(nu/2),
+
+where c_k = sum_i log (W_k)_ii - D/2 log(2 pi) is the Gaussian normaliser of
+:mod:`contacthmm.parts.rows_gaussian` (reused here with that module's whitened quadratic form,
+not written again).  As nu -> inf, g(nu) -> 0 and the last term -> -delta^2 / 2: the Gaussian
+log-density.  The rows (compiled with numba, ``inline="always"``; the plain-Python ones are
+spliced by the engine into the kernels it generates, :mod:`contacthmm.engine.generated`):
+
+* :func:`residual_mahalanobis`, :func:`student_t_log_density`, :func:`scale_weight` --
+  delta^2 of one step, the log-density from delta^2, E[u | y] from delta^2;
+* :func:`student_t_row` -- the log-density row of one step;
+* :func:`student_t_gram_statistics` -- the statistics row: the scale-weighted Gram sums
+  G_k += gamma_t(k) E[u_t | y_t, k] z_t z_t^T of z_t = [x_t, y_t], from which the M-step's
+  weighted least squares are solved;
+* :func:`student_t_lane_row` and :func:`student_t_gram_lane_statistics` -- the same two as lane
+  rows (the lane kernel's template, :mod:`contacthmm.engine.kernels_lanes`: m consecutive flat
+  steps of a lane-major block z of [x, y]; the Gram sums of a whole block over
+  :func:`contacthmm.parts.rows_lanes.weighted_gram_lanes`);
+* :func:`student_t_block_statistics` -- the statistics row in the block form of STARHMM-EE's
+  fused kernel.
+
+:meth:`StudentTResidualEmission.row_parameters` declares them.  The engine generates from them
+EM with dense transitions (the ARHMMs) on the fused kernel, whose statistics give A_k and
+Sigma_k (and, with ``fit_dof``, whose per-step posteriors gamma give nu_k) -- on its lane form,
+8 sequences at once, where the batch's lane layout pays (fitted or fixed nu alike: the lane
+kernel keeps the posteriors too); EM and scoring with STARHMM-EE's entry-exit transitions on
+its fused kernel, from the lane log-density row and the block statistics row (the same
+statistics, in an ``engine.em_stats.EEStatistics``); EM with STARHMM-STD's transitions on the
+general log-space path (the log-likelihoods of the generated kernel, the posteriors from
 ``engine.messages.smooth``, then this part's M-step from ``gamma``); and the online filters'
 compiled step.  Its own kernels (the log-likelihoods, the Mahalanobis distances) are compiled
 and, on batches of ``PARALLEL_MIN_ROWS`` rows or more, split over the engine's threads; on the
@@ -62,7 +84,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from scipy.special import digamma, gammaincinv
+from scipy.special import betaln, digamma, gammaincinv, gammaln
 
 from contacthmm.engine.threads import split_over_threads
 from contacthmm.errors import ModelError
@@ -70,11 +92,16 @@ from contacthmm.names import COVARIANCE_TYPES
 from contacthmm.parts.base import Batch, field_path, one_hot, part_reader, part_repr
 from contacthmm.parts.covariance import STRUCTURE_RTOL, covariance_model
 from contacthmm.parts.emission_residual import COVARIANCE_FLOOR_STD, EMISSION_RIDGE
-from contacthmm.parts.rows_gaussian import density_factors
-from contacthmm.parts.rows_student_t import (
-    dof_log_term, residual_mahalanobis, scale_weight, student_t_block_statistics, student_t_gram_lane_statistics,
-    student_t_gram_statistics, student_t_lane_row, student_t_log_density, student_t_log_normalizer, student_t_row,
+from contacthmm.parts.rows_gaussian import (
+    INLINE,
+    density_factors,
+    log_normalizer,
+    residual_log_density,
+    residual_log_density_lane,
+    weighted_gram_block,
+    weighted_gram_step,
 )
+from contacthmm.parts.rows_lanes import weighted_gram_lanes
 
 #: Degrees of freedom nu_k at the start of EM when they are fitted: tails clearly heavier than
 #: a Gaussian's (an excess kurtosis of 6 / (nu - 4) = 1) while still close to it in the bulk.
@@ -103,6 +130,112 @@ _CHUNK = 4096
 
 #: Batches with fewer rows than this run on one thread.
 PARALLEL_MIN_ROWS = 20_000
+
+
+# -- the rows: the part's maths, written once (the engine splices the plain-Python ones into the
+# kernels it generates; the compiled ones are called from them) ------------------------------
+@njit(cache=True, inline=INLINE)
+def residual_mahalanobis(y, ty, X, tx, A, Linv, zero, k, r):
+    """delta^2 = ||W_k (y[ty] - A_k X[tx])||^2 of one step, the residual left in the scratch r
+    (Dy,): the Gaussian row evaluated with a zero normaliser ``zero`` (K,) is -delta^2 / 2."""
+    return -2.0 * residual_log_density(y, ty, X, tx, A, Linv, zero, k, r)
+
+
+@njit(cache=True, inline=INLINE)
+def student_t_log_density(delta2, nu, log_const, D):
+    """log t_nu(y | A_k x, Sigma_k) from delta^2, with ``log_const`` = c_k + g(nu_k)
+    (:func:`student_t_log_normalizer`) and D the dimension of y."""
+    return log_const - 0.5 * (nu + D) * np.log1p(delta2 / nu)
+
+
+@njit(cache=True, inline=INLINE)
+def scale_weight(delta2, nu, D):
+    """E[u | y] = (nu + D) / (nu + delta^2): the posterior mean of the latent scale."""
+    return (nu + D) / (nu + delta2)
+
+
+def student_t_row(y, t, X, A, Linv, nu, log_const, zero, k, r):
+    """log t_nu_k(y_t | A_k x_t, Sigma_k) of step t: y (T, Dy), X (T, R), A (K, Dy, R), Linv
+    (K, Dy, Dy), nu (K,), log_const (K,) = c_k + g(nu_k), zero (K,) zeros, r a (Dy,) scratch."""
+    d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+    return student_t_log_density(d2, nu[k], log_const[k], y.shape[1])
+
+
+def student_t_gram_statistics(y, t, X, A, Linv, nu, log_const, zero, gamma, G, scratch):
+    """G[k] += gamma[k] E[u_t | y_t, k] z_t z_t^T, lower triangle, for every mode k: z_t =
+    [x_t, y_t], gamma (K,) the posterior of step t, G (K, R + Dy, R + Dy), ``scratch`` at least
+    R + Dy + K long (the residual, then z_t, and the K weights after them)."""
+    R = X.shape[1]
+    Dy = y.shape[1]
+    P = R + Dy
+    K = gamma.shape[0]
+    r = scratch[:Dy]
+    for k in range(K):
+        d2 = residual_mahalanobis(y, t, X, t, A, Linv, zero, k, r)
+        scratch[P + k] = gamma[k] * scale_weight(d2, nu[k], Dy)
+    weighted_gram_step(y, t, X, scratch[P:P + K], G, scratch)
+
+
+def student_t_lane_row(z, R, c0, m, A, Linv, nu, log_const, zero, k, r, wv, out):
+    """out[x] = log t_nu_k(y_x | A_k x_x, Sigma_k) for the m flat steps x < m from column c0 of
+    the lane-major block z (R + Dy, .): the Gaussian lane row with a zero normaliser gives
+    -delta^2 / 2, then the log-density of :func:`student_t_log_density`; ``r`` (Dy, >= m) and
+    ``wv`` (>= m) are scratch."""
+    residual_log_density_lane(z, R, c0, m, A, Linv, zero, k, r, wv, out)
+    D = A.shape[1]
+    for x in range(m):
+        out[x] = student_t_log_density(-2.0 * out[x], nu[k], log_const[k], D)
+
+
+def student_t_gram_lane_statistics(modes, z, R, base, nw, A, Linv, nu, log_const, zero, gamma, work, r, wv, sums,
+                                   gram_c):
+    """gram_c[k] += sum_x gamma[k, x] E[u_x | y_x, k] z_x z_x^T (lower triangle) over the flat
+    steps x < nw of a block from column ``base`` of z, for every mode k (K = len(modes)).
+
+    The weights go to ``work`` (K, >= nw), a tile of r.shape[1] steps at a time (the scratch
+    ``r`` (Dy, tile), ``wv`` (tile,) of the lane row), then one weighted Gram pass; on padding
+    gamma is 0 (and z = 0, so delta^2 = 0 and the weight finite): nothing is added."""
+    K = len(modes)
+    D = A.shape[1]
+    tile = r.shape[1]
+    for x0 in range(0, nw, tile):
+        m = min(tile, nw - x0)
+        for k in range(K):
+            wk = work[k, x0:x0 + m]
+            gk = gamma[k, x0:x0 + m]
+            residual_log_density_lane(z, R, base + x0, m, A, Linv, zero, k, r, wv, wk)   # -delta^2 / 2
+            for x in range(m):
+                wk[x] = gk[x] * scale_weight(-2.0 * wk[x], nu[k], D)
+    weighted_gram_lanes(modes, work, z, base, nw, sums, gram_c)
+
+
+def student_t_block_statistics(Z, R, n, A, Linv, nu, log_const, zero, gamma, G, res, wv, tmp):
+    """G[k] += sum_u gamma[k * n + u] E[u_u | y_u, k] z_u z_u^T, lower triangles, over the n columns
+    of the block Z (the block form of :func:`student_t_gram_statistics`); gamma is overwritten
+    by the scale-weighted posteriors."""
+    D = A.shape[1]
+    for k in range(A.shape[0]):
+        residual_log_density_lane(Z, R, 0, n, A, Linv, zero, k, res, wv, tmp)   # -delta^2 / 2
+        gk = gamma[k * n:(k + 1) * n]
+        for u in range(n):
+            gk[u] *= scale_weight(-2.0 * tmp[u], nu[k], D)
+    weighted_gram_block(gamma, Z, n, G)
+
+
+def dof_log_term(nu, D):
+    """g(nu) = lgamma((nu + D)/2) - lgamma(nu/2) - D/2 log(nu/2), elementwise.
+
+    The difference of log-gammas is computed as lgamma(D/2) - log B(nu/2, D/2), which stays
+    accurate for large nu, where each log-gamma is large and their difference small."""
+    nu = np.asarray(nu, dtype=float)
+    return gammaln(0.5 * D) - betaln(0.5 * nu, 0.5 * D) - 0.5 * D * np.log(0.5 * nu)
+
+
+def student_t_log_normalizer(inverse_factor: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """c_k + g(nu_k) of every mode, (K,), from the inverse Cholesky factors (K, D, D) and the
+    degrees of freedom (K,)."""
+    D = inverse_factor.shape[-1]
+    return log_normalizer(inverse_factor) + dof_log_term(nu, D)
 
 
 # -- the compiled kernels ------------------------------------------------------------------------
@@ -322,7 +455,7 @@ class StudentTResidualEmission:
         """The part's compiled rows (:mod:`contacthmm.engine.generated`): ``{"row": "student-t",
         "log_density": student_t_row, "statistics": student_t_gram_statistics, "statistics_size":
         R + Dy, "needs_gamma": fit_dof, "n_modes": K, "parameters": (A (K, Dy, R), Linv (K, Dy, Dy),
-        nu (K,), log_const (K,), zeros (K,))}`` (:mod:`contacthmm.parts.rows_student_t`).  The
+        nu (K,), log_const (K,), zeros (K,))}`` (the rows above).  The
         statistics are the scale-weighted Gram sums :meth:`m_step` solves from; the degrees of
         freedom are fitted from the per-step posteriors (``needs_gamma``).  The same two as lane
         rows, ``"lane_log_density": student_t_lane_row`` and ``"lane_statistics":
