@@ -6,6 +6,9 @@ it needs is compiled), then once more in a fresh subprocess on the cache the fir
 
 * ``demo`` -- ``contacthmm demo`` (simulate, fit a STARHMM-EE on 15 pushes, estimate 25 masses,
   predict);
+* ``warm_all`` -- ``contacthmm warm``: the kernels of all four models and ``GaussianHMM`` compiled
+  ahead, one process per core (the compile events of its processes are not recorded: the
+  figures are its wall and CPU seconds, its processes' CPU included);
 * ``first_fit_<model>`` -- the first fit of each model family on tiny data: ``GaussianHMM``
   (3 states, 20 sequences x 30 steps of 3-D data), ARHMM-MassIndep, STARHMM-STD and STARHMM-EE
   (3 modes, the paper's features for the STARHMMs, on 15 simulated pushes).  Tiny batches run
@@ -36,21 +39,21 @@ import sys
 import tempfile
 import time
 
-JOBS = ("demo", "first_fit_gaussianhmm", "first_fit_arhmm_massindep", "first_fit_starhmm_std",
+JOBS = ("demo", "warm_all", "first_fit_gaussianhmm", "first_fit_arhmm_massindep", "first_fit_starhmm_std",
         "first_fit_starhmm_ee")
 FEATURES = "box-hand, desired-hand, mass"
 
 
 def _run_job(job: str) -> None:
     """The job itself (in the child process)."""
-    if job == "demo":
+    if job in ("demo", "warm_all"):
         import contextlib
         import io
 
         from contacthmm.cli.main import main
 
         with contextlib.redirect_stdout(io.StringIO()):
-            main(["demo"])
+            main(["demo" if job == "demo" else "warm"])
         return
     if job == "first_fit_gaussianhmm":
         import numpy as np
@@ -132,10 +135,10 @@ def _by_module(exclusive: dict) -> dict:
 
 
 def _key(job: str, what: str) -> str:
-    """``demo_<what>s`` or ``first_fit_<what>s_<model>`` (the keys cold_cache_demo_s,
+    """``demo_<what>s``, ``warm_all_<what>s`` or ``first_fit_<what>s_<model>`` (the keys cold_cache_demo_s,
     cold_cache_first_fit_cpu_s_gaussianhmm, ...)."""
-    if job == "demo":
-        return f"demo_{what}s"
+    if job in ("demo", "warm_all"):
+        return f"{job}_{what}s"
     return f"first_fit_{what}s_{job.removeprefix('first_fit_')}"
 
 
@@ -168,14 +171,18 @@ def main(argv=None) -> int:
         for name, value in ((f"cold_cache_{_key(job, '')}", cold_wall), (f"cold_cache_{_key(job, 'cpu_')}", cold_cpu),
                             (f"cold_cache_{_key(job, 'compile_')}", compile_s),
                             (f"warm_cache_{_key(job, '')}", warm_wall), (f"warm_cache_{_key(job, 'cpu_')}", warm_cpu)):
-            figures[name] = value
+            if not (job == "warm_all" and "compile_" in name):   # (compiled in its own processes, not seen)
+                figures[name] = value
         if job == "demo":
             for name, seconds in _by_module(events[job]["exclusive"]).items():
                 figures[f"cold_cache_demo_compile_s_module_{name}"] = seconds
             for name, seconds in sorted(events[job]["exclusive"].items(), key=lambda kv: -kv[1])[:args.top]:
                 figures[f"cold_cache_demo_compile_s_{name}"] = seconds
-        print(f"{job:<28} {cold_wall:>11.1f} {cold_cpu:>10.1f} {compile_s:>9.1f} {warm_wall:>11.2f} {warm_cpu:>10.2f}")
+        shown = "-" if job == "warm_all" else f"{compile_s:.1f}"
+        print(f"{job:<28} {cold_wall:>11.1f} {cold_cpu:>10.1f} {shown:>9} {warm_wall:>11.2f} {warm_cpu:>10.2f}")
     for job in jobs:
+        if job == "warm_all":
+            continue
         excl, count = events[job]["exclusive"], events[job]["count"]
         print(f"\n{job}: compile seconds by module (cold cache)")
         for name, seconds in _by_module(excl).items():

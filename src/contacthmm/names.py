@@ -9,6 +9,9 @@ take their choices from here.
 #: The four models of the ARHMM paper (Kroemer & Peters 2017, Table I), in the paper's order.
 MODEL_NAMES = ("arhmm-massindep", "arhmm-massdep", "starhmm-std", "starhmm-ee")
 
+#: What ``contacthmm warm`` compiles the kernels of: the four models and the LfD paper's HMM.
+WARM_TARGETS = (*MODEL_NAMES, "gaussianhmm")
+
 #: The models whose mode transitions depend on the observed state (they need transition features).
 STATE_BASED = ("starhmm-std", "starhmm-ee")
 

@@ -33,7 +33,7 @@ def notice_text(command: str) -> str:
     wait = f"about {DEMO_COMPILE_SECONDS} s" if command == "demo" else \
         f"about {MODEL_COMPILE_SECONDS} s per kind of model"
     return (f"contacthmm {command}: compiling the numba kernels for their first use (once, {wait}; later "
-            f"runs load them from the cache on disk)")
+            f"runs load them from the cache on disk; 'contacthmm warm' compiles them ahead)")
 
 
 @contextlib.contextmanager

@@ -2,8 +2,9 @@
 
 Simulate the paper's pushing set (125 pushes), train a STARHMM-EE on 15 of them (fold 0 of the
 paper's cross-validation), estimate the masses of the 25 held-out pushes and print the RMSE.
-The first run after installing also compiles the numba kernels (about 25 s on two idle cores,
-``benchmarks/bench_compile.py``); the command line says so when it starts compiling.
+The first run after installing also compiles the numba kernels (about 20 s on two idle cores,
+``benchmarks/bench_compile.py``); the command line says so when it starts compiling, and
+``contacthmm warm`` compiles them ahead.
 """
 
 from __future__ import annotations

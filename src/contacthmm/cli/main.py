@@ -41,6 +41,7 @@ COMMANDS = {
     "import": "import_data",
     "segment": "segment",
     "select": "select",
+    "warm": "warm",
 }
 
 #: Exit status after the reader of standard output went away (128 + SIGPIPE, as shells report).
