@@ -22,7 +22,7 @@ from contacthmm.parts.base import Batch
 from contacthmm.parts.emission_student_t import StudentTResidualEmission
 from contacthmm.parts.rows_entry_exit import entry_exit_log_terms
 from tests.engine.test_fused_rows import LaplaceWithStatistics, _student_t, _student_t_reference
-from tests.engine.test_kernels_fused_ee import _brute_ee, _problem
+from tests.engine.test_kernels_fused_ee import _brute_ee, _problem, _underflowing_problem
 
 FEATURES = "box-hand, desired-hand, mass"
 
@@ -106,18 +106,11 @@ def test_a_users_statistics_row_runs_on_the_ee_kernel_as_enumeration_says():
 
 
 def test_an_underflowing_sequence_is_recomputed_in_log_space_by_the_rows():
-    """Sequence 1 starts in mode 0 and cannot leave it before its 4th step, while mode 0's density
-    (a Student-t of nu = 1e6 and scale 0.1) is ~e^-2100 there: the scaled recursion underflows;
-    the log-space recursion with the same rows gives its statistics and posteriors."""
-    rng = np.random.default_rng(12)
-    lengths = [5, 6, 4]
-    p = _problem(rng, lengths, K=2, F1=2, Dy=1, R=1)
-    p["X"] = np.ones((15, 1))
-    p["y"][5:11] = 6.5
-    with np.errstate(divide="ignore"):
-        p["log_pi"][1] = np.log([1.0, 0.0])
-    p["theta_term"] = np.array([[0.0, 40.0], [0.0, 0.0]])
-    p["PhiT"][1] = 1.0
+    """The Gaussian kernel's underflowing problem with its modes as Student-t's of nu = 1e6 (scale
+    0.1 for mode 0, whose density is ~e^-2100 where sequence 1 cannot leave it): the scaled
+    recursion underflows; the log-space recursion with the same rows gives its statistics and
+    posteriors."""
+    p = _underflowing_problem()
     em = StudentTResidualEmission(2, 1, 1, dof=1e6)
     em.A_ = np.zeros((2, 1, 1))
     em.Sigma_ = np.array([[[1e-2]], [[1.0]]])

@@ -45,6 +45,8 @@ def run(args) -> int:
     start = time.perf_counter()
     warm(targets, n_modes=args.modes, emission=args.emission, n_jobs=jobs,
                    progress=lambda name, s: print(f"  {name}: ready ({s:.1f} s)", flush=True))
-    numba_cache = os.environ.get("NUMBA_CACHE_DIR") or "numba's cache beside the package (__pycache__)"
+    # numba's own choice: NUMBA_CACHE_DIR, else beside the package's sources where writable, else
+    # its folder in the user's cache
+    numba_cache = os.environ.get("NUMBA_CACHE_DIR") or "numba's cache (beside the package, or in the user's cache)"
     print(f"done in {time.perf_counter() - start:.1f} s; cached in {numba_cache} and {cache_folder()}")
     return 0
