@@ -107,3 +107,44 @@ def test_cli_refuses_bad_arguments_in_one_line(argv, words, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert words in err and err.count("\n") == 1
+
+
+def _processes_with(marker: str) -> list[int]:
+    """Pids of the live processes whose environment holds ``marker`` (Linux's /proc)."""
+    pids = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/environ", "rb") as f:
+                    if marker.encode() in f.read():
+                        pids.append(int(entry))
+            except OSError:   # gone, or not ours
+                pass
+    return pids
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="lists processes by /proc (Linux)")
+def test_sigterm_stops_the_warm_up_and_its_processes_at_once(tmp_path):
+    import signal
+    import time
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba"), "CONTACTHMM_CACHE_DIR": str(tmp_path / "kernels")}
+    proc = subprocess.Popen([sys.executable, "-m", "contacthmm", "warm", "--model", "arhmm-massindep", "--model",
+                             "starhmm-ee", "--jobs", "2"], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    assert proc.stdout.readline().startswith("compiling the kernels of 2 models")
+    end = time.monotonic() + 60
+    while len(_processes_with(str(tmp_path))) < 3 and time.monotonic() < end:   # the command and its 2 workers
+        time.sleep(0.1)
+    assert len(_processes_with(str(tmp_path))) >= 3, "the workers did not start"
+    start = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    lines = [ln for ln in err.splitlines() if ": warning: " not in ln]
+    assert lines == ["contacthmm warm: interrupted by SIGTERM; no partial output was left"], err
+    assert "ready" not in out
+    while _processes_with(str(tmp_path)) and time.monotonic() < start + 15:
+        time.sleep(0.1)
+    assert not _processes_with(str(tmp_path)), "worker processes outlived the command"
+    assert time.monotonic() - start < 15     # stopped, not waited for: a model's warm-up takes longer

@@ -76,7 +76,7 @@ def warm(targets: Iterable[str] | None = None, *, n_modes: Sequence[int] = (3,),
     if emission not in EMISSION_KINDS:
         raise ModelError(f"unknown emission {emission!r}: choose one of {', '.join(EMISSION_KINDS)}")
     try:
-        jobs = min(len(names), os.cpu_count() or 1) if n_jobs is None else int(n_jobs)
+        jobs = default_jobs(len(names)) if n_jobs is None else int(n_jobs)
     except (TypeError, ValueError):
         jobs = 0
     if jobs < 1:
@@ -88,19 +88,31 @@ def warm(targets: Iterable[str] | None = None, *, n_modes: Sequence[int] = (3,),
             if progress is not None:
                 progress(name, seconds[name])
         return {name: seconds[name] for name in names}
-    # the call's own loky processes (as the MuJoCo data sets'), shut down at its end
+    # the call's own loky processes (as the MuJoCo data sets'), shut down at its end; stopped at
+    # once on an error or an interrupt (a compile cut short leaves no cache entry: numba and the
+    # generated kernels' writer both put a file in place only once it is whole)
     from concurrent.futures import as_completed
 
     from joblib.externals.loky import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=min(jobs, len(names))) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(jobs, len(names)))
+    try:
         futures = {pool.submit(_warm_one, name, modes, emission): name for name in names}
         for future in as_completed(futures):
             name = futures[future]
             seconds[name] = future.result()
             if progress is not None:
                 progress(name, seconds[name])
+    except BaseException:
+        pool.shutdown(wait=True, kill_workers=True)
+        raise
+    pool.shutdown(wait=True)
     return {name: seconds[name] for name in names}
+
+
+def default_jobs(n_targets: int) -> int:
+    """Processes :func:`warm` runs by default: one per target, at most one per core."""
+    return max(1, min(int(n_targets), os.cpu_count() or 1))
 
 
 def _check_targets(targets) -> tuple[str, ...]:

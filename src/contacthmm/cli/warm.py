@@ -34,17 +34,16 @@ def run(args) -> int:
     import time
 
     from contacthmm.engine.generated import cache_folder
-    from contacthmm.warmup import warm
+    from contacthmm.warmup import default_jobs, warm
 
     targets = tuple(dict.fromkeys(args.model or WARM_TARGETS))
-    jobs = args.jobs or min(len(targets), os.cpu_count() or 1)
+    jobs = min(args.jobs or default_jobs(len(targets)), len(targets))
     print(f"compiling the kernels of {len(targets)} model{'s' if len(targets) > 1 else ''} for "
-          f"{', '.join(map(str, args.modes))} modes on {min(jobs, len(targets))} process"
-          f"{'es' if min(jobs, len(targets)) > 1 else ''} (10-30 s per model and core when nothing is cached yet)",
-          flush=True)
+          f"{', '.join(map(str, args.modes))} modes on {jobs} process{'es' if jobs > 1 else ''} "
+          "(10-30 s per model and core when nothing is cached yet)", flush=True)
     start = time.perf_counter()
     warm(targets, n_modes=args.modes, emission=args.emission, n_jobs=jobs,
-                   progress=lambda name, s: print(f"  {name}: ready ({s:.1f} s)", flush=True))
+         progress=lambda name, s: print(f"  {name}: ready ({s:.1f} s)", flush=True))
     # numba's own choice: NUMBA_CACHE_DIR, else beside the package's sources where writable, else
     # its folder in the user's cache
     numba_cache = os.environ.get("NUMBA_CACHE_DIR") or "numba's cache (beside the package, or in the user's cache)"
