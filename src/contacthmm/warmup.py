@@ -3,7 +3,7 @@
 The kernels are compiled the first time a process needs them and cached on disk (numba's
 ``cache=True`` beside the package or in ``NUMBA_CACHE_DIR``; the kernels generated from the
 parts' rows in :func:`contacthmm.engine.generated.cache_folder`), so only the first run on a
-machine waits for them: about 10-25 s per kind of model on two cores
+machine waits for them: about 10-30 s per kind of model on two cores
 (``benchmarks/bench_compile.py``).  Where that first run must not pay for it -- a Docker image
 built once and started many times, Dask workers that would each compile the same kernels at
 the same time, a robot computer that should be ready when the experiment starts -- warm the

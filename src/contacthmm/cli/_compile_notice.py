@@ -20,12 +20,13 @@ import sys
 COMPUTING_COMMANDS = frozenset({"demo", "fit", "estimate-mass", "predict", "replicate", "lfd", "segment", "select"})
 
 #: What a user waits for the first time, in seconds (``benchmarks/bench_compile.py`` on 2 cores,
-#: an empty numba cache, wall time): ``contacthmm demo`` about 21 s on idle cores, up to 30 s
-#: on busy ones; the first fit of one model 10-25 s (GaussianHMM and the ARHMMs about 11 s,
-#: STARHMM-STD 15 s, STARHMM-EE 20 s).  A command compiles the kernels of the models it fits or
-#: uses, so its wait is that range per kind of model (``replicate`` fits all four).
+#: an empty numba cache, wall time; the same code measured 21-32 s for the demo on this shared
+#: machine): ``contacthmm demo`` 20-30 s; the first fit of one model 10-30 s (GaussianHMM and
+#: the ARHMMs 11-16 s, STARHMM-STD 15-18 s, STARHMM-EE 20-28 s).  A command compiles the kernels
+#: of the models it fits or uses, so its wait is that range per kind of model (``replicate`` fits
+#: all four).
 DEMO_COMPILE_SECONDS = "20-30"
-MODEL_COMPILE_SECONDS = "10-25"
+MODEL_COMPILE_SECONDS = "10-30"
 
 
 def notice_text(command: str) -> str:
