@@ -80,6 +80,8 @@ def test_warm_on_a_warm_cache_reports_each_target_in_order():
     (dict(targets=["gaussianhmm"], n_modes=[0]), "from 1 to 8"),
     (dict(targets=["gaussianhmm"], n_modes=[9]), "from 1 to 8"),
     (dict(targets=["gaussianhmm"], n_modes="three"), "from 1 to 8"),
+    (dict(targets=["gaussianhmm"], n_modes=[3.5]), "from 1 to 8"),
+    (dict(targets=["gaussianhmm"], n_modes=[]), "from 1 to 8"),
     (dict(targets=["gaussianhmm"], emission="laplace"), "unknown emission 'laplace'"),
     (dict(targets=["gaussianhmm"], n_jobs=0), "n_jobs must be at least 1"),
     (dict(targets=["gaussianhmm"], n_jobs="two"), "n_jobs must be at least 1"),

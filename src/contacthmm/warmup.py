@@ -26,6 +26,7 @@ lock per process): on a machine with a core per model the wait is that of the sl
 
 from __future__ import annotations
 
+import numbers
 import os
 import time
 import warnings
@@ -129,14 +130,16 @@ def _check_targets(targets) -> tuple[str, ...]:
 def _check_modes(n_modes) -> tuple[int, ...]:
     from contacthmm.engine.kernels_lanes import MAX_STATES
 
+    values = [n_modes] if isinstance(n_modes, numbers.Integral) else n_modes
     try:
-        modes = tuple(dict.fromkeys(int(k) for k in ([n_modes] if isinstance(n_modes, int) else n_modes)))
-    except (TypeError, ValueError):
-        modes = ()
-    if not modes or any(not 1 <= k <= MAX_STATES for k in modes):
+        values = list(values)
+    except TypeError:
+        values = []
+    if not values or any(not isinstance(k, numbers.Integral) or isinstance(k, bool) or not 1 <= k <= MAX_STATES
+                         for k in values):
         raise ModelError(f"n_modes must be numbers of modes from 1 to {MAX_STATES}, got {n_modes!r} (the kernels "
                          f"of more modes are the same for every number: warming any one compiles them)")
-    return modes
+    return tuple(dict.fromkeys(int(k) for k in values))
 
 
 def _warm_one(name: str, modes: tuple[int, ...], emission: str) -> float:
