@@ -67,11 +67,12 @@ def test_after_warming_a_model_its_jobs_compile_nothing(tmp_path):
     assert "control: 0" not in jobs.stdout
 
 
-def test_warm_on_a_warm_cache_reports_each_target_in_order():
+def test_two_processes_report_each_target_once_and_return_them_in_order():
     seen = []
-    seconds = warm(["gaussianhmm"], n_modes=[3], n_jobs=1, progress=lambda name, s: seen.append((name, s)))
-    assert list(seconds) == ["gaussianhmm"] and seen == [("gaussianhmm", seconds["gaussianhmm"])]
-    assert seconds["gaussianhmm"] > 0
+    targets = ["gaussianhmm", "arhmm-massindep"]
+    seconds = warm(targets, n_modes=[3], n_jobs=2, progress=lambda name, s: seen.append((name, s)))
+    assert list(seconds) == targets                    # the order asked for, whichever finished first
+    assert sorted(seen) == sorted(seconds.items()) and all(s > 0 for s in seconds.values())
 
 
 @pytest.mark.parametrize("kwargs, match", [
